@@ -1,0 +1,46 @@
+"""qftsynth: automatic robust controller synthesis by Quantitative Feedback Theory.
+
+Pipeline, one module a stage: spec (TOML) → Problem → templates → bounds →
+loop shaping → prefilter → verification → design.json, report, figures.
+"""
+
+from .bounds import Bounds, Infeasibility, bounds
+from .errors import InfeasibleError, QFTError, SpecError
+from .plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
+from .problem import (
+    ControllerStructure,
+    HandDesign,
+    PrefilterStructure,
+    Problem,
+    Sampling,
+    Spec,
+    VerificationSampling,
+)
+from .spec import load_spec, loads_spec
+from .templates import Templates, templates
+from .tf import ZPK
+
+__all__ = [
+    "Bounds",
+    "CallablePlant",
+    "ControllerStructure",
+    "ExpressionPlant",
+    "HandDesign",
+    "Infeasibility",
+    "InfeasibleError",
+    "Parameter",
+    "PlantFamily",
+    "PrefilterStructure",
+    "Problem",
+    "QFTError",
+    "Sampling",
+    "Spec",
+    "SpecError",
+    "Templates",
+    "VerificationSampling",
+    "ZPK",
+    "bounds",
+    "load_spec",
+    "loads_spec",
+    "templates",
+]

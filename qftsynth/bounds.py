@@ -1,0 +1,724 @@
+"""QFT bounds on the Nichols chart by the quadratic-inequality method.
+
+For a nominal-loop phase ψ and a template point t_i = P_i/P0 = τ_i e^{jθ_i},
+every closed-loop spec becomes a quadratic inequality in the nominal loop
+magnitude l = |L0(jω)|::
+
+    a·l² + 2·b·l + c ≥ 0     (allowed)
+
+whose roots give the forbidden magnitude interval(s) of that plant; the bound
+at (ω, ψ) is the union over plants (tracking: over ordered plant pairs).
+Everything is vectorized over (phase, plant) with numpy and chunked over
+plants so that memory stays bounded for any template size.
+
+Bounds are kept multi-valued: at each (ω, ψ) up to ``k_max`` disjoint
+forbidden intervals of |L0| in dB (−inf/+inf allowed), NaN-padded. When a
+union has more pieces than ``k_max``, the smallest allowed gaps are filled,
+which only forbids more (conservative).
+
+Takes: Problem and Templates.  Returns: :class:`Bounds`.
+
+References
+----------
+Chait, Y., Yaniv, O. (1993). Multi-input/single-output computer-aided control
+design using the quantitative feedback theory. Int. J. Robust Nonlinear
+Control 3(1), 47–54.
+Horowitz, I. (1993). Quantitative Feedback Design Theory (QFT). QFT Publications.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .problem import Problem, Spec
+from .templates import Templates, templates as compute_templates
+
+__all__ = [
+    "Bounds",
+    "Infeasibility",
+    "bounds",
+    "spec_bound",
+    "quadratic_forbidden",
+    "union_intervals",
+    "template_boundary",
+]
+
+_BLOCK_ELEMENTS = 131_072  # (phase × plant) elements per block: 1 MB per float array
+
+
+@dataclass(frozen=True)
+class Infeasibility:
+    """A spec that no controller can meet at one frequency."""
+
+    spec: str
+    omega: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Forbidden regions of the nominal loop L0(jω) on the Nichols chart.
+
+    Attributes
+    ----------
+    omega : ndarray, shape (n_freq,) [rad/s]
+    phase_deg : ndarray, shape (n_phase,) [deg]
+        Nominal-loop phase grid over one period, [−360, 0).
+    forbidden : ndarray, shape (n_freq, n_phase, k_max, 2) [dB]
+        Intersection of all specs: disjoint forbidden intervals (lo, hi) of
+        |L0| in dB, sorted, NaN-padded.
+    spec_names : tuple of str, length n_spec
+    spec_forbidden : ndarray, shape (n_spec, n_freq, n_phase, k_max, 2) [dB]
+        The same per spec (all NaN where the spec is inactive).
+    spec_active : ndarray of bool, shape (n_spec, n_freq)
+    infeasible : tuple of Infeasibility
+    nominal_response : ndarray of complex, shape (n_freq,)
+        P0(jω) at ``omega`` (to turn controller values into loop values).
+    sampling : str
+        How the templates were sampled.
+    """
+
+    omega: np.ndarray
+    phase_deg: np.ndarray
+    forbidden: np.ndarray
+    spec_names: tuple[str, ...]
+    spec_forbidden: np.ndarray
+    spec_active: np.ndarray
+    infeasible: tuple[Infeasibility, ...]
+    nominal_response: np.ndarray
+    sampling: str = ""
+
+    def __post_init__(self) -> None:
+        nf, nph = self.omega.size, self.phase_deg.size
+        if self.forbidden.ndim != 4 or self.forbidden.shape[:2] != (nf, nph) or \
+                self.forbidden.shape[3] != 2:
+            raise ValueError(f"Bounds.forbidden must be ({nf}, {nph}, k, 2), got "
+                             f"{self.forbidden.shape}")
+        if self.spec_forbidden.shape[0] != len(self.spec_names):
+            raise ValueError("Bounds.spec_forbidden must have one entry per spec")
+
+    @property
+    def k_max(self) -> int:
+        return self.forbidden.shape[2]
+
+    def frequency_index(self, omega: float) -> int:
+        """Index of a bound frequency (exact up to 1e-9 relative)."""
+        idx = np.flatnonzero(np.isclose(self.omega, omega, rtol=1e-9, atol=0.0))
+        if idx.size == 0:
+            raise KeyError(f"no bound at ω = {omega:g} rad/s (bound frequencies: "
+                           f"{', '.join(f'{w:g}' for w in self.omega)})")
+        return int(idx[0])
+
+    def margin_db(self, omega: float | int, mag_db: np.ndarray, phase_deg: np.ndarray, *,
+                  spec: str | None = None, by_index: bool = False) -> np.ndarray:
+        """Signed distance [dB] of nominal-loop points from the forbidden region.
+
+        Positive: allowed, by that many dB; negative: forbidden, that deep.
+        Between phase nodes the forbidden set is the union of both bracketing
+        nodes' sets (conservative).
+
+        Parameters
+        ----------
+        omega : float, or int with ``by_index=True``
+            A bound frequency [rad/s] (or its index).
+        mag_db, phase_deg : array_like, broadcastable
+            Nominal loop magnitude [dB] and phase [deg] (any unwrapping).
+        spec : str, optional
+            One spec's bound instead of the intersection.
+        """
+        j = int(omega) if by_index else self.frequency_index(float(omega))
+        table = self.forbidden[j] if spec is None else \
+            self.spec_forbidden[self.spec_names.index(spec), j]
+        mag = np.asarray(mag_db, dtype=float)
+        ph = np.asarray(phase_deg, dtype=float)
+        mag, ph = np.broadcast_arrays(mag, ph)
+        n_phase = self.phase_deg.size
+        step = 360.0 / n_phase
+        pos = (np.mod(ph, 360.0) - 360.0 - self.phase_deg[0]) / step
+        pos = np.mod(pos, n_phase)
+        i0 = np.floor(pos).astype(int) % n_phase
+        on_node = np.isclose(pos, np.round(pos), atol=1e-9, rtol=0.0)
+        i0 = np.where(on_node, np.round(pos).astype(int) % n_phase, i0)
+        i1 = np.where(on_node, i0, (i0 + 1) % n_phase)
+        both = np.concatenate([table[i0], table[i1]], axis=-2)  # (..., 2k, 2)
+        flat = both.reshape(-1, both.shape[-2], 2)
+        lo = np.where(np.isnan(flat[..., 0]), np.inf, flat[..., 0])
+        hi = np.where(np.isnan(flat[..., 1]), np.inf, flat[..., 1])
+        merged = union_intervals(lo, hi, flat.shape[1])
+        merged = merged.reshape(*mag.shape, flat.shape[1], 2)
+        return _signed_distance(merged, mag)
+
+    def allowed(self, omega: float, mag_db: np.ndarray, phase_deg: np.ndarray) -> np.ndarray:
+        return self.margin_db(omega, mag_db, phase_deg) >= 0.0
+
+    def lowest_allowed_db(self, index: int) -> np.ndarray:
+        """Per phase, the top of the highest forbidden interval (the classic
+        'performance bound' read from below), shape (n_phase,); −inf if none."""
+        hi = self.forbidden[index, :, :, 1]
+        out = np.nanmax(np.where(np.isnan(hi), -np.inf, hi), axis=-1)
+        return out
+
+    def to_dict(self) -> dict:
+        """JSON-friendly form (intervals as lists; inf as strings)."""
+        def clean(a: np.ndarray):
+            out = np.where(np.isnan(a), None, a).tolist() if a.size else []
+            return _replace_inf(out)
+        return {
+            "format": "qftsynth.bounds/1",
+            "omega": self.omega.tolist(),
+            "phase_deg": self.phase_deg.tolist(),
+            "sampling": self.sampling,
+            "spec_names": list(self.spec_names),
+            "spec_active": self.spec_active.tolist(),
+            "infeasible": [{"spec": i.spec, "omega": i.omega, "reason": i.reason}
+                           for i in self.infeasible],
+            "forbidden_db": clean(self.forbidden),
+        }
+
+
+def _replace_inf(obj):
+    if isinstance(obj, list):
+        return [_replace_inf(x) for x in obj]
+    if isinstance(obj, float) and math.isinf(obj):
+        return "inf" if obj > 0 else "-inf"
+    return obj
+
+
+def _signed_distance(intervals: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """min_j max(lo_j − x, x − hi_j) over disjoint intervals; +inf if none."""
+    lo = intervals[..., 0]
+    hi = intervals[..., 1]
+    with np.errstate(invalid="ignore"):
+        d = np.maximum(lo - x[..., None], x[..., None] - hi)
+    d = np.where(np.isnan(d), np.inf, d)
+    return np.min(d, axis=-1)
+
+
+# ---------------------------------------------------------------------------
+# kernels
+# ---------------------------------------------------------------------------
+
+def quadratic_forbidden(a: np.ndarray, b: np.ndarray, c: np.ndarray, *, db: bool = True
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Forbidden set {l > 0 : a l² + 2 b l + c < 0} as up to two intervals per entry.
+
+    Returns (lo, hi), each of shape ``a.shape + (2,)``: |L0| in dB (or linear
+    with ``db=False``); empty intervals are (+inf, +inf).
+    """
+    a, b, c = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float),
+                                  np.asarray(c, float))
+    lo = np.full(a.shape + (2,), np.inf)
+    hi = np.full(a.shape + (2,), np.inf)
+    if np.all(a > 0):
+        lo[..., 0], hi[..., 0] = _forbidden_convex(a, b, c)
+    else:
+        _forbidden_general(a, b, c, lo, hi)
+    if db:
+        lo = np.where(lo == np.inf, np.inf, _db(lo))
+        hi = np.where(lo == np.inf, np.inf, _db(hi))
+    return lo, hi
+
+
+def _forbidden_convex(a: np.ndarray, b: np.ndarray, c: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """a > 0 everywhere: one forbidden interval between the real roots (linear l).
+
+    Whole-array arithmetic (no gathers: they cost more than the roots) with
+    the cancellation-free root pair q/a, c/q, q = −(b + sign(b)·√(b² − ac)).
+    """
+    a, b, c = np.broadcast_arrays(a, b, c)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = b * b - a * c
+        real = disc > 0
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        q = -(b + np.copysign(sq, b))
+        r1 = q / a
+        r2 = c / q
+        small = np.fmin(r1, r2)
+        big = np.fmax(r1, r2)
+        ok = real & (big > 0)
+        lo = np.where(ok, np.maximum(small, 0.0), np.inf)
+        hi = np.where(ok, big, np.inf)
+    return lo, hi
+
+
+def _forbidden_general(a: np.ndarray, b: np.ndarray, c: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray) -> None:
+    """Any sign of a; fills lo/hi (shape a.shape + (2,)) in linear magnitude."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        disc = b * b - a * c
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        q = -(b + np.copysign(sq, b))
+        r1 = q / a
+        r2 = c / q
+        small = np.fmin(r1, r2)
+        big = np.fmax(r1, r2)
+        real = disc > 0
+        pos = a > 0
+        neg = a < 0
+        # a > 0: forbidden between the roots
+        m = pos & real & (big > 0)
+        lo[..., 0] = np.where(m, np.maximum(small, 0.0), lo[..., 0])
+        hi[..., 0] = np.where(m, big, hi[..., 0])
+        # a < 0, real roots: forbidden below the small root and above the big one
+        m1 = neg & real & (small > 0)
+        lo[..., 0] = np.where(m1, 0.0, lo[..., 0])
+        hi[..., 0] = np.where(m1, small, hi[..., 0])
+        m2 = neg & real
+        lo[..., 1] = np.where(m2, np.maximum(big, 0.0), lo[..., 1])
+        hi[..., 1] = np.where(m2, np.inf, hi[..., 1])
+        # a < 0 without real roots: everything forbidden
+        m3 = neg & ~real
+        lo[..., 0] = np.where(m3, 0.0, lo[..., 0])
+        hi[..., 0] = np.where(m3, np.inf, hi[..., 0])
+        zero = a == 0
+        if np.any(zero):
+            root = -c / (2.0 * b)
+            below = zero & (b > 0) & (root > 0)
+            lo[..., 0] = np.where(below, 0.0, lo[..., 0])
+            hi[..., 0] = np.where(below, root, hi[..., 0])
+            above = zero & (b < 0)
+            lo[..., 0] = np.where(above, np.maximum(root, 0.0), lo[..., 0])
+            hi[..., 0] = np.where(above, np.inf, hi[..., 0])
+            everywhere = zero & (b == 0) & (c < 0)
+            lo[..., 0] = np.where(everywhere, 0.0, lo[..., 0])
+            hi[..., 0] = np.where(everywhere, np.inf, hi[..., 0])
+    empty = ~(hi > lo)
+    lo[empty] = np.inf
+    hi[empty] = np.inf
+
+
+def _db(x: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 20.0 * np.log10(x)
+
+
+def _to_db(table: np.ndarray) -> np.ndarray:
+    """Linear-magnitude interval table (NaN-padded) to dB (0 -> -inf)."""
+    return _db(table)
+
+
+def union_intervals(lo: np.ndarray, hi: np.ndarray, k_max: int) -> np.ndarray:
+    """Union of intervals along the last axis, as at most ``k_max`` disjoint intervals.
+
+    Parameters
+    ----------
+    lo, hi : ndarray, shape (R, N)
+        Interval ends; an empty interval has lo = +inf.
+    k_max : int
+
+    Returns
+    -------
+    ndarray, shape (R, k_max, 2)
+        Sorted disjoint intervals, NaN-padded. If a row's union has more than
+        ``k_max`` pieces, its smallest gaps are filled (a superset: conservative).
+
+    Notes
+    -----
+    Sorting lo and hi independently is enough: just after the k-th smallest
+    hi, the coverage count is #{lo < x} − k, which is zero exactly when the
+    (k+1)-th smallest lo exceeds the k-th smallest hi.
+    """
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    rows, n = lo.shape
+    out = np.full((rows, k_max, 2), np.nan)
+    if n == 0 or rows == 0:
+        return out
+    count = np.sum(lo < np.inf, axis=1)
+    some = count > 0
+    if not np.any(some):
+        return out
+    # fast path: rows whose intervals share a common point form one interval
+    lo_f = np.where(lo < np.inf, lo, -np.inf)
+    hi_f = np.where(lo < np.inf, hi, np.inf)
+    lo_min = np.min(lo, axis=1)
+    hi_max = np.max(np.where(lo < np.inf, hi, -np.inf), axis=1)
+    common = some & (np.max(lo_f, axis=1) < np.min(hi_f, axis=1))
+    single = some & (count == 1)
+    simple = common | single
+    out[simple, 0, 0] = lo_min[simple]
+    out[simple, 0, 1] = hi_max[simple]
+    hard = np.flatnonzero(some & ~simple)
+    if hard.size == 0:
+        return out
+    lo_s = np.sort(lo[hard], axis=1)
+    hi_s = np.sort(hi[hard], axis=1)
+    m = count[hard]
+    with np.errstate(invalid="ignore"):
+        gaps = lo_s[:, 1:] - hi_s[:, :-1]
+    k_idx = np.arange(n - 1)[None, :]
+    gaps = np.where((k_idx + 1 < m[:, None]) & (gaps > 0), gaps, -np.inf)
+    n_keep = k_max - 1
+    if n_keep == 0:
+        keep = np.zeros((hard.size, 0), dtype=int)
+    elif n - 1 > n_keep:
+        keep = np.argpartition(-gaps, n_keep - 1, axis=1)[:, :n_keep]
+    else:
+        keep = np.broadcast_to(np.arange(n - 1), (hard.size, n - 1)).copy()
+    kept_gap = np.take_along_axis(gaps, keep, axis=1)
+    valid = kept_gap > 0
+    keep = np.where(valid, keep, n)  # invalid gaps sort to the end
+    keep = np.sort(keep, axis=1)
+    n_valid = np.sum(valid, axis=1)
+    r = np.arange(hard.size)
+    sub = np.full((hard.size, k_max, 2), np.nan)
+    last_hi = hi_s[r, m - 1]
+    for j in range(k_max):
+        if j == 0:
+            start = lo_s[:, 0]
+        else:
+            start = lo_s[r, np.clip(keep[:, j - 1] + 1, 0, n - 1)]
+        if j < keep.shape[1]:
+            end_mid = hi_s[r, np.clip(keep[:, j], 0, n - 1)]
+        else:
+            end_mid = np.full(hard.size, np.nan)
+        end = np.where(j < n_valid, end_mid, last_hi)
+        used = j <= n_valid
+        sub[:, j, 0] = np.where(used, start, np.nan)
+        sub[:, j, 1] = np.where(used, end, np.nan)
+    out[hard] = sub
+    return out
+
+
+def _union_rows(parts: list[np.ndarray], k_max: int) -> np.ndarray:
+    """Union of several (R, k, 2) NaN-padded interval tables."""
+    stacked = np.concatenate(parts, axis=1)
+    lo = np.where(np.isnan(stacked[..., 0]), np.inf, stacked[..., 0])
+    hi = np.where(np.isnan(stacked[..., 1]), np.inf, stacked[..., 1])
+    return union_intervals(lo, hi, k_max)
+
+
+# ---------------------------------------------------------------------------
+# per-spec bounds at one frequency
+# ---------------------------------------------------------------------------
+
+def _coefficients(kind: str, tau: np.ndarray, cos_t: np.ndarray, w: float,
+                  p_abs: np.ndarray, p0_abs: float):
+    """(a, b, c) of the allowed quadratic for per-plant specs; shapes broadcast
+    (n_phase, n_plants)."""
+    w2 = w * w
+    if kind == "stability":
+        return tau * tau * (w2 - 1.0), w2 * tau * cos_t, np.full_like(cos_t, w2)
+    if kind == "output_disturbance":
+        return tau * tau, tau * cos_t, np.full_like(cos_t, 1.0 - 1.0 / w2)
+    if kind == "input_disturbance":
+        return w2 * tau * tau, w2 * tau * cos_t, w2 - p_abs * p_abs
+    if kind == "control_effort":
+        return w2 * tau * tau - 1.0 / (p0_abs * p0_abs), w2 * tau * cos_t, \
+            np.full_like(cos_t, w2)
+    raise ValueError(kind)
+
+
+def spec_bound(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float, omega: float,
+               phase_deg: np.ndarray, *, k_max: int = 4, pair_rows: np.ndarray | None = None
+               ) -> np.ndarray:
+    """Forbidden |L0| intervals of one spec at one frequency.
+
+    Parameters
+    ----------
+    spec : Spec
+    rel : ndarray of complex, shape (n_plants,)
+        Template relative to the nominal, P_i/P0 at ``omega``.
+    p_abs : ndarray, shape (n_plants,)
+        |P_i(jω)| (input disturbance).
+    p0_abs : float
+        |P0(jω)| (control effort).
+    omega : float [rad/s]
+    phase_deg : ndarray, shape (n_phase,)
+        Nominal-loop phase grid.
+    k_max : int
+    pair_rows : ndarray of int, optional
+        Tracking only: template rows that enter the pairs (default all).
+
+    Returns
+    -------
+    ndarray, shape (n_phase, k_max, 2) [dB], NaN-padded.
+    """
+    return _to_db(_spec_bound_linear(spec, rel, p_abs, p0_abs, omega, phase_deg, k_max,
+                                     pair_rows))
+
+
+def _spec_bound_linear(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float,
+                       omega: float, phase_deg: np.ndarray, k_max: int,
+                       pair_rows: np.ndarray | None) -> np.ndarray:
+    tau = np.abs(rel)
+    theta = np.angle(rel)
+    psi = np.deg2rad(phase_deg)
+    if spec.kind == "tracking":
+        delta = float(spec.upper_mag(omega) / spec.lower_mag(omega))
+        rows = np.arange(tau.size) if pair_rows is None else np.asarray(pair_rows)
+        return _tracking_bound(tau[rows], theta[rows], psi, delta, k_max)
+    w = float(spec.upper_mag(omega))
+    cos_psi, sin_psi = np.cos(psi), np.sin(psi)
+    cos_th, sin_th = np.cos(theta), np.sin(theta)
+
+    def make(rs: slice, cs: slice):
+        cos_t = cos_psi[rs, None] * cos_th[None, cs] - sin_psi[rs, None] * sin_th[None, cs]
+        return _coefficients(spec.kind, tau[None, cs], cos_t, w, p_abs[None, cs], p0_abs)
+
+    return _blocked_union(make, psi.size, tau.size, k_max)
+
+
+def _blocked_union(make, n_phase: int, n_cols: int, k_max: int) -> np.ndarray:
+    """Union over columns of forbidden sets, computed in cache-sized blocks.
+
+    ``make(rows, cols)`` returns (a, b, c) broadcastable to (n_rows, n_cols) for
+    a block of phases and a block of plants (or pairs). Blocks of about 10⁵
+    elements keep every temporary in cache (a 10× speed-up over whole arrays)
+    and bound memory for any template size.
+    """
+    col_block = min(n_cols, _BLOCK_ELEMENTS)
+    row_block = max(1, _BLOCK_ELEMENTS // max(1, col_block))
+    out = np.full((n_phase, k_max, 2), np.nan)
+    for r0 in range(0, n_phase, row_block):
+        rs = slice(r0, min(n_phase, r0 + row_block))
+        parts = []
+        for c0 in range(0, n_cols, col_block):
+            a, b, c = make(rs, slice(c0, min(n_cols, c0 + col_block)))
+            parts.append(_forbidden_union(a, b, c, k_max))
+            if len(parts) >= 32:
+                parts = [_union_rows(parts, k_max)]
+        out[rs] = parts[0] if len(parts) == 1 else _union_rows(parts, k_max)
+    return out
+
+
+def _forbidden_union(a: np.ndarray, b: np.ndarray, c: np.ndarray, k_max: int) -> np.ndarray:
+    """Union over the last axis of each entry's forbidden set; linear magnitude."""
+    a, b, c = np.broadcast_arrays(a, b, c)
+    n_phase = a.shape[0]
+    if np.all(a > 0):
+        lo, hi = _forbidden_convex(a, b, c)
+        return union_intervals(lo, hi, k_max)
+    lo, hi = quadratic_forbidden(a, b, c, db=False)
+    if np.all(lo[..., 1] == np.inf):
+        return union_intervals(lo[..., 0], hi[..., 0], k_max)
+    return union_intervals(lo.reshape(n_phase, -1), hi.reshape(n_phase, -1), k_max)
+
+
+def _tracking_bound(tau: np.ndarray, theta: np.ndarray, psi: np.ndarray, delta: float,
+                    k_max: int) -> np.ndarray:
+    """Union over ordered pairs (i, k), i ≠ k, of {l : |T_i|/|T_k| > δ}.
+
+    |T_i|² ≤ δ²|T_k|² with L_i = l·τ_i e^{j(ψ+θ_i)} is
+    τ_i²τ_k²(δ²−1) l² + 2 τ_iτ_k(δ²τ_k cos_i − τ_i cos_k) l + (δ²τ_k² − τ_i²) ≥ 0.
+    """
+    n = tau.size
+    n_phase = psi.size
+    if n < 2:
+        return np.full((n_phase, k_max, 2), np.nan)
+    d2 = delta * delta
+    cos_all = np.cos(psi[:, None] + theta[None, :])  # (n_phase, n)
+    # blocks of (phases × first plants i × all second plants k), pure broadcasting;
+    # i == k pairs are harmless: never forbidden for δ ≥ 1, always for δ < 1 (correct).
+    i_block = max(1, min(n, _BLOCK_ELEMENTS // (8 * n)))
+    r_block = max(1, _BLOCK_ELEMENTS // (i_block * n))
+    tk = tau[None, :]
+    out = np.full((n_phase, k_max, 2), np.nan)
+    for r0 in range(0, n_phase, r_block):
+        rs = slice(r0, min(n_phase, r0 + r_block))
+        rows = rs.stop - rs.start
+        ck = cos_all[rs, None, :]
+        parts = []
+        for i0 in range(0, n, i_block):
+            isl = slice(i0, min(n, i0 + i_block))
+            ti = tau[isl, None]
+            titk = ti * tk
+            a = (titk * titk * (d2 - 1.0)).reshape(1, -1)
+            c = (d2 * tk * tk - ti * ti).reshape(1, -1)
+            ci = cos_all[rs, isl, None]
+            b = (titk[None] * (d2 * tk[None] * ci - ti[None] * ck)).reshape(rows, -1)
+            parts.append(_forbidden_union(a, b, c, k_max))
+            if len(parts) >= 32:
+                parts = [_union_rows(parts, k_max)]
+        out[rs] = parts[0] if len(parts) == 1 else _union_rows(parts, k_max)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# template reduction for pairs
+# ---------------------------------------------------------------------------
+
+def template_boundary(rel: np.ndarray, *, alpha: float = 2.5) -> np.ndarray:
+    """Indices of template points on (or near) the template's boundary.
+
+    Every spec is |exp(harmonic function)| of log L, so over a template region
+    its extremes lie on the region's boundary (maximum principle): pairs need
+    only boundary points. The boundary of the sampled template is taken from
+    a Delaunay triangulation in Nichols coordinates (phase, log-magnitude,
+    each scaled to the template's extent) with triangles whose longest edge
+    exceeds ``alpha`` × the median edge removed (an alpha shape), so concave
+    templates keep their concave edges.
+
+    Parameters
+    ----------
+    rel : ndarray of complex, shape (n,)
+        Template points (relative or absolute).
+
+    Returns
+    -------
+    ndarray of int, sorted indices into ``rel``.
+    """
+    from scipy.spatial import Delaunay, QhullError
+
+    n = rel.size
+    if n <= 8:
+        return np.arange(n)
+    x = np.unwrap(np.angle(rel))
+    x = x - np.median(x)
+    x = np.angle(np.exp(1j * x))
+    y = np.log(np.abs(rel))
+    pts = np.column_stack([x, y])
+    span = np.ptp(pts, axis=0)
+    if np.any(span < 1e-12):
+        return np.arange(n)
+    pts = pts / span
+    uniq, inverse = np.unique(np.round(pts, 12), axis=0, return_inverse=True)
+    if uniq.shape[0] <= 8:
+        return np.arange(n)
+    try:
+        tri = Delaunay(uniq)
+    except QhullError:
+        return np.arange(n)
+    simp = tri.simplices
+    edges = np.stack([simp[:, [0, 1]], simp[:, [1, 2]], simp[:, [2, 0]]], axis=1)
+    lengths = np.linalg.norm(uniq[edges[..., 0]] - uniq[edges[..., 1]], axis=-1)
+    keep = lengths.max(axis=1) <= alpha * np.median(lengths)
+    kept = edges[keep].reshape(-1, 2)
+    kept = np.sort(kept, axis=1)
+    e, counts = np.unique(kept, axis=0, return_counts=True)
+    boundary_unique = np.unique(e[counts == 1].ravel())
+    # vertices not in any kept triangle are isolated: keep them too
+    in_kept = np.zeros(uniq.shape[0], dtype=bool)
+    in_kept[simp[keep].ravel()] = True
+    mask_u = np.zeros(uniq.shape[0], dtype=bool)
+    mask_u[boundary_unique] = True
+    mask_u |= ~in_kept
+    return np.flatnonzero(mask_u[inverse.reshape(-1)])
+
+
+# ---------------------------------------------------------------------------
+# all specs
+# ---------------------------------------------------------------------------
+
+def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int = 360,
+           k_max: int = 4, pairs: str = "auto", n_jobs: int = 1) -> Bounds:
+    """Compute the QFT bounds of every spec at the template frequencies.
+
+    Parameters
+    ----------
+    problem : Problem
+    templates : Templates, optional
+        Default: ``qftsynth.templates(problem)`` at the design frequencies.
+    n_phase : int
+        Phase-grid points over 360° (default 360, i.e. 1°).
+    k_max : int
+        Forbidden intervals kept per (ω, phase).
+    pairs : {"auto", "all", "boundary"}
+        Which template points enter the tracking pairs: all of them, or only
+        the template boundary (:func:`template_boundary`). "auto" uses the
+        boundary when the template has more than 150 points.
+    n_jobs : int
+        joblib workers over frequencies (1 = serial).
+
+    Returns
+    -------
+    Bounds
+
+    Notes
+    -----
+    A spec that no controller can meet at a frequency (every magnitude
+    forbidden at every phase, or a tracking band with upper < lower) is listed
+    in ``Bounds.infeasible``; it is never silently dropped.
+    """
+    if pairs not in ("auto", "all", "boundary"):
+        raise ValueError("pairs must be 'auto', 'all' or 'boundary'")
+    if n_phase < 8:
+        raise ValueError("n_phase must be at least 8")
+    tpl = templates if templates is not None else compute_templates(problem)
+    omega = tpl.omega
+    phase = -360.0 + 360.0 * np.arange(n_phase) / n_phase
+    specs = problem.specs
+    rel_all = tpl.relative()
+    p_abs_all = np.abs(tpl.response)
+    p0_all = np.abs(tpl.nominal)
+
+    def one_frequency(j: int):
+        rel = rel_all[:, j]
+        rows = None
+        if any(s.kind == "tracking" and s.active(omega[j]) for s in specs):
+            use_boundary = pairs == "boundary" or (pairs == "auto" and rel.size > 150)
+            rows = template_boundary(rel) if use_boundary else None
+        out = []
+        for s in specs:
+            if not s.active(omega[j]):
+                out.append(None)
+                continue
+            out.append(spec_bound(s, rel, p_abs_all[:, j], float(p0_all[j]), float(omega[j]),
+                                  phase, k_max=k_max, pair_rows=rows))
+        return out
+
+    if n_jobs == 1 or omega.size == 1:
+        results = [one_frequency(j) for j in range(omega.size)]
+    else:
+        from joblib import Parallel, delayed
+
+        results = Parallel(n_jobs=n_jobs, prefer="threads")(
+            delayed(one_frequency)(j) for j in range(omega.size))
+
+    n_spec = len(specs)
+    spec_forbidden = np.full((n_spec, omega.size, n_phase, k_max, 2), np.nan)
+    active = np.zeros((n_spec, omega.size), dtype=bool)
+    for j, per in enumerate(results):
+        for s_idx, table in enumerate(per):
+            if table is not None:
+                spec_forbidden[s_idx, j] = table
+                active[s_idx, j] = True
+    combined = np.full((omega.size, n_phase, k_max, 2), np.nan)
+    for j in range(omega.size):
+        tables = [spec_forbidden[s, j] for s in range(n_spec) if active[s, j]]
+        if tables:
+            combined[j] = _union_rows(tables, k_max)
+    infeasible = _infeasibility(problem, omega, spec_forbidden, active, combined)
+    return Bounds(omega=omega, phase_deg=phase, forbidden=combined,
+                  spec_names=tuple(s.name for s in specs), spec_forbidden=spec_forbidden,
+                  spec_active=active, infeasible=tuple(infeasible),
+                  nominal_response=tpl.nominal.copy(), sampling=tpl.sampling)
+
+
+def _covers_everything(table: np.ndarray) -> np.ndarray:
+    """(n_phase, k, 2) -> bool (n_phase,): one interval spans (−inf, +inf)."""
+    lo = table[..., 0]
+    hi = table[..., 1]
+    return np.any((lo == -np.inf) & (hi == np.inf), axis=-1)
+
+
+def _infeasibility(problem: Problem, omega: np.ndarray, spec_forbidden: np.ndarray,
+                   active: np.ndarray, combined: np.ndarray) -> list[Infeasibility]:
+    out = []
+    for s_idx, spec in enumerate(problem.specs):
+        for j, w in enumerate(omega):
+            if not active[s_idx, j]:
+                continue
+            if spec.kind == "tracking":
+                up = float(spec.upper_mag(w))
+                lo = float(spec.lower_mag(w))
+                if up < lo:
+                    out.append(Infeasibility(spec.name, float(w),
+                                             f"upper bound {20 * np.log10(up):.2f} dB is below "
+                                             f"lower bound {20 * np.log10(lo):.2f} dB"))
+                    continue
+            if np.all(_covers_everything(spec_forbidden[s_idx, j])):
+                out.append(Infeasibility(spec.name, float(w),
+                                         "every loop magnitude is forbidden at every phase"))
+    names_blocked = {(i.spec, i.omega) for i in out}
+    for j, w in enumerate(omega):
+        if np.all(_covers_everything(combined[j])) and \
+                not any(o == float(w) for _, o in names_blocked):
+            out.append(Infeasibility("all specs", float(w),
+                                     "the specs together forbid every loop magnitude at every "
+                                     "phase"))
+    return out

@@ -1,0 +1,181 @@
+"""Designs (controller G and prefilter F) and the design.json format.
+
+Takes: ZPK or python-control transfer functions.  Returns: :class:`Design`;
+reads and writes ``design.json`` (CONTRACT §2, format ``qftsynth.design/1``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import SpecError
+from .tf import ZPK
+
+__all__ = ["Design", "DESIGN_FORMAT", "load_design"]
+
+DESIGN_FORMAT = "qftsynth.design/1"
+
+
+@dataclass(frozen=True)
+class Design:
+    """A controller G(s) and an optional prefilter F(s).
+
+    Attributes
+    ----------
+    controller_zpk : ZPK
+    prefilter_zpk : ZPK or None
+    problem : str
+        Name of the problem it was designed for.
+    name : str
+        Label (a hand design's name, "synth", a file name).
+    extra : dict
+        Further keys kept from / written to design.json (certificate, timings…).
+    """
+
+    controller_zpk: ZPK
+    prefilter_zpk: ZPK | None = None
+    problem: str = ""
+    name: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_tf(cls, controller: object, prefilter: object | None = None, **kwargs: Any
+                ) -> Design:
+        """From python-control transfer functions (or anything :func:`as_zpk` takes)."""
+        from .problem import as_zpk
+
+        return cls(as_zpk(controller, "controller"),
+                   None if prefilter is None else as_zpk(prefilter, "prefilter"), **kwargs)
+
+    @property
+    def controller(self):
+        """G(s) as a ``control.TransferFunction``."""
+        return self.controller_zpk.to_control()
+
+    @property
+    def prefilter(self):
+        """F(s) as a ``control.TransferFunction``, or None."""
+        return None if self.prefilter_zpk is None else self.prefilter_zpk.to_control()
+
+    @property
+    def high_frequency_gain(self) -> float:
+        """lim s^r G(s), r = #poles − #zeros (the zpk gain)."""
+        return self.controller_zpk.gain
+
+    @property
+    def khf_db(self) -> float:
+        return 20.0 * math.log10(abs(self.high_frequency_gain)) if self.high_frequency_gain \
+            else -math.inf
+
+    def to_dict(self, report: Any | None = None) -> dict:
+        out: dict[str, Any] = {
+            "format": DESIGN_FORMAT,
+            "problem": self.problem,
+            "name": self.name,
+            "controller": self.controller_zpk.to_dict(),
+            "prefilter": None if self.prefilter_zpk is None else self.prefilter_zpk.to_dict(),
+            "high_frequency_gain": self.high_frequency_gain,
+        }
+        out.update({k: v for k, v in self.extra.items() if k not in out})
+        if report is not None:
+            out["certified"] = bool(report.certified)
+            out["checks"] = [c.to_dict() for c in report.checks]
+            out["family_stability"] = report.stability_dict()
+            out["verification"] = report.sampling_dict()
+        return out
+
+    def save(self, path: str | os.PathLike[str], report: Any | None = None) -> None:
+        Path(path).write_text(json.dumps(_jsonable(self.to_dict(report)), indent=2) + "\n")
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    return obj
+
+
+def load_design(path: str | os.PathLike[str]) -> Design:
+    """Read a design.json.
+
+    Raises
+    ------
+    SpecError
+        Unreadable file, invalid JSON, wrong format tag, or malformed roots.
+    """
+    file = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(f"cannot read design file ({getattr(exc, 'strerror', None) or exc})",
+                        file=file) from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SpecError(f"invalid JSON: {exc}", file=file) from None
+    except RecursionError:
+        raise SpecError("invalid JSON: nested too deeply", file=file) from None
+    if not isinstance(data, dict):
+        raise SpecError("design file must hold a JSON object", file=file)
+    fmt = data.get("format")
+    if fmt != DESIGN_FORMAT:
+        raise SpecError(f"unknown design format {fmt!r} (expected '{DESIGN_FORMAT}')",
+                        file=file, key="format")
+    if "controller" not in data:
+        raise SpecError("missing required key", file=file, key="controller")
+    g = _zpk_from_json(data["controller"], file, "controller")
+    f = None
+    if data.get("prefilter") is not None:
+        f = _zpk_from_json(data["prefilter"], file, "prefilter")
+    extra = {k: v for k, v in data.items()
+             if k not in ("format", "problem", "name", "controller", "prefilter",
+                          "high_frequency_gain")}
+    problem = data.get("problem", "")
+    name = data.get("name", "") or Path(file).name
+    if not isinstance(problem, str) or not isinstance(name, str):
+        raise SpecError("'problem' and 'name' must be strings", file=file)
+    return Design(g, f, problem=problem, name=name, extra=extra)
+
+
+def _zpk_from_json(obj: Any, file: str, key: str) -> ZPK:
+    if not isinstance(obj, dict):
+        raise SpecError("expected an object {gain, zeros, poles}", file=file, key=key)
+    unknown = set(obj) - {"gain", "zeros", "poles"}
+    if unknown:
+        raise SpecError(f"unknown key(s) {', '.join(sorted(unknown))} (expected gain, zeros, "
+                        "poles)", file=file, key=key)
+    gain = obj.get("gain")
+    if isinstance(gain, bool) or not isinstance(gain, int | float) or not math.isfinite(gain):
+        raise SpecError("'gain' must be a finite number", file=file, key=key)
+    roots = {}
+    for part in ("zeros", "poles"):
+        raw = obj.get(part, [])
+        if not isinstance(raw, list):
+            raise SpecError(f"'{part}' must be a list of [re, im] pairs", file=file, key=key)
+        vals = []
+        for r in raw:
+            if not (isinstance(r, list) and len(r) == 2 and all(
+                    isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                    for x in r)):
+                raise SpecError(f"'{part}' entries must be [re, im] pairs of finite numbers, "
+                                f"got {r!r}", file=file, key=key)
+            vals.append(complex(r[0], r[1]))
+        roots[part] = np.array(vals, dtype=complex)
+    try:
+        return ZPK(float(gain), roots["zeros"], roots["poles"])
+    except ValueError as exc:
+        raise SpecError(f"invalid {key}: {exc}", file=file, key=key) from None

@@ -1,0 +1,274 @@
+"""Batched polynomial and state-space helpers for families of small LTI systems.
+
+Verification handles thousands of closed loops at once: their characteristic
+polynomials, roots and step responses are computed here in batches with
+numpy/scipy, with diagonal balancing so that high-gain loops (coefficients
+spanning 1e0…1e16) keep their digits.
+
+Takes: coefficient arrays (n_systems, degree + 1), descending powers.
+Returns: roots, companion realizations, step-response metrics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .tf import strip_leading_zeros
+
+__all__ = [
+    "trailing_zeros",
+    "batched_roots",
+    "pade_coefficients",
+    "StepResult",
+    "step_batch",
+]
+
+
+def trailing_zeros(coeffs: np.ndarray) -> np.ndarray:
+    """Number of exactly-zero trailing coefficients per row (factors of s)."""
+    nz = coeffs != 0.0
+    rev = nz[:, ::-1]
+    first = np.argmax(rev, axis=1)
+    first[~nz.any(axis=1)] = coeffs.shape[1]
+    return first
+
+
+def _leading_trim(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Effective degree per row (first nonzero coefficient) and the rows."""
+    nz = coeffs != 0.0
+    first = np.argmax(nz, axis=1)
+    first[~nz.any(axis=1)] = coeffs.shape[1] - 1
+    return coeffs.shape[1] - 1 - first, first
+
+
+def _companion(coeffs: np.ndarray) -> np.ndarray:
+    """Companion matrices of monic-normalized rows (n, d+1) -> (n, d, d)."""
+    n, d1 = coeffs.shape
+    d = d1 - 1
+    monic = coeffs[:, 1:] / coeffs[:, :1]
+    comp = np.zeros((n, d, d))
+    comp[:, 0, :] = -monic
+    if d > 1:
+        comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
+    return comp
+
+
+def batched_roots(coeffs: np.ndarray) -> list[np.ndarray]:
+    """Roots of each row polynomial (descending powers), via batched eigenvalues of
+    companion matrices (LAPACK balances them). Rows may have different degrees.
+    """
+    coeffs = np.atleast_2d(np.asarray(coeffs, dtype=float))
+    deg, first = _leading_trim(coeffs)
+    out: list[np.ndarray] = [np.zeros(0, complex)] * coeffs.shape[0]
+    for d in np.unique(deg):
+        rows = np.flatnonzero(deg == d)
+        if d <= 0:
+            for r in rows:
+                out[r] = np.zeros(0, complex)
+            continue
+        sub = np.stack([coeffs[r, first[r]:] for r in rows])
+        vals = np.linalg.eigvals(_companion(sub))
+        for r, v in zip(rows, vals, strict=True):
+            out[r] = v
+    return out
+
+
+def pade_coefficients(delay: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Padé approximant of e^{-sT} for each T, as (num, den) rows (n, order+1).
+
+    c_k = (2N−k)! N! / ((2N)! k! (N−k)!); num_k = (−T)^k c_k, den_k = T^k c_k
+    (ascending powers), returned in descending powers.
+    """
+    delay = np.asarray(delay, dtype=float).reshape(-1)
+    n = order
+    c = np.array([math.factorial(2 * n - k) * math.factorial(n) /
+                  (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k))
+                  for k in range(n + 1)])
+    k = np.arange(n + 1)
+    tk = delay[:, None] ** k[None, :]
+    num_asc = c[None, :] * tk * (-1.0) ** k[None, :]
+    den_asc = c[None, :] * tk
+    return num_asc[:, ::-1], den_asc[:, ::-1]
+
+
+def _balance(a: np.ndarray, b: np.ndarray, c: np.ndarray, iterations: int = 12):
+    """Batched Osborne diagonal balancing: A -> D^-1 A D, B -> D^-1 B, C -> C D."""
+    n = a.shape[-1]
+    d = np.ones(a.shape[:-1])
+    for _ in range(iterations):
+        off = np.abs(a) * (1.0 - np.eye(n))[None]
+        row = off.sum(axis=2) + np.abs(b[..., 0])
+        col = off.sum(axis=1) + np.abs(c[:, 0, :])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = np.sqrt(col / row)
+        f = np.where(np.isfinite(f) & (f > 0), f, 1.0)
+        f = 2.0 ** np.round(np.log2(f))  # powers of two: exact scaling
+        a = a * f[:, :, None] / f[:, None, :]
+        b = b * f[:, :, None]
+        c = c / f[:, None, :]
+        d = d / f
+        if np.all(f == 1.0):
+            break
+    return a, b, c
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Unit-step responses of a batch of SISO systems.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n_t,) [s]
+    final : ndarray, shape (n,)
+        H(0) (the final value of a stable system; inf for a pole at 0).
+    peak : ndarray, shape (n,)
+        max y(t) over the window.
+    peak_abs : ndarray, shape (n,)
+        max |y(t)| over the window.
+    end : ndarray, shape (n,)
+        y(t_end).
+    settling_time : ndarray, shape (n,) [s]
+        Last time |y − final| > tol·|final| (inf if not settled within the window).
+    curves : ndarray, shape (n_keep, n_t)
+        y(t) of the first ``keep`` systems.
+    """
+
+    t: np.ndarray
+    final: np.ndarray
+    peak: np.ndarray
+    peak_abs: np.ndarray
+    end: np.ndarray
+    settling_time: np.ndarray
+    curves: np.ndarray
+
+    @property
+    def overshoot_pct(self) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.maximum(0.0, (self.peak - self.final) / np.abs(self.final) * 100.0)
+
+
+def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, *,
+               keep: int = 0, tol: float = 0.05) -> StepResult:
+    """Exact (zero-order-hold) unit-step responses of num/den rows.
+
+    Parameters
+    ----------
+    num, den : ndarray, shape (n, d+1)
+        Same length rows, descending powers, proper (num degree ≤ den degree),
+        leading den coefficient nonzero.
+    t_end : float [s]
+    n_t : int
+        Samples in [0, t_end].
+    keep : int
+        Rows whose whole y(t) is returned.
+    tol : float
+        Settling band (0.05 = 5 %).
+    """
+    num = np.atleast_2d(np.asarray(num, dtype=float))
+    den = np.atleast_2d(np.asarray(den, dtype=float))
+    if num.shape[1] < den.shape[1]:
+        num = np.pad(num, ((0, 0), (den.shape[1] - num.shape[1], 0)))
+    deg, first = _leading_trim(den)
+    if np.unique(deg).size > 1 or first[0] > 0:
+        # rows of different degrees: trim leading zeros group by group
+        parts = {}
+        for d in np.unique(deg):
+            rows = np.flatnonzero(deg == d)
+            cut = den.shape[1] - 1 - int(d)
+            if np.any(num[rows, :cut] != 0):
+                raise ValueError("step_batch: improper system (numerator degree > denominator)")
+            parts[int(d)] = (rows, step_batch(num[rows, cut:], den[rows, cut:], t_end, n_t,
+                                              keep=0, tol=tol))
+        return _merge_steps(parts, num.shape[0], num, den, t_end, n_t, keep, tol)
+    n, d1 = den.shape
+    d = d1 - 1
+    if num.shape[1] < d1:
+        num = np.pad(num, ((0, 0), (d1 - num.shape[1], 0)))
+    t = np.linspace(0.0, t_end, n_t)
+    lead = den[:, :1]
+    den_m = den / lead
+    num_m = num / lead
+    dfeed = num_m[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        final = np.where(den_m[:, -1] != 0, num_m[:, -1] / den_m[:, -1],
+                         np.copysign(np.inf, num_m[:, -1]))
+    if d == 0:
+        y = np.repeat(dfeed[:, None], n_t, axis=1)
+        return _metrics(t, y, final, keep, tol)
+    # controllable canonical form, then balanced
+    a = _companion(den_m)
+    b = np.zeros((n, d, 1))
+    b[:, 0, 0] = 1.0
+    c = (num_m[:, 1:] - dfeed[:, None] * den_m[:, 1:])[:, None, :]
+    a, b, c = _balance(a, b, c)
+    dt = t[1] - t[0]
+    aug = np.zeros((n, d + 1, d + 1))
+    aug[:, :d, :d] = a * dt
+    aug[:, :d, d] = b[:, :, 0] * dt
+    with np.errstate(all="ignore"):
+        e = scipy.linalg.expm(aug)
+    phi = e[:, :d, :d]
+    gam = e[:, :d, d]
+    x = np.zeros((n, d))
+    cc = c[:, 0, :]
+    peak = np.full(n, -np.inf)
+    peak_abs = np.zeros(n)
+    last_out = np.full(n, -1)
+    curves = np.zeros((min(keep, n), n_t))
+    band = tol * np.abs(final)
+    y = dfeed.copy()
+    with np.errstate(all="ignore"):
+        for k in range(n_t):
+            y = np.einsum("ij,ij->i", cc, x) + dfeed
+            peak = np.fmax(peak, y)
+            peak_abs = np.fmax(peak_abs, np.abs(y))
+            outside = ~(np.abs(y - final) <= band)
+            last_out = np.where(outside, k, last_out)
+            if keep:
+                curves[:, k] = y[:keep]
+            x = np.einsum("nij,nj->ni", phi, x) + gam
+    settling = np.where(last_out < 0, 0.0,
+                        np.where(last_out >= n_t - 1, np.inf,
+                                 t[np.minimum(last_out + 1, n_t - 1)]))
+    settling = np.where(np.isfinite(final), settling, np.inf)
+    return StepResult(t, final, peak, peak_abs, y, settling, curves)
+
+
+def _merge_steps(parts: dict, n: int, num: np.ndarray, den: np.ndarray, t_end: float,
+                 n_t: int, keep: int, tol: float) -> StepResult:
+    any_part = next(iter(parts.values()))[1]
+    out = {name: np.empty(n) for name in ("final", "peak", "peak_abs", "end",
+                                          "settling_time")}
+    for rows, res in parts.values():
+        for name in out:
+            out[name][rows] = getattr(res, name)
+    curves = np.zeros((min(keep, n), n_t))
+    if keep:
+        # the kept rows again, one by one (few)
+        for i in range(min(keep, n)):
+            deg, first = _leading_trim(den[i:i + 1])
+            cut = int(first[0])
+            curves[i] = step_batch(num[i:i + 1, cut:], den[i:i + 1, cut:], t_end, n_t,
+                                   keep=1, tol=tol).curves[0]
+    return StepResult(any_part.t, out["final"], out["peak"], out["peak_abs"], out["end"],
+                      out["settling_time"], curves)
+
+
+def _metrics(t: np.ndarray, y: np.ndarray, final: np.ndarray, keep: int, tol: float
+             ) -> StepResult:
+    band = tol * np.abs(final)
+    outside = ~(np.abs(y - final[:, None]) <= band[:, None])
+    any_out = outside.any(axis=1)
+    last = np.where(any_out, y.shape[1] - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
+    settling = np.where(last < 0, 0.0, np.where(last >= t.size - 1, np.inf,
+                                                 t[np.minimum(last + 1, t.size - 1)]))
+    return StepResult(t, final, y.max(axis=1), np.abs(y).max(axis=1), y[:, -1], settling,
+                      y[:keep].copy())
+
+
+def strip_rows(coeffs: np.ndarray) -> list[np.ndarray]:
+    return [strip_leading_zeros(r) for r in np.atleast_2d(coeffs)]

@@ -1,0 +1,437 @@
+"""Uncertain plant families and parameter sampling.
+
+A family maps a parameter vector to a SISO plant P(s). Two kinds:
+
+* :class:`ExpressionPlant` — numerator and denominator coefficients (and an
+  optional time delay) written as safe expressions over the parameters and
+  derived ``let`` names; evaluated for thousands of samples at once (numpy).
+* :class:`CallablePlant` — any Python callable of the parameters returning a
+  python-control ``TransferFunction`` or ``StateSpace``; evaluated sample by
+  sample, in parallel with joblib.
+
+Sampling (:func:`sample_parameters`) returns a ``(n_samples, n_parameters)``
+array for the grid, vertices, edges or random methods.
+
+Takes: parameters and plant descriptions.  Returns: responses
+``(n_plants, n_freq)`` and, where the family has them, coefficient arrays.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SpecError
+from .expr import Expression, parse_expression
+
+__all__ = [
+    "Parameter",
+    "PlantFamily",
+    "ExpressionPlant",
+    "CallablePlant",
+    "PlantResponse",
+    "sample_parameters",
+    "SAMPLING_METHODS",
+]
+
+SAMPLING_METHODS = ("grid", "vertices", "edges", "random")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One plant parameter; fixed when ``min == max``.
+
+    The nominal defaults to the midpoint of [min, max].
+    """
+
+    name: str
+    min: float
+    max: float
+    nominal: float | None = None
+
+    def __post_init__(self) -> None:
+        for attr in ("min", "max"):
+            v = float(getattr(self, attr))
+            if not math.isfinite(v):
+                raise SpecError(f"parameter '{self.name}': {attr} must be finite, got {v}")
+            object.__setattr__(self, attr, v)
+        if self.min > self.max:
+            raise SpecError(f"parameter '{self.name}': min {self.min:g} > max {self.max:g}")
+        nominal = 0.5 * (self.min + self.max) if self.nominal is None else float(self.nominal)
+        if not math.isfinite(nominal):
+            raise SpecError(f"parameter '{self.name}': nominal must be finite")
+        if not self.min <= nominal <= self.max:
+            raise SpecError(f"parameter '{self.name}': nominal {nominal:g} outside "
+                            f"[min, max] = [{self.min:g}, {self.max:g}]")
+        object.__setattr__(self, "nominal", nominal)
+
+    @classmethod
+    def fixed(cls, name: str, value: float) -> Parameter:
+        return cls(name, value, value, value)
+
+    @property
+    def uncertain(self) -> bool:
+        return self.max > self.min
+
+
+@dataclass(frozen=True)
+class PlantResponse:
+    """P(jω) kept as numerator and denominator values, shape (n_plants, n_freq).
+
+    Keeping them apart lets closed-loop quantities be formed without dividing
+    by a denominator that vanishes on an undamped plant pole.
+    """
+
+    num: np.ndarray
+    den: np.ndarray
+
+    @property
+    def value(self) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self.num / self.den
+
+
+class PlantFamily:
+    """Base class: a parametrized SISO plant family."""
+
+    parameters: tuple[Parameter, ...]
+
+    # -- parameters ---------------------------------------------------------
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.parameters)
+
+    @property
+    def uncertain(self) -> tuple[Parameter, ...]:
+        return tuple(p for p in self.parameters if p.uncertain)
+
+    def nominal_values(self) -> np.ndarray:
+        """shape (n_parameters,)"""
+        return np.array([p.nominal for p in self.parameters], dtype=float)
+
+    # -- evaluation (overridden) -------------------------------------------
+    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
+                 ) -> PlantResponse:
+        """P(jω) for parameter rows ``values`` (n, n_parameters) at ``omega`` (n_freq,)."""
+        raise NotImplementedError
+
+    def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(num (n, dn), den (n, dd)) coefficients, descending powers; None if unavailable."""
+        return None
+
+    def delays(self, values: np.ndarray) -> np.ndarray:
+        """Time delay [s] per row, shape (n,)."""
+        return np.zeros(np.atleast_2d(values).shape[0])
+
+    def lti(self, values: np.ndarray):
+        """python-control system for one parameter row (delay not included)."""
+        raise NotImplementedError
+
+    def validate(self, values: np.ndarray) -> None:
+        """Raise SpecError if the family is ill-defined at any row of ``values``."""
+
+
+class ExpressionPlant(PlantFamily):
+    """Plant with coefficients given as expressions of the parameters.
+
+    Parameters
+    ----------
+    num, den : sequence of (float or str)
+        Coefficients in descending powers of s.
+    parameters : sequence of Parameter
+    let : mapping of name -> expression, optional
+        Derived quantities, evaluated in order; later ones may use earlier ones.
+    delay : float or str, optional
+        Time delay e^{-s·delay} [s].
+    """
+
+    def __init__(self, num: Sequence[object], den: Sequence[object],
+                 parameters: Sequence[Parameter], *, let: Mapping[str, object] | None = None,
+                 delay: object = 0.0) -> None:
+        self.parameters = tuple(parameters)
+        names = [p.name for p in self.parameters]
+        if len(set(names)) != len(names):
+            raise SpecError("parameter names must be unique")
+        self.let: tuple[tuple[str, Expression], ...] = ()
+        known = list(names)
+        lets = []
+        for key, text in (let or {}).items():
+            if key in known:
+                raise SpecError(f"let name '{key}' shadows a parameter or earlier let name",
+                                table="plant.let", key=key)
+            try:
+                lets.append((key, parse_expression(text, known, what=f"let {key}")))
+            except SpecError as exc:
+                raise exc.located(table="plant.let", key=key) from None
+            known.append(key)
+        self.let = tuple(lets)
+        self._known = tuple(known)
+        if len(num) == 0 or len(den) == 0:
+            raise SpecError("num and den need at least one coefficient", table="plant")
+        self.num = tuple(self._parse(c, f"num[{i}]", "num") for i, c in enumerate(num))
+        self.den = tuple(self._parse(c, f"den[{i}]", "den") for i, c in enumerate(den))
+        self.delay = self._parse(delay, "delay", "delay")
+
+    def _parse(self, value: object, what: str, key: str) -> Expression:
+        try:
+            return parse_expression(value, self._known, what=what)
+        except SpecError as exc:
+            raise exc.located(table="plant", key=key) from None
+
+    def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
+        values = np.atleast_2d(np.asarray(values, dtype=float))
+        env = {p.name: values[:, i] for i, p in enumerate(self.parameters)}
+        for key, expr in self.let:
+            env[key] = np.broadcast_to(expr.evaluate(env), (values.shape[0],))
+        return env
+
+    def _coeffs(self, exprs: tuple[Expression, ...], env: dict, n: int) -> np.ndarray:
+        return np.stack([np.broadcast_to(e.evaluate(env), (n,)) for e in exprs], axis=1)
+
+    def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        values = np.atleast_2d(values)
+        env = self._env(values)
+        n = values.shape[0]
+        return self._coeffs(self.num, env, n), self._coeffs(self.den, env, n)
+
+    def delays(self, values: np.ndarray) -> np.ndarray:
+        values = np.atleast_2d(values)
+        env = self._env(values)
+        return np.broadcast_to(self.delay.evaluate(env), (values.shape[0],)).astype(float)
+
+    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
+                 ) -> PlantResponse:
+        num, den = self.polynomials(values)
+        s = 1j * np.asarray(omega, dtype=float)[None, :]
+        num_v = _horner(num, s)
+        den_v = _horner(den, s)
+        delay = self.delays(values)
+        if np.any(delay != 0.0):
+            num_v = num_v * np.exp(-s * delay[:, None])
+        return PlantResponse(num_v, den_v)
+
+    def lti(self, values: np.ndarray):
+        import control
+
+        num, den = self.polynomials(np.atleast_2d(values))
+        from .tf import strip_leading_zeros
+
+        return control.tf(strip_leading_zeros(num[0]), strip_leading_zeros(den[0]))
+
+    def validate(self, values: np.ndarray) -> None:
+        values = np.atleast_2d(values)
+        env = self._env(values)
+        for key, _ in self.let:
+            _check_finite(env[key], values, self.names, f"let '{key}'", "plant.let", key)
+        num, den = self.polynomials(values)
+        for arr, key in ((num, "num"), (den, "den")):
+            for j in range(arr.shape[1]):
+                _check_finite(arr[:, j], values, self.names, f"{key}[{j}]", "plant", key)
+        delay = self.delays(values)
+        _check_finite(delay, values, self.names, "delay", "plant", "delay")
+        bad = np.flatnonzero(delay < 0)
+        if bad.size:
+            raise SpecError(f"delay is negative ({delay[bad[0]]:g}) at "
+                            f"{_format_row(values[bad[0]], self.names)}",
+                            table="plant", key="delay")
+        deg_num = _degrees(num)
+        deg_den = _degrees(den)
+        zero_den = np.flatnonzero(deg_den < 0)
+        if zero_den.size:
+            raise SpecError("denominator is identically zero at "
+                            f"{_format_row(values[zero_den[0]], self.names)}",
+                            table="plant", key="den")
+        improper = np.flatnonzero(deg_num > deg_den)
+        if improper.size:
+            i = improper[0]
+            raise SpecError(f"plant is improper (numerator degree {deg_num[i]} > denominator "
+                            f"degree {deg_den[i]}) at {_format_row(values[i], self.names)}; "
+                            "QFT needs a proper plant", table="plant", key="num")
+        if np.all(deg_num < 0):
+            raise SpecError("numerator is identically zero: the plant has no input",
+                            table="plant", key="num")
+
+
+class CallablePlant(PlantFamily):
+    """Plant family given by a Python callable of the parameters.
+
+    Parameters
+    ----------
+    factory : callable
+        ``factory(**params)`` returns a SISO ``control.TransferFunction`` or
+        ``control.StateSpace`` (continuous time). It must be picklable for
+        process-based joblib backends (a module-level function).
+    parameters : sequence of Parameter
+    delay : float, optional
+        Time delay [s] common to the family.
+    """
+
+    def __init__(self, factory: Callable[..., object], parameters: Sequence[Parameter], *,
+                 delay: float = 0.0) -> None:
+        if not callable(factory):
+            raise SpecError("CallablePlant needs a callable factory")
+        self.factory = factory
+        self.parameters = tuple(parameters)
+        self.delay = float(delay)
+
+    def _call(self, row: np.ndarray):
+        return self.factory(**{p.name: float(v) for p, v in zip(self.parameters, row,
+                                                                 strict=True)})
+
+    def lti(self, values: np.ndarray):
+        return self._call(np.atleast_2d(values)[0])
+
+    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1,
+                 chunk_size: int | None = None) -> PlantResponse:
+        from joblib import Parallel, delayed
+
+        values = np.atleast_2d(np.asarray(values, dtype=float))
+        omega = np.asarray(omega, dtype=float)
+        n = values.shape[0]
+        if chunk_size is None:
+            workers = n_jobs if n_jobs > 0 else 8
+            chunk_size = max(1, math.ceil(n / (4 * max(workers, 1))))
+        chunks = [values[i:i + chunk_size] for i in range(0, n, chunk_size)]
+        if n_jobs == 1 or len(chunks) == 1:
+            parts = [_callable_chunk(self.factory, self.names, c, omega) for c in chunks]
+        else:
+            parts = Parallel(n_jobs=n_jobs)(
+                delayed(_callable_chunk)(self.factory, self.names, c, omega) for c in chunks)
+        value = np.concatenate(parts, axis=0) if parts else np.zeros((0, omega.size), complex)
+        if self.delay:
+            value = value * np.exp(-1j * omega[None, :] * self.delay)
+        return PlantResponse(value, np.ones_like(value))
+
+    def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        import control
+
+        values = np.atleast_2d(values)
+        nums, dens = [], []
+        for row in values:
+            sys = self._call(row)
+            if not isinstance(sys, control.TransferFunction):
+                return None
+            nums.append(np.asarray(sys.num[0][0], dtype=float))
+            dens.append(np.asarray(sys.den[0][0], dtype=float))
+        dn = max(len(x) for x in nums)
+        dd = max(len(x) for x in dens)
+        num = np.stack([np.pad(x, (dn - len(x), 0)) for x in nums])
+        den = np.stack([np.pad(x, (dd - len(x), 0)) for x in dens])
+        return num, den
+
+    def delays(self, values: np.ndarray) -> np.ndarray:
+        return np.full(np.atleast_2d(values).shape[0], self.delay)
+
+
+def _callable_chunk(factory: Callable[..., object], names: tuple[str, ...],
+                    rows: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    out = np.empty((rows.shape[0], omega.size), dtype=complex)
+    for i, row in enumerate(rows):
+        sys = factory(**{k: float(v) for k, v in zip(names, row, strict=True)})
+        out[i] = np.asarray(sys(1j * omega), dtype=complex).reshape(-1)
+    return out
+
+
+def _horner(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Evaluate rows of coefficients (n, d) at s (1, n_freq) -> (n, n_freq)."""
+    out = np.zeros((coeffs.shape[0], s.shape[-1]), dtype=complex)
+    for j in range(coeffs.shape[1]):
+        out = out * s + coeffs[:, j:j + 1]
+    return out
+
+
+def _degrees(coeffs: np.ndarray) -> np.ndarray:
+    """Effective degree per row (-1 for an all-zero row)."""
+    nonzero = coeffs != 0.0
+    first = np.argmax(nonzero, axis=1)
+    deg = coeffs.shape[1] - 1 - first
+    deg[~nonzero.any(axis=1)] = -1
+    return deg
+
+
+def _format_row(row: np.ndarray, names: Sequence[str]) -> str:
+    return "(" + ", ".join(f"{k}={v:.6g}" for k, v in zip(names, row, strict=True)) + ")"
+
+
+def _check_finite(arr: np.ndarray, values: np.ndarray, names: Sequence[str], what: str,
+                  table: str, key: str) -> None:
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        i = bad[0]
+        raise SpecError(f"{what} is not finite ({arr[i]}) at {_format_row(values[i], names)}"
+                        " (division by zero or overflow?)", table=table, key=key)
+
+
+def sample_parameters(parameters: Sequence[Parameter], method: str = "grid",
+                      points: int | None = None, seed: int = 0) -> np.ndarray:
+    """Sample the parameter box.
+
+    Parameters
+    ----------
+    parameters : sequence of Parameter
+    method : {"grid", "vertices", "edges", "random"}
+        grid: ``points`` values per uncertain parameter (full tensor grid);
+        vertices: the 2^n corners; edges: ``points`` values along each of the
+        n·2^(n−1) edges of the box; random: ``points`` uniform samples in total.
+    points : int
+        See ``method``; default :func:`default_grid_points` (grid, edges) or 1000 (random).
+    seed : int
+        Random generator seed (random method).
+
+    Returns
+    -------
+    ndarray, shape (n_samples, n_parameters)
+        The nominal is NOT included; callers append it.
+    """
+    params = tuple(parameters)
+    unc = [i for i, p in enumerate(params) if p.uncertain]
+    base = np.array([p.nominal for p in params], dtype=float)
+    if not unc:
+        return base[None, :].copy()
+    lo = np.array([params[i].min for i in unc])
+    hi = np.array([params[i].max for i in unc])
+    if method == "grid":
+        k = points or default_grid_points(len(unc))
+        axes = [np.linspace(a, b, k) for a, b in zip(lo, hi, strict=True)]
+        unit = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(unc))
+    elif method == "vertices":
+        unit = np.array(list(itertools.product(*zip(lo, hi, strict=True))), dtype=float)
+    elif method == "edges":
+        k = points or default_grid_points(len(unc))
+        rows = []
+        m = len(unc)
+        t = np.linspace(0.0, 1.0, k)
+        for free in range(m):
+            others = [j for j in range(m) if j != free]
+            for corner in itertools.product((0, 1), repeat=m - 1):
+                block = np.empty((k, m))
+                for j, c in zip(others, corner, strict=True):
+                    block[:, j] = hi[j] if c else lo[j]
+                block[:, free] = lo[free] + t * (hi[free] - lo[free])
+                rows.append(block)
+        unit = np.unique(np.concatenate(rows), axis=0)
+    elif method == "random":
+        k = points or 1000
+        rng = np.random.default_rng(seed)
+        unit = lo + rng.random((k, len(unc))) * (hi - lo)
+    else:
+        raise SpecError(f"unknown sampling method '{method}'; use one of "
+                        f"{', '.join(SAMPLING_METHODS)}", table="templates", key="method")
+    out = np.repeat(base[None, :], unit.shape[0], axis=0)
+    out[:, unc] = unit
+    return out
+
+
+def default_grid_points(n_uncertain: int) -> int:
+    """Default points per uncertain parameter for the design grid.
+
+    10 per parameter up to three parameters; beyond that, about 3,000 plants
+    in all (5 per parameter for five parameters), never fewer than 2 (vertices).
+    """
+    if n_uncertain <= 3:
+        return 10
+    return max(2, int(round(3000 ** (1.0 / n_uncertain))))

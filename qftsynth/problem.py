@@ -1,0 +1,415 @@
+"""The QFT problem: plant family, specifications, frequencies, structures.
+
+A :class:`Problem` is what a spec file describes; it can equally be built in
+code. Everything here is a frozen dataclass validated on construction.
+
+Takes: plant family, specs, frequencies.  Returns: :class:`Problem`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SpecError
+from .plant import SAMPLING_METHODS, Parameter, PlantFamily, default_grid_points
+from .tf import ZPK
+
+__all__ = [
+    "Spec",
+    "SPEC_TYPES",
+    "Sampling",
+    "VerificationSampling",
+    "ControllerStructure",
+    "PrefilterStructure",
+    "HandDesign",
+    "Problem",
+    "as_zpk",
+]
+
+SPEC_TYPES = ("stability", "tracking", "output_disturbance", "input_disturbance",
+              "control_effort")
+
+_SPEC_MEANING = {
+    "stability": "|L/(1+L)| <= W",
+    "tracking": "lower <= |F L/(1+L)| <= upper",
+    "output_disturbance": "|1/(1+L)| <= |W|",
+    "input_disturbance": "|P/(1+L)| <= |W|",
+    "control_effort": "|G/(1+L)| <= |W|",
+}
+
+
+def as_zpk(value: object, what: str = "transfer function") -> ZPK:
+    """A number, ZPK, ``control.TransferFunction`` or (num, den) pair as :class:`ZPK`."""
+    if isinstance(value, ZPK):
+        return value
+    if isinstance(value, bool):
+        raise SpecError(f"{what}: expected a number or a transfer function, got a boolean")
+    if isinstance(value, int | float):
+        if not math.isfinite(value):
+            raise SpecError(f"{what}: must be finite, got {value}")
+        return ZPK.constant(float(value))
+    if isinstance(value, tuple) and len(value) == 2:
+        return ZPK.from_coeffs(value[0], value[1])
+    try:
+        return ZPK.from_control(value)
+    except Exception as exc:  # noqa: BLE001 - anything unconvertible is a bad input
+        raise SpecError(f"{what}: cannot interpret {value!r} as a transfer function "
+                        f"({exc})") from None
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One closed-loop specification.
+
+    Attributes
+    ----------
+    kind : str
+        One of ``SPEC_TYPES``.
+    bound : ZPK
+        W(s) (stability, disturbance, effort) or the upper tracking model.
+    lower : ZPK or None
+        Lower tracking model (tracking only).
+    band : (float, float)
+        Frequencies [rad/s] where the spec applies; ``(0, inf)`` by default.
+    name : str
+        Label used in tables (defaults to ``kind``, numbered if repeated).
+    """
+
+    kind: str
+    bound: ZPK
+    lower: ZPK | None = None
+    band: tuple[float, float] = (0.0, math.inf)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind not in SPEC_TYPES:
+            raise SpecError(f"unknown spec type '{self.kind}'; use one of {', '.join(SPEC_TYPES)}")
+        object.__setattr__(self, "bound", as_zpk(self.bound, f"{self.kind} bound"))
+        if self.kind == "tracking":
+            if self.lower is None:
+                raise SpecError("tracking spec needs both 'upper' and 'lower'")
+            object.__setattr__(self, "lower", as_zpk(self.lower, "tracking lower"))
+        elif self.lower is not None:
+            raise SpecError(f"{self.kind} spec takes no 'lower' bound")
+        lo, hi = (float(self.band[0]), float(self.band[1]))
+        if math.isnan(lo) or math.isnan(hi) or lo < 0 or lo >= hi:
+            raise SpecError(f"{self.kind} band [{lo:g}, {hi:g}] must satisfy 0 <= lo < hi")
+        object.__setattr__(self, "band", (lo, hi))
+        for weight, label in ((self.bound, "bound" if self.kind != "tracking" else "upper"),
+                              (self.lower, "lower")):
+            if weight is None:
+                continue
+            if not weight.is_proper and not math.isfinite(hi):
+                raise SpecError(f"{self.kind} {label} weight is improper (more zeros than "
+                                "poles) and the band is unbounded; give a finite band")
+            if weight.gain == 0.0:
+                raise SpecError(f"{self.kind} {label} weight is identically zero")
+        if self.kind == "stability" and self.bound.relative_degree == 0 and \
+                self.bound.zeros.size == 0 and self.bound.gain < 1.0:
+            raise SpecError(f"stability bound {self.bound.gain:g} < 1 cannot be met "
+                            "(|L/(1+L)| -> 1 where the loop gain is high)")
+        if not self.name:
+            object.__setattr__(self, "name", self.kind)
+
+    @property
+    def meaning(self) -> str:
+        return _SPEC_MEANING[self.kind]
+
+    def active(self, omega: np.ndarray) -> np.ndarray:
+        """Boolean mask of the frequencies inside the band."""
+        omega = np.asarray(omega, dtype=float)
+        return (omega >= self.band[0]) & (omega <= self.band[1])
+
+    def upper_mag(self, omega: np.ndarray) -> np.ndarray:
+        return np.abs(self.bound.freqresp(omega))
+
+    def lower_mag(self, omega: np.ndarray) -> np.ndarray:
+        if self.lower is None:
+            raise ValueError("only tracking specs have a lower bound")
+        return np.abs(self.lower.freqresp(omega))
+
+    # convenience constructors for building problems in code
+    @classmethod
+    def stability(cls, bound: float | object = 1.2, band=(0.0, math.inf)) -> Spec:
+        return cls("stability", as_zpk(bound), band=tuple(band))
+
+    @classmethod
+    def tracking(cls, upper: object, lower: object, band=(0.0, math.inf)) -> Spec:
+        return cls("tracking", as_zpk(upper), as_zpk(lower), band=tuple(band))
+
+    @classmethod
+    def output_disturbance(cls, bound: object, band=(0.0, math.inf)) -> Spec:
+        return cls("output_disturbance", as_zpk(bound), band=tuple(band))
+
+    @classmethod
+    def input_disturbance(cls, bound: object, band=(0.0, math.inf)) -> Spec:
+        return cls("input_disturbance", as_zpk(bound), band=tuple(band))
+
+    @classmethod
+    def control_effort(cls, bound: object, band=(0.0, math.inf)) -> Spec:
+        return cls("control_effort", as_zpk(bound), band=tuple(band))
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """How design templates sample the parameter box (``[templates]``).
+
+    Default: ``grid`` with :func:`qftsynth.plant.default_grid_points` points per
+    uncertain parameter (10 up to three parameters, about 3,000 plants beyond),
+    seed 0. The nominal plant is always added.
+    """
+
+    method: str = "grid"
+    points: int | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.method not in SAMPLING_METHODS:
+            raise SpecError(f"unknown sampling method '{self.method}'; use one of "
+                            f"{', '.join(SAMPLING_METHODS)}", table="templates", key="method")
+        if self.points is not None and (isinstance(self.points, bool) or
+                                        not isinstance(self.points, int) or self.points < 1):
+            raise SpecError("points must be a positive integer", table="templates", key="points")
+        if self.method in ("grid", "edges") and self.points == 1:
+            raise SpecError("grid and edges sampling need at least 2 points per parameter",
+                            table="templates", key="points")
+
+    def resolved_points(self, n_uncertain: int) -> int | None:
+        if self.method == "vertices":
+            return None
+        if self.method == "random":
+            return self.points or 1000
+        return self.points or default_grid_points(n_uncertain)
+
+    def describe(self, n_uncertain: int) -> str:
+        pts = self.resolved_points(n_uncertain)
+        if self.method == "grid":
+            return f"grid, {pts} points per uncertain parameter"
+        if self.method == "edges":
+            return f"edges of the parameter box, {pts} points per edge"
+        if self.method == "random":
+            return f"{pts} uniform random samples (seed {self.seed})"
+        return "vertices of the parameter box"
+
+
+@dataclass(frozen=True)
+class VerificationSampling:
+    """Plant set used by :func:`qftsynth.verify` (``[verification]``).
+
+    Default: a full grid with ``max(design points + 1, ceil(2000^(1/n)))``
+    points per uncertain parameter (reduced, never below 2 = the vertices,
+    while the grid would exceed 20,000 plants), plus ``random`` = 2,000 seeded
+    uniform samples, plus the nominal.
+
+    A spec is held when its worst excess is at most ``tolerance_db``
+    (default 0.001 dB, i.e. 0.01 %: below the precision of any printed
+    coefficient; the excess itself is always reported unrounded).
+    """
+
+    points: int | None = None
+    random: int = 2000
+    seed: int = 12345
+    max_grid: int = 20000
+    tolerance_db: float = 1e-3
+
+    def grid_points(self, n_uncertain: int, design_points: int | None) -> int:
+        if self.points is not None:
+            return self.points
+        if n_uncertain == 0:
+            return 1
+        k = max((design_points or 0) + 1, math.ceil(2000 ** (1.0 / n_uncertain) - 1e-9))
+        while k > 2 and k ** n_uncertain > self.max_grid:
+            k -= 1
+        return k
+
+
+@dataclass(frozen=True)
+class ControllerStructure:
+    """Pole-zero structure the synthesizer searches (``[controller]``)."""
+
+    integrators: int = 0
+    real_zeros: int = 0
+    real_poles: int = 0
+    complex_zeros: int = 0
+    complex_poles: int = 0
+    sign: int | str = "auto"
+    max_order: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("integrators", "real_zeros", "real_poles", "complex_zeros",
+                     "complex_poles"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise SpecError(f"{name} must be a non-negative integer, got {v!r}",
+                                table="controller", key=name)
+        if self.sign not in ("auto", 1, -1) or isinstance(self.sign, bool):
+            raise SpecError(f"sign must be \"auto\", 1 or -1, got {self.sign!r}",
+                            table="controller", key="sign")
+        if self.n_zeros > self.n_poles:
+            raise SpecError(f"controller structure is improper: {self.n_zeros} zeros > "
+                            f"{self.n_poles} poles", table="controller")
+        if self.max_order is not None and (isinstance(self.max_order, bool) or
+                                           not isinstance(self.max_order, int) or
+                                           self.max_order < self.n_poles):
+            raise SpecError(f"max_order must be an integer >= the structure's order "
+                            f"{self.n_poles}", table="controller", key="max_order")
+
+    @property
+    def n_zeros(self) -> int:
+        return self.real_zeros + 2 * self.complex_zeros
+
+    @property
+    def n_poles(self) -> int:
+        return self.integrators + self.real_poles + 2 * self.complex_poles
+
+    def describe(self) -> str:
+        parts = []
+        for n, label in ((self.integrators, "integrator"), (self.real_zeros, "real zero"),
+                         (self.real_poles, "real pole"), (self.complex_zeros, "complex zero pair"),
+                         (self.complex_poles, "complex pole pair")):
+            if n:
+                parts.append(f"{n} {label}{'s' if n > 1 else ''}")
+        return ", ".join(parts) or "static gain"
+
+
+@dataclass(frozen=True)
+class PrefilterStructure:
+    """Prefilter structure (``[prefilter]``).
+
+    Default for a tracking problem without a ``[prefilter]`` table: two real poles.
+    """
+
+    real_zeros: int = 0
+    real_poles: int = 2
+    complex_zeros: int = 0
+    complex_poles: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("real_zeros", "real_poles", "complex_zeros", "complex_poles"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise SpecError(f"{name} must be a non-negative integer, got {v!r}",
+                                table="prefilter", key=name)
+        if self.real_zeros + 2 * self.complex_zeros > self.real_poles + 2 * self.complex_poles:
+            raise SpecError("prefilter structure is improper (more zeros than poles)",
+                            table="prefilter")
+
+
+@dataclass(frozen=True)
+class HandDesign:
+    """A given controller (and prefilter) to check and benchmark against."""
+
+    name: str
+    controller: ZPK
+    prefilter: ZPK | None = None
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A QFT design problem.
+
+    Attributes
+    ----------
+    name : str
+    plant : PlantFamily
+    specs : tuple of Spec
+    design_omega : ndarray, shape (n_design,) [rad/s]
+        Frequencies where bounds are computed.
+    check_omega : ndarray, shape (n_check,) [rad/s]
+        Dense verification grid. Default: 2,000 log-spaced points from a
+        decade below the lowest to a decade above the highest design frequency.
+    sampling : Sampling
+        Design-template sampling.
+    verification : VerificationSampling
+    controller : ControllerStructure
+    prefilter : PrefilterStructure or None
+        None when the problem has no tracking spec.
+    hand_designs : tuple of HandDesign
+    description : str
+    source : str or None
+        The spec file, if loaded from one.
+    """
+
+    name: str
+    plant: PlantFamily
+    specs: tuple[Spec, ...]
+    design_omega: np.ndarray
+    check_omega: np.ndarray | None = None
+    sampling: Sampling = field(default_factory=Sampling)
+    verification: VerificationSampling = field(default_factory=VerificationSampling)
+    controller: ControllerStructure = field(default_factory=ControllerStructure)
+    prefilter: PrefilterStructure | None = None
+    hand_designs: tuple[HandDesign, ...] = ()
+    description: str = ""
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise SpecError("problem name must be a non-empty string", key="name")
+        if not isinstance(self.plant, PlantFamily):
+            raise SpecError("plant must be a PlantFamily (ExpressionPlant or CallablePlant)")
+        specs = tuple(self.specs)
+        if not specs:
+            raise SpecError("at least one spec is needed", table="specs")
+        names: dict[str, int] = {}
+        renamed = []
+        for spec in specs:
+            if not isinstance(spec, Spec):
+                raise SpecError(f"specs must be Spec objects, got {type(spec).__name__}")
+            names[spec.name] = names.get(spec.name, 0) + 1
+        seen: dict[str, int] = {}
+        for spec in specs:
+            if names[spec.name] > 1:
+                seen[spec.name] = seen.get(spec.name, 0) + 1
+                spec = Spec(spec.kind, spec.bound, spec.lower, spec.band,
+                            f"{spec.name}#{seen[spec.name]}")
+            renamed.append(spec)
+        object.__setattr__(self, "specs", tuple(renamed))
+        design = _frequencies(self.design_omega, "design")
+        object.__setattr__(self, "design_omega", design)
+        if self.check_omega is None:
+            check = np.logspace(np.log10(design[0]) - 1, np.log10(design[-1]) + 1, 2000)
+        else:
+            check = _frequencies(self.check_omega, "check")
+        object.__setattr__(self, "check_omega", check)
+        if self.prefilter is None and self.has_tracking:
+            object.__setattr__(self, "prefilter", PrefilterStructure())
+        if isinstance(self.plant.parameters, tuple) is False:
+            raise SpecError("plant parameters must be a tuple of Parameter")
+        for p in self.plant.parameters:
+            if not isinstance(p, Parameter):
+                raise SpecError("plant parameters must be Parameter objects")
+        object.__setattr__(self, "hand_designs", tuple(self.hand_designs))
+
+    @property
+    def has_tracking(self) -> bool:
+        return any(s.kind == "tracking" for s in self.specs)
+
+    @property
+    def tracking_spec(self) -> Spec | None:
+        for s in self.specs:
+            if s.kind == "tracking":
+                return s
+        return None
+
+    def hand_design(self, name: str) -> HandDesign:
+        for h in self.hand_designs:
+            if h.name == name:
+                return h
+        known = ", ".join(h.name for h in self.hand_designs) or "none"
+        raise SpecError(f"no hand design named '{name}' (known: {known})",
+                        file=self.source, table="hand_designs")
+
+
+def _frequencies(values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if arr.size == 0:
+        raise SpecError(f"{what} frequency list is empty", table="frequencies", key=what)
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise SpecError(f"{what} frequencies must be finite and > 0 rad/s",
+                        table="frequencies", key=what)
+    return np.unique(arr)

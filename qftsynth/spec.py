@@ -1,0 +1,587 @@
+"""Spec files (TOML) → :class:`~qftsynth.problem.Problem`.
+
+The format is CONTRACT §1. The file is read with :mod:`tomllib`; every
+table is checked for missing and unknown keys (with the nearest valid key
+suggested), every number for finiteness, every transfer function for
+properness, and the plant for finite, proper coefficients at every
+parameter sample that templates or verification will use. Errors are
+:class:`~qftsynth.errors.SpecError` naming the file, the table and the key.
+
+Takes: a path (or TOML text).  Returns: :class:`Problem`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import SpecError
+from .expr import parse_expression
+from .plant import ExpressionPlant, Parameter, sample_parameters
+from .problem import (
+    SPEC_TYPES,
+    ControllerStructure,
+    HandDesign,
+    PrefilterStructure,
+    Problem,
+    Sampling,
+    Spec,
+    VerificationSampling,
+)
+from .tf import ZPK
+
+__all__ = ["load_spec", "loads_spec", "parse_tf"]
+
+_TOP_KEYS = {"name", "description", "plant", "templates", "frequencies", "specs",
+             "controller", "prefilter", "hand_designs", "verification"}
+_PLANT_KEYS = {"num", "den", "delay", "let", "parameters"}
+_PARAM_KEYS = {"nominal", "min", "max"}
+_TEMPLATE_KEYS = {"method", "points", "seed"}
+_FREQ_KEYS = {"design", "check"}
+_CHECK_KEYS = {"min", "max", "points"}
+_VERIFY_KEYS = {"points", "random", "seed", "tolerance_db"}
+_SPEC_KEYS = {
+    "stability": {"type", "bound", "band", "name"},
+    "tracking": {"type", "upper", "lower", "band", "name"},
+    "output_disturbance": {"type", "bound", "band", "name"},
+    "input_disturbance": {"type", "bound", "band", "name"},
+    "control_effort": {"type", "bound", "band", "name"},
+}
+_SPEC_REQUIRED = {
+    "stability": ("bound",),
+    "tracking": ("upper", "lower"),
+    "output_disturbance": ("bound",),
+    "input_disturbance": ("bound",),
+    "control_effort": ("bound",),
+}
+_CONTROLLER_KEYS = {"integrators", "real_zeros", "real_poles", "complex_zeros",
+                    "complex_poles", "sign", "max_order"}
+_PREFILTER_KEYS = {"real_zeros", "real_poles", "complex_zeros", "complex_poles"}
+_HAND_KEYS = {"name", "controller", "prefilter"}
+_TF_COEFF_KEYS = {"num", "den"}
+_TF_ZPK_KEYS = {"gain", "zeros", "poles"}
+
+
+def load_spec(path: str | os.PathLike[str]) -> Problem:
+    """Read and validate a spec file.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        A TOML file in the format of CONTRACT §1.
+
+    Returns
+    -------
+    Problem
+
+    Raises
+    ------
+    SpecError
+        Unreadable file, malformed TOML, or any invalid content; the message
+        names the file, table and key.
+    """
+    file = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise SpecError(f"cannot read spec file ({exc.strerror or exc})", file=file) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise SpecError("spec file is not UTF-8 text", file=file) from None
+    return loads_spec(text, file=file)
+
+
+def loads_spec(text: str, *, file: str = "<string>") -> Problem:
+    """Like :func:`load_spec` for TOML given as a string."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"malformed TOML: {exc}", file=file) from None
+    except (RecursionError, MemoryError):
+        raise SpecError("malformed TOML: nested too deeply", file=file) from None
+    try:
+        return _Loader(file).problem(data)
+    except SpecError as exc:
+        raise exc.located(file=file) from None
+    except RecursionError:
+        raise SpecError("spec nested too deeply", file=file) from None
+
+
+def _nearest(word: str, options: set[str] | list[str]) -> str | None:
+    m = difflib.get_close_matches(word, sorted(options), n=1, cutoff=0.5)
+    return m[0] if m else None
+
+
+class _Loader:
+    def __init__(self, file: str) -> None:
+        self.file = file
+
+    # -- generic checks ---------------------------------------------------
+    def err(self, message: str, table: str | None = None, key: str | None = None) -> SpecError:
+        return SpecError(message, file=self.file, table=table, key=key)
+
+    def table(self, value: Any, table: str, allowed: set[str], required: tuple[str, ...] = ()
+              ) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.err(f"must be a table, got {_kind(value)}", table)
+        for key in value:
+            if key not in allowed:
+                hint = _nearest(key, allowed)
+                extra = f"; did you mean '{hint}'?" if hint else ""
+                raise self.err(f"unknown key{extra} (valid keys: {', '.join(sorted(allowed))})",
+                               table, key)
+        for key in required:
+            if key not in value:
+                raise self.err("missing required key", table, key)
+        return value
+
+    def number(self, value: Any, table: str, key: str, *, positive: bool = False,
+               integer: bool = False, minimum: float | None = None) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.err(f"expected a number, got {_kind(value)}", table, key)
+        if integer and not isinstance(value, int):
+            raise self.err(f"expected an integer, got {value!r}", table, key)
+        if not math.isfinite(value):
+            raise self.err(f"must be finite, got {value}", table, key)
+        if positive and value <= 0:
+            raise self.err(f"must be > 0, got {value}", table, key)
+        if minimum is not None and value < minimum:
+            raise self.err(f"must be >= {minimum:g}, got {value}", table, key)
+        return value
+
+    def string(self, value: Any, table: str | None, key: str) -> str:
+        if not isinstance(value, str):
+            raise self.err(f"expected a string, got {_kind(value)}", table, key)
+        return value
+
+    # -- the file ---------------------------------------------------------
+    def problem(self, data: Mapping[str, Any]) -> Problem:
+        self.table(data, None, _TOP_KEYS, ("name", "plant", "frequencies", "specs"))
+        for key in ("plant", "frequencies", "specs"):
+            pass
+        name = self.string(data["name"], None, "name").strip()
+        if not name:
+            raise self.err("must not be empty", None, "name")
+        if any(c in name for c in "/\\\0") or name in (".", ".."):
+            raise self.err("must be a short id without path separators", None, "name")
+        description = self.string(data.get("description", ""), None, "description")
+        parameters = self.parameters(data["plant"])
+        plant = self.plant(data["plant"], parameters)
+        sampling = self.sampling(data.get("templates", {}))
+        design, check = self.frequencies(data["frequencies"])
+        verification = self.verification(data.get("verification", {}))
+        specs = self.specs(data["specs"])
+        controller = self.controller(data.get("controller", {}))
+        has_tracking = any(s.kind == "tracking" for s in specs)
+        prefilter = None
+        if "prefilter" in data:
+            prefilter = self.prefilter(data["prefilter"])
+        elif has_tracking:
+            prefilter = PrefilterStructure()
+        hands = self.hand_designs(data.get("hand_designs", []))
+        try:
+            problem = Problem(name=name, plant=plant, specs=tuple(specs), design_omega=design,
+                              check_omega=check, sampling=sampling, verification=verification,
+                              controller=controller,
+                              prefilter=prefilter if has_tracking else None,
+                              hand_designs=tuple(hands), description=description,
+                              source=self.file)
+        except SpecError as exc:
+            raise exc.located(file=self.file) from None
+        self.validate_plant(problem)
+        return problem
+
+    def parameters(self, plant: Any) -> list[Parameter]:
+        plant = self.table(plant, "plant", _PLANT_KEYS, ("num", "den"))
+        raw = plant.get("parameters", {})
+        if not isinstance(raw, Mapping):
+            raise self.err(f"must be a table, got {_kind(raw)}", "plant", "parameters")
+        out = []
+        for key, value in raw.items():
+            where = f"plant.parameters.{key}"
+            if not key.isidentifier() or key.startswith("_"):
+                raise self.err("parameter names must be identifiers (letters, digits, _)",
+                               "plant.parameters", key)
+            if isinstance(value, Mapping):
+                self.table(value, where, _PARAM_KEYS, ("min", "max"))
+                lo = self.number(value["min"], where, "min")
+                hi = self.number(value["max"], where, "max")
+                if lo > hi:
+                    raise self.err(f"min {lo:g} > max {hi:g}", where, "min")
+                nominal = value.get("nominal")
+                if nominal is not None:
+                    nominal = self.number(nominal, where, "nominal")
+                    if not lo <= nominal <= hi:
+                        raise self.err(f"nominal {nominal:g} outside [min, max] = "
+                                       f"[{lo:g}, {hi:g}]", where, "nominal")
+                out.append(Parameter(key, lo, hi, nominal))
+            else:
+                v = self.number(value, "plant.parameters", key)
+                out.append(Parameter.fixed(key, v))
+        return out
+
+    def plant(self, plant: Mapping[str, Any], parameters: list[Parameter]) -> ExpressionPlant:
+        let = plant.get("let", {})
+        if not isinstance(let, Mapping):
+            raise self.err(f"must be a table, got {_kind(let)}", "plant", "let")
+        for key, value in let.items():
+            if not key.isidentifier() or key.startswith("_"):
+                raise self.err("let names must be identifiers", "plant.let", key)
+            if isinstance(value, bool) or not isinstance(value, int | float | str):
+                raise self.err(f"expected a number or an expression string, got {_kind(value)}",
+                               "plant.let", key)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise self.err(f"must be finite, got {value}", "plant.let", key)
+        coeffs = {}
+        for key in ("num", "den"):
+            value = plant[key]
+            if not isinstance(value, list) or not value:
+                raise self.err("expected a non-empty list of coefficients (descending powers "
+                               "of s)", "plant", key)
+            for i, c in enumerate(value):
+                if isinstance(c, bool) or not isinstance(c, int | float | str):
+                    raise self.err(f"coefficient {i} must be a number or an expression "
+                                   f"string, got {_kind(c)}", "plant", key)
+                if isinstance(c, float) and not math.isfinite(c):
+                    raise self.err(f"coefficient {i} must be finite, got {c}", "plant", key)
+            coeffs[key] = value
+        delay = plant.get("delay", 0.0)
+        if isinstance(delay, bool) or not isinstance(delay, int | float | str):
+            raise self.err(f"expected a number or an expression string, got {_kind(delay)}",
+                           "plant", "delay")
+        if isinstance(delay, int | float):
+            self.number(delay, "plant", "delay", minimum=0.0)
+        try:
+            return ExpressionPlant(coeffs["num"], coeffs["den"], parameters, let=dict(let),
+                                   delay=delay)
+        except SpecError as exc:
+            raise exc.located(file=self.file, table="plant") from None
+
+    def sampling(self, value: Any) -> Sampling:
+        t = self.table(value, "templates", _TEMPLATE_KEYS)
+        method = self.string(t.get("method", "grid"), "templates", "method")
+        if method not in ("grid", "vertices", "edges", "random"):
+            hint = _nearest(method, ["grid", "vertices", "edges", "random"])
+            extra = f"; did you mean '{hint}'?" if hint else ""
+            raise self.err(f"unknown method '{method}'{extra} (use grid, vertices, edges "
+                           "or random)", "templates", "method")
+        points = t.get("points")
+        if points is not None:
+            points = int(self.number(points, "templates", "points", integer=True, minimum=1))
+            if method in ("grid", "edges") and points < 2:
+                raise self.err("grid and edges sampling need at least 2 points",
+                               "templates", "points")
+            if method == "grid" and points > 1000:
+                raise self.err("more than 1000 points per parameter is not sensible",
+                               "templates", "points")
+        seed = int(self.number(t.get("seed", 0), "templates", "seed", integer=True, minimum=0))
+        return Sampling(method, points, seed)
+
+    def verification(self, value: Any) -> VerificationSampling:
+        t = self.table(value, "verification", _VERIFY_KEYS)
+        points = t.get("points")
+        if points is not None:
+            points = int(self.number(points, "verification", "points", integer=True,
+                                     minimum=2))
+        random = int(self.number(t.get("random", 2000), "verification", "random",
+                                 integer=True, minimum=0))
+        seed = int(self.number(t.get("seed", 12345), "verification", "seed", integer=True,
+                               minimum=0))
+        tol = float(self.number(t.get("tolerance_db", 1e-3), "verification", "tolerance_db",
+                                minimum=0.0))
+        if tol > 0.1:
+            raise self.err(f"tolerance_db {tol:g} dB is too loose (at most 0.1 dB)",
+                           "verification", "tolerance_db")
+        return VerificationSampling(points=points, random=random, seed=seed, tolerance_db=tol)
+
+    def frequencies(self, value: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        t = self.table(value, "frequencies", _FREQ_KEYS, ("design",))
+        design = t["design"]
+        if not isinstance(design, list) or not design:
+            raise self.err("expected a non-empty list of frequencies [rad/s]",
+                           "frequencies", "design")
+        for i, w in enumerate(design):
+            if isinstance(w, bool) or not isinstance(w, int | float) or \
+                    not math.isfinite(w) or w <= 0:
+                raise self.err(f"entry {i} must be a finite number > 0 rad/s, got {w!r}",
+                               "frequencies", "design")
+        check = None
+        if "check" in t:
+            c = self.table(t["check"], "frequencies.check", _CHECK_KEYS, ("min", "max"))
+            lo = self.number(c["min"], "frequencies.check", "min", positive=True)
+            hi = self.number(c["max"], "frequencies.check", "max", positive=True)
+            if lo >= hi:
+                raise self.err(f"min {lo:g} >= max {hi:g}", "frequencies.check", "min")
+            n = int(self.number(c.get("points", 2000), "frequencies.check", "points",
+                                integer=True, minimum=2))
+            if n > 200000:
+                raise self.err("more than 200,000 check points is not sensible",
+                               "frequencies.check", "points")
+            check = np.logspace(math.log10(lo), math.log10(hi), n)
+            check = np.union1d(check, np.asarray(design, dtype=float))
+        return np.asarray(design, dtype=float), check
+
+    def specs(self, value: Any) -> list[Spec]:
+        if not isinstance(value, list) or not value:
+            raise self.err("expected at least one [[specs]] table", None, "specs")
+        out = []
+        for i, item in enumerate(value):
+            where = f"specs[{i}]"
+            if not isinstance(item, Mapping):
+                raise self.err(f"must be a table, got {_kind(item)}", where)
+            if "type" not in item:
+                raise self.err("missing required key", where, "type")
+            kind = item["type"]
+            if not isinstance(kind, str) or kind not in SPEC_TYPES:
+                hint = _nearest(str(kind), list(SPEC_TYPES))
+                extra = f"; did you mean '{hint}'?" if hint else ""
+                raise self.err(f"unknown spec type {kind!r}{extra} (use "
+                               f"{', '.join(SPEC_TYPES)})", where, "type")
+            where = f"specs[{i}] ({kind})"
+            self.table(item, where, _SPEC_KEYS[kind], _SPEC_REQUIRED[kind])
+            band = (0.0, math.inf)
+            if "band" in item:
+                band = self.band(item["band"], where)
+            name = self.string(item.get("name", kind), where, "name") if "name" in item else ""
+            if kind == "tracking":
+                upper = self.tf(item["upper"], where, "upper")
+                lower = self.tf(item["lower"], where, "lower")
+                args = (upper, lower)
+            else:
+                args = (self.tf(item["bound"], where, "bound"), None)
+            for w, label in zip(args, ("upper", "lower") if kind == "tracking"
+                                else ("bound",), strict=False):
+                if w is not None and not w.is_proper and not math.isfinite(band[1]):
+                    raise self.err("weight is improper (more zeros than poles) and the band "
+                                   "is unbounded; give the spec a finite 'band' or use a "
+                                   "proper weight", where, label)
+            try:
+                out.append(Spec(kind, args[0], args[1], band, name))
+            except SpecError as exc:
+                key = "bound" if kind != "tracking" else None
+                if "band" in exc.message:
+                    key = "band"
+                raise exc.located(file=self.file, table=where, key=key) from None
+            if kind == "tracking":
+                self.check_tracking_order(out[-1], where)
+        return out
+
+    def check_tracking_order(self, spec: Spec, where: str) -> None:
+        # Only obvious inversions are rejected here; the bounds stage reports
+        # per-frequency infeasibility (upper < lower somewhere) precisely.
+        w = np.logspace(-3, 3, 61)
+        up, lo = spec.upper_mag(w), spec.lower_mag(w)
+        if np.all(up < lo):
+            raise self.err("upper bound lies below the lower bound at every frequency "
+                           "(swapped upper and lower?)", where, "upper")
+
+    def band(self, value: Any, where: str) -> tuple[float, float]:
+        if not isinstance(value, list) or len(value) != 2:
+            raise self.err("expected [lo, hi] in rad/s", where, "band")
+        lo, hi = value
+        for v in (lo, hi):
+            if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v):
+                raise self.err(f"band entries must be numbers, got {v!r}", where, "band")
+        if lo < 0:
+            raise self.err(f"band lower end {lo:g} < 0", where, "band")
+        if lo >= hi:
+            raise self.err(f"band [{lo:g}, {hi:g}] needs lo < hi", where, "band")
+        return float(lo), float(hi)
+
+    def tf(self, value: Any, where: str, key: str) -> ZPK:
+        try:
+            return parse_tf(value)
+        except SpecError as exc:
+            raise SpecError(exc.message, file=self.file, table=where, key=key) from None
+
+    def controller(self, value: Any) -> ControllerStructure:
+        t = self.table(value, "controller", _CONTROLLER_KEYS)
+        kwargs: dict[str, Any] = {}
+        for key in ("integrators", "real_zeros", "real_poles", "complex_zeros",
+                    "complex_poles", "max_order"):
+            if key in t:
+                kwargs[key] = int(self.number(t[key], "controller", key, integer=True,
+                                              minimum=0))
+        if "sign" in t:
+            sign = t["sign"]
+            if sign not in ("auto", 1, -1) or isinstance(sign, bool):
+                raise self.err(f"must be \"auto\", 1 or -1, got {sign!r}", "controller", "sign")
+            kwargs["sign"] = sign
+        try:
+            return ControllerStructure(**kwargs)
+        except SpecError as exc:
+            raise exc.located(file=self.file) from None
+
+    def prefilter(self, value: Any) -> PrefilterStructure:
+        t = self.table(value, "prefilter", _PREFILTER_KEYS)
+        kwargs = {"real_poles": 0} if t else {}
+        for key in _PREFILTER_KEYS:
+            if key in t:
+                kwargs[key] = int(self.number(t[key], "prefilter", key, integer=True,
+                                              minimum=0))
+        try:
+            return PrefilterStructure(**kwargs)
+        except SpecError as exc:
+            raise exc.located(file=self.file) from None
+
+    def hand_designs(self, value: Any) -> list[HandDesign]:
+        if not isinstance(value, list):
+            raise self.err("expected [[hand_designs]] tables", None, "hand_designs")
+        out: list[HandDesign] = []
+        for i, item in enumerate(value):
+            where = f"hand_designs[{i}]"
+            self.table(item, where, _HAND_KEYS, ("name", "controller"))
+            name = self.string(item["name"], where, "name")
+            if any(h.name == name for h in out):
+                raise self.err(f"duplicate hand design name '{name}'", where, "name")
+            g = self.tf(item["controller"], where, "controller")
+            # An improper hand controller (a textbook PID) is accepted: its loop
+            # with a strictly proper plant is proper; verify reports its effort.
+            f = None
+            if "prefilter" in item:
+                f = self.tf(item["prefilter"], where, "prefilter")
+                if not f.is_proper:
+                    raise self.err("prefilter is improper (more zeros than poles)", where,
+                                   "prefilter")
+            out.append(HandDesign(name, g, f))
+        return out
+
+    def validate_plant(self, problem: Problem) -> None:
+        plant = problem.plant
+        n_unc = len(plant.uncertain)
+        pts = problem.sampling.resolved_points(n_unc)
+        samples = [plant.nominal_values()[None, :],
+                   sample_parameters(plant.parameters, problem.sampling.method, pts,
+                                     problem.sampling.seed)]
+        if n_unc:
+            samples.append(sample_parameters(plant.parameters, "vertices"))
+            ver = problem.verification
+            k = ver.grid_points(n_unc, pts if problem.sampling.method == "grid" else None)
+            samples.append(sample_parameters(plant.parameters, "grid", k))
+            if ver.random:
+                samples.append(sample_parameters(plant.parameters, "random", ver.random,
+                                                 ver.seed))
+        try:
+            plant.validate(np.concatenate(samples))
+        except SpecError as exc:
+            raise exc.located(file=self.file) from None
+
+
+def parse_tf(value: Any) -> ZPK:
+    """A spec-file transfer function: number, ``{num, den}`` or ``{gain, zeros, poles}``.
+
+    Coefficients and gains may be constant expressions such as ``"1/16"``;
+    complex roots are strings such as ``"-2.8+2.8566j"`` with both members of
+    a conjugate pair listed.
+    """
+    if isinstance(value, bool):
+        raise SpecError("expected a number or a transfer function table, got a boolean")
+    if isinstance(value, int | float | str):
+        v = _constant(value, "value")
+        return ZPK.constant(v)
+    if not isinstance(value, Mapping):
+        raise SpecError(f"expected a number, {{num, den}} or {{gain, zeros, poles}}, got "
+                        f"{_kind(value)}")
+    keys = set(value)
+    if keys & _TF_COEFF_KEYS and keys & _TF_ZPK_KEYS:
+        raise SpecError("mixes {num, den} and {gain, zeros, poles} forms")
+    if keys & _TF_COEFF_KEYS or not keys:
+        for key in keys - _TF_COEFF_KEYS:
+            hint = _nearest(key, _TF_COEFF_KEYS | _TF_ZPK_KEYS)
+            raise SpecError(f"unknown transfer function key '{key}'"
+                            + (f"; did you mean '{hint}'?" if hint else ""))
+        for key in ("num", "den"):
+            if key not in value:
+                raise SpecError(f"transfer function is missing '{key}'")
+        num = _coeff_list(value["num"], "num")
+        den = _coeff_list(value["den"], "den")
+        if np.all(den == 0):
+            raise SpecError("denominator is identically zero")
+        if np.all(num == 0):
+            raise SpecError("numerator is identically zero")
+        try:
+            return ZPK.from_coeffs(num, den)
+        except ValueError as exc:
+            raise SpecError(f"invalid transfer function: {exc}") from None
+    for key in keys - _TF_ZPK_KEYS:
+        hint = _nearest(key, _TF_COEFF_KEYS | _TF_ZPK_KEYS)
+        raise SpecError(f"unknown transfer function key '{key}'"
+                        + (f"; did you mean '{hint}'?" if hint else ""))
+    if "gain" not in value:
+        raise SpecError("zpk transfer function is missing 'gain'")
+    gain = _constant(value["gain"], "gain")
+    zeros = _root_list(value.get("zeros", []), "zeros")
+    poles = _root_list(value.get("poles", []), "poles")
+    try:
+        return ZPK(gain, zeros, poles)
+    except ValueError as exc:
+        raise SpecError(f"invalid zpk transfer function: {exc} (list both members of each "
+                        "complex pair)") from None
+
+
+def _constant(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise SpecError(f"{what}: expected a number, got {_kind(value)}")
+    expr = parse_expression(value, (), what=what)
+    v = float(expr.evaluate({}))
+    if not math.isfinite(v):
+        raise SpecError(f"{what}: must be finite, got {v}")
+    return v
+
+
+def _coeff_list(value: Any, what: str) -> np.ndarray:
+    if not isinstance(value, list) or not value:
+        raise SpecError(f"'{what}' must be a non-empty list of coefficients")
+    if len(value) > 64:
+        raise SpecError(f"'{what}' has more than 64 coefficients")
+    return np.array([_constant(c, f"{what}[{i}]") for i, c in enumerate(value)])
+
+
+def _root_list(value: Any, what: str) -> np.ndarray:
+    if not isinstance(value, list):
+        raise SpecError(f"'{what}' must be a list of roots")
+    if len(value) > 64:
+        raise SpecError(f"'{what}' has more than 64 roots")
+    out = []
+    for i, r in enumerate(value):
+        if isinstance(r, bool):
+            raise SpecError(f"{what}[{i}]: expected a number or a complex string")
+        if isinstance(r, int | float):
+            c = complex(float(r), 0.0)
+        elif isinstance(r, str):
+            try:
+                c = complex(r.replace(" ", ""))
+            except ValueError:
+                raise SpecError(f"{what}[{i}]: cannot read {r!r} as a complex number "
+                                "(write e.g. \"-2.8+2.8566j\")") from None
+        elif isinstance(r, list) and len(r) == 2 and all(
+                isinstance(x, int | float) and not isinstance(x, bool) for x in r):
+            c = complex(float(r[0]), float(r[1]))
+        else:
+            raise SpecError(f"{what}[{i}]: expected a number, a complex string or [re, im]")
+        if not (math.isfinite(c.real) and math.isfinite(c.imag)):
+            raise SpecError(f"{what}[{i}]: must be finite")
+        out.append(c)
+    return np.array(out, dtype=complex)
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, Mapping):
+        return "a table"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, int | float):
+        return f"the number {value!r}"
+    return type(value).__name__

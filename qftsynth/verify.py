@@ -1,0 +1,528 @@
+"""Dense verification: the certificate of a design.
+
+Evaluates every spec on the dense check grid for a plant set denser than the
+design templates, computes the closed-loop poles of every verified plant
+(after cancelling exact common factors of L = PG at s = 0), and, for
+tracking problems, the step responses of the family. ``certified`` is true
+only when every spec holds everywhere checked AND every closed loop is stable
+(CONTRACT §2). Nothing here uses the bounds: it is an independent check.
+
+Takes: Problem and Design.  Returns: :class:`Report`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .design import Design
+from .lti import batched_roots, pade_coefficients, step_batch, trailing_zeros
+from .plant import sample_parameters
+from .problem import Problem, Spec
+from .tf import ZPK, polymul_rows
+
+__all__ = ["Report", "SpecCheck", "StepSummary", "verify", "verification_samples"]
+
+_STABILITY_TOL = 1e-9
+_PADE_ORDER = 6
+
+
+@dataclass(frozen=True)
+class SpecCheck:
+    """Result of one spec on the dense grid.
+
+    ``worst_excess_db`` is the largest 20·log10(value/bound) over plants and
+    frequencies in the band (for a lower bound, bound/value): ≤ 0 means held.
+    """
+
+    spec: str
+    kind: str
+    passed: bool
+    worst_excess_db: float
+    at_frequency: float
+    at_parameters: dict[str, float]
+    excess_by_frequency: np.ndarray = field(repr=False)
+
+    def to_dict(self) -> dict:
+        return {"spec": self.spec, "type": self.kind, "passed": self.passed,
+                "worst_excess_db": _finite_or_none(self.worst_excess_db),
+                "at_frequency": _finite_or_none(self.at_frequency),
+                "at_parameters": self.at_parameters}
+
+
+@dataclass(frozen=True)
+class StepSummary:
+    """Step responses of the family (tracking problems).
+
+    Arrays have one entry per verified plant with a stable closed loop.
+    """
+
+    t: np.ndarray
+    overshoot_pct: np.ndarray
+    settling_time: np.ndarray
+    peak_u: np.ndarray
+    u_end: np.ndarray
+    final: np.ndarray
+    curves_y: np.ndarray
+    curves_u: np.ndarray
+    nominal_overshoot_pct: float
+    nominal_settling_time: float
+    nominal_peak_u: float
+    u_bounded: bool
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Report:
+    """Verification of one design.
+
+    Attributes
+    ----------
+    problem : str
+    design : str
+    certified : bool
+    checks : tuple of SpecCheck
+    omega : ndarray, shape (n_freq,) [rad/s]
+    parameters : ndarray, shape (n_plants, n_parameters)
+    names : tuple of str
+    nominal_index : int
+    sampling : str
+    n_unstable : int
+    unstable_indices : ndarray of int
+    max_pole_real : ndarray, shape (n_plants,)
+        Largest real part of each closed loop's poles.
+    spread : dict or None
+        Tracking only: per-frequency ``family_db`` (max|T_i|/min|T_i|) and
+        ``allowed_db`` (upper/lower), and the worst excess.
+    envelopes : dict
+        Per spec, per frequency: ``max``/``min`` of the constrained magnitude
+        over plants and the ``bound`` (for plots).
+    curves : dict
+        Per spec: constrained magnitude of a few plants (for plots).
+    step : StepSummary or None
+    notes : tuple of str
+    """
+
+    problem: str
+    design: str
+    certified: bool
+    checks: tuple[SpecCheck, ...]
+    omega: np.ndarray
+    parameters: np.ndarray
+    names: tuple[str, ...]
+    nominal_index: int
+    sampling: str
+    n_unstable: int
+    unstable_indices: np.ndarray
+    max_pole_real: np.ndarray
+    spread: dict | None
+    envelopes: dict
+    curves: dict
+    step: StepSummary | None
+    notes: tuple[str, ...] = ()
+
+    @property
+    def n_plants(self) -> int:
+        return self.parameters.shape[0]
+
+    @property
+    def family_stable(self) -> bool:
+        return self.n_unstable == 0
+
+    def check(self, spec: str) -> SpecCheck:
+        for c in self.checks:
+            if c.spec == spec:
+                return c
+        raise KeyError(spec)
+
+    def stability_dict(self) -> dict:
+        worst = int(np.argmax(self.max_pole_real)) if self.max_pole_real.size else 0
+        return {
+            "plants": self.n_plants,
+            "unstable": self.n_unstable,
+            "nominal_stable": bool(self.nominal_index not in set(self.unstable_indices)),
+            "max_pole_real_part": _finite_or_none(float(self.max_pole_real.max()))
+            if self.max_pole_real.size else None,
+            "at_parameters": self.parameters_at(worst),
+        }
+
+    def sampling_dict(self) -> dict:
+        return {"plants": self.n_plants, "sampling": self.sampling,
+                "frequencies": int(self.omega.size),
+                "omega_min": float(self.omega.min()), "omega_max": float(self.omega.max())}
+
+    def parameters_at(self, index: int) -> dict[str, float]:
+        return {k: float(v) for k, v in zip(self.names, self.parameters[index], strict=True)}
+
+    def table(self) -> str:
+        """Plain-text table: spec, worst excess, where, plants unstable."""
+        rows = [("spec", "type", "worst excess dB", "at ω rad/s", "held")]
+        for c in self.checks:
+            rows.append((c.spec, c.kind, _fmt_db(c.worst_excess_db), _fmt(c.at_frequency),
+                         "yes" if c.passed else "NO"))
+        if self.spread is not None:
+            rows.append(("(spread)", "tracking, F-independent", _fmt_db(self.spread["worst_db"]),
+                         _fmt(self.spread["at_frequency"]),
+                         "yes" if self.spread["worst_db"] <= 0 else "NO"))
+        rows.append(("closed loop", "stability of every plant",
+                     f"{self.n_unstable} of {self.n_plants} unstable", "",
+                     "yes" if self.n_unstable == 0 else "NO"))
+        widths = [max(len(r[i]) for r in rows) for i in range(5)]
+        lines = []
+        for k, r in enumerate(rows):
+            lines.append("  ".join(x.ljust(w) for x, w in zip(r, widths, strict=True)).rstrip())
+            if k == 0:
+                lines.append("  ".join("-" * w for w in widths))
+        return "\n".join(lines)
+
+
+def _fmt(x: float) -> str:
+    return "" if x is None or not math.isfinite(x) else f"{x:.4g}"
+
+
+def _fmt_db(x: float) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    if math.isinf(x):
+        return "+inf" if x > 0 else "-inf"
+    return f"{x:+.3f}"
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def verification_samples(problem: Problem) -> tuple[np.ndarray, int, str]:
+    """The verification plant set: grid + seeded random + nominal.
+
+    See :class:`~qftsynth.problem.VerificationSampling` for the default.
+    """
+    plant = problem.plant
+    n_unc = len(plant.uncertain)
+    nominal = plant.nominal_values()
+    if n_unc == 0:
+        return nominal[None, :], 0, "fixed plant (no uncertainty)"
+    ver = problem.verification
+    design_pts = problem.sampling.resolved_points(n_unc) \
+        if problem.sampling.method == "grid" else None
+    k = ver.grid_points(n_unc, design_pts)
+    parts = [sample_parameters(plant.parameters, "grid", k)]
+    if ver.random:
+        parts.append(sample_parameters(plant.parameters, "random", ver.random, ver.seed))
+    parts.append(nominal[None, :])
+    values = np.concatenate(parts)
+    desc = (f"grid {k}^{n_unc} = {k ** n_unc} + {ver.random} random (seed {ver.seed}) "
+            f"+ nominal = {values.shape[0]} plants")
+    return values, values.shape[0] - 1, desc
+
+
+def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
+           values: np.ndarray | None = None, time_domain: bool = True, n_jobs: int = 1,
+           keep_curves: int = 60) -> Report:
+    """Verify a design on the dense grid and the dense plant set.
+
+    Parameters
+    ----------
+    problem : Problem
+    design : Design
+        A tracking problem's design without a prefilter is checked with F = 1.
+    omega : ndarray, optional
+        Check frequencies [rad/s]; default ``problem.check_omega`` ∪ design frequencies.
+    values : ndarray, shape (n, n_parameters), optional
+        Plant parameter samples; default :func:`verification_samples`.
+    time_domain : bool
+        Compute family step responses (tracking problems).
+    n_jobs : int
+        joblib workers for callable plants.
+    keep_curves : int
+        Plants whose curves are kept for plots.
+
+    Returns
+    -------
+    Report
+    """
+    if omega is None:
+        omega = np.union1d(problem.check_omega, problem.design_omega)
+    omega = np.asarray(omega, dtype=float)
+    if values is None:
+        values, nominal_index, sampling = verification_samples(problem)
+    else:
+        values = np.atleast_2d(np.asarray(values, dtype=float))
+        nominal = problem.plant.nominal_values()
+        match = np.flatnonzero(np.all(values == nominal[None, :], axis=1))
+        if match.size:
+            nominal_index = int(match[0])
+        else:
+            values = np.vstack([values, nominal[None, :]])
+            nominal_index = values.shape[0] - 1
+        sampling = f"{values.shape[0]} given plants"
+    n = values.shape[0]
+    g = design.controller_zpk
+    f = design.prefilter_zpk
+    notes: list[str] = []
+    if problem.has_tracking and f is None:
+        f = ZPK.constant(1.0)
+        notes.append("no prefilter given: tracking checked with F = 1")
+    if not g.is_proper:
+        notes.append(f"controller is improper ({-g.relative_degree} more zeros than poles): "
+                     "its control effort for a step is not bounded (an impulse at t = 0)")
+
+    rng = np.random.default_rng(0)
+    keep = np.unique(np.concatenate([[nominal_index],
+                                     rng.choice(n, size=min(n, keep_curves), replace=False)]))
+    s = 1j * omega
+    gn, gd = g.num_den_at(s)
+    fr = f.freqresp(omega) if f is not None else None
+
+    specs = problem.specs
+    worst = {sp.name: np.full(omega.size, -np.inf) for sp in specs}
+    worst_idx = {sp.name: np.zeros(omega.size, dtype=int) for sp in specs}
+    env_max = {sp.name: np.full(omega.size, -np.inf) for sp in specs}
+    env_min = {sp.name: np.full(omega.size, np.inf) for sp in specs}
+    curves = {sp.name: [] for sp in specs}
+    t_max = np.full(omega.size, -np.inf)
+    t_min = np.full(omega.size, np.inf)
+    step_rows = max(1, 400_000 // max(1, omega.size))
+    curve_rows = []
+    for start in range(0, n, step_rows):
+        stop = min(n, start + step_rows)
+        resp = problem.plant.response(values[start:stop], omega, n_jobs=n_jobs)
+        pn, pd = resp.num, resp.den
+        den_cl = pd * gd[None, :] + pn * gn[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / np.abs(den_cl)
+            mags = {
+                "T": np.abs(pn * gn[None, :]) * inv,
+                "S": np.abs(pd * gd[None, :]) * inv,
+                "PS": np.abs(pn * gd[None, :]) * inv,
+                "GS": np.abs(pd * gn[None, :]) * inv,
+            }
+        t_max = np.fmax(t_max, mags["T"].max(axis=0))
+        t_min = np.fmin(t_min, mags["T"].min(axis=0))
+        local_keep = keep[(keep >= start) & (keep < stop)] - start
+        curve_rows.extend(local_keep + start)
+        for sp in specs:
+            mag, excess = _spec_excess(sp, mags, fr, omega)
+            idx = np.argmax(excess, axis=0)
+            val = excess[idx, np.arange(omega.size)]
+            better = val > worst[sp.name]
+            worst[sp.name] = np.where(better, val, worst[sp.name])
+            worst_idx[sp.name] = np.where(better, idx + start, worst_idx[sp.name])
+            env_max[sp.name] = np.fmax(env_max[sp.name], mag.max(axis=0))
+            env_min[sp.name] = np.fmin(env_min[sp.name], mag.min(axis=0))
+            curves[sp.name].append(mag[local_keep])
+
+    checks = []
+    envelopes = {}
+    for sp in specs:
+        active = sp.active(omega)
+        exc = np.where(active, worst[sp.name], -np.inf)
+        if np.any(active):
+            j = int(np.argmax(exc))
+            w_db = float(exc[j])
+            at = float(omega[j])
+            params = {k: float(v) for k, v in zip(problem.plant.names,
+                                                   values[worst_idx[sp.name][j]], strict=True)}
+        else:
+            w_db, at, params = -math.inf, math.nan, {}
+            notes.append(f"spec '{sp.name}' has no check frequency inside its band")
+        passed = bool(w_db <= problem.verification.tolerance_db) and not math.isnan(w_db)
+        checks.append(SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc))
+        envelopes[sp.name] = {"max": env_max[sp.name], "min": env_min[sp.name],
+                              "bound": np.abs(sp.bound.freqresp(omega)),
+                              "lower": None if sp.lower is None
+                              else np.abs(sp.lower.freqresp(omega)),
+                              "active": active}
+        curves[sp.name] = np.concatenate(curves[sp.name], axis=0) if curves[sp.name] else \
+            np.zeros((0, omega.size))
+
+    spread = None
+    tracking = problem.tracking_spec
+    if tracking is not None:
+        active = tracking.active(omega)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fam = 20 * np.log10(t_max / t_min)
+        allowed = 20 * np.log10(tracking.upper_mag(omega) / tracking.lower_mag(omega))
+        exc = np.where(active, fam - allowed, -np.inf)
+        j = int(np.argmax(exc))
+        spread = {"family_db": fam, "allowed_db": allowed, "worst_db": float(exc[j]),
+                  "at_frequency": float(omega[j]) if np.any(active) else math.nan,
+                  "t_max": t_max, "t_min": t_min}
+
+    max_real, stability_note = _closed_loop_stability(problem, values, g, n_jobs)
+    if stability_note:
+        notes.append(stability_note)
+    unstable = np.flatnonzero(~(max_real < 0.0))
+    step = None
+    if time_domain and tracking is not None:
+        step = _family_steps(problem, values, nominal_index, g, f, unstable, keep_curves, notes)
+    certified = all(c.passed for c in checks) and unstable.size == 0
+    return Report(problem=problem.name, design=design.name, certified=certified,
+                  checks=tuple(checks), omega=omega, parameters=values,
+                  names=problem.plant.names, nominal_index=nominal_index, sampling=sampling,
+                  n_unstable=int(unstable.size), unstable_indices=unstable,
+                  max_pole_real=max_real, spread=spread, envelopes=envelopes,
+                  curves={"indices": np.asarray(curve_rows), **curves}, step=step,
+                  notes=tuple(notes))
+
+
+def _spec_excess(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(constrained magnitude, excess dB) arrays (n_plants, n_freq); -inf outside the band."""
+    active = spec.active(omega)[None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if spec.kind == "tracking":
+            mag = mags["T"] * np.abs(fr)[None, :]
+            up = spec.upper_mag(omega)[None, :]
+            lo = spec.lower_mag(omega)[None, :]
+            excess = np.fmax(20 * np.log10(mag / up), 20 * np.log10(lo / mag))
+        else:
+            key = {"stability": "T", "output_disturbance": "S", "input_disturbance": "PS",
+                   "control_effort": "GS"}[spec.kind]
+            mag = mags[key]
+            excess = 20 * np.log10(mag / spec.upper_mag(omega)[None, :])
+    excess = np.where(np.isnan(excess), np.inf, excess)
+    return mag, np.where(active, excess, -np.inf)
+
+
+def _loop_polynomials(problem: Problem, values: np.ndarray, g: ZPK
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Per plant: (numL, denL) of L = PG with common s^k cancelled, and the
+    uncancelled count k; None when the family has no polynomial form."""
+    polys = problem.plant.polynomials(values)
+    if polys is None:
+        return None
+    pn, pd = polys
+    delay = problem.plant.delays(values)
+    if np.any(delay > 0):
+        dn, dd = pade_coefficients(delay, _PADE_ORDER)
+        pn = polymul_rows(pn, dn)
+        pd = polymul_rows(pd, dd)
+    gz0 = int(np.sum(g.zeros == 0))
+    gp0 = int(np.sum(g.poles == 0))
+    gz = ZPK(g.gain, g.zeros[g.zeros != 0], g.poles[g.poles != 0])
+    gnum, gden = gz.num_den()
+    kn = trailing_zeros(pn)
+    kd = trailing_zeros(pd)
+    zl = kn + gz0
+    pl = kd + gp0
+    common = np.minimum(zl, pl)
+    n = values.shape[0]
+    length = max(pn.shape[1] + gnum.size, pd.shape[1] + gden.size) + 1
+    num_l = np.zeros((n, length))
+    den_l = np.zeros((n, length))
+    for key in set(zip(kn.tolist(), kd.tolist(), common.tolist(), strict=True)):
+        rows = np.flatnonzero((kn == key[0]) & (kd == key[1]) & (common == key[2]))
+        a = pn[rows, :pn.shape[1] - key[0]] if key[0] else pn[rows]
+        b = pd[rows, :pd.shape[1] - key[1]] if key[1] else pd[rows]
+        nl = polymul_rows(a, gnum)
+        dl = polymul_rows(b, gden)
+        nl = np.pad(nl, ((0, 0), (0, key[0] + gz0 - key[2])))
+        dl = np.pad(dl, ((0, 0), (0, key[1] + gp0 - key[2])))
+        num_l[rows, length - nl.shape[1]:] = nl
+        den_l[rows, length - dl.shape[1]:] = dl
+    return num_l, den_l, common
+
+
+def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK, n_jobs: int
+                           ) -> tuple[np.ndarray, str]:
+    loops = _loop_polynomials(problem, values, g)
+    note = ""
+    if loops is not None:
+        num_l, den_l, _ = loops
+        roots = batched_roots(den_l + num_l)
+        max_real = np.array([np.max(r.real / np.maximum(1.0, np.abs(r))) if r.size else -np.inf
+                             for r in roots])
+        # a pole counts as stable when Re p < −tol·max(1, |p|)
+        max_real_abs = np.array([np.max(r.real) if r.size else -np.inf for r in roots])
+        max_real_abs = np.where(max_real < -_STABILITY_TOL, max_real_abs,
+                                np.maximum(max_real_abs, 0.0))
+        if np.any(problem.plant.delays(values) > 0):
+            note = (f"time delay approximated by a Padé approximant of order {_PADE_ORDER} for "
+                    "the closed-loop poles and step responses")
+        return max_real_abs, note
+    import control
+
+    out = np.empty(values.shape[0])
+    for i, row in enumerate(values):
+        sys = problem.plant.lti(row[None, :])
+        cl = control.feedback(control.series(g.to_control(), sys), 1)
+        p = cl.poles()
+        out[i] = np.max(p.real) if p.size else -np.inf
+    return out, "closed-loop poles from python-control state-space feedback (callable plant)"
+
+
+def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: ZPK,
+                  f: ZPK | None, unstable: np.ndarray, keep: int, notes: list[str]
+                  ) -> StepSummary | None:
+    loops = _loop_polynomials(problem, values, g)
+    if loops is None:
+        notes.append("step responses skipped: the plant family has no polynomial form")
+        return None
+    num_l, den_l, common = loops
+    stable = np.setdiff1d(np.arange(values.shape[0]), unstable)
+    if stable.size == 0:
+        notes.append("step responses skipped: every closed loop is unstable")
+        return None
+    order = np.concatenate([[nominal_index] if nominal_index in stable else [],
+                            stable[stable != nominal_index]]).astype(int)
+    fz = f if f is not None else ZPK.constant(1.0)
+    fnum, fden = fz.num_den()
+    char = den_l[order] + num_l[order]
+    t_end = _step_horizon(problem)
+    y = step_batch(polymul_rows(num_l[order], fnum), polymul_rows(char, fden), t_end,
+                   keep=min(keep, order.size))
+    # u/r = F·G/(1+PG): its own numerator G_num·P_den over the UNcancelled characteristic
+    # polynomial, so that a plant zero at s = 0 shows up as the unbounded effort it causes.
+    u_bounded = g.is_proper
+    if u_bounded:
+        rows = order
+        c = common[rows]
+        width = char.shape[1] + int(c.max())
+        char_full = np.zeros((rows.size, width))
+        for k in np.unique(c):
+            sel = np.flatnonzero(c == k)
+            padded = np.pad(char[sel], ((0, 0), (0, int(k))))  # times s^k
+            char_full[sel, width - padded.shape[1]:] = padded
+        gp = g.num_den()
+        polys = problem.plant.polynomials(values[rows])
+        pd = polys[1]
+        delay = problem.plant.delays(values[rows])
+        if np.any(delay > 0):
+            pd = polymul_rows(pd, pade_coefficients(delay, _PADE_ORDER)[1])
+        u_num = polymul_rows(polymul_rows(pd, gp[0]), fnum)
+        u_den = polymul_rows(char_full, fden)
+        u = step_batch(u_num, u_den, t_end, keep=min(keep, order.size))
+        peak_u, u_end, curves_u = u.peak_abs, u.end, u.curves
+    else:
+        peak_u = np.full(order.size, np.inf)
+        u_end = np.full(order.size, np.nan)
+        curves_u = np.zeros((0, y.t.size))
+    nominal_pos = 0 if order.size and order[0] == nominal_index else None
+    note = f"window 0 … {t_end:.4g} s, 2000 samples, zero-order-hold exact"
+    return StepSummary(
+        t=y.t, overshoot_pct=y.overshoot_pct, settling_time=y.settling_time, peak_u=peak_u,
+        u_end=u_end, final=y.final, curves_y=y.curves, curves_u=curves_u,
+        nominal_overshoot_pct=float(y.overshoot_pct[0]) if nominal_pos is not None else math.nan,
+        nominal_settling_time=float(y.settling_time[0]) if nominal_pos is not None else math.nan,
+        nominal_peak_u=float(peak_u[0]) if nominal_pos is not None else math.nan,
+        u_bounded=u_bounded, note=note)
+
+
+def _step_horizon(problem: Problem) -> float:
+    """Three times the slower 5 % settling time of the tracking models."""
+    spec = problem.tracking_spec
+    times = []
+    for model in (spec.bound, spec.lower):
+        if model.poles.size == 0 or np.any(model.poles.real >= 0):
+            continue
+        slow = float(np.min(-model.poles.real))
+        num, den = model.num_den()
+        r = step_batch(num[None, :], den[None, :], 12.0 / slow, 4000)
+        if math.isfinite(r.settling_time[0]):
+            times.append(float(r.settling_time[0]))
+    if not times:
+        return 10.0 / float(problem.design_omega.min())
+    return 3.0 * max(times)
