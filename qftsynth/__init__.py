@@ -5,6 +5,7 @@ loop shaping → prefilter → verification → design.json, report, figures.
 """
 
 from .bounds import Bounds, Infeasibility, bounds
+from .design import Design, load_design
 from .errors import InfeasibleError, QFTError, SpecError
 from .plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
 from .problem import (
@@ -19,9 +20,13 @@ from .problem import (
 from .spec import load_spec, loads_spec
 from .templates import Templates, templates
 from .tf import ZPK
+from .verify import Report, SpecCheck, verify
 
 __all__ = [
     "Bounds",
+    "Design",
+    "Report",
+    "SpecCheck",
     "CallablePlant",
     "ControllerStructure",
     "ExpressionPlant",
@@ -40,7 +45,9 @@ __all__ = [
     "VerificationSampling",
     "ZPK",
     "bounds",
+    "load_design",
     "load_spec",
     "loads_spec",
     "templates",
+    "verify",
 ]

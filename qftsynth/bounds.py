@@ -34,7 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .problem import Problem, Spec
-from .templates import Templates, templates as compute_templates
+from .templates import Templates
+from .templates import templates as compute_templates
 
 __all__ = [
     "Bounds",

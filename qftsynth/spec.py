@@ -165,8 +165,6 @@ class _Loader:
     # -- the file ---------------------------------------------------------
     def problem(self, data: Mapping[str, Any]) -> Problem:
         self.table(data, None, _TOP_KEYS, ("name", "plant", "frequencies", "specs"))
-        for key in ("plant", "frequencies", "specs"):
-            pass
         name = self.string(data["name"], None, "name").strip()
         if not name:
             raise self.err("must not be empty", None, "name")

@@ -187,6 +187,8 @@ def _fmt_db(x: float) -> str:
         return "n/a"
     if math.isinf(x):
         return "+inf" if x > 0 else "-inf"
+    if x != 0 and abs(x) < 1e-3:
+        return f"{x:+.1e}"
     return f"{x:+.3f}"
 
 

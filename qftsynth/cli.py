@@ -1,0 +1,142 @@
+"""Command line: ``qftsynth check | bounds`` (CONTRACT §3).
+
+Exit status: 0 success (all specs hold), 1 a check fails, 2 bad input (one
+message naming the file, table and key; no traceback; nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .errors import QFTError, SpecError
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one clear line, exit 2
+        self.print_usage(sys.stderr)
+        print(f"qftsynth: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="qftsynth", description="Robust controller design by Quantitative "
+                "Feedback Theory (QFT).")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    c = sub.add_parser("check", help="verify a given design on the dense grid")
+    c.add_argument("spec", help="spec file (TOML)")
+    g = c.add_mutually_exclusive_group(required=True)
+    g.add_argument("--design", help="design.json to check")
+    g.add_argument("--hand", help="name of a [[hand_designs]] entry of the spec")
+    c.add_argument("--out", help="write report.md and figures to this folder")
+    c.add_argument("--jobs", type=int, default=1, help="parallel workers (callable plants)")
+    b = sub.add_parser("bounds", help="compute templates and bounds, write JSON/NPZ and plots")
+    b.add_argument("spec", help="spec file (TOML)")
+    b.add_argument("--out", help="output folder (default ./qftsynth-out/<name>/)")
+    b.add_argument("--phase-step", type=float, default=1.0,
+                   help="phase grid step in degrees (default 1)")
+    b.add_argument("--jobs", type=int, default=1, help="parallel workers")
+    return p
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "check":
+            return _check(args)
+        if args.command == "bounds":
+            return _bounds(args)
+    except SpecError as exc:
+        print(f"qftsynth: error: {exc}", file=sys.stderr)
+        return 2
+    except QFTError as exc:
+        print(f"qftsynth: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("qftsynth: interrupted", file=sys.stderr)
+        return 130
+    return 2
+
+
+def _check(args: argparse.Namespace) -> int:
+    from .bounds import bounds as compute_bounds
+    from .design import Design, load_design
+    from .report import write_check_report
+    from .spec import load_spec
+    from .templates import templates as compute_templates
+    from .verify import verify
+
+    problem = load_spec(args.spec)
+    if args.hand is not None:
+        hand = problem.hand_design(args.hand)
+        design = Design(hand.controller, hand.prefilter, problem=problem.name, name=hand.name)
+    else:
+        design = load_design(args.design)
+        if design.problem and design.problem != problem.name:
+            _progress(f"note: design was made for problem '{design.problem}', checking it "
+                      f"against '{problem.name}'")
+    t0 = time.perf_counter()
+    _progress(f"verifying '{design.name}' on {problem.name} …")
+    report = verify(problem, design, n_jobs=args.jobs)
+    _progress(f"  {report.sampling}; {report.omega.size} frequencies "
+              f"({time.perf_counter() - t0:.1f} s)")
+    print(f"{problem.name} / {design.name}: khf = {design.high_frequency_gain:.6g} "
+          f"({design.khf_db:.2f} dB)")
+    print(report.table())
+    if report.step is not None:
+        st = report.step
+        import numpy as np
+
+        print(f"step responses: overshoot up to {np.nanmax(st.overshoot_pct):.2f} %, "
+              f"5 % settling up to {np.nanmax(st.settling_time):.4g} s, "
+              f"peak |u| up to {np.nanmax(st.peak_u):.4g}")
+    for n in report.notes:
+        print(f"note: {n}")
+    print("CERTIFIED" if report.certified else "NOT CERTIFIED")
+    if args.out:
+        out = Path(args.out)
+        _progress("computing templates and bounds for the figures …")
+        tpl = compute_templates(problem, n_jobs=args.jobs)
+        bnd = compute_bounds(problem, tpl, n_jobs=1)
+        paths = write_check_report(out, problem, design, report, bnd, tpl)
+        _progress(f"wrote {len(paths)} files to {out}/")
+    return 0 if report.certified else 1
+
+
+def _bounds(args: argparse.Namespace) -> int:
+    from .bounds import bounds as compute_bounds
+    from .report import write_bounds
+    from .spec import load_spec
+    from .templates import templates as compute_templates
+
+    if not (0.05 <= args.phase_step <= 10.0) or 360.0 / args.phase_step % 1 > 1e-9:
+        raise SpecError(f"--phase-step {args.phase_step:g} must divide 360 and lie in "
+                        "[0.05, 10] degrees")
+    problem = load_spec(args.spec)
+    out = Path(args.out) if args.out else Path("qftsynth-out") / problem.name
+    t0 = time.perf_counter()
+    tpl = compute_templates(problem, n_jobs=args.jobs)
+    _progress(f"templates: {tpl.n_plants} plants × {tpl.omega.size} frequencies "
+              f"({tpl.sampling}) {time.perf_counter() - t0:.1f} s")
+    t1 = time.perf_counter()
+    bnd = compute_bounds(problem, tpl, n_phase=int(round(360.0 / args.phase_step)),
+                         n_jobs=args.jobs)
+    _progress(f"bounds: {len(problem.specs)} specs, {bnd.phase_deg.size} phases "
+              f"{time.perf_counter() - t1:.1f} s")
+    for inf in bnd.infeasible:
+        print(f"infeasible: {inf.spec} at ω = {inf.omega:g} rad/s: {inf.reason}")
+    paths = write_bounds(out, problem, bnd, tpl)
+    print(f"wrote {len(paths)} files to {out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,190 @@
+"""Reports on disk: report.md and the figures of a check, bounds files.
+
+Takes: Problem, Design, Report (and Bounds/Templates).  Writes: files in an
+output folder; returns the paths written.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .bounds import Bounds
+from .design import Design, _jsonable
+from .problem import Problem
+from .templates import Templates
+from .verify import Report
+
+__all__ = ["write_check_report", "write_bounds", "markdown_report", "save_figures"]
+
+
+def save_figures(out: Path, problem: Problem, design: Design | None, report: Report | None,
+                 bounds: Bounds, templates: Templates, prefix: str = "") -> list[Path]:
+    """Nichols chart (bounds + loop), templates, closed-loop magnitudes, steps."""
+    from . import plots
+
+    plt = plots._plt()
+    paths = []
+    fig, ax = plt.subplots(figsize=(8, 6))
+    plots.plot_templates(templates, ax=ax)
+    paths.append(_save(fig, out / f"{prefix}templates.png"))
+    loop = None
+    if design is not None:
+        w = report.omega if report is not None else problem.check_omega
+        p0 = problem.plant.response(problem.plant.nominal_values()[None, :], w).value[0]
+        mag, ph = plots.nominal_loop(p0, design.controller_zpk, w)
+        loop = (w, mag, ph)
+    fig, ax = plt.subplots(figsize=(9, 7))
+    plots.plot_nichols(bounds, loop=loop, ax=ax,
+                       title=f"{problem.name}: bounds" + (f" and loop of '{design.name}'"
+                                                          if design else ""))
+    paths.append(_save(fig, out / f"{prefix}nichols.png"))
+    if report is not None:
+        for c in report.checks:
+            fig, ax = plt.subplots(figsize=(9, 5))
+            plots.plot_closed_loop(report, c.spec, ax=ax)
+            paths.append(_save(fig, out / f"{prefix}closed_loop_{c.spec}.png"))
+        if report.step is not None:
+            fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+            plots.plot_steps(report, axes=axes)
+            paths.append(_save(fig, out / f"{prefix}step_responses.png"))
+    return paths
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def markdown_report(problem: Problem, design: Design, report: Report, *,
+                    figures: list[Path] = (), title: str | None = None,
+                    extra_sections: list[str] = ()) -> str:
+    g = design.controller_zpk
+    lines = [f"# {title or f'qftsynth check: {problem.name} / {design.name}'}", ""]
+    if problem.description:
+        lines += [problem.description, ""]
+    lines += ["## Verdict", "",
+              f"**{'CERTIFIED' if report.certified else 'NOT CERTIFIED'}**: every spec on the "
+              f"dense grid for every verified plant, and every closed loop stable"
+              + ("." if report.certified else " — does not hold."), ""]
+    lines += ["## Design", "",
+              f"- G(s) = {g.describe()}",
+              f"- G(s) in time-constant form = {g.describe_time_constant()}",
+              f"- high-frequency gain khf = {g.gain:.6g} ({design.khf_db:.2f} dB)"]
+    if design.prefilter_zpk is not None:
+        lines.append(f"- F(s) = {design.prefilter_zpk.describe()}")
+    elif problem.has_tracking:
+        lines.append("- F(s): none given, checked with F = 1")
+    lines += ["", "## Verification set", "",
+              f"- plants: {report.sampling}",
+              f"- frequencies: {report.omega.size} log-spaced points, "
+              f"{report.omega.min():.4g} … {report.omega.max():.4g} rad/s (design frequencies "
+              "included)",
+              f"- a spec is held when its worst excess is ≤ "
+              f"{problem.verification.tolerance_db:g} dB", "",
+              "## Specs", "", "| spec | meaning | worst excess (dB) | at ω (rad/s) | at "
+              "parameters | held |", "|---|---|---|---|---|---|"]
+    for c, spec in zip(report.checks, problem.specs, strict=True):
+        params = ", ".join(f"{k}={v:.4g}" for k, v in c.at_parameters.items()
+                           if _uncertain(problem, k))
+        lines.append(f"| {c.spec} | {spec.meaning} | {c.worst_excess_db:+.4f} | "
+                     f"{c.at_frequency:.4g} | {params} | {'yes' if c.passed else '**no**'} |")
+    if report.spread is not None:
+        sp = report.spread
+        lines += ["", "Tracking spread (independent of F: can any prefilter fix it?): worst "
+                  f"max|T|/min|T| excess over upper/lower = {sp['worst_db']:+.3f} dB at "
+                  f"ω = {sp['at_frequency']:.4g} rad/s — "
+                  + ("a prefilter can place the family inside the band."
+                     if sp["worst_db"] <= problem.verification.tolerance_db else
+                     "**no prefilter can fix it** (the loop must change).")]
+    stab = report.stability_dict()
+    lines += ["", "## Closed-loop stability of the family", "",
+              f"- {report.n_unstable} of {report.n_plants} verified plants have an unstable "
+              "closed loop (after cancelling exact common factors of L = PG at s = 0)",
+              f"- nominal closed loop stable: {'yes' if stab['nominal_stable'] else '**no**'}",
+              f"- largest closed-loop pole real part: {stab['max_pole_real_part']}"]
+    if report.n_unstable:
+        i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
+        params = ", ".join(f"{k}={v:.4g}" for k, v in report.parameters_at(i).items()
+                           if _uncertain(problem, k))
+        lines.append(f"- most unstable plant: {params or 'nominal'}")
+    if report.step is not None:
+        st = report.step
+        lines += ["", "## Step responses of the family", "",
+                  f"- {st.note}",
+                  f"- nominal: overshoot {st.nominal_overshoot_pct:.2f} %, 5 % settling time "
+                  f"{_t(st.nominal_settling_time)}, peak |u| {_u(st.nominal_peak_u)}",
+                  f"- family ({st.overshoot_pct.size} stable plants): overshoot up to "
+                  f"{np.nanmax(st.overshoot_pct):.2f} %, settling time up to "
+                  f"{_t(float(np.nanmax(st.settling_time)))}, peak |u| up to "
+                  f"{_u(float(np.nanmax(st.peak_u)))}"]
+        if st.u_bounded and np.any(np.abs(st.final) > 0):
+            grow = np.abs(st.u_end) >= 0.999 * st.peak_u
+            if np.mean(grow) > 0.5:
+                lines.append("- |u| is still growing at the end of the window for most plants "
+                             "(a plant zero at s = 0 makes a constant output need a ramping "
+                             "input)")
+    if report.notes:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in report.notes]
+    lines += list(extra_sections)
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
+    return "\n".join(lines) + "\n"
+
+
+def _uncertain(problem: Problem, name: str) -> bool:
+    return any(p.name == name and p.uncertain for p in problem.plant.parameters)
+
+
+def _t(x: float) -> str:
+    return "not settled in the window" if not math.isfinite(x) else f"{x:.4g} s"
+
+
+def _u(x: float) -> str:
+    return "unbounded" if not math.isfinite(x) else f"{x:.4g}"
+
+
+def write_check_report(out: Path, problem: Problem, design: Design, report: Report,
+                       bounds: Bounds, templates: Templates) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    figures = save_figures(out, problem, design, report, bounds, templates)
+    md = markdown_report(problem, design, report, figures=figures)
+    (out / "report.md").write_text(md)
+    (out / "check.json").write_text(json.dumps(_jsonable(design.to_dict(report)), indent=2)
+                                    + "\n")
+    return [out / "report.md", out / "check.json", *figures]
+
+
+def write_bounds(out: Path, problem: Problem, bounds: Bounds, templates: Templates
+                 ) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    (out / "bounds.json").write_text(json.dumps(bounds.to_dict()) + "\n")
+    paths.append(out / "bounds.json")
+    np.savez_compressed(out / "bounds.npz", omega=bounds.omega, phase_deg=bounds.phase_deg,
+                        forbidden_db=bounds.forbidden, spec_names=np.array(bounds.spec_names),
+                        spec_forbidden_db=bounds.spec_forbidden, spec_active=bounds.spec_active,
+                        template_response=templates.response,
+                        template_parameters=templates.parameters,
+                        parameter_names=np.array(templates.names),
+                        nominal_index=templates.nominal_index)
+    paths.append(out / "bounds.npz")
+    paths += save_figures(out, problem, None, None, bounds, templates)
+    from . import plots
+
+    plt = plots._plt()
+    for name in bounds.spec_names:
+        s_idx = bounds.spec_names.index(name)
+        if not bounds.spec_active[s_idx].any():
+            continue
+        fig, ax = plt.subplots(figsize=(9, 7))
+        plots.plot_nichols(bounds, spec=name, ax=ax)
+        paths.append(_save(fig, out / f"nichols_{name}.png"))
+    return paths
