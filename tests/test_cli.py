@@ -1,0 +1,78 @@
+"""The commands of CONTRACT §3 on the shipped examples."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from qftsynth.cli import main
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def test_check_toolbox1_manual_exit0_and_report(tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(["check", str(EXAMPLES / "toolbox_1.toml"), "--hand", "manual",
+                 "--out", str(out)])
+    text = capsys.readouterr().out
+    assert code == 0
+    assert "CERTIFIED" in text and "NOT CERTIFIED" not in text
+    assert "stability" in text and "0 of" in text
+    md = (out / "report.md").read_text()
+    assert "CERTIFIED" in md
+    for name in ("nichols.png", "templates.png", "closed_loop_stability.png"):
+        assert (out / name).stat().st_size > 1000
+    data = json.loads((out / "check.json").read_text())
+    assert data["certified"] is True
+    assert {c["spec"] for c in data["checks"]} == {"stability", "output_disturbance",
+                                                    "input_disturbance"}
+
+
+def test_check_toolbox2_manual_exit0(capsys):
+    assert main(["check", str(EXAMPLES / "toolbox_2.toml"), "--hand", "manual"]) == 0
+
+
+def test_check_fip_paper_exit1_family_unstable(capsys):
+    code = main(["check", str(EXAMPLES / "fip_paper.toml"), "--hand", "paper_qft"])
+    text = capsys.readouterr().out
+    assert code == 1
+    assert "NOT CERTIFIED" in text
+    assert "unstable" in text
+
+
+def test_check_design_file_round_trip(tmp_path, capsys):
+    design = {"format": "qftsynth.design/1", "problem": "toolbox-1",
+              "controller": {"gain": 5.5053e5, "zeros": [[-42.0, 0.0]],
+                             "poles": [[-123.5, 213.9], [-123.5, -213.9]]},
+              "prefilter": None}
+    path = tmp_path / "design.json"
+    path.write_text(json.dumps(design))
+    code = main(["check", str(EXAMPLES / "toolbox_1.toml"), "--design", str(path)])
+    assert code in (0, 1)
+    assert "stability" in capsys.readouterr().out
+
+
+def test_bounds_command_writes_files(tmp_path, capsys):
+    out = tmp_path / "b"
+    assert main(["bounds", str(EXAMPLES / "toolbox_1.toml"), "--out", str(out)]) == 0
+    data = json.loads((out / "bounds.json").read_text())
+    assert data["omega"] == [0.1, 5.0, 10.0, 100.0]
+    assert len(data["phase_deg"]) == 360
+    assert (out / "bounds.npz").exists() and (out / "nichols.png").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["check", "missing.toml", "--hand", "manual"],
+    ["check", str(EXAMPLES / "toolbox_1.toml"), "--hand", "nosuch"],
+    ["check", str(EXAMPLES / "toolbox_1.toml"), "--design", "nosuch.json"],
+    ["bounds", str(EXAMPLES / "toolbox_1.toml"), "--phase-step", "7"],
+])
+def test_bad_input_exit2_nothing_written(tmp_path, capsys, argv):
+    out = tmp_path / "never"
+    code = main([*argv, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "Traceback" not in err and "error" in err
+    assert not out.exists()

@@ -1,0 +1,168 @@
+"""Dense verification against independent references.
+
+References:
+- toolbox_1/manual figures from the issue's independent reference run (dense
+  grid): stability worst about -0.34 dB near 66 rad/s, output disturbance about
+  -0.01 dB at the lowest frequency, input disturbance about -11.6 dB.
+- python-control's own frequency response and feedback poles, plant by plant,
+  as the brute-force oracle of the vectorized paths.
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+
+import qftsynth as qs
+from qftsynth.lti import batched_roots, step_batch
+from qftsynth.verify import verification_samples
+
+EXAMPLES = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples"
+
+
+def _hand(problem, name):
+    h = problem.hand_design(name)
+    return qs.Design(h.controller, h.prefilter, problem=problem.name, name=name)
+
+
+@pytest.fixture(scope="module")
+def toolbox1():
+    p = qs.load_spec(EXAMPLES / "toolbox_1.toml")
+    return p, qs.verify(p, _hand(p, "manual"), time_domain=False)
+
+
+def test_toolbox1_manual_matches_reference(toolbox1):
+    _, r = toolbox1
+    assert r.certified
+    st = r.check("stability")
+    assert st.worst_excess_db == pytest.approx(-0.34, abs=0.05)
+    assert 60 < st.at_frequency < 72
+    od = r.check("output_disturbance")
+    assert od.worst_excess_db == pytest.approx(-0.01, abs=0.05)
+    assert od.at_frequency == pytest.approx(r.omega.min())
+    assert r.check("input_disturbance").worst_excess_db == pytest.approx(-11.6, abs=0.05)
+    assert r.n_unstable == 0
+
+
+def test_default_verification_set_is_dense(toolbox1):
+    p, r = toolbox1
+    values, nominal, _ = verification_samples(p)
+    assert values.shape[0] >= 4000
+    assert r.n_plants == values.shape[0]
+    assert np.allclose(values[nominal], p.plant.nominal_values())
+    # every vertex of the box is in the set
+    k = values[:, :3]
+    for corner in [(1, 1, 20), (10, 5, 30), (1, 5, 30), (10, 1, 20)]:
+        assert np.any(np.all(np.isclose(k, corner), axis=1))
+    assert r.omega.size >= 2000
+    assert r.omega.min() <= p.design_omega.min() / 10 * 1.0001
+    assert r.omega.max() >= p.design_omega.max() * 10 / 1.0001
+
+
+def test_vectorized_excess_equals_plant_by_plant_control_oracle():
+    p = qs.load_spec(EXAMPLES / "toolbox_1.toml")
+    d = _hand(p, "manual")
+    rng = np.random.default_rng(3)
+    values = qs.plant.sample_parameters(p.plant.parameters, "random", 12, 5)
+    w = np.logspace(-2, 3, 150)
+    r = qs.verify(p, d, omega=w, values=values, time_domain=False)
+    g = d.controller
+    worst = {"stability": -np.inf, "input_disturbance": -np.inf}
+    for row in r.parameters:
+        k, a, b = row
+        plant = control.tf([k], [1, a + b, a * b])
+        loop = plant * g
+        t = control.feedback(loop, 1)
+        ps = control.feedback(plant, g)
+        tj = np.abs(t(1j * w))
+        psj = np.abs(ps(1j * w))
+        worst["stability"] = max(worst["stability"], np.max(20 * np.log10(tj / 1.2)))
+        band = w <= 50
+        worst["input_disturbance"] = max(worst["input_disturbance"],
+                                         np.max(20 * np.log10(psj[band] / 0.01)))
+    assert rng is not None
+    for name, ref in worst.items():
+        assert r.check(name).worst_excess_db == pytest.approx(ref, abs=1e-6)
+
+
+def test_closed_loop_poles_match_python_control():
+    p = qs.load_spec(EXAMPLES / "toolbox_2.toml")
+    d = _hand(p, "manual")
+    values = qs.plant.sample_parameters(p.plant.parameters, "vertices")
+    r = qs.verify(p, d, values=values, time_domain=False, omega=np.logspace(-1, 2, 50))
+    for row, max_re in zip(r.parameters, r.max_pole_real, strict=True):
+        k, a = row
+        cl = control.feedback(control.tf([k * a], [1, a, 0]) * d.controller, 1)
+        assert max_re == pytest.approx(np.max(cl.poles().real), rel=1e-6)
+
+
+def test_fip_paper_design_destabilizes_the_family():
+    """DESIGN.md: the printed G stabilizes neither the printed plant nor the physical model."""
+    p = qs.load_spec(EXAMPLES / "fip_paper.toml")
+    r = qs.verify(p, _hand(p, "paper_qft"), time_domain=False)
+    assert not r.certified
+    assert r.n_unstable == r.n_plants
+    printed = qs.load_spec(EXAMPLES / "fip_printed.toml")
+    rp = qs.verify(printed, _hand(printed, "paper_qft"), time_domain=False)
+    assert rp.n_unstable == 1
+    # closed-loop poles near 1.03e4 ± 2.04e4j (DESIGN.md, re-derived there by hand)
+    assert rp.max_pole_real[0] == pytest.approx(1.03e4, rel=0.02)
+
+
+def test_s_zero_cancellation_pid_on_printed_plant():
+    """PID on the printed plant: closed-loop poles -15647, -177.5, -90.4 (DESIGN.md);
+    L = P G has the factor s in numerator (P) and denominator (PID): cancelled."""
+    p = qs.load_spec(EXAMPLES / "fip_printed.toml")
+    r = qs.verify(p, _hand(p, "paper_pid"))
+    assert r.n_unstable == 0
+    assert r.max_pole_real[0] == pytest.approx(-90.4, abs=0.2)
+    assert r.step.nominal_overshoot_pct == pytest.approx(0.24, abs=0.02)
+    assert not r.step.u_bounded  # improper PID: impulse in u
+    assert any("improper" in n for n in r.notes)
+
+
+def test_tracking_without_prefilter_uses_unit_prefilter_and_reports_spread():
+    p = qs.load_spec(EXAMPLES / "toolbox_2.toml")
+    h = p.hand_design("manual")
+    r = qs.verify(p, qs.Design(h.controller, None, name="G only"), time_domain=False)
+    assert any("F = 1" in n for n in r.notes)
+    assert r.spread is not None
+    assert r.spread["worst_db"] <= 1e-3  # the manual's G leaves room for a prefilter
+    # F = 1 violates the upper tracking bound somewhere (the manual needs its F)
+    assert r.check("tracking").worst_excess_db > 0.5
+
+
+def test_certified_requires_family_stability():
+    """A loop that meets the magnitude specs but has an unstable closed loop is not certified."""
+    plant = qs.ExpressionPlant(["1"], ["1", "-1"], [])  # 1/(s-1)
+    prob = qs.Problem(name="unstable", plant=plant, specs=[qs.Spec.stability(1e6)],
+                      design_omega=[1.0])
+    # G = 0.5: L = 0.5/(s-1), closed-loop pole at +0.5 although |T| is finite everywhere
+    r = qs.verify(prob, qs.Design(qs.ZPK(0.5)), time_domain=False)
+    assert r.checks[0].passed
+    assert r.n_unstable == 1
+    assert not r.certified
+    r2 = qs.verify(prob, qs.Design(qs.ZPK(5.0)), time_domain=False)
+    assert r2.n_unstable == 0 and r2.certified
+
+
+def test_batched_roots_and_steps_against_scipy():
+    import scipy.signal as sig
+
+    rng = np.random.default_rng(1)
+    polys = []
+    for _ in range(20):
+        roots = -rng.uniform(0.1, 50, size=4)
+        polys.append(np.poly(roots))
+    polys = np.array(polys)
+    for r, c in zip(batched_roots(polys), polys, strict=True):
+        assert np.allclose(np.sort(r.real), np.sort(np.roots(c).real), rtol=1e-8)
+    num = np.array([[0, 0, 1.0, 2.0], [0, 0, 0, 30.0]])
+    trimmed = [np.array([1.0, 2.0]), np.array([30.0])]
+    den = np.array([[1, 3.0, 4.0, 2.0], [1, 6.0, 11.0, 6.0]])
+    res = step_batch(num, den, 10.0, 1001, keep=2)
+    for i in range(2):
+        _, y = sig.step((trimmed[i], den[i]), T=res.t)
+        assert np.allclose(res.curves[i], y, atol=1e-6)
+    assert np.allclose(res.final, [1.0, 5.0])
