@@ -14,6 +14,9 @@ Returns: :class:`Expression`, whose ``evaluate(env)`` gives an ndarray.
 from __future__ import annotations
 
 import ast
+import difflib
+import math
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -34,6 +37,10 @@ FUNCTIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 }
 
 _MAX_LENGTH = 2000
+# Nesting depth of the compiled tree (parentheses, powers, signs, calls). Chains
+# of + - or * / are compiled as one flat fold and count once, so a long sum of
+# terms is never "too deep"; the limit keeps evaluation far from Python's
+# recursion limit.
 _MAX_DEPTH = 60
 
 _BINARY = {
@@ -42,6 +49,13 @@ _BINARY = {
     ast.Mult: np.multiply,
     ast.Div: np.divide,
     ast.Pow: np.power,
+}
+
+_CHAINS = ((ast.Add, ast.Sub), (ast.Mult, ast.Div))
+
+_OPERATOR_TEXT = {
+    ast.FloorDiv: "//", ast.Mod: "%", ast.MatMult: "@", ast.LShift: "<<", ast.RShift: ">>",
+    ast.BitOr: "|", ast.BitXor: "^", ast.BitAnd: "&", ast.Invert: "~", ast.Not: "not",
 }
 
 _Evaluator = Callable[[Mapping[str, np.ndarray]], np.ndarray]
@@ -96,7 +110,7 @@ def parse_expression(value: object, allowed: Sequence[str], *, what: str = "expr
     if isinstance(value, bool):
         raise SpecError(f"{what}: expected a number or an expression string, got a boolean")
     if isinstance(value, int | float):
-        number = float(value)
+        number = _as_float(value)
         return Expression(repr(value), frozenset(), lambda env, c=number: np.float64(c))
     if not isinstance(value, str):
         raise SpecError(f"{what}: expected a number or an expression string, "
@@ -107,7 +121,11 @@ def parse_expression(value: object, allowed: Sequence[str], *, what: str = "expr
     if len(text) > _MAX_LENGTH:
         raise SpecError(f"{what}: expression longer than {_MAX_LENGTH} characters")
     try:
-        tree = ast.parse(text, mode="eval")
+        with warnings.catch_warnings():
+            # e.g. invalid escape sequences in a string literal: the string is
+            # rejected below anyway, and nothing may be printed around the error.
+            warnings.simplefilter("ignore")
+            tree = ast.parse(text, mode="eval")
     except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
         detail = getattr(exc, "msg", None) or type(exc).__name__
         raise SpecError(f"{what}: cannot parse {text!r} ({detail})") from None
@@ -126,10 +144,7 @@ def _compile(node: ast.AST, allowed: frozenset[str], used: set[str], what: str, 
         if isinstance(node.value, bool) or not isinstance(node.value, int | float):
             raise SpecError(f"{what}: only numbers are allowed as constants in {text!r}, "
                             f"found {node.value!r}")
-        try:
-            number = float(node.value)
-        except OverflowError:
-            number = float("inf")
+        number = _as_float(node.value)
         return lambda env, c=number: np.float64(c)
     if isinstance(node, ast.Name):
         name = node.id
@@ -141,6 +156,9 @@ def _compile(node: ast.AST, allowed: frozenset[str], used: set[str], what: str, 
         used.add(name)
         return lambda env, n=name: env[n]
     if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
+        group = next((g for g in _CHAINS if isinstance(node.op, g)), None)
+        if group is not None:
+            return _compile_chain(node, group, allowed, used, what, text, nxt)
         fn = _BINARY[type(node.op)]
         left = _compile(node.left, allowed, used, what, text, nxt)
         right = _compile(node.right, allowed, used, what, text, nxt)
@@ -151,24 +169,62 @@ def _compile(node: ast.AST, allowed: frozenset[str], used: set[str], what: str, 
             return lambda env: np.negative(operand(env))
         return operand
     if isinstance(node, ast.Call):
-        if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
-            shown = node.func.id if isinstance(node.func, ast.Name) else "a non-name callee"
-            raise SpecError(f"{what}: function {shown!r} is not allowed in {text!r}; "
-                            f"allowed: {', '.join(FUNCTIONS)}")
+        if not isinstance(node.func, ast.Name):
+            raise SpecError(f"{what}: {_node_kind(node.func)} not allowed as a callee in "
+                            f"{text!r}; only {', '.join(FUNCTIONS)} may be called")
+        if node.func.id not in FUNCTIONS:
+            hint = _nearest(node.func.id, sorted(FUNCTIONS))
+            extra = f" (did you mean '{hint}'?)" if hint else ""
+            raise SpecError(f"{what}: function '{node.func.id}' is not allowed in {text!r}"
+                            f"{extra}; allowed: {', '.join(FUNCTIONS)}")
         if node.keywords or len(node.args) != 1 or isinstance(node.args[0], ast.Starred):
             raise SpecError(f"{what}: {node.func.id}() takes exactly one argument in {text!r}")
         fn = FUNCTIONS[node.func.id]
         arg = _compile(node.args[0], allowed, used, what, text, nxt)
         return lambda env: fn(arg(env))
-    kind = {ast.Attribute: "attribute access", ast.Subscript: "subscripts",
+    raise SpecError(f"{what}: {_node_kind(node)} not allowed in {text!r}; only numbers, "
+                    f"names, + - * / **, parentheses and {', '.join(FUNCTIONS)}() are allowed")
+
+
+def _compile_chain(node: ast.BinOp, group: tuple[type, ...], allowed: frozenset[str],
+                   used: set[str], what: str, text: str, depth: int) -> _Evaluator:
+    # a + b - c + d parses as (((a + b) - c) + d); walking the left spine
+    # iteratively keeps long sums and products flat. The fold applies the same
+    # operations in the same order, so the result is bit-identical.
+    steps: list[tuple[Callable, ast.AST]] = []
+    while isinstance(node, ast.BinOp) and isinstance(node.op, group):
+        steps.append((_BINARY[type(node.op)], node.right))
+        node = node.left
+    steps.reverse()
+    first = _compile(node, allowed, used, what, text, depth)
+    rest = [(fn, _compile(right, allowed, used, what, text, depth)) for fn, right in steps]
+
+    def run(env: Mapping[str, np.ndarray]) -> np.ndarray:
+        acc = first(env)
+        for fn, operand in rest:
+            acc = fn(acc, operand(env))
+        return acc
+
+    return run
+
+
+def _node_kind(node: ast.AST) -> str:
+    if isinstance(node, ast.BinOp | ast.UnaryOp):
+        op = _OPERATOR_TEXT.get(type(node.op), type(node.op).__name__)
+        return f"operator '{op}'"
+    return {ast.Attribute: "attribute access", ast.Subscript: "subscripts",
             ast.Lambda: "lambda", ast.Compare: "comparisons", ast.BoolOp: "boolean operators",
-            ast.IfExp: "conditional expressions"}.get(type(node), type(node).__name__)
-    raise SpecError(f"{what}: {kind} not allowed in {text!r}; only numbers, names, "
-                    f"+ - * / **, parentheses and {', '.join(FUNCTIONS)}() are allowed")
+            ast.IfExp: "conditional expressions", ast.Call: "function call",
+            ast.Constant: "constant"}.get(type(node), type(node).__name__)
+
+
+def _as_float(value: int | float) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # an integer beyond the float range
+        return math.inf if value > 0 else -math.inf
 
 
 def _nearest(word: str, options: Sequence[str]) -> str | None:
-    import difflib
-
     match = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
     return match[0] if match else None

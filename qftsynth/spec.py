@@ -68,6 +68,15 @@ _HAND_KEYS = {"name", "controller", "prefilter"}
 _TF_COEFF_KEYS = {"num", "den"}
 _TF_ZPK_KEYS = {"gain", "zeros", "poles"}
 
+# TOML integers are 64-bit (TOML 1.0, "Integer"); tomllib accepts any length.
+_INT64 = (-(2 ** 63), 2 ** 63 - 1)
+# Frequencies [rad/s] outside this range are a unit mistake, and the default
+# check grid (a decade beyond the design frequencies) must stay finite and > 0.
+_OMEGA_RANGE = (1e-12, 1e12)
+# Most parameter samples one sample set (templates, verification grid, random
+# verification samples, vertices) may have; the loader evaluates every set.
+_MAX_SAMPLES = 250_000
+
 
 def load_spec(path: str | os.PathLike[str]) -> Problem:
     """Read and validate a spec file.
@@ -108,11 +117,35 @@ def loads_spec(text: str, *, file: str = "<string>") -> Problem:
     except (RecursionError, MemoryError):
         raise SpecError("malformed TOML: nested too deeply", file=file) from None
     try:
-        return _Loader(file).problem(data)
+        _check_integers(data, None, None)
+        # Every number is checked for finiteness explicitly; numpy's overflow
+        # warnings would only add noise around the one error message.
+        with np.errstate(all="ignore"):
+            return _Loader(file).problem(data)
     except SpecError as exc:
         raise exc.located(file=file) from None
     except RecursionError:
         raise SpecError("spec nested too deeply", file=file) from None
+
+
+def _check_integers(value: Any, table: str | None, key: str | None) -> None:
+    """Reject integers that TOML does not allow (beyond 64 bits): no float holds them."""
+    if isinstance(value, bool):
+        return
+    if isinstance(value, int):
+        if not _INT64[0] <= value <= _INT64[1]:
+            raise SpecError("integer out of the 64-bit range of TOML; write a float "
+                            "such as 1e30 if that is really meant", table=table, key=key)
+    elif isinstance(value, Mapping):
+        inner = key if table is None else (f"{table}.{key}" if key is not None else table)
+        for k, v in value.items():
+            _check_integers(v, inner, k)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            if isinstance(v, Mapping):
+                _check_integers(v, f"{key if table is None else f'{table}.{key}'}[{i}]", None)
+            else:
+                _check_integers(v, table, key)
 
 
 def _nearest(word: str, options: set[str] | list[str]) -> str | None:
@@ -222,6 +255,10 @@ class _Loader:
                                        f"[{lo:g}, {hi:g}]", where, "nominal")
                 out.append(Parameter(key, lo, hi, nominal))
             else:
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise self.err(f"expected a number (a fixed constant) or a table "
+                                   f"{{nominal, min, max}}, got {_kind(value)}",
+                                   "plant.parameters", key)
                 v = self.number(value, "plant.parameters", key)
                 out.append(Parameter.fixed(key, v))
         return out
@@ -311,6 +348,7 @@ class _Loader:
                     not math.isfinite(w) or w <= 0:
                 raise self.err(f"entry {i} must be a finite number > 0 rad/s, got {w!r}",
                                "frequencies", "design")
+            self.omega_in_range(w, "frequencies", "design")
         check = None
         if "check" in t:
             c = self.table(t["check"], "frequencies.check", _CHECK_KEYS, ("min", "max"))
@@ -318,6 +356,8 @@ class _Loader:
             hi = self.number(c["max"], "frequencies.check", "max", positive=True)
             if lo >= hi:
                 raise self.err(f"min {lo:g} >= max {hi:g}", "frequencies.check", "min")
+            self.omega_in_range(lo, "frequencies.check", "min")
+            self.omega_in_range(hi, "frequencies.check", "max")
             n = int(self.number(c.get("points", 2000), "frequencies.check", "points",
                                 integer=True, minimum=2))
             if n > 200000:
@@ -326,6 +366,12 @@ class _Loader:
             check = np.logspace(math.log10(lo), math.log10(hi), n)
             check = np.union1d(check, np.asarray(design, dtype=float))
         return np.asarray(design, dtype=float), check
+
+    def omega_in_range(self, w: float, table: str, key: str) -> None:
+        lo, hi = _OMEGA_RANGE
+        if not lo <= w <= hi:
+            raise self.err(f"frequency {w:g} rad/s is outside [{lo:g}, {hi:g}] rad/s "
+                           "(frequencies are in rad/s)", table, key)
 
     def specs(self, value: Any) -> list[Spec]:
         if not isinstance(value, list) or not value:
@@ -420,7 +466,9 @@ class _Loader:
 
     def prefilter(self, value: Any) -> PrefilterStructure:
         t = self.table(value, "prefilter", _PREFILTER_KEYS)
-        kwargs = {"real_poles": 0} if t else {}
+        # Omitted counts are 0 (CONTRACT §1), also in an empty [prefilter] table;
+        # only a missing table gets the default structure.
+        kwargs: dict[str, int] = {"real_poles": 0}
         for key in _PREFILTER_KEYS:
             if key in t:
                 kwargs[key] = int(self.number(t[key], "prefilter", key, integer=True,
@@ -456,13 +504,14 @@ class _Loader:
         plant = problem.plant
         n_unc = len(plant.uncertain)
         pts = problem.sampling.resolved_points(n_unc)
+        ver = problem.verification
+        k = ver.grid_points(n_unc, pts if problem.sampling.method == "grid" else None)
+        self.check_sample_counts(problem, n_unc, pts, k)
         samples = [plant.nominal_values()[None, :],
                    sample_parameters(plant.parameters, problem.sampling.method, pts,
                                      problem.sampling.seed)]
         if n_unc:
             samples.append(sample_parameters(plant.parameters, "vertices"))
-            ver = problem.verification
-            k = ver.grid_points(n_unc, pts if problem.sampling.method == "grid" else None)
             samples.append(sample_parameters(plant.parameters, "grid", k))
             if ver.random:
                 samples.append(sample_parameters(plant.parameters, "random", ver.random,
@@ -471,6 +520,36 @@ class _Loader:
             plant.validate(np.concatenate(samples))
         except SpecError as exc:
             raise exc.located(file=self.file) from None
+
+
+    def check_sample_counts(self, problem: Problem, n_unc: int, pts: int | None,
+                            k: int) -> None:
+        # Counted before sampling: a huge request must be an error, not an
+        # allocation of terabytes or a loader that never returns.
+        if n_unc == 0:
+            return
+        limit = _MAX_SAMPLES
+        vertices = 2 ** n_unc
+        if vertices > limit:
+            raise self.err(f"{n_unc} uncertain parameters give {vertices:,} vertices "
+                           f"(more than {limit:,}); fix some parameters (min = max)",
+                           "plant.parameters")
+        method = problem.sampling.method
+        n_design = {"grid": (pts or 0) ** n_unc, "vertices": vertices,
+                    "edges": n_unc * 2 ** (n_unc - 1) * (pts or 0),
+                    "random": pts or 0}[method]
+        if n_design > limit:
+            raise self.err(f"{method} sampling with {pts} points and {n_unc} uncertain "
+                           f"parameters gives {n_design:,} plants (more than {limit:,}); "
+                           "use fewer points", "templates", "points")
+        ver = problem.verification
+        if k ** n_unc > limit:
+            raise self.err(f"a verification grid of {k} points per parameter with {n_unc} "
+                           f"uncertain parameters has {k ** n_unc:,} plants (more than "
+                           f"{limit:,}); use fewer points", "verification", "points")
+        if ver.random > limit:
+            raise self.err(f"{ver.random:,} random verification samples are more than "
+                           f"{limit:,}", "verification", "random")
 
 
 def parse_tf(value: Any) -> ZPK:
@@ -506,9 +585,11 @@ def parse_tf(value: Any) -> ZPK:
         if np.all(num == 0):
             raise SpecError("numerator is identically zero")
         try:
-            return ZPK.from_coeffs(num, den)
-        except ValueError as exc:
-            raise SpecError(f"invalid transfer function: {exc}") from None
+            with np.errstate(all="ignore"):
+                return ZPK.from_coeffs(num, den)
+        except ValueError as exc:  # includes numpy.linalg.LinAlgError
+            raise SpecError(f"invalid transfer function: {exc} (do the coefficients span "
+                            "too many decades? write it as {gain, zeros, poles})") from None
     for key in keys - _TF_ZPK_KEYS:
         hint = _nearest(key, _TF_COEFF_KEYS | _TF_ZPK_KEYS)
         raise SpecError(f"unknown transfer function key '{key}'"
@@ -553,7 +634,7 @@ def _root_list(value: Any, what: str) -> np.ndarray:
         if isinstance(r, bool):
             raise SpecError(f"{what}[{i}]: expected a number or a complex string")
         if isinstance(r, int | float):
-            c = complex(float(r), 0.0)
+            c = complex(_as_float(r), 0.0)
         elif isinstance(r, str):
             try:
                 c = complex(r.replace(" ", ""))
@@ -562,13 +643,20 @@ def _root_list(value: Any, what: str) -> np.ndarray:
                                 "(write e.g. \"-2.8+2.8566j\")") from None
         elif isinstance(r, list) and len(r) == 2 and all(
                 isinstance(x, int | float) and not isinstance(x, bool) for x in r):
-            c = complex(float(r[0]), float(r[1]))
+            c = complex(_as_float(r[0]), _as_float(r[1]))
         else:
             raise SpecError(f"{what}[{i}]: expected a number, a complex string or [re, im]")
         if not (math.isfinite(c.real) and math.isfinite(c.imag)):
             raise SpecError(f"{what}[{i}]: must be finite")
         out.append(c)
     return np.array(out, dtype=complex)
+
+
+def _as_float(value: int | float) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # an integer beyond the float range
+        return math.inf if value > 0 else -math.inf
 
 
 def _kind(value: Any) -> str:
