@@ -268,15 +268,40 @@ class CallablePlant(PlantFamily):
     parameters : sequence of Parameter
     delay : float, optional
         Time delay [s] common to the family.
+    evaluation : {"auto", "control"}, optional
+        How P(jω) is computed from the factory's system. ``"auto"`` (default):
+        a transfer function by Horner's rule on its numerator and denominator
+        (kept apart, so a pole on the jω axis shows as a zero denominator), a
+        state space by one batched LU solve of (jωI − A) x = B over all
+        frequencies (the same arithmetic as python-control's own fallback,
+        without its per-frequency Python overhead). ``"control"``: the
+        system's own evaluation ``sys(1j*omega)``.
+
+    Notes
+    -----
+    :meth:`response` spreads the samples over joblib workers in a few large
+    chunks (three per worker). The backend is never chosen here: whatever
+    ``joblib.parallel_config`` selects (loky processes by default, threads, a
+    dask cluster, ...) is used. Results do not depend on ``n_jobs`` or on the
+    backend: each sample is evaluated by the same code in any chunk.
     """
 
     def __init__(self, factory: Callable[..., object], parameters: Sequence[Parameter], *,
-                 delay: float = 0.0) -> None:
+                 delay: float = 0.0, evaluation: str = "auto") -> None:
         if not callable(factory):
             raise SpecError("CallablePlant needs a callable factory")
+        if evaluation not in _EVALUATIONS:
+            raise SpecError(f"unknown evaluation '{evaluation}'; use one of "
+                            f"{', '.join(_EVALUATIONS)}")
         self.factory = factory
         self.parameters = tuple(parameters)
+        names = [p.name for p in self.parameters]
+        if len(set(names)) != len(names):
+            raise SpecError("parameter names must be unique")
         self.delay = float(delay)
+        if not math.isfinite(self.delay) or self.delay < 0:
+            raise SpecError(f"delay must be finite and >= 0, got {self.delay:g}")
+        self.evaluation = evaluation
 
     def _call(self, row: np.ndarray):
         return self.factory(**{p.name: float(v) for p, v in zip(self.parameters, row,
@@ -285,26 +310,39 @@ class CallablePlant(PlantFamily):
     def lti(self, values: np.ndarray):
         return self._call(np.atleast_2d(values)[0])
 
-    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1,
+    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int | None = 1,
                  chunk_size: int | None = None) -> PlantResponse:
-        from joblib import Parallel, delayed
+        """P(jω) for parameter rows ``values`` (n, n_parameters) at ``omega`` (n_freq,).
+
+        ``n_jobs`` follows joblib: 1 evaluates in this process, -1 uses every
+        worker of the active backend, None takes ``n_jobs`` from
+        ``joblib.parallel_config``.
+        """
+        from joblib import Parallel, delayed, effective_n_jobs
 
         values = np.atleast_2d(np.asarray(values, dtype=float))
-        omega = np.asarray(omega, dtype=float)
+        omega = np.asarray(omega, dtype=float).reshape(-1)
         n = values.shape[0]
+        workers = 1 if n_jobs == 1 else max(1, int(effective_n_jobs(n_jobs)))
         if chunk_size is None:
-            workers = n_jobs if n_jobs > 0 else 8
-            chunk_size = max(1, math.ceil(n / (4 * max(workers, 1))))
+            chunk_size = max(1, math.ceil(n / (_CHUNKS_PER_WORKER * workers)))
         chunks = [values[i:i + chunk_size] for i in range(0, n, chunk_size)]
-        if n_jobs == 1 or len(chunks) == 1:
-            parts = [_callable_chunk(self.factory, self.names, c, omega) for c in chunks]
+        args = (self.factory, self.names, omega, self.evaluation)
+        if workers == 1 or len(chunks) <= 1:
+            parts = [_callable_chunk(c, *args) for c in chunks]
         else:
-            parts = Parallel(n_jobs=n_jobs)(
-                delayed(_callable_chunk)(self.factory, self.names, c, omega) for c in chunks)
-        value = np.concatenate(parts, axis=0) if parts else np.zeros((0, omega.size), complex)
+            # no backend argument: joblib.parallel_config decides (loky, threads, dask, ...)
+            parts = Parallel(n_jobs=n_jobs, batch_size=1)(
+                delayed(_callable_chunk)(c, *args) for c in chunks)
+        if parts:
+            num = np.concatenate([p[0] for p in parts], axis=0)
+            den = np.concatenate([p[1] for p in parts], axis=0)
+        else:
+            num = np.zeros((0, omega.size), complex)
+            den = np.ones((0, omega.size), complex)
         if self.delay:
-            value = value * np.exp(-1j * omega[None, :] * self.delay)
-        return PlantResponse(value, np.ones_like(value))
+            num = num * np.exp(-1j * omega[None, :] * self.delay)
+        return PlantResponse(num, den)
 
     def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         import control
@@ -327,13 +365,82 @@ class CallablePlant(PlantFamily):
         return np.full(np.atleast_2d(values).shape[0], self.delay)
 
 
-def _callable_chunk(factory: Callable[..., object], names: tuple[str, ...],
-                    rows: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    out = np.empty((rows.shape[0], omega.size), dtype=complex)
+_EVALUATIONS = ("auto", "control")
+_CHUNKS_PER_WORKER = 3
+# complex entries of the (n_freq, n_states, n_states) stack solved at once
+_SOLVE_BLOCK = 1 << 20
+
+
+def _callable_chunk(rows: np.ndarray, factory: Callable[..., object], names: tuple[str, ...],
+                    omega: np.ndarray, evaluation: str) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluate ``factory`` at each row: (num, den), each (n_rows, n_freq)."""
+    import control
+
+    s = 1j * omega
+    num = np.empty((rows.shape[0], omega.size), dtype=complex)
+    den = np.ones((rows.shape[0], omega.size), dtype=complex)
     for i, row in enumerate(rows):
-        sys = factory(**{k: float(v) for k, v in zip(names, row, strict=True)})
-        out[i] = np.asarray(sys(1j * omega), dtype=complex).reshape(-1)
-    return out
+        params = {k: float(v) for k, v in zip(names, row, strict=True)}
+        sys = factory(**params)
+        _check_system(sys, params, control)
+        if evaluation == "control":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                num[i] = np.asarray(sys(s, warn_infinite=False), dtype=complex).reshape(-1)
+        elif isinstance(sys, control.TransferFunction):
+            num[i] = _horner(np.asarray(sys.num[0][0], dtype=float)[None, :], s[None, :])[0]
+            den[i] = _horner(np.asarray(sys.den[0][0], dtype=float)[None, :], s[None, :])[0]
+        else:
+            num[i], den[i] = _ss_response(np.asarray(sys.A, dtype=float),
+                                          np.asarray(sys.B, dtype=float),
+                                          np.asarray(sys.C, dtype=float),
+                                          np.asarray(sys.D, dtype=float), s)
+    return num, den
+
+
+def _check_system(sys: object, params: dict[str, float], control) -> None:
+    where = _format_row(np.array(list(params.values())), list(params))
+    if not isinstance(sys, control.TransferFunction | control.StateSpace):
+        raise SpecError(f"plant factory returned {type(sys).__name__} at {where}; it must "
+                        "return a control.TransferFunction or control.StateSpace")
+    if sys.ninputs != 1 or sys.noutputs != 1:
+        raise SpecError(f"plant factory returned a {sys.noutputs}x{sys.ninputs} system at "
+                        f"{where}; QFT here needs a SISO plant")
+    if not sys.isctime():
+        raise SpecError(f"plant factory returned a discrete-time system (dt = {sys.dt}) at "
+                        f"{where}; give the continuous-time plant")
+
+
+def _ss_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, s: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """C (sI − A)^{-1} B + D of a SISO state space at s (m,) as (num, den) values.
+
+    An exactly singular sI − A (a pole at that s) gives den = 0 there.
+    """
+    n = a.shape[0]
+    num = np.full(s.size, d[0, 0] if d.size else 0.0, dtype=complex)
+    den = np.ones(s.size, dtype=complex)
+    if n == 0:
+        return num, den
+    diag = np.arange(n)
+    block = max(1, _SOLVE_BLOCK // (n * n))
+    for start in range(0, s.size, block):
+        sl = slice(start, start + block)
+        m = np.empty((s[sl].size, n, n), dtype=complex)
+        m[:] = -a
+        m[:, diag, diag] += s[sl, None]
+        try:
+            x = np.linalg.solve(m, b)
+        except np.linalg.LinAlgError:
+            x = np.empty((m.shape[0], n, 1), dtype=complex)
+            for k in range(m.shape[0]):
+                try:
+                    x[k] = np.linalg.solve(m[k], b)
+                except np.linalg.LinAlgError:
+                    x[k] = 0.0
+                    den[start + k] = 0.0
+        num[sl] += (c @ x)[:, 0, 0]
+    num[den == 0] = 1.0
+    return num, den
 
 
 def _horner(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -374,9 +481,12 @@ def sample_parameters(parameters: Sequence[Parameter], method: str = "grid",
     ----------
     parameters : sequence of Parameter
     method : {"grid", "vertices", "edges", "random"}
-        grid: ``points`` values per uncertain parameter (full tensor grid);
-        vertices: the 2^n corners; edges: ``points`` values along each of the
-        n·2^(n−1) edges of the box; random: ``points`` uniform samples in total.
+        grid: ``points`` values per uncertain parameter, both ends included
+        (full tensor grid, points^n rows); vertices: the 2^n corners; edges:
+        ``points`` values along each of the n·2^(n−1) edges of the box, corners
+        shared (2^n + n·2^(n−1)·(points − 2) distinct rows); random: ``points``
+        uniform samples in total, in [min, max). Fixed parameters keep their
+        value in every row.
     points : int
         See ``method``; default :func:`default_grid_points` (grid, edges) or 1000 (random).
     seed : int
@@ -386,41 +496,57 @@ def sample_parameters(parameters: Sequence[Parameter], method: str = "grid",
     -------
     ndarray, shape (n_samples, n_parameters)
         The nominal is NOT included; callers append it.
+
+    Raises
+    ------
+    SpecError
+        Unknown method, or ``points`` not a positive integer (at least 2 for
+        grid and edges).
     """
     params = tuple(parameters)
+    if method not in SAMPLING_METHODS:
+        raise SpecError(f"unknown sampling method '{method}'; use one of "
+                        f"{', '.join(SAMPLING_METHODS)}", table="templates", key="method")
+    if points is not None and (isinstance(points, bool) or
+                               not isinstance(points, int | np.integer) or points < 1):
+        raise SpecError(f"points must be a positive integer, got {points!r}",
+                        table="templates", key="points")
+    if method in ("grid", "edges") and points == 1:
+        raise SpecError("grid and edges sampling need at least 2 points per parameter "
+                        "(the two ends of its range)", table="templates", key="points")
     unc = [i for i, p in enumerate(params) if p.uncertain]
     base = np.array([p.nominal for p in params], dtype=float)
     if not unc:
         return base[None, :].copy()
     lo = np.array([params[i].min for i in unc])
     hi = np.array([params[i].max for i in unc])
+    m = len(unc)
     if method == "grid":
-        k = points or default_grid_points(len(unc))
+        k = int(points) if points is not None else default_grid_points(m)
         axes = [np.linspace(a, b, k) for a, b in zip(lo, hi, strict=True)]
-        unit = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(unc))
+        unit = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m)
     elif method == "vertices":
         unit = np.array(list(itertools.product(*zip(lo, hi, strict=True))), dtype=float)
     elif method == "edges":
-        k = points or default_grid_points(len(unc))
+        k = int(points) if points is not None else default_grid_points(m)
         rows = []
-        m = len(unc)
-        t = np.linspace(0.0, 1.0, k)
         for free in range(m):
             others = [j for j in range(m) if j != free]
+            # linspace returns both ends exactly, so corners shared by several
+            # edges are bit-identical and np.unique merges them (lo + 1.0*(hi - lo)
+            # can miss hi by an ulp, e.g. for [-1, 0.3])
+            along = np.linspace(lo[free], hi[free], k)
             for corner in itertools.product((0, 1), repeat=m - 1):
                 block = np.empty((k, m))
                 for j, c in zip(others, corner, strict=True):
                     block[:, j] = hi[j] if c else lo[j]
-                block[:, free] = lo[free] + t * (hi[free] - lo[free])
+                block[:, free] = along
                 rows.append(block)
         unit = np.unique(np.concatenate(rows), axis=0)
-    elif method == "random":
-        k = points or 1000
-        rng = np.random.default_rng(seed)
-        unit = lo + rng.random((k, len(unc))) * (hi - lo)
     else:
-        raise SpecError(f"unknown sampling method '{method}'; use one of "
-                        f"{', '.join(SAMPLING_METHODS)}", table="templates", key="method")
+        k = int(points) if points is not None else 1000
+        rng = np.random.default_rng(seed)
+        unit = lo + rng.random((k, m)) * (hi - lo)
     out = np.repeat(base[None, :], unit.shape[0], axis=0)
     out[:, unc] = unit
     return out

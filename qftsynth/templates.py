@@ -57,17 +57,39 @@ class Templates:
         omega = np.asarray(self.omega, dtype=float)
         response = np.asarray(self.response, dtype=complex)
         params = np.asarray(self.parameters, dtype=float)
-        if omega.ndim != 1 or response.ndim != 2 or response.shape[1] != omega.size:
-            raise ValueError(f"Templates: response must be (n_plants, {omega.size}), "
+        names = tuple(self.names)
+        if omega.ndim != 1 or omega.size == 0:
+            raise ValueError(f"Templates: omega must be a non-empty 1-D array, got shape "
+                             f"{omega.shape}")
+        if response.ndim != 2 or response.shape[1] != omega.size or response.shape[0] == 0:
+            raise ValueError(f"Templates: response must be (n_plants >= 1, {omega.size}), "
                              f"got {response.shape}")
-        if params.ndim != 2 or params.shape[0] != response.shape[0] or \
-                params.shape[1] != len(self.names):
-            raise ValueError("Templates: parameters must be (n_plants, n_parameters)")
+        if params.ndim != 2 or params.shape != (response.shape[0], len(names)):
+            raise ValueError(f"Templates: parameters must be ({response.shape[0]}, "
+                             f"{len(names)}) = (n_plants, n_parameters), got {params.shape}")
+        if not all(isinstance(k, str) for k in names):
+            raise ValueError("Templates: names must be strings")
+        if isinstance(self.nominal_index, bool) or \
+                not isinstance(self.nominal_index, int | np.integer):
+            raise ValueError(f"Templates: nominal_index must be an integer, got "
+                             f"{self.nominal_index!r}")
         if not 0 <= self.nominal_index < response.shape[0]:
-            raise ValueError("Templates: nominal_index out of range")
+            raise ValueError(f"Templates: nominal_index {self.nominal_index} out of range "
+                             f"[0, {response.shape[0]})")
+        if not np.all(np.isfinite(omega)):
+            raise ValueError("Templates: omega must be finite")
+        if not np.all(np.isfinite(params)):
+            raise ValueError("Templates: parameters must be finite")
+        bad = np.argwhere(~np.isfinite(response))
+        if bad.size:
+            i, j = bad[0]
+            raise ValueError(f"Templates: response of plant {i} is not finite at "
+                             f"ω = {omega[j]:g} rad/s")
         object.__setattr__(self, "omega", omega)
         object.__setattr__(self, "response", response)
         object.__setattr__(self, "parameters", params)
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "nominal_index", int(self.nominal_index))
 
     @property
     def n_plants(self) -> int:
@@ -105,19 +127,13 @@ def plant_samples(problem: Problem, sampling: Sampling | None = None
     n_unc = len(plant.uncertain)
     pts = sampling.resolved_points(n_unc)
     values = sample_parameters(plant.parameters, sampling.method, pts, sampling.seed)
-    nominal = plant.nominal_values()
-    match = np.flatnonzero(np.all(values == nominal[None, :], axis=1))
-    if match.size:
-        idx = int(match[0])
-    else:
-        values = np.vstack([values, nominal[None, :]])
-        idx = values.shape[0] - 1
+    values, idx = _with_nominal(values, plant.nominal_values())
     return values, idx, sampling.describe(n_unc) if n_unc else "fixed plant (no uncertainty)"
 
 
 def templates(problem: Problem, omega: np.ndarray | None = None, *,
               sampling: Sampling | None = None, values: np.ndarray | None = None,
-              n_jobs: int = 1) -> Templates:
+              n_jobs: int | None = 1) -> Templates:
     """Compute the plant templates.
 
     Parameters
@@ -129,9 +145,12 @@ def templates(problem: Problem, omega: np.ndarray | None = None, *,
         Default: the problem's ``[templates]`` settings.
     values : ndarray, shape (n, n_parameters), optional
         Explicit parameter samples (the nominal is appended if absent).
-    n_jobs : int
-        Workers for callable plants (joblib; -1 = all cores). The backend is
-        taken from ``joblib.parallel_config`` if the caller set one.
+    n_jobs : int or None
+        Workers for callable plants (joblib: 1 = this process, -1 = every
+        worker of the backend, None = the ``n_jobs`` of
+        ``joblib.parallel_config``). The backend is always the one
+        ``joblib.parallel_config`` selects (loky processes by default); it is
+        never overridden here. Expression plants are vectorized and ignore it.
 
     Returns
     -------
@@ -140,21 +159,26 @@ def templates(problem: Problem, omega: np.ndarray | None = None, *,
     Raises
     ------
     QFTError
-        If a plant's response is not finite at some frequency (a plant pole
-        on the jω axis at a design frequency): move that frequency.
+        If a plant's response is infinite or zero at some frequency (a plant
+        pole or zero on the jω axis at that frequency; the message names it):
+        move that frequency. Also for malformed ``omega`` or ``values``.
     """
-    omega = problem.design_omega if omega is None else np.asarray(omega, dtype=float)
+    if omega is None:
+        omega = problem.design_omega
+    omega = np.atleast_1d(np.asarray(omega, dtype=float))
+    if omega.ndim != 1 or omega.size == 0 or not np.all(np.isfinite(omega)) or \
+            np.any(omega < 0):
+        raise QFTError("template frequencies must be a non-empty 1-D array of finite "
+                       "values >= 0 rad/s")
     if values is None:
         values, idx, how = plant_samples(problem, sampling)
     else:
         values = np.atleast_2d(np.asarray(values, dtype=float))
-        nominal = problem.plant.nominal_values()
-        match = np.flatnonzero(np.all(values == nominal[None, :], axis=1))
-        if match.size:
-            idx = int(match[0])
-        else:
-            values = np.vstack([values, nominal[None, :]])
-            idx = values.shape[0] - 1
+        n_par = len(problem.plant.parameters)
+        if values.ndim != 2 or values.shape[1] != n_par:
+            raise QFTError(f"values must have shape (n, {n_par}) (one column per parameter "
+                           f"{', '.join(problem.plant.names)}), got {values.shape}")
+        values, idx = _with_nominal(values, problem.plant.nominal_values())
         how = f"{values.shape[0]} given samples"
     response = family_response(problem.plant, values, omega, n_jobs=n_jobs)
     bad = ~np.isfinite(response) | (response == 0)
@@ -162,14 +186,23 @@ def templates(problem: Problem, omega: np.ndarray | None = None, *,
         i, j = np.argwhere(bad)[0]
         row = ", ".join(f"{k}={v:.6g}" for k, v in zip(problem.plant.names, values[i],
                                                         strict=True))
-        kind = "zero" if np.isfinite(response[i, j]) else "infinite"
-        raise QFTError(f"plant response is {kind} at ω = {omega[j]:g} rad/s for ({row}): a "
-                       "plant zero or pole lies on the jω axis there; move that frequency")
+        what = "zero" if np.isfinite(response[i, j]) else "pole"
+        raise QFTError(f"plant response is {'zero' if what == 'zero' else 'infinite'} at "
+                       f"ω = {omega[j]:g} rad/s for ({row}): a plant {what} lies on the jω "
+                       "axis there; move that frequency")
     return Templates(omega, response, values, problem.plant.names, idx, how)
 
 
+def _with_nominal(values: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, int]:
+    """The row of ``values`` equal to ``nominal``, appended when absent."""
+    match = np.flatnonzero(np.all(values == nominal[None, :], axis=1))
+    if match.size:
+        return values, int(match[0])
+    return np.vstack([values, nominal[None, :]]), values.shape[0]
+
+
 def family_response(plant: PlantFamily, values: np.ndarray, omega: np.ndarray, *,
-                    n_jobs: int = 1, chunk: int = 200_000) -> np.ndarray:
+                    n_jobs: int | None = 1, chunk: int = 200_000) -> np.ndarray:
     """P_i(jω) as one complex array (n, n_freq); chunked to bound memory."""
     out = np.empty((values.shape[0], np.asarray(omega).size), dtype=complex)
     step = max(1, chunk // max(1, np.asarray(omega).size))
