@@ -346,8 +346,10 @@ def union_intervals(lo: np.ndarray, hi: np.ndarray, k_max: int) -> np.ndarray:
     hard = np.flatnonzero(some & ~simple)
     if hard.size == 0:
         return out
-    lo_s = np.sort(lo[hard], axis=1)
-    hi_s = np.sort(hi[hard], axis=1)
+    lo_h = lo[hard]
+    lo_s = np.sort(lo_h, axis=1)
+    # an empty interval (lo = +inf) may carry any hi: it must not enter the sorted ends
+    hi_s = np.sort(np.where(lo_h < np.inf, hi[hard], np.inf), axis=1)
     m = count[hard]
     with np.errstate(invalid="ignore"):
         gaps = lo_s[:, 1:] - hi_s[:, :-1]
@@ -371,8 +373,10 @@ def union_intervals(lo: np.ndarray, hi: np.ndarray, k_max: int) -> np.ndarray:
     for j in range(k_max):
         if j == 0:
             start = lo_s[:, 0]
-        else:
+        elif j - 1 < keep.shape[1]:
             start = lo_s[r, np.clip(keep[:, j - 1] + 1, 0, n - 1)]
+        else:  # fewer gaps than k_max − 1 (k_max > n): unused slot
+            start = np.full(hard.size, np.nan)
         if j < keep.shape[1]:
             end_mid = hi_s[r, np.clip(keep[:, j], 0, n - 1)]
         else:

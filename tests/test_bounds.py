@@ -1,0 +1,612 @@
+"""Tests of qftsynth.bounds.
+
+Reference values come from the brute-force oracle in tests/oracle.py (direct
+closed-loop evaluation of every template point on a 0.01 dB grid of |L0|),
+from closed-form single-plant cases (derivations beside each), from exact
+rational evaluation of the quadratic's sign, and from a brute-force interval
+union written here.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from oracle import mask_intervals, spec_levels, sweep, sweep_template
+
+import qftsynth as qs
+from qftsynth.bounds import quadratic_forbidden, spec_bound, template_boundary, union_intervals
+
+# the package re-exports the function bounds(), which shadows the module attribute
+bmod = importlib.import_module("qftsynth.bounds")
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+TOL_DB = 0.05  # agreement tolerance with the oracle [dB]
+K_WIDE = 16  # enough intervals that the examples' bounds never need gap filling
+
+
+@pytest.fixture(scope="module")
+def example():
+    cache: dict[str, tuple] = {}
+
+    def get(name: str):
+        if name not in cache:
+            problem = qs.load_spec(EXAMPLES / f"{name}.toml")
+            cache[name] = (problem, qs.templates(problem))
+        return cache[name]
+
+    return get
+
+
+# ---------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------
+
+def _pieces(table: np.ndarray) -> np.ndarray:
+    """(k, 2) NaN-padded table -> (m, 2) real intervals."""
+    return table[~np.isnan(table[:, 0])]
+
+
+def _classify(table: np.ndarray, mag_db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fast-bound classification of mag_db and each point's distance to the nearest
+    finite edge of the table."""
+    inside = np.zeros(mag_db.shape, dtype=bool)
+    dist = np.full(mag_db.shape, np.inf)
+    for lo, hi in _pieces(table):
+        inside |= (mag_db > lo) & (mag_db < hi)
+        for edge in (lo, hi):
+            if math.isfinite(edge):
+                dist = np.minimum(dist, np.abs(mag_db - edge))
+    return inside, dist
+
+
+def _disagreement(table: np.ndarray, sw) -> str | None:
+    """None if the fast table agrees with an oracle sweep, else a description."""
+    inside, dist = _classify(table, sw.mag_db)
+    bad = (inside != sw.forbidden) & (dist > TOL_DB)
+    lo_w, hi_w = sw.window_db
+    # outside the oracle's window nothing can change: no fast edge may lie there
+    edges = _pieces(table).ravel()
+    edges = edges[np.isfinite(edges)]
+    stray = edges[(edges > hi_w + TOL_DB) | ((edges < lo_w - TOL_DB) & (not sw.clipped))]
+    if not bad.any() and stray.size == 0:
+        return None
+    return (f"fast {np.round(_pieces(table), 3).tolist()} vs oracle "
+            f"{[(round(a, 3), round(b, 3)) for a, b in mask_intervals(sw.mag_db, sw.forbidden)]}"
+            f" (first mismatch at {sw.mag_db[bad][:1]} dB, stray edges {stray})")
+
+
+# ---------------------------------------------------------------------------
+# fast bounds against the brute-force oracle on the shipped examples
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name, n_phase", [("toolbox_1", 24), ("toolbox_2", 36),
+                                           ("fip_paper", 24)])
+def test_bounds_match_oracle(example, name, n_phase):
+    """Every spec, every design frequency, n_phase phases; the oracle uses ALL template
+    points (fip_paper: 1,024 plants, so the fast path pairs only boundary points)."""
+    problem, tpl = example(name)
+    b = qs.bounds(problem, tpl, n_phase=n_phase, k_max=K_WIDE)
+    failures, checked, n_forbidden, n_allowed = [], 0, 0, 0
+    for s_idx, spec in enumerate(problem.specs):
+        for j, w in enumerate(tpl.omega):
+            assert b.spec_active[s_idx, j] == spec.active(w)
+            if not spec.active(w):
+                assert np.all(np.isnan(b.spec_forbidden[s_idx, j]))
+                continue
+            for k, ph in enumerate(b.phase_deg):
+                table = b.spec_forbidden[s_idx, j, k]
+                # fewer than K_WIDE pieces: no gap was filled, the table is exact
+                assert _pieces(table).shape[0] < K_WIDE
+                sw = sweep_template(spec, tpl, j, float(ph))
+                checked += 1
+                n_forbidden += int(sw.forbidden.sum())
+                n_allowed += int((~sw.forbidden).sum())
+                msg = _disagreement(table, sw)
+                if msg:
+                    failures.append(f"{spec.name} ω={w:g} ψ={ph:g}: {msg}")
+    assert not failures, f"{len(failures)} of {checked} disagree; " + "; ".join(failures[:3])
+    assert n_forbidden > 0 and n_allowed > 0  # the comparison is not vacuous
+    if name == "fip_paper":
+        # the boundary reduction really was exercised
+        rel = tpl.relative()[:, 0]
+        assert rel.size > 150 and template_boundary(rel).size < rel.size
+
+
+def test_combined_bound_is_union_of_specs(example):
+    """Bounds.forbidden is the union of the per-spec sets (allowed = intersection)."""
+    problem, tpl = example("toolbox_1")
+    b = qs.bounds(problem, tpl, n_phase=36, k_max=K_WIDE)
+    mag = np.arange(-80.0, 80.0, 0.1)
+    for j in range(b.omega.size):
+        for k in range(0, 36, 5):
+            union = np.zeros(mag.size, dtype=bool)
+            for s_idx in range(len(problem.specs)):
+                union |= _classify(b.spec_forbidden[s_idx, j, k], mag)[0]
+            combined, dist = _classify(b.forbidden[j, k], mag)
+            assert np.all((combined == union) | (dist < 1e-9))
+
+
+def test_default_k_max_is_a_superset(example):
+    """With k_max = 4, extra pieces are merged by filling gaps: only more is forbidden.
+    (toolbox_1 at 100 rad/s has 6 stability pieces at some phases: 10 discrete gains.)"""
+    problem, tpl = example("toolbox_1")
+    wide = qs.bounds(problem, tpl, k_max=K_WIDE)
+    narrow = qs.bounds(problem, tpl, k_max=4)
+    n_pieces = np.sum(~np.isnan(wide.spec_forbidden[..., 0]), axis=-1)
+    assert n_pieces.max() > 4  # the case really occurs
+    mag = np.arange(-60.0, 60.0, 0.05)
+    for s, j, k in zip(*np.nonzero(n_pieces > 4), strict=True):
+        f_wide, _ = _classify(wide.spec_forbidden[s, j, k], mag)
+        f_narrow, dist = _classify(narrow.spec_forbidden[s, j, k], mag)
+        assert np.all(f_narrow[f_wide] | (dist[f_wide] < 1e-9))
+        assert _pieces(narrow.spec_forbidden[s, j, k]).shape[0] == 4
+    for table, ref in ((narrow.forbidden, wide.forbidden),):
+        for j in range(table.shape[0]):
+            for k in range(table.shape[1]):
+                f_wide, _ = _classify(ref[j, k], mag)
+                f_narrow, dist = _classify(table[j, k], mag)
+                assert np.all(f_narrow[f_wide] | (dist[f_wide] < 1e-9))
+
+
+# ---------------------------------------------------------------------------
+# closed-form cases
+# ---------------------------------------------------------------------------
+
+def test_single_plant_stability_closed_form():
+    """One plant, |L/(1+L)| <= W, ψ = −180°: L = −l, |T| = l/|1−l| > W for
+    l in (W/(W+1), W/(W−1)) — the M-circle's extent along the negative real axis.
+    At ψ = 0: l/(1+l) < 1 < W: nothing forbidden."""
+    W = 1.2
+    phase = np.array([-180.0, 0.0 - 360.0])
+    t = spec_bound(qs.Spec.stability(W), np.array([1 + 0j]), np.array([1.0]), 1.0, 1.0, phase)
+    lo, hi = 20 * math.log10(W / (W + 1)), 20 * math.log10(W / (W - 1))
+    np.testing.assert_allclose(_pieces(t[0]), [[lo, hi]], atol=1e-9)
+    assert _pieces(t[1]).size == 0
+
+
+def test_single_plant_output_disturbance_closed_form():
+    """|1/(1+L)| <= W with L = −l (ψ = −180°): |1−l| < 1/W is forbidden, i.e.
+    l in (1 − 1/W, 1 + 1/W) (W > 1); W < 1 also forbids l < 1/W − 1 at ψ = 0."""
+    phase = np.array([-180.0, -360.0])
+    t = spec_bound(qs.Spec.output_disturbance(2.0), np.array([1 + 0j]), np.array([1.0]), 1.0,
+                   1.0, phase)
+    np.testing.assert_allclose(_pieces(t[0]), [[20 * math.log10(0.5), 20 * math.log10(1.5)]],
+                               atol=1e-9)
+    t = spec_bound(qs.Spec.output_disturbance(0.25), np.array([1 + 0j]), np.array([1.0]), 1.0,
+                   1.0, phase)
+    # ψ = 0: 1/(1+l) > 1/4 for l < 3: forbidden (0, 3) -> (−inf, 9.54) dB
+    np.testing.assert_allclose(_pieces(t[1]), [[-np.inf, 20 * math.log10(3.0)]], atol=1e-9)
+
+
+def test_control_effort_closed_form():
+    """|G/(1+L)| <= W, one plant with |P0| = 1 at ψ = 0: l/(1+l) > W for
+    l > W/(1−W) when W < 1; for W >= 1 never. (Small l is always allowed: G -> 0.)"""
+    phase = np.array([-360.0])
+    t = spec_bound(qs.Spec.control_effort(0.5), np.array([1 + 0j]), np.array([1.0]), 1.0, 1.0,
+                   phase)
+    np.testing.assert_allclose(_pieces(t[0]), [[0.0, np.inf]], atol=1e-9)  # 0.5/0.5 = 1 -> 0 dB
+    t = spec_bound(qs.Spec.control_effort(1.5), np.array([1 + 0j]), np.array([1.0]), 1.0, 1.0,
+                   phase)
+    assert _pieces(t[0]).size == 0
+
+
+# ---------------------------------------------------------------------------
+# kernels
+# ---------------------------------------------------------------------------
+
+def _brute_union(intervals: list[tuple[float, float]]) -> list[list[float]]:
+    """Union of closed intervals by sort-and-merge."""
+    out: list[list[float]] = []
+    for lo, hi in sorted(intervals):
+        if out and lo <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], hi)
+        else:
+            out.append([lo, hi])
+    return out
+
+
+_ends = st.sampled_from([-np.inf, -3.0, -1.0, 0.0, 0.5, 1.0, 2.0, 2.5, 4.0, 7.0, np.inf])
+_interval = st.one_of(
+    st.tuples(_ends, _ends).map(lambda t: (min(t), max(t))),
+    st.tuples(st.floats(-50, 50), st.floats(0, 20)).map(lambda t: (t[0], t[0] + t[1])),
+    st.just((np.inf, np.inf)),  # empty
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.lists(st.lists(_interval, min_size=1, max_size=9), min_size=1, max_size=6),
+       k_max=st.integers(1, 5))
+def test_union_intervals_matches_brute_force(rows, k_max):
+    n = max(len(r) for r in rows)
+    lo = np.full((len(rows), n), np.inf)
+    hi = np.full((len(rows), n), np.inf)
+    for i, r in enumerate(rows):
+        for m, (a, b) in enumerate(r):
+            lo[i, m], hi[i, m] = a, b
+    out = union_intervals(lo, hi, k_max)
+    assert out.shape == (len(rows), k_max, 2)
+    for i, r in enumerate(rows):
+        exact = _brute_union([iv for iv in r if iv[0] < np.inf])
+        got = _pieces(out[i]).tolist()
+        assert np.all(np.isnan(out[i, len(got):]))  # NaN padding after the pieces
+        if len(exact) <= k_max:
+            assert got == exact
+            continue
+        # too many pieces: exactly k_max, a superset whose gaps are the largest true gaps
+        assert len(got) == k_max
+        assert got[0][0] == exact[0][0] and got[-1][1] == exact[-1][1]
+        true_gaps = {(exact[g][1], exact[g + 1][0]) for g in range(len(exact) - 1)}
+        kept = [(got[g][1], got[g + 1][0]) for g in range(k_max - 1)]
+        assert set(kept) <= true_gaps
+        lengths = sorted((b - a for a, b in true_gaps), reverse=True)
+        assert sorted((b - a for a, b in kept), reverse=True) == lengths[:k_max - 1]
+
+
+def test_union_intervals_ignores_hi_of_empty_intervals():
+    """An empty interval is marked by lo = +inf; its hi must not leak into the union."""
+    lo = np.array([[0.0, 5.0, np.inf]])
+    hi = np.array([[1.0, 6.0, 3.0]])
+    out = union_intervals(lo, hi, 4)
+    assert _pieces(out[0]).tolist() == [[0.0, 1.0], [5.0, 6.0]]
+
+
+_coef = st.one_of(
+    st.just(0.0),
+    st.tuples(st.sampled_from([-1.0, 1.0]), st.floats(-3, 3)).map(lambda t: t[0] * 10 ** t[1]),
+    st.integers(-4, 4).map(float),
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(a=_coef, b=_coef, c=_coef)
+def test_quadratic_forbidden_matches_sign(a, b, c):
+    """{l > 0 : a l² + 2 b l + c < 0}, checked by exact rational evaluation of the sign:
+    on a log grid (nothing missed) and just inside/outside every reported edge."""
+    lo, hi = quadratic_forbidden(np.array([a]), np.array([b]), np.array([c]), db=False)
+    pieces = [(x, y) for x, y in zip(lo[0], hi[0], strict=True) if x < np.inf]
+    for x, y in pieces:
+        assert 0.0 <= x < y
+
+    def value_exact(l: float) -> Fraction:
+        L = Fraction(l)
+        return Fraction(a) * L * L + 2 * Fraction(b) * L + Fraction(c)
+
+    def forbidden_exact(l: float) -> bool:
+        return value_exact(l) < 0
+
+    def forbidden_fast(l: float) -> bool:
+        return any(x < l < y for x, y in pieces)
+
+    def near_edge(l: float) -> bool:
+        return any(e > 0 and math.isfinite(e) and abs(l - e) <= 1e-6 * e
+                   for p in pieces for e in p)
+
+    probes = list(np.logspace(-9, 9, 109))
+    for x, y in pieces:
+        for e in (x, y):
+            if 0 < e < np.inf:
+                probes += [e * (1 - 1e-4), e * (1 + 1e-4)]
+    for l in probes:
+        # exactly on a root (e.g. a double root) the open set is ambiguous at one point
+        if not near_edge(l) and value_exact(l) != 0:
+            assert forbidden_fast(l) == forbidden_exact(l), (a, b, c, l, pieces)
+    # dB form is the same set
+    lo_db, hi_db = quadratic_forbidden(np.array([a]), np.array([b]), np.array([c]))
+    pieces_db = [(p, q) for p, q in zip(lo_db[0], hi_db[0], strict=True) if p < np.inf]
+    assert len(pieces_db) == len(pieces)
+    for (x, y), (p, q) in zip(pieces, pieces_db, strict=True):
+        assert p == pytest.approx(20 * math.log10(x) if x > 0 else -np.inf)
+        assert q == pytest.approx(20 * math.log10(y) if y < np.inf else np.inf)
+
+
+def test_quadratic_forbidden_all_sign_cases():
+    """Hand cases, one per sign pattern (roots worked out by hand)."""
+    cases = [
+        # a > 0: (l−1)(l−4) = l² − 5l + 4 < 0 on (1, 4)
+        ((1.0, -2.5, 4.0), [(1.0, 4.0)]),
+        # a < 0: −(l−1)(l−4) < 0 outside [1, 4]
+        ((-1.0, 2.5, -4.0), [(0.0, 1.0), (4.0, np.inf)]),
+        # a < 0, no real roots: −l² − 1 < 0 everywhere
+        ((-1.0, 0.0, -1.0), [(0.0, np.inf)]),
+        # a = 0, b > 0: 2l − 4 < 0 on (0, 2)
+        ((0.0, 1.0, -4.0), [(0.0, 2.0)]),
+        # a = 0, b < 0: −2l + 4 < 0 on (2, inf)
+        ((0.0, -1.0, 4.0), [(2.0, np.inf)]),
+        # a = b = 0, c < 0: everywhere; c > 0: nowhere
+        ((0.0, 0.0, -1.0), [(0.0, np.inf)]),
+        ((0.0, 0.0, 1.0), []),
+        # a > 0, both roots negative: (l+1)(l+2) never < 0 for l > 0
+        ((1.0, 1.5, 2.0), []),
+    ]
+    for (a, b, c), expected in cases:
+        lo, hi = quadratic_forbidden(np.array([a]), np.array([b]), np.array([c]), db=False)
+        got = sorted((x, y) for x, y in zip(lo[0], hi[0], strict=True) if x < np.inf)
+        np.testing.assert_allclose(np.array(got).reshape(-1, 2),
+                                   np.array(expected).reshape(-1, 2), rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# properties on random templates
+# ---------------------------------------------------------------------------
+
+@st.composite
+def _template(draw, min_size=1, max_size=10):
+    """Relative template points τ e^{jθ}: |τ| within ±20 dB, θ within ±60°."""
+    n = draw(st.integers(min_size, max_size))
+    db = draw(st.lists(st.floats(-20, 20), min_size=n, max_size=n))
+    deg = draw(st.lists(st.floats(-60, 60), min_size=n, max_size=n))
+    return 10 ** (np.array(db) / 20) * np.exp(1j * np.deg2rad(deg))
+
+
+def _contains(outer: np.ndarray, inner: np.ndarray, tol: float = 1e-7) -> bool:
+    """Every interval of `inner` lies inside some interval of `outer` (per phase)."""
+    for o, i in zip(outer, inner, strict=True):
+        po = _pieces(o)
+        for lo, hi in _pieces(i):
+            if not np.any((po[:, 0] <= lo + tol) & (po[:, 1] >= hi - tol)):
+                return False
+    return True
+
+
+PHASES_24 = -360.0 + 15.0 * np.arange(24)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rel=_template(), w_db=st.floats(0.5, 12), tighter_db=st.floats(0.1, 6))
+def test_tighter_stability_bound_forbids_more(rel, w_db, tighter_db):
+    loose = 10 ** (w_db / 20)
+    tight = 10 ** (max(0.01, w_db - tighter_db) / 20)
+    k = rel.size + 1  # one interval per plant at most: no gap filling
+    args = (rel, np.abs(rel), 1.0, 1.0, PHASES_24)
+    t_loose = spec_bound(qs.Spec.stability(loose), *args, k_max=k)
+    t_tight = spec_bound(qs.Spec.stability(tight), *args, k_max=k)
+    assert _contains(t_tight, t_loose)
+
+
+_kind_spec = st.sampled_from([
+    qs.Spec.stability(1.3),
+    qs.Spec.output_disturbance(0.7),
+    qs.Spec.input_disturbance(0.4),
+    qs.Spec.control_effort(2.0),
+    qs.Spec.tracking(2.0, 1.0),  # δ = 2 (6 dB)
+])
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=_kind_spec, rel=_template(1, 5), extra=_template(1, 3))
+def test_adding_plants_never_shrinks_the_bound(spec, rel, extra):
+    both = np.concatenate([rel, extra])
+    k = 2 * both.size ** 2 + 2  # at most two pieces per plant or pair: no gap filling
+    p0 = 0.8  # |P0|, so |P_i| = 0.8 τ_i
+    small = spec_bound(spec, rel, p0 * np.abs(rel), p0, 1.0, PHASES_24, k_max=k)
+    large = spec_bound(spec, both, p0 * np.abs(both), p0, 1.0, PHASES_24, k_max=k)
+    assert _contains(large, small)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=_kind_spec, rel=_template(2, 8), phase_index=st.integers(0, 23))
+def test_random_templates_match_oracle(spec, rel, phase_index):
+    p0 = 0.8 * np.exp(-0.3j)
+    plants = rel * p0
+    w, delta = spec_levels(spec, 1.0)
+    ph = float(PHASES_24[phase_index])
+    table = spec_bound(spec, rel, np.abs(plants), abs(p0), 1.0, np.array([ph]), k_max=K_WIDE)[0]
+    sw = sweep(spec.kind, plants, p0, w, ph, delta=delta)
+    assume(not sw.clipped)
+    assert _disagreement(table, sw) is None
+
+
+@pytest.mark.parametrize("rel", [
+    np.array([1.0, 100.0 + 0j]),  # fewer plants than k_max
+    np.array([1.0, 1.02 * np.exp(0.01j), 100.0, 98.0 * np.exp(-0.01j)]),
+])
+def test_multi_valued_bound_is_kept(rel):
+    """Two clusters 40 dB apart with |L/(1+L)| <= 1.2 at ψ = −180°: each plant forbids
+    l·τ in (−5.3, 15.6) dB (closed form above), so τ = 0 dB and τ = 40 dB give the
+    disjoint pieces (−5.3, 15.6) and (−45.3, −24.4) dB; the oracle sees the same."""
+    W = 1.2
+    table = spec_bound(qs.Spec.stability(W), rel, np.abs(rel), 1.0, 1.0, np.array([-180.0]))[0]
+    pieces = _pieces(table)
+    assert pieces.shape[0] == 2
+    lo, hi = 20 * math.log10(W / (W + 1)), 20 * math.log10(W / (W - 1))
+    assert pieces[0, 0] == pytest.approx(lo - 40.0, abs=0.2)
+    assert pieces[1, 1] == pytest.approx(hi, abs=0.2)
+    sw = sweep("stability", rel, 1.0, W, -180.0)
+    assert len(mask_intervals(sw.mag_db, sw.forbidden)) == 2
+    assert _disagreement(table, sw) is None
+
+
+# ---------------------------------------------------------------------------
+# chunking
+# ---------------------------------------------------------------------------
+
+def test_chunking_invariance(example, monkeypatch):
+    """Tiny blocks (many plant and phase blocks, the 32-part merge path) give the
+    same bounds as the default block size."""
+    problem, tpl = example("toolbox_2")
+    ref = qs.bounds(problem, tpl, n_phase=24, k_max=K_WIDE, pairs="all")
+    rng = np.random.default_rng(3)
+    rel = 10 ** (rng.uniform(-1, 1, 1500)) * np.exp(1j * rng.uniform(-1, 1, 1500))
+    spec = qs.Spec.stability(1.2)
+    ref_big = spec_bound(spec, rel, np.abs(rel), 1.0, 1.0, PHASES_24, k_max=K_WIDE)
+    monkeypatch.setattr(bmod, "_BLOCK_ELEMENTS", 40)
+    small = qs.bounds(problem, tpl, n_phase=24, k_max=K_WIDE, pairs="all")
+    small_big = spec_bound(spec, rel, np.abs(rel), 1.0, 1.0, PHASES_24, k_max=K_WIDE)
+    np.testing.assert_array_equal(small.spec_forbidden, ref.spec_forbidden)
+    np.testing.assert_array_equal(small.forbidden, ref.forbidden)
+    np.testing.assert_array_equal(small_big, ref_big)
+
+
+# ---------------------------------------------------------------------------
+# margin_db
+# ---------------------------------------------------------------------------
+
+def test_margin_db_at_nodes_matches_oracle(example):
+    """At phase nodes: sign agrees with the oracle, and |margin| is the distance to the
+    oracle's nearest classification change."""
+    problem, tpl = example("toolbox_2")
+    b = qs.bounds(problem, tpl, n_phase=72)
+    for spec in problem.specs:
+        for j, w in enumerate(tpl.omega):
+            if not spec.active(w):
+                continue
+            for k in range(0, 72, 9):
+                ph = float(b.phase_deg[k])
+                sw = sweep_template(spec, tpl, j, ph)
+                m = b.margin_db(w, sw.mag_db, ph, spec=spec.name)
+                m_idx = b.margin_db(j, sw.mag_db, ph + 720.0, spec=spec.name, by_index=True)
+                np.testing.assert_array_equal(m, m_idx)  # any unwrapping, by index
+                clear = np.abs(m) > TOL_DB
+                assert np.all((m[clear] < 0) == sw.forbidden[clear]), (spec.name, w, ph)
+                change = sw.mag_db[np.flatnonzero(np.diff(sw.forbidden.astype(int)))] + 0.005
+                if change.size:
+                    d = np.min(np.abs(sw.mag_db[:, None] - change[None, :]), axis=1)
+                    np.testing.assert_allclose(np.abs(m), d, atol=TOL_DB)
+                else:
+                    assert np.all(np.isinf(m))
+    assert b.margin_db(tpl.omega[0], 200.0, -180.0) == pytest.approx(
+        200.0 - b.lowest_allowed_db(0)[180 // 5])  # far above every bound
+
+
+def test_margin_db_between_nodes_is_conservative(example):
+    """Between phase nodes the forbidden set is the union of both nodes' sets: the
+    margin never exceeds either node's margin, and oracle-forbidden loops are reported
+    forbidden (up to the second-order phase-interpolation error, well below TOL_DB on
+    a 1° grid)."""
+    problem, tpl = example("toolbox_2")
+    b = qs.bounds(problem, tpl)  # 360 phases
+    rng = np.random.default_rng(7)
+    for spec in problem.specs:
+        for j, w in enumerate(tpl.omega):
+            if not spec.active(w):
+                continue
+            for k in rng.integers(0, 360, 4):
+                ph = float(b.phase_deg[k]) + float(rng.uniform(0.05, 0.95))
+                sw = sweep_template(spec, tpl, j, ph)
+                m = b.margin_db(w, sw.mag_db, ph, spec=spec.name)
+                m0 = b.margin_db(w, sw.mag_db, b.phase_deg[k], spec=spec.name)
+                m1 = b.margin_db(w, sw.mag_db, b.phase_deg[(k + 1) % 360], spec=spec.name)
+                assert np.all(m <= np.minimum(m0, m1) + 1e-12)
+                assert np.all(m[sw.forbidden] <= TOL_DB), (spec.name, w, ph)
+
+
+def test_margin_db_union_of_bracketing_nodes_by_construction():
+    """A hand-made two-node table: between nodes the forbidden set is the union."""
+    phase = -360.0 + 45.0 * np.arange(8)
+    table = np.full((1, 8, 2, 2), np.nan)
+    table[0, :, 0] = [0.0, 10.0]  # every node forbids (0, 10) dB
+    table[0, 1, 0] = [5.0, 20.0]  # node 1 (−315°) forbids (5, 20) dB instead
+    b = qs.Bounds(omega=np.array([1.0]), phase_deg=phase, forbidden=table, spec_names=("s",),
+                  spec_forbidden=table[None], spec_active=np.ones((1, 1), bool), infeasible=(),
+                  nominal_response=np.array([1 + 0j]))
+    # at −330° (between nodes 0 and 1): union (0, 20); 15 dB is 5 dB inside
+    assert b.margin_db(1.0, 15.0, -330.0) == pytest.approx(-5.0)
+    assert b.margin_db(1.0, 25.0, -330.0) == pytest.approx(5.0)
+    assert b.margin_db(1.0, 2.0, -315.0) == pytest.approx(3.0)  # on node 1: only (5, 20)
+    assert b.margin_db(1.0, 2.0, 45.0) == pytest.approx(3.0)  # same node, other winding
+
+
+# ---------------------------------------------------------------------------
+# infeasibility
+# ---------------------------------------------------------------------------
+
+_FIXED_PLANT = """
+name = "tiny"
+[plant]
+num = ["k"]
+den = ["1", "1"]
+[plant.parameters]
+k = {{ nominal = 1.0, min = 1.0, max = 2.0 }}
+[templates]
+points = 3
+[frequencies]
+design = [0.5, 2.0]
+{specs}
+"""
+
+
+def test_tracking_upper_below_lower_is_infeasible(example):
+    """upper = 1/(s/0.5+1)... below lower = 0.8 above ω ≈ 0.375: at ω = 2 the band is
+    negative (|upper| = 0.243 < 0.8) -> infeasible there, feasible at ω = 0.5
+    (|upper| = 0.707 < 0.8 too: both)."""
+    text = _FIXED_PLANT.format(specs="""
+[[specs]]
+type = "tracking"
+upper = { num = [1.0], den = [1.0, 1.0] }
+lower = 0.8
+""")
+    problem = qs.loads_spec(text)
+    b = qs.bounds(problem, n_phase=24)
+    # |upper(j0.5)| = 1/sqrt(1.25) = 0.894 > 0.8; |upper(j2)| = 1/sqrt(5) = 0.447 < 0.8
+    bad = {(i.spec, i.omega) for i in b.infeasible}
+    assert bad == {("tracking", 2.0)}
+    reason = [i.reason for i in b.infeasible if i.spec == "tracking"][0]
+    assert "below" in reason
+    j = b.frequency_index(2.0)
+    assert np.all(b.spec_forbidden[0, j, :, 0, 0] == -np.inf)
+    assert np.all(b.spec_forbidden[0, j, :, 0, 1] == np.inf)
+    assert np.all(b.margin_db(2.0, np.linspace(-100, 100, 11), -90.0) < 0)
+
+
+def test_specs_that_together_forbid_everything_are_reported():
+    """|P| in [1, 2]... output disturbance |1/(1+L)| <= 0.5 needs |1+L_i| >= 2, so
+    |L_i| >= 1; control effort |G/(1+L)| = |L_i/(1+L_i)|/|P_i| <= 0.2 with |P_i| <= 2
+    needs |L_i/(1+L_i)| <= 0.4, so |L_i| <= 0.4(1+|L_i|), |L_i| <= 2/3. Together:
+    nothing is allowed, at every phase and frequency. Neither alone forbids everything
+    (a control-effort bound never does: G -> 0 as |L0| -> 0)."""
+    text = _FIXED_PLANT.format(specs="""
+[[specs]]
+type = "output_disturbance"
+bound = 0.5
+[[specs]]
+type = "control_effort"
+bound = 0.2
+""")
+    problem = qs.loads_spec(text)
+    b = qs.bounds(problem, n_phase=24)
+    assert {(i.spec, i.omega) for i in b.infeasible} == {("all specs", 0.5), ("all specs", 2.0)}
+    for s_idx in range(2):
+        assert not np.all(b.spec_forbidden[s_idx, :, :, 0, 0] == -np.inf) or \
+            not np.all(b.spec_forbidden[s_idx, :, :, 0, 1] == np.inf)
+    # the oracle agrees: every grid magnitude forbidden by one spec or the other
+    tpl = qs.templates(problem)
+    for j in range(tpl.omega.size):
+        for ph in (-300.0, -180.0, -45.0):
+            sw = [sweep_template(s, tpl, j, ph) for s in problem.specs]
+            mag = np.arange(-60.0, 60.0, 0.01)
+            forb = np.zeros(mag.size, dtype=bool)
+            for x in sw:
+                f = np.interp(mag, x.mag_db, x.forbidden.astype(float)) > 0.5
+                f |= (mag < x.mag_db[0]) & x.forbidden[0]
+                f |= (mag > x.mag_db[-1]) & x.forbidden[-1]
+                forb |= f
+            assert forb.all()
+
+
+# ---------------------------------------------------------------------------
+# template boundary
+# ---------------------------------------------------------------------------
+
+def test_template_boundary_keeps_hull_vertices(example):
+    """Every convex-hull vertex of the template (Nichols coordinates) is a boundary point."""
+    from scipy.spatial import ConvexHull
+
+    for name in ("toolbox_1", "fip_paper"):
+        _, tpl = example(name)
+        rel = tpl.relative()
+        for j in range(rel.shape[1]):
+            r = rel[:, j]
+            idx = set(template_boundary(r).tolist())
+            pts = np.column_stack([np.angle(r), np.log(np.abs(r))])
+            pts = pts / np.ptp(pts, axis=0)
+            hull = ConvexHull(pts)
+            # duplicates of a hull vertex: at least one copy must be kept
+            for v in hull.vertices:
+                same = np.flatnonzero(np.all(np.abs(pts - pts[v]) < 1e-9, axis=1))
+                assert idx.intersection(same.tolist()), (name, j, v)
