@@ -509,12 +509,11 @@ def sample_parameters(parameters: Sequence[Parameter], method: str = "grid",
                         f"{', '.join(SAMPLING_METHODS)}", table="templates", key="method")
     if points is not None and (isinstance(points, bool) or
                                not isinstance(points, int | np.integer) or points < 1):
-        raise SpecError(f"points must be a positive integer, got {points!r}",
-                        table="templates", key="points")
-    if method in ("grid", "edges") and points == 1:
-        raise SpecError("grid and edges sampling need at least 2 points per parameter "
-                        "(the two ends of its range)", table="templates", key="points")
+        raise SpecError(f"sampling points must be a positive integer, got {points!r}")
     unc = [i for i, p in enumerate(params) if p.uncertain]
+    if unc and method in ("grid", "edges") and points == 1:
+        raise SpecError(f"{method} sampling needs at least 2 points per uncertain parameter "
+                        "(the two ends of its range), got 1")
     base = np.array([p.nominal for p in params], dtype=float)
     if not unc:
         return base[None, :].copy()

@@ -110,6 +110,8 @@ def test_no_uncertainty_gives_the_single_nominal_row():
     params = [Parameter.fixed("k", 2.0), Parameter("a", 3.0, 3.0)]
     for method in ("grid", "vertices", "edges", "random"):
         np.testing.assert_array_equal(sample_parameters(params, method), [[2.0, 3.0]])
+    # a 1-point grid of a fixed plant is that plant (verification asks for it)
+    np.testing.assert_array_equal(sample_parameters(params, "grid", 1), [[2.0, 3.0]])
 
 
 def test_spec_plain_numbers_and_min_eq_max_are_fixed():
