@@ -275,7 +275,8 @@ class CallablePlant(PlantFamily):
         state space by one batched LU solve of (jωI − A) x = B over all
         frequencies (the same arithmetic as python-control's own fallback,
         without its per-frequency Python overhead). ``"control"``: the
-        system's own evaluation ``sys(1j*omega)``.
+        system's own evaluation ``sys(1j*omega)`` (python-control switches
+        to slycot's Hessenberg method when slycot is installed).
 
     Notes
     -----
