@@ -1,0 +1,707 @@
+"""Loop shaping as a nonlinear program: the controller G(s).
+
+Decision variables are log-scaled: log10 |gain|, log10 of each real root's
+magnitude, log10 ωn and ζ of each complex pair; integrators are fixed. At
+every design frequency the nominal loop L0(jω) = P0(jω)·G(jω) must sit at
+least ``margin_db`` outside the forbidden region of the intersected bounds.
+The forbidden region enters as a smooth field: the signed magnitude distance
+to the forbidden set at each phase node (exact from the bound intervals, made
+conservative by taking the worst value over neighbouring phase nodes), fitted
+by casadi's 2-D B-spline. Nominal closed-loop stability is enforced with the
+Routh conditions of the (frequency-scaled) characteristic polynomial and
+re-checked exactly on the roots afterwards; plants found unstable during
+verification get Routh conditions of their own. The objective is the
+high-frequency gain log10 |khf| (the zpk gain). IPOPT solves from several
+starts (heuristic and seeded random), in parallel with joblib.
+
+Takes: Problem, Bounds, ControllerStructure.  Returns: candidate controllers.
+
+References
+----------
+Chait, Y., Chen, Q., Hollot, C. V. (1999). Automatic loop-shaping of QFT
+controllers via linear programming. J. Dyn. Sys. Meas. Control 121(3).
+Horowitz, I. (1993). Quantitative Feedback Design Theory (QFT).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .bounds import Bounds
+from .problem import ControllerStructure
+from .tf import ZPK
+
+__all__ = [
+    "LoopShapeOptions",
+    "Parametrization",
+    "Candidate",
+    "BoundField",
+    "bound_fields",
+    "shape_loop",
+]
+
+_LN10 = math.log(10.0)
+_FIELD_PENALTY = 20.0  # objective units (log10 khf) per dB of bound violation
+
+
+@dataclass(frozen=True)
+class LoopShapeOptions:
+    """Settings of the loop-shaping NLP.
+
+    margin_db : clearance of the nominal loop from the forbidden set at each
+        design frequency [dB].
+    n_starts : starts per controller sign (one heuristic, the rest random).
+    root_decades : roots range over [ω_min, ω_max] of the design frequencies
+        widened by this many decades on each side.
+    zeta : bounds on the damping of complex pairs.
+    max_iter : IPOPT iterations per start.
+    """
+
+    margin_db: float = 0.05
+    n_starts: int = 8
+    seed: int = 0
+    root_decades: float = 2.0
+    zeta: tuple[float, float] = (0.1, 1.5)
+    max_iter: int = 1500
+    n_jobs: int = 1
+    phase_dilation_deg: float = 3.0
+    stability_shift: float = 0.01
+    hops: int = 16
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One NLP solution."""
+
+    zpk: ZPK
+    x: np.ndarray
+    sign: int
+    log10_khf: float
+    status: str
+    min_margin_db: float
+    nominal_stable: bool
+    iterations: int
+    seconds: float
+    start: int
+
+    @property
+    def feasible(self) -> bool:
+        return self.nominal_stable and self.min_margin_db >= -1e-6
+
+
+# ---------------------------------------------------------------------------
+# parametrization
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Parametrization:
+    """x = [log10 k, log10 a_zeros…, log10 b_poles…, (log10 ωn, ζ) zero pairs…,
+    (log10 ωn, ζ) pole pairs…]; G = sign·k·Π(s+a)·Π(s²+2ζωn s+ωn²) /
+    (s^i·Π(s+b)·Π(…))."""
+
+    structure: ControllerStructure
+    sign: int
+
+    @property
+    def n(self) -> int:
+        s = self.structure
+        return 1 + s.real_zeros + s.real_poles + 2 * s.complex_zeros + 2 * s.complex_poles
+
+    def slices(self) -> dict[str, slice]:
+        s = self.structure
+        i = 1
+        out = {}
+        for name, count, width in (("rz", s.real_zeros, 1), ("rp", s.real_poles, 1),
+                                   ("cz", s.complex_zeros, 2), ("cp", s.complex_poles, 2)):
+            out[name] = slice(i, i + count * width)
+            i += count * width
+        return out
+
+    def to_zpk(self, x: np.ndarray) -> ZPK:
+        x = np.asarray(x, dtype=float)
+        sl = self.slices()
+        zeros = list(-10.0 ** x[sl["rz"]])
+        poles = [0.0] * self.structure.integrators + list(-10.0 ** x[sl["rp"]])
+        for name, target in (("cz", zeros), ("cp", poles)):
+            v = x[sl[name]].reshape(-1, 2)
+            for lw, zeta in v:
+                wn = 10.0 ** lw
+                re = -zeta * wn
+                im = wn * math.sqrt(max(0.0, 1.0 - zeta * zeta))
+                if zeta >= 1.0:
+                    # overdamped: two real roots with the same ωn² product
+                    r = wn * math.sqrt(zeta * zeta - 1.0)
+                    target += [re + r, re - r]
+                else:
+                    target += [complex(re, im), complex(re, -im)]
+        return ZPK(self.sign * 10.0 ** x[0], np.array(zeros, complex), np.array(poles, complex))
+
+    def bounds(self, w_lo: float, w_hi: float, zeta: tuple[float, float]
+               ) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.full(self.n, math.log10(w_lo))
+        hi = np.full(self.n, math.log10(w_hi))
+        lo[0], hi[0] = -12.0, 20.0
+        sl = self.slices()
+        for name in ("cz", "cp"):
+            idx = np.arange(sl[name].start, sl[name].stop)
+            zi = idx[1::2]
+            lo[zi], hi[zi] = zeta
+        return lo, hi
+
+    def loop_sx(self, x, omega: np.ndarray, p0_db: np.ndarray, p0_deg: np.ndarray,
+                sign=None):
+        """casadi SX: (mag_db, phase_deg) of L0 at each ω (lists of expressions).
+
+        ``sign`` may be symbolic (±1); default the parametrization's own.
+        """
+        import casadi as ca
+
+        sl = self.slices()
+        s = self.structure
+        sign = self.sign if sign is None else sign
+        mags, phases = [], []
+        for w, pdb, pdeg in zip(omega, p0_db, p0_deg, strict=True):
+            mag = pdb + 20.0 * x[0] - 20.0 * s.integrators * math.log10(w)
+            ph = pdeg - 90.0 * s.integrators + 90.0 * (1.0 - sign)
+            for sign_r, name in ((1.0, "rz"), (-1.0, "rp")):
+                for i in range(sl[name].start, sl[name].stop):
+                    a = ca.exp(_LN10 * x[i])
+                    mag += sign_r * 10.0 * ca.log10(w * w + a * a)
+                    ph += sign_r * ca.atan2(w, a) * 180.0 / math.pi
+            for sign_r, name in ((1.0, "cz"), (-1.0, "cp")):
+                for i in range(sl[name].start, sl[name].stop, 2):
+                    wn = ca.exp(_LN10 * x[i])
+                    zeta = x[i + 1]
+                    re = wn * wn - w * w
+                    im = 2.0 * zeta * wn * w
+                    mag += sign_r * 10.0 * ca.log10(re * re + im * im)
+                    ph += sign_r * ca.atan2(im, re) * 180.0 / math.pi
+            mags.append(mag)
+            phases.append(ph)
+        return mags, phases
+
+    def controller_polys_sx(self, x, sign=None):
+        """casadi SX coefficient lists (descending) of G's numerator and denominator
+        (denominator without the integrators)."""
+        import casadi as ca
+
+        sl = self.slices()
+        sign = self.sign if sign is None else sign
+        num = [sign * ca.exp(_LN10 * x[0])]
+        den = [ca.SX(1.0)]
+        for name, target in (("rz", "num"), ("rp", "den")):
+            for i in range(sl[name].start, sl[name].stop):
+                a = ca.exp(_LN10 * x[i])
+                if target == "num":
+                    num = _polymul_sx(num, [1.0, a])
+                else:
+                    den = _polymul_sx(den, [1.0, a])
+        for name, target in (("cz", "num"), ("cp", "den")):
+            for i in range(sl[name].start, sl[name].stop, 2):
+                wn = ca.exp(_LN10 * x[i])
+                quad = [1.0, 2.0 * x[i + 1] * wn, wn * wn]
+                if target == "num":
+                    num = _polymul_sx(num, quad)
+                else:
+                    den = _polymul_sx(den, quad)
+        return num, den
+
+
+def _polymul_sx(a: list, b: list) -> list:
+    out = [0.0] * (len(a) + len(b) - 1)
+    for i, ai in enumerate(a):
+        for j, bj in enumerate(b):
+            out[i + j] = out[i + j] + ai * bj
+    return out
+
+
+def _shift(coeffs: list, sigma: float) -> list:
+    """Coefficients of q(s) = p(s − σ): q Hurwitz ⇔ every root of p has Re < −σ."""
+    if sigma == 0.0:
+        return coeffs
+    n = len(coeffs) - 1
+    out = [0.0] * (n + 1)
+    for i, c in enumerate(coeffs):
+        m = n - i  # c·(s − σ)^m
+        for k in range(m + 1):
+            out[n - k] = out[n - k] + c * math.comb(m, k) * (-sigma) ** (m - k)
+    return out
+
+
+def _routh_first_column(coeffs: list) -> list:
+    """Routh array first column (entries after the first) of a polynomial given
+    by symbolic coefficients (descending). Stable iff all are > 0 (with c0 > 0)."""
+    n = len(coeffs) - 1
+    if n <= 0:
+        return []
+    row0 = list(coeffs[0::2])
+    row1 = list(coeffs[1::2])
+    width = len(row0)
+    row1 += [0.0] * (width - len(row1))
+    out = [row1[0]]
+    prev, cur = row0, row1
+    for _ in range(n - 1):
+        nxt = []
+        for j in range(width - 1):
+            nxt.append((cur[0] * prev[j + 1] - prev[0] * cur[j + 1]) / cur[0])
+        nxt.append(0.0)
+        out.append(nxt[0])
+        prev, cur = cur, nxt
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the bound field
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BoundField:
+    """Signed magnitude distance to the forbidden set at one frequency, on a grid.
+
+    values[i, j] at phase_deg[i], mag_db[j]: positive = allowed by that many dB
+    (capped), negative = forbidden. ``up``/``down`` say per phase whether the
+    region above / below the grid is allowed (+1) or forbidden (−1).
+    """
+
+    omega: float
+    phase_deg: np.ndarray
+    mag_db: np.ndarray
+    values: np.ndarray
+    up: np.ndarray
+    down: np.ndarray
+
+    def evaluate(self, phase_deg: np.ndarray, mag_db: np.ndarray) -> np.ndarray:
+        """numpy evaluation (bilinear) of the same field, for start selection."""
+        from scipy.interpolate import RegularGridInterpolator
+
+        ph = np.mod(np.asarray(phase_deg, float), 360.0) - 360.0
+        m = np.asarray(mag_db, float)
+        mc = np.clip(m, self.mag_db[0], self.mag_db[-1])
+        f = RegularGridInterpolator((self.phase_deg, self.mag_db), self.values)
+        base = f(np.stack([ph, mc], axis=-1))
+        up = np.interp(ph, self.phase_deg, self.up)
+        down = np.interp(ph, self.phase_deg, self.down)
+        return base + up * np.maximum(m - self.mag_db[-1], 0) + \
+            down * np.maximum(self.mag_db[0] - m, 0)
+
+
+def bound_fields(bounds: Bounds, *, phase_step_deg: float = 2.0, mag_step_db: float = 0.5,
+                 dilation_deg: float = 3.0, cap_db: float = 40.0) -> list[BoundField]:
+    """One :class:`BoundField` per bound frequency.
+
+    The distance at a phase node is the minimum over the bound's phase nodes
+    within ±``dilation_deg`` (conservative between nodes).
+    """
+    out = []
+    n_phase = bounds.phase_deg.size
+    node_step = 360.0 / n_phase
+    half = max(1, int(round(dilation_deg / node_step)))
+    grid_phase = np.linspace(-360.0, 0.0, int(round(360.0 / phase_step_deg)) + 1)
+    for j, w in enumerate(bounds.omega):
+        table = bounds.forbidden[j]  # (n_phase, k, 2)
+        finite = table[np.isfinite(table)]
+        if finite.size:
+            lo = math.floor(float(finite.min()) - 30.0)
+            hi = math.ceil(float(finite.max()) + 30.0)
+        else:
+            lo, hi = -60.0, 60.0
+        mags = np.arange(lo, hi + mag_step_db / 2, mag_step_db)
+        # vertical signed distance at every bound node
+        lo_e = table[..., 0]
+        hi_e = table[..., 1]
+        with np.errstate(invalid="ignore"):
+            d = np.maximum(lo_e[:, None, :] - mags[None, :, None],
+                           mags[None, :, None] - hi_e[:, None, :])
+        d = np.where(np.isnan(d), np.inf, d).min(axis=-1)  # (n_phase, n_mag)
+        # conservative in phase: worst over the neighbourhood
+        stacked = np.stack([np.roll(d, s, axis=0) for s in range(-half, half + 1)])
+        d = stacked.min(axis=0)
+        d = np.clip(d, -cap_db, cap_db)
+        # resample to the coarser phase grid (worst over each cell)
+        node_phase = bounds.phase_deg
+        idx = np.round((np.mod(grid_phase, 360.0) - 360.0 - node_phase[0]) / node_step
+                       ).astype(int) % n_phase
+        vals = d[idx]
+        top = np.where(np.isnan(hi_e), -np.inf, hi_e).max(axis=1) == np.inf
+        bottom = np.where(np.isnan(lo_e), np.inf, lo_e).min(axis=1) == -np.inf
+        up = np.where(top[idx], -1.0, 1.0)
+        down = np.where(bottom[idx], -1.0, 1.0)
+        out.append(BoundField(float(w), grid_phase, mags, vals, up, down))
+    return out
+
+
+# ---------------------------------------------------------------------------
+# solving
+# ---------------------------------------------------------------------------
+
+@dataclass
+class _NLPData:
+    """Plain data (picklable) from which a worker builds the NLP.
+
+    ``param.sign`` is ignored: the sign is an NLP parameter set per start.
+    """
+
+    param: Parametrization
+    omega: np.ndarray
+    p0_db: np.ndarray
+    p0_deg: np.ndarray
+    fields: list[BoundField]
+    stability_polys: list[tuple[np.ndarray, np.ndarray, int]]
+    lbx: np.ndarray
+    ubx: np.ndarray
+    margin_db: float
+    max_iter: int
+    scale_hint: list[float] = field(default_factory=list)
+    stability_shift: float = 0.0
+
+
+def _periodic_bspline(name: str, fld: BoundField):
+    """Cubic B-spline quasi-interpolant of a field (control points = grid values).
+
+    No linear solve: it reproduces the field exactly where it is linear in
+    magnitude (next to every bound edge) and rounds its kinks; periodic in
+    phase by wrapping three nodes at each end.
+    """
+    import casadi as ca
+
+    ph = fld.phase_deg
+    h1 = ph[1] - ph[0]
+    core = fld.values[:-1]  # drop the duplicated 0° node
+    wrap = 3
+    vals = np.concatenate([core[-wrap:], core, core[:wrap + 1]], axis=0)
+    g1 = ph[0] + h1 * np.arange(-wrap, core.shape[0] + wrap + 1)
+    g2 = fld.mag_db
+    h2 = g2[1] - g2[0]
+    k1 = np.concatenate([[g1[0] - 2 * h1, g1[0] - h1], g1, [g1[-1] + h1, g1[-1] + 2 * h1]])
+    k2 = np.concatenate([[g2[0] - 2 * h2, g2[0] - h2], g2, [g2[-1] + h2, g2[-1] + 2 * h2]])
+    return ca.Function.bspline(name, [k1.tolist(), k2.tolist()],
+                               vals.ravel(order="F").tolist(), [3, 3], 1, {})
+
+
+def _build_solver(data: _NLPData):
+    import casadi as ca
+
+    n = data.param.n
+    xs = ca.SX.sym("x", n)
+    sg = ca.SX.sym("sign")
+    mags, phases = data.param.loop_sx(xs, data.omega, data.p0_db, data.p0_deg, sign=sg)
+    routh = []
+    gnum, gden = data.param.controller_polys_sx(xs, sign=sg)
+    n_int = data.param.structure.integrators
+    for k, (pn, pd, cancel) in enumerate(data.stability_polys):
+        # char = pd·s^n_int·gden + pn·gnum, with s^cancel divided out
+        den_l = _polymul_sx([float(c) for c in pd], gden + [0.0] * n_int)
+        num_l = _polymul_sx([float(c) for c in pn], gnum)
+        width = max(len(den_l), len(num_l))
+        den_l = [0.0] * (width - len(den_l)) + den_l
+        num_l = [0.0] * (width - len(num_l)) + num_l
+        char = [a + b for a, b in zip(den_l, num_l, strict=True)]
+        if cancel:
+            char = char[:-cancel]
+        while len(char) > 1 and isinstance(char[0], float) and char[0] == 0.0:
+            char = char[1:]
+        char = _shift(char, data.stability_shift)
+        ws = data.scale_hint[k] if k < len(data.scale_hint) else 1.0
+        scaled = [c / ws ** i for i, c in enumerate(char)]
+        lead = scaled[0]
+        scaled = [c / lead for c in scaled]
+        routh += _routh_first_column(scaled)
+    loop_f = ca.Function("loop", [xs, sg], [ca.vertcat(*mags), ca.vertcat(*phases),
+                                            ca.vertcat(*routh) if routh else ca.SX(0, 1)])
+    x = ca.MX.sym("x", n)
+    sign = ca.MX.sym("sign")
+    m_mx, p_mx, r_mx = loop_f(x, sign)
+    g = []
+    for k, fld in enumerate(data.fields):
+        lut = _periodic_bspline(f"field{k}", fld)
+        up = ca.interpolant(f"up{k}", "linear", [fld.phase_deg], fld.up)
+        down = ca.interpolant(f"down{k}", "linear", [fld.phase_deg], fld.down)
+        ph = p_mx[k] - 360.0 * ca.floor(p_mx[k] / 360.0) - 360.0
+        m = m_mx[k]
+        mc = ca.fmin(ca.fmax(m, fld.mag_db[1]), fld.mag_db[-2])
+        val = lut(ca.vertcat(ph, mc)) + up(ph) * ca.fmax(m - fld.mag_db[-2], 0.0) + \
+            down(ph) * ca.fmax(fld.mag_db[1] - m, 0.0)
+        g.append(val)
+    n_field = len(g)
+    n_routh = r_mx.shape[0]
+    # Elastic (exact-penalty) form: every constraint gets a slack that costs
+    # ρ per unit in the objective, so every start converges somewhere and a
+    # start that can be made feasible ends with zero slacks at the constrained
+    # optimum (ρ above the multipliers: ~0.1 log10-gain per dB here).
+    # Routh conditions stay hard: starts are nominally stable (see _best_gain) and
+    # the interior-point iterates keep them so.
+    slack = ca.MX.sym("slack", n_field)
+    g_all = ca.vertcat(ca.vertcat(*g) + slack, r_mx)
+    lbg = np.concatenate([np.full(n_field, data.margin_db), np.zeros(n_routh)])
+    nlp = {"x": ca.vertcat(x, slack), "p": sign,
+           "f": x[0] + _FIELD_PENALTY * ca.sum1(slack), "g": g_all}
+    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+            "ipopt.max_iter": data.max_iter, "ipopt.tol": 1e-7,
+            "ipopt.acceptable_tol": 1e-5,
+            "ipopt.mu_strategy": "adaptive"}
+    solver = ca.nlpsol("loopshape", "ipopt", nlp, opts)
+    margins = ca.Function("margins", [x, sign], [ca.vertcat(*g, r_mx)])
+    return solver, lbg, margins, n_field
+
+
+def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops: int = 0,
+                 seed: int = 0) -> list[Candidate]:
+    """Solve from each start, then ``hops`` rounds of monotonic basin hopping: perturb
+    the incumbent's roots (±0.3 decade, ζ ±0.2), re-pick a stabilizing gain, re-solve,
+    keep it if it is feasible and lower."""
+    solver, lbg, margins, n_field = _build_solver(data)
+    n = data.param.n
+    lbx = np.concatenate([data.lbx, np.zeros(n_field)])
+    ubx = np.concatenate([data.ubx, np.full(n_field, np.inf)])
+
+    def solve(k: int, sign: int, x0: np.ndarray) -> Candidate:
+        t0 = time.perf_counter()
+        x0 = np.clip(x0, data.lbx, data.ubx)
+        g0 = np.asarray(margins(x0, float(sign))).reshape(-1)[:n_field]
+        s0 = np.maximum(0.0, lbg[:n_field] - g0) + 1e-3
+        s0 = np.where(np.isfinite(s0), s0, 1e3)
+        try:
+            res = solver(x0=np.concatenate([x0, s0]), p=float(sign), lbx=lbx, ubx=ubx,
+                         lbg=lbg, ubg=np.inf)
+            stats = solver.stats()
+            x = np.asarray(res["x"]).reshape(-1)[:n]
+            status = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", 0))
+        except RuntimeError as exc:  # evaluation failure inside IPOPT
+            x, status, iters = x0, f"error: {exc}", 0
+        x = np.clip(x, data.lbx, data.ubx)
+        mar = np.asarray(margins(x, float(sign))).reshape(-1)[:n_field] - data.margin_db
+        param = Parametrization(data.param.structure, int(sign))
+        zpk = param.to_zpk(x)
+        stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in data.stability_polys)
+        return Candidate(zpk=zpk, x=x, sign=int(sign), log10_khf=float(x[0]), status=status,
+                         min_margin_db=float(mar.min()) if mar.size else 0.0,
+                         nominal_stable=stable, iterations=iters,
+                         seconds=time.perf_counter() - t0, start=k)
+
+    out = [solve(k, sign, x0) for k, sign, x0 in starts]
+    if hops and out:
+        rng = np.random.default_rng(seed)
+        sl = data.param.slices()
+        zeta_idx = np.concatenate([np.arange(sl[nm].start, sl[nm].stop)[1::2]
+                                   for nm in ("cz", "cp")]).astype(int)
+        for h in range(hops):
+            feas = [c for c in out if c.feasible]
+            inc = min(feas, key=lambda c: c.log10_khf) if feas else \
+                min(out, key=lambda c: -c.min_margin_db)
+            x = inc.x.copy()
+            x[1:] += rng.normal(0.0, 0.3, size=n - 1)
+            x[zeta_idx] = inc.x[zeta_idx] + rng.normal(0.0, 0.2, size=zeta_idx.size)
+            x = np.clip(x, data.lbx, data.ubx)
+            param = Parametrization(data.param.structure, inc.sign)
+            lk = _best_gain(param, x, data.fields, data.p0_db, data.p0_deg, data.margin_db,
+                            data.stability_polys[0] if data.stability_polys else None)
+            if lk is None:
+                continue
+            x[0] = lk
+            out.append(solve(10_000 + h, inc.sign, x))
+    return out
+
+
+def _nominal_stable(g: ZPK, pn: np.ndarray, pd: np.ndarray) -> bool:
+    from .lti import batched_roots
+    from .tf import polymul_rows
+
+    gn, gd = g.num_den()
+    nl = polymul_rows(pn[None, :], gn)[0]
+    dl = polymul_rows(pd[None, :], gd)[0]
+    width = max(nl.size, dl.size)
+    char = np.pad(nl, (width - nl.size, 0)) + np.pad(dl, (width - dl.size, 0))
+    # cancel exact s factors common to the loop
+    k = 0
+    while k < char.size - 1 and char[-1 - k] == 0.0 and \
+            (nl.size - 1 - k < 0 or nl[-1 - k] == 0.0) and dl[-1 - k] == 0.0:
+        k += 1
+    char = char[:char.size - k] if k else char
+    roots = batched_roots(char[None, :])[0]
+    return bool(roots.size == 0 or np.all(roots.real < -1e-9 * np.maximum(1.0, np.abs(roots))))
+
+
+def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[BoundField],
+               p0: np.ndarray, stability_polys: list[tuple[np.ndarray, np.ndarray, int]],
+               options: LoopShapeOptions, *, warm: list[tuple[int, np.ndarray]] = (),
+               w_range: tuple[float, float] | None = None, progress=None) -> list[Candidate]:
+    """Solve the loop-shaping NLP from several starts.
+
+    Parameters
+    ----------
+    structure : ControllerStructure
+    signs : controller signs to try (±1).
+    fields : one BoundField per design frequency (same order as ``p0``).
+    p0 : ndarray of complex, shape (n_freq,)
+        Nominal plant response at the field frequencies.
+    stability_polys : (num, den, cancel) of plants whose closed loop must be
+        stable (the nominal first); ``cancel`` is the count of s factors
+        cancelled in L.
+    warm : (sign, x) warm starts, tried first.
+    w_range : (ω_lo, ω_hi) widened by ``options.root_decades`` for the roots.
+    progress : callable(str), optional
+
+    Returns
+    -------
+    list of Candidate, every start's result.
+    """
+    omega = np.array([f.omega for f in fields])
+    p0_db = 20 * np.log10(np.abs(p0))
+    p0_deg = np.rad2deg(np.unwrap(np.angle(p0)))
+    w_lo = (w_range[0] if w_range else omega.min()) / 10 ** options.root_decades
+    w_hi = (w_range[1] if w_range else omega.max()) * 10 ** options.root_decades
+    rng = np.random.default_rng(options.seed)
+    base = Parametrization(structure, 1)
+    lbx, ubx = base.bounds(w_lo, w_hi, options.zeta)
+    starts: list[tuple[int, int, np.ndarray]] = []
+    for sign, x in warm:
+        starts.append((len(starts), int(sign), np.asarray(x, float)))
+    band = (math.log10(w_range[0]) if w_range else math.log10(omega.min()),
+            math.log10(w_range[1]) if w_range else math.log10(omega.max()))
+    for sign in signs:
+        param = Parametrization(structure, sign)
+        for x in _starts(param, fields, p0_db, p0_deg, lbx, ubx, options.n_starts, rng,
+                         options.margin_db, band,
+                         stability_polys[0] if stability_polys else None):
+            starts.append((len(starts), sign, x))
+    if not starts:
+        if progress:
+            progress("  no start stabilizes the nominal loop")
+        return []
+    hint = [_scale_hint(base.to_zpk(starts[0][2]), pn, pd) for pn, pd, _ in stability_polys]
+    data = _NLPData(base, omega, p0_db, p0_deg, fields, stability_polys, lbx, ubx,
+                    options.margin_db, options.max_iter, hint,
+                    options.stability_shift * float(w_range[0] if w_range else omega.min()))
+    workers = options.n_jobs if options.n_jobs > 0 else 2
+    n_chunks = max(1, min(len(starts), workers))
+    chunks = [starts[c::n_chunks] for c in range(n_chunks)]
+    hops = max(0, options.hops // n_chunks) if options.hops else 0
+    if n_chunks == 1:
+        results = [_solve_batch(data, chunks[0], options.hops, options.seed)]
+    else:
+        from joblib import Parallel, delayed
+
+        results = Parallel(n_jobs=n_chunks)(
+            delayed(_solve_batch)(data, c, hops, options.seed + 7919 * i)
+            for i, c in enumerate(chunks))
+    out = [c for r in results for c in r]
+    if progress:
+        best = _best([out])
+        progress(f"  {len(out)} starts solved"
+                 + (f", best khf {10 ** best.log10_khf:.6g}" if best else ", none feasible"))
+    return out
+
+
+def _best(results: list[list[Candidate]]) -> Candidate | None:
+    feas = [c for r in results for c in r if c.feasible]
+    return min(feas, key=lambda c: c.log10_khf) if feas else None
+
+
+def _scale_hint(g: ZPK, pn: np.ndarray, pd: np.ndarray) -> float:
+    """Geometric mean of the closed-loop root magnitudes at a start (for Routh scaling)."""
+    gn, gd = g.num_den()
+    from .tf import polymul_rows
+
+    nl = polymul_rows(pn[None, :], gn)[0]
+    dl = polymul_rows(pd[None, :], gd)[0]
+    width = max(nl.size, dl.size)
+    char = np.pad(nl, (width - nl.size, 0)) + np.pad(dl, (width - dl.size, 0))
+    nz = np.flatnonzero(char)
+    if nz.size < 2:
+        return 1.0
+    first, last = nz[0], nz[-1]
+    deg = last - first
+    if deg <= 0:
+        return 1.0
+    return float(abs(char[last] / char[first]) ** (1.0 / deg))
+
+
+def _starts(param: Parametrization, fields: list[BoundField], p0_db: np.ndarray,
+            p0_deg: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, n_starts: int,
+            rng: np.random.Generator, margin_db: float = 0.05,
+            band: tuple[float, float] | None = None,
+            plant: tuple[np.ndarray, np.ndarray, int] | None = None) -> list[np.ndarray]:
+    """A heuristic start (roots spread log-evenly across the design band) and random
+    ones; each gets the lowest gain that clears every bound (else the best)."""
+    omega = np.array([f.omega for f in fields])
+    sl = param.slices()
+    w_min, w_max = band if band else (math.log10(omega.min()), math.log10(omega.max()))
+    starts = []
+    for k in range(max(1, n_starts) * 3):
+        if len(starts) >= n_starts:
+            break
+        x = np.zeros(param.n)
+        if k == 0:
+            nz = sl["rz"].stop - sl["rz"].start
+            npl = sl["rp"].stop - sl["rp"].start
+            x[sl["rz"]] = np.linspace(w_min, (w_min + w_max) / 2, nz) if nz else []
+            x[sl["rp"]] = np.linspace((w_min + w_max) / 2 + 0.5, w_max + 1.0, npl) if npl else []
+            for name, base in (("cz", w_min + 0.3 * (w_max - w_min)), ("cp", w_max + 0.5)):
+                idx = np.arange(sl[name].start, sl[name].stop)
+                x[idx[0::2]] = base
+                x[idx[1::2]] = 0.7
+        else:
+            x[1:] = rng.uniform(w_min - 1.0, w_max + 1.0, size=param.n - 1)
+            for name in ("cz", "cp"):
+                idx = np.arange(sl[name].start, sl[name].stop)
+                x[idx[1::2]] = rng.uniform(0.2, 1.0, size=idx[1::2].size)
+        x = np.clip(x, lbx, ubx)
+        lk = _best_gain(param, x, fields, p0_db, p0_deg, margin_db, plant)
+        if lk is None:
+            continue
+        x[0] = lk
+        starts.append(np.clip(x, lbx, ubx))
+    return starts
+
+
+def _best_gain(param: Parametrization, x: np.ndarray, fields: list[BoundField],
+               p0_db: np.ndarray, p0_deg: np.ndarray, margin_db: float = 0.05,
+               plant: tuple[np.ndarray, np.ndarray, int] | None = None) -> float | None:
+    """log10 k for a start: among gains whose nominal closed loop is stable, the
+    lowest that clears every bound, else the one with the best worst margin.
+    None if no scanned gain stabilizes the nominal loop."""
+    x = x.copy()
+    x[0] = 0.0
+    g = param.to_zpk(x)
+    omega = np.array([f.omega for f in fields])
+    gl = g.freqresp(omega)
+    mag0 = p0_db + 20 * np.log10(np.abs(gl))
+    ph = p0_deg + np.rad2deg(np.unwrap(np.angle(gl)))
+    gains = np.arange(-10.0, 16.0, 0.05)
+    worst = np.full(gains.size, np.inf)
+    for i, f in enumerate(fields):
+        worst = np.minimum(worst, f.evaluate(np.full(gains.size, ph[i]), mag0[i] + 20 * gains))
+    if plant is not None:
+        stable = _stable_gains(g, plant, gains)
+        worst = np.where(stable, worst, -np.inf)
+        if not stable.any():
+            return None
+    ok = np.flatnonzero(worst >= margin_db)
+    return float(gains[ok[0]] if ok.size else gains[int(np.argmax(worst))])
+
+
+def _stable_gains(g: ZPK, plant: tuple[np.ndarray, np.ndarray, int], log_gains: np.ndarray
+                  ) -> np.ndarray:
+    """Nominal closed-loop stability of sign·10^lk·G/|gain| for each lk (batched roots)."""
+    from .lti import batched_roots
+    from .tf import polymul_rows
+
+    pn, pd, cancel = plant
+    gn, gd = ZPK(np.sign(g.gain), g.zeros, g.poles).num_den()
+    nl = polymul_rows(pn[None, :], gn)[0]
+    dl = polymul_rows(pd[None, :], gd)[0]
+    width = max(nl.size, dl.size)
+    nl = np.pad(nl, (width - nl.size, 0))
+    dl = np.pad(dl, (width - dl.size, 0))
+    chars = dl[None, :] + (10.0 ** log_gains)[:, None] * nl[None, :]
+    if cancel:
+        chars = chars[:, :-cancel]
+    out = np.zeros(log_gains.size, dtype=bool)
+    for i, r in enumerate(batched_roots(chars)):
+        out[i] = r.size == 0 or bool(np.all(r.real < -1e-9 * np.maximum(1.0, np.abs(r))))
+    return out

@@ -1,0 +1,395 @@
+"""Automatic synthesis: G by loop-shaping NLP, refined to a certificate; F fitted.
+
+Pipeline: templates and bounds at the design frequencies → loop-shaping NLP
+from several starts (:mod:`qftsynth.loopshape`) → dense verification of G
+(every non-tracking spec, the tracking spread, the closed-loop stability of
+every verified plant) → while something fails, add the worst frequencies and
+plants (unstable plants get Routh conditions of their own) and re-solve,
+warm-started → prefilter fitted inside the admissible band
+(:mod:`qftsynth.prefilter`) → final verification (CONTRACT §2 certificate).
+
+Takes: Problem.  Returns: :class:`Synthesis` (``synthesize`` returns its Design).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .bounds import Bounds
+from .bounds import bounds as compute_bounds
+from .design import Design
+from .loopshape import Candidate, LoopShapeOptions, bound_fields, shape_loop
+from .lti import pade_coefficients, trailing_zeros
+from .prefilter import PrefilterFit, fit_prefilter
+from .problem import ControllerStructure, Problem
+from .templates import Templates, plant_samples
+from .templates import templates as compute_templates
+from .tf import ZPK
+from .verify import Report, verify
+
+__all__ = ["SynthOptions", "Synthesis", "synthesize", "run_synthesis", "design_frequencies"]
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """Settings of the synthesizer (all have working defaults)."""
+
+    seed: int = 0
+    n_jobs: int = 1
+    margin_db: float = 0.05
+    n_starts: int = 12
+    max_rounds: int = 15
+    n_phase: int = 360
+    max_new_frequencies: int = 8
+    frequencies_per_decade: float = 3.0
+
+
+def design_frequencies(problem: Problem, per_decade: float) -> np.ndarray:
+    """The spec's design frequencies plus a log-spaced set over the check range.
+
+    Bounds at the spec's few frequencies leave the loop free in between, and
+    the dense check then fails there round after round; starting from a few
+    frequencies per decade over the whole check grid saves those rounds.
+    """
+    w = problem.check_omega
+    if per_decade <= 0:
+        return problem.design_omega.copy()
+    decades = math.log10(w.max() / w.min())
+    extra = np.logspace(math.log10(w.min()), math.log10(w.max()),
+                        max(2, int(round(decades * per_decade)) + 1))
+    out = np.union1d(problem.design_omega, extra)
+    # drop extras that nearly coincide with a spec frequency
+    keep = [x for x in out if x in problem.design_omega or
+            np.min(np.abs(np.log(problem.design_omega / x))) > 0.1]
+    return np.array(keep)
+
+
+@dataclass
+class Synthesis:
+    """Everything the synthesizer did.
+
+    Attributes
+    ----------
+    design : Design
+        Best design found (``certified`` in ``report``).
+    report : Report
+        Final dense verification.
+    structure : ControllerStructure
+        Structure of the returned controller.
+    rounds : list of dict
+        Per refinement round: frequencies, plants, best khf, what failed.
+    timings : dict
+        Wall time per stage [s].
+    solver : dict
+        Starts, feasible starts, IPOPT iterations.
+    diagnosis : list of str
+        Why the result is not certified (empty when it is).
+    bounds, templates : final design bounds and templates.
+    prefilter_fit : PrefilterFit or None
+    """
+
+    design: Design
+    report: Report
+    structure: ControllerStructure
+    rounds: list[dict] = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+    solver: dict = field(default_factory=dict)
+    diagnosis: list[str] = field(default_factory=list)
+    bounds: Bounds | None = None
+    templates: Templates | None = None
+    prefilter_fit: PrefilterFit | None = None
+
+    @property
+    def certified(self) -> bool:
+        return self.report.certified
+
+
+def synthesize(problem: Problem, *, options: SynthOptions | None = None,
+               progress: Callable[[str], None] | None = None) -> Design:
+    """Synthesize G (and F) for ``problem``; see :func:`run_synthesis`."""
+    return run_synthesis(problem, options=options, progress=progress).design
+
+
+def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
+                  progress: Callable[[str], None] | None = None) -> Synthesis:
+    """Synthesize and certify.
+
+    Parameters
+    ----------
+    problem : Problem
+    options : SynthOptions
+    progress : callable(str), optional
+        Receives one line per stage / round.
+
+    Returns
+    -------
+    Synthesis
+    """
+    opts = options or SynthOptions()
+    say = progress or (lambda s: None)
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+
+    values, nominal_index, how = plant_samples(problem)
+    omega = design_frequencies(problem, opts.frequencies_per_decade)
+    t0 = time.perf_counter()
+    tpl = compute_templates(problem, omega, values=values, n_jobs=opts.n_jobs)
+    timings["templates"] = time.perf_counter() - t0
+    say(f"templates: {tpl.n_plants} plants × {omega.size} frequencies ({how})")
+    t0 = time.perf_counter()
+    bnd = compute_bounds(problem, tpl, n_phase=opts.n_phase, n_jobs=1)
+    timings["bounds"] = time.perf_counter() - t0
+    say(f"bounds: {len(problem.specs)} specs at {omega.size} frequencies "
+        f"({timings['bounds']:.1f} s)")
+    for inf in bnd.infeasible:
+        say(f"  infeasible: {inf.spec} at ω = {inf.omega:g}: {inf.reason}")
+
+    structures = _structures(problem.controller)
+    signs = [1, -1] if problem.controller.sign == "auto" else [int(problem.controller.sign)]
+    stability = [_stability_poly(problem, problem.plant.nominal_values(), s)
+                 for s in [structures[0]]]
+    ls_opts = LoopShapeOptions(margin_db=opts.margin_db, n_starts=opts.n_starts,
+                               seed=opts.seed, n_jobs=opts.n_jobs)
+    timings["loop shaping"] = 0.0
+    timings["verification"] = 0.0
+    solver_stats = {"starts": 0, "feasible": 0, "iterations": 0}
+    rounds: list[dict] = []
+    best_overall: tuple[Candidate, Report] | None = None
+    chosen_structure = structures[0]
+    extra_plants: list[np.ndarray] = []
+    unstable_rows: list[np.ndarray] = []
+    warm: list[tuple[int, np.ndarray]] = []
+    g_report: Report | None = None
+    best: Candidate | None = None
+
+    for structure in structures:
+        chosen_structure = structure
+        warm = []
+        for rnd in range(opts.max_rounds):
+            stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)] + \
+                [_stability_poly(problem, row, structure) for row in unstable_rows]
+            fields = bound_fields(bnd)
+            p0 = bnd.nominal_response
+            t0 = time.perf_counter()
+            # refinement rounds start from the previous solutions only
+            n_starts = opts.n_starts if rnd == 0 else 0
+            cands = shape_loop(structure, signs, fields, p0, stab,
+                               replace(ls_opts, n_starts=n_starts, seed=opts.seed + rnd),
+                               warm=warm, w_range=(problem.design_omega.min(),
+                                                   problem.design_omega.max()),
+                               progress=lambda s: say(s))
+            timings["loop shaping"] += time.perf_counter() - t0
+            solver_stats["starts"] += len(cands)
+            solver_stats["iterations"] += sum(c.iterations for c in cands)
+            feas = sorted([c for c in cands if c.feasible], key=lambda c: c.log10_khf)
+            solver_stats["feasible"] += len(feas)
+            info = {"round": rnd, "structure": structure.describe(),
+                    "frequencies": int(bnd.omega.size), "plants": int(tpl.n_plants),
+                    "stability_plants": len(stab), "starts": len(cands),
+                    "feasible": len(feas)}
+            if not feas:
+                info["result"] = "no start met the bounds at the design frequencies"
+                rounds.append(info)
+                say(f"round {rnd}: no feasible start ({len(cands)} starts)")
+                if rnd == 0:
+                    break
+                # keep the previous best and stop refining this structure
+                break
+            best = feas[0]
+            info["khf"] = float(10 ** best.log10_khf)
+            say(f"round {rnd}: {len(feas)}/{len(cands)} starts feasible, best khf "
+                f"{10 ** best.log10_khf:.6g} ({20 * best.log10_khf:.2f} dB); verifying …")
+            t0 = time.perf_counter()
+            g_design = Design(best.zpk, None, problem=problem.name, name="synth")
+            g_report = verify(problem, g_design, time_domain=False, n_jobs=opts.n_jobs)
+            timings["verification"] += time.perf_counter() - t0
+            failures = _g_failures(problem, g_report)
+            info["failures"] = [f[0] for f in failures]
+            rounds.append(info)
+            if best_overall is None or _rank(failures, best) < _rank(best_overall[2], best_overall[0]):
+                best_overall = (best, g_report, failures)
+            if not failures:
+                say(f"  G certified on {g_report.n_plants} plants × {g_report.omega.size} "
+                    "frequencies")
+                break
+            say("  fails: " + "; ".join(f"{name} {exc:+.3f} dB at ω = {w:.4g}"
+                                        for name, exc, w in failures))
+            # refine: frequencies, plants, stability constraints
+            new_w = _new_frequencies(problem, g_report, bnd.omega, opts.max_new_frequencies)
+            new_rows = _new_plants(problem, g_report, tpl.parameters)
+            if g_report.n_unstable:
+                worst = g_report.unstable_indices[np.argsort(
+                    -g_report.max_pole_real[g_report.unstable_indices])][:3]
+                for i in worst:
+                    unstable_rows.append(g_report.parameters[i])
+            if new_rows:
+                extra_plants.extend(new_rows)
+            if not new_w.size and not new_rows and not g_report.n_unstable:
+                say("  nothing left to refine")
+                break
+            values_now = np.vstack([values] + [r[None, :] for r in extra_plants]) \
+                if extra_plants else values
+            omega = np.union1d(bnd.omega, new_w)
+            t0 = time.perf_counter()
+            tpl = compute_templates(problem, omega, values=values_now, n_jobs=opts.n_jobs)
+            bnd = compute_bounds(problem, tpl, n_phase=opts.n_phase, n_jobs=1)
+            timings["bounds"] += time.perf_counter() - t0
+            warm = [(c.sign, c.x) for c in feas[:3]]
+        if best_overall is not None and not best_overall[2]:
+            break
+        if best_overall is not None and structure is not structures[-1]:
+            say(f"structure {structure.describe()} not certified; trying a larger one")
+
+    diagnosis: list[str] = []
+    if best_overall is None:
+        # nothing feasible at all: report the bounds' infeasibilities and a static design
+        diagnosis.append("no controller of the searched structure(s) meets the bounds at the "
+                         "design frequencies")
+        for inf in bnd.infeasible:
+            diagnosis.append(f"{inf.spec} cannot be met at ω = {inf.omega:g} rad/s: {inf.reason}")
+        g = ZPK(1.0)
+    else:
+        g = best_overall[0].zpk
+        for name, exc, w in best_overall[2]:
+            diagnosis.append(f"{name} exceeds its bound by {exc:+.3f} dB at ω = {w:.4g} rad/s")
+
+    f_fit = None
+    f = None
+    t0 = time.perf_counter()
+    if problem.has_tracking and best_overall is not None:
+        rep = best_overall[1]
+        say("prefilter: fitting F inside the admissible band …")
+        f_fit = fit_prefilter(problem, rep.omega, rep.spread["t_max"], rep.spread["t_min"],
+                              problem.prefilter, seed=opts.seed)
+        f = f_fit.zpk
+        say(f"  F clearance {f_fit.clearance_db:+.3f} dB ({f_fit.status})")
+    timings["prefilter"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    design = Design(g, f, problem=problem.name, name="synth")
+    report = verify(problem, design, n_jobs=opts.n_jobs)
+    if problem.has_tracking and f_fit is not None and not report.check(
+            problem.tracking_spec.name).passed and f_fit.clearance_db > 0:
+        say("  tracking fails between fit points: refitting on every band frequency")
+        rep = best_overall[1]
+        f_fit = fit_prefilter(problem, rep.omega, rep.spread["t_max"], rep.spread["t_min"],
+                              problem.prefilter, n_points=10_000, seed=opts.seed)
+        design = Design(g, f_fit.zpk, problem=problem.name, name="synth")
+        report = verify(problem, design, n_jobs=opts.n_jobs)
+    timings["verification"] += time.perf_counter() - t0
+    if not report.certified and not diagnosis:
+        for c in report.checks:
+            if not c.passed:
+                diagnosis.append(f"{c.spec} exceeds its bound by {c.worst_excess_db:+.3f} dB "
+                                 f"at ω = {c.at_frequency:.4g} rad/s")
+        if report.n_unstable:
+            diagnosis.append(f"{report.n_unstable} of {report.n_plants} closed loops unstable")
+    timings["total"] = time.perf_counter() - t_start
+    extra = {"certified": bool(report.certified), "structure": chosen_structure.describe(),
+             "khf_db": 20 * math.log10(abs(g.gain)) if g.gain else None,
+             "timings_s": timings, "solver": solver_stats, "rounds": rounds,
+             "design_frequencies": [float(w) for w in bnd.omega],
+             "template_plants": int(tpl.n_plants), "diagnosis": diagnosis}
+    design = Design(g, design.prefilter_zpk, problem=problem.name, name="synth", extra=extra)
+    return Synthesis(design=design, report=report, structure=chosen_structure, rounds=rounds,
+                     timings=timings, solver=solver_stats, diagnosis=diagnosis, bounds=bnd,
+                     templates=tpl, prefilter_fit=f_fit)
+
+
+def _rank(failures: list, cand: Candidate) -> tuple:
+    return (len(failures), sum(max(0.0, f[1]) for f in failures), cand.log10_khf)
+
+
+def _structures(base: ControllerStructure) -> list[ControllerStructure]:
+    """The given structure, then (with max_order) larger ones: a lead/lag pair
+    (zero + pole) at a time, then a complex pole pair."""
+    out = [base]
+    if base.max_order is None:
+        return out
+    s = base
+    while True:
+        grow = replace(s, real_zeros=s.real_zeros + 1, real_poles=s.real_poles + 1)
+        if grow.n_poles > base.max_order:
+            break
+        out.append(grow)
+        s = grow
+    return out
+
+
+def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStructure
+                    ) -> tuple[np.ndarray, np.ndarray, int]:
+    """(num, den, s-factors cancelled in L) of one plant, Padé for a delay."""
+    polys = problem.plant.polynomials(np.asarray(row, float)[None, :])
+    if polys is None:
+        raise NotImplementedError("synthesis needs a polynomial plant family")
+    pn, pd = polys
+    delay = problem.plant.delays(np.asarray(row, float)[None, :])
+    if delay[0] > 0:
+        from .tf import polymul_rows
+
+        dn, dd = pade_coefficients(delay, 6)
+        pn = polymul_rows(pn, dn)
+        pd = polymul_rows(pd, dd)
+    pn = np.trim_zeros(pn[0], "f")
+    pd = np.trim_zeros(pd[0], "f")
+    kn = int(trailing_zeros(pn[None, :])[0])
+    kd = int(trailing_zeros(pd[None, :])[0])
+    cancel = min(kn, kd + structure.integrators)
+    return pn, pd, cancel
+
+
+def _g_failures(problem: Problem, report: Report) -> list[tuple[str, float, float]]:
+    """What the controller alone must achieve: every non-tracking spec, the tracking
+    spread (a prefilter can then fit), every closed loop stable."""
+    tol = problem.verification.tolerance_db
+    out = []
+    for c in report.checks:
+        if c.kind != "tracking" and c.worst_excess_db > tol:
+            out.append((c.spec, c.worst_excess_db, c.at_frequency))
+    if report.spread is not None and report.spread["worst_db"] > tol:
+        out.append(("tracking spread", report.spread["worst_db"], report.spread["at_frequency"]))
+    if report.n_unstable:
+        i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
+        out.append((f"closed-loop stability ({report.n_unstable} unstable)",
+                    float(report.max_pole_real[i]), math.nan))
+    return out
+
+
+def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: int
+                     ) -> np.ndarray:
+    """Local maxima of each failing spec's excess over frequency (worst first)."""
+    tol = problem.verification.tolerance_db
+    cands: list[tuple[float, float]] = []
+    curves = [(c.excess_by_frequency, c.kind) for c in report.checks if c.kind != "tracking"]
+    if report.spread is not None:
+        sp = report.spread
+        active = problem.tracking_spec.active(report.omega)
+        curves.append((np.where(active, sp["family_db"] - sp["allowed_db"], -np.inf), "spread"))
+    for exc, _ in curves:
+        e = np.where(np.isfinite(exc), exc, -np.inf)
+        peaks = np.flatnonzero((e > tol) & (e >= np.roll(e, 1)) & (e >= np.roll(e, -1)))
+        cands += [(float(e[i]), float(report.omega[i])) for i in peaks]
+    cands.sort(reverse=True)
+    out = []
+    for _, w in cands:
+        if np.min(np.abs(np.log(np.concatenate([have, out]) / w))) > 0.002:
+            out.append(w)
+        if len(out) >= limit:
+            break
+    return np.array(out)
+
+
+def _new_plants(problem: Problem, report: Report, have: np.ndarray) -> list[np.ndarray]:
+    rows = []
+    tol = problem.verification.tolerance_db
+    for c in report.checks:
+        if c.kind == "tracking" or c.worst_excess_db <= tol or not c.at_parameters:
+            continue
+        row = np.array([c.at_parameters[k] for k in problem.plant.names])
+        if not np.any(np.all(np.isclose(have, row[None, :]), axis=1)):
+            rows.append(row)
+    return rows
