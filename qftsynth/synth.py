@@ -151,8 +151,6 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
 
     structures = _structures(problem.controller)
     signs = [1, -1] if problem.controller.sign == "auto" else [int(problem.controller.sign)]
-    stability = [_stability_poly(problem, problem.plant.nominal_values(), s)
-                 for s in [structures[0]]]
     ls_opts = LoopShapeOptions(margin_db=opts.margin_db, n_starts=opts.n_starts,
                                seed=opts.seed, n_jobs=opts.n_jobs)
     timings["loop shaping"] = 0.0
@@ -211,7 +209,8 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
             failures = _g_failures(problem, g_report)
             info["failures"] = [f[0] for f in failures]
             rounds.append(info)
-            if best_overall is None or _rank(failures, best) < _rank(best_overall[2], best_overall[0]):
+            if best_overall is None or \
+                    _rank(failures, best) < _rank(best_overall[2], best_overall[0]):
                 best_overall = (best, g_report, failures)
             if not failures:
                 say(f"  G certified on {g_report.n_plants} plants × {g_report.omega.size} "
