@@ -458,14 +458,173 @@ def _spec_bound_linear(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: f
         rows = np.arange(tau.size) if pair_rows is None else np.asarray(pair_rows)
         return _tracking_bound(tau[rows], theta[rows], psi, delta, k_max)
     w = float(spec.upper_mag(omega))
+    alpha, gamma = _plant_form(spec.kind, w, tau, p_abs, p0_abs)
+    # classes of plants by the signs of (α, γ); the union over all is the union of the
+    # classes' unions (exact), each computed by the cheapest kernel that fits it
+    convex = (alpha > 0) & (gamma > 0)
+    below = (alpha > 0) & (gamma < 0) & (alpha * gamma < -1e-9)
+    tables = []
+    if np.any(convex):
+        idx = np.flatnonzero(convex)
+        tables.append(_per_plant_convex(alpha[idx], gamma[idx], tau[idx], theta[idx], psi,
+                                        k_max))
+    if np.any(below):
+        idx = np.flatnonzero(below)
+        tables.append(_per_plant_below(alpha[idx], gamma[idx], tau[idx], theta[idx], psi,
+                                       k_max))
+    rest = ~(convex | below)
+    if np.any(rest):
+        idx = np.flatnonzero(rest)
+        tables.append(_per_plant_general(spec.kind, w, tau[idx], theta[idx], p_abs[idx], p0_abs,
+                                         psi, k_max))
+    if len(tables) == 1:
+        return tables[0]
+    return _union_rows(tables, k_max)
+
+
+def _plant_form(kind: str, w: float, tau: np.ndarray, p_abs: np.ndarray, p0_abs: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(α_i, γ_i) of the allowed quadratic in x = |L_i| = τ_i·l:
+
+    α x² + 2 x cos(ψ + θ_i) + γ >= 0
+
+    (the coefficients of :func:`_coefficients` divided by the one of 2x). The
+    forbidden set of a plant depends on the phase only through cos(ψ + θ_i).
+    """
+    ones = np.ones_like(tau)
+    if kind == "stability":  # |L| <= w |1 + L|
+        return ones * (1.0 - 1.0 / (w * w)), ones
+    if kind == "output_disturbance":  # 1 <= w |1 + L|
+        return ones, ones * (1.0 - 1.0 / (w * w))
+    if kind == "input_disturbance":  # |P| <= w |1 + L|
+        return ones, 1.0 - (p_abs / w) ** 2
+    if kind == "control_effort":  # |L0/P0| <= w |1 + L|, i.e. |L|/(τ|P0|) <= w |1 + L|
+        return 1.0 - 1.0 / (w * tau * p0_abs) ** 2, ones
+    raise ValueError(kind)
+
+
+def _block_shape(n_cols: int) -> tuple[int, int]:
+    """(rows, cols) of a (phase x column) block of about _BLOCK_ELEMENTS elements."""
+    cols = max(1, min(n_cols, _BLOCK_ELEMENTS))
+    return max(1, _BLOCK_ELEMENTS // cols), cols
+
+
+def _per_plant_convex(alpha: np.ndarray, gamma: np.ndarray, tau: np.ndarray,
+                      theta: np.ndarray, psi: np.ndarray, k_max: int) -> np.ndarray:
+    """Plants with α > 0 and γ > 0 (e.g. stability with W > 1).
+
+    With u = −cos(ψ + θ) and r = √(αγ), the forbidden x-interval exists iff u > r:
+    x ∈ (γ/t, t/α), t = u + √(u² − r²) (no cancellation: both terms are positive).
+    Computed in place in reused buffers (fresh temporaries of this size cost page
+    faults, more than the arithmetic); entries without an interval are NaN.
+    """
+    n, n_phase = tau.size, psi.size
+    rows, cols = _block_shape(n)
+    r2 = alpha * gamma
+    g = gamma / tau  # lo = g / t   (l = x / τ)
+    h = 1.0 / (alpha * tau)  # hi = h · t
+    sin_th, cos_th = np.sin(theta), np.cos(theta)
+    sin_ps, cos_ps = np.sin(psi), np.cos(psi)
+    buf = np.empty((4, rows * cols))
+    out = np.full((n_phase, k_max, 2), np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for r0 in range(0, n_phase, rows):
+            rs = slice(r0, min(n_phase, r0 + rows))
+            nr = rs.stop - rs.start
+            parts = []
+            for c0 in range(0, n, cols):
+                cs = slice(c0, min(n, c0 + cols))
+                size = nr * (cs.stop - cs.start)
+                u, t, lo, hi = (b[:size].reshape(nr, -1) for b in buf)
+                np.multiply(sin_ps[rs, None], sin_th[None, cs], out=u)
+                np.multiply(cos_ps[rs, None], cos_th[None, cs], out=t)
+                np.subtract(u, t, out=u)  # u = −cos(ψ + θ)
+                np.maximum(u, 0.0, out=u)  # u <= 0 never forbids: make u² − r² < 0
+                np.multiply(u, u, out=t)
+                np.subtract(t, r2[None, cs], out=t)
+                np.sqrt(t, out=t)  # NaN where u < r: no interval
+                np.add(t, u, out=t)
+                np.divide(g[None, cs], t, out=lo)
+                np.multiply(t, h[None, cs], out=hi)
+                parts.append(_union_nan(lo, hi, k_max))
+                if len(parts) >= 32:
+                    parts = [_union_rows(parts, k_max)]
+            out[rs] = parts[0] if len(parts) == 1 else _union_rows(parts, k_max)
+    return out
+
+
+def _per_plant_below(alpha: np.ndarray, gamma: np.ndarray, tau: np.ndarray,
+                     theta: np.ndarray, psi: np.ndarray, k_max: int) -> np.ndarray:
+    """Plants with α > 0 > γ (e.g. disturbance rejection below the 0 dB line).
+
+    The roots have opposite signs at every phase: each plant forbids (0, x₊) with
+    x₊ = (u + √(u² − αγ))/α, so the union is (0, max_i x₊/τ_i): no sorting.
+    """
+    n, n_phase = tau.size, psi.size
+    rows, cols = _block_shape(n)
+    m = -alpha * gamma
+    h = 1.0 / (alpha * tau)
+    sin_th, cos_th = np.sin(theta), np.cos(theta)
+    sin_ps, cos_ps = np.sin(psi), np.cos(psi)
+    buf = np.empty((2, rows * cols))
+    top = np.full(n_phase, -np.inf)
+    for r0 in range(0, n_phase, rows):
+        rs = slice(r0, min(n_phase, r0 + rows))
+        nr = rs.stop - rs.start
+        for c0 in range(0, n, cols):
+            cs = slice(c0, min(n, c0 + cols))
+            size = nr * (cs.stop - cs.start)
+            u, t = (b[:size].reshape(nr, -1) for b in buf)
+            np.multiply(sin_ps[rs, None], sin_th[None, cs], out=u)
+            np.multiply(cos_ps[rs, None], cos_th[None, cs], out=t)
+            np.subtract(u, t, out=u)  # u = −cos(ψ + θ)
+            np.multiply(u, u, out=t)
+            np.add(t, m[None, cs], out=t)
+            np.sqrt(t, out=t)
+            np.add(t, u, out=t)  # u + √(u² + |αγ|) > 0
+            np.multiply(t, h[None, cs], out=t)
+            np.maximum(top[rs], np.max(t, axis=1), out=top[rs])
+    out = np.full((n_phase, k_max, 2), np.nan)
+    out[:, 0, 0] = 0.0
+    out[:, 0, 1] = top
+    return out
+
+
+def _per_plant_general(kind: str, w: float, tau: np.ndarray, theta: np.ndarray,
+                       p_abs: np.ndarray, p0_abs: float, psi: np.ndarray, k_max: int
+                       ) -> np.ndarray:
+    """Any signs: the (a, b, c) quadratic of :func:`_coefficients`, every root case."""
     cos_psi, sin_psi = np.cos(psi), np.sin(psi)
     cos_th, sin_th = np.cos(theta), np.sin(theta)
 
     def make(rs: slice, cs: slice):
         cos_t = cos_psi[rs, None] * cos_th[None, cs] - sin_psi[rs, None] * sin_th[None, cs]
-        return _coefficients(spec.kind, tau[None, cs], cos_t, w, p_abs[None, cs], p0_abs)
+        return _coefficients(kind, tau[None, cs], cos_t, w, p_abs[None, cs], p0_abs)
 
     return _blocked_union(make, psi.size, tau.size, k_max)
+
+
+def _union_nan(lo: np.ndarray, hi: np.ndarray, k_max: int) -> np.ndarray:
+    """:func:`union_intervals` over the last axis of (R, C) ends, NaN marking empty
+    entries (in both lo and hi), rows that share a common point found by four
+    NaN-ignoring reductions; only the other rows are sorted."""
+    lo_min = np.fmin.reduce(lo, axis=1)
+    lo_max = np.fmax.reduce(lo, axis=1)
+    hi_min = np.fmin.reduce(hi, axis=1)
+    hi_max = np.fmax.reduce(hi, axis=1)
+    out = np.full((lo.shape[0], k_max, 2), np.nan)
+    simple = lo_max < hi_min  # False for rows without any interval (NaN)
+    out[simple, 0, 0] = lo_min[simple]
+    out[simple, 0, 1] = hi_max[simple]
+    hard = np.flatnonzero(~simple & ~np.isnan(lo_min))
+    if hard.size:
+        lo_h = lo[hard]
+        hi_h = hi[hard]
+        empty = np.isnan(lo_h) | np.isnan(hi_h)
+        lo_h[empty] = np.inf
+        hi_h[empty] = np.inf
+        out[hard] = union_intervals(lo_h, hi_h, k_max)
+    return out
 
 
 def _blocked_union(make, n_phase: int, n_cols: int, k_max: int) -> np.ndarray:
@@ -511,14 +670,76 @@ def _tracking_bound(tau: np.ndarray, theta: np.ndarray, psi: np.ndarray, delta: 
     |T_i|² ≤ δ²|T_k|² with L_i = l·τ_i e^{j(ψ+θ_i)} is
     τ_i²τ_k²(δ²−1) l² + 2 τ_iτ_k(δ²τ_k cos_i − τ_i cos_k) l + (δ²τ_k² − τ_i²) ≥ 0.
     """
+    if tau.size < 2:
+        return np.full((psi.size, k_max, 2), np.nan)
+    if delta > 1.0:
+        return _tracking_monic(tau, theta, psi, delta, k_max)
+    return _tracking_general(tau, theta, psi, delta, k_max)
+
+
+def _tracking_monic(tau: np.ndarray, theta: np.ndarray, psi: np.ndarray, delta: float,
+                    k_max: int) -> np.ndarray:
+    """δ > 1: the pair quadratic divided by its (positive) leading coefficient is
+    l² + 2βl + κ with separable β = p_i − q_k and κ = g_i − h_k:
+
+    p = δ²/(δ²−1)·cos(ψ+θ)/τ,  q = p/δ²,  g = δ²/((δ²−1) τ²),  h = g/δ².
+
+    Forbidden: l in (κ/l₊, l₊), l₊ = −β + √(β² − κ), where real and l₊ > 0. The
+    union is taken in y = √l (monotone), where both conditions become NaNs of a
+    square root: y₊ = √(l₊), y₋ = √(max(κ, 0))/y₊ = √(max(lower root, 0)).
+    """
+    n, n_phase = tau.size, psi.size
+    d2 = delta * delta
+    big_p = d2 / (d2 - 1.0)
+    cos_all = np.cos(psi[:, None] + theta[None, :])  # (n_phase, n)
+    p_all = cos_all * (big_p / tau)[None, :]
+    q_all = p_all / d2
+    g = big_p / (tau * tau)
+    h = g / d2
+    # blocks of (phases × first plants i × all second plants k)
+    i_block = max(1, min(n, _BLOCK_ELEMENTS // (8 * n)))
+    r_block = max(1, _BLOCK_ELEMENTS // (i_block * n))
+    buf = np.empty((3, r_block * i_block * n))
+    out = np.full((n_phase, k_max, 2), np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for r0 in range(0, n_phase, r_block):
+            rs = slice(r0, min(n_phase, r0 + r_block))
+            nr = rs.stop - rs.start
+            q_r = q_all[rs, None, :]
+            parts = []
+            for i0 in range(0, n, i_block):
+                isl = slice(i0, min(n, i0 + i_block))
+                ni = isl.stop - isl.start
+                kappa = g[isl, None] - h[None, :]  # (ni, n), phase-independent
+                # i == k: (l + cos/τ)² + sin²/τ² >= 0 never forbids; κ = inf keeps the
+                # tangent case cos = −1 from leaving a zero-width piece
+                kappa[np.arange(ni), np.arange(i0, i0 + ni)] = np.inf
+                root_k = np.sqrt(np.maximum(kappa, 0.0))
+                size = nr * ni * n
+                beta, d, y = (b[:size].reshape(nr, ni, n) for b in buf)
+                np.subtract(p_all[rs, isl, None], q_r, out=beta)
+                np.multiply(beta, beta, out=d)
+                np.subtract(d, kappa[None], out=d)
+                np.sqrt(d, out=d)  # NaN: no real root
+                np.subtract(d, beta, out=d)  # l₊
+                np.sqrt(d, out=d)  # y₊; NaN also where l₊ < 0
+                np.divide(root_k[None], d, out=y)  # y₋
+                np.minimum(y, d, out=y)  # rounding must not invert a near-tangent pair
+                parts.append(_union_nan(y.reshape(nr, -1), d.reshape(nr, -1), k_max))
+                if len(parts) >= 32:
+                    parts = [_union_rows(parts, k_max)]
+            out[rs] = parts[0] if len(parts) == 1 else _union_rows(parts, k_max)
+    out *= out  # back from y = √l to l (NaN padding stays NaN)
+    return out
+
+
+def _tracking_general(tau: np.ndarray, theta: np.ndarray, psi: np.ndarray, delta: float,
+                      k_max: int) -> np.ndarray:
+    """Any δ (δ ≤ 1 forbids everything: then every sign case of the quadratic occurs)."""
     n = tau.size
     n_phase = psi.size
-    if n < 2:
-        return np.full((n_phase, k_max, 2), np.nan)
     d2 = delta * delta
     cos_all = np.cos(psi[:, None] + theta[None, :])  # (n_phase, n)
-    # blocks of (phases × first plants i × all second plants k), pure broadcasting;
-    # i == k pairs are harmless: never forbidden for δ ≥ 1, always for δ < 1 (correct).
     i_block = max(1, min(n, _BLOCK_ELEMENTS // (8 * n)))
     r_block = max(1, _BLOCK_ELEMENTS // (i_block * n))
     tk = tau[None, :]

@@ -1,4 +1,4 @@
-"""Command line: ``qftsynth check | bounds`` (CONTRACT §3).
+"""Command line: ``qftsynth synth | check | bounds`` (CONTRACT §3).
 
 Exit status: 0 success (all specs hold), 1 a check fails, 2 bad input (one
 message naming the file, table and key; no traceback; nothing written).
@@ -27,6 +27,14 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="qftsynth", description="Robust controller design by Quantitative "
                 "Feedback Theory (QFT).")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("synth", help="synthesize G (and F), verify, write design.json and a "
+                       "report")
+    s.add_argument("spec", help="spec file (TOML)")
+    s.add_argument("--out", help="output folder (default ./qftsynth-out/<name>/)")
+    s.add_argument("--seed", type=int, default=0, help="random seed of the multistart")
+    s.add_argument("--jobs", type=int, default=1, help="parallel workers (joblib)")
+    s.add_argument("--starts", type=int, default=None,
+                   help="NLP starts per controller sign (default 12)")
     c = sub.add_parser("check", help="verify a given design on the dense grid")
     c.add_argument("spec", help="spec file (TOML)")
     g = c.add_mutually_exclusive_group(required=True)
@@ -50,6 +58,8 @@ def _progress(msg: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        if args.command == "synth":
+            return _synth(args)
         if args.command == "check":
             return _check(args)
         if args.command == "bounds":
@@ -108,6 +118,42 @@ def _check(args: argparse.Namespace) -> int:
         bnd = compute_bounds(problem, tpl, n_jobs=1)
         paths = write_check_report(out, problem, design, report, bnd, tpl)
         _progress(f"wrote {len(paths)} files to {out}/")
+    return 0 if report.certified else 1
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from .report import write_synthesis_report
+    from .spec import load_spec
+    from .synth import SynthOptions, run_synthesis
+
+    if args.jobs == 0 or args.jobs < -1:
+        raise SpecError(f"--jobs {args.jobs}: use a positive count or -1 (all cores)")
+    if args.starts is not None and args.starts < 1:
+        raise SpecError("--starts must be at least 1")
+    problem = load_spec(args.spec)
+    out = Path(args.out) if args.out else Path("qftsynth-out") / problem.name
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out} exists and is not a folder")
+    opts = SynthOptions(seed=args.seed, n_jobs=args.jobs,
+                        **({"n_starts": args.starts} if args.starts else {}))
+    t0 = time.perf_counter()
+    _progress(f"synthesizing {problem.name}: controller {problem.controller.describe()}"
+              + (f", prefilter {problem.prefilter}" if problem.prefilter else ""))
+    result = run_synthesis(problem, options=opts,
+                           progress=lambda s: _progress(f"[{time.perf_counter() - t0:6.1f} s] "
+                                                        f"{s}"))
+    design = result.design
+    report = result.report
+    print(f"{problem.name}: G = {design.controller_zpk.describe()}")
+    if design.prefilter_zpk is not None:
+        print(f"{problem.name}: F = {design.prefilter_zpk.describe()}")
+    print(f"khf = {design.high_frequency_gain:.6g} ({design.khf_db:.2f} dB)")
+    print(report.table())
+    for line in result.diagnosis:
+        print(f"diagnosis: {line}")
+    print("CERTIFIED" if report.certified else "NOT CERTIFIED")
+    paths = write_synthesis_report(out, problem, result)
+    _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
     return 0 if report.certified else 1
 
 

@@ -90,7 +90,7 @@ class Candidate:
 
     @property
     def feasible(self) -> bool:
-        return self.nominal_stable and self.min_margin_db >= -1e-6
+        return self.nominal_stable and self.min_margin_db >= -1e-3
 
 
 # ---------------------------------------------------------------------------

@@ -18,7 +18,8 @@ from .problem import Problem
 from .templates import Templates
 from .verify import Report
 
-__all__ = ["write_check_report", "write_bounds", "markdown_report", "save_figures"]
+__all__ = ["write_check_report", "write_bounds", "write_synthesis_report", "markdown_report",
+           "save_figures"]
 
 
 def save_figures(out: Path, problem: Problem, design: Design | None, report: Report | None,
@@ -188,3 +189,59 @@ def write_bounds(out: Path, problem: Problem, bounds: Bounds, templates: Templat
         plots.plot_nichols(bounds, spec=name, ax=ax)
         paths.append(_save(fig, out / f"nichols_{name}.png"))
     return paths
+
+
+def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
+    """design.json, report.md and the figures of a synthesis run."""
+    from .verify import verify
+
+    out.mkdir(parents=True, exist_ok=True)
+    design = result.design
+    report = result.report
+    design.save(out / "design.json", report)
+    figures = save_figures(out, problem, design, report, result.bounds, result.templates)
+    sections = ["", "## Synthesis", "",
+                f"- structure searched: {problem.controller.describe()}"
+                + (f" (grown up to order {problem.controller.max_order})"
+                   if problem.controller.max_order else ""),
+                f"- structure of the result: {result.structure.describe()}",
+                f"- design templates: {result.templates.n_plants} plants "
+                f"({result.templates.sampling}; plus plants added by refinement)",
+                f"- design frequencies after refinement: {result.bounds.omega.size} "
+                f"({', '.join(f'{w:.4g}' for w in result.bounds.omega)}) rad/s",
+                f"- NLP starts: {result.solver.get('starts', 0)}, feasible: "
+                f"{result.solver.get('feasible', 0)}, IPOPT iterations: "
+                f"{result.solver.get('iterations', 0)}"]
+    if result.prefilter_fit is not None:
+        sections.append(f"- prefilter clearance inside the admissible band: "
+                        f"{result.prefilter_fit.clearance_db:+.4f} dB")
+    sections += ["", "| round | design frequencies | template plants | plants with stability "
+                 "conditions | starts | feasible | best khf | still failing |",
+                 "|---|---|---|---|---|---|---|---|"]
+    for r in result.rounds:
+        khf = r.get("khf")
+        sections.append(f"| {r['round']} | {r['frequencies']} | {r['plants']} | "
+                        f"{r['stability_plants']} | {r['starts']} | {r['feasible']} | "
+                        + (f"{khf:.4g} ({20 * math.log10(abs(khf)):.2f} dB)" if khf else "–")
+                        + f" | {', '.join(r.get('failures', [])) or r.get('result', 'none')} |")
+    sections += ["", "Wall time per stage:", "", "| stage | seconds |", "|---|---|"]
+    for k, v in result.timings.items():
+        sections.append(f"| {k} | {v:.1f} |")
+    if result.diagnosis:
+        sections += ["", "## Diagnosis", ""] + [f"- {d}" for d in result.diagnosis]
+    if problem.hand_designs:
+        sections += ["", "## Comparison with the hand designs", "",
+                     "| design | khf | khf (dB) | certified | unstable closed loops |",
+                     "|---|---|---|---|---|",
+                     f"| synthesized | {design.high_frequency_gain:.4g} | {design.khf_db:.2f} | "
+                     f"{'yes' if report.certified else 'no'} | {report.n_unstable} |"]
+        for h in problem.hand_designs:
+            hd = Design(h.controller, h.prefilter, problem=problem.name, name=h.name)
+            hr = verify(problem, hd, time_domain=False)
+            sections.append(f"| {h.name} | {hd.high_frequency_gain:.4g} | {hd.khf_db:.2f} | "
+                            f"{'yes' if hr.certified else 'no'} | {hr.n_unstable} of "
+                            f"{hr.n_plants} |")
+    md = markdown_report(problem, design, report, figures=figures,
+                         title=f"qftsynth synth: {problem.name}", extra_sections=sections)
+    (out / "report.md").write_text(md)
+    return [out / "design.json", out / "report.md", *figures]

@@ -44,7 +44,7 @@ class SynthOptions:
     margin_db: float = 0.05
     n_starts: int = 12
     max_rounds: int = 15
-    n_phase: int = 360
+    n_phase: int = 720
     max_new_frequencies: int = 8
     frequencies_per_decade: float = 3.0
 
@@ -56,11 +56,13 @@ def design_frequencies(problem: Problem, per_decade: float) -> np.ndarray:
     the dense check then fails there round after round; starting from a few
     frequencies per decade over the whole check grid saves those rounds.
     """
-    w = problem.check_omega
-    if per_decade <= 0:
+    # from the lowest spec frequency (below it the loop gain only grows, and the
+    # narrow low-frequency templates make phase-sharp bounds) to the top of the check grid
+    lo, hi = problem.design_omega.min(), problem.check_omega.max()
+    if per_decade <= 0 or hi <= lo:
         return problem.design_omega.copy()
-    decades = math.log10(w.max() / w.min())
-    extra = np.logspace(math.log10(w.min()), math.log10(w.max()),
+    decades = math.log10(hi / lo)
+    extra = np.logspace(math.log10(lo), math.log10(hi),
                         max(2, int(round(decades * per_decade)) + 1))
     out = np.union1d(problem.design_omega, extra)
     # drop extras that nearly coincide with a spec frequency
@@ -167,17 +169,20 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
 
     for structure in structures:
         chosen_structure = structure
+        margin = opts.margin_db
         warm = []
         for rnd in range(opts.max_rounds):
             stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)] + \
                 [_stability_poly(problem, row, structure) for row in unstable_rows]
-            fields = bound_fields(bnd)
+            fields = bound_fields(bnd, phase_step_deg=360.0 / opts.n_phase, dilation_deg=0.0)
             p0 = bnd.nominal_response
             t0 = time.perf_counter()
             # refinement rounds start from the previous solutions only
             n_starts = opts.n_starts if rnd == 0 else 0
             cands = shape_loop(structure, signs, fields, p0, stab,
-                               replace(ls_opts, n_starts=n_starts, seed=opts.seed + rnd),
+                               replace(ls_opts, n_starts=n_starts, seed=opts.seed + rnd,
+                                       margin_db=margin, hops=ls_opts.hops if rnd == 0
+                                       else 4),
                                warm=warm, w_range=(problem.design_omega.min(),
                                                    problem.design_omega.max()),
                                progress=lambda s: say(s))
@@ -229,8 +234,13 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
             if new_rows:
                 extra_plants.extend(new_rows)
             if not new_w.size and not new_rows and not g_report.n_unstable:
-                say("  nothing left to refine")
-                break
+                if margin >= 1.0:
+                    say("  nothing left to refine")
+                    break
+                # the failure sits at a design frequency and a template plant: the
+                # smooth bound field was not conservative enough there; widen the margin
+                margin = min(1.0, 2.0 * margin)
+                say(f"  failure at a design frequency: margin raised to {margin:.2f} dB")
             values_now = np.vstack([values] + [r[None, :] for r in extra_plants]) \
                 if extra_plants else values
             omega = np.union1d(bnd.omega, new_w)
