@@ -83,8 +83,8 @@ def plot_nichols(bounds: Bounds, *, loop: tuple[np.ndarray, np.ndarray, np.ndarr
         lo_plot = min(lo_plot, float(np.nanmin(loop[1])) if np.isfinite(loop[1]).any()
                       else lo_plot)
         hi_plot = max(hi_plot, float(np.nanpercentile(loop[1], 90)))
-        lo_plot = max(lo_plot, -100.0)
-        hi_plot = min(hi_plot, 200.0)
+        lo_plot = max(lo_plot, -160.0)
+        hi_plot = min(hi_plot, 220.0)
     ph_min, ph_max = -360.0, 0.0
     if loop is not None:
         ph_min = min(ph_min, 360.0 * np.floor(float(np.nanmin(loop[2])) / 360.0))

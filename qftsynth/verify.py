@@ -498,6 +498,15 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
         u_den = polymul_rows(char_full, fden)
         u = step_batch(u_num, u_den, t_end, keep=min(keep, order.size))
         peak_u, u_end, curves_u = u.peak_abs, u.end, u.curves
+        # a pole of u/r at s = 0 (the loop's cancelled s-factor, e.g. a plant zero at
+        # s = 0 against controller integrators) makes u ramp without bound for a step
+        ramps = (c > 0) & (u_num[:, -1] != 0.0)
+        if np.any(ramps):
+            u_bounded = False
+            notes.append(f"control effort grows without bound for a step on {int(ramps.sum())} "
+                         "of the stable plants (u/r has a pole at s = 0: a plant zero at s = 0 "
+                         "cancelled against controller integrators); peak |u| is over the "
+                         "window only")
     else:
         peak_u = np.full(order.size, np.inf)
         u_end = np.full(order.size, np.nan)
