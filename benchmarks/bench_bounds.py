@@ -298,6 +298,7 @@ def load_baseline(rev: str):
     tmp.write_text(src)
     spec = importlib.util.spec_from_file_location("qftsynth._bounds_baseline", tmp)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up there
     spec.loader.exec_module(mod)
     return mod
 
@@ -311,6 +312,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="frequencies timed for the all-pairs tracking bound")
     ap.add_argument("--pair-phase-step", type=int, default=10,
                     help="time every N-th phase for the all-pairs tracking bound")
+    ap.add_argument("--boundary-freqs", type=int, default=2,
+                    help="frequencies timed for the boundary-pairs tracking bound")
     ap.add_argument("--memory-plants", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--baseline", metavar="REV", help="also time qftsynth/bounds.py at REV")
@@ -396,14 +399,15 @@ def main(argv: list[str] | None = None) -> None:
                  f"150 plants, 1 freq x {p_sub.size} phases; max edge diff {err:.1e} dB"))
 
     # tracking as bounds() runs it by default on a template this large: boundary pairs
+    b_freqs = [int(i) for i in np.linspace(0, nf - 1, args.boundary_freqs).round()]
     t0 = time.perf_counter()
-    n_b = [mod.template_boundary(tpl.relative()[:, j]).size for j in range(nf)]
+    n_b = [mod.template_boundary(tpl.relative()[:, j]).size for j in b_freqs]
     t_b = time.perf_counter() - t0
-    t = time_tracking(mod, tpl, range(nf), phase, 1, pair_rows=mod.template_boundary)
+    t = time_tracking(mod, tpl, b_freqs, phase, 1, pair_rows=mod.template_boundary)
     ev_b = sum(m * (m - 1) for m in n_b) * args.phases
     rows.append(("tracking   fast, pairs='boundary'", ev_b, t,
-                 f"full size: {min(n_b)}..{max(n_b)} boundary points/freq "
-                 f"(boundary search {t_b:.2f} s incl.)"))
+                 f"{len(b_freqs)} freq x {args.phases} phases, {min(n_b)}..{max(n_b)} boundary "
+                 f"points (boundary search {t_b:.2f} s incl.)"))
 
     width = max(len(r[0]) for r in rows)
     print(f"{'kernel':<{width}}  {'evaluations':>12}  {'time [s]':>9}  {'rate [1/s]':>10}  note")

@@ -308,7 +308,7 @@ def union_intervals(lo: np.ndarray, hi: np.ndarray, k_max: int) -> np.ndarray:
     Parameters
     ----------
     lo, hi : ndarray, shape (R, N)
-        Interval ends; an empty interval has lo = +inf.
+        Interval ends; an empty interval has lo = +inf (its hi is ignored).
     k_max : int
 
     Returns
@@ -326,75 +326,81 @@ def union_intervals(lo: np.ndarray, hi: np.ndarray, k_max: int) -> np.ndarray:
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
     rows, n = lo.shape
-    out = np.full((rows, k_max, 2), np.nan)
     if n == 0 or rows == 0:
-        return out
-    count = np.sum(lo < np.inf, axis=1)
-    some = count > 0
-    if not np.any(some):
-        return out
-    # fast path: rows whose intervals share a common point form one interval
-    lo_f = np.where(lo < np.inf, lo, -np.inf)
-    hi_f = np.where(lo < np.inf, hi, np.inf)
-    lo_min = np.min(lo, axis=1)
-    hi_max = np.max(np.where(lo < np.inf, hi, -np.inf), axis=1)
-    common = some & (np.max(lo_f, axis=1) < np.min(hi_f, axis=1))
-    single = some & (count == 1)
-    simple = common | single
+        return np.full((rows, k_max, 2), np.nan)
+    empty = ~(lo < np.inf)
+    return _union_nan(np.where(empty, np.nan, lo), np.where(empty, np.nan, hi), k_max)
+
+
+def _union_nan(lo: np.ndarray, hi: np.ndarray, k_max: int,
+               work: np.ndarray | None = None) -> np.ndarray:
+    """:func:`union_intervals` of (R, C) interval ends with NaN marking an empty entry
+    (in both lo and hi). Overwrites ``lo`` and ``hi``; ``work`` (at least R·C floats)
+    is scratch space for the gaps.
+
+    Rows whose intervals share a common point are found by four NaN-ignoring
+    reductions; only the other rows are sorted (NaN sorts last), and their gaps
+    are located with one comparison and kept as a sparse list.
+    """
+    rows, n = lo.shape
+    out = np.full((rows, k_max, 2), np.nan)
+    lo_min = np.fmin.reduce(lo, axis=1)
+    hi_max = np.fmax.reduce(hi, axis=1)
+    simple = np.fmax.reduce(lo, axis=1) < np.fmin.reduce(hi, axis=1)  # False if no interval
     out[simple, 0, 0] = lo_min[simple]
     out[simple, 0, 1] = hi_max[simple]
-    hard = np.flatnonzero(some & ~simple)
+    hard = np.flatnonzero(~simple & ~np.isnan(lo_min))
     if hard.size == 0:
         return out
-    lo_h = lo[hard]
-    lo_s = np.sort(lo_h, axis=1)
-    # an empty interval (lo = +inf) may carry any hi: it must not enter the sorted ends
-    hi_s = np.sort(np.where(lo_h < np.inf, hi[hard], np.inf), axis=1)
-    m = count[hard]
-    with np.errstate(invalid="ignore"):
-        gaps = lo_s[:, 1:] - hi_s[:, :-1]
-    k_idx = np.arange(n - 1)[None, :]
-    gaps = np.where((k_idx + 1 < m[:, None]) & (gaps > 0), gaps, -np.inf)
-    n_keep = k_max - 1
-    if n_keep == 0:
-        keep = np.zeros((hard.size, 0), dtype=int)
-    elif n - 1 > n_keep:
-        keep = np.argpartition(-gaps, n_keep - 1, axis=1)[:, :n_keep]
+    if hard.size == rows:
+        lo_s, hi_s = lo, hi
     else:
-        keep = np.broadcast_to(np.arange(n - 1), (hard.size, n - 1)).copy()
-    kept_gap = np.take_along_axis(gaps, keep, axis=1)
-    valid = kept_gap > 0
-    keep = np.where(valid, keep, n)  # invalid gaps sort to the end
-    keep = np.sort(keep, axis=1)
-    n_valid = np.sum(valid, axis=1)
-    r = np.arange(hard.size)
-    sub = np.full((hard.size, k_max, 2), np.nan)
-    last_hi = hi_s[r, m - 1]
-    for j in range(k_max):
-        if j == 0:
-            start = lo_s[:, 0]
-        elif j - 1 < keep.shape[1]:
-            start = lo_s[r, np.clip(keep[:, j - 1] + 1, 0, n - 1)]
-        else:  # fewer gaps than k_max − 1 (k_max > n): unused slot
-            start = np.full(hard.size, np.nan)
-        if j < keep.shape[1]:
-            end_mid = hi_s[r, np.clip(keep[:, j], 0, n - 1)]
-        else:
-            end_mid = np.full(hard.size, np.nan)
-        end = np.where(j < n_valid, end_mid, last_hi)
-        used = j <= n_valid
-        sub[:, j, 0] = np.where(used, start, np.nan)
-        sub[:, j, 1] = np.where(used, end, np.nan)
-    out[hard] = sub
+        lo_s, hi_s = lo[hard], hi[hard]
+    lo_s.sort(axis=1)
+    hi_s.sort(axis=1)
+    out[hard] = _pieces_from_sorted(lo_s, hi_s, lo_min[hard], hi_max[hard], k_max, work)
+    return out
+
+
+def _pieces_from_sorted(lo_s: np.ndarray, hi_s: np.ndarray, lo_min: np.ndarray,
+                        hi_max: np.ndarray, k_max: int, work: np.ndarray | None
+                        ) -> np.ndarray:
+    """Pieces of rows of independently sorted ends (NaN last), at least one interval
+    per row: a gap follows the k-th smallest hi where the (k+1)-th smallest lo exceeds
+    it. Rows with more than k_max − 1 gaps keep their largest ones."""
+    rows, n = lo_s.shape
+    out = np.full((rows, k_max, 2), np.nan)
+    out[:, 0, 0] = lo_min
+    size = rows * (n - 1)
+    gaps = np.empty(size) if work is None or work.size < size else work.ravel()[:size]
+    gaps = gaps.reshape(rows, n - 1)
+    with np.errstate(invalid="ignore"):
+        np.subtract(lo_s[:, 1:], hi_s[:, :-1], out=gaps)  # NaN beyond the last interval
+        flat = np.flatnonzero(gaps > 0)
+    row, pos = np.divmod(flat, n - 1)
+    n_gaps = np.bincount(row, minlength=rows)
+    if np.any(n_gaps > k_max - 1):
+        width = gaps.ravel()[flat]
+        order = np.lexsort((-width, row))  # per row, widest first
+        row, pos = row[order], pos[order]
+        first = np.cumsum(n_gaps) - n_gaps
+        keep = np.arange(row.size) - first[row] < k_max - 1
+        row, pos = row[keep], pos[keep]
+        order = np.lexsort((pos, row))  # back to ascending position
+        row, pos = row[order], pos[order]
+        n_gaps = np.minimum(n_gaps, k_max - 1)
+    rank = np.arange(row.size) - (np.cumsum(n_gaps) - n_gaps)[row]
+    out[row, rank, 1] = hi_s[row, pos]
+    out[row, rank + 1, 0] = lo_s[row, pos + 1]
+    out[np.arange(rows), n_gaps, 1] = hi_max
     return out
 
 
 def _union_rows(parts: list[np.ndarray], k_max: int) -> np.ndarray:
     """Union of several (R, k, 2) NaN-padded interval tables."""
     stacked = np.concatenate(parts, axis=1)
-    lo = np.where(np.isnan(stacked[..., 0]), np.inf, stacked[..., 0])
-    hi = np.where(np.isnan(stacked[..., 1]), np.inf, stacked[..., 1])
-    return union_intervals(lo, hi, k_max)
+    return _union_nan(np.ascontiguousarray(stacked[..., 0]),
+                      np.ascontiguousarray(stacked[..., 1]), k_max)
 
 
 # ---------------------------------------------------------------------------
@@ -546,7 +552,7 @@ def _per_plant_convex(alpha: np.ndarray, gamma: np.ndarray, tau: np.ndarray,
                 np.add(t, u, out=t)
                 np.divide(g[None, cs], t, out=lo)
                 np.multiply(t, h[None, cs], out=hi)
-                parts.append(_union_nan(lo, hi, k_max))
+                parts.append(_union_nan(lo, hi, k_max, work=u))
                 if len(parts) >= 32:
                     parts = [_union_rows(parts, k_max)]
             out[rs] = parts[0] if len(parts) == 1 else _union_rows(parts, k_max)
@@ -602,29 +608,6 @@ def _per_plant_general(kind: str, w: float, tau: np.ndarray, theta: np.ndarray,
         return _coefficients(kind, tau[None, cs], cos_t, w, p_abs[None, cs], p0_abs)
 
     return _blocked_union(make, psi.size, tau.size, k_max)
-
-
-def _union_nan(lo: np.ndarray, hi: np.ndarray, k_max: int) -> np.ndarray:
-    """:func:`union_intervals` over the last axis of (R, C) ends, NaN marking empty
-    entries (in both lo and hi), rows that share a common point found by four
-    NaN-ignoring reductions; only the other rows are sorted."""
-    lo_min = np.fmin.reduce(lo, axis=1)
-    lo_max = np.fmax.reduce(lo, axis=1)
-    hi_min = np.fmin.reduce(hi, axis=1)
-    hi_max = np.fmax.reduce(hi, axis=1)
-    out = np.full((lo.shape[0], k_max, 2), np.nan)
-    simple = lo_max < hi_min  # False for rows without any interval (NaN)
-    out[simple, 0, 0] = lo_min[simple]
-    out[simple, 0, 1] = hi_max[simple]
-    hard = np.flatnonzero(~simple & ~np.isnan(lo_min))
-    if hard.size:
-        lo_h = lo[hard]
-        hi_h = hi[hard]
-        empty = np.isnan(lo_h) | np.isnan(hi_h)
-        lo_h[empty] = np.inf
-        hi_h[empty] = np.inf
-        out[hard] = union_intervals(lo_h, hi_h, k_max)
-    return out
 
 
 def _blocked_union(make, n_phase: int, n_cols: int, k_max: int) -> np.ndarray:
@@ -725,7 +708,8 @@ def _tracking_monic(tau: np.ndarray, theta: np.ndarray, psi: np.ndarray, delta: 
                 np.sqrt(d, out=d)  # y₊; NaN also where l₊ < 0
                 np.divide(root_k[None], d, out=y)  # y₋
                 np.minimum(y, d, out=y)  # rounding must not invert a near-tangent pair
-                parts.append(_union_nan(y.reshape(nr, -1), d.reshape(nr, -1), k_max))
+                parts.append(_union_nan(y.reshape(nr, -1), d.reshape(nr, -1), k_max,
+                                        work=beta))
                 if len(parts) >= 32:
                     parts = [_union_rows(parts, k_max)]
             out[rs] = parts[0] if len(parts) == 1 else _union_rows(parts, k_max)
