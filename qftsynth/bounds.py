@@ -146,9 +146,7 @@ class Bounds:
         i1 = np.where(on_node, i0, (i0 + 1) % n_phase)
         both = np.concatenate([table[i0], table[i1]], axis=-2)  # (..., 2k, 2)
         flat = both.reshape(-1, both.shape[-2], 2)
-        lo = np.where(np.isnan(flat[..., 0]), np.inf, flat[..., 0])
-        hi = np.where(np.isnan(flat[..., 1]), np.inf, flat[..., 1])
-        merged = union_intervals(lo, hi, flat.shape[1])
+        merged = _union_nan(flat[..., 0].copy(), flat[..., 1].copy(), flat.shape[1])
         merged = merged.reshape(*mag.shape, flat.shape[1], 2)
         return _signed_distance(merged, mag)
 
@@ -344,9 +342,9 @@ def _union_nan(lo: np.ndarray, hi: np.ndarray, k_max: int,
     """
     rows, n = lo.shape
     out = np.full((rows, k_max, 2), np.nan)
-    lo_min = np.fmin.reduce(lo, axis=1)
-    hi_max = np.fmax.reduce(hi, axis=1)
-    simple = np.fmax.reduce(lo, axis=1) < np.fmin.reduce(hi, axis=1)  # False if no interval
+    lo_min = _row_reduce(np.fmin, lo)
+    hi_max = _row_reduce(np.fmax, hi)
+    simple = _row_reduce(np.fmax, lo) < _row_reduce(np.fmin, hi)  # False if no interval
     out[simple, 0, 0] = lo_min[simple]
     out[simple, 0, 1] = hi_max[simple]
     hard = np.flatnonzero(~simple & ~np.isnan(lo_min))
@@ -360,6 +358,17 @@ def _union_nan(lo: np.ndarray, hi: np.ndarray, k_max: int,
     hi_s.sort(axis=1)
     out[hard] = _pieces_from_sorted(lo_s, hi_s, lo_min[hard], hi_max[hard], k_max, work)
     return out
+
+
+def _row_reduce(ufunc: np.ufunc, a: np.ndarray) -> np.ndarray:
+    """ufunc.reduce over the last axis of (R, C); column by column when rows are short
+    (a reduction per row costs more than the arithmetic for a few columns)."""
+    if a.shape[1] > 16:
+        return ufunc.reduce(a, axis=1)
+    acc = a[:, 0].copy()
+    for j in range(1, a.shape[1]):
+        ufunc(acc, a[:, j], out=acc)
+    return acc
 
 
 def _pieces_from_sorted(lo_s: np.ndarray, hi_s: np.ndarray, lo_min: np.ndarray,
@@ -654,7 +663,11 @@ def _tracking_bound(tau: np.ndarray, theta: np.ndarray, psi: np.ndarray, delta: 
     τ_i²τ_k²(δ²−1) l² + 2 τ_iτ_k(δ²τ_k cos_i − τ_i cos_k) l + (δ²τ_k² − τ_i²) ≥ 0.
     """
     if tau.size < 2:
-        return np.full((psi.size, k_max, 2), np.nan)
+        out = np.full((psi.size, k_max, 2), np.nan)
+        if tau.size == 1 and delta < 1.0:  # the pair (i, i): |T|/|T| = 1 > δ everywhere
+            out[:, 0, 0] = 0.0
+            out[:, 0, 1] = np.inf
+        return out
     if delta > 1.0:
         return _tracking_monic(tau, theta, psi, delta, k_max)
     return _tracking_general(tau, theta, psi, delta, k_max)

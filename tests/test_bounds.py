@@ -375,6 +375,8 @@ _kind_spec = st.sampled_from([
     qs.Spec.input_disturbance(0.4),
     qs.Spec.control_effort(2.0),
     qs.Spec.tracking(2.0, 1.0),  # δ = 2 (6 dB)
+    qs.Spec.tracking(1.05, 1.0),  # δ = 1.05: narrow band
+    qs.Spec.tracking(1.0, 1.5),  # δ < 1: everything forbidden
 ])
 
 
@@ -426,21 +428,38 @@ def test_multi_valued_bound_is_kept(rel):
 # chunking
 # ---------------------------------------------------------------------------
 
+_CHUNK_SPECS = [
+    qs.Spec.stability(1.2),  # α, γ > 0 for every plant: in-place convex kernel
+    qs.Spec.output_disturbance(0.5),  # α > 0 > γ: union (0, max)
+    qs.Spec.input_disturbance(2.0),  # |P| within ±20 dB of 2: both classes
+    qs.Spec.control_effort(1.0),  # α < 0 for some plants: general root cases
+    qs.Spec.tracking(2.0, 1.0),  # δ > 1: monic pair kernel
+    qs.Spec.tracking(1.0, 2.0),  # δ < 1: general pair kernel
+]
+
+
 def test_chunking_invariance(example, monkeypatch):
     """Tiny blocks (many plant and phase blocks, the 32-part merge path) give the
-    same bounds as the default block size."""
+    same bounds as the default block size, for every kernel."""
     problem, tpl = example("toolbox_2")
-    ref = qs.bounds(problem, tpl, n_phase=24, k_max=K_WIDE, pairs="all")
+    ref = qs.bounds(problem, tpl, n_phase=12, k_max=K_WIDE, pairs="all")
     rng = np.random.default_rng(3)
     rel = 10 ** (rng.uniform(-1, 1, 1500)) * np.exp(1j * rng.uniform(-1, 1, 1500))
-    spec = qs.Spec.stability(1.2)
-    ref_big = spec_bound(spec, rel, np.abs(rel), 1.0, 1.0, PHASES_24, k_max=K_WIDE)
+    phases = PHASES_24[::2]
+
+    def per_spec():
+        return [spec_bound(s, rel[:60] if s.kind == "tracking" else rel,
+                           2.0 * np.abs(rel[:60] if s.kind == "tracking" else rel), 2.0, 1.0,
+                           phases, k_max=K_WIDE) for s in _CHUNK_SPECS]
+
+    ref_specs = per_spec()
     monkeypatch.setattr(bmod, "_BLOCK_ELEMENTS", 40)
-    small = qs.bounds(problem, tpl, n_phase=24, k_max=K_WIDE, pairs="all")
-    small_big = spec_bound(spec, rel, np.abs(rel), 1.0, 1.0, PHASES_24, k_max=K_WIDE)
+    small = qs.bounds(problem, tpl, n_phase=12, k_max=K_WIDE, pairs="all")
     np.testing.assert_array_equal(small.spec_forbidden, ref.spec_forbidden)
     np.testing.assert_array_equal(small.forbidden, ref.forbidden)
-    np.testing.assert_array_equal(small_big, ref_big)
+    for got, want in zip(per_spec(), ref_specs, strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert any(_pieces(t).size for t in ref_specs[0])  # not vacuous
 
 
 # ---------------------------------------------------------------------------
@@ -552,6 +571,15 @@ lower = 0.8
     assert np.all(b.spec_forbidden[0, j, :, 0, 0] == -np.inf)
     assert np.all(b.spec_forbidden[0, j, :, 0, 1] == np.inf)
     assert np.all(b.margin_db(2.0, np.linspace(-100, 100, 11), -90.0) < 0)
+
+
+def test_single_plant_tracking():
+    """One plant: |T|/|T| = 1, allowed for δ >= 1, forbidden everywhere for δ < 1."""
+    rel = np.array([1.0 + 0j])
+    args = (rel, np.abs(rel), 1.0, 1.0, PHASES_24)
+    assert np.all(np.isnan(spec_bound(qs.Spec.tracking(2.0, 1.0), *args)))
+    t = spec_bound(qs.Spec.tracking(1.0, 2.0), *args)
+    assert np.all(t[:, 0, 0] == -np.inf) and np.all(t[:, 0, 1] == np.inf)
 
 
 def test_specs_that_together_forbid_everything_are_reported():
