@@ -8,8 +8,14 @@ magnitude l = |L0(jω)|::
 
 whose roots give the forbidden magnitude interval(s) of that plant; the bound
 at (ω, ψ) is the union over plants (tracking: over ordered plant pairs).
-Everything is vectorized over (phase, plant) with numpy and chunked over
-plants so that memory stays bounded for any template size.
+Everything is vectorized over (phase, plant) with numpy and computed in
+blocks of ``_BLOCK_ELEMENTS`` (phase × plant) elements, in place in reused
+buffers, so that memory stays bounded for any template size. The kernels
+use the structure of each case: a per-plant spec depends on the phase only
+through cos(ψ + θ_i) (so, e.g., a stability bound costs about ten array
+passes per plant·phase); a tracking pair's quadratic, made monic, has
+separable coefficients; and the union of a block's intervals is found by
+four NaN-ignoring reductions when they share a point, by sorting otherwise.
 
 Bounds are kept multi-valued: at each (ω, ψ) up to ``k_max`` disjoint
 forbidden intervals of |L0| in dB (−inf/+inf allowed), NaN-padded. When a
@@ -47,7 +53,7 @@ __all__ = [
     "template_boundary",
 ]
 
-_BLOCK_ELEMENTS = 131_072  # (phase × plant) elements per block: 1 MB per float array
+_BLOCK_ELEMENTS = 131_072  # (phase × plant) elements per block: 1 MB per work buffer
 
 
 @dataclass(frozen=True)
