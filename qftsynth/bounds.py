@@ -485,6 +485,8 @@ def _spec_bound_linear(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: f
     convex = (alpha > 0) & (gamma > 0)
     below = (alpha > 0) & (gamma < 0) & (alpha * gamma < -1e-9)
     tables = []
+    if np.all(convex):  # the common case: no copies of the template
+        return _per_plant_convex(alpha, gamma, tau, theta, psi, k_max)
     if np.any(convex):
         idx = np.flatnonzero(convex)
         tables.append(_per_plant_convex(alpha[idx], gamma[idx], tau[idx], theta[idx], psi,
