@@ -471,6 +471,25 @@ def spec_bound(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float, om
 def _spec_bound_linear(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float,
                        omega: float, phase_deg: np.ndarray, k_max: int,
                        pair_rows: np.ndarray | None) -> np.ndarray:
+    return _drop_degenerate(_spec_bound_kernels(spec, rel, p_abs, p0_abs, omega, phase_deg,
+                                                k_max, pair_rows))
+
+
+def _drop_degenerate(table: np.ndarray) -> np.ndarray:
+    """Remove zero-width pieces (lo >= hi: a tangent quadratic forbids nothing, but its
+    rounded roots can leave a point), keeping pieces first and NaN padding last."""
+    bad = table[..., 0] >= table[..., 1]  # False for NaN padding
+    if not np.any(bad):
+        return table
+    table = table.copy()
+    table[bad] = np.nan
+    order = np.argsort(np.isnan(table[..., 0]), axis=-1, kind="stable")
+    return np.take_along_axis(table, order[..., None], axis=-2)
+
+
+def _spec_bound_kernels(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float,
+                        omega: float, phase_deg: np.ndarray, k_max: int,
+                        pair_rows: np.ndarray | None) -> np.ndarray:
     tau = np.abs(rel)
     theta = np.angle(rel)
     psi = np.deg2rad(phase_deg)

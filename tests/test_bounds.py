@@ -52,6 +52,16 @@ def _pieces(table: np.ndarray) -> np.ndarray:
     return table[~np.isnan(table[:, 0])]
 
 
+def _well_formed(table: np.ndarray) -> bool:
+    """(k, 2) table: pieces first, then NaN padding; each lo < hi; sorted; disjoint."""
+    pad = np.isnan(table[:, 0])
+    m = int(np.count_nonzero(~pad))
+    if not np.array_equal(pad, np.isnan(table[:, 1])) or pad[:m].any():
+        return False
+    p = table[:m]
+    return bool(np.all(p[:, 0] < p[:, 1]) and np.all(p[1:, 0] > p[:-1, 1]))
+
+
 def _classify(table: np.ndarray, mag_db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fast-bound classification of mag_db and each point's distance to the nearest
     finite edge of the table."""
@@ -92,6 +102,8 @@ def test_bounds_match_oracle(example, name, n_phase):
     points (fip_paper: 1,024 plants, so the fast path pairs only boundary points)."""
     problem, tpl = example(name)
     b = qs.bounds(problem, tpl, n_phase=n_phase, k_max=K_WIDE)
+    assert all(_well_formed(t) for t in b.forbidden.reshape(-1, K_WIDE, 2))
+    assert all(_well_formed(t) for t in b.spec_forbidden.reshape(-1, K_WIDE, 2))
     failures, checked, n_forbidden, n_allowed = [], 0, 0, 0
     for s_idx, spec in enumerate(problem.specs):
         for j, w in enumerate(tpl.omega):
@@ -388,6 +400,7 @@ def test_adding_plants_never_shrinks_the_bound(spec, rel, extra):
     p0 = 0.8  # |P0|, so |P_i| = 0.8 τ_i
     small = spec_bound(spec, rel, p0 * np.abs(rel), p0, 1.0, PHASES_24, k_max=k)
     large = spec_bound(spec, both, p0 * np.abs(both), p0, 1.0, PHASES_24, k_max=k)
+    assert all(_well_formed(t) for t in large) and all(_well_formed(t) for t in small)
     assert _contains(large, small)
 
 
@@ -399,6 +412,7 @@ def test_random_templates_match_oracle(spec, rel, phase_index):
     w, delta = spec_levels(spec, 1.0)
     ph = float(PHASES_24[phase_index])
     table = spec_bound(spec, rel, np.abs(plants), abs(p0), 1.0, np.array([ph]), k_max=K_WIDE)[0]
+    assert _well_formed(table)
     sw = sweep(spec.kind, plants, p0, w, ph, delta=delta)
     assume(not sw.clipped)
     assert _disagreement(table, sw) is None
@@ -580,6 +594,11 @@ def test_single_plant_tracking():
     assert np.all(np.isnan(spec_bound(qs.Spec.tracking(2.0, 1.0), *args)))
     t = spec_bound(qs.Spec.tracking(1.0, 2.0), *args)
     assert np.all(t[:, 0, 0] == -np.inf) and np.all(t[:, 0, 1] == np.inf)
+    # two identical plants: the ratio is 1 everywhere, even through L = −1 at ψ = −180°
+    # (a tangent pair quadratic there must not leave a zero-width piece)
+    rel2 = np.array([1.0 + 0j, 1.0 + 0j])
+    t = spec_bound(qs.Spec.tracking(2.0, 1.0), rel2, np.abs(rel2), 1.0, 1.0, PHASES_24)
+    assert np.all(np.isnan(t))
 
 
 def test_specs_that_together_forbid_everything_are_reported():
