@@ -7,6 +7,11 @@ properness, and the plant for finite, proper coefficients at every
 parameter sample that templates or verification will use. Errors are
 :class:`~qftsynth.errors.SpecError` naming the file, the table and the key.
 
+Limits beyond the format itself: integers must fit TOML's 64 bits;
+frequencies lie in [1e-12, 1e12] rad/s; no sample set (design templates,
+vertices, verification grid, random verification samples) may exceed
+250,000 plants, so that loading a file never allocates without bound.
+
 Takes: a path (or TOML text).  Returns: :class:`Problem`.
 """
 
@@ -520,7 +525,6 @@ class _Loader:
             plant.validate(np.concatenate(samples))
         except SpecError as exc:
             raise exc.located(file=self.file) from None
-
 
     def check_sample_counts(self, problem: Problem, n_unc: int, pts: int | None,
                             k: int) -> None:

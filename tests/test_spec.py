@@ -22,7 +22,7 @@ from pathlib import Path
 import control
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import qftsynth as qs
@@ -747,8 +747,11 @@ def _load_or_spec_error(text: str) -> qs.Problem | None:
             assert exc.file == "fuzz.toml" and exc.message
             assert str(exc).startswith("fuzz.toml")
             problem = None
+            root = re.split(r"[.\[ ]", exc.table or "top-level")[0]
+            event(f"SpecError in {root}")
     assert [str(w.message) for w in caught] == []
     if problem is not None:
+        event("loaded")
         assert isinstance(problem, qs.Problem)
         assert np.all(np.isfinite(problem.design_omega)) and np.all(problem.design_omega > 0)
         assert np.all(np.isfinite(problem.check_omega)) and np.all(problem.check_omega > 0)
@@ -756,7 +759,7 @@ def _load_or_spec_error(text: str) -> qs.Problem | None:
     return problem
 
 
-FUZZ = settings(max_examples=250, deadline=timedelta(seconds=5), database=None,
+FUZZ = settings(max_examples=800, deadline=timedelta(seconds=5), database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -766,7 +769,7 @@ def test_fuzz_loader_dict_mutations(doc):
     _load_or_spec_error(toml_dumps(doc))
 
 
-@settings(FUZZ, max_examples=100)
+@settings(FUZZ, max_examples=300)
 @given(st.sampled_from(EXAMPLE_FILES), st.data())
 def test_fuzz_loader_text_mutations(path, data):
     lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
@@ -793,7 +796,7 @@ def test_fuzz_loader_text_mutations(path, data):
 def test_seeds_are_valid():
     """The fuzz starts from specs that load (else it would only test one error)."""
     for doc in SEEDS:
-        assert _load_or_spec_error(toml_dumps(doc)) is not None
+        assert isinstance(qs.loads_spec(toml_dumps(doc)), qs.Problem)
 
 
 # ---------------------------------------------------------------------------
@@ -832,7 +835,7 @@ def in_grammar(text: str) -> bool:
 EXPR_ALPHABET = "0123456789.e+-*/() kaszqrtxplogincb_,[]<>=!'\"j:@%~&|^"
 
 
-@settings(max_examples=300, deadline=timedelta(seconds=2), database=None)
+@settings(max_examples=500, deadline=timedelta(seconds=2), database=None)
 @given(st.one_of(st.text(alphabet=EXPR_ALPHABET, max_size=30), st.text(max_size=30)))
 def test_fuzz_expression_text(text):
     try:
@@ -929,7 +932,7 @@ def _reference(f, env: dict) -> float | None:
         return None
 
 
-@settings(max_examples=300, deadline=timedelta(seconds=2), database=None)
+@settings(max_examples=500, deadline=timedelta(seconds=2), database=None)
 @given(trees, env_values, env_values)
 def test_fuzz_expression_trees(tree, ks, as_):
     text, allowed, exact, ref = tree
