@@ -428,6 +428,17 @@ def main(argv: list[str] | None = None) -> None:
             old = [v for k, v in rates.items() if k.startswith(kind) and "baseline" in k][0]
             print(f"{kind.strip()}: {new / old:.2f}x the baseline {args.baseline}")
 
+    # end to end: qftsynth.bounds on the flagship example (1,024 plants, 360 phases)
+    fip = qs.load_spec(ROOT / "examples" / "fip_paper.toml")
+    fip_tpl = qs.templates(fip)
+    t_fip, _ = _best(lambda: mod.bounds(fip, fip_tpl), args.repeat)
+    line = f"bounds(fip_paper), {fip_tpl.n_plants} plants, {fip_tpl.omega.size} frequencies, " \
+           f"360 phases, pairs='auto': {t_fip:.2f} s"
+    if base is not None:
+        t_fip_b, _ = _best(lambda: base.bounds(fip, fip_tpl), 1)
+        line += f" (baseline {args.baseline}: {t_fip_b:.2f} s, {t_fip_b / t_fip:.1f}x)"
+    print(line)
+
     if args.memory_plants:
         info = measure_memory(args.memory_plants, args.phases)
         print()
