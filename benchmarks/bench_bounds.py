@@ -324,8 +324,8 @@ def main(argv: list[str] | None = None) -> None:
         return
 
     pinned = _pin_one_core()
-    print("command: " + shlex.join([Path(sys.executable).name,
-                                    str(Path(__file__).relative_to(ROOT)), *sys.argv[1:]]))
+    print(f"command (from {ROOT}): " + shlex.join(
+        [sys.executable, str(Path(__file__).resolve().relative_to(ROOT)), *sys.argv[1:]]))
     print(f"numpy {np.__version__}, threads=1, {pinned}")
     mod = importlib.import_module("qftsynth.bounds")
     base = load_baseline(args.baseline) if args.baseline else None
