@@ -366,7 +366,7 @@ def main(argv: list[str] | None = None) -> None:
                  f"1 freq x {args.phases} phases; max edge diff {err_np:.1e} dB"))
 
     # tracking, all ordered pairs: fast on a subset
-    pair_freqs = [int(i) for i in np.linspace(0, 12, args.pair_freqs).round()]
+    pair_freqs = [int(i) for i in np.linspace(0, min(12, nf - 1), args.pair_freqs).round()]
     pair_phase = phase[::args.pair_phase_step]
     ev = n * (n - 1) * pair_phase.size * len(pair_freqs)
     t = time_tracking(mod, tpl, pair_freqs, pair_phase, 1)
