@@ -73,6 +73,17 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("qftsynth: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bug: say so in one line, keep the detail
+        import traceback
+
+        detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        print(f"qftsynth: internal error: {detail} (please report this with the spec file; "
+              "set QFTSYNTH_DEBUG=1 for the traceback)", file=sys.stderr)
+        import os
+
+        if os.environ.get("QFTSYNTH_DEBUG"):
+            traceback.print_exc()
+        return 3
     return 2
 
 

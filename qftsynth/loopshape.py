@@ -317,10 +317,15 @@ def bound_fields(bounds: Bounds, *, phase_step_deg: float = 2.0, mag_step_db: fl
             d = np.maximum(lo_e[:, None, :] - mags[None, :, None],
                            mags[None, :, None] - hi_e[:, None, :])
         d = np.where(np.isnan(d), np.inf, d).min(axis=-1)  # (n_phase, n_mag)
-        # conservative in phase: worst over the neighbourhood
-        stacked = np.stack([np.roll(d, s, axis=0) for s in range(-half, half + 1)])
-        d = stacked.min(axis=0)
         d = np.clip(d, -cap_db, cap_db)
+        # conservative in phase: worst over the neighbourhood; where the field
+        # jumps (the near-vertical side of a closed stability contour) over a
+        # wider one, because the smoothing spline would otherwise round the
+        # cliff into the forbidden side
+        near = np.stack([np.roll(d, s, axis=0) for s in range(-half, half + 1)])
+        wide = np.stack([np.roll(d, s, axis=0) for s in range(-3 * half, 3 * half + 1)])
+        cliff = (wide.max(axis=0) - wide.min(axis=0)) > 6.0
+        d = np.where(cliff, wide.min(axis=0), near.min(axis=0))
         # resample to the coarser phase grid (worst over each cell)
         node_phase = bounds.phase_deg
         idx = np.round((np.mod(grid_phase, 360.0) - 360.0 - node_phase[0]) / node_step

@@ -459,6 +459,10 @@ class _Loader:
             if key in t:
                 kwargs[key] = int(self.number(t[key], "controller", key, integer=True,
                                               minimum=0))
+                if kwargs[key] > 12:
+                    raise self.err(f"{kwargs[key]} is more than the 12 allowed (a controller "
+                                   "of that order is not a sensible QFT design)", "controller",
+                                   key)
         if "sign" in t:
             sign = t["sign"]
             if sign not in ("auto", 1, -1) or isinstance(sign, bool):
