@@ -565,9 +565,9 @@ design = [0.5, 2.0]
 
 
 def test_tracking_upper_below_lower_is_infeasible(example):
-    """upper = 1/(s/0.5+1)... below lower = 0.8 above ω ≈ 0.375: at ω = 2 the band is
-    negative (|upper| = 0.243 < 0.8) -> infeasible there, feasible at ω = 0.5
-    (|upper| = 0.707 < 0.8 too: both)."""
+    """upper = 1/(s+1), lower = 0.8: |upper(jω)| = 1/√(1+ω²) drops below 0.8 above
+    ω = 0.75, so the band is negative at ω = 2 (infeasible there, reported with its
+    reason) and positive at ω = 0.5."""
     text = _FIXED_PLANT.format(specs="""
 [[specs]]
 type = "tracking"
@@ -602,9 +602,9 @@ def test_single_plant_tracking():
 
 
 def test_specs_that_together_forbid_everything_are_reported():
-    """|P| in [1, 2]... output disturbance |1/(1+L)| <= 0.5 needs |1+L_i| >= 2, so
-    |L_i| >= 1; control effort |G/(1+L)| = |L_i/(1+L_i)|/|P_i| <= 0.2 with |P_i| <= 2
-    needs |L_i/(1+L_i)| <= 0.4, so |L_i| <= 0.4(1+|L_i|), |L_i| <= 2/3. Together:
+    """P = k/(s+1), k in [1, 2], so |P_i| <= 2. Output disturbance |1/(1+L)| <= 0.5
+    needs |1+L_i| >= 2, so |L_i| >= 1; control effort |G/(1+L)| = |L_i/(1+L_i)|/|P_i|
+    <= 0.2 needs |L_i/(1+L_i)| <= 0.4, so |L_i| <= 0.4(1+|L_i|), |L_i| <= 2/3. Together:
     nothing is allowed, at every phase and frequency. Neither alone forbids everything
     (a control-effort bound never does: G -> 0 as |L0| -> 0)."""
     text = _FIXED_PLANT.format(specs="""
