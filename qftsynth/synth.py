@@ -46,7 +46,7 @@ class SynthOptions:
     max_rounds: int = 15
     n_phase: int = 720
     max_new_frequencies: int = 8
-    frequencies_per_decade: float = 3.0
+    frequencies_per_decade: float = 8.0
 
 
 def design_frequencies(problem: Problem, per_decade: float) -> np.ndarray:
