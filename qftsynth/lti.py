@@ -181,9 +181,10 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
             cut = den.shape[1] - 1 - int(d)
             if np.any(num[rows, :cut] != 0):
                 raise ValueError("step_batch: improper system (numerator degree > denominator)")
+            kept = int(np.sum(rows < keep))  # rows ascend: the group's kept rows come first
             parts[int(d)] = (rows, step_batch(num[rows, cut:], den[rows, cut:], t_end, n_t,
-                                              keep=0, tol=tol))
-        return _merge_steps(parts, num.shape[0], num, den, t_end, n_t, keep, tol)
+                                              keep=kept, tol=tol))
+        return _merge_steps(parts, num.shape[0], n_t, keep)
     n, d1 = den.shape
     d = d1 - 1
     if num.shape[1] < d1:
@@ -238,22 +239,16 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
     return StepResult(t, final, peak, peak_abs, y, settling, curves)
 
 
-def _merge_steps(parts: dict, n: int, num: np.ndarray, den: np.ndarray, t_end: float,
-                 n_t: int, keep: int, tol: float) -> StepResult:
+def _merge_steps(parts: dict, n: int, n_t: int, keep: int) -> StepResult:
     any_part = next(iter(parts.values()))[1]
     out = {name: np.empty(n) for name in ("final", "peak", "peak_abs", "end",
                                           "settling_time")}
+    curves = np.zeros((min(keep, n), n_t))
     for rows, res in parts.values():
         for name in out:
             out[name][rows] = getattr(res, name)
-    curves = np.zeros((min(keep, n), n_t))
-    if keep:
-        # the kept rows again, one by one (few)
-        for i in range(min(keep, n)):
-            deg, first = _leading_trim(den[i:i + 1])
-            cut = int(first[0])
-            curves[i] = step_batch(num[i:i + 1, cut:], den[i:i + 1, cut:], t_end, n_t,
-                                   keep=1, tol=tol).curves[0]
+        kept = rows[rows < keep]
+        curves[kept] = res.curves[:kept.size]
     return StepResult(any_part.t, out["final"], out["peak"], out["peak_abs"], out["end"],
                       out["settling_time"], curves)
 
