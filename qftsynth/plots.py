@@ -164,7 +164,9 @@ def plot_closed_loop(report, spec: str, *, ax=None, title: str | None = None):
         ax.axvline(check.at_frequency, color="k", lw=0.6, ls=":")
     ax.set_xlabel("ω [rad/s]")
     ax.set_ylabel("magnitude [dB]")
-    ax.set_title(title or f"{spec}: worst excess {check.worst_excess_db:+.3f} dB at "
+    from .verify import _fmt_db
+
+    ax.set_title(title or f"{spec}: worst excess {_fmt_db(check.worst_excess_db)} dB at "
                  f"ω = {check.at_frequency:.4g} rad/s")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
