@@ -186,6 +186,17 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
                                warm=warm, w_range=(problem.design_omega.min(),
                                                    problem.design_omega.max()),
                                progress=lambda s: say(s))
+            if rnd == 0 and not any(c.feasible for c in cands):
+                # hard problems (open-loop unstable plants, tight tracking) leave most
+                # random starts without a stabilizing gain: widen the search once
+                say("  no feasible start: searching again with four times the starts")
+                cands += shape_loop(structure, signs, fields, p0, stab,
+                                    replace(ls_opts, n_starts=4 * opts.n_starts,
+                                            seed=opts.seed + 1000, margin_db=margin,
+                                            hops=2 * ls_opts.hops),
+                                    w_range=(problem.design_omega.min(),
+                                             problem.design_omega.max()),
+                                    progress=lambda s: say(s))
             timings["loop shaping"] += time.perf_counter() - t0
             solver_stats["starts"] += len(cands)
             solver_stats["iterations"] += sum(c.iterations for c in cands)

@@ -1,0 +1,115 @@
+"""Loop-shaping building blocks and a small end-to-end synthesis.
+
+References: numpy.roots (Routh test oracle), the exact interval margin of
+Bounds.margin_db (field oracle), and the dense verification itself (the
+certificate of the synthesized design).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import qftsynth as qs
+from qftsynth.loopshape import (
+    Parametrization,
+    _periodic_bspline,
+    _routh_first_column,
+    _shift,
+    bound_fields,
+)
+from qftsynth.prefilter import fit_prefilter
+from qftsynth.synth import SynthOptions, run_synthesis
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-20, 20), min_size=2, max_size=7))
+def test_routh_matches_roots(raw_roots):
+    """All Routh first-column entries > 0  <=>  every root in the open left half plane."""
+    roots = np.array(raw_roots)
+    roots = np.where(np.abs(roots) < 0.05, 0.5, roots)  # keep away from the jω axis
+    coeffs = np.real(np.poly(roots))
+    col = _routh_first_column(list(coeffs))
+    routh_stable = all(c > 0 for c in col)
+    assert routh_stable == bool(np.all(roots < 0))
+
+
+def test_shift_moves_roots():
+    coeffs = np.real(np.poly([-1.0, -3.0, -0.5]))
+    shifted = np.array(_shift(list(coeffs), 0.2))
+    assert np.allclose(np.sort(np.roots(shifted).real), np.sort([-0.8, -2.8, -0.3]))
+
+
+def test_parametrization_round_trip():
+    s = qs.ControllerStructure(integrators=1, real_zeros=2, real_poles=1, complex_poles=1)
+    par = Parametrization(s, -1)
+    x = np.array([2.0, 0.5, 1.5, 2.5, 1.8, 0.4])
+    g = par.to_zpk(x)
+    assert g.gain == pytest.approx(-100.0)
+    assert np.sum(g.poles == 0) == 1
+    assert np.allclose(sorted(-g.zeros.real), [10 ** 0.5, 10 ** 1.5])
+    wn = 10 ** 1.8
+    cp = g.poles[np.abs(g.poles.imag) > 0]
+    assert np.allclose(np.abs(cp), wn) and np.allclose(-cp.real / wn, 0.4)
+    # symbolic loop magnitude/phase equal the numeric G(jω)
+    w = np.array([0.3, 3.0, 30.0, 300.0])
+    xs = ca.SX.sym("x", par.n)
+    mags, phs = par.loop_sx(xs, w, np.zeros(4), np.zeros(4))
+    f = ca.Function("f", [xs], [ca.vertcat(*mags), ca.vertcat(*phs)])
+    m, p = f(x)
+    gj = g.freqresp(w)
+    assert np.allclose(np.asarray(m).ravel(), 20 * np.log10(np.abs(gj)), atol=1e-9)
+    dphi = np.asarray(p).ravel() - np.angle(gj, deg=True)
+    assert np.allclose(np.mod(dphi + 180, 360) - 180, 0, atol=1e-7)
+
+
+def test_field_is_conservative_against_exact_margin():
+    """Where the smooth field says 'allowed', the exact interval bound agrees
+    (up to 0.05 dB); the field never claims more room than the bound has."""
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
+    w = np.array([5.0, 50.0, 100.0])
+    b = qs.bounds(p, qs.templates(p, w), n_phase=720)
+    rng = np.random.default_rng(0)
+    for j, fld in enumerate(bound_fields(b, phase_step_deg=0.5, dilation_deg=0.0)):
+        lut = _periodic_bspline("f", fld)
+        ph = rng.uniform(-360, 0, 400)
+        mag = rng.uniform(fld.mag_db[5], fld.mag_db[-5], 400)
+        smooth = np.array([float(lut(ca.DM([a, m]))) for a, m in zip(ph, mag, strict=True)])
+        exact = np.clip(b.margin_db(b.omega[j], mag, ph), -40.0, 40.0)
+        near = exact > -5.0  # deep inside the forbidden set only the sign matters
+        assert np.all(smooth[near] <= exact[near] + 0.05)
+        assert np.all(smooth[~near] < 0)
+
+
+def test_prefilter_fits_inside_band():
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_2.toml")
+    h = p.hand_design("manual")
+    r = qs.verify(p, qs.Design(h.controller, None), time_domain=False)
+    # the manual's own prefilter structure (a complex pole pair) fits the band
+    fit = fit_prefilter(p, r.omega, r.spread["t_max"], r.spread["t_min"],
+                        qs.PrefilterStructure(real_poles=0, complex_poles=1))
+    assert fit.clearance_db >= -1e-6
+    r2 = qs.verify(p, qs.Design(h.controller, fit.zpk), time_domain=False)
+    assert r2.check("tracking").passed
+
+
+def test_small_problem_is_synthesized_and_certified():
+    """A first-order plant with ±50 % gain and pole uncertainty, a stability and an
+    output-disturbance spec: the synthesizer must return a certified design,
+    and the independent dense check must agree."""
+    plant = qs.ExpressionPlant(["k"], ["1", "a"], [qs.Parameter("k", 1.0, 3.0),
+                                                    qs.Parameter("a", 0.5, 1.5)])
+    prob = qs.Problem(name="first-order", plant=plant,
+                      specs=[qs.Spec.stability(1.3),
+                             qs.Spec.output_disturbance(0.1, band=(0.0, 1.0))],
+                      design_omega=[0.1, 1.0, 10.0],
+                      controller=qs.ControllerStructure(real_zeros=1, real_poles=2),
+                      sampling=qs.Sampling("grid", 5))
+    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1))
+    assert res.certified, res.diagnosis
+    again = qs.verify(prob, res.design, time_domain=False)
+    assert again.certified
+    assert res.design.high_frequency_gain > 0
