@@ -26,7 +26,7 @@ from .design import Design
 from .loopshape import Candidate, LoopShapeOptions, bound_fields, shape_loop
 from .lti import pade_coefficients, trailing_zeros
 from .prefilter import PrefilterFit, fit_prefilter
-from .problem import ControllerStructure, Problem
+from .problem import ControllerStructure, Problem, Spec
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
 from .tf import ZPK
@@ -47,6 +47,22 @@ class SynthOptions:
     n_phase: int = 720
     max_new_frequencies: int = 8
     frequencies_per_decade: float = 8.0
+    tracking_margin_db: float = 0.5
+
+
+def _tightened(problem: Problem, margin_db: float) -> Problem:
+    """The problem with each tracking band narrowed by ``margin_db`` (half from each
+    side): the controller designed on it leaves the prefilter that much room."""
+    if margin_db <= 0 or not problem.has_tracking:
+        return problem
+    k = 10.0 ** (margin_db / 40.0)
+    specs = []
+    for s in problem.specs:
+        if s.kind == "tracking":
+            s = Spec(s.kind, ZPK(s.bound.gain / k, s.bound.zeros, s.bound.poles),
+                     ZPK(s.lower.gain * k, s.lower.zeros, s.lower.poles), s.band, s.name)
+        specs.append(s)
+    return replace(problem, specs=tuple(specs))
 
 
 def design_frequencies(problem: Problem, per_decade: float) -> np.ndarray:
@@ -144,7 +160,8 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     timings["templates"] = time.perf_counter() - t0
     say(f"templates: {tpl.n_plants} plants × {omega.size} frequencies ({how})")
     t0 = time.perf_counter()
-    bnd = compute_bounds(problem, tpl, n_phase=opts.n_phase, n_jobs=1)
+    shaping = _tightened(problem, opts.tracking_margin_db)
+    bnd = compute_bounds(shaping, tpl, n_phase=opts.n_phase, n_jobs=1)
     timings["bounds"] = time.perf_counter() - t0
     say(f"bounds: {len(problem.specs)} specs at {omega.size} frequencies "
         f"({timings['bounds']:.1f} s)")
@@ -257,7 +274,7 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
             omega = np.union1d(bnd.omega, new_w)
             t0 = time.perf_counter()
             tpl = compute_templates(problem, omega, values=values_now, n_jobs=opts.n_jobs)
-            bnd = compute_bounds(problem, tpl, n_phase=opts.n_phase, n_jobs=1)
+            bnd = compute_bounds(shaping, tpl, n_phase=opts.n_phase, n_jobs=1)
             timings["bounds"] += time.perf_counter() - t0
             warm = [(c.sign, c.x) for c in feas[:3]]
         if best_overall is not None and not best_overall[2]:
