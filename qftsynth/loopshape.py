@@ -59,6 +59,10 @@ class LoopShapeOptions:
         widened by this many decades on each side.
     zeta : bounds on the damping of complex pairs.
     max_iter : IPOPT iterations per start.
+    n_jobs : joblib workers; starts are split into one chunk per worker.
+    stability_shift : closed-loop poles must lie left of −shift·ω_min (Routh on
+        the shifted polynomial).
+    hops : basin-hopping rounds after the starts (split over the workers).
     """
 
     margin_db: float = 0.05
@@ -68,7 +72,6 @@ class LoopShapeOptions:
     zeta: tuple[float, float] = (0.1, 1.5)
     max_iter: int = 1500
     n_jobs: int = 1
-    phase_dilation_deg: float = 3.0
     stability_shift: float = 0.01
     hops: int = 16
 

@@ -50,19 +50,34 @@ class SynthOptions:
     tracking_margin_db: float = 0.5
 
 
+@dataclass(frozen=True)
+class _NarrowedTracking(Spec):
+    """A tracking spec whose band [lower, upper] is narrowed by ``margin_db`` (split
+    between both sides), never by more than 40 % of its width at that frequency."""
+
+    margin_db: float = 0.0
+
+    def _shrink(self, omega: np.ndarray) -> np.ndarray:
+        width = 20 * np.log10(Spec.upper_mag(self, omega) / Spec.lower_mag(self, omega))
+        m = np.minimum(self.margin_db, 0.4 * np.maximum(width, 0.0))
+        return 10.0 ** (m / 40.0)
+
+    def upper_mag(self, omega):
+        return Spec.upper_mag(self, omega) / self._shrink(omega)
+
+    def lower_mag(self, omega):
+        return Spec.lower_mag(self, omega) * self._shrink(omega)
+
+
 def _tightened(problem: Problem, margin_db: float) -> Problem:
-    """The problem with each tracking band narrowed by ``margin_db`` (half from each
-    side): the controller designed on it leaves the prefilter that much room."""
+    """The problem with each tracking band narrowed by ``margin_db``: the controller
+    designed on it leaves the prefilter that much room."""
     if margin_db <= 0 or not problem.has_tracking:
         return problem
-    k = 10.0 ** (margin_db / 40.0)
-    specs = []
-    for s in problem.specs:
-        if s.kind == "tracking":
-            s = Spec(s.kind, ZPK(s.bound.gain / k, s.bound.zeros, s.bound.poles),
-                     ZPK(s.lower.gain * k, s.lower.zeros, s.lower.poles), s.band, s.name)
-        specs.append(s)
-    return replace(problem, specs=tuple(specs))
+    specs = tuple(_NarrowedTracking(s.kind, s.bound, s.lower, s.band, s.name,
+                                    margin_db=margin_db) if s.kind == "tracking" else s
+                  for s in problem.specs)
+    return replace(problem, specs=specs)
 
 
 def design_frequencies(problem: Problem, per_decade: float) -> np.ndarray:
