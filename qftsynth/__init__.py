@@ -18,6 +18,7 @@ from .problem import (
     VerificationSampling,
 )
 from .spec import load_spec, loads_spec
+from .synth import Synthesis, SynthOptions, run_synthesis, synthesize
 from .templates import Templates, templates
 from .tf import ZPK
 from .verify import Report, SpecCheck, verify
@@ -41,6 +42,8 @@ __all__ = [
     "Sampling",
     "Spec",
     "SpecError",
+    "SynthOptions",
+    "Synthesis",
     "Templates",
     "VerificationSampling",
     "ZPK",
@@ -48,6 +51,8 @@ __all__ = [
     "load_design",
     "load_spec",
     "loads_spec",
+    "run_synthesis",
+    "synthesize",
     "templates",
     "verify",
 ]

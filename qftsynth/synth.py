@@ -47,7 +47,7 @@ class SynthOptions:
     n_phase: int = 720
     max_new_frequencies: int = 8
     frequencies_per_decade: float = 8.0
-    tracking_margin_db: float = 0.5
+    tracking_margin_db: float = 0.2
 
 
 @dataclass(frozen=True)
