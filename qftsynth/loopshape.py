@@ -633,43 +633,64 @@ def _starts(param: Parametrization, fields: list[BoundField], p0_db: np.ndarray,
             p0_deg: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, n_starts: int,
             rng: np.random.Generator, margin_db: float = 0.05,
             band: tuple[float, float] | None = None,
-            plant: tuple[np.ndarray, np.ndarray, int] | None = None) -> list[np.ndarray]:
-    """A heuristic start (roots spread log-evenly across the design band) and random
-    ones; each gets the lowest gain that clears every bound (else the best)."""
+            plant: tuple[np.ndarray, np.ndarray, int] | None = None,
+            screen: int = 8) -> list[np.ndarray]:
+    """A heuristic start (roots spread log-evenly across the design band) and the
+    best random ones: ``screen``·n random root sets are drawn, each gets its lowest
+    stabilizing gain that clears every bound (else its best one), and the sets with
+    the best worst-case bound margin are kept. The screen is cheap (no NLP) and
+    matters for open-loop unstable plants, where most random sets cannot be
+    stabilized by any gain."""
     omega = np.array([f.omega for f in fields])
     sl = param.slices()
     w_min, w_max = band if band else (math.log10(omega.min()), math.log10(omega.max()))
-    starts = []
-    for k in range(max(1, n_starts) * 3):
-        if len(starts) >= n_starts:
-            break
-        x = np.zeros(param.n)
+    first = np.zeros(param.n)
+    nz = sl["rz"].stop - sl["rz"].start
+    npl = sl["rp"].stop - sl["rp"].start
+    first[sl["rz"]] = np.linspace(w_min, (w_min + w_max) / 2, nz) if nz else []
+    first[sl["rp"]] = np.linspace((w_min + w_max) / 2 + 0.5, w_max + 1.0, npl) if npl else []
+    for name, base in (("cz", w_min + 0.3 * (w_max - w_min)), ("cp", w_max + 0.5)):
+        idx = np.arange(sl[name].start, sl[name].stop)
+        first[idx[0::2]] = base
+        first[idx[1::2]] = 0.7
+    pool: list[tuple[float, int, np.ndarray]] = []
+    heuristic = None
+    n_draw = max(1, n_starts) * max(1, screen)
+    for k in range(n_draw + 1):
         if k == 0:
-            nz = sl["rz"].stop - sl["rz"].start
-            npl = sl["rp"].stop - sl["rp"].start
-            x[sl["rz"]] = np.linspace(w_min, (w_min + w_max) / 2, nz) if nz else []
-            x[sl["rp"]] = np.linspace((w_min + w_max) / 2 + 0.5, w_max + 1.0, npl) if npl else []
-            for name, base in (("cz", w_min + 0.3 * (w_max - w_min)), ("cp", w_max + 0.5)):
-                idx = np.arange(sl[name].start, sl[name].stop)
-                x[idx[0::2]] = base
-                x[idx[1::2]] = 0.7
+            x = first.copy()
         else:
+            x = np.zeros(param.n)
             x[1:] = rng.uniform(w_min - 1.0, w_max + 1.0, size=param.n - 1)
+            if k % 2 and nz + npl:
+                # lead-type draw: the lower real roots become the zeros (phase lead
+                # below crossover, as stabilizing an unstable or integrating plant needs)
+                real = np.sort(rng.uniform(w_min - 2.0, w_max + 1.5, size=nz + npl))
+                x[sl["rz"]] = real[:nz]
+                x[sl["rp"]] = real[nz:]
             for name in ("cz", "cp"):
                 idx = np.arange(sl[name].start, sl[name].stop)
                 x[idx[1::2]] = rng.uniform(0.2, 1.0, size=idx[1::2].size)
         x = np.clip(x, lbx, ubx)
-        lk = _best_gain(param, x, fields, p0_db, p0_deg, margin_db, plant)
-        if lk is None:
+        found = _best_gain(param, x, fields, p0_db, p0_deg, margin_db, plant, with_score=True)
+        if found is None:
             continue
-        x[0] = lk
-        starts.append(np.clip(x, lbx, ubx))
+        x[0], score = found
+        x = np.clip(x, lbx, ubx)
+        if k == 0:
+            heuristic = x
+        else:
+            pool.append((score, k, x))
+    pool.sort(key=lambda t: (-t[0], t[1]))
+    starts = [heuristic] if heuristic is not None else []
+    starts += [x for _, _, x in pool[: max(0, n_starts - len(starts))]]
     return starts
 
 
 def _best_gain(param: Parametrization, x: np.ndarray, fields: list[BoundField],
                p0_db: np.ndarray, p0_deg: np.ndarray, margin_db: float = 0.05,
-               plant: tuple[np.ndarray, np.ndarray, int] | None = None) -> float | None:
+               plant: tuple[np.ndarray, np.ndarray, int] | None = None,
+               with_score: bool = False):
     """log10 k for a start: among gains whose nominal closed loop is stable, the
     lowest that clears every bound, else the one with the best worst margin.
     None if no scanned gain stabilizes the nominal loop."""
@@ -690,7 +711,10 @@ def _best_gain(param: Parametrization, x: np.ndarray, fields: list[BoundField],
         if not stable.any():
             return None
     ok = np.flatnonzero(worst >= margin_db)
-    return float(gains[ok[0]] if ok.size else gains[int(np.argmax(worst))])
+    i = int(ok[0]) if ok.size else int(np.argmax(worst))
+    if with_score:
+        return float(gains[i]), float(worst[i])
+    return float(gains[i])
 
 
 def _stable_gains(g: ZPK, plant: tuple[np.ndarray, np.ndarray, int], log_gains: np.ndarray
