@@ -48,6 +48,7 @@ class SynthOptions:
     max_new_frequencies: int = 8
     frequencies_per_decade: float = 8.0
     tracking_margin_db: float = 0.2
+    polish_hops: int = 0  # basin hopping after certification; no gain seen on the examples
 
 
 @dataclass(frozen=True)
@@ -263,6 +264,16 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
             if not failures:
                 say(f"  G certified on {g_report.n_plants} plants × {g_report.omega.size} "
                     "frequencies")
+                if opts.polish_hops:
+                    t0 = time.perf_counter()
+                    polished = _polish(problem, structure, signs, fields, p0, stab, ls_opts,
+                                       opts, margin, best, feas, say)
+                    timings["polish"] = timings.get("polish", 0.0) + \
+                        time.perf_counter() - t0
+                    if polished is not None:
+                        best, g_report = polished
+                        best_overall = (best, g_report, [])
+                        info["khf"] = float(10 ** best.log10_khf)
                 break
             say("  fails: " + "; ".join(f"{name} {exc:+.3f} dB at ω = {w:.4g}"
                                         for name, exc, w in failures))
@@ -350,6 +361,31 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     return Synthesis(design=design, report=report, structure=chosen_structure, rounds=rounds,
                      timings=timings, solver=solver_stats, diagnosis=diagnosis, bounds=bnd,
                      templates=tpl, prefilter_fit=f_fit)
+
+
+def _polish(problem: Problem, structure: ControllerStructure, signs: list[int],
+            fields: list, p0: np.ndarray, stab: list, ls_opts: LoopShapeOptions,
+            opts: SynthOptions, margin: float, best: Candidate, feas: list[Candidate],
+            say) -> tuple[Candidate, Report] | None:
+    """After a certified G: basin hopping on the refined frequency set from the best
+    solutions; a lower-gain solution replaces G only if it passes the dense check too."""
+    warm = [(best.sign, best.x)] + [(c.sign, c.x) for c in feas[1:4]]
+    cands = shape_loop(structure, signs, fields, p0, stab,
+                       replace(ls_opts, n_starts=0, hops=opts.polish_hops,
+                               seed=opts.seed + 4242, margin_db=margin),
+                       warm=warm, w_range=(problem.design_omega.min(),
+                                           problem.design_omega.max()))
+    better = sorted((c for c in cands if c.feasible and c.log10_khf < best.log10_khf - 1e-3),
+                    key=lambda c: c.log10_khf)
+    for c in better[:4]:
+        rep = verify(problem, Design(c.zpk, None, problem=problem.name, name="synth"),
+                     time_domain=False, n_jobs=opts.n_jobs)
+        if not _g_failures(problem, rep):
+            say(f"  polished: khf {10 ** c.log10_khf:.6g} ({20 * c.log10_khf:.2f} dB), "
+                "certified")
+            return c, rep
+    say("  polishing found no certified lower-gain controller")
+    return None
 
 
 def _rank(failures: list, cand: Candidate) -> tuple:
