@@ -76,3 +76,45 @@ def test_bad_input_exit2_nothing_written(tmp_path, capsys, argv):
     assert code == 2
     assert "Traceback" not in err and "error" in err
     assert not out.exists()
+
+
+SMALL = """
+name = "first-order"
+[plant]
+num = ["k"]
+den = ["1", "a"]
+[plant.parameters]
+k = { min = 1.0, max = 3.0 }
+a = { min = 0.5, max = 1.5 }
+[templates]
+points = 5
+[frequencies]
+design = [0.1, 1.0, 10.0]
+[[specs]]
+type = "stability"
+bound = 1.3
+[[specs]]
+type = "output_disturbance"
+bound = 0.1
+band = [0.0, 1.0]
+[controller]
+real_zeros = 1
+real_poles = 2
+"""
+
+
+def test_synth_writes_certified_design_and_check_agrees(tmp_path, capsys):
+    spec = tmp_path / "small.toml"
+    spec.write_text(SMALL)
+    out = tmp_path / "out"
+    code = main(["synth", str(spec), "--out", str(out), "--seed", "1", "--starts", "4"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    data = json.loads((out / "design.json").read_text())
+    assert data["format"] == "qftsynth.design/1" and data["certified"] is True
+    assert data["high_frequency_gain"] == pytest.approx(data["controller"]["gain"])
+    md = (out / "report.md").read_text()
+    assert "Synthesis" in md and "Wall time per stage" in md
+    assert (out / "nichols.png").exists()
+    # the independent check of the written design agrees
+    assert main(["check", str(spec), "--design", str(out / "design.json")]) == 0
