@@ -46,6 +46,7 @@ __all__ = [
 
 _LN10 = math.log(10.0)
 _FIELD_PENALTY = 20.0  # objective units (log10 khf) per dB of bound violation
+_CLIFF_NODES = 2        # phase nodes each side taken at a contour cliff (see bound_fields)
 
 
 @dataclass(frozen=True)
@@ -326,7 +327,8 @@ def bound_fields(bounds: Bounds, *, phase_step_deg: float = 2.0, mag_step_db: fl
         # wider one, because the smoothing spline would otherwise round the
         # cliff into the forbidden side
         near = np.stack([np.roll(d, s, axis=0) for s in range(-half, half + 1)])
-        wide = np.stack([np.roll(d, s, axis=0) for s in range(-3 * half, 3 * half + 1)])
+        wide = np.stack([np.roll(d, s, axis=0) for s in range(-_CLIFF_NODES * half,
+                                                              _CLIFF_NODES * half + 1)])
         cliff = (wide.max(axis=0) - wide.min(axis=0)) > 6.0
         d = np.where(cliff, wide.min(axis=0), near.min(axis=0))
         # resample to the coarser phase grid (worst over each cell)
