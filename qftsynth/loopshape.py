@@ -517,19 +517,27 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
     return out
 
 
-def _nominal_stable(g: ZPK, pn: np.ndarray, pd: np.ndarray) -> bool:
-    from .lti import batched_roots
+def _loop_polys(g: ZPK, pn: np.ndarray, pd: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(numerator, denominator, characteristic polynomial) of L = P·G, equal lengths."""
     from .tf import polymul_rows
 
     gn, gd = g.num_den()
     nl = polymul_rows(pn[None, :], gn)[0]
     dl = polymul_rows(pd[None, :], gd)[0]
     width = max(nl.size, dl.size)
-    char = np.pad(nl, (width - nl.size, 0)) + np.pad(dl, (width - dl.size, 0))
+    nl = np.pad(nl, (width - nl.size, 0))
+    dl = np.pad(dl, (width - dl.size, 0))
+    return nl, dl, nl + dl
+
+
+def _nominal_stable(g: ZPK, pn: np.ndarray, pd: np.ndarray) -> bool:
+    from .lti import batched_roots
+
+    nl, dl, char = _loop_polys(g, pn, pd)
     # cancel exact s factors common to the loop
     k = 0
-    while k < char.size - 1 and char[-1 - k] == 0.0 and \
-            (nl.size - 1 - k < 0 or nl[-1 - k] == 0.0) and dl[-1 - k] == 0.0:
+    while k < char.size - 1 and nl[-1 - k] == 0.0 and dl[-1 - k] == 0.0:
         k += 1
     char = char[:char.size - k] if k else char
     roots = batched_roots(char[None, :])[0]
@@ -614,13 +622,7 @@ def _best(results: list[list[Candidate]]) -> Candidate | None:
 
 def _scale_hint(g: ZPK, pn: np.ndarray, pd: np.ndarray) -> float:
     """Geometric mean of the closed-loop root magnitudes at a start (for Routh scaling)."""
-    gn, gd = g.num_den()
-    from .tf import polymul_rows
-
-    nl = polymul_rows(pn[None, :], gn)[0]
-    dl = polymul_rows(pd[None, :], gd)[0]
-    width = max(nl.size, dl.size)
-    char = np.pad(nl, (width - nl.size, 0)) + np.pad(dl, (width - dl.size, 0))
+    char = _loop_polys(g, pn, pd)[2]
     nz = np.flatnonzero(char)
     if nz.size < 2:
         return 1.0
@@ -723,15 +725,9 @@ def _stable_gains(g: ZPK, plant: tuple[np.ndarray, np.ndarray, int], log_gains: 
                   ) -> np.ndarray:
     """Nominal closed-loop stability of sign·10^lk·G/|gain| for each lk (batched roots)."""
     from .lti import batched_roots
-    from .tf import polymul_rows
 
     pn, pd, cancel = plant
-    gn, gd = ZPK(np.sign(g.gain), g.zeros, g.poles).num_den()
-    nl = polymul_rows(pn[None, :], gn)[0]
-    dl = polymul_rows(pd[None, :], gd)[0]
-    width = max(nl.size, dl.size)
-    nl = np.pad(nl, (width - nl.size, 0))
-    dl = np.pad(dl, (width - dl.size, 0))
+    nl, dl, _ = _loop_polys(ZPK(np.sign(g.gain), g.zeros, g.poles), pn, pd)
     chars = dl[None, :] + (10.0 ** log_gains)[:, None] * nl[None, :]
     if cancel:
         chars = chars[:, :-cancel]
