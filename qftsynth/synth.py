@@ -319,7 +319,13 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     else:
         g = best_overall[0].zpk
         for name, exc, w in best_overall[2]:
-            diagnosis.append(f"{name} exceeds its bound by {exc:+.3f} dB at ω = {w:.4g} rad/s")
+            if name.startswith("closed-loop stability"):
+                diagnosis.append(f"{name[len('closed-loop stability '):].strip('()')} closed "
+                                 f"loops of the verification set are unstable (largest pole "
+                                 f"real part {exc:+.4g})")
+            else:
+                diagnosis.append(f"{name} exceeds its bound by {exc:+.3f} dB at ω = {w:.4g} "
+                                 "rad/s")
 
     f_fit = None
     f = None
