@@ -275,8 +275,7 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
                         best_overall = (best, g_report, [])
                         info["khf"] = float(10 ** best.log10_khf)
                 break
-            say("  fails: " + "; ".join(f"{name} {exc:+.3f} dB at ω = {w:.4g}"
-                                        for name, exc, w in failures))
+            say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
             # refine: frequencies, plants, stability constraints
             new_w = _new_frequencies(problem, g_report, bnd.omega, opts.max_new_frequencies)
             new_rows = _new_plants(problem, g_report, tpl.parameters)
@@ -318,14 +317,7 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
         g = ZPK(1.0)
     else:
         g = best_overall[0].zpk
-        for name, exc, w in best_overall[2]:
-            if name.startswith("closed-loop stability"):
-                diagnosis.append(f"{name[len('closed-loop stability '):].strip('()')} closed "
-                                 f"loops of the verification set are unstable (largest pole "
-                                 f"real part {exc:+.4g})")
-            else:
-                diagnosis.append(f"{name} exceeds its bound by {exc:+.3f} dB at ω = {w:.4g} "
-                                 "rad/s")
+        diagnosis += [_describe_failure(*f) for f in best_overall[2]]
 
     f_fit = None
     f = None
@@ -392,6 +384,14 @@ def _polish(problem: Problem, structure: ControllerStructure, signs: list[int],
             return c, rep
     say("  polishing found no certified lower-gain controller")
     return None
+
+
+def _describe_failure(name: str, excess: float, omega: float) -> str:
+    if name.startswith("closed-loop stability"):
+        count = name[len("closed-loop stability"):].strip(" ()")
+        return (f"{count} closed loops of the verification set are unstable (largest pole "
+                f"real part {excess:+.4g})")
+    return f"{name} exceeds its bound by {excess:+.3f} dB at ω = {omega:.4g} rad/s"
 
 
 def _rank(failures: list, cand: Candidate) -> tuple:
