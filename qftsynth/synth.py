@@ -388,7 +388,7 @@ def _polish(problem: Problem, structure: ControllerStructure, signs: list[int],
 
 def _describe_failure(name: str, excess: float, omega: float) -> str:
     if name.startswith("closed-loop stability"):
-        count = name[len("closed-loop stability"):].strip(" ()")
+        count = name[len("closed-loop stability"):].strip(" ()").split()[0]
         return (f"{count} closed loops of the verification set are unstable (largest pole "
                 f"real part {excess:+.4g})")
     return f"{name} exceeds its bound by {excess:+.3f} dB at ω = {omega:.4g} rad/s"
