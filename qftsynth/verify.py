@@ -353,13 +353,15 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
                   "at_frequency": float(omega[j]) if np.any(active) else math.nan,
                   "t_max": t_max, "t_min": t_min}
 
-    max_real, stability_note = _closed_loop_stability(problem, values, g, n_jobs)
+    loops = _loop_polynomials(problem, values, g)
+    max_real, stability_note = _closed_loop_stability(problem, values, g, loops)
     if stability_note:
         notes.append(stability_note)
     unstable = np.flatnonzero(~(max_real < 0.0))
     step = None
     if time_domain and tracking is not None:
-        step = _family_steps(problem, values, nominal_index, g, f, unstable, keep_curves, notes)
+        step = _family_steps(problem, values, nominal_index, g, f, unstable, keep_curves, notes,
+                             loops)
     certified = all(c.passed for c in checks) and unstable.size == 0
     return Report(problem=problem.name, design=design.name, certified=certified,
                   checks=tuple(checks), omega=omega, parameters=values,
@@ -428,9 +430,8 @@ def _loop_polynomials(problem: Problem, values: np.ndarray, g: ZPK
     return num_l, den_l, common
 
 
-def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK, n_jobs: int
-                           ) -> tuple[np.ndarray, str]:
-    loops = _loop_polynomials(problem, values, g)
+def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
+                           loops: tuple | None) -> tuple[np.ndarray, str]:
     note = ""
     if loops is not None:
         num_l, den_l, _ = loops
@@ -457,9 +458,8 @@ def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK, n_jobs:
 
 
 def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: ZPK,
-                  f: ZPK | None, unstable: np.ndarray, keep: int, notes: list[str]
-                  ) -> StepSummary | None:
-    loops = _loop_polynomials(problem, values, g)
+                  f: ZPK | None, unstable: np.ndarray, keep: int, notes: list[str],
+                  loops: tuple | None) -> StepSummary | None:
     if loops is None:
         notes.append("step responses skipped: the plant family has no polynomial form")
         return None
