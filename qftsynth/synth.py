@@ -47,7 +47,8 @@ class SynthOptions:
     n_phase: int = 720
     max_new_frequencies: int = 8
     frequencies_per_decade: float = 8.0
-    tracking_margin_db: float = 0.2
+    tracking_margin_db: float = 0.0
+    retry_tracking_margin_db: float = 0.2
     polish_hops: int = 0  # basin hopping after certification; no gain seen on the examples
 
 
@@ -163,8 +164,30 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     Returns
     -------
     Synthesis
+
+    Notes
+    -----
+    A tracking problem is first shaped on its own tracking band; if the prefilter
+    then cannot fit (the band left by G is too thin somewhere), G is shaped again
+    on a band narrowed by ``retry_tracking_margin_db`` and the better certified
+    result is returned.
     """
     opts = options or SynthOptions()
+    first = _run_once(problem, opts, progress)
+    retry = opts.retry_tracking_margin_db
+    if first.certified or not problem.has_tracking or retry <= opts.tracking_margin_db or \
+            not first.rounds or first.rounds[-1].get("failures"):
+        return first
+    say = progress or (lambda s: None)
+    say(f"prefilter does not fit: shaping G again on a tracking band narrowed by {retry:g} dB")
+    second = _run_once(problem, replace(opts, tracking_margin_db=retry), progress)
+    for key, value in first.timings.items():
+        second.timings[f"first pass: {key}"] = value
+    return second if second.certified else first
+
+
+def _run_once(problem: Problem, opts: SynthOptions,
+              progress: Callable[[str], None] | None) -> Synthesis:
     say = progress or (lambda s: None)
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
