@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -278,15 +279,18 @@ class BoundField:
     up: np.ndarray
     down: np.ndarray
 
-    def evaluate(self, phase_deg: np.ndarray, mag_db: np.ndarray) -> np.ndarray:
-        """numpy evaluation (bilinear) of the same field, for start selection."""
+    @cached_property
+    def _bilinear(self):
         from scipy.interpolate import RegularGridInterpolator
 
+        return RegularGridInterpolator((self.phase_deg, self.mag_db), self.values)
+
+    def evaluate(self, phase_deg: np.ndarray, mag_db: np.ndarray) -> np.ndarray:
+        """numpy evaluation (bilinear) of the same field, for start selection."""
         ph = np.mod(np.asarray(phase_deg, float), 360.0) - 360.0
         m = np.asarray(mag_db, float)
         mc = np.clip(m, self.mag_db[0], self.mag_db[-1])
-        f = RegularGridInterpolator((self.phase_deg, self.mag_db), self.values)
-        base = f(np.stack([ph, mc], axis=-1))
+        base = self._bilinear(np.stack([ph, mc], axis=-1))
         up = np.interp(ph, self.phase_deg, self.up)
         down = np.interp(ph, self.phase_deg, self.down)
         return base + up * np.maximum(m - self.mag_db[-1], 0) + \
@@ -298,7 +302,8 @@ def bound_fields(bounds: Bounds, *, phase_step_deg: float = 2.0, mag_step_db: fl
     """One :class:`BoundField` per bound frequency.
 
     The distance at a phase node is the minimum over the bound's phase nodes
-    within ±``dilation_deg`` (conservative between nodes).
+    within ±``dilation_deg`` (never fewer than one node each side: conservative
+    between nodes), and over a wider window at contour cliffs.
     """
     out = []
     n_phase = bounds.phase_deg.size

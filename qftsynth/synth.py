@@ -192,7 +192,7 @@ def _run_once(problem: Problem, opts: SynthOptions,
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
 
-    values, nominal_index, how = plant_samples(problem)
+    values, _, how = plant_samples(problem)
     omega = design_frequencies(problem, opts.frequencies_per_decade)
     t0 = time.perf_counter()
     tpl = compute_templates(problem, omega, values=values, n_jobs=opts.n_jobs)
