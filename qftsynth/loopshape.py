@@ -43,6 +43,9 @@ __all__ = [
     "BoundField",
     "bound_fields",
     "shape_loop",
+    "Polished",
+    "polish_on_samples",
+    "parameters_of",
 ]
 
 _LN10 = math.log(10.0)
@@ -397,17 +400,15 @@ def _periodic_bspline(name: str, fld: BoundField):
                                vals.ravel(order="F").tolist(), [3, 3], 1, {})
 
 
-def _build_solver(data: _NLPData):
-    import casadi as ca
-
-    n = data.param.n
-    xs = ca.SX.sym("x", n)
-    sg = ca.SX.sym("sign")
-    mags, phases = data.param.loop_sx(xs, data.omega, data.p0_db, data.p0_deg, sign=sg)
+def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: float,
+              scale_hint: list[float]) -> list:
+    """Routh first-column entries (all must be > 0) of each plant's closed-loop
+    characteristic polynomial, frequency-shifted by ``shift`` and scaled by the
+    plant's ``scale_hint`` (geometric mean root magnitude at the start)."""
     routh = []
-    gnum, gden = data.param.controller_polys_sx(xs, sign=sg)
-    n_int = data.param.structure.integrators
-    for k, (pn, pd, cancel) in enumerate(data.stability_polys):
+    gnum, gden = param.controller_polys_sx(xs, sign=sign)
+    n_int = param.structure.integrators
+    for k, (pn, pd, cancel) in enumerate(stability_polys):
         # char = pd·s^n_int·gden + pn·gnum, with s^cancel divided out
         den_l = _polymul_sx([float(c) for c in pd], gden + [0.0] * n_int)
         num_l = _polymul_sx([float(c) for c in pn], gnum)
@@ -419,12 +420,24 @@ def _build_solver(data: _NLPData):
             char = char[:-cancel]
         while len(char) > 1 and isinstance(char[0], float) and char[0] == 0.0:
             char = char[1:]
-        char = _shift(char, data.stability_shift)
-        ws = data.scale_hint[k] if k < len(data.scale_hint) else 1.0
+        char = _shift(char, shift)
+        ws = scale_hint[k] if k < len(scale_hint) else 1.0
         scaled = [c / ws ** i for i, c in enumerate(char)]
         lead = scaled[0]
         scaled = [c / lead for c in scaled]
         routh += _routh_first_column(scaled)
+    return routh
+
+
+def _build_solver(data: _NLPData):
+    import casadi as ca
+
+    n = data.param.n
+    xs = ca.SX.sym("x", n)
+    sg = ca.SX.sym("sign")
+    mags, phases = data.param.loop_sx(xs, data.omega, data.p0_db, data.p0_deg, sign=sg)
+    routh = _routh_sx(data.param, xs, sg, data.stability_polys, data.stability_shift,
+                      data.scale_hint)
     loop_f = ca.Function("loop", [xs, sg], [ca.vertcat(*mags), ca.vertcat(*phases),
                                             ca.vertcat(*routh) if routh else ca.SX(0, 1)])
     x = ca.MX.sym("x", n)
@@ -740,3 +753,306 @@ def _stable_gains(g: ZPK, plant: tuple[np.ndarray, np.ndarray, int], log_gains: 
     for i, r in enumerate(batched_roots(chars)):
         out[i] = r.size == 0 or bool(np.all(r.real < -1e-9 * np.maximum(1.0, np.abs(r))))
     return out
+
+
+# ---------------------------------------------------------------------------
+# polishing on the sampled closed loops
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Polished:
+    """Result of :func:`polish_on_samples`.
+
+    Attributes
+    ----------
+    zpk : ZPK
+        Controller G.
+    x : ndarray, shape (n,)
+        Its parameter vector.
+    log10_khf : float
+    status : str
+        IPOPT's return status (of the last solve).
+    iterations : int
+        IPOPT iterations over all solves.
+    seconds : float
+    max_violation_db : float
+        Largest elastic slack at the solution [dB] (0: every sampled constraint
+        met with its margin).
+    n_points : int
+        (frequency, plant) points sampled.
+    nominal_stable : bool
+        Exact check of every stability plant's closed loop.
+    """
+
+    zpk: ZPK
+    x: np.ndarray
+    log10_khf: float
+    status: str
+    iterations: int
+    seconds: float
+    max_violation_db: float
+    n_points: int
+    nominal_stable: bool
+    prefilter: ZPK | None = None
+    x_prefilter: np.ndarray | None = None
+
+    @property
+    def feasible(self) -> bool:
+        return self.nominal_stable and self.max_violation_db <= 1e-6
+
+
+_POLISH_PENALTY = 1000.0  # log10 khf per dB of slack: far above every multiplier seen
+
+
+def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np.ndarray,
+                      templates, stability_polys: list[tuple[np.ndarray, np.ndarray, int]],
+                      lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
+                      tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
+                      max_iter: int = 300, active_db: float | None = None,
+                      prefilter: tuple | None = None) -> Polished:
+    """Minimize khf with every spec imposed on the sampled closed loops themselves.
+
+    The bounds are an image of the specs on the Nichols chart, discretized in
+    phase and smoothed for the NLP, so the bound-constrained optimum sits
+    inside the true feasible set. Here each spec is imposed directly at every
+    (frequency, template-boundary plant) point: with L = P_i·G and u = 1/|L|,
+    |T|² = 1/(1 + 2u cos∠L + u²), |S| = u|T|, |PS| = |P||S|, |GS| = |G||S|
+    (in dB, smooth in G's log-scaled roots); by the maximum principle the
+    extremes over a template lie on its boundary. Tracking is imposed as the
+    spread condition with a free prefilter magnitude f_j per frequency:
+    lower + μ ≤ f_j + |T_i| ≤ upper − μ [dB] for every plant, μ =
+    ``tracking_margin_db`` but at most 20 % of the band's width (the room left
+    to fit a prefilter of fixed structure afterwards). Every constraint group
+    (one spec at one frequency) has an elastic slack (exact penalty); the Routh
+    conditions stay hard.
+
+    Only rows within ``active_db`` of their limit enter the program; after
+    each solve every row is re-checked and the program re-solved with the new
+    near-binding rows until no row outside it is violated.
+
+    Parameters
+    ----------
+    problem : Problem
+    structure : ControllerStructure
+    sign : int, ±1
+    x0 : ndarray, shape (n,)
+        Start (a :class:`Parametrization` vector, e.g. a bound-constrained solution).
+    templates : Templates
+        Plant responses at the frequencies to constrain.
+    stability_polys : list of (num, den, cancel)
+        Plants whose closed loop must be stable (Routh, hard).
+    lbx, ubx : ndarray, shape (n,)
+    margin_db : float
+        Margin below every spec bound [dB].
+    prefilter : (Parametrization, xf0, lbf, ubf), optional
+        Shape F of this parametrization together with G (its magnitude then
+        replaces the free f_j); the result's ``prefilter``/``x_prefilter``.
+
+    Returns
+    -------
+    Polished
+    """
+    import casadi as ca
+
+    from .bounds import template_boundary
+
+    t_start = time.perf_counter()
+    param = Parametrization(structure, int(sign))
+    n = param.n
+    omega = templates.omega
+    n_w = omega.size
+    xs = ca.SX.sym("x", n)
+    g_db, g_deg = param.loop_sx(xs, omega, np.zeros(n_w), np.zeros(n_w))
+    g_fun = ca.Function("g", [xs], [ca.vertcat(*g_db), ca.vertcat(*g_deg)])
+    # the sampled points: template-boundary plants (and the nominal) per frequency
+    cols, p_db, p_rad = [], [], []
+    for j in range(n_w):
+        resp = templates.response[:, j]
+        idx = np.union1d(template_boundary(resp), [templates.nominal_index])
+        cols.append(np.full(idx.size, j))
+        p_db.append(20.0 * np.log10(np.abs(resp[idx])))
+        p_rad.append(np.angle(resp[idx]))
+    cols = np.concatenate(cols)
+    p_db = np.concatenate(p_db)
+    p_rad = np.concatenate(p_rad)
+    n_points = cols.size
+    tracking = problem.tracking_spec
+    track_w = tracking.active(omega) if tracking is not None else np.zeros(n_w, bool)
+    track_index = np.cumsum(track_w) - 1  # frequency → its free prefilter magnitude
+    n_f = int(track_w.sum())
+
+    x = ca.MX.sym("x", n)
+    if prefilter is not None and n_f:
+        f_param, xf0, lbf, ubf = prefilter
+        xfs = ca.SX.sym("xf", f_param.n)
+        w_t = omega[track_w]
+        f_db_sx, _ = f_param.loop_sx(xfs, w_t, np.zeros(w_t.size), np.zeros(w_t.size))
+        f_fun = ca.Function("fdb", [xfs], [ca.vertcat(*f_db_sx)])
+        f = ca.MX.sym("xf", f_param.n)
+        f_mag = f_fun(f)
+        n_fv = f_param.n
+    else:
+        prefilter = None
+        f = ca.MX.sym("f", n_f)
+        f_mag = f
+        n_fv = n_f
+    gdb_w, gdeg_w = g_fun(x)
+    to_points = ca.DM(ca.Sparsity.triplet(n_points, n_w, list(range(n_points)),
+                                          cols.tolist()), 1.0)
+    gdb_pt = ca.mtimes(to_points, gdb_w)
+    m = gdb_pt + ca.DM(p_db)
+    th = ca.mtimes(to_points, gdeg_w) * (math.pi / 180.0) + ca.DM(p_rad)
+    u = 10.0 ** (-m / 20.0)
+    t_db = -10.0 * ca.log10(1.0 + 2.0 * u * ca.cos(th) + u * u)  # |T| at every point
+    exprs, limits, groups, margins = [], [], [], []
+    n_groups = 0
+    for spec in problem.specs:
+        act = spec.active(omega)
+        if spec.kind == "tracking":
+            sel = np.flatnonzero(act[cols])
+            f_pt = ca.mtimes(ca.DM(ca.Sparsity.triplet(
+                sel.size, max(n_f, 1), list(range(sel.size)),
+                track_index[cols[sel]].tolist()), 1.0), f_mag) if n_f else 0.0
+            t_sel = t_db[sel.tolist()]
+            up_db = 20.0 * np.log10(spec.upper_mag(omega))
+            lo_db = 20.0 * np.log10(spec.lower_mag(omega))
+            # the room never takes more than 40 % of the band (it closes at DC)
+            room = np.minimum(tracking_margin_db, 0.2 * np.maximum(up_db - lo_db, 0.0))
+            # (the room is the prefilter's: a start without it is not relaxed)
+            sides = ((t_sel + f_pt, up_db - room, 0.0), (-(t_sel + f_pt), -lo_db - room, 0.0))
+        else:
+            sel = np.flatnonzero(act[cols])
+            e = {"stability": t_db, "output_disturbance": t_db - m,
+                 "input_disturbance": t_db - m + ca.DM(p_db),
+                 "control_effort": t_db - m + gdb_pt}[spec.kind]
+            sides = ((e[sel.tolist()], 20.0 * np.log10(spec.upper_mag(omega)) - margin_db,
+                      np.full(n_w, margin_db)),)
+        group_of_freq = np.cumsum(act) - 1
+        for e, limit_w, margin_w in sides:
+            exprs.append(e)
+            limits.append(limit_w[cols[sel]])
+            margins.append(np.broadcast_to(margin_w, (n_w,))[cols[sel]])
+            groups.append(group_of_freq[cols[sel]] + n_groups)
+            n_groups += int(act.sum())
+    expr = ca.vertcat(*exprs)
+    limit = np.concatenate(limits) if limits else np.zeros(0)
+    group = np.concatenate(groups).astype(int) if groups else np.zeros(0, int)
+    limit_margin = np.concatenate(margins) if margins else np.zeros(0)
+    excess_fun = ca.Function("excess", [x, f], [expr])
+    t_fun = ca.Function("t", [x], [t_db])
+    hint = [_scale_hint(param.to_zpk(x0), pn, pd) for pn, pd, _ in stability_polys]
+    xs_r = ca.SX.sym("xr", n)
+    routh_sx = _routh_sx(param, xs_r, float(sign), stability_polys, stability_shift, hint)
+    routh = ca.Function("routh", [xs_r], [ca.vertcat(*routh_sx) if routh_sx
+                                          else ca.SX(0, 1)])(x)
+    n_routh = routh.shape[0]
+    slack = ca.MX.sym("slack", n_groups)
+
+    def excess(xv, fv):
+        return np.asarray(excess_fun(xv, fv)).reshape(-1) - limit
+
+    def group_max(e):
+        out = np.zeros(n_groups)
+        np.maximum.at(out, group, e)
+        return out
+
+    x_cur = np.asarray(x0, float)
+    f_cur = np.zeros(n_f)
+    f_lo, f_hi = np.full(n_f, -400.0), np.full(n_f, 400.0)
+    if prefilter is not None:
+        f_cur, f_lo, f_hi = np.asarray(xf0, float), lbf, ubf
+    elif n_f:
+        # start each prefilter magnitude in the middle of its admissible interval
+        t0 = np.asarray(t_fun(x_cur)).reshape(-1)
+        w_t = np.flatnonzero(track_w)
+        up = 20.0 * np.log10(tracking.upper_mag(omega[w_t]))
+        lo = 20.0 * np.log10(tracking.lower_mag(omega[w_t]))
+        for k, j in enumerate(w_t):
+            tj = t0[cols == j]
+            f_cur[k] = 0.5 * ((up[k] - tj.max()) + (lo[k] - tj.min()))
+    # a group the start violates keeps only the margin the start leaves it (never
+    # beyond the spec itself): the start is then feasible, which keeps IPOPT's
+    # small-barrier warm start in its basin
+    give = np.clip(group_max(excess(x_cur, f_cur))[group], 0.0, limit_margin)
+    limit = limit + give
+    active = excess(x_cur, f_cur) > -active_db if active_db is not None else \
+        np.ones(limit.size, bool)
+    iterations, status = 0, "not solved"
+    for _ in range(6):
+        rows = np.flatnonzero(active)
+        pick = ca.DM(ca.Sparsity.triplet(rows.size, n_groups, list(range(rows.size)),
+                                         group[rows].tolist()), 1.0)
+        g_all = ca.vertcat(expr[rows.tolist()] - ca.mtimes(pick, slack), routh)
+        ubg = np.concatenate([limit[rows], np.full(n_routh, np.inf)])
+        lbg = np.concatenate([np.full(rows.size, -np.inf), np.zeros(n_routh)])
+        nlp = {"x": ca.vertcat(x, f, slack),
+               "f": x[0] + _POLISH_PENALTY * ca.sum1(slack), "g": g_all}
+        solver = ca.nlpsol("polish", "ipopt", nlp, {
+            "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+            "ipopt.max_iter": max_iter, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6,
+            # a warm start: a small fixed barrier keeps IPOPT in the start's basin
+            # (the adaptive barrier first pushes the iterate away from the active
+            # constraints and often lands in a worse local optimum)
+            "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-5})
+        # slacks start at each group's violation (a feasible start for IPOPT)
+        s0 = group_max(np.where(active, excess(x_cur, f_cur), -np.inf)) + 1e-4
+        res = solver(x0=np.concatenate([x_cur, f_cur, s0]),
+                     lbx=np.concatenate([lbx, f_lo, np.zeros(n_groups)]),
+                     ubx=np.concatenate([ubx, f_hi, np.full(n_groups, np.inf)]),
+                     lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", "unknown"))
+        sol = np.asarray(res["x"]).reshape(-1)
+        x_cur = np.clip(sol[:n], lbx, ubx)
+        f_cur = np.clip(sol[n:n + n_fv], f_lo, f_hi)
+        e = excess(x_cur, f_cur)
+        if __import__("os").environ.get("QFT_POLISH_DEBUG"):
+            print("active", rows.size, "of", e.size, status, 20 * x_cur[0], "slack max",
+                  sol[n + n_fv:].max() if n_groups else 0, "outside violated",
+                  int(np.sum((e > 0) & ~active)), "max e", e.max())
+        if not np.any((e > 0) & ~active):
+            break
+        active |= e > -active_db
+    viol = group_max(excess(x_cur, f_cur))
+    zpk = param.to_zpk(x_cur)
+    stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in stability_polys)
+    return Polished(zpk=zpk, x=x_cur, log10_khf=float(x_cur[0]), status=status,
+                    prefilter=f_param.to_zpk(f_cur) if prefilter is not None else None,
+                    x_prefilter=f_cur if prefilter is not None else None,
+                    iterations=iterations, seconds=time.perf_counter() - t_start,
+                    max_violation_db=float(max(0.0, viol.max())) if viol.size else 0.0,
+                    n_points=n_points, nominal_stable=stable)
+
+
+def parameters_of(param: Parametrization, zpk: ZPK) -> np.ndarray:
+    """The parameter vector x of ``zpk`` in ``param`` (inverse of ``to_zpk``); two real
+    roots fill a complex-pair slot as an overdamped pair (ζ ≥ 1)."""
+    s = param.structure
+    sl = param.slices()
+    x = np.zeros(param.n)
+    x[0] = math.log10(abs(zpk.gain))
+    poles = sorted(np.asarray(zpk.poles, complex), key=abs)[s.integrators:]
+    for roots, n_real, real_sl, pair_sl in ((list(zpk.zeros), s.real_zeros, sl["rz"],
+                                             sl["cz"]),
+                                            (poles, s.real_poles, sl["rp"], sl["cp"])):
+        pairs = [(abs(r), -r.real / abs(r)) for r in roots
+                 if r.imag > 1e-9 * abs(r)]
+        real = sorted(-r.real for r in roots if abs(r.imag) <= 1e-9 * abs(r))
+        n_pairs = (pair_sl.stop - pair_sl.start) // 2
+        if len(real) < n_real or len(real) + 2 * len(pairs) != n_real + 2 * n_pairs or \
+                any(r <= 0 for r in real):
+            raise ValueError(f"{zpk} does not have the structure {s.describe()}")
+        # the real slots keep the roots whose neighbours are farthest (so that
+        # the overdamped pairs join the closest real roots)
+        while len(pairs) < n_pairs:
+            gaps = np.diff(np.log(real))
+            k = int(np.argmin(gaps))
+            r1, r2 = real.pop(k), real.pop(k)
+            wn = math.sqrt(r1 * r2)
+            pairs.append((wn, (r1 + r2) / (2.0 * wn)))
+        x[real_sl] = np.log10(real) if n_real else []
+        for k, (wn, zeta) in enumerate(pairs):
+            x[pair_sl.start + 2 * k] = math.log10(wn)
+            x[pair_sl.start + 2 * k + 1] = zeta
+    return x

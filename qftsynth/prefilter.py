@@ -99,7 +99,7 @@ def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min:
     w_lo = max(w_all.min(), 1e-12) / 100.0
     w_hi = problem.tracking_spec.band[1] if math.isfinite(problem.tracking_spec.band[1]) \
         else w_all.max()
-    w_hi = max(w_hi, w_all.max()) * 100.0
+    w_hi = max(w_hi, w_all.max()) * 1e4
     lbx, ubx = param.bounds(w_lo, w_hi, (0.2, 1.5))
     lbx = np.append(lbx, -60.0)
     ubx = np.append(ubx, 60.0)

@@ -191,6 +191,26 @@ def write_bounds(out: Path, problem: Problem, bounds: Bounds, templates: Templat
     return paths
 
 
+def root_range_notes(problem: Problem, g) -> list[str]:
+    """Notes on controller roots at the ends of the search range [ω_min/100, 100·ω_max]."""
+    w_lo = problem.design_omega.min() / 100.0
+    w_hi = problem.design_omega.max() * 100.0
+    notes = []
+    for what, roots in (("zero", g.zeros), ("pole", g.poles)):
+        for r in np.abs(np.asarray(roots, complex)):
+            if r == 0:
+                continue
+            if r >= 0.99 * w_hi:
+                notes.append(f"a {what} sits at the top of the search range ({r:.4g} rad/s)"
+                             + (": it acts as a gain there, and khf would fall further "
+                                "with it moved out (fewer zeros would do)" if what == "zero"
+                                else ""))
+            elif r <= 1.01 * w_lo:
+                notes.append(f"a {what} sits at the bottom of the search range "
+                             f"({r:.4g} rad/s)")
+    return notes
+
+
 def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
     """design.json, report.md and the figures of a synthesis run."""
     from .verify import verify
@@ -212,6 +232,10 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
                 f"- NLP starts: {result.solver.get('starts', 0)}, feasible: "
                 f"{result.solver.get('feasible', 0)}, IPOPT iterations: "
                 f"{result.solver.get('iterations', 0)}"]
+    if "polish_iterations" in result.solver:
+        sections.append("- polished on the sampled closed loops: IPOPT iterations "
+                        f"{result.solver['polish_iterations']}")
+    sections += [f"- {note}" for note in root_range_notes(problem, design.controller_zpk)]
     if result.prefilter_fit is not None:
         sections.append(f"- prefilter clearance inside the admissible band: "
                         f"{result.prefilter_fit.clearance_db:+.4f} dB")

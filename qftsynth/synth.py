@@ -23,7 +23,15 @@ import numpy as np
 from .bounds import Bounds
 from .bounds import bounds as compute_bounds
 from .design import Design
-from .loopshape import Candidate, LoopShapeOptions, bound_fields, shape_loop
+from .loopshape import (
+    Candidate,
+    LoopShapeOptions,
+    Parametrization,
+    Polished,
+    bound_fields,
+    polish_on_samples,
+    shape_loop,
+)
 from .lti import pade_coefficients, trailing_zeros
 from .prefilter import PrefilterFit, fit_prefilter
 from .problem import ControllerStructure, Problem, Spec
@@ -50,6 +58,11 @@ class SynthOptions:
     tracking_margin_db: float = 0.0
     retry_tracking_margin_db: float = 0.2
     polish_hops: int = 0  # basin hopping after certification; no gain seen on the examples
+    polish: bool = True  # reshape G (and F) on the sampled closed loops themselves
+    polish_margin_db: float = 0.01
+    polish_tracking_margin_db: float = 0.01  # room left for the prefilter [dB]
+    polish_rounds: int = 8
+    stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
 
 @dataclass(frozen=True)
@@ -365,6 +378,17 @@ def _run_once(problem: Problem, opts: SynthOptions,
         design = Design(g, f_fit.zpk, problem=problem.name, name="synth")
         report = verify(problem, design, n_jobs=opts.n_jobs)
     timings["verification"] += time.perf_counter() - t0
+    polished = None
+    if opts.polish and best_overall is not None and not best_overall[2]:
+        t0 = time.perf_counter()
+        polished = _polish_on_samples(problem, chosen_structure, best_overall[0], design,
+                                      report.certified, tpl, unstable_rows, opts, say)
+        timings["polish"] = time.perf_counter() - t0
+        if polished is not None:
+            design, report, pol = polished
+            g = design.controller_zpk
+            solver_stats["polish_iterations"] = pol.iterations
+            diagnosis = []
     if not report.certified and not diagnosis:
         for c in report.checks:
             if not c.passed:
@@ -382,6 +406,113 @@ def _run_once(problem: Problem, opts: SynthOptions,
     return Synthesis(design=design, report=report, structure=chosen_structure, rounds=rounds,
                      timings=timings, solver=solver_stats, diagnosis=diagnosis, bounds=bnd,
                      templates=tpl, prefilter_fit=f_fit)
+
+
+def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: Candidate,
+                       design: Design, certified: bool, tpl: Templates,
+                       unstable_rows: list[np.ndarray], opts: SynthOptions, say
+                       ) -> tuple[Design, Report, Polished] | None:
+    """Reshape G with every spec imposed on the sampled closed loops
+    (:func:`loopshape.polish_on_samples`), refined by the dense check like the
+    bound stage (each re-solve starts again from the certified G, feasible for
+    any sample), then fit F. Where F does not fit, G is polished again leaving
+    F more room at those frequencies. Returns the result if it is certified and
+    better than ``design`` (lower khf, or certified where ``design`` is not),
+    else None."""
+    param = Parametrization(structure, start.sign)
+    # the bound stage's root range (a zero pushed to its top acts as a gain: khf
+    # keeps falling as it moves out, so the range must be the same for both)
+    ls = LoopShapeOptions()
+    lbx, ubx = param.bounds(problem.design_omega.min() / 10 ** ls.root_decades,
+                            problem.design_omega.max() * 10 ** ls.root_decades, ls.zeta)
+    x0 = start.x
+    lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
+    stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)] + \
+        [_stability_poly(problem, row, structure) for row in unstable_rows]
+    state = {"omega": tpl.omega, "values": tpl.parameters, "stab": stab, "tpl": tpl}
+    khf0 = math.log10(abs(design.controller_zpk.gain))
+    target = opts.polish_tracking_margin_db
+    room_w = problem.check_omega.copy()  # room for F [dB], per check frequency
+    room = np.full(room_w.size, target)
+    last_clearance = -math.inf
+    for attempt in range(4 if problem.has_tracking else 1):
+        got = _polish_rounds(problem, structure, start.sign, x0, lbx, ubx,
+                             (room_w, room), state, opts, say)
+        if got is None:
+            return None
+        pol, g_rep = got
+        if certified and pol.log10_khf >= khf0 - 1e-4:
+            say("  polish: no lower khf than the certified design")
+            return None
+        f = None
+        if problem.has_tracking:
+            f_fit = fit_prefilter(problem, g_rep.omega, g_rep.spread["t_max"],
+                                  g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+            say(f"  polish: F clearance {f_fit.clearance_db:+.3f} dB")
+            f = f_fit.zpk
+        cand = Design(pol.zpk, f, problem=problem.name, name="synth")
+        rep = verify(problem, cand, n_jobs=opts.n_jobs)
+        if rep.certified:
+            say(f"  polished design certified on {rep.n_plants} plants × "
+                f"{rep.omega.size} frequencies")
+            return cand, rep, pol
+        if not problem.has_tracking or rep.n_unstable or attempt == 3 or \
+                f_fit.clearance_db <= last_clearance + 1e-3:
+            return None
+        last_clearance = f_fit.clearance_db
+        # more room where F came closest to the band's edges (within a tenth of a decade)
+        m_db = 20 * np.log10(np.abs(f_fit.zpk.freqresp(f_fit.omega)))
+        clearance = np.minimum(m_db - f_fit.lo_db, f_fit.hi_db - m_db)
+        near = np.abs(np.log10(room_w)[:, None] - np.log10(f_fit.omega)[None, :]) < 0.1
+        worst = np.where(near, clearance[None, :], np.inf).min(axis=1)
+        room = room + 1.5 * np.maximum(0.0, target - np.where(np.isfinite(worst), worst,
+                                                               target))
+        say(f"  polish: the prefilter does not fit; again with up to {room.max():.2g} dB "
+            "of room for it where it came closest to the band's edges")
+    return None
+
+
+def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
+                   x0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+                   room: tuple[np.ndarray, np.ndarray], state: dict, opts: SynthOptions,
+                   say) -> tuple[Polished, Report] | None:
+    """Polish G and refine the sampled frequencies/plants until the dense check of G
+    passes (every non-tracking spec, the spread, stability); ``state`` carries the
+    sampled frequencies, plants and stability plants between calls."""
+    shift = opts.stability_shift * float(problem.design_omega.min())
+    for rnd in range(opts.polish_rounds):
+        w = state["tpl"].omega
+        room_db = np.interp(np.log(w), np.log(room[0]), room[1])
+        pol = polish_on_samples(problem, structure, sign, x0, state["tpl"], state["stab"],
+                                lbx, ubx, margin_db=opts.polish_margin_db,
+                                tracking_margin_db=room_db, stability_shift=shift)
+        say(f"polish {rnd}: {pol.n_points} sampled points, khf {10 ** pol.log10_khf:.6g} "
+            f"({20 * pol.log10_khf:.2f} dB), {pol.status}, {pol.seconds:.1f} s")
+        if not pol.feasible:
+            say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
+                + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
+            return None
+        rep = verify(problem, Design(pol.zpk, None, problem=problem.name, name="synth"),
+                     time_domain=False, n_jobs=opts.n_jobs)
+        failures = _g_failures(problem, rep)
+        if not failures:
+            return pol, rep
+        say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
+        new_w = _new_frequencies(problem, rep, state["omega"], opts.max_new_frequencies)
+        new_rows = _new_plants(problem, rep, state["values"])
+        if rep.n_unstable:
+            worst = rep.unstable_indices[np.argsort(
+                -rep.max_pole_real[rep.unstable_indices])][:3]
+            state["stab"] += [_stability_poly(problem, rep.parameters[i], structure)
+                              for i in worst]
+        if not new_w.size and not new_rows and not rep.n_unstable:
+            return None
+        state["omega"] = np.union1d(state["omega"], new_w)
+        if new_rows:
+            state["values"] = np.vstack([state["values"]] + [r[None, :] for r in new_rows])
+        state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
+                                         n_jobs=opts.n_jobs)
+    return None
 
 
 def _polish(problem: Problem, structure: ControllerStructure, signs: list[int],
@@ -428,12 +559,9 @@ def _structures(base: ControllerStructure) -> list[ControllerStructure]:
     if base.max_order is None:
         return out
     s = base
-    while True:
-        grow = replace(s, real_zeros=s.real_zeros + 1, real_poles=s.real_poles + 1)
-        if grow.n_poles > base.max_order:
-            break
-        out.append(grow)
-        s = grow
+    while s.n_poles + 1 <= base.max_order:
+        s = replace(s, real_zeros=s.real_zeros + 1, real_poles=s.real_poles + 1)
+        out.append(s)
     return out
 
 

@@ -245,6 +245,7 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     -------
     Report
     """
+    default_grid = omega is None
     if omega is None:
         omega = np.union1d(problem.check_omega, problem.design_omega)
     omega = np.asarray(omega, dtype=float)
@@ -270,6 +271,17 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     if not g.is_proper:
         notes.append(f"controller is improper ({-g.relative_degree} more zeros than poles): "
                      "its control effort for a step is not bounded (an impulse at t = 0)")
+
+    loops = _loop_polynomials(problem, values, g)
+    max_real, stability_note, cl_poles = _closed_loop_stability(problem, values, g, loops)
+    if stability_note:
+        notes.append(stability_note)
+    if default_grid and cl_poles is not None:
+        extra = _resonance_frequencies(cl_poles, omega.max())
+        if extra.size:
+            omega = np.union1d(omega, extra)
+            notes.append(f"{extra.size} frequencies above the check grid added at lightly "
+                         "damped closed-loop poles (their resonance peaks)")
 
     rng = np.random.default_rng(0)
     keep = np.unique(np.concatenate([[nominal_index],
@@ -353,10 +365,6 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
                   "at_frequency": float(omega[j]) if np.any(active) else math.nan,
                   "t_max": t_max, "t_min": t_min}
 
-    loops = _loop_polynomials(problem, values, g)
-    max_real, stability_note = _closed_loop_stability(problem, values, g, loops)
-    if stability_note:
-        notes.append(stability_note)
     unstable = np.flatnonzero(~(max_real < 0.0))
     step = None
     if time_domain and tracking is not None:
@@ -430,8 +438,31 @@ def _loop_polynomials(problem: Problem, values: np.ndarray, g: ZPK
     return num_l, den_l, common
 
 
+def _resonance_frequencies(poles: list, omega_max: float, zeta_max: float = 0.7,
+                           limit: int = 200) -> np.ndarray:
+    """Frequencies above ``omega_max`` where a closed loop may peak: |p| and Im p of
+    every stable pole with damping below ``zeta_max`` (at most ``limit``, log-spread),
+    each with neighbours ±2 %. The check grid ends a decade beyond the design
+    frequencies; a loop crossing over beyond it would otherwise hide its peak."""
+    found = []
+    for r in poles:
+        r = r[(r.imag > 0) & (r.real < 0)]
+        if r.size:
+            zeta = -r.real / np.abs(r)
+            r = r[zeta < zeta_max]
+            found.append(np.concatenate([np.abs(r), r.imag]))
+    if not found:
+        return np.zeros(0)
+    w = np.unique(np.concatenate(found))
+    w = w[w > omega_max]
+    if w.size > limit:
+        w = w[np.round(np.linspace(0, w.size - 1, limit)).astype(int)]
+    return np.unique(np.concatenate([w * 0.98, w, w * 1.02])) if w.size else w
+
+
 def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
-                           loops: tuple | None) -> tuple[np.ndarray, str]:
+                           loops: tuple | None) -> tuple[np.ndarray, str, list | None]:
+    """(largest pole real part per plant, a note, the closed-loop poles per plant or None)."""
     note = ""
     if loops is not None:
         num_l, den_l, _ = loops
@@ -445,7 +476,7 @@ def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
         if np.any(problem.plant.delays(values) > 0):
             note = (f"time delay approximated by a Padé approximant of order {_PADE_ORDER} for "
                     "the closed-loop poles and step responses")
-        return max_real_abs, note
+        return max_real_abs, note, roots
     import control
 
     out = np.empty(values.shape[0])
@@ -454,7 +485,8 @@ def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
         cl = control.feedback(control.series(g.to_control(), sys), 1)
         p = cl.poles()
         out[i] = np.max(p.real) if p.size else -np.inf
-    return out, "closed-loop poles from python-control state-space feedback (callable plant)"
+    return out, ("closed-loop poles from python-control state-space feedback (callable plant)"), \
+        None
 
 
 def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: ZPK,

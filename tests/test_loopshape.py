@@ -20,9 +20,11 @@ from qftsynth.loopshape import (
     _routh_first_column,
     _shift,
     bound_fields,
+    parameters_of,
+    polish_on_samples,
 )
 from qftsynth.prefilter import fit_prefilter
-from qftsynth.synth import SynthOptions, run_synthesis
+from qftsynth.synth import SynthOptions, _stability_poly, run_synthesis
 
 
 @settings(max_examples=200, deadline=None)
@@ -113,3 +115,72 @@ def test_small_problem_is_synthesized_and_certified():
     again = qs.verify(prob, res.design, time_domain=False)
     assert again.certified
     assert res.design.high_frequency_gain > 0
+
+
+@pytest.mark.parametrize("structure, x", [
+    (qs.ControllerStructure(integrators=1, real_zeros=2, real_poles=1, complex_poles=1),
+     [2.0, 0.5, 1.5, 2.5, 1.8, 0.4]),
+    (qs.ControllerStructure(real_zeros=1, complex_zeros=1, complex_poles=2),
+     [-1.0, 0.2, 1.0, 0.3, 2.0, 0.9, 2.5, 1.3]),  # an overdamped pole pair (ζ = 1.3)
+])
+def test_parameters_of_inverts_to_zpk(structure, x):
+    par = Parametrization(structure, 1)
+    g = par.to_zpk(np.array(x))
+    back = par.to_zpk(parameters_of(par, g))
+    assert back.gain == pytest.approx(g.gain)
+    for a, b in ((g.zeros, back.zeros), (g.poles, back.poles)):
+        assert np.allclose(np.sort_complex(a), np.sort_complex(b), rtol=1e-9, atol=1e-12)
+
+
+def test_polish_meets_the_sampled_specs_and_lowers_khf():
+    """Start from a design the dense check certifies; the polished G must have a
+    lower khf and meet every spec (with its margin) on the sampled plants and
+    frequencies, as the independent closed-loop check (verify) computes them."""
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
+    structure = p.controller
+    hand = p.hand_design("manual").controller
+    par = Parametrization(structure, 1)
+    x0 = parameters_of(par, hand)
+    w = np.union1d(p.design_omega, np.logspace(-1, 3, 25))
+    tpl = qs.templates(p, w)
+    stab = [_stability_poly(p, p.plant.nominal_values(), structure)]
+    lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
+    pol = polish_on_samples(p, structure, 1, x0, tpl, stab, np.minimum(lbx, x0),
+                            np.maximum(ubx, x0), margin_db=0.01)
+    assert pol.feasible, pol
+    assert pol.log10_khf < np.log10(hand.gain) - 0.05  # at least 1 dB below the manual's
+    rep = qs.verify(p, qs.Design(pol.zpk, None), omega=w, values=tpl.parameters,
+                    time_domain=False)
+    for c in rep.checks:
+        assert c.worst_excess_db <= -0.01 + 1e-6, (c.spec, c.worst_excess_db)
+    assert rep.n_unstable == 0 or rep.n_unstable < rep.n_plants  # nominal Routh held
+    assert pol.nominal_stable
+
+
+def test_max_order_grows_the_structure_until_certified():
+    """A pure gain cannot meet a tight disturbance spec on an integrating plant with a
+    lag; with max_order the synthesizer adds a zero-pole pair and certifies."""
+    plant = qs.ExpressionPlant(["k"], ["1", "a", "0"], [qs.Parameter("k", 1.0, 2.0),
+                                                         qs.Parameter("a", 1.0, 2.0)])
+    prob = qs.Problem(name="grow", plant=plant,
+                      specs=[qs.Spec.stability(1.3),
+                             qs.Spec.output_disturbance(0.05, band=(0.0, 0.2))],
+                      design_omega=[0.05, 0.2, 1.0, 5.0, 20.0],
+                      controller=qs.ControllerStructure(max_order=3),
+                      sampling=qs.Sampling("grid", 4))
+    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=2))
+    assert res.certified, res.diagnosis
+    assert res.structure.n_poles >= 1  # the given structure (a gain) was not enough
+    assert [r["structure"] for r in res.rounds][0] == prob.controller.describe()
+    assert qs.verify(prob, res.design, time_domain=False).certified
+
+
+def test_report_notes_roots_at_the_search_range_limits():
+    from qftsynth.report import root_range_notes
+    from qftsynth.tf import ZPK
+
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_2.toml")
+    top = p.design_omega.max() * 100.0
+    notes = root_range_notes(p, ZPK(1.0, np.array([-top, -3.0]), np.array([-50.0, -60.0])))
+    assert len(notes) == 1 and "top of the search range" in notes[0] and "gain" in notes[0]
+    assert root_range_notes(p, ZPK(1.0, np.array([-3.0]), np.array([-50.0]))) == []
