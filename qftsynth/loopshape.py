@@ -809,7 +809,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
                       max_iter: int = 300, active_db: float | None = None,
-                      prefilter: tuple | None = None) -> Polished:
+                      prefilter: tuple | None = None, max_seconds: float = 600.0) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
     The bounds are an image of the specs on the Nichols chart, discretized in
@@ -993,7 +993,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             # a warm start: a small fixed barrier keeps IPOPT in the start's basin
             # (the adaptive barrier first pushes the iterate away from the active
             # constraints and often lands in a worse local optimum)
-            "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-5})
+            "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-5,
+            "ipopt.max_wall_time": max(1.0, float(max_seconds))})
         # slacks start at each group's violation (a feasible start for IPOPT)
         s0 = group_max(np.where(active, excess(x_cur, f_cur), -np.inf)) + 1e-4
         res = solver(x0=np.concatenate([x_cur, f_cur, s0]),
@@ -1007,10 +1008,6 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         x_cur = np.clip(sol[:n], lbx, ubx)
         f_cur = np.clip(sol[n:n + n_fv], f_lo, f_hi)
         e = excess(x_cur, f_cur)
-        if __import__("os").environ.get("QFT_POLISH_DEBUG"):
-            print("active", rows.size, "of", e.size, status, 20 * x_cur[0], "slack max",
-                  sol[n + n_fv:].max() if n_groups else 0, "outside violated",
-                  int(np.sum((e > 0) & ~active)), "max e", e.max())
         if not np.any((e > 0) & ~active):
             break
         active |= e > -active_db

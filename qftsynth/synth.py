@@ -62,6 +62,7 @@ class SynthOptions:
     polish_margin_db: float = 0.01
     polish_tracking_margin_db: float = 0.01  # room left for the prefilter [dB]
     polish_rounds: int = 8
+    polish_seconds: float = 60.0  # time budget of the polish stage (IPOPT wall-time capped)
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
 
@@ -435,6 +436,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     room_w = problem.check_omega.copy()  # room for F [dB], per check frequency
     room = np.full(room_w.size, target)
     last_clearance = -math.inf
+    state["deadline"] = time.perf_counter() + opts.polish_seconds
     for attempt in range(4 if problem.has_tracking else 1):
         got = _polish_rounds(problem, structure, start.sign, x0, lbx, ubx,
                              (room_w, room), state, opts, say)
@@ -481,11 +483,16 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
     sampled frequencies, plants and stability plants between calls."""
     shift = opts.stability_shift * float(problem.design_omega.min())
     for rnd in range(opts.polish_rounds):
+        if time.perf_counter() > state["deadline"]:
+            say(f"  polish: time budget ({opts.polish_seconds:g} s) spent")
+            return None
         w = state["tpl"].omega
         room_db = np.interp(np.log(w), np.log(room[0]), room[1])
         pol = polish_on_samples(problem, structure, sign, x0, state["tpl"], state["stab"],
                                 lbx, ubx, margin_db=opts.polish_margin_db,
-                                tracking_margin_db=room_db, stability_shift=shift)
+                                tracking_margin_db=room_db, stability_shift=shift,
+                                max_iter=150,
+                                max_seconds=state["deadline"] - time.perf_counter())
         say(f"polish {rnd}: {pol.n_points} sampled points, khf {10 ** pol.log10_khf:.6g} "
             f"({20 * pol.log10_khf:.2f} dB), {pol.status}, {pol.seconds:.1f} s")
         if not pol.feasible:

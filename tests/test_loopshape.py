@@ -168,7 +168,7 @@ def test_max_order_grows_the_structure_until_certified():
                       design_omega=[0.05, 0.2, 1.0, 5.0, 20.0],
                       controller=qs.ControllerStructure(max_order=3),
                       sampling=qs.Sampling("grid", 4))
-    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=2))
+    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=2, max_rounds=3))
     assert res.certified, res.diagnosis
     assert res.structure.n_poles >= 1  # the given structure (a gain) was not enough
     assert [r["structure"] for r in res.rounds][0] == prob.controller.describe()
