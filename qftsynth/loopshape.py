@@ -793,8 +793,6 @@ class Polished:
     max_violation_db: float
     n_points: int
     nominal_stable: bool
-    prefilter: ZPK | None = None
-    x_prefilter: np.ndarray | None = None
 
     @property
     def feasible(self) -> bool:
@@ -809,7 +807,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
                       max_iter: int = 300, active_db: float | None = None,
-                      prefilter: tuple | None = None, max_seconds: float = 600.0) -> Polished:
+                      max_seconds: float = 600.0) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
     The bounds are an image of the specs on the Nichols chart, discretized in
@@ -844,9 +842,6 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     lbx, ubx : ndarray, shape (n,)
     margin_db : float
         Margin below every spec bound [dB].
-    prefilter : (Parametrization, xf0, lbf, ubf), optional
-        Shape F of this parametrization together with G (its magnitude then
-        replaces the free f_j); the result's ``prefilter``/``x_prefilter``.
 
     Returns
     -------
@@ -882,20 +877,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     n_f = int(track_w.sum())
 
     x = ca.MX.sym("x", n)
-    if prefilter is not None and n_f:
-        f_param, xf0, lbf, ubf = prefilter
-        xfs = ca.SX.sym("xf", f_param.n)
-        w_t = omega[track_w]
-        f_db_sx, _ = f_param.loop_sx(xfs, w_t, np.zeros(w_t.size), np.zeros(w_t.size))
-        f_fun = ca.Function("fdb", [xfs], [ca.vertcat(*f_db_sx)])
-        f = ca.MX.sym("xf", f_param.n)
-        f_mag = f_fun(f)
-        n_fv = f_param.n
-    else:
-        prefilter = None
-        f = ca.MX.sym("f", n_f)
-        f_mag = f
-        n_fv = n_f
+    f = ca.MX.sym("f", n_f)  # free prefilter magnitude per tracking frequency [dB]
     gdb_w, gdeg_w = g_fun(x)
     to_points = ca.DM(ca.Sparsity.triplet(n_points, n_w, list(range(n_points)),
                                           cols.tolist()), 1.0)
@@ -912,7 +894,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             sel = np.flatnonzero(act[cols])
             f_pt = ca.mtimes(ca.DM(ca.Sparsity.triplet(
                 sel.size, max(n_f, 1), list(range(sel.size)),
-                track_index[cols[sel]].tolist()), 1.0), f_mag) if n_f else 0.0
+                track_index[cols[sel]].tolist()), 1.0), f) if n_f else 0.0
             t_sel = t_db[sel.tolist()]
             up_db = 20.0 * np.log10(spec.upper_mag(omega))
             lo_db = 20.0 * np.log10(spec.lower_mag(omega))
@@ -959,9 +941,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     x_cur = np.asarray(x0, float)
     f_cur = np.zeros(n_f)
     f_lo, f_hi = np.full(n_f, -400.0), np.full(n_f, 400.0)
-    if prefilter is not None:
-        f_cur, f_lo, f_hi = np.asarray(xf0, float), lbf, ubf
-    elif n_f:
+    if n_f:
         # start each prefilter magnitude in the middle of its admissible interval
         t0 = np.asarray(t_fun(x_cur)).reshape(-1)
         w_t = np.flatnonzero(track_w)
@@ -1006,7 +986,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         status = str(stats.get("return_status", "unknown"))
         sol = np.asarray(res["x"]).reshape(-1)
         x_cur = np.clip(sol[:n], lbx, ubx)
-        f_cur = np.clip(sol[n:n + n_fv], f_lo, f_hi)
+        f_cur = np.clip(sol[n:n + n_f], f_lo, f_hi)
         e = excess(x_cur, f_cur)
         if not np.any((e > 0) & ~active):
             break
@@ -1015,8 +995,6 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     zpk = param.to_zpk(x_cur)
     stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in stability_polys)
     return Polished(zpk=zpk, x=x_cur, log10_khf=float(x_cur[0]), status=status,
-                    prefilter=f_param.to_zpk(f_cur) if prefilter is not None else None,
-                    x_prefilter=f_cur if prefilter is not None else None,
                     iterations=iterations, seconds=time.perf_counter() - t_start,
                     max_violation_db=float(max(0.0, viol.max())) if viol.size else 0.0,
                     n_points=n_points, nominal_stable=stable)
