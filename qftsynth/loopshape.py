@@ -793,6 +793,8 @@ class Polished:
     max_violation_db: float
     n_points: int
     nominal_stable: bool
+    prefilter: ZPK | None = None
+    x_prefilter: np.ndarray | None = None
 
     @property
     def feasible(self) -> bool:
@@ -807,7 +809,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
                       max_iter: int = 300, active_db: float | None = None,
-                      max_seconds: float = 600.0) -> Polished:
+                      max_seconds: float = 600.0, prefilter: ZPK | None = None,
+                      shape_prefilter: tuple | None = None) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
     The bounds are an image of the specs on the Nichols chart, discretized in
@@ -877,7 +880,16 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     n_f = int(track_w.sum())
 
     x = ca.MX.sym("x", n)
-    f = ca.MX.sym("f", n_f)  # free prefilter magnitude per tracking frequency [dB]
+    if shape_prefilter is not None and n_f:
+        f_param, xf0, lbf, ubf = shape_prefilter
+        xfs = ca.SX.sym("xf", f_param.n)
+        f_fun = ca.Function("fdb", [xfs], [ca.vertcat(*f_param.mag_db_sx(xfs, omega[track_w]))])
+        f = ca.MX.sym("xf", f_param.n)
+        f_mag = f_fun(f)
+    else:
+        shape_prefilter = None
+        f = ca.MX.sym("f", n_f)  # free prefilter magnitude per tracking frequency [dB]
+        f_mag = f
     gdb_w, gdeg_w = g_fun(x)
     to_points = ca.DM(ca.Sparsity.triplet(n_points, n_w, list(range(n_points)),
                                           cols.tolist()), 1.0)
@@ -894,14 +906,14 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             sel = np.flatnonzero(act[cols])
             f_pt = ca.mtimes(ca.DM(ca.Sparsity.triplet(
                 sel.size, max(n_f, 1), list(range(sel.size)),
-                track_index[cols[sel]].tolist()), 1.0), f) if n_f else 0.0
+                track_index[cols[sel]].tolist()), 1.0), f_mag) if n_f else 0.0
             t_sel = t_db[sel.tolist()]
             up_db = 20.0 * np.log10(spec.upper_mag(omega))
             lo_db = 20.0 * np.log10(spec.lower_mag(omega))
             # the room never takes more than 40 % of the band (it closes at DC)
             room = np.minimum(tracking_margin_db, 0.2 * np.maximum(up_db - lo_db, 0.0))
-            # (the room is the prefilter's: a start without it is not relaxed)
-            sides = ((t_sel + f_pt, up_db - room, 0.0), (-(t_sel + f_pt), -lo_db - room, 0.0))
+            # (a start without the room keeps the room it has, like any margin)
+            sides = ((t_sel + f_pt, up_db - room, room), (-(t_sel + f_pt), -lo_db - room, room))
         else:
             sel = np.flatnonzero(act[cols])
             e = {"stability": t_db, "output_disturbance": t_db - m,
@@ -938,10 +950,21 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         np.maximum.at(out, group, e)
         return out
 
-    x_cur = np.asarray(x0, float)
+    # a start on a bound (a zero at the top of its range, ζ at its least) moves just
+    # inside: the barrier's pull off a bound it sits on would throw the iterate out
+    # of the start's basin
+    inset = 1e-4 * (np.asarray(ubx, float) - np.asarray(lbx, float))
+    x_cur = np.clip(np.asarray(x0, float), lbx + inset, ubx - inset)
     f_cur = np.zeros(n_f)
     f_lo, f_hi = np.full(n_f, -400.0), np.full(n_f, 400.0)
-    if n_f:
+    if shape_prefilter is not None:
+        f_cur, f_lo, f_hi = np.asarray(xf0, float), np.asarray(lbf, float), \
+            np.asarray(ubf, float)
+    elif n_f and prefilter is not None:
+        # F fixed: its magnitude at each tracking frequency
+        f_cur = 20.0 * np.log10(np.abs(prefilter.freqresp(omega[track_w])))
+        f_lo, f_hi = f_cur.copy(), f_cur.copy()
+    elif n_f:
         # start each prefilter magnitude in the middle of its admissible interval
         t0 = np.asarray(t_fun(x_cur)).reshape(-1)
         w_t = np.flatnonzero(track_w)
@@ -974,6 +997,13 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             # (the adaptive barrier first pushes the iterate away from the active
             # constraints and often lands in a worse local optimum)
             "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-5,
+            # keep the start where it is (IPOPT's default push off the bounds moves
+            # a root at its range limit by 1 %, which can break a margin at once)
+            "ipopt.bound_push": 1e-9, "ipopt.bound_frac": 1e-9,
+            # with F's roots in the program the exact Hessian is far from convex
+            # and IPOPT regularizes it into tiny steps; quasi-Newton does not stall
+            "ipopt.hessian_approximation": "limited-memory" if shape_prefilter
+            else "exact",
             "ipopt.max_wall_time": max(1.0, float(max_seconds))})
         # slacks start at each group's violation (a feasible start for IPOPT)
         s0 = group_max(np.where(active, excess(x_cur, f_cur), -np.inf)) + 1e-4
@@ -986,7 +1016,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         status = str(stats.get("return_status", "unknown"))
         sol = np.asarray(res["x"]).reshape(-1)
         x_cur = np.clip(sol[:n], lbx, ubx)
-        f_cur = np.clip(sol[n:n + n_f], f_lo, f_hi)
+        f_cur = np.clip(sol[n:n + f_cur.size], f_lo, f_hi)
         e = excess(x_cur, f_cur)
         if not np.any((e > 0) & ~active):
             break
@@ -995,9 +1025,71 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     zpk = param.to_zpk(x_cur)
     stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in stability_polys)
     return Polished(zpk=zpk, x=x_cur, log10_khf=float(x_cur[0]), status=status,
+                    prefilter=shape_prefilter[0].to_zpk(f_cur) if shape_prefilter else None,
+                    x_prefilter=f_cur if shape_prefilter else None,
                     iterations=iterations, seconds=time.perf_counter() - t_start,
                     max_violation_db=float(max(0.0, viol.max())) if viol.size else 0.0,
                     n_points=n_points, nominal_stable=stable)
+
+
+@dataclass(frozen=True)
+class DCParametrization:
+    """A filter by its DC gain and root magnitudes: x = [log10 F(0), log10 a_zeros…,
+    log10 b_poles…, (log10 ωn, ζ) zero pairs…, (log10 ωn, ζ) pole pairs…];
+    F = F(0)·Π(1 + s/a)·Π(1 + 2ζs/ωn + s²/ωn²) / Π(…). Moving a root then leaves
+    |F| below it unchanged (a prefilter's DC gain is pinned by the tracking band)."""
+
+    structure: ControllerStructure
+
+    @property
+    def _zpk_param(self) -> Parametrization:
+        return Parametrization(self.structure, 1)
+
+    @property
+    def n(self) -> int:
+        return self._zpk_param.n
+
+    def slices(self) -> dict[str, slice]:
+        return self._zpk_param.slices()
+
+    def to_zpk(self, x: np.ndarray) -> ZPK:
+        z = self._zpk_param.to_zpk(x)
+        scale = np.prod(np.abs(z.poles)) / np.prod(np.abs(z.zeros))
+        return ZPK(z.gain * scale, z.zeros, z.poles)
+
+    def bounds(self, w_lo: float, w_hi: float, zeta: tuple[float, float] = (0.2, 1.5),
+               dc_db: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
+        """Roots in [w_lo, w_hi] rad/s, ζ in ``zeta``, |F(0)| within ±``dc_db``."""
+        lo, hi = self._zpk_param.bounds(w_lo, w_hi, zeta)
+        lo[0], hi[0] = -dc_db / 20.0, dc_db / 20.0
+        return lo, hi
+
+    def of(self, zpk: ZPK) -> np.ndarray:
+        x = parameters_of(self._zpk_param, zpk)
+        x[0] = math.log10(abs(zpk.gain) * np.prod(np.abs(zpk.zeros)) /
+                          np.prod(np.abs(zpk.poles)))
+        return x
+
+    def mag_db_sx(self, x, omega: np.ndarray) -> list:
+        """casadi SX: 20·log10|F(jω)| at each ω."""
+        import casadi as ca
+
+        sl = self.slices()
+        out = []
+        for w in omega:
+            mag = 20.0 * x[0]
+            for sign_r, name in ((1.0, "rz"), (-1.0, "rp")):
+                for i in range(sl[name].start, sl[name].stop):
+                    r = w * ca.exp(-_LN10 * x[i])
+                    mag += sign_r * 10.0 * ca.log10(1.0 + r * r)
+            for sign_r, name in ((1.0, "cz"), (-1.0, "cp")):
+                for i in range(sl[name].start, sl[name].stop, 2):
+                    r = w * ca.exp(-_LN10 * x[i])
+                    re = 1.0 - r * r
+                    im = 2.0 * x[i + 1] * r
+                    mag += sign_r * 10.0 * ca.log10(re * re + im * im)
+            out.append(mag)
+        return out
 
 
 def parameters_of(param: Parametrization, zpk: ZPK) -> np.ndarray:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .loopshape import Parametrization
-from .problem import ControllerStructure, PrefilterStructure, Problem
+from .problem import PrefilterStructure, Problem
 from .tf import ZPK
 
 __all__ = ["PrefilterFit", "admissible_band", "fit_prefilter"]
@@ -82,9 +82,7 @@ def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min:
     pick = np.unique(np.round(np.linspace(0, w_all.size - 1, min(n_points, w_all.size))
                               ).astype(int))
     w, lo, hi = w_all[pick], lo_all[pick], hi_all[pick]
-    cs = ControllerStructure(real_zeros=structure.real_zeros, real_poles=structure.real_poles,
-                             complex_zeros=structure.complex_zeros,
-                             complex_poles=structure.complex_poles)
+    cs = structure.as_controller()
     param = Parametrization(cs, 1)
     n = param.n
     xs = ca.SX.sym("x", n + 1)  # [...param, mu]

@@ -298,6 +298,16 @@ class PrefilterStructure:
             raise SpecError("prefilter structure is improper (more zeros than poles)",
                             table="prefilter")
 
+    def as_controller(self) -> ControllerStructure:
+        """The same roots as a ControllerStructure (no integrators), for the
+        parametrizations shared with G."""
+        return ControllerStructure(real_zeros=self.real_zeros, real_poles=self.real_poles,
+                                   complex_zeros=self.complex_zeros,
+                                   complex_poles=self.complex_poles)
+
+    def describe(self) -> str:
+        return self.as_controller().describe()
+
 
 @dataclass(frozen=True)
 class HandDesign:

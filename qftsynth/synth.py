@@ -25,6 +25,7 @@ from .bounds import bounds as compute_bounds
 from .design import Design
 from .loopshape import (
     Candidate,
+    DCParametrization,
     LoopShapeOptions,
     Parametrization,
     Polished,
@@ -34,7 +35,7 @@ from .loopshape import (
 )
 from .lti import pade_coefficients, trailing_zeros
 from .prefilter import PrefilterFit, fit_prefilter
-from .problem import ControllerStructure, Problem, Spec
+from .problem import ControllerStructure, PrefilterStructure, Problem, Spec
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
 from .tf import ZPK
@@ -62,7 +63,7 @@ class SynthOptions:
     polish_margin_db: float = 0.01
     polish_tracking_margin_db: float = 0.01  # room left for the prefilter [dB]
     polish_rounds: int = 8
-    polish_seconds: float = 60.0  # time budget of the polish stage (IPOPT wall-time capped)
+    polish_seconds: float = 120.0  # time budget of the polish stage (IPOPT wall-time capped)
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
 
@@ -415,11 +416,12 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
                        ) -> tuple[Design, Report, Polished] | None:
     """Reshape G with every spec imposed on the sampled closed loops
     (:func:`loopshape.polish_on_samples`), refined by the dense check like the
-    bound stage (each re-solve starts again from the certified G, feasible for
-    any sample), then fit F. Where F does not fit, G is polished again leaving
-    F more room at those frequencies. Returns the result if it is certified and
-    better than ``design`` (lower khf, or certified where ``design`` is not),
-    else None."""
+    bound stage (each re-solve starts again from the same point, feasible for
+    any sample), then fit F. Where F of the given structure does not fit, G and
+    F are shaped together: from the polished G with the best-fitting F, then
+    from ``design`` itself (certified, F included). Returns the best certified
+    result if it beats ``design`` (lower khf, or certified where ``design`` is
+    not), else None."""
     param = Parametrization(structure, start.sign)
     # the bound stage's root range (a zero pushed to its top acts as a gain: khf
     # keeps falling as it moves out, so the range must be the same for both)
@@ -430,83 +432,103 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
     stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)] + \
         [_stability_poly(problem, row, structure) for row in unstable_rows]
-    state = {"omega": tpl.omega, "values": tpl.parameters, "stab": stab, "tpl": tpl}
-    khf0 = math.log10(abs(design.controller_zpk.gain))
-    target = opts.polish_tracking_margin_db
-    room_w = problem.check_omega.copy()  # room for F [dB], per check frequency
-    room = np.full(room_w.size, target)
-    last_clearance = -math.inf
-    state["deadline"] = time.perf_counter() + opts.polish_seconds
-    for attempt in range(4 if problem.has_tracking else 1):
-        got = _polish_rounds(problem, structure, start.sign, x0, lbx, ubx,
-                             (room_w, room), state, opts, say)
+    state = {"omega": tpl.omega, "values": tpl.parameters, "stab": stab, "tpl": tpl,
+             "deadline": time.perf_counter() + opts.polish_seconds}
+    khf0 = math.log10(abs(design.controller_zpk.gain)) if certified else math.inf
+    room = opts.polish_tracking_margin_db
+    got = _polish_rounds(problem, structure, start.sign, x0, lbx, ubx, room, state, opts,
+                         say)
+    if got is None:
+        return None
+    pol, g_rep = got
+    if pol.log10_khf >= khf0 - 1e-4:
+        say("  polish: no lower khf than the certified design")
+        return None
+    f = None
+    f_fit = None
+    if problem.has_tracking:
+        f_fit = fit_prefilter(problem, g_rep.omega, g_rep.spread["t_max"],
+                              g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+        say(f"  polish: F clearance {f_fit.clearance_db:+.3f} dB")
+        f = f_fit.zpk
+    cand = Design(pol.zpk, f, problem=problem.name, name="synth")
+    rep = verify(problem, cand, n_jobs=opts.n_jobs)
+    if rep.certified:
+        say(f"  polished design certified on {rep.n_plants} plants × "
+            f"{rep.omega.size} frequencies")
+        return cand, rep, pol
+    if f_fit is None or rep.n_unstable:
+        return None
+    # F of this structure does not fit the polished G's band: shape both together
+    # (G's start has the band its spread leaves; F's start, the best fit in it)
+    f_param = DCParametrization((problem.prefilter or PrefilterStructure()).as_controller())
+    band = problem.tracking_spec.band
+    f_lo = max(float(problem.check_omega.min()), 1e-12) / 100.0
+    f_hi = (band[1] if math.isfinite(band[1]) else float(problem.check_omega.max())) * 1e4
+    found = None
+    starts = [("the polished G", pol.x, f_fit.zpk)]
+    if certified and design.prefilter_zpk is not None:
+        starts.append(("the certified design", x0, design.prefilter_zpk))
+    for label, xg, fz in starts:
+        xf = f_param.of(fz)
+        lbf, ubf = f_param.bounds(f_lo, f_hi)
+        lbf, ubf = np.minimum(lbf, xf), np.maximum(ubf, xf)
+        say(f"  polish: F does not fit; shaping G and F together from {label}")
+        state["deadline"] = time.perf_counter() + opts.polish_seconds
+        got = _polish_rounds(problem, structure, start.sign, xg, np.minimum(lbx, xg),
+                             np.maximum(ubx, xg), room, state, opts, say,
+                             prefilter=(f_param, xf, lbf, ubf))
         if got is None:
-            return None
-        pol, g_rep = got
-        if certified and pol.log10_khf >= khf0 - 1e-4:
-            say("  polish: no lower khf than the certified design")
-            return None
-        f = None
-        if problem.has_tracking:
-            f_fit = fit_prefilter(problem, g_rep.omega, g_rep.spread["t_max"],
-                                  g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
-            say(f"  polish: F clearance {f_fit.clearance_db:+.3f} dB")
-            f = f_fit.zpk
-        cand = Design(pol.zpk, f, problem=problem.name, name="synth")
+            continue
+        pj, _ = got
+        if pj.log10_khf >= min(khf0, found[2].log10_khf if found else math.inf) - 1e-4:
+            continue
+        cand = Design(pj.zpk, pj.prefilter, problem=problem.name, name="synth")
         rep = verify(problem, cand, n_jobs=opts.n_jobs)
         if rep.certified:
-            say(f"  polished design certified on {rep.n_plants} plants × "
-                f"{rep.omega.size} frequencies")
-            return cand, rep, pol
-        if not problem.has_tracking or rep.n_unstable or attempt == 3 or \
-                f_fit.clearance_db <= last_clearance + 1e-3:
-            return None
-        last_clearance = f_fit.clearance_db
-        # more room where F came closest to the band's edges (within a tenth of a decade)
-        m_db = 20 * np.log10(np.abs(f_fit.zpk.freqresp(f_fit.omega)))
-        clearance = np.minimum(m_db - f_fit.lo_db, f_fit.hi_db - m_db)
-        near = np.abs(np.log10(room_w)[:, None] - np.log10(f_fit.omega)[None, :]) < 0.1
-        worst = np.where(near, clearance[None, :], np.inf).min(axis=1)
-        room = room + 1.5 * np.maximum(0.0, target - np.where(np.isfinite(worst), worst,
-                                                               target))
-        say(f"  polish: the prefilter does not fit; again with up to {room.max():.2g} dB "
-            "of room for it where it came closest to the band's edges")
-    return None
+            say(f"  G and F certified on {rep.n_plants} plants × {rep.omega.size} "
+                f"frequencies, khf {20 * pj.log10_khf:.2f} dB")
+            found = (cand, rep, pj)
+    return found
 
 
 def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
-                   x0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-                   room: tuple[np.ndarray, np.ndarray], state: dict, opts: SynthOptions,
-                   say) -> tuple[Polished, Report] | None:
-    """Polish G and refine the sampled frequencies/plants until the dense check of G
-    passes (every non-tracking spec, the spread, stability); ``state`` carries the
-    sampled frequencies, plants and stability plants between calls."""
+                   x0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, room: float,
+                   state: dict, opts: SynthOptions, say, prefilter: tuple | None = None
+                   ) -> tuple[Polished, Report] | None:
+    """Polish G (and F: ``prefilter`` = (DCParametrization, xf0, lbf, ubf)) and refine
+    the sampled frequencies/plants until the dense check passes: of G alone (every
+    non-tracking spec, the spread, stability), or of G and F (every spec).
+    ``state`` carries the sampled frequencies, plants and stability plants between
+    calls, and the deadline."""
     shift = opts.stability_shift * float(problem.design_omega.min())
     for rnd in range(opts.polish_rounds):
         if time.perf_counter() > state["deadline"]:
             say(f"  polish: time budget ({opts.polish_seconds:g} s) spent")
             return None
-        w = state["tpl"].omega
-        room_db = np.interp(np.log(w), np.log(room[0]), room[1])
         pol = polish_on_samples(problem, structure, sign, x0, state["tpl"], state["stab"],
                                 lbx, ubx, margin_db=opts.polish_margin_db,
-                                tracking_margin_db=room_db, stability_shift=shift,
-                                max_iter=150,
+                                tracking_margin_db=room, stability_shift=shift,
+                                max_iter=150 if prefilter is None else 300,
+                                shape_prefilter=prefilter,
                                 max_seconds=state["deadline"] - time.perf_counter())
-        say(f"polish {rnd}: {pol.n_points} sampled points, khf {10 ** pol.log10_khf:.6g} "
-            f"({20 * pol.log10_khf:.2f} dB), {pol.status}, {pol.seconds:.1f} s")
+        say(f"polish {rnd}{' (G and F)' if prefilter else ''}: {pol.n_points} sampled "
+            f"points, khf {10 ** pol.log10_khf:.6g} ({20 * pol.log10_khf:.2f} dB), "
+            f"{pol.status}, {pol.seconds:.1f} s")
         if not pol.feasible:
             say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
                 + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
             return None
-        rep = verify(problem, Design(pol.zpk, None, problem=problem.name, name="synth"),
+        rep = verify(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
+                                     name="synth"),
                      time_domain=False, n_jobs=opts.n_jobs)
-        failures = _g_failures(problem, rep)
+        failures = _g_failures(problem, rep) if prefilter is None else _failures(problem, rep)
         if not failures:
             return pol, rep
         say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
-        new_w = _new_frequencies(problem, rep, state["omega"], opts.max_new_frequencies)
-        new_rows = _new_plants(problem, rep, state["values"])
+        new_w = _new_frequencies(problem, rep, state["omega"], opts.max_new_frequencies,
+                                 neighbours=2, tracking=prefilter is not None)
+        new_rows = _new_plants(problem, rep, state["values"], tracking=prefilter is not None)
         if rep.n_unstable:
             worst = rep.unstable_indices[np.argsort(
                 -rep.max_pole_real[rep.unstable_indices])][:3]
@@ -519,6 +541,11 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             state["values"] = np.vstack([state["values"]] + [r[None, :] for r in new_rows])
         state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
                                          n_jobs=opts.n_jobs)
+        if prefilter is not None:
+            # G and F together: go on from this round's solution (the start is not
+            # feasible for F anyway, and a restart costs the whole path again)
+            x0 = pol.x
+            prefilter = (prefilter[0], pol.x_prefilter, prefilter[2], prefilter[3])
     return None
 
 
@@ -594,6 +621,18 @@ def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStru
     return pn, pd, cancel
 
 
+def _failures(problem: Problem, report: Report) -> list[tuple[str, float, float]]:
+    """Every failing spec of a design with its prefilter, and closed-loop stability."""
+    tol = problem.verification.tolerance_db
+    out = [(c.spec, c.worst_excess_db, c.at_frequency) for c in report.checks
+           if c.worst_excess_db > tol]
+    if report.n_unstable:
+        i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
+        out.append((f"closed-loop stability ({report.n_unstable} unstable)",
+                    float(report.max_pole_real[i]), math.nan))
+    return out
+
+
 def _g_failures(problem: Problem, report: Report) -> list[tuple[str, float, float]]:
     """What the controller alone must achieve: every non-tracking spec, the tracking
     spread (a prefilter can then fit), every closed loop stable."""
@@ -611,35 +650,48 @@ def _g_failures(problem: Problem, report: Report) -> list[tuple[str, float, floa
     return out
 
 
-def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: int
-                     ) -> np.ndarray:
-    """Local maxima of each failing spec's excess over frequency (worst first)."""
+def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: int,
+                     neighbours: int = 0, tracking: bool = False) -> np.ndarray:
+    """Local maxima of each failing spec's excess over frequency (worst first), each
+    with ``neighbours`` frequencies on either side, 0.008 decade apart (a peak such as
+    a resonance moves a little as G is reshaped around it). ``tracking``: the
+    tracking check itself (a design with F) instead of the spread."""
     tol = problem.verification.tolerance_db
     cands: list[tuple[float, float]] = []
-    curves = [(c.excess_by_frequency, c.kind) for c in report.checks if c.kind != "tracking"]
-    if report.spread is not None:
+    curves = [c.excess_by_frequency for c in report.checks
+              if c.kind != "tracking" or tracking]
+    if report.spread is not None and not tracking:
         sp = report.spread
         active = problem.tracking_spec.active(report.omega)
-        curves.append((np.where(active, sp["family_db"] - sp["allowed_db"], -np.inf), "spread"))
-    for exc, _ in curves:
+        curves.append(np.where(active, sp["family_db"] - sp["allowed_db"], -np.inf))
+    for exc in curves:
         e = np.where(np.isfinite(exc), exc, -np.inf)
         peaks = np.flatnonzero((e > tol) & (e >= np.roll(e, 1)) & (e >= np.roll(e, -1)))
         cands += [(float(e[i]), float(report.omega[i])) for i in peaks]
     cands.sort(reverse=True)
-    out = []
+    out: list[float] = []
+    steps = 10.0 ** (0.008 * np.concatenate([[0], np.arange(1, neighbours + 1),
+                                             -np.arange(1, neighbours + 1)]))
+    n_peaks = 0
     for _, w in cands:
-        if np.min(np.abs(np.log(np.concatenate([have, out]) / w))) > 0.002:
-            out.append(w)
-        if len(out) >= limit:
+        if np.min(np.abs(np.log(np.concatenate([have, out]) / w))) <= 0.002:
+            continue
+        n_peaks += 1
+        for wk in w * steps:
+            if np.min(np.abs(np.log(np.concatenate([have, out]) / wk))) > 0.002:
+                out.append(float(wk))
+        if n_peaks >= limit:
             break
     return np.array(out)
 
 
-def _new_plants(problem: Problem, report: Report, have: np.ndarray) -> list[np.ndarray]:
+def _new_plants(problem: Problem, report: Report, have: np.ndarray, tracking: bool = False
+                ) -> list[np.ndarray]:
     rows = []
     tol = problem.verification.tolerance_db
     for c in report.checks:
-        if c.kind == "tracking" or c.worst_excess_db <= tol or not c.at_parameters:
+        if (c.kind == "tracking" and not tracking) or c.worst_excess_db <= tol or \
+                not c.at_parameters:
             continue
         row = np.array([c.at_parameters[k] for k in problem.plant.names])
         if not np.any(np.all(np.isclose(have, row[None, :]), axis=1)):

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 import qftsynth as qs
 from qftsynth.loopshape import (
+    DCParametrization,
     Parametrization,
     _periodic_bspline,
     _routh_first_column,
@@ -184,3 +185,51 @@ def test_report_notes_roots_at_the_search_range_limits():
     notes = root_range_notes(p, ZPK(1.0, np.array([-top, -3.0]), np.array([-50.0, -60.0])))
     assert len(notes) == 1 and "top of the search range" in notes[0] and "gain" in notes[0]
     assert root_range_notes(p, ZPK(1.0, np.array([-3.0]), np.array([-50.0]))) == []
+
+
+@pytest.mark.parametrize("structure, x", [
+    (qs.ControllerStructure(real_zeros=1, real_poles=2), [0.01, 3.0, 1.2, 2.1]),
+    (qs.ControllerStructure(real_poles=1, complex_poles=1), [-0.2, 0.5, 1.5, 0.35]),
+])
+def test_dc_parametrization_matches_its_zpk(structure, x):
+    """Reference: the ZPK's own frequency response (numpy) and its value at s = 0."""
+    par = DCParametrization(structure)
+    f = par.to_zpk(np.array(x))
+    assert abs(f.freqresp(np.array([0.0]))[0]) == pytest.approx(10 ** x[0])
+    assert np.allclose(par.of(f), x, atol=1e-9)
+    w = np.array([0.01, 0.7, 7.0, 70.0, 700.0])
+    xs = ca.SX.sym("x", par.n)
+    mag = ca.Function("m", [xs], [ca.vertcat(*par.mag_db_sx(xs, w))])(x)
+    assert np.allclose(np.asarray(mag).ravel(), 20 * np.log10(np.abs(f.freqresp(w))),
+                       atol=1e-9)
+
+
+def test_polish_with_the_prefilter_in_the_program_meets_tracking():
+    """Shaping G and F together: the result must meet tracking with F (not only the
+    spread) on the sampled plants and frequencies, as verify computes it, and F must
+    keep the structure it was given."""
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_2.toml")
+    structure = p.controller
+    hand = p.hand_design("manual")
+    par = Parametrization(structure, 1)
+    x0 = parameters_of(par, hand.controller)
+    w = np.union1d(p.design_omega, np.logspace(-1, 3, 13))
+    tpl = qs.templates(p, w)
+    stab = [_stability_poly(p, p.plant.nominal_values(), structure)]
+    lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
+    pre = p.prefilter or qs.PrefilterStructure()
+    fpar = DCParametrization(pre.as_controller())
+    xf0 = fpar.of(hand.prefilter)
+    lbf, ubf = fpar.bounds(1e-3, 1e5)
+    pol = polish_on_samples(p, structure, 1, x0, tpl, stab, np.minimum(lbx, x0),
+                            np.maximum(ubx, x0), margin_db=0.01, tracking_margin_db=0.001,
+                            shape_prefilter=(fpar, xf0, np.minimum(lbf, xf0),
+                                             np.maximum(ubf, xf0)))
+    assert pol.feasible, pol
+    assert pol.log10_khf < np.log10(hand.controller.gain) - 0.5  # 10 dB below the manual's
+    assert pol.prefilter is not None and len(pol.prefilter.poles) == \
+        pre.real_poles + 2 * pre.complex_poles
+    rep = qs.verify(p, qs.Design(pol.zpk, pol.prefilter), omega=w, values=tpl.parameters,
+                    time_domain=False)
+    for c in rep.checks:
+        assert c.worst_excess_db <= 1e-6, (c.spec, c.worst_excess_db)
