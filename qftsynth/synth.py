@@ -64,6 +64,7 @@ class SynthOptions:
     polish_tracking_margin_db: float = 0.01  # room left for the prefilter [dB]
     polish_rounds: int = 8
     polish_seconds: float = 120.0  # time budget of the polish stage (IPOPT wall-time capped)
+    polish_handover_db: float = 0.1  # a bound-stage G failing by less goes to the polish
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
 
@@ -237,6 +238,8 @@ def _run_once(problem: Problem, opts: SynthOptions,
     warm: list[tuple[int, np.ndarray]] = []
     g_report: Report | None = None
     best: Candidate | None = None
+    early = None  # a design certified by the polish straight from a bound round
+    handed_over = False
 
     for structure in structures:
         chosen_structure = structure
@@ -314,6 +317,21 @@ def _run_once(problem: Problem, opts: SynthOptions,
                         info["khf"] = float(10 ** best.log10_khf)
                 break
             say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
+            if opts.polish and not handed_over and not g_report.n_unstable and \
+                    max(f[1] for f in failures) <= opts.polish_handover_db:
+                # close enough: the polish on the sampled loops refines from here (its
+                # own rounds add the failing frequencies) faster than more bound rounds
+                handed_over = True
+                say("  small excess only: polishing from this G")
+                t0 = time.perf_counter()
+                early = _polish_on_samples(problem, structure, best,
+                                           Design(best.zpk, None, problem=problem.name),
+                                           False, tpl, unstable_rows, opts, say)
+                timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - t0
+                if early is not None:
+                    best_overall = (best, early[1], [])
+                    break
+                say("  the polish did not certify: back to the bounds stage")
             # refine: frequencies, plants, stability constraints
             new_w = _new_frequencies(problem, g_report, bnd.omega, opts.max_new_frequencies)
             new_rows = _new_plants(problem, g_report, tpl.parameters)
@@ -358,6 +376,46 @@ def _run_once(problem: Problem, opts: SynthOptions,
         diagnosis += [_describe_failure(*f) for f in best_overall[2]]
 
     f_fit = None
+    if early is not None:
+        design, report, pol = early
+        g = design.controller_zpk
+        solver_stats["polish_iterations"] = pol.iterations
+    else:
+        design, report, f_fit = _prefilter_and_verify(problem, g, best_overall, opts,
+                                                      timings, say)
+        if opts.polish and best_overall is not None and not best_overall[2]:
+            t0 = time.perf_counter()
+            polished = _polish_on_samples(problem, chosen_structure, best_overall[0], design,
+                                          report.certified, tpl, unstable_rows, opts, say)
+            timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - t0
+            if polished is not None:
+                design, report, pol = polished
+                g = design.controller_zpk
+                solver_stats["polish_iterations"] = pol.iterations
+                diagnosis = []
+    if not report.certified and not diagnosis:
+        for c in report.checks:
+            if not c.passed:
+                diagnosis.append(f"{c.spec} exceeds its bound by {c.worst_excess_db:+.3f} dB "
+                                 f"at ω = {c.at_frequency:.4g} rad/s")
+        if report.n_unstable:
+            diagnosis.append(f"{report.n_unstable} of {report.n_plants} closed loops unstable")
+    timings["total"] = time.perf_counter() - t_start
+    extra = {"certified": bool(report.certified), "structure": chosen_structure.describe(),
+             "khf_db": 20 * math.log10(abs(g.gain)) if g.gain else None,
+             "timings_s": timings, "solver": solver_stats, "rounds": rounds,
+             "design_frequencies": [float(w) for w in bnd.omega],
+             "template_plants": int(tpl.n_plants), "diagnosis": diagnosis}
+    design = Design(g, design.prefilter_zpk, problem=problem.name, name="synth", extra=extra)
+    return Synthesis(design=design, report=report, structure=chosen_structure, rounds=rounds,
+                     timings=timings, solver=solver_stats, diagnosis=diagnosis, bounds=bnd,
+                     templates=tpl, prefilter_fit=f_fit)
+
+
+def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOptions,
+                          timings: dict, say) -> tuple[Design, Report, PrefilterFit | None]:
+    """Fit F in the band G leaves (if the problem tracks) and verify G with it."""
+    f_fit = None
     f = None
     t0 = time.perf_counter()
     if problem.has_tracking and best_overall is not None:
@@ -380,34 +438,7 @@ def _run_once(problem: Problem, opts: SynthOptions,
         design = Design(g, f_fit.zpk, problem=problem.name, name="synth")
         report = verify(problem, design, n_jobs=opts.n_jobs)
     timings["verification"] += time.perf_counter() - t0
-    polished = None
-    if opts.polish and best_overall is not None and not best_overall[2]:
-        t0 = time.perf_counter()
-        polished = _polish_on_samples(problem, chosen_structure, best_overall[0], design,
-                                      report.certified, tpl, unstable_rows, opts, say)
-        timings["polish"] = time.perf_counter() - t0
-        if polished is not None:
-            design, report, pol = polished
-            g = design.controller_zpk
-            solver_stats["polish_iterations"] = pol.iterations
-            diagnosis = []
-    if not report.certified and not diagnosis:
-        for c in report.checks:
-            if not c.passed:
-                diagnosis.append(f"{c.spec} exceeds its bound by {c.worst_excess_db:+.3f} dB "
-                                 f"at ω = {c.at_frequency:.4g} rad/s")
-        if report.n_unstable:
-            diagnosis.append(f"{report.n_unstable} of {report.n_plants} closed loops unstable")
-    timings["total"] = time.perf_counter() - t_start
-    extra = {"certified": bool(report.certified), "structure": chosen_structure.describe(),
-             "khf_db": 20 * math.log10(abs(g.gain)) if g.gain else None,
-             "timings_s": timings, "solver": solver_stats, "rounds": rounds,
-             "design_frequencies": [float(w) for w in bnd.omega],
-             "template_plants": int(tpl.n_plants), "diagnosis": diagnosis}
-    design = Design(g, design.prefilter_zpk, problem=problem.name, name="synth", extra=extra)
-    return Synthesis(design=design, report=report, structure=chosen_structure, rounds=rounds,
-                     timings=timings, solver=solver_stats, diagnosis=diagnosis, bounds=bnd,
-                     templates=tpl, prefilter_fit=f_fit)
+    return design, report, f_fit
 
 
 def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: Candidate,
