@@ -782,6 +782,8 @@ class Polished:
         (frequency, plant) points sampled.
     nominal_stable : bool
         Exact check of every stability plant's closed loop.
+    prefilter, x_prefilter : ZPK and its DCParametrization vector, when F was
+        shaped together with G (else None).
     """
 
     zpk: ZPK
@@ -809,8 +811,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
                       max_iter: int = 300, active_db: float | None = None,
-                      max_seconds: float = 600.0, prefilter: ZPK | None = None,
-                      shape_prefilter: tuple | None = None) -> Polished:
+                      max_seconds: float = 600.0, shape_prefilter: tuple | None = None
+                      ) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
     The bounds are an image of the specs on the Nichols chart, discretized in
@@ -823,9 +825,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     spread condition with a free prefilter magnitude f_j per frequency:
     lower + μ ≤ f_j + |T_i| ≤ upper − μ [dB] for every plant, μ =
     ``tracking_margin_db`` but at most 20 % of the band's width (the room left
-    to fit a prefilter of fixed structure afterwards). Every constraint group
-    (one spec at one frequency) has an elastic slack (exact penalty); the Routh
-    conditions stay hard.
+    to fit a prefilter of fixed structure afterwards). With ``shape_prefilter``
+    the f_j are instead |F(jω_j)| of a prefilter whose parameters are variables
+    too, so that tracking itself is imposed. Every constraint group (one spec at
+    one frequency) has an elastic slack (exact penalty); the Routh conditions
+    stay hard. A start that does not meet a margin keeps the margin it has.
 
     Only rows within ``active_db`` of their limit enter the program; after
     each solve every row is re-checked and the program re-solved with the new
@@ -845,6 +849,9 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     lbx, ubx : ndarray, shape (n,)
     margin_db : float
         Margin below every spec bound [dB].
+    shape_prefilter : (DCParametrization, xf0, lbf, ubf), optional
+        Shape F of this parametrization together with G, from ``xf0`` within
+        [lbf, ubf] (the result's ``prefilter``).
 
     Returns
     -------
@@ -960,10 +967,6 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     if shape_prefilter is not None:
         f_cur, f_lo, f_hi = np.asarray(xf0, float), np.asarray(lbf, float), \
             np.asarray(ubf, float)
-    elif n_f and prefilter is not None:
-        # F fixed: its magnitude at each tracking frequency
-        f_cur = 20.0 * np.log10(np.abs(prefilter.freqresp(omega[track_w])))
-        f_lo, f_hi = f_cur.copy(), f_cur.copy()
     elif n_f:
         # start each prefilter magnitude in the middle of its admissible interval
         t0 = np.asarray(t_fun(x_cur)).reshape(-1)
@@ -973,6 +976,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         for k, j in enumerate(w_t):
             tj = t0[cols == j]
             f_cur[k] = 0.5 * ((up[k] - tj.max()) + (lo[k] - tj.min()))
+    # F's parameters free (lbf = ubf fixes F: the program is then G's alone)
+    f_free = shape_prefilter is not None and bool(np.any(f_lo < f_hi))
     # a group the start violates keeps only the margin the start leaves it (never
     # beyond the spec itself): the start is then feasible, which keeps IPOPT's
     # small-barrier warm start in its basin
@@ -992,7 +997,12 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                "f": x[0] + _POLISH_PENALTY * ca.sum1(slack), "g": g_all}
         solver = ca.nlpsol("polish", "ipopt", nlp, {
             "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
-            "ipopt.max_iter": max_iter, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6,
+            "ipopt.max_iter": max_iter,
+            # quasi-Newton (with F) converges slowly at the end: stop at 1e-4 in
+            # log10 khf (0.002 dB), far below what the dense refinement then moves
+            "ipopt.tol": 1e-6 if f_free else 1e-8,
+            "ipopt.acceptable_tol": 1e-4 if f_free else 1e-6,
+            "ipopt.acceptable_iter": 5 if f_free else 15,
             # a warm start: a small fixed barrier keeps IPOPT in the start's basin
             # (the adaptive barrier first pushes the iterate away from the active
             # constraints and often lands in a worse local optimum)
@@ -1002,8 +1012,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             "ipopt.bound_push": 1e-9, "ipopt.bound_frac": 1e-9,
             # with F's roots in the program the exact Hessian is far from convex
             # and IPOPT regularizes it into tiny steps; quasi-Newton does not stall
-            "ipopt.hessian_approximation": "limited-memory" if shape_prefilter
-            else "exact",
+            "ipopt.hessian_approximation": "limited-memory" if f_free else "exact",
             "ipopt.max_wall_time": max(1.0, float(max_seconds))})
         # slacks start at each group's violation (a feasible start for IPOPT)
         s0 = group_max(np.where(active, excess(x_cur, f_cur), -np.inf)) + 1e-4

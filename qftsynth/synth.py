@@ -543,7 +543,9 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                                 max_iter=150 if prefilter is None else 300,
                                 shape_prefilter=prefilter,
                                 max_seconds=state["deadline"] - time.perf_counter())
-        say(f"polish {rnd}{' (G and F)' if prefilter else ''}: {pol.n_points} sampled "
+        what = "" if prefilter is None else " (G and F)" if np.any(prefilter[2] < prefilter[3]) \
+            else " (G, F fixed)"
+        say(f"polish {rnd}{what}: {pol.n_points} sampled "
             f"points, khf {10 ** pol.log10_khf:.6g} ({20 * pol.log10_khf:.2f} dB), "
             f"{pol.status}, {pol.seconds:.1f} s")
         if not pol.feasible:
@@ -573,10 +575,11 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
                                          n_jobs=opts.n_jobs)
         if prefilter is not None:
-            # G and F together: go on from this round's solution (the start is not
-            # feasible for F anyway, and a restart costs the whole path again)
+            # G and F together: go on from this round's solution with F fixed (F fits
+            # there; the failures left between the samples are small, and G alone,
+            # with its exact Hessian, corrects them in a fraction of the time)
             x0 = pol.x
-            prefilter = (prefilter[0], pol.x_prefilter, prefilter[2], prefilter[3])
+            prefilter = (prefilter[0], pol.x_prefilter, pol.x_prefilter, pol.x_prefilter)
     return None
 
 
