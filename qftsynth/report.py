@@ -14,6 +14,7 @@ import numpy as np
 
 from .bounds import Bounds
 from .design import Design, _jsonable
+from .prefilter import admissible_band
 from .problem import Problem
 from .templates import Templates
 from .verify import Report
@@ -236,9 +237,14 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
         sections.append("- polished on the sampled closed loops: IPOPT iterations "
                         f"{result.solver['polish_iterations']}")
     sections += [f"- {note}" for note in root_range_notes(problem, design.controller_zpk)]
-    if result.prefilter_fit is not None:
-        sections.append(f"- prefilter clearance inside the admissible band: "
-                        f"{result.prefilter_fit.clearance_db:+.4f} dB")
+    rep = result.report
+    if design.prefilter_zpk is not None and rep.spread is not None:
+        # of the final F in the band the final G leaves, on the check grid
+        w, lo, hi = admissible_band(problem, rep.omega, rep.spread["t_max"],
+                                    rep.spread["t_min"])
+        m = 20 * np.log10(np.abs(design.prefilter_zpk.freqresp(w)))
+        sections.append("- prefilter clearance inside the admissible band: "
+                        f"{float(np.min(np.minimum(m - lo, hi - m))):+.4f} dB")
     sections += ["", "| round | design frequencies | template plants | plants with stability "
                  "conditions | starts | feasible | best khf | still failing |",
                  "|---|---|---|---|---|---|---|---|"]
