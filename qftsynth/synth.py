@@ -449,10 +449,10 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     (:func:`loopshape.polish_on_samples`), refined by the dense check like the
     bound stage (each re-solve starts again from the same point, feasible for
     any sample), then fit F. Where F of the given structure does not fit, G and
-    F are shaped together: from the polished G with the best-fitting F, then
-    from ``design`` itself (certified, F included). Returns the best certified
-    result if it beats ``design`` (lower khf, or certified where ``design`` is
-    not), else None."""
+    F are shaped together: from the polished G with the best-fitting F, else
+    from ``design`` itself (certified, F included). Returns a certified result
+    that beats ``design`` (lower khf, or certified where ``design`` is not), else
+    None."""
     param = Parametrization(structure, start.sign)
     # the bound stage's root range (a zero pushed to its top acts as a gain: khf
     # keeps falling as it moves out, so the range must be the same for both)
@@ -501,6 +501,8 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     if certified and design.prefilter_zpk is not None:
         starts.append(("the certified design", x0, design.prefilter_zpk))
     for label, xg, fz in starts:
+        if found is not None:
+            break  # (the second start is the fallback: each costs a time budget)
         xf = f_param.of(fz)
         lbf, ubf = f_param.bounds(f_lo, f_hi)
         lbf, ubf = np.minimum(lbf, xf), np.maximum(ubf, xf)
