@@ -46,7 +46,29 @@ __all__ = ["SynthOptions", "Synthesis", "synthesize", "run_synthesis", "design_f
 
 @dataclass(frozen=True)
 class SynthOptions:
-    """Settings of the synthesizer (all have working defaults)."""
+    """Settings of the synthesizer (all have working defaults).
+
+    seed, n_jobs : random starts are drawn from ``seed``; the result is the same for
+        the same seed and ``n_jobs`` (joblib workers split the starts).
+    margin_db : clearance from the bounds in the bounds stage [dB].
+    n_starts, max_rounds : starts per controller sign; dense-refinement rounds.
+    n_phase : phase grid of the bounds.
+    max_new_frequencies : failing peaks added per refinement round.
+    frequencies_per_decade : log-spaced design frequencies added to the spec's.
+    tracking_margin_db : the tracking band G is shaped on is narrowed by this
+        much; ``retry_tracking_margin_db`` is the narrowing of the second pass,
+        run when no certified design came out of the first.
+    polish : reshape G (and, where F of the given structure does not fit, G and F
+        together) on the sampled closed loops after the bounds stage.
+    polish_margin_db, polish_tracking_margin_db : margins in the polish [dB] (the
+        second is the room the G-alone polish leaves F).
+    polish_rounds, polish_seconds : refinement rounds and the time budget of each
+        polish (IPOPT's wall time is capped by it).
+    polish_handover_db : a bounds-stage G that fails by less than this (no
+        unstable loop) is refined by the polish directly.
+    polish_hops : basin hopping after certification (off: no gain on the examples).
+    stability_shift : closed-loop poles left of −shift·(lowest design frequency).
+    """
 
     seed: int = 0
     n_jobs: int = 1
