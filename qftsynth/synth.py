@@ -56,8 +56,8 @@ class SynthOptions:
     max_new_frequencies : failing peaks added per refinement round.
     frequencies_per_decade : log-spaced design frequencies added to the spec's.
     tracking_margin_db : the tracking band G is shaped on is narrowed by this
-        much; ``retry_tracking_margin_db`` is the narrowing of the second pass,
-        run when no certified design came out of the first.
+        much; ``retry_tracking_margin_db`` is the narrowing of a second pass, run
+        when the first certified G but no prefilter fitted it.
     polish : reshape G (and, where F of the given structure does not fit, G and F
         together) on the sampled closed loops after the bounds stage.
     polish_margin_db, polish_tracking_margin_db : margins in the polish [dB] (the
