@@ -1,6 +1,6 @@
 """A crude global reference: differential evolution over G's and F's roots on a penalty.
 
-    python benchmarks/de_reference.py [--example fip_paper] [--seed 1] [--maxiter 600]
+    python benchmarks/de_reference.py [--example fip_paper | SPEC.toml] [--seed 1] [--maxiter 600]
 
 The synthesis issue quotes such a search as the reference for khf. This one
 minimizes log10 khf + 100·(sum of the spec excesses in dB over the design
@@ -71,13 +71,16 @@ def penalty_function(problem: qs.Problem):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--example", default="fip_paper")
+    ap.add_argument("--example", default="fip_paper",
+                    help="a shipped example's name, or the path of any spec file")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--maxiter", type=int, default=600)
     ap.add_argument("--synth", action="store_true", help="also run the synthesizer")
     args = ap.parse_args()
     print("command: python benchmarks/de_reference.py " + " ".join(sys.argv[1:]))
-    problem = qs.load_spec(ROOT / "examples" / f"{args.example}.toml")
+    spec = Path(args.example) if args.example.endswith(".toml") else \
+        ROOT / "examples" / f"{args.example}.toml"
+    problem = qs.load_spec(spec)
     cost, g_param, f_param = penalty_function(problem)
     w_lo = problem.design_omega.min() / 100.0
     w_hi = problem.design_omega.max() * 100.0
