@@ -771,9 +771,9 @@ class Polished:
         Its parameter vector.
     log10_khf : float
     status : str
-        IPOPT's return status (of the last solve).
+        IPOPT's return status.
     iterations : int
-        IPOPT iterations over all solves.
+        IPOPT iterations.
     seconds : float
     max_violation_db : float
         Largest elastic slack at the solution [dB] (0: every sampled constraint
@@ -810,8 +810,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       templates, stability_polys: list[tuple[np.ndarray, np.ndarray, int]],
                       lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
-                      max_iter: int = 300, active_db: float | None = None,
-                      max_seconds: float = 600.0, shape_prefilter: tuple | None = None
+                      max_iter: int = 300, max_seconds: float = 600.0,
+                      shape_prefilter: tuple | None = None
                       ) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
@@ -830,10 +830,6 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     too, so that tracking itself is imposed. Every constraint group (one spec at
     one frequency) has an elastic slack (exact penalty); the Routh conditions
     stay hard. A start that does not meet a margin keeps the margin it has.
-
-    Only rows within ``active_db`` of their limit enter the program; after
-    each solve every row is re-checked and the program re-solved with the new
-    near-binding rows until no row outside it is violated.
 
     Parameters
     ----------
@@ -983,53 +979,44 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     # small-barrier warm start in its basin
     give = np.clip(group_max(excess(x_cur, f_cur))[group], 0.0, limit_margin)
     limit = limit + give
-    active = excess(x_cur, f_cur) > -active_db if active_db is not None else \
-        np.ones(limit.size, bool)
-    iterations, status = 0, "not solved"
-    for _ in range(6):
-        rows = np.flatnonzero(active)
-        pick = ca.DM(ca.Sparsity.triplet(rows.size, n_groups, list(range(rows.size)),
-                                         group[rows].tolist()), 1.0)
-        g_all = ca.vertcat(expr[rows.tolist()] - ca.mtimes(pick, slack), routh)
-        ubg = np.concatenate([limit[rows], np.full(n_routh, np.inf)])
-        lbg = np.concatenate([np.full(rows.size, -np.inf), np.zeros(n_routh)])
-        nlp = {"x": ca.vertcat(x, f, slack),
-               "f": x[0] + _POLISH_PENALTY * ca.sum1(slack), "g": g_all}
-        solver = ca.nlpsol("polish", "ipopt", nlp, {
-            "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
-            "ipopt.max_iter": max_iter,
-            # quasi-Newton (with F) converges slowly at the end: stop at 1e-4 in
-            # log10 khf (0.002 dB), far below what the dense refinement then moves
-            "ipopt.tol": 1e-6 if f_free else 1e-8,
-            "ipopt.acceptable_tol": 1e-4 if f_free else 1e-6,
-            "ipopt.acceptable_iter": 5 if f_free else 15,
-            # a warm start: a small fixed barrier keeps IPOPT in the start's basin
-            # (the adaptive barrier first pushes the iterate away from the active
-            # constraints and often lands in a worse local optimum)
-            "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-5,
-            # keep the start where it is (IPOPT's default push off the bounds moves
-            # a root at its range limit by 1 %, which can break a margin at once)
-            "ipopt.bound_push": 1e-9, "ipopt.bound_frac": 1e-9,
-            # with F's roots in the program the exact Hessian is far from convex
-            # and IPOPT regularizes it into tiny steps; quasi-Newton does not stall
-            "ipopt.hessian_approximation": "limited-memory" if f_free else "exact",
-            "ipopt.max_wall_time": max(1.0, float(max_seconds))})
-        # slacks start at each group's violation (a feasible start for IPOPT)
-        s0 = group_max(np.where(active, excess(x_cur, f_cur), -np.inf)) + 1e-4
-        res = solver(x0=np.concatenate([x_cur, f_cur, s0]),
-                     lbx=np.concatenate([lbx, f_lo, np.zeros(n_groups)]),
-                     ubx=np.concatenate([ubx, f_hi, np.full(n_groups, np.inf)]),
-                     lbg=lbg, ubg=ubg)
-        stats = solver.stats()
-        iterations += int(stats.get("iter_count", 0))
-        status = str(stats.get("return_status", "unknown"))
-        sol = np.asarray(res["x"]).reshape(-1)
-        x_cur = np.clip(sol[:n], lbx, ubx)
-        f_cur = np.clip(sol[n:n + f_cur.size], f_lo, f_hi)
-        e = excess(x_cur, f_cur)
-        if not np.any((e > 0) & ~active):
-            break
-        active |= e > -active_db
+    pick = ca.DM(ca.Sparsity.triplet(limit.size, n_groups, list(range(limit.size)),
+                                     group.tolist()), 1.0)
+    g_all = ca.vertcat(expr - ca.mtimes(pick, slack), routh)
+    ubg = np.concatenate([limit, np.full(n_routh, np.inf)])
+    lbg = np.concatenate([np.full(limit.size, -np.inf), np.zeros(n_routh)])
+    nlp = {"x": ca.vertcat(x, f, slack), "f": x[0] + _POLISH_PENALTY * ca.sum1(slack),
+           "g": g_all}
+    solver = ca.nlpsol("polish", "ipopt", nlp, {
+        "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+        "ipopt.max_iter": max_iter,
+        # quasi-Newton (with F) converges slowly at the end: stop at 1e-4 in
+        # log10 khf (0.002 dB), far below what the dense refinement then moves
+        "ipopt.tol": 1e-6 if f_free else 1e-8,
+        "ipopt.acceptable_tol": 1e-4 if f_free else 1e-6,
+        "ipopt.acceptable_iter": 5 if f_free else 15,
+        # a warm start: a small fixed barrier keeps IPOPT in the start's basin
+        # (the adaptive barrier first pushes the iterate away from the active
+        # constraints and often lands in a worse local optimum)
+        "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-5,
+        # keep the start where it is (IPOPT's default push off the bounds moves
+        # a root at its range limit by 1 %, which can break a margin at once)
+        "ipopt.bound_push": 1e-9, "ipopt.bound_frac": 1e-9,
+        # with F's roots in the program the exact Hessian is far from convex
+        # and IPOPT regularizes it into tiny steps; quasi-Newton does not stall
+        "ipopt.hessian_approximation": "limited-memory" if f_free else "exact",
+        "ipopt.max_wall_time": max(1.0, float(max_seconds))})
+    # slacks start at each group's violation (a feasible start for IPOPT)
+    s0 = group_max(excess(x_cur, f_cur)) + 1e-4
+    res = solver(x0=np.concatenate([x_cur, f_cur, s0]),
+                 lbx=np.concatenate([lbx, f_lo, np.zeros(n_groups)]),
+                 ubx=np.concatenate([ubx, f_hi, np.full(n_groups, np.inf)]),
+                 lbg=lbg, ubg=ubg)
+    stats = solver.stats()
+    iterations = int(stats.get("iter_count", 0))
+    status = str(stats.get("return_status", "unknown"))
+    sol = np.asarray(res["x"]).reshape(-1)
+    x_cur = np.clip(sol[:n], lbx, ubx)
+    f_cur = np.clip(sol[n:n + f_cur.size], f_lo, f_hi)
     viol = group_max(excess(x_cur, f_cur))
     zpk = param.to_zpk(x_cur)
     stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in stability_polys)

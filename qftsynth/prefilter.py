@@ -21,7 +21,7 @@ from .loopshape import Parametrization
 from .problem import PrefilterStructure, Problem
 from .tf import ZPK
 
-__all__ = ["PrefilterFit", "admissible_band", "fit_prefilter"]
+__all__ = ["PrefilterFit", "admissible_band", "fit_prefilter", "prefilter_root_range"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,15 @@ def admissible_band(problem: Problem, omega: np.ndarray, t_max: np.ndarray,
     lo = 20 * np.log10(spec.lower_mag(w) / t_min[active])
     hi = 20 * np.log10(spec.upper_mag(w) / t_max[active])
     return w, lo, hi
+
+
+def prefilter_root_range(problem: Problem, omega: np.ndarray) -> tuple[float, float]:
+    """(lowest, highest) |root| of F [rad/s]: a hundredth of the lowest band frequency
+    of ``omega`` up to 10⁴ times the band's top (F's zero sat on a 100× limit)."""
+    w_band = omega[problem.tracking_spec.active(omega)]
+    top = problem.tracking_spec.band[1]
+    top = max(top if math.isfinite(top) else w_band.max(), w_band.max())
+    return max(w_band.min(), 1e-12) / 100.0, top * 1e4
 
 
 def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min: np.ndarray,
@@ -94,11 +103,7 @@ def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min:
     solver = ca.nlpsol("prefilter", "ipopt", nlp, {
         "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.max_iter": 800,
         "ipopt.tol": 1e-9})
-    w_lo = max(w_all.min(), 1e-12) / 100.0
-    w_hi = problem.tracking_spec.band[1] if math.isfinite(problem.tracking_spec.band[1]) \
-        else w_all.max()
-    w_hi = max(w_hi, w_all.max()) * 1e4
-    lbx, ubx = param.bounds(w_lo, w_hi, (0.2, 1.5))
+    lbx, ubx = param.bounds(*prefilter_root_range(problem, omega), (0.2, 1.5))
     lbx = np.append(lbx, -60.0)
     ubx = np.append(ubx, 60.0)
     centre = 0.5 * (lo + hi)

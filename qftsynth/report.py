@@ -14,6 +14,7 @@ import numpy as np
 
 from .bounds import Bounds
 from .design import Design, _jsonable
+from .loopshape import LoopShapeOptions
 from .prefilter import admissible_band
 from .problem import Problem
 from .templates import Templates
@@ -193,9 +194,11 @@ def write_bounds(out: Path, problem: Problem, bounds: Bounds, templates: Templat
 
 
 def root_range_notes(problem: Problem, g) -> list[str]:
-    """Notes on controller roots at the ends of the search range [ω_min/100, 100·ω_max]."""
-    w_lo = problem.design_omega.min() / 100.0
-    w_hi = problem.design_omega.max() * 100.0
+    """Notes on controller roots at the ends of the search range: the design
+    frequencies widened by ``LoopShapeOptions.root_decades`` on either side."""
+    widen = 10.0 ** LoopShapeOptions.root_decades
+    w_lo = problem.design_omega.min() / widen
+    w_hi = problem.design_omega.max() * widen
     notes = []
     for what, roots in (("zero", g.zeros), ("pole", g.poles)):
         for r in np.abs(np.asarray(roots, complex)):

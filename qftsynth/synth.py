@@ -34,7 +34,7 @@ from .loopshape import (
     shape_loop,
 )
 from .lti import pade_coefficients, trailing_zeros
-from .prefilter import PrefilterFit, fit_prefilter
+from .prefilter import PrefilterFit, fit_prefilter, prefilter_root_range
 from .problem import ControllerStructure, PrefilterStructure, Problem, Spec
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
@@ -318,7 +318,7 @@ def _run_once(problem: Problem, opts: SynthOptions,
             g_design = Design(best.zpk, None, problem=problem.name, name="synth")
             g_report = verify(problem, g_design, time_domain=False, n_jobs=opts.n_jobs)
             timings["verification"] += time.perf_counter() - t0
-            failures = _g_failures(problem, g_report)
+            failures = _failures(problem, g_report)
             info["failures"] = [f[0] for f in failures]
             rounds.append(info)
             if best_overall is None or \
@@ -515,9 +515,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     # F of this structure does not fit the polished G's band: shape both together
     # (G's start has the band its spread leaves; F's start, the best fit in it)
     f_param = DCParametrization((problem.prefilter or PrefilterStructure()).as_controller())
-    band = problem.tracking_spec.band
-    f_lo = max(float(problem.check_omega.min()), 1e-12) / 100.0
-    f_hi = (band[1] if math.isfinite(band[1]) else float(problem.check_omega.max())) * 1e4
+    f_lo, f_hi = prefilter_root_range(problem, g_rep.omega)
     found = None
     starts = [("the polished G", pol.x, f_fit.zpk)]
     if certified and design.prefilter_zpk is not None:
@@ -579,7 +577,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         rep = verify(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
                                      name="synth"),
                      time_domain=False, n_jobs=opts.n_jobs)
-        failures = _g_failures(problem, rep) if prefilter is None else _failures(problem, rep)
+        failures = _failures(problem, rep, tracking=prefilter is not None)
         if not failures:
             return pol, rep
         say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
@@ -624,7 +622,7 @@ def _polish(problem: Problem, structure: ControllerStructure, signs: list[int],
     for c in better[:4]:
         rep = verify(problem, Design(c.zpk, None, problem=problem.name, name="synth"),
                      time_domain=False, n_jobs=opts.n_jobs)
-        if not _g_failures(problem, rep):
+        if not _failures(problem, rep):
             say(f"  polished: khf {10 ** c.log10_khf:.6g} ({20 * c.log10_khf:.2f} dB), "
                 "certified")
             return c, rep
@@ -679,27 +677,15 @@ def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStru
     return pn, pd, cancel
 
 
-def _failures(problem: Problem, report: Report) -> list[tuple[str, float, float]]:
-    """Every failing spec of a design with its prefilter, and closed-loop stability."""
+def _failures(problem: Problem, report: Report, tracking: bool = False
+              ) -> list[tuple[str, float, float]]:
+    """What fails: every closed loop must be stable, and every spec hold. With
+    ``tracking`` False the design is G alone: tracking is then the spread (a
+    prefilter can fit), not the tracking check itself."""
     tol = problem.verification.tolerance_db
     out = [(c.spec, c.worst_excess_db, c.at_frequency) for c in report.checks
-           if c.worst_excess_db > tol]
-    if report.n_unstable:
-        i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
-        out.append((f"closed-loop stability ({report.n_unstable} unstable)",
-                    float(report.max_pole_real[i]), math.nan))
-    return out
-
-
-def _g_failures(problem: Problem, report: Report) -> list[tuple[str, float, float]]:
-    """What the controller alone must achieve: every non-tracking spec, the tracking
-    spread (a prefilter can then fit), every closed loop stable."""
-    tol = problem.verification.tolerance_db
-    out = []
-    for c in report.checks:
-        if c.kind != "tracking" and c.worst_excess_db > tol:
-            out.append((c.spec, c.worst_excess_db, c.at_frequency))
-    if report.spread is not None and report.spread["worst_db"] > tol:
+           if (tracking or c.kind != "tracking") and c.worst_excess_db > tol]
+    if not tracking and report.spread is not None and report.spread["worst_db"] > tol:
         out.append(("tracking spread", report.spread["worst_db"], report.spread["at_frequency"]))
     if report.n_unstable:
         i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])

@@ -485,7 +485,7 @@ def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
         cl = control.feedback(control.series(g.to_control(), sys), 1)
         p = cl.poles()
         out[i] = np.max(p.real) if p.size else -np.inf
-    return out, ("closed-loop poles from python-control state-space feedback (callable plant)"), \
+    return out, "closed-loop poles from python-control state-space feedback (callable plant)", \
         None
 
 
