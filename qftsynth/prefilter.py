@@ -58,10 +58,15 @@ def admissible_band(problem: Problem, omega: np.ndarray, t_max: np.ndarray,
     return w, lo, hi
 
 
-def prefilter_root_range(problem: Problem, omega: np.ndarray) -> tuple[float, float]:
+def prefilter_root_range(problem: Problem) -> tuple[float, float]:
     """(lowest, highest) |root| of F [rad/s]: a hundredth of the lowest band frequency
-    of ``omega`` up to 10⁴ times the band's top (F's zero sat on a 100× limit)."""
+    of the problem's check grid up to 10⁴ times the band's top (F's zero sat on a
+    100× limit). The grid, not a report's frequencies: verification extends those
+    below the grid towards DC, and F's range must not follow."""
+    omega = np.union1d(problem.check_omega, problem.design_omega)
     w_band = omega[problem.tracking_spec.active(omega)]
+    if w_band.size == 0:
+        w_band = omega
     top = problem.tracking_spec.band[1]
     top = max(top if math.isfinite(top) else w_band.max(), w_band.max())
     return max(w_band.min(), 1e-12) / 100.0, top * 1e4
@@ -103,7 +108,7 @@ def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min:
     solver = ca.nlpsol("prefilter", "ipopt", nlp, {
         "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.max_iter": 800,
         "ipopt.tol": 1e-9})
-    lbx, ubx = param.bounds(*prefilter_root_range(problem, omega), (0.2, 1.5))
+    lbx, ubx = param.bounds(*prefilter_root_range(problem), (0.2, 1.5))
     lbx = np.append(lbx, -60.0)
     ubx = np.append(ubx, 60.0)
     centre = 0.5 * (lo + hi)

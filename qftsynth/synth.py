@@ -515,7 +515,15 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     # F of this structure does not fit the polished G's band: shape both together
     # (G's start has the band its spread leaves; F's start, the best fit in it)
     f_param = DCParametrization((problem.prefilter or PrefilterStructure()).as_controller())
-    f_lo, f_hi = prefilter_root_range(problem, g_rep.omega)
+    f_lo, f_hi = prefilter_root_range(problem)
+    dc_box = _dc_gain_box(problem, structure, state["values"], room)
+    if dc_box is None and problem.tracking_spec.band[0] < state["omega"].min() and \
+            g_rep.omega.min() < state["omega"].min():
+        # the band reaches below the sampled frequencies (towards DC): sample the
+        # lowest verified frequency as well
+        state["omega"] = np.union1d(state["omega"], [g_rep.omega.min()])
+        state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
+                                         n_jobs=opts.n_jobs)
     found = None
     starts = [("the polished G", pol.x, f_fit.zpk)]
     if certified and design.prefilter_zpk is not None:
@@ -525,6 +533,9 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
             break  # (the second start is the fallback: each costs a time budget)
         xf = f_param.of(fz)
         lbf, ubf = f_param.bounds(f_lo, f_hi)
+        if dc_box is not None:
+            lbf[0], ubf[0] = dc_box
+            xf[0] = float(np.clip(xf[0], *dc_box))
         lbf, ubf = np.minimum(lbf, xf), np.maximum(ubf, xf)
         say(f"  polish: F does not fit; shaping G and F together from {label}")
         state["deadline"] = time.perf_counter() + opts.polish_seconds
@@ -653,6 +664,33 @@ def _structures(base: ControllerStructure) -> list[ControllerStructure]:
         s = replace(s, real_zeros=s.real_zeros + 1, real_poles=s.real_poles + 1)
         out.append(s)
     return out
+
+
+def _dc_gain_box(problem: Problem, structure: ControllerStructure, values: np.ndarray,
+                 room_db: float) -> tuple[float, float] | None:
+    """(lo, hi) of log10 F(0) when tracking at DC is F(0) alone, else None.
+
+    With a band from 0 and a loop with an integrator for every plant (T(0) = 1),
+    tracking at s = 0 asks lower(0) ≤ F(0) ≤ upper(0): a box on F's DC gain
+    (``room_db`` inside each end when the band allows) rather than sampled rows.
+    """
+    spec = problem.tracking_spec
+    if spec is None or spec.band[0] > 0:
+        return None
+    polys = problem.plant.polynomials(np.atleast_2d(values))
+    if polys is None:
+        return None
+    kn = trailing_zeros(polys[0])
+    kd = trailing_zeros(polys[1])
+    if int(np.min(kd + structure.integrators - kn)) < 1:
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = float(spec.lower_mag(np.zeros(1))[0])
+        hi = float(spec.upper_mag(np.zeros(1))[0])
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+        return None
+    m = min(room_db, 0.2 * 20 * math.log10(hi / lo))
+    return math.log10(lo) + m / 20.0, math.log10(hi) - m / 20.0
 
 
 def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStructure

@@ -282,6 +282,14 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
             omega = np.union1d(omega, extra)
             notes.append(f"{extra.size} frequencies above the check grid added at lightly "
                          "damped closed-loop poles (their resonance peaks)")
+    if default_grid:
+        low = _slow_frequencies(problem, g, f, cl_poles, omega.min())
+        if low.size:
+            omega = np.union1d(omega, low)
+            notes.append(f"{low.size} frequencies below the check grid added, down to "
+                         f"{low[0]:.3g} rad/s: a spec's band starts below the grid, and "
+                         "responses are flat only two decades below the slowest closed-loop "
+                         "pole or root of G, F or a bound")
 
     rng = np.random.default_rng(0)
     keep = np.unique(np.concatenate([[nominal_index],
@@ -458,6 +466,40 @@ def _resonance_frequencies(poles: list, omega_max: float, zeta_max: float = 0.7,
     if w.size > limit:
         w = w[np.round(np.linspace(0, w.size - 1, limit)).astype(int)]
     return np.unique(np.concatenate([w * 0.98, w, w * 1.02])) if w.size else w
+
+
+def _slow_frequencies(problem: Problem, g: ZPK, f: ZPK | None, poles: list | None,
+                      omega_min: float, per_decade: int = 40, decades: float = 2.0,
+                      reach: float = 1e-6) -> np.ndarray:
+    """Frequencies below ``omega_min`` for the specs whose band starts below it.
+
+    The check grid starts a decade below the design frequencies, but a band such as
+    [0, 1000] also covers everything beneath. Below the slowest dynamics of the
+    closed loops, of G and F and of the spec bounds every response is flat, so
+    checking down to ``decades`` below the slowest of them covers DC. A controller
+    dipole near s = 0 (a slow closed-loop pole) would otherwise hide a steady-state
+    error there. The extension never reaches below ``reach``·``omega_min``.
+    """
+    band_lo = min((sp.band[0] for sp in problem.specs), default=omega_min)
+    if band_lo >= omega_min:
+        return np.zeros(0)
+    roots = [g.zeros, g.poles]
+    if f is not None:
+        roots += [f.zeros, f.poles]
+    for sp in problem.specs:
+        for tf in (sp.bound, sp.lower):
+            if tf is not None:
+                roots += [tf.zeros, tf.poles]
+    if poles is not None:
+        roots += list(poles)
+    mags = np.abs(np.concatenate([np.asarray(r, dtype=complex).ravel() for r in roots]))
+    mags = mags[mags > 0]
+    slowest = float(mags.min()) if mags.size else omega_min
+    end = max(slowest * 10.0 ** -decades, omega_min * reach, band_lo)
+    if end >= omega_min / 1.0001:
+        return np.zeros(0)
+    n = max(2, int(np.ceil(np.log10(omega_min / end) * per_decade)))
+    return np.logspace(np.log10(end), np.log10(omega_min), n, endpoint=False)
 
 
 def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,

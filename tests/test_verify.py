@@ -147,6 +147,30 @@ def test_certified_requires_family_stability():
     assert r2.n_unstable == 0 and r2.certified
 
 
+def test_band_from_zero_is_checked_below_the_grid_down_to_dc():
+    """A prefilter dipole F = (s + 0.0098)/(s + 0.01) near s = 0 passes every grid
+    point (the grid starts at 0.1 rad/s) but F(0)·T(0) = 0.98 breaks the lower
+    bound 0.99 at DC. Reference by hand: 20·log10(0.99/0.98) = 0.0882 dB."""
+    plant = qs.ExpressionPlant(["1"], ["1", "1"], [])  # 1/(s+1)
+    spec = qs.Spec.tracking(1.05, 0.99, band=(0.0, 1.0))
+    prob = qs.Problem(name="dipole", plant=plant, specs=[spec], design_omega=[1.0, 10.0])
+    g = qs.ZPK(100.0, [], [0.0])  # T(0) = 1
+    f = qs.ZPK(1.0, [-0.0098], [-0.01])
+    on_grid = qs.verify(prob, qs.Design(g, f), omega=prob.check_omega, time_domain=False)
+    assert on_grid.certified  # the hole: the grid alone misses it
+    r = qs.verify(prob, qs.Design(g, f), time_domain=False)
+    assert not r.certified
+    assert r.checks[0].worst_excess_db == pytest.approx(20 * np.log10(0.99 / 0.98), abs=2e-3)
+    assert r.checks[0].at_frequency < 0.0098 / 10
+    assert any("below the check grid" in n for n in r.notes)
+    # a band that starts inside the grid adds nothing
+    prob2 = qs.Problem(name="dipole", plant=plant, specs=[qs.Spec.tracking(1.05, 0.99,
+                                                                            band=(0.5, 1.0))],
+                       design_omega=[1.0, 10.0])
+    r2 = qs.verify(prob2, qs.Design(g, f), time_domain=False)
+    assert r2.omega.min() == pytest.approx(prob2.check_omega.min())
+
+
 def test_batched_roots_and_steps_against_scipy():
     import scipy.signal as sig
 
