@@ -233,3 +233,24 @@ def test_polish_with_the_prefilter_in_the_program_meets_tracking():
                     time_domain=False)
     for c in rep.checks:
         assert c.worst_excess_db <= 1e-6, (c.spec, c.worst_excess_db)
+
+
+def test_dc_gain_box_is_the_tracking_band_at_dc():
+    """Every FIP loop has an integrator (two in G, one plant zero at s = 0), so
+    T(0) = 1 and tracking at DC pins F(0) inside [lower(0), upper(0)].
+    Reference by hand from the spec: lower(0) = 1.429e7/(300·219.3²),
+    upper(0) = 32.39·1500/48100."""
+    from qftsynth.synth import _dc_gain_box
+
+    p = qs.load_spec(qs.__path__[0] + "/../examples/fip_paper.toml")
+    values = p.plant.nominal_values()[None, :]
+    lo, hi = _dc_gain_box(p, p.controller, values, 0.0)
+    assert lo == pytest.approx(np.log10(1.429e7 / (300 * 219.3**2)), abs=1e-9)
+    assert hi == pytest.approx(np.log10(32.39 * 1500 / 48100), abs=1e-9)
+    lo2, hi2 = _dc_gain_box(p, p.controller, values, 0.01)
+    assert lo2 == pytest.approx(lo + 0.01 / 20) and hi2 == pytest.approx(hi - 0.01 / 20)
+    # without G's integrators the plant's zero at s = 0 leaves T(0) = 0: no box
+    from dataclasses import replace
+
+    assert _dc_gain_box(p, replace(p.controller, integrators=0, real_poles=3), values,
+                        0.0) is None
