@@ -60,10 +60,11 @@ def main() -> int:
                     help="screened random starts of the bounds stage")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-iter", type=int, default=300)
+    ap.add_argument("--max-seconds", type=float, default=120.0, help="IPOPT wall time per start")
     ap.add_argument("--root-decades", type=float, default=LoopShapeOptions().root_decades,
                     help="roots searched in [ω_min/10^d, ω_max·10^d] of the design "
                          "frequencies (the synthesizer's range by default)")
-    ap.add_argument("--random", type=int, default=8,
+    ap.add_argument("--random", type=int, default=6,
                     help="random starts of the relaxation itself (roots log-uniform over "
                          "the design band widened a decade, gain of the best bounds-stage "
                          "start), besides the bounds stage's distinct results and the hand "
@@ -135,7 +136,7 @@ def main() -> int:
         t1 = time.perf_counter()
         pol = polish_on_samples(problem, structure, sign, x0, ver_tpl, stab, lbx, ubx,
                                 margin_db=0.0, tracking_margin_db=0.0, stability_shift=shift,
-                                max_iter=args.max_iter)
+                                max_iter=args.max_iter, max_seconds=args.max_seconds)
         z = pol.zpk
         roots = (" ".join(f"{v:.4g}" for v in np.sort(np.abs(z.zeros))) + " / " +
                  " ".join(f"{v:.4g}" for v in np.sort(np.abs(z.poles))))

@@ -13,7 +13,7 @@ prefilter structure.  Returns: :class:`PrefilterFit`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,7 +21,8 @@ from .loopshape import Parametrization
 from .problem import PrefilterStructure, Problem
 from .tf import ZPK
 
-__all__ = ["PrefilterFit", "admissible_band", "fit_prefilter", "prefilter_root_range"]
+__all__ = ["PrefilterFit", "admissible_band", "fit_prefilter", "fit_prefilter_grown",
+           "prefilter_root_range"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,10 @@ class PrefilterFit:
     lo_db, hi_db : ndarray
         The admissible band of |F| on ``omega``.
     status : str
+    structure : PrefilterStructure
+        The structure fitted.
+    tried : tuple of (PrefilterStructure, clearance_db)
+        Every structure tried by :func:`fit_prefilter_grown`, in order.
     """
 
     zpk: ZPK
@@ -45,6 +50,8 @@ class PrefilterFit:
     lo_db: np.ndarray
     hi_db: np.ndarray
     status: str
+    structure: PrefilterStructure | None = None
+    tried: tuple = ()
 
 
 def admissible_band(problem: Problem, omega: np.ndarray, t_max: np.ndarray,
@@ -148,5 +155,25 @@ def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min:
         m_all = 20 * np.log10(np.abs(zpk.freqresp(w_all)))
         clearance = float(np.min(np.minimum(m_all - lo_all, hi_all - m_all)))
         if best is None or clearance > best.clearance_db:
-            best = PrefilterFit(zpk, clearance, w_all, lo_all, hi_all, status)
+            best = PrefilterFit(zpk, clearance, w_all, lo_all, hi_all, status, structure)
     return best
+
+
+def fit_prefilter_grown(problem: Problem, omega: np.ndarray, t_max: np.ndarray,
+                        t_min: np.ndarray, structure: PrefilterStructure | None = None, *,
+                        seed: int = 0, n_points: int = 160) -> PrefilterFit:
+    """:func:`fit_prefilter` over ``structure.growth()``: the smallest structure that
+    fits (clearance ≥ −tolerance), else the one that came closest. A given
+    ``[prefilter]`` is the only structure tried; the default grows."""
+    structure = structure or problem.prefilter or PrefilterStructure(given=False)
+    tol = problem.verification.tolerance_db
+    best = None
+    tried = []
+    for st in structure.growth():
+        fit = fit_prefilter(problem, omega, t_max, t_min, st, seed=seed, n_points=n_points)
+        tried.append((st, fit.clearance_db))
+        if best is None or fit.clearance_db > best.clearance_db + 1e-6:
+            best = fit
+        if fit.clearance_db >= -tol:
+            break
+    return replace(best, tried=tuple(tried))

@@ -280,13 +280,17 @@ class ControllerStructure:
 class PrefilterStructure:
     """Prefilter structure (``[prefilter]``).
 
-    Default for a tracking problem without a ``[prefilter]`` table: two real poles.
+    Default for a tracking problem without a ``[prefilter]`` table: two real poles,
+    with ``given`` False. The synthesizer may then grow it (a real zero, then a
+    real pole, then a zero more) when two poles cannot follow the admissible band;
+    a given structure is kept as it is.
     """
 
     real_zeros: int = 0
     real_poles: int = 2
     complex_zeros: int = 0
     complex_poles: int = 0
+    given: bool = field(default=True, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("real_zeros", "real_poles", "complex_zeros", "complex_poles"):
@@ -307,6 +311,18 @@ class PrefilterStructure:
 
     def describe(self) -> str:
         return self.as_controller().describe()
+
+    def growth(self) -> list[PrefilterStructure]:
+        """The structures the synthesizer tries, smallest first: this one, and when it
+        was not given, with a real zero, then a real pole, then a real zero more."""
+        if self.given:
+            return [self]
+        out = [self]
+        for dz, dp in ((1, 0), (1, 1), (2, 1)):
+            out.append(PrefilterStructure(self.real_zeros + dz, self.real_poles + dp,
+                                          self.complex_zeros, self.complex_poles,
+                                          given=False))
+        return out
 
 
 @dataclass(frozen=True)
@@ -387,7 +403,7 @@ class Problem:
             check = _frequencies(self.check_omega, "check")
         object.__setattr__(self, "check_omega", check)
         if self.prefilter is None and self.has_tracking:
-            object.__setattr__(self, "prefilter", PrefilterStructure())
+            object.__setattr__(self, "prefilter", PrefilterStructure(given=False))
         if isinstance(self.plant.parameters, tuple) is False:
             raise SpecError("plant parameters must be a tuple of Parameter")
         for p in self.plant.parameters:

@@ -16,7 +16,7 @@ from .bounds import Bounds
 from .design import Design, _jsonable
 from .loopshape import LoopShapeOptions
 from .prefilter import admissible_band
-from .problem import Problem
+from .problem import PrefilterStructure, Problem
 from .templates import Templates
 from .verify import Report
 
@@ -229,6 +229,7 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
                 + (f" (grown up to order {problem.controller.max_order})"
                    if problem.controller.max_order else ""),
                 f"- structure of the result: {result.structure.describe()}",
+                *_prefilter_structure_lines(problem, design),
                 f"- design templates: {result.templates.n_plants} plants "
                 f"({result.templates.sampling}; plus plants added by refinement)",
                 f"- design frequencies after refinement: {result.bounds.omega.size} "
@@ -278,3 +279,24 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
                          title=f"qftsynth synth: {problem.name}", extra_sections=sections)
     (out / "report.md").write_text(md)
     return [out / "design.json", out / "report.md", *figures]
+
+
+def _prefilter_structure_lines(problem, design) -> list[str]:
+    """The prefilter structure searched and found (the default may have grown)."""
+    f = design.prefilter_zpk
+    if problem.prefilter is None or f is None:
+        return []
+
+    def counts(roots):
+        r = np.asarray(roots, complex)
+        return int(np.sum(np.abs(r.imag) <= 1e-9 * np.maximum(1.0, np.abs(r)))), \
+            int(np.sum(r.imag > 1e-9 * np.maximum(1.0, np.abs(r))))
+    rz, cz = counts(f.zeros)
+    rp, cp = counts(f.poles)
+    found = PrefilterStructure(rz, rp, cz, cp).describe()
+    searched = problem.prefilter.describe() + ("" if problem.prefilter.given else
+                                               " (the default; grown when it cannot "
+                                               "follow the admissible band)")
+    return [f"- prefilter structure searched: {searched}",
+            f"- prefilter structure of the result: {found}"]
+

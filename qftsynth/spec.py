@@ -221,7 +221,7 @@ class _Loader:
         if "prefilter" in data:
             prefilter = self.prefilter(data["prefilter"])
         elif has_tracking:
-            prefilter = PrefilterStructure()
+            prefilter = PrefilterStructure(given=False)
         hands = self.hand_designs(data.get("hand_designs", []))
         try:
             problem = Problem(name=name, plant=plant, specs=tuple(specs), design_omega=design,

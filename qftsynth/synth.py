@@ -34,8 +34,8 @@ from .loopshape import (
     shape_loop,
 )
 from .lti import pade_coefficients, trailing_zeros
-from .prefilter import PrefilterFit, fit_prefilter, prefilter_root_range
-from .problem import ControllerStructure, PrefilterStructure, Problem, Spec
+from .prefilter import PrefilterFit, fit_prefilter, fit_prefilter_grown, prefilter_root_range
+from .problem import ControllerStructure, Problem, Spec
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
 from .tf import ZPK
@@ -66,6 +66,8 @@ class SynthOptions:
         polish (IPOPT's wall time is capped by it).
     polish_handover_db : a bounds-stage G that fails by less than this (no
         unstable loop) is refined by the polish directly.
+    polish_slack_db : a joint G+F solve that misses its sampled constraints by at
+        most this much keeps its F, and G alone is reshaped from there.
     polish_hops : basin hopping after certification (off: no gain on the examples).
     stability_shift : closed-loop poles left of −shift·(lowest design frequency).
     """
@@ -87,6 +89,7 @@ class SynthOptions:
     polish_rounds: int = 8
     polish_seconds: float = 120.0  # time budget of the polish stage (IPOPT wall-time capped)
     polish_handover_db: float = 0.1  # a bound-stage G failing by less goes to the polish
+    polish_slack_db: float = 0.1  # a joint G+F solve this close goes on with F fixed
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
 
@@ -443,8 +446,9 @@ def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOpt
     if problem.has_tracking and best_overall is not None:
         rep = best_overall[1]
         say("prefilter: fitting F inside the admissible band …")
-        f_fit = fit_prefilter(problem, rep.omega, rep.spread["t_max"], rep.spread["t_min"],
-                              problem.prefilter, seed=opts.seed)
+        f_fit = fit_prefilter_grown(problem, rep.omega, rep.spread["t_max"],
+                                    rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+        _say_grown(f_fit, say)
         f = f_fit.zpk
         say(f"  F clearance {f_fit.clearance_db:+.3f} dB ({f_fit.status})")
     timings["prefilter"] = time.perf_counter() - t0
@@ -456,7 +460,7 @@ def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOpt
         say("  tracking fails between fit points: refitting on every band frequency")
         rep = best_overall[1]
         f_fit = fit_prefilter(problem, rep.omega, rep.spread["t_max"], rep.spread["t_min"],
-                              problem.prefilter, n_points=10_000, seed=opts.seed)
+                              f_fit.structure, n_points=10_000, seed=opts.seed)
         design = Design(g, f_fit.zpk, problem=problem.name, name="synth")
         report = verify(problem, design, n_jobs=opts.n_jobs)
     timings["verification"] += time.perf_counter() - t0
@@ -500,8 +504,9 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     f = None
     f_fit = None
     if problem.has_tracking:
-        f_fit = fit_prefilter(problem, g_rep.omega, g_rep.spread["t_max"],
-                              g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+        f_fit = fit_prefilter_grown(problem, g_rep.omega, g_rep.spread["t_max"],
+                                    g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+        _say_grown(f_fit, say)
         say(f"  polish: F clearance {f_fit.clearance_db:+.3f} dB")
         f = f_fit.zpk
     cand = Design(pol.zpk, f, problem=problem.name, name="synth")
@@ -514,7 +519,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         return None
     # F of this structure does not fit the polished G's band: shape both together
     # (G's start has the band its spread leaves; F's start, the best fit in it)
-    f_param = DCParametrization((problem.prefilter or PrefilterStructure()).as_controller())
+    f_param = DCParametrization(f_fit.structure.as_controller())
     f_lo, f_hi = prefilter_root_range(problem)
     dc_box = _dc_gain_box(problem, structure, state["values"], room)
     if dc_box is None and problem.tracking_spec.band[0] < state["omega"].min() and \
@@ -526,12 +531,16 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
                                          n_jobs=opts.n_jobs)
     found = None
     starts = [("the polished G", pol.x, f_fit.zpk)]
-    if certified and design.prefilter_zpk is not None:
-        starts.append(("the certified design", x0, design.prefilter_zpk))
+    if design.prefilter_zpk is not None:
+        starts.append(("the certified design" if certified else "the bounds-stage G", x0,
+                       design.prefilter_zpk))
     for label, xg, fz in starts:
         if found is not None:
             break  # (the second start is the fallback: each costs a time budget)
-        xf = f_param.of(fz)
+        try:
+            xf = f_param.of(fz)
+        except ValueError:
+            continue  # that F has another structure (the default grew since)
         lbf, ubf = f_param.bounds(f_lo, f_hi)
         if dc_box is not None:
             lbf[0], ubf[0] = dc_box
@@ -554,6 +563,13 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
                 f"frequencies, khf {20 * pj.log10_khf:.2f} dB")
             found = (cand, rep, pj)
     return found
+
+
+def _say_grown(fit: PrefilterFit, say) -> None:
+    """Say which default prefilter structures were tried before the fitted one."""
+    if len(fit.tried) > 1:
+        say("  prefilter structures tried: " + "; ".join(
+            f"{st.describe()} {c:+.3f} dB" for st, c in fit.tried))
 
 
 def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
@@ -584,6 +600,14 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         if not pol.feasible:
             say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
                 + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
+            if prefilter is not None and np.any(prefilter[2] < prefilter[3]) and \
+                    pol.nominal_stable and pol.max_violation_db <= opts.polish_slack_db:
+                # G and F together came close: keep that F and let G alone (exact
+                # Hessian) close the small gap on the same samples
+                say("  polish: small slack: reshaping G with this F")
+                x0 = pol.x
+                prefilter = (prefilter[0], pol.x_prefilter, pol.x_prefilter, pol.x_prefilter)
+                continue
             return None
         rep = verify(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
                                      name="synth"),

@@ -254,3 +254,34 @@ def test_dc_gain_box_is_the_tracking_band_at_dc():
 
     assert _dc_gain_box(p, replace(p.controller, integrators=0, real_poles=3), values,
                         0.0) is None
+
+
+def test_default_prefilter_grows_until_it_fits_and_a_given_one_does_not():
+    """With T = 1 for every plant the admissible band of |F| is the tracking band
+    itself: here 0.98…1.02 × (1 + s/2)/((1 + s/10)(1 + s/20)), which rises 14 dB
+    where two poles can only fall. That F (1 zero, 2 poles) lies inside with
+    20·log10(1.02) = 0.172 dB of clearance, so the best fit of that structure
+    has at least as much."""
+    from qftsynth.prefilter import fit_prefilter_grown
+    from qftsynth.problem import PrefilterStructure
+
+    shape = qs.ZPK(100.0, [-2.0], [-10.0, -20.0])  # DC gain 100·2/200 = 1
+    upper = qs.ZPK(1.02 * 100.0, [-2.0], [-10.0, -20.0])
+    lower = qs.ZPK(0.98 * 100.0, [-2.0], [-10.0, -20.0])
+    plant = qs.ExpressionPlant(["1"], ["1", "1"], [])
+    prob = qs.Problem(name="rising", plant=plant, design_omega=[1.0, 10.0],
+                      specs=[qs.Spec.tracking(upper, lower, band=(0.0, 50.0))])
+    assert prob.prefilter.given is False
+    w = np.logspace(-1, np.log10(50.0), 300)
+    ones = np.ones_like(w)
+    fit = fit_prefilter_grown(prob, w, ones, ones)
+    assert [c < 0 for _, c in fit.tried] == [True, False]  # two poles fail, + a zero fits
+    assert fit.structure == PrefilterStructure(real_zeros=1, real_poles=2)
+    assert fit.clearance_db >= 20 * np.log10(1.02) - 1e-3
+    assert np.all(np.abs(np.abs(fit.zpk.freqresp(w)) / np.abs(shape.freqresp(w)) - 1) < 0.021)
+    # a given [prefilter] is kept: the two poles come back, not fitting
+    given = qs.Problem(name="rising", plant=plant, design_omega=[1.0, 10.0],
+                       specs=[qs.Spec.tracking(upper, lower, band=(0.0, 50.0))],
+                       prefilter=PrefilterStructure(real_poles=2))
+    fit2 = fit_prefilter_grown(given, w, ones, ones)
+    assert len(fit2.tried) == 1 and fit2.clearance_db < 0
