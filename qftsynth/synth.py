@@ -66,8 +66,6 @@ class SynthOptions:
         polish (IPOPT's wall time is capped by it).
     polish_handover_db : a bounds-stage G that fails by less than this (no
         unstable loop) is refined by the polish directly.
-    polish_slack_db : a joint G+F solve that misses its sampled constraints by at
-        most this much keeps its F, and G alone is reshaped from there.
     polish_hops : basin hopping after certification (off: no gain on the examples).
     stability_shift : closed-loop poles left of −shift·(lowest design frequency).
     """
@@ -89,7 +87,6 @@ class SynthOptions:
     polish_rounds: int = 8
     polish_seconds: float = 120.0  # time budget of the polish stage (IPOPT wall-time capped)
     polish_handover_db: float = 0.1  # a bound-stage G failing by less goes to the polish
-    polish_slack_db: float = 0.1  # a joint G+F solve this close goes on with F fixed
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
 
@@ -600,14 +597,6 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         if not pol.feasible:
             say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
                 + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
-            if prefilter is not None and np.any(prefilter[2] < prefilter[3]) and \
-                    pol.nominal_stable and pol.max_violation_db <= opts.polish_slack_db:
-                # G and F together came close: keep that F and let G alone (exact
-                # Hessian) close the small gap on the same samples
-                say("  polish: small slack: reshaping G with this F")
-                x0 = pol.x
-                prefilter = (prefilter[0], pol.x_prefilter, pol.x_prefilter, pol.x_prefilter)
-                continue
             return None
         rep = verify(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
                                      name="synth"),
