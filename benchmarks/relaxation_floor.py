@@ -1,7 +1,7 @@
 """How low can khf go for a controller structure? A relaxation solved from many starts.
 
     python benchmarks/relaxation_floor.py [--example fip_paper | SPEC.toml] [--starts 28]
-                                          [--seed 0] [--max-iter 300]
+                                          [--random 4] [--hand] [--seed 0] [--max-iter 300]
 
 Every design certified with *some* prefilter satisfies, at each design
 frequency (the check grid contains them) and each plant of the verification
@@ -10,9 +10,9 @@ lower ≤ f_j·|T_i| ≤ upper with one free magnitude f_j per frequency (F's ow
 magnitude is one such choice). Nominal closed-loop stability holds too. This
 script solves that program (``loopshape.polish_on_samples`` with no margins,
 on templates of the verification plants, reduced to their boundaries) from
-every distinct feasible result of the synthesizer's own bounds stage, from the
-hand designs of the same structure and from random starts, and prints the khf
-each start reaches. A certified design of the structure cannot go below the
+every distinct feasible result of the synthesizer's own bounds stage and from
+random starts (``--hand``: the hand designs of the same structure too), and
+prints the khf each start reaches. A certified design of the structure cannot go below the
 program's global minimum; the printed minimum over starts estimates it (local
 solves of a non-convex program: an estimate, not a proof).
 
@@ -64,7 +64,10 @@ def main() -> int:
     ap.add_argument("--root-decades", type=float, default=LoopShapeOptions().root_decades,
                     help="roots searched in [ω_min/10^d, ω_max·10^d] of the design "
                          "frequencies (the synthesizer's range by default)")
-    ap.add_argument("--random", type=int, default=6,
+    ap.add_argument("--hand", action="store_true",
+                    help="start from the hand designs of the same structure too (the "
+                         "paper's FIP design ends infeasible after minutes)")
+    ap.add_argument("--random", type=int, default=4,
                     help="random starts of the relaxation itself (roots log-uniform over "
                          "the design band widened a decade, gain of the best bounds-stage "
                          "start), besides the bounds stage's distinct results and the hand "
@@ -103,7 +106,7 @@ def main() -> int:
         if key not in seen:
             seen.add(key)
             starts.append((f"bounds {k}", c.sign, c.x, 20 * c.log10_khf))
-    for hand in problem.hand_designs:
+    for hand in problem.hand_designs if args.hand else ():
         try:
             sign = 1 if hand.controller.gain > 0 else -1
             x = parameters_of(Parametrization(structure, sign), hand.controller)

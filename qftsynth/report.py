@@ -87,9 +87,10 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
         lines.append("- F(s): none given, checked with F = 1")
     lines += ["", "## Verification set", "",
               f"- plants: {report.sampling}",
-              f"- frequencies: {report.omega.size} log-spaced points, "
-              f"{report.omega.min():.4g} … {report.omega.max():.4g} rad/s (design frequencies "
-              "included)",
+              f"- frequencies: {report.omega.size} points, {report.omega.min():.4g} … "
+              f"{report.omega.max():.4g} rad/s: the check grid and the design frequencies"
+              + (", plus the additions listed in the notes" if any(
+                  "check grid added" in n for n in report.notes) else ""),
               f"- a spec is held when its worst excess is ≤ "
               f"{problem.verification.tolerance_db:g} dB", "",
               "## Specs", "", "| spec | meaning | worst excess (dB) | at ω (rad/s) | at "
