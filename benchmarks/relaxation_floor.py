@@ -23,9 +23,11 @@ repository's certificate, whatever the prefilter.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 import time
 from pathlib import Path
+from queue import Empty
 
 import numpy as np
 
@@ -53,6 +55,23 @@ def _problem(name: str) -> qs.Problem:
     return qs.load_spec(path)
 
 
+def _with_hard_limit(fn, seconds: float):
+    """fn() in a forked process, None if it has not returned after ``seconds``.
+    IPOPT's own wall-time cap is checked between iterations; from some starts one
+    iteration of the large polish program ran for many minutes."""
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=lambda: queue.put(fn()), daemon=True)
+    proc.start()
+    try:
+        return queue.get(timeout=seconds)
+    except Empty:
+        return None
+    finally:
+        proc.terminate()
+        proc.join()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--example", default="fip_paper", help="example name or spec file")
@@ -71,7 +90,7 @@ def main() -> int:
                     help="random starts of the relaxation itself (roots log-uniform over "
                          "the design band widened a decade, gain of the best bounds-stage "
                          "start), besides the bounds stage's distinct results and the hand "
-                         "designs of the same structure")
+                         "designs of the same structure)")
     args = ap.parse_args()
     print("command: python benchmarks/relaxation_floor.py " + " ".join(sys.argv[1:]))
     problem = _problem(args.example)
@@ -137,9 +156,18 @@ def main() -> int:
                                 ranges.zeta)
         lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
         t1 = time.perf_counter()
-        pol = polish_on_samples(problem, structure, sign, x0, ver_tpl, stab, lbx, ubx,
-                                margin_db=0.0, tracking_margin_db=0.0, stability_shift=shift,
-                                max_iter=args.max_iter, max_seconds=args.max_seconds)
+
+        def solve(sign=sign, x0=x0, lbx=lbx, ubx=ubx):
+            return polish_on_samples(problem, structure, sign, x0, ver_tpl, stab, lbx, ubx,
+                                     margin_db=0.0, tracking_margin_db=0.0,
+                                     stability_shift=shift, max_iter=args.max_iter,
+                                     max_seconds=args.max_seconds)
+
+        pol = _with_hard_limit(solve, args.max_seconds + 60.0)
+        if pol is None:
+            print(f"{label:>10} {start_db:9.2f} {'-':>11} {'stopped (hard time limit)':>34} "
+                  f"{time.perf_counter() - t1:5.0f}", flush=True)
+            continue
         z = pol.zpk
         roots = (" ".join(f"{v:.4g}" for v in np.sort(np.abs(z.zeros))) + " / " +
                  " ".join(f"{v:.4g}" for v in np.sort(np.abs(z.poles))))
