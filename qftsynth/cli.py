@@ -149,7 +149,9 @@ def _synth(args: argparse.Namespace) -> int:
                         **({"n_starts": args.starts} if args.starts else {}))
     t0 = time.perf_counter()
     _progress(f"synthesizing {problem.name}: controller {problem.controller.describe()}"
-              + (f", prefilter {problem.prefilter.describe()}" if problem.prefilter else ""))
+              + (f", prefilter {problem.prefilter.describe()}"
+                 + ("" if problem.prefilter.given else " (default; grown if it cannot fit)")
+                 if problem.prefilter else ""))
     result = run_synthesis(problem, options=opts,
                            progress=lambda s: _progress(f"[{time.perf_counter() - t0:6.1f} s] "
                                                         f"{s}"))

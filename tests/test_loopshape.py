@@ -285,3 +285,17 @@ def test_default_prefilter_grows_until_it_fits_and_a_given_one_does_not():
                        prefilter=PrefilterStructure(real_poles=2))
     fit2 = fit_prefilter_grown(given, w, ones, ones)
     assert len(fit2.tried) == 1 and fit2.clearance_db < 0
+
+
+def test_report_names_the_prefilter_structure_searched_and_found():
+    from qftsynth.report import _prefilter_structure_lines
+
+    plant = qs.ExpressionPlant(["1"], ["1", "1"], [])
+    prob = qs.Problem(name="p", plant=plant, design_omega=[1.0],
+                      specs=[qs.Spec.tracking(1.1, 0.9, band=(0.0, 1.0))])
+    f = qs.ZPK(3.0, [-1.0], [-2.0, "-3+4j", "-3-4j"])
+    lines = _prefilter_structure_lines(prob, qs.Design(qs.ZPK(1.0), f))
+    assert lines[0] == ("- prefilter structure searched: 2 real poles (the default; grown "
+                        "when it cannot follow the admissible band)")
+    assert lines[1] == ("- prefilter structure of the result: 1 real zero, 1 real pole, "
+                        "1 complex pole pair")
