@@ -559,6 +559,22 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
             say(f"  G and F certified on {rep.n_plants} plants × {rep.omega.size} "
                 f"frequencies, khf {20 * pj.log10_khf:.2f} dB")
             found = (cand, rep, pj)
+            left = state["deadline"] - time.perf_counter()
+            if left > 45.0:
+                # the refinement kept F fixed; with the time left, free F once more
+                # on every sample the refinement has gathered
+                say("  polish: time left: G and F again, F free, from the certified design")
+                xf2 = np.clip(pj.x_prefilter, lbf, ubf)
+                got2 = _polish_rounds(problem, structure, start.sign, pj.x,
+                                      np.minimum(lbx, pj.x), np.maximum(ubx, pj.x), room,
+                                      state, opts, say, prefilter=(f_param, xf2, lbf, ubf))
+                if got2 is not None and got2[0].log10_khf < pj.log10_khf - 1e-4:
+                    pj2 = got2[0]
+                    cand2 = Design(pj2.zpk, pj2.prefilter, problem=problem.name, name="synth")
+                    rep2 = verify(problem, cand2, n_jobs=opts.n_jobs)
+                    if rep2.certified:
+                        say(f"  G and F certified, khf {20 * pj2.log10_khf:.2f} dB")
+                        found = (cand2, rep2, pj2)
     return found
 
 
