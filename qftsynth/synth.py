@@ -531,6 +531,23 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     if design.prefilter_zpk is not None:
         starts.append(("the certified design" if certified else "the bounds-stage G", x0,
                        design.prefilter_zpk))
+    def attempt(xg, xf, lbf, ubf, best_log10):
+        """Shape G and F from (xg, xf), refine; (design, report, Polished) when it
+        certifies below ``best_log10``, else None."""
+        got = _polish_rounds(problem, structure, start.sign, xg, np.minimum(lbx, xg),
+                             np.maximum(ubx, xg), room, state, opts, say,
+                             prefilter=(f_param, xf, lbf, ubf))
+        if got is None or got[0].log10_khf >= best_log10 - 1e-4:
+            return None
+        pj = got[0]
+        cand = Design(pj.zpk, pj.prefilter, problem=problem.name, name="synth")
+        rep = verify(problem, cand, n_jobs=opts.n_jobs)
+        if not rep.certified:
+            return None
+        say(f"  G and F certified on {rep.n_plants} plants × {rep.omega.size} "
+            f"frequencies, khf {20 * pj.log10_khf:.2f} dB")
+        return cand, rep, pj
+
     for label, xg, fz in starts:
         if found is not None:
             break  # (the second start is the fallback: each costs a time budget)
@@ -545,36 +562,14 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         lbf, ubf = np.minimum(lbf, xf), np.maximum(ubf, xf)
         say(f"  polish: F does not fit; shaping G and F together from {label}")
         state["deadline"] = time.perf_counter() + opts.polish_seconds
-        got = _polish_rounds(problem, structure, start.sign, xg, np.minimum(lbx, xg),
-                             np.maximum(ubx, xg), room, state, opts, say,
-                             prefilter=(f_param, xf, lbf, ubf))
-        if got is None:
-            continue
-        pj, _ = got
-        if pj.log10_khf >= min(khf0, found[2].log10_khf if found else math.inf) - 1e-4:
-            continue
-        cand = Design(pj.zpk, pj.prefilter, problem=problem.name, name="synth")
-        rep = verify(problem, cand, n_jobs=opts.n_jobs)
-        if rep.certified:
-            say(f"  G and F certified on {rep.n_plants} plants × {rep.omega.size} "
-                f"frequencies, khf {20 * pj.log10_khf:.2f} dB")
-            found = (cand, rep, pj)
-            left = state["deadline"] - time.perf_counter()
-            if left > 45.0:
-                # the refinement kept F fixed; with the time left, free F once more
-                # on every sample the refinement has gathered
-                say("  polish: time left: G and F again, F free, from the certified design")
-                xf2 = np.clip(pj.x_prefilter, lbf, ubf)
-                got2 = _polish_rounds(problem, structure, start.sign, pj.x,
-                                      np.minimum(lbx, pj.x), np.maximum(ubx, pj.x), room,
-                                      state, opts, say, prefilter=(f_param, xf2, lbf, ubf))
-                if got2 is not None and got2[0].log10_khf < pj.log10_khf - 1e-4:
-                    pj2 = got2[0]
-                    cand2 = Design(pj2.zpk, pj2.prefilter, problem=problem.name, name="synth")
-                    rep2 = verify(problem, cand2, n_jobs=opts.n_jobs)
-                    if rep2.certified:
-                        say(f"  G and F certified, khf {20 * pj2.log10_khf:.2f} dB")
-                        found = (cand2, rep2, pj2)
+        found = attempt(xg, xf, lbf, ubf, khf0)
+        if found is not None and state["deadline"] - time.perf_counter() > 45.0:
+            # the refinement kept F fixed; with the time left (same budget), free F
+            # once more on every sample the refinement has gathered
+            say("  polish: time left: G and F again, F free, from the certified design")
+            pj = found[2]
+            again = attempt(pj.x, np.clip(pj.x_prefilter, lbf, ubf), lbf, ubf, pj.log10_khf)
+            found = again or found
     return found
 
 
