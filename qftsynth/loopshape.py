@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -64,6 +64,10 @@ class LoopShapeOptions:
         widened by this many decades on each side.
     zeta : bounds on the damping of complex pairs.
     max_iter : IPOPT iterations per start.
+    first_iter : IPOPT iterations per start in a first pass; only when no start
+        is feasible after it do the unfinished starts go on, up to ``max_iter``
+        in all (starts that have not converged by then rarely become the best,
+        and most of the stage's time went into them).
     n_jobs : joblib workers; starts are split into one chunk per worker.
     stability_shift : closed-loop poles must lie left of −shift·ω_min (Routh on
         the shifted polynomial).
@@ -76,6 +80,7 @@ class LoopShapeOptions:
     root_decades: float = 2.0
     zeta: tuple[float, float] = (0.1, 1.5)
     max_iter: int = 1500
+    first_iter: int = 700
     n_jobs: int = 1
     stability_shift: float = 0.01
     hops: int = 16
@@ -429,6 +434,15 @@ def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: fl
     return routh
 
 
+# MUMPS (IPOPT's linear solver) settings. The polish's KKT systems have a few
+# dense columns (G's parameters touch every sampled point): QAMD ordering (6)
+# handles them, where the automatic choice took 3x as long; and IPOPT's default
+# workspace of 10x MUMPS's own estimate (1000 %) spent as much time again
+# allocating it at every factorization (MUMPS enlarges a short workspace itself).
+# toolbox_1, one polish solve of 31,445 points: 12-15 s with the defaults, 4.0-4.3 s.
+_MUMPS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 50}
+
+
 def _build_solver(data: _NLPData):
     import casadi as ca
 
@@ -610,27 +624,45 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
             progress("  no start stabilizes the nominal loop")
         return []
     hint = [_scale_hint(base.to_zpk(starts[0][2]), pn, pd) for pn, pd, _ in stability_polys]
+    first = min(options.first_iter, options.max_iter)
     data = _NLPData(base, omega, p0_db, p0_deg, fields, stability_polys, lbx, ubx,
-                    options.margin_db, options.max_iter, hint,
+                    options.margin_db, first, hint,
                     options.stability_shift * float(w_range[0] if w_range else omega.min()))
     workers = options.n_jobs if options.n_jobs > 0 else 2
-    n_chunks = max(1, min(len(starts), workers))
-    chunks = [starts[c::n_chunks] for c in range(n_chunks)]
-    hops = max(0, options.hops // n_chunks) if options.hops else 0
-    if n_chunks == 1:
-        results = [_solve_batch(data, chunks[0], options.hops, options.seed)]
-    else:
-        from joblib import Parallel, delayed
-
-        results = Parallel(n_jobs=n_chunks)(
-            delayed(_solve_batch)(data, c, hops, options.seed + 7919 * i)
-            for i, c in enumerate(chunks))
-    out = [c for r in results for c in r]
+    out = _solve_parallel(data, starts, workers, options.hops, options.seed)
+    unfinished = [i for i, c in enumerate(out) if c.status == "Maximum_Iterations_Exceeded"]
+    if first < options.max_iter and unfinished and not any(c.feasible for c in out):
+        if progress:
+            progress(f"  no start feasible after {first} iterations: {len(unfinished)} "
+                     f"unfinished ones go on (up to {options.max_iter} in all)")
+        more = _solve_parallel(replace(data, max_iter=options.max_iter - first),
+                               [(i, out[i].sign, out[i].x) for i in unfinished], workers, 0,
+                               options.seed)
+        for c in more:  # (each keeps its start's number and the iterations of both)
+            out[c.start] = replace(c, start=out[c.start].start,
+                                   iterations=c.iterations + out[c.start].iterations)
     if progress:
         best = _best([out])
         progress(f"  {len(out)} starts solved"
                  + (f", best khf {10 ** best.log10_khf:.6g}" if best else ", none feasible"))
     return out
+
+
+def _solve_parallel(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], workers: int,
+                    hops: int, seed: int) -> list[Candidate]:
+    """Every start solved, split into one chunk per worker (joblib), then ``hops``
+    basin-hopping rounds in all, split over the chunks."""
+    n_chunks = max(1, min(len(starts), workers))
+    chunks = [starts[c::n_chunks] for c in range(n_chunks)]
+    if n_chunks == 1:
+        return _solve_batch(data, chunks[0], hops, seed)
+    from joblib import Parallel, delayed
+
+    per_chunk = max(0, hops // n_chunks) if hops else 0
+    results = Parallel(n_jobs=n_chunks)(
+        delayed(_solve_batch)(data, c, per_chunk, seed + 7919 * i)
+        for i, c in enumerate(chunks))
+    return [c for r in results for c in r]
 
 
 def _best(results: list[list[Candidate]]) -> Candidate | None:
@@ -811,7 +843,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
                       max_iter: int = 300, max_seconds: float = 600.0,
-                      shape_prefilter: tuple | None = None
+                      shape_prefilter: tuple | None = None,
+                      always: np.ndarray | None = None
                       ) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
@@ -829,7 +862,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     the f_j are instead |F(jω_j)| of a prefilter whose parameters are variables
     too, so that tracking itself is imposed. Every constraint group (one spec at
     one frequency) has an elastic slack (exact penalty); the Routh conditions
-    stay hard. A start that does not meet a margin keeps the margin it has.
+    stay hard. A start that does not meet a margin keeps the margin it has, down to
+    a fifth of it.
 
     Parameters
     ----------
@@ -848,6 +882,10 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     shape_prefilter : (DCParametrization, xf0, lbf, ubf), optional
         Shape F of this parametrization together with G, from ``xf0`` within
         [lbf, ubf] (the result's ``prefilter``).
+    always : ndarray of int, optional
+        Template rows sampled at every frequency, on the boundary or not (the
+        plants a dense check found: the sampled boundary is a polygon through
+        template points, and a worst plant just inside it would stay unsampled).
 
     Returns
     -------
@@ -870,6 +908,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     for j in range(n_w):
         resp = templates.response[:, j]
         idx = np.union1d(template_boundary(resp), [templates.nominal_index])
+        if always is not None and len(always):
+            idx = np.union1d(idx, np.asarray(always, int))
         cols.append(np.full(idx.size, j))
         p_db.append(20.0 * np.log10(np.abs(resp[idx])))
         p_rad.append(np.angle(resp[idx]))
@@ -974,10 +1014,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             f_cur[k] = 0.5 * ((up[k] - tj.max()) + (lo[k] - tj.min()))
     # F's parameters free (lbf = ubf fixes F: the program is then G's alone)
     f_free = shape_prefilter is not None and bool(np.any(f_lo < f_hi))
-    # a group the start violates keeps only the margin the start leaves it (never
-    # beyond the spec itself): the start is then feasible, which keeps IPOPT's
-    # small-barrier warm start in its basin
-    give = np.clip(group_max(excess(x_cur, f_cur))[group], 0.0, limit_margin)
+    # a group the start violates keeps only the margin the start leaves it, but at
+    # least a fifth of its margin: the start is then (nearly) feasible, which keeps
+    # IPOPT's small-barrier warm start in its basin, and a solution on the relaxed
+    # limit (within IPOPT's constraint tolerance) still holds the spec strictly
+    give = np.clip(group_max(excess(x_cur, f_cur))[group], 0.0, 0.8 * limit_margin)
     limit = limit + give
     pick = ca.DM(ca.Sparsity.triplet(limit.size, n_groups, list(range(limit.size)),
                                      group.tolist()), 1.0)
@@ -1004,7 +1045,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         # with F's roots in the program the exact Hessian is far from convex
         # and IPOPT regularizes it into tiny steps; quasi-Newton does not stall
         "ipopt.hessian_approximation": "limited-memory" if f_free else "exact",
-        "ipopt.max_wall_time": max(1.0, float(max_seconds))})
+        "ipopt.max_wall_time": max(1.0, float(max_seconds)), **_MUMPS})
     # slacks start at each group's violation (a feasible start for IPOPT)
     s0 = group_max(excess(x_cur, f_cur)) + 1e-4
     res = solver(x0=np.concatenate([x_cur, f_cur, s0]),

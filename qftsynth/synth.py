@@ -246,7 +246,9 @@ def _run_once(problem: Problem, opts: SynthOptions,
         say(f"  infeasible: {inf.spec} at ω = {inf.omega:g}: {inf.reason}")
 
     structures = _structures(problem.controller)
-    signs = [1, -1] if problem.controller.sign == "auto" else [int(problem.controller.sign)]
+    signs, why = controller_signs(problem, structures[0])
+    if why:
+        say(f"controller {why}")
     ls_opts = LoopShapeOptions(margin_db=opts.margin_db, n_starts=opts.n_starts,
                                seed=opts.seed, n_jobs=opts.n_jobs)
     timings["loop shaping"] = 0.0
@@ -580,6 +582,18 @@ def _say_grown(fit: PrefilterFit, say) -> None:
             f"{st.describe()} {c:+.3f} dB" for st, c in fit.tried))
 
 
+# A refinement round that corrects the last polish solution keeps every parameter
+# within this much of it (log10 of a root or the gain, or ζ): a small correction
+# is all it needs, and over the whole range IPOPT sometimes left for a far worse
+# basin (toolbox_1: 111.31 → 116.37 dB; fip_paper: 190.04 → 234.61 dB)
+_LOCAL_STEP = 0.1
+_LOCAL_DB = 0.5  # ... when it fails by at most this much (no unstable closed loop)
+
+# The polish refines until every excess is at most 0 dB (CONTRACT: "≤ 0 means held"),
+# not only within the problem's tolerance_db, which is there for printed hand designs.
+_POLISH_TARGET_DB = 0.0
+
+
 def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                    x0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, room: float,
                    state: dict, opts: SynthOptions, say, prefilter: tuple | None = None
@@ -590,16 +604,28 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
     ``state`` carries the sampled frequencies, plants and stability plants between
     calls, and the deadline."""
     shift = opts.stability_shift * float(problem.design_omega.min())
+
+    def solve(x_start, lo, hi, prefilter):
+        return polish_on_samples(problem, structure, sign, x_start, state["tpl"], state["stab"],
+                                 lo, hi, margin_db=opts.polish_margin_db,
+                                 tracking_margin_db=room, stability_shift=shift,
+                                 max_iter=150 if prefilter is None else 300,
+                                 shape_prefilter=prefilter, always=state.get("always"),
+                                 max_seconds=state["deadline"] - time.perf_counter())
+
+    local = False  # re-solve within _LOCAL_STEP of the last solution
     for rnd in range(opts.polish_rounds):
         if time.perf_counter() > state["deadline"]:
             say(f"  polish: time budget ({opts.polish_seconds:g} s) spent")
             return None
-        pol = polish_on_samples(problem, structure, sign, x0, state["tpl"], state["stab"],
-                                lbx, ubx, margin_db=opts.polish_margin_db,
-                                tracking_margin_db=room, stability_shift=shift,
-                                max_iter=150 if prefilter is None else 300,
-                                shape_prefilter=prefilter,
-                                max_seconds=state["deadline"] - time.perf_counter())
+        if local:
+            pol = solve(x0, np.maximum(lbx, x0 - _LOCAL_STEP), np.minimum(ubx, x0 + _LOCAL_STEP),
+                        prefilter)
+            if not pol.feasible:
+                say("  polish: not met near the last solution; again over the whole range")
+                pol = solve(x0, lbx, ubx, prefilter)
+        else:
+            pol = solve(x0, lbx, ubx, prefilter)
         what = "" if prefilter is None else " (G and F)" if np.any(prefilter[2] < prefilter[3]) \
             else " (G, F fixed)"
         say(f"polish {rnd}{what}: {pol.n_points} sampled "
@@ -612,31 +638,51 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         rep = verify(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
                                      name="synth"),
                      time_domain=False, n_jobs=opts.n_jobs)
-        failures = _failures(problem, rep, tracking=prefilter is not None)
+        with_f = prefilter is not None
+        failures = _failures(problem, rep, tracking=with_f, tol=_POLISH_TARGET_DB)
         if not failures:
             return pol, rep
         say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
         new_w = _new_frequencies(problem, rep, state["omega"], opts.max_new_frequencies,
-                                 neighbours=2, tracking=prefilter is not None)
-        new_rows = _new_plants(problem, rep, state["values"], tracking=prefilter is not None)
+                                 neighbours=2, tracking=with_f, tol=_POLISH_TARGET_DB)
+        new_rows = _new_plants(problem, rep, state["values"], tracking=with_f,
+                               tol=_POLISH_TARGET_DB)
+        # a failing plant already among the samples is sampled at every frequency
+        # from now on, on its template's boundary or not
+        known = _known_plants(problem, rep, state["values"], tracking=with_f,
+                              tol=_POLISH_TARGET_DB)
+        known = np.setdiff1d(known, state.get("always", np.zeros(0, int)))
+        if known.size:
+            state["always"] = np.concatenate([state.get("always", np.zeros(0, int)), known])
         if rep.n_unstable:
             worst = rep.unstable_indices[np.argsort(
                 -rep.max_pole_real[rep.unstable_indices])][:3]
             state["stab"] += [_stability_poly(problem, rep.parameters[i], structure)
                               for i in worst]
-        if not new_w.size and not new_rows and not rep.n_unstable:
-            return None
+        if not new_w.size and not new_rows and not known.size and not rep.n_unstable:
+            # nothing left to sample: a design held within tolerance_db is kept
+            return None if _failures(problem, rep, tracking=with_f) else (pol, rep)
         state["omega"] = np.union1d(state["omega"], new_w)
         if new_rows:
+            n_have = state["values"].shape[0]
             state["values"] = np.vstack([state["values"]] + [r[None, :] for r in new_rows])
+            state["always"] = np.concatenate([state.get("always", np.zeros(0, int)),
+                                              np.arange(n_have, state["values"].shape[0])])
         state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
                                          n_jobs=opts.n_jobs)
-        if prefilter is not None:
+        if with_f:
             # G and F together: go on from this round's solution with F fixed (F fits
             # there; the failures left between the samples are small, and G alone,
             # with its exact Hessian, corrects them in a fraction of the time)
-            x0 = pol.x
+            x0, local = pol.x, True
             prefilter = (prefilter[0], pol.x_prefilter, pol.x_prefilter, pol.x_prefilter)
+        elif not rep.n_unstable and max(f[1] for f in failures) <= _LOCAL_DB:
+            # G alone, failing by a little: a small correction of this round's
+            # solution (a re-solve from the first start, or over the whole range,
+            # may wander to another basin)
+            x0, local = pol.x, True
+        else:
+            local = False
     return None
 
 
@@ -717,6 +763,73 @@ def _dc_gain_box(problem: Problem, structure: ControllerStructure, values: np.nd
     return math.log10(lo) + m / 20.0, math.log10(hi) - m / 20.0
 
 
+def controller_signs(problem: Problem, structure: ControllerStructure
+                     ) -> tuple[list[int], str]:
+    """The signs of G to search, and why when "auto" settles on one.
+
+    G's roots all lie in the left half plane, so its numerator and denominator
+    (integrators divided out) have positive coefficients. With L strictly proper,
+    the characteristic function c(s) = d(s) + sign(G)·|K|·n(s)·e^(−sτ) of the
+    nominal loop (common factors s cancelled) is real on the positive real axis
+    and has the sign of a, the plant denominator's leading coefficient, as
+    s → +∞. Where c(0) cannot have that sign, c has a real root s > 0. That
+    settles the sign in two cases:
+
+    - the loop keeps an integrator: c(0) has the sign of sign(G)·b, with b the
+      plant numerator's lowest nonzero coefficient;
+    - L(0) is finite and a disturbance spec whose band starts at 0 asks
+      |S(0)| = 1/|1 + L(0)| < 1: then L(0) > 0 or L(0) < −2, and of those only the
+      one with c(0) of the sign of a is stable, which again asks sign(G)·b·a > 0.
+
+    In either case only sign(G) = sign(a·b) can stabilize the nominal loop;
+    otherwise (or for a plant without polynomial form) both signs are searched."""
+    if problem.controller.sign != "auto":
+        return [int(problem.controller.sign)], ""
+    nominal = problem.plant.nominal_values()
+    try:
+        pn, pd, cancel = _stability_poly(problem, nominal, structure)
+    except NotImplementedError:
+        return [1, -1], ""
+    kn = int(trailing_zeros(pn[None, :])[0])
+    kd = int(trailing_zeros(pd[None, :])[0])
+    integrators_left = kd + structure.integrators - cancel
+    relative_degree = (pd.size - 1 + structure.n_poles) - (pn.size - 1 + structure.n_zeros)
+    if relative_degree < 1:
+        return [1, -1], ""
+    b, a = pn[pn.size - 1 - kn], pd[0]
+    sign = 1 if a * b > 0 else -1
+    if integrators_left >= 1:
+        why = "the nominal loop keeps an integrator"
+    elif cancel == kn:  # L(0) finite and nonzero
+        why = _dc_sensitivity_spec(problem, pn, pd, kn, kd)
+        if not why:
+            return [1, -1], ""
+    else:
+        return [1, -1], ""
+    return [sign], (f"sign {sign:+d} (\"auto\"): {why}, so sign {-sign:+d} would leave a "
+                    "closed-loop pole on the positive real axis")
+
+
+def _dc_sensitivity_spec(problem: Problem, pn: np.ndarray, pd: np.ndarray, kn: int,
+                         kd: int) -> str:
+    """Why a spec asks |S(0)| < 1 of the nominal loop, or "" if none does."""
+    zero = np.zeros(1)
+    for spec in problem.specs:
+        if spec.band[0] > 0:
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w0 = float(spec.upper_mag(zero)[0])
+        if spec.kind == "output_disturbance":
+            s0 = w0
+        elif spec.kind == "input_disturbance" and kn == kd:
+            s0 = w0 / abs(pn[pn.size - 1 - kn] / pd[pd.size - 1 - kd])
+        else:
+            continue
+        if np.isfinite(s0) and s0 < 1.0:
+            return f"the {spec.name} spec asks |S(0)| <= {s0:.3g} < 1"
+    return ""
+
+
 def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStructure
                     ) -> tuple[np.ndarray, np.ndarray, int]:
     """(num, den, s-factors cancelled in L) of one plant, Padé for a delay."""
@@ -739,12 +852,13 @@ def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStru
     return pn, pd, cancel
 
 
-def _failures(problem: Problem, report: Report, tracking: bool = False
-              ) -> list[tuple[str, float, float]]:
-    """What fails: every closed loop must be stable, and every spec hold. With
-    ``tracking`` False the design is G alone: tracking is then the spread (a
-    prefilter can fit), not the tracking check itself."""
-    tol = problem.verification.tolerance_db
+def _failures(problem: Problem, report: Report, tracking: bool = False,
+              tol: float | None = None) -> list[tuple[str, float, float]]:
+    """What fails: every closed loop must be stable, and every spec hold (excess at
+    most ``tol``, by default the problem's ``tolerance_db``). With ``tracking``
+    False the design is G alone: tracking is then the spread (a prefilter can
+    fit), not the tracking check itself."""
+    tol = problem.verification.tolerance_db if tol is None else tol
     out = [(c.spec, c.worst_excess_db, c.at_frequency) for c in report.checks
            if (tracking or c.kind != "tracking") and c.worst_excess_db > tol]
     if not tracking and report.spread is not None and report.spread["worst_db"] > tol:
@@ -757,12 +871,13 @@ def _failures(problem: Problem, report: Report, tracking: bool = False
 
 
 def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: int,
-                     neighbours: int = 0, tracking: bool = False) -> np.ndarray:
+                     neighbours: int = 0, tracking: bool = False,
+                     tol: float | None = None) -> np.ndarray:
     """Local maxima of each failing spec's excess over frequency (worst first), each
     with ``neighbours`` frequencies on either side, 0.008 decade apart (a peak such as
     a resonance moves a little as G is reshaped around it). ``tracking``: the
     tracking check itself (a design with F) instead of the spread."""
-    tol = problem.verification.tolerance_db
+    tol = problem.verification.tolerance_db if tol is None else tol
     cands: list[tuple[float, float]] = []
     curves = [c.excess_by_frequency for c in report.checks
               if c.kind != "tracking" or tracking]
@@ -791,15 +906,26 @@ def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: 
     return np.array(out)
 
 
-def _new_plants(problem: Problem, report: Report, have: np.ndarray, tracking: bool = False
-                ) -> list[np.ndarray]:
-    rows = []
-    tol = problem.verification.tolerance_db
-    for c in report.checks:
-        if (c.kind == "tracking" and not tracking) or c.worst_excess_db <= tol or \
-                not c.at_parameters:
-            continue
-        row = np.array([c.at_parameters[k] for k in problem.plant.names])
-        if not np.any(np.all(np.isclose(have, row[None, :]), axis=1)):
-            rows.append(row)
-    return rows
+def _failing_plants(problem: Problem, report: Report, tracking: bool = False,
+                    tol: float | None = None) -> list[np.ndarray]:
+    """The worst plant (parameter row) of every failing check."""
+    tol = problem.verification.tolerance_db if tol is None else tol
+    return [np.array([c.at_parameters[k] for k in problem.plant.names])
+            for c in report.checks
+            if not (c.kind == "tracking" and not tracking) and c.worst_excess_db > tol
+            and c.at_parameters]
+
+
+def _known_plants(problem: Problem, report: Report, have: np.ndarray,
+                  tracking: bool = False, tol: float | None = None) -> np.ndarray:
+    """Rows of ``have`` that are the worst plant of a failing check."""
+    out = [np.flatnonzero(np.all(np.isclose(have, row[None, :]), axis=1))
+           for row in _failing_plants(problem, report, tracking, tol)]
+    return np.unique(np.concatenate(out)).astype(int) if out else np.zeros(0, int)
+
+
+def _new_plants(problem: Problem, report: Report, have: np.ndarray, tracking: bool = False,
+                tol: float | None = None) -> list[np.ndarray]:
+    """The worst plants of the failing checks that ``have`` does not hold yet."""
+    return [row for row in _failing_plants(problem, report, tracking, tol)
+            if not np.any(np.all(np.isclose(have, row[None, :]), axis=1))]

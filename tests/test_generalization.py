@@ -41,4 +41,6 @@ def test_uncertain_delay_is_certified():
     assert result.certified, result.diagnosis
     report = qs.verify(problem, result.design, time_domain=False)
     assert report.certified
+    # the synthesizer aims below every bound, not only within tolerance_db
+    assert max(c.worst_excess_db for c in report.checks) <= 0.0
     assert any("Padé" in n for n in report.notes)

@@ -7,6 +7,8 @@ certificate of the synthesized design).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -115,6 +117,8 @@ def test_small_problem_is_synthesized_and_certified():
     assert res.certified, res.diagnosis
     again = qs.verify(prob, res.design, time_domain=False)
     assert again.certified
+    # the synthesizer aims below every bound, not only within tolerance_db
+    assert max(c.worst_excess_db for c in again.checks) <= 0.0
     assert res.design.high_frequency_gain > 0
 
 
@@ -250,8 +254,6 @@ def test_dc_gain_box_is_the_tracking_band_at_dc():
     lo2, hi2 = _dc_gain_box(p, p.controller, values, 0.01)
     assert lo2 == pytest.approx(lo + 0.01 / 20) and hi2 == pytest.approx(hi - 0.01 / 20)
     # without G's integrators the plant's zero at s = 0 leaves T(0) = 0: no box
-    from dataclasses import replace
-
     assert _dc_gain_box(p, replace(p.controller, integrators=0, real_poles=3), values,
                         0.0) is None
 
@@ -299,3 +301,70 @@ def test_report_names_the_prefilter_structure_searched_and_found():
                         "when it cannot follow the admissible band)")
     assert lines[1] == ("- prefilter structure of the result: 1 real zero, 1 real pole, "
                         "1 complex pole pair")
+
+
+def _random_g(structure, sign, rng):
+    """A random G of the structure: left-half-plane roots over four decades."""
+    zeros = list(-10 ** rng.uniform(-2, 2, structure.real_zeros))
+    poles = [0.0] * structure.integrators + list(-10 ** rng.uniform(-2, 2, structure.real_poles))
+    for _ in range(structure.complex_zeros):
+        wn, z = 10 ** rng.uniform(-2, 2), rng.uniform(0.1, 1.5)
+        zeros += list(np.roots([1, 2 * z * wn, wn * wn]))
+    for _ in range(structure.complex_poles):
+        wn, z = 10 ** rng.uniform(-2, 2), rng.uniform(0.1, 1.5)
+        poles += list(np.roots([1, 2 * z * wn, wn * wn]))
+    return qs.ZPK(sign * 10 ** rng.uniform(-3, 6), zeros, poles)
+
+
+@pytest.mark.parametrize("num, den, integrators, s_dc, expected", [
+    (["k*a"], ["1", "a", "0"], 0, None, [1]),        # toolbox 2: k a/(s(s+a))
+    (["-k"], ["1", "a", "0"], 1, None, [-1]),        # negative gain, integrators in both
+    (["k", "0"], ["1", "a", "-a"], 2, None, [1]),    # zero at s = 0 cancels one of G's two
+    (["k"], ["1", "a", "a"], 0, None, [1, -1]),      # type 0: a small negative gain is stable
+    (["k", "0"], ["1", "a", "-a"], 1, None, [1, -1]),  # the zero cancels G's integrator
+    (["k"], ["1", "a", "a"], 0, 0.3, [1]),           # type 0, |S(0)| <= 0.3 asked
+    (["k"], ["1", "a", "a"], 0, 2.0, [1, -1]),       # |S(0)| <= 2: no help
+    (["k"], ["1", "a", "-a"], 0, 0.3, [1]),          # unstable: L(0) < -2 with sign +1
+    (["-k"], ["1", "a", "-a"], 0, 0.3, [-1]),
+])
+def test_auto_sign_is_settled_only_when_the_other_sign_cannot_work(num, den, integrators,
+                                                                  s_dc, expected):
+    """Oracle: closed-loop roots (numpy) of random left-half-plane G of the rejected
+    sign: each has a root with positive real part, or (with a DC sensitivity spec)
+    misses |S(0)| <= s_dc."""
+    from qftsynth.synth import controller_signs
+
+    structure = qs.ControllerStructure(integrators=integrators, real_zeros=1, real_poles=1,
+                                       complex_poles=1)
+    plant = qs.ExpressionPlant(num, den, [qs.Parameter("k", 1.0, 2.0),
+                                          qs.Parameter("a", 1.0, 3.0)])
+    specs = [qs.Spec.stability(1.3)]
+    if s_dc is not None:
+        specs.append(qs.Spec.output_disturbance(s_dc, band=(0.0, 1.0)))
+    prob = qs.Problem(name="sign", plant=plant, specs=specs,
+                      design_omega=[0.1, 1.0, 10.0], controller=structure)
+    signs, why = controller_signs(prob, structure)
+    assert signs == expected
+    assert bool(why) == (len(signs) == 1)
+    if len(signs) == 1:
+        pn, pd = (np.array(p[0]) for p in plant.polynomials(plant.nominal_values()[None, :]))
+        rng = np.random.default_rng(3)
+
+        def works(sign):
+            g = _random_g(structure, sign, rng)
+            gn, gd = g.num_den()
+            char = np.polyadd(np.polymul(pn, gn), np.polymul(pd, gd))
+            char = np.trim_zeros(np.trim_zeros(char, "f"), "b")  # exact s factors cancel
+            if np.roots(char).real.max() >= 0:
+                return False
+            if s_dc is None:
+                return True
+            loop0 = np.polyval(pn, 0.0) * g.freqresp(np.zeros(1))[0] / np.polyval(pd, 0.0)
+            return abs(1.0 / (1.0 + loop0)) <= s_dc
+
+        assert not any(works(-signs[0]) for _ in range(400))
+        # the kept sign does work for some of them (the check above is not vacuous)
+        assert any(works(signs[0]) for _ in range(400))
+    # a given sign is kept as it is
+    fixed = replace(structure, sign=-1)
+    assert controller_signs(replace(prob, controller=fixed), fixed) == ([-1], "")
