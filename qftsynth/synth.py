@@ -295,6 +295,16 @@ def _run_once(problem: Problem, opts: SynthOptions,
                                     w_range=(problem.design_omega.min(),
                                              problem.design_omega.max()),
                                     progress=lambda s: say(s))
+            if rnd > 0 and not any(c.feasible for c in cands):
+                # the refined bounds cut every warm start off: fresh starts, once
+                say("  no warm start meets the refined bounds: searching again from "
+                    f"{opts.n_starts} fresh starts")
+                cands += shape_loop(structure, signs, fields, p0, stab,
+                                    replace(ls_opts, n_starts=opts.n_starts,
+                                            seed=opts.seed + 500 + rnd, margin_db=margin),
+                                    w_range=(problem.design_omega.min(),
+                                             problem.design_omega.max()),
+                                    progress=lambda s: say(s))
             timings["loop shaping"] += time.perf_counter() - t0
             solver_stats["starts"] += len(cands)
             solver_stats["iterations"] += sum(c.iterations for c in cands)
@@ -308,9 +318,7 @@ def _run_once(problem: Problem, opts: SynthOptions,
                 info["result"] = "no start met the bounds at the design frequencies"
                 rounds.append(info)
                 say(f"round {rnd}: no feasible start ({len(cands)} starts)")
-                if rnd == 0:
-                    break
-                # keep the previous best and stop refining this structure
+                # (after round 0: the previous best is kept) stop refining this structure
                 break
             best = feas[0]
             info["khf"] = float(10 ** best.log10_khf)
