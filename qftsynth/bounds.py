@@ -689,9 +689,12 @@ def _tracking_bound(tau: np.ndarray, theta: np.ndarray, psi: np.ndarray, delta: 
     |T_i|² ≤ δ²|T_k|² with L_i = l·τ_i e^{j(ψ+θ_i)} is
     τ_i²τ_k²(δ²−1) l² + 2 τ_iτ_k(δ²τ_k cos_i − τ_i cos_k) l + (δ²τ_k² − τ_i²) ≥ 0.
     """
-    if tau.size < 2:
+    if tau.size < 2 or delta < 1.0:
         out = np.full((psi.size, k_max, 2), np.nan)
-        if tau.size == 1 and delta < 1.0:  # the pair (i, i): |T|/|T| = 1 > δ everywhere
+        if tau.size >= 1 and delta < 1.0:
+            # the pair (i, i): |T|/|T| = 1 > δ everywhere (the pair quadratics of
+            # distinct plants forbid everything too, but for identical plants they
+            # left a gap of 0.2 mdB where the loop passes through −1, T = ∞)
             out[:, 0, 0] = 0.0
             out[:, 0, 1] = np.inf
         return out

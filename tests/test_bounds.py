@@ -404,6 +404,19 @@ def test_adding_plants_never_shrinks_the_bound(spec, rel, extra):
     assert _contains(large, small)
 
 
+def test_tracking_narrower_than_one_forbids_everything_with_identical_plants():
+    """The counterexample hypothesis found for the property above: δ = 1/1.5 < 1 and
+    the same plant twice, 2 dB above the nominal. Every loop is forbidden (the pair
+    (i, i) has |T|/|T| = 1 > δ); the pair quadratics once left a gap where
+    L_i = −1 (phase −180°, |l| = −2 dB)."""
+    rel = np.array([10 ** (2.0 / 20)], complex)
+    both = np.concatenate([rel, rel])
+    bound = spec_bound(qs.Spec.tracking(1.0, 1.5), both, 0.8 * np.abs(both), 0.8, 1.0,
+                       PHASES_24, k_max=10)
+    for row in bound:
+        assert _pieces(row).tolist() == [[-np.inf, np.inf]]
+
+
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=_kind_spec, rel=_template(2, 8), phase_index=st.integers(0, 23))
 def test_random_templates_match_oracle(spec, rel, phase_index):
