@@ -434,12 +434,11 @@ def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: fl
     return routh
 
 
-# MUMPS (IPOPT's linear solver) settings. The polish's KKT systems have a few
-# dense columns (G's parameters touch every sampled point): QAMD ordering (6)
-# handles them, where the automatic choice took 3x as long; and IPOPT's default
-# workspace of 10x MUMPS's own estimate (1000 %) spent as much time again
-# allocating it at every factorization (MUMPS enlarges a short workspace itself).
-# toolbox_1, one polish solve of 31,445 points: 12-15 s with the defaults, 4.0-4.3 s.
+# MUMPS (IPOPT's linear solver) settings for the polish. Its KKT systems have a few
+# dense columns (G's parameters touch every sampled point), which QAMD ordering (6)
+# handles; IPOPT's default workspace of 10x MUMPS's own estimate (1000 %) is
+# allocated at every factorization (MUMPS enlarges a short one itself).
+# python benchmarks/bench_polish.py: toolbox_1, 16,787 points, 5.37 s -> 1.89 s.
 _MUMPS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 50}
 
 

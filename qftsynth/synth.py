@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
@@ -275,36 +276,27 @@ def _run_once(problem: Problem, opts: SynthOptions,
             fields = bound_fields(bnd, phase_step_deg=360.0 / opts.n_phase, dilation_deg=0.0)
             p0 = bnd.nominal_response
             t0 = time.perf_counter()
+
+            search = partial(shape_loop, structure, signs, fields, p0, stab,
+                             w_range=(problem.design_omega.min(), problem.design_omega.max()),
+                             progress=say)
+            ls_round = replace(ls_opts, margin_db=margin)
             # refinement rounds start from the previous solutions only
-            n_starts = opts.n_starts if rnd == 0 else 0
-            cands = shape_loop(structure, signs, fields, p0, stab,
-                               replace(ls_opts, n_starts=n_starts, seed=opts.seed + rnd,
-                                       margin_db=margin, hops=ls_opts.hops if rnd == 0
-                                       else 4),
-                               warm=warm, w_range=(problem.design_omega.min(),
-                                                   problem.design_omega.max()),
-                               progress=lambda s: say(s))
+            cands = search(replace(ls_round, n_starts=opts.n_starts if rnd == 0 else 0,
+                                   seed=opts.seed + rnd, hops=ls_opts.hops if rnd == 0 else 4),
+                           warm=warm)
             if rnd == 0 and not any(c.feasible for c in cands):
                 # hard problems (open-loop unstable plants, tight tracking) leave most
                 # random starts without a stabilizing gain: widen the search once
                 say("  no feasible start: searching again with four times the starts")
-                cands += shape_loop(structure, signs, fields, p0, stab,
-                                    replace(ls_opts, n_starts=4 * opts.n_starts,
-                                            seed=opts.seed + 1000, margin_db=margin,
-                                            hops=2 * ls_opts.hops),
-                                    w_range=(problem.design_omega.min(),
-                                             problem.design_omega.max()),
-                                    progress=lambda s: say(s))
+                cands += search(replace(ls_round, n_starts=4 * opts.n_starts,
+                                        seed=opts.seed + 1000, hops=2 * ls_opts.hops))
             if rnd > 0 and not any(c.feasible for c in cands):
                 # the refined bounds cut every warm start off: fresh starts, once
                 say("  no warm start meets the refined bounds: searching again from "
                     f"{opts.n_starts} fresh starts")
-                cands += shape_loop(structure, signs, fields, p0, stab,
-                                    replace(ls_opts, n_starts=opts.n_starts,
-                                            seed=opts.seed + 500 + rnd, margin_db=margin),
-                                    w_range=(problem.design_omega.min(),
-                                             problem.design_omega.max()),
-                                    progress=lambda s: say(s))
+                cands += search(replace(ls_round, n_starts=opts.n_starts,
+                                        seed=opts.seed + 500 + rnd))
             timings["loop shaping"] += time.perf_counter() - t0
             solver_stats["starts"] += len(cands)
             solver_stats["iterations"] += sum(c.iterations for c in cands)
@@ -366,7 +358,7 @@ def _run_once(problem: Problem, opts: SynthOptions,
                 say("  the polish did not certify: back to the bounds stage")
             # refine: frequencies, plants, stability constraints
             new_w = _new_frequencies(problem, g_report, bnd.omega, opts.max_new_frequencies)
-            new_rows = _new_plants(problem, g_report, tpl.parameters)
+            new_rows = _failing_plants(problem, g_report, tpl.parameters)[1]
             if g_report.n_unstable:
                 worst = g_report.unstable_indices[np.argsort(
                     -g_report.max_pole_real[g_report.unstable_indices])][:3]
@@ -593,7 +585,7 @@ def _say_grown(fit: PrefilterFit, say) -> None:
 # A refinement round that corrects the last polish solution keeps every parameter
 # within this much of it (log10 of a root or the gain, or ζ): a small correction
 # is all it needs, and over the whole range IPOPT sometimes left for a far worse
-# basin (toolbox_1: 111.31 → 116.37 dB; fip_paper: 190.04 → 234.61 dB)
+# basin (toolbox_1 and fip_paper did, by 5 and 44 dB, while this was written)
 _LOCAL_STEP = 0.1
 _LOCAL_DB = 0.5  # ... when it fails by at most this much (no unstable closed loop)
 
@@ -653,15 +645,15 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
         new_w = _new_frequencies(problem, rep, state["omega"], opts.max_new_frequencies,
                                  neighbours=2, tracking=with_f, tol=_POLISH_TARGET_DB)
-        new_rows = _new_plants(problem, rep, state["values"], tracking=with_f,
-                               tol=_POLISH_TARGET_DB)
-        # a failing plant already among the samples is sampled at every frequency
-        # from now on, on its template's boundary or not
-        known = _known_plants(problem, rep, state["values"], tracking=with_f,
-                              tol=_POLISH_TARGET_DB)
-        known = np.setdiff1d(known, state.get("always", np.zeros(0, int)))
-        if known.size:
-            state["always"] = np.concatenate([state.get("always", np.zeros(0, int)), known])
+        # the failing plants are sampled at every frequency from now on, on their
+        # template's boundary or not
+        always = state.get("always", np.zeros(0, int))
+        known, new_rows = _failing_plants(problem, rep, state["values"], tracking=with_f,
+                                          tol=_POLISH_TARGET_DB)
+        known = np.setdiff1d(known, always)
+        n_have = state["values"].shape[0]
+        state["always"] = np.union1d(always, np.concatenate(
+            [known, np.arange(n_have, n_have + len(new_rows))])).astype(int)
         if rep.n_unstable:
             worst = rep.unstable_indices[np.argsort(
                 -rep.max_pole_real[rep.unstable_indices])][:3]
@@ -672,10 +664,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             return None if _failures(problem, rep, tracking=with_f) else (pol, rep)
         state["omega"] = np.union1d(state["omega"], new_w)
         if new_rows:
-            n_have = state["values"].shape[0]
             state["values"] = np.vstack([state["values"]] + [r[None, :] for r in new_rows])
-            state["always"] = np.concatenate([state.get("always", np.zeros(0, int)),
-                                              np.arange(n_have, state["values"].shape[0])])
         state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
                                          n_jobs=opts.n_jobs)
         if with_f:
@@ -809,7 +798,7 @@ def controller_signs(problem: Problem, structure: ControllerStructure
     if integrators_left >= 1:
         why = "the nominal loop keeps an integrator"
     elif cancel == kn:  # L(0) finite and nonzero
-        why = _dc_sensitivity_spec(problem, pn, pd, kn, kd)
+        why = _dc_sensitivity_spec(problem, b / pd[pd.size - 1 - kd] if kn == kd else None)
         if not why:
             return [1, -1], ""
     else:
@@ -818,9 +807,9 @@ def controller_signs(problem: Problem, structure: ControllerStructure
                     "closed-loop pole on the positive real axis")
 
 
-def _dc_sensitivity_spec(problem: Problem, pn: np.ndarray, pd: np.ndarray, kn: int,
-                         kd: int) -> str:
-    """Why a spec asks |S(0)| < 1 of the nominal loop, or "" if none does."""
+def _dc_sensitivity_spec(problem: Problem, p_dc: float | None) -> str:
+    """Why a spec asks |S(0)| < 1 of the nominal loop, or "" if none does
+    (``p_dc``: the nominal plant's DC gain, None where it is 0 or infinite)."""
     zero = np.zeros(1)
     for spec in problem.specs:
         if spec.band[0] > 0:
@@ -829,8 +818,8 @@ def _dc_sensitivity_spec(problem: Problem, pn: np.ndarray, pd: np.ndarray, kn: i
             w0 = float(spec.upper_mag(zero)[0])
         if spec.kind == "output_disturbance":
             s0 = w0
-        elif spec.kind == "input_disturbance" and kn == kd:
-            s0 = w0 / abs(pn[pn.size - 1 - kn] / pd[pd.size - 1 - kd])
+        elif spec.kind == "input_disturbance" and p_dc is not None:
+            s0 = w0 / abs(p_dc)
         else:
             continue
         if np.isfinite(s0) and s0 < 1.0:
@@ -914,26 +903,21 @@ def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: 
     return np.array(out)
 
 
-def _failing_plants(problem: Problem, report: Report, tracking: bool = False,
-                    tol: float | None = None) -> list[np.ndarray]:
-    """The worst plant (parameter row) of every failing check."""
+def _failing_plants(problem: Problem, report: Report, have: np.ndarray,
+                    tracking: bool = False, tol: float | None = None
+                    ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The worst plant of every failing check: (indices of those ``have`` holds
+    already, parameter rows of the others)."""
     tol = problem.verification.tolerance_db if tol is None else tol
-    return [np.array([c.at_parameters[k] for k in problem.plant.names])
-            for c in report.checks
-            if not (c.kind == "tracking" and not tracking) and c.worst_excess_db > tol
-            and c.at_parameters]
-
-
-def _known_plants(problem: Problem, report: Report, have: np.ndarray,
-                  tracking: bool = False, tol: float | None = None) -> np.ndarray:
-    """Rows of ``have`` that are the worst plant of a failing check."""
-    out = [np.flatnonzero(np.all(np.isclose(have, row[None, :]), axis=1))
-           for row in _failing_plants(problem, report, tracking, tol)]
-    return np.unique(np.concatenate(out)).astype(int) if out else np.zeros(0, int)
-
-
-def _new_plants(problem: Problem, report: Report, have: np.ndarray, tracking: bool = False,
-                tol: float | None = None) -> list[np.ndarray]:
-    """The worst plants of the failing checks that ``have`` does not hold yet."""
-    return [row for row in _failing_plants(problem, report, tracking, tol)
-            if not np.any(np.all(np.isclose(have, row[None, :]), axis=1))]
+    known, new = [], []
+    for c in report.checks:
+        if (c.kind == "tracking" and not tracking) or c.worst_excess_db <= tol or \
+                not c.at_parameters:
+            continue
+        row = np.array([c.at_parameters[k] for k in problem.plant.names])
+        match = np.flatnonzero(np.all(np.isclose(have, row[None, :]), axis=1))
+        if match.size:
+            known += match.tolist()
+        else:
+            new.append(row)
+    return np.unique(np.array(known, int)), new

@@ -1,0 +1,82 @@
+"""One polish solve (``loopshape.polish_on_samples``) with IPOPT's default MUMPS
+settings against the ones the polish uses (``loopshape._MUMPS``: QAMD ordering,
+a 50 % workspace), in the same run.
+
+    python benchmarks/bench_polish.py [--example toolbox_1] [--plants 10] [--repeat 2]
+
+The program: the example's controller structure, started from its hand design
+(same structure), with every spec imposed on the template-boundary plants of a
+grid of ``--plants`` points per uncertain parameter at the synthesizer's design
+frequencies. Prints the sampled points, IPOPT's status, iterations, khf and the
+best wall time of ``--repeat`` solves per setting, and the ratio. The two
+settings must reach the same khf (only the linear solver's ordering and
+workspace differ).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import qftsynth as qs
+import qftsynth.loopshape as ls
+from qftsynth.loopshape import LoopShapeOptions, Parametrization, parameters_of
+from qftsynth.plant import sample_parameters
+from qftsynth.synth import SynthOptions, _stability_poly, design_frequencies
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--example", default="toolbox_1")
+    ap.add_argument("--plants", type=int, default=10, help="grid points per parameter")
+    ap.add_argument("--repeat", type=int, default=2)
+    args = ap.parse_args()
+    print("command: python benchmarks/bench_polish.py " + " ".join(sys.argv[1:]))
+    problem = qs.load_spec(ROOT / "examples" / f"{args.example}.toml")
+    hand = next(h for h in problem.hand_designs)
+    structure = problem.controller
+    sign = 1 if hand.controller.gain > 0 else -1
+    param = Parametrization(structure, sign)
+    x0 = parameters_of(param, hand.controller)
+    opts = LoopShapeOptions()
+    lbx, ubx = param.bounds(problem.design_omega.min() / 10 ** opts.root_decades,
+                            problem.design_omega.max() * 10 ** opts.root_decades, opts.zeta)
+    lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
+    omega = design_frequencies(problem, SynthOptions().frequencies_per_decade)
+    values = sample_parameters(problem.plant.parameters, "grid", args.plants)
+    tpl = qs.templates(problem, omega, values=values)
+    stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)]
+    shift = SynthOptions().stability_shift * float(problem.design_omega.min())
+    print(f"{problem.name}: {structure.describe()}, start = hand design "
+          f"'{hand.name}', {values.shape[0]} plants x {omega.size} frequencies")
+    print(f"{'MUMPS settings':34} {'points':>7} {'status':>18} {'iter':>5} {'khf dB':>8} "
+          f"{'best s':>7}")
+    tuned = dict(ls._MUMPS)
+    best = {}
+    for label, setting in (("IPOPT defaults", {}), ("polish (QAMD, 50 % workspace)", tuned)):
+        ls._MUMPS = setting
+        times = []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            pol = ls.polish_on_samples(problem, structure, sign, x0, tpl, stab, lbx, ubx,
+                                       margin_db=SynthOptions().polish_margin_db,
+                                       tracking_margin_db=SynthOptions().polish_tracking_margin_db,
+                                       stability_shift=shift, max_iter=150)
+            times.append(time.perf_counter() - t0)
+        best[label] = min(times)
+        print(f"{label:34} {pol.n_points:7d} {pol.status[:18]:>18} {pol.iterations:5d} "
+              f"{20 * pol.log10_khf:8.3f} {best[label]:7.2f}", flush=True)
+    ls._MUMPS = tuned
+    a, b = best.values()
+    print(f"ratio defaults / polish settings: {a / b:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
