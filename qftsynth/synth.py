@@ -83,8 +83,10 @@ class SynthOptions:
     retry_tracking_margin_db: float = 0.2
     polish_hops: int = 0  # basin hopping after certification; no gain seen on the examples
     polish: bool = True  # reshape G (and F) on the sampled closed loops themselves
-    polish_margin_db: float = 0.01
-    polish_tracking_margin_db: float = 0.01  # room left for the prefilter [dB]
+    # each 0.001 dB of room costs fip_paper about 0.05 dB of khf (its spread binds
+    # where the band is 0.36 dB wide); the dense refinement handles the rest
+    polish_margin_db: float = 0.001
+    polish_tracking_margin_db: float = 0.0002  # room left for the prefilter [dB]
     polish_rounds: int = 8
     polish_seconds: float = 120.0  # time budget of the polish stage (IPOPT wall-time capped)
     polish_handover_db: float = 0.1  # a bound-stage G failing by less goes to the polish
@@ -892,10 +894,15 @@ def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: 
                                              -np.arange(1, neighbours + 1)]))
     n_peaks = 0
     for _, w in cands:
-        if np.min(np.abs(np.log(np.concatenate([have, out]) / w))) <= 0.002:
+        # a peak at a frequency sampled already fails between the samples' plants
+        # or by the solver's tolerance: nothing to add. One next to a sample is
+        # added all the same (a sharp resonance peak moves by less than the
+        # neighbours' spacing and still fails between them)
+        if np.min(np.abs(np.log(np.concatenate([have, out]) / w))) <= 1e-9:
             continue
         n_peaks += 1
-        for wk in w * steps:
+        out.append(float(w))
+        for wk in w * steps[1:]:
             if np.min(np.abs(np.log(np.concatenate([have, out]) / wk))) > 0.002:
                 out.append(float(wk))
         if n_peaks >= limit:

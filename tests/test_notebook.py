@@ -19,5 +19,5 @@ def test_fip_notebook_executes(tmp_path):
     client.execute()
     text = "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                      for o in c.get("outputs", []))
-    assert "certified:" in text
+    assert "certified: True" in text  # the default synthesis certifies the paper's problem
     assert "derived poles" in text
