@@ -5,7 +5,9 @@ synthesizer with the SAME controller structure as the spec's ``[controller]``
 table (the hand design's structure) and with one alternative structure, and
 prints: problem, structure, hand khf (dB) and whether the hand design is
 certified under the same dense checks, automatic khf (dB), certified, wall
-time.
+time. Where the spec's ``[prefilter]`` differs from the hand design's
+prefilter structure (fip_paper), the hand's G structure is run once more with
+the hand's F structure too.
 
     python benchmarks/bench_vs_hand.py [--only toolbox_1] [--jobs 2]
 """
@@ -18,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 import qftsynth as qs
 from qftsynth.synth import SynthOptions, run_synthesis
 
@@ -29,6 +33,19 @@ ALTERNATIVES = {
     "toolbox_2": qs.ControllerStructure(real_zeros=2, real_poles=3),
     "fip_paper": qs.ControllerStructure(integrators=2, real_zeros=3, real_poles=3),
 }
+
+
+def prefilter_structure(f: qs.ZPK) -> qs.PrefilterStructure:
+    """The structure (real and complex root counts) of a given prefilter."""
+    def count(roots):
+        roots = np.asarray(roots, complex)
+        n_complex = int(np.sum(np.abs(roots.imag) > 1e-9 * np.maximum(1.0, np.abs(roots))))
+        return roots.size - n_complex, n_complex // 2
+
+    rz, cz = count(f.zeros)
+    rp, cp = count(f.poles)
+    return qs.PrefilterStructure(real_zeros=rz, real_poles=rp, complex_zeros=cz,
+                                 complex_poles=cp)
 
 
 def main() -> int:
@@ -44,13 +61,21 @@ def main() -> int:
         hand = problem.hand_designs[0]
         hd = qs.Design(hand.controller, hand.prefilter, name=hand.name)
         hr = qs.verify(problem, hd, time_domain=False)
-        for label, structure in (("hand's", problem.controller), ("alternative",
-                                                                  ALTERNATIVES[name])):
-            prob = dataclasses.replace(problem, controller=structure)
+        runs = [("hand's", problem.controller, problem.prefilter),
+                ("alternative", ALTERNATIVES[name], problem.prefilter)]
+        if hand.prefilter is not None and problem.prefilter is not None:
+            hand_f = prefilter_structure(hand.prefilter)
+            if hand_f != problem.prefilter:
+                runs.append(("hand's G and F", problem.controller, hand_f))
+        for label, structure, pre in runs:
+            prob = dataclasses.replace(problem, controller=structure, prefilter=pre)
             t0 = time.perf_counter()
             res = run_synthesis(prob, options=SynthOptions(seed=args.seed, n_jobs=args.jobs))
             dt = time.perf_counter() - t0
-            rows.append((problem.name, f"{label}: {structure.describe()}",
+            what = structure.describe()
+            if label == "hand's G and F":
+                what += f"; F {pre.describe()}"
+            rows.append((problem.name, f"{label}: {what}",
                          f"{hd.khf_db:.2f}", "yes" if hr.certified else "no",
                          f"{res.design.khf_db:.2f}", "yes" if res.certified else "no",
                          f"{dt:.1f}"))

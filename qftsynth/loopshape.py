@@ -835,6 +835,8 @@ class Polished:
 
 
 _POLISH_PENALTY = 1000.0  # log10 khf per dB of slack: far above every multiplier seen
+_PRUNE_DB = 3.0       # a sampled point this far below its group's worst is dropped ...
+_PRUNE_FAR_DB = 6.0   # ... and so is one this far below its limit
 
 
 def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np.ndarray,
@@ -903,7 +905,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     g_db, g_deg = param.loop_sx(xs, omega, np.zeros(n_w), np.zeros(n_w))
     g_fun = ca.Function("g", [xs], [ca.vertcat(*g_db), ca.vertcat(*g_deg)])
     # the sampled points: template-boundary plants (and the nominal) per frequency
-    cols, p_db, p_rad = [], [], []
+    cols, p_db, p_rad, pinned = [], [], [], []
     for j in range(n_w):
         resp = templates.response[:, j]
         idx = np.union1d(template_boundary(resp), [templates.nominal_index])
@@ -912,10 +914,12 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         cols.append(np.full(idx.size, j))
         p_db.append(20.0 * np.log10(np.abs(resp[idx])))
         p_rad.append(np.angle(resp[idx]))
+        pinned.append(np.isin(idx, [templates.nominal_index] if always is None
+                              else np.append(np.asarray(always, int), templates.nominal_index)))
     cols = np.concatenate(cols)
     p_db = np.concatenate(p_db)
     p_rad = np.concatenate(p_rad)
-    n_points = cols.size
+    pinned = np.concatenate(pinned)
     tracking = problem.tracking_spec
     track_w = tracking.active(omega) if tracking is not None else np.zeros(n_w, bool)
     track_index = np.cumsum(track_w) - 1  # frequency → its free prefilter magnitude
@@ -933,49 +937,59 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         f = ca.MX.sym("f", n_f)  # free prefilter magnitude per tracking frequency [dB]
         f_mag = f
     gdb_w, gdeg_w = g_fun(x)
-    to_points = ca.DM(ca.Sparsity.triplet(n_points, n_w, list(range(n_points)),
-                                          cols.tolist()), 1.0)
-    gdb_pt = ca.mtimes(to_points, gdb_w)
-    m = gdb_pt + ca.DM(p_db)
-    th = ca.mtimes(to_points, gdeg_w) * (math.pi / 180.0) + ca.DM(p_rad)
-    u = 10.0 ** (-m / 20.0)
-    t_db = -10.0 * ca.log10(1.0 + 2.0 * u * ca.cos(th) + u * u)  # |T| at every point
-    exprs, limits, groups, margins = [], [], [], []
-    n_groups = 0
-    for spec in problem.specs:
-        act = spec.active(omega)
-        if spec.kind == "tracking":
-            sel = np.flatnonzero(act[cols])
-            f_pt = ca.mtimes(ca.DM(ca.Sparsity.triplet(
-                sel.size, max(n_f, 1), list(range(sel.size)),
-                track_index[cols[sel]].tolist()), 1.0), f_mag) if n_f else 0.0
-            t_sel = t_db[sel.tolist()]
-            up_db = 20.0 * np.log10(spec.upper_mag(omega))
-            lo_db = 20.0 * np.log10(spec.lower_mag(omega))
-            # the room never takes more than 40 % of the band (it closes at DC)
-            room = np.minimum(tracking_margin_db, 0.2 * np.maximum(up_db - lo_db, 0.0))
-            # (a start without the room keeps the room it has, like any margin)
-            sides = ((t_sel + f_pt, up_db - room, room), (-(t_sel + f_pt), -lo_db - room, room))
-        else:
-            sel = np.flatnonzero(act[cols])
-            e = {"stability": t_db, "output_disturbance": t_db - m,
-                 "input_disturbance": t_db - m + ca.DM(p_db),
-                 "control_effort": t_db - m + gdb_pt}[spec.kind]
-            sides = ((e[sel.tolist()], 20.0 * np.log10(spec.upper_mag(omega)) - margin_db,
-                      np.full(n_w, margin_db)),)
-        group_of_freq = np.cumsum(act) - 1
-        for e, limit_w, margin_w in sides:
-            exprs.append(e)
-            limits.append(limit_w[cols[sel]])
-            margins.append(np.broadcast_to(margin_w, (n_w,))[cols[sel]])
-            groups.append(group_of_freq[cols[sel]] + n_groups)
-            n_groups += int(act.sum())
-    expr = ca.vertcat(*exprs)
-    limit = np.concatenate(limits) if limits else np.zeros(0)
-    group = np.concatenate(groups).astype(int) if groups else np.zeros(0, int)
-    limit_margin = np.concatenate(margins) if margins else np.zeros(0)
-    excess_fun = ca.Function("excess", [x, f], [expr])
-    t_fun = ca.Function("t", [x], [t_db])
+
+    def build(cols, p_db, p_rad):
+        """Every spec's excess expression at the points (cols: frequency index,
+        p_db/p_rad: the plant's response), each row's limit, group (one spec side at
+        one frequency), margin and point."""
+        n_points = cols.size
+        to_points = ca.DM(ca.Sparsity.triplet(n_points, n_w, list(range(n_points)),
+                                              cols.tolist()), 1.0)
+        gdb_pt = ca.mtimes(to_points, gdb_w)
+        m = gdb_pt + ca.DM(p_db)
+        th = ca.mtimes(to_points, gdeg_w) * (math.pi / 180.0) + ca.DM(p_rad)
+        u = 10.0 ** (-m / 20.0)
+        t_db = -10.0 * ca.log10(1.0 + 2.0 * u * ca.cos(th) + u * u)  # |T| at every point
+        exprs, limits, groups, margins, points = [], [], [], [], []
+        n_groups = 0
+        for spec in problem.specs:
+            act = spec.active(omega)
+            if spec.kind == "tracking":
+                sel = np.flatnonzero(act[cols])
+                f_pt = ca.mtimes(ca.DM(ca.Sparsity.triplet(
+                    sel.size, max(n_f, 1), list(range(sel.size)),
+                    track_index[cols[sel]].tolist()), 1.0), f_mag) if n_f else 0.0
+                t_sel = t_db[sel.tolist()]
+                up_db = 20.0 * np.log10(spec.upper_mag(omega))
+                lo_db = 20.0 * np.log10(spec.lower_mag(omega))
+                # the room never takes more than 40 % of the band (it closes at DC)
+                room = np.minimum(tracking_margin_db, 0.2 * np.maximum(up_db - lo_db, 0.0))
+                # (a start without the room keeps the room it has, like any margin)
+                sides = ((t_sel + f_pt, up_db - room, room), (-(t_sel + f_pt), -lo_db - room, room))
+            else:
+                sel = np.flatnonzero(act[cols])
+                e = {"stability": t_db, "output_disturbance": t_db - m,
+                     "input_disturbance": t_db - m + ca.DM(p_db),
+                     "control_effort": t_db - m + gdb_pt}[spec.kind]
+                sides = ((e[sel.tolist()], 20.0 * np.log10(spec.upper_mag(omega)) - margin_db,
+                          np.full(n_w, margin_db)),)
+            group_of_freq = np.cumsum(act) - 1
+            for e, limit_w, margin_w in sides:
+                exprs.append(e)
+                limits.append(limit_w[cols[sel]])
+                margins.append(np.broadcast_to(margin_w, (n_w,))[cols[sel]])
+                groups.append(group_of_freq[cols[sel]] + n_groups)
+                points.append(sel)
+                n_groups += int(act.sum())
+        def cat(parts, kind=float):
+            return np.concatenate(parts).astype(kind) if parts else np.zeros(0, kind)
+
+        expr = ca.vertcat(*exprs)
+        return (expr, cat(limits), cat(groups, int), cat(margins), cat(points, int), n_groups,
+                ca.Function("excess", [x, f], [expr]), ca.Function("t", [x], [t_db]))
+
+    expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun = \
+        build(cols, p_db, p_rad)
     hint = [_scale_hint(param.to_zpk(x0), pn, pd) for pn, pd, _ in stability_polys]
     xs_r = ca.SX.sym("xr", n)
     routh_sx = _routh_sx(param, xs_r, float(sign), stability_polys, stability_shift, hint)
@@ -1013,6 +1027,22 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             f_cur[k] = 0.5 * ((up[k] - tj.max()) + (lo[k] - tj.min()))
     # F's parameters free (lbf = ubf fixes F: the program is then G's alone)
     f_free = shape_prefilter is not None and bool(np.any(f_lo < f_hi))
+    # only the points that can bind are kept: within _PRUNE_DB of their group's
+    # worst and at most _PRUNE_FAR_DB below the limit at the start, and the pinned
+    # ones (the nominal, the plants a dense check found). The dense refinement
+    # samples again whatever binds later. (A template boundary of 1,000 plants has
+    # some 500 points per frequency; most lie far inside every bound.)
+    e0 = excess(x_cur, f_cur)
+    worst = np.full(n_groups, -np.inf)
+    np.maximum.at(worst, group, e0)
+    near = e0 >= np.maximum(worst[group] - _PRUNE_DB, -_PRUNE_FAR_DB)
+    keep = pinned.copy()
+    keep[point[near]] = True
+    if not keep.all():
+        cols, p_db, p_rad = cols[keep], p_db[keep], p_rad[keep]
+        expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun = \
+            build(cols, p_db, p_rad)
+    n_points = cols.size
     # a group the start violates keeps only the margin the start leaves it, but at
     # least a fifth of its margin: the start is then (nearly) feasible, which keeps
     # IPOPT's small-barrier warm start in its basin, and a solution on the relaxed

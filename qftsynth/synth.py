@@ -89,7 +89,7 @@ class SynthOptions:
     polish_tracking_margin_db: float = 0.0002  # room left for the prefilter [dB]
     polish_rounds: int = 8
     polish_seconds: float = 120.0  # time budget of the polish stage (IPOPT wall-time capped)
-    polish_handover_db: float = 0.1  # a bound-stage G failing by less goes to the polish
+    polish_handover_db: float = 0.5  # a bound-stage G failing by less goes to the polish
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
 
