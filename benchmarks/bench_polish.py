@@ -1,6 +1,7 @@
-"""One polish solve (``loopshape.polish_on_samples``) with IPOPT's default MUMPS
-settings against the ones the polish uses (``loopshape._MUMPS``: QAMD ordering,
-a 50 % workspace), in the same run.
+"""One polish solve (``loopshape.polish_on_samples``): IPOPT's default MUMPS settings
+against the polish's (``loopshape._MUMPS``: QAMD ordering, a 50 % workspace), and
+every sampled point against only those that can bind (``loopshape._PRUNE_DB``,
+``_PRUNE_FAR_DB``), in the same run.
 
     python benchmarks/bench_polish.py [--example toolbox_1] [--plants 10] [--repeat 2]
 
@@ -8,9 +9,10 @@ The program: the example's controller structure, started from its hand design
 (same structure), with every spec imposed on the template-boundary plants of a
 grid of ``--plants`` points per uncertain parameter at the synthesizer's design
 frequencies. Prints the sampled points, IPOPT's status, iterations, khf and the
-best wall time of ``--repeat`` solves per setting, and the ratio. The two
-settings must reach the same khf (only the linear solver's ordering and
-workspace differ).
+best wall time of ``--repeat`` solves per setting, and the ratios against the
+first row. The MUMPS settings must reach the same khf (only the linear solver's
+ordering and workspace differ); the pruned program should too (the points it
+drops lie far inside every bound at the start).
 """
 
 from __future__ import annotations
@@ -55,12 +57,15 @@ def main() -> int:
     shift = SynthOptions().stability_shift * float(problem.design_omega.min())
     print(f"{problem.name}: {structure.describe()}, start = hand design "
           f"'{hand.name}', {values.shape[0]} plants x {omega.size} frequencies")
-    print(f"{'MUMPS settings':34} {'points':>7} {'status':>18} {'iter':>5} {'khf dB':>8} "
+    print(f"{'setting':44} {'points':>7} {'status':>18} {'iter':>5} {'khf dB':>8} "
           f"{'best s':>7}")
-    tuned = dict(ls._MUMPS)
-    best = {}
-    for label, setting in (("IPOPT defaults", {}), ("polish (QAMD, 50 % workspace)", tuned)):
-        ls._MUMPS = setting
+    tuned, prune = dict(ls._MUMPS), (ls._PRUNE_DB, ls._PRUNE_FAR_DB)
+    settings = (("IPOPT's MUMPS defaults, every point", {}, (np.inf, np.inf)),
+                ("polish MUMPS (QAMD, 50 % workspace), every point", tuned, (np.inf, np.inf)),
+                ("polish MUMPS, points that can bind", tuned, prune))
+    best = []
+    for label, mumps, (near, far) in settings:
+        ls._MUMPS, ls._PRUNE_DB, ls._PRUNE_FAR_DB = mumps, near, far
         times = []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
@@ -69,12 +74,12 @@ def main() -> int:
                                        tracking_margin_db=SynthOptions().polish_tracking_margin_db,
                                        stability_shift=shift, max_iter=150)
             times.append(time.perf_counter() - t0)
-        best[label] = min(times)
-        print(f"{label:34} {pol.n_points:7d} {pol.status[:18]:>18} {pol.iterations:5d} "
-              f"{20 * pol.log10_khf:8.3f} {best[label]:7.2f}", flush=True)
-    ls._MUMPS = tuned
-    a, b = best.values()
-    print(f"ratio defaults / polish settings: {a / b:.2f}")
+        best.append(min(times))
+        print(f"{label[:44]:44} {pol.n_points:7d} {pol.status[:18]:>18} {pol.iterations:5d} "
+              f"{20 * pol.log10_khf:8.3f} {best[-1]:7.2f}", flush=True)
+    ls._MUMPS, (ls._PRUNE_DB, ls._PRUNE_FAR_DB) = tuned, prune
+    print(f"ratio first row / second: {best[0] / best[1]:.2f}; first / third: "
+          f"{best[0] / best[2]:.2f}")
     return 0
 
 

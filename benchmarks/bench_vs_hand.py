@@ -31,7 +31,11 @@ ROOT = Path(__file__).resolve().parents[1]
 ALTERNATIVES = {
     "toolbox_1": qs.ControllerStructure(real_zeros=1, real_poles=2),
     "toolbox_2": qs.ControllerStructure(real_zeros=2, real_poles=3),
-    "fip_paper": qs.ControllerStructure(integrators=2, real_zeros=3, real_poles=3),
+    # the relaxation of the paper's structure merges two zeros and two poles into
+    # double roots (benchmarks/relaxation_floor.py): let them be complex pairs
+    # (the same relative degree, so khf compares directly)
+    "fip_paper": qs.ControllerStructure(integrators=2, real_zeros=1, complex_zeros=1,
+                                        complex_poles=1),
 }
 
 

@@ -368,3 +368,54 @@ def test_auto_sign_is_settled_only_when_the_other_sign_cannot_work(num, den, int
     # a given sign is kept as it is
     fixed = replace(structure, sign=-1)
     assert controller_signs(replace(prob, controller=fixed), fixed) == ([-1], "")
+
+
+def test_pruned_polish_matches_the_polish_on_every_point(monkeypatch):
+    """The polish drops sampled points far inside every bound (loopshape._PRUNE_DB,
+    _PRUNE_FAR_DB). Oracle: the same program with nothing dropped. From the same
+    start both reach the same khf, and the pruned solution meets every spec on
+    every sampled point, dropped ones included (verify on the samples)."""
+    import qftsynth.loopshape as ls
+
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
+    structure = p.controller
+    hand = p.hand_design("manual").controller
+    par = Parametrization(structure, 1)
+    x0 = parameters_of(par, hand)
+    w = np.union1d(p.design_omega, np.logspace(-1, 3, 25))
+    tpl = qs.templates(p, w)
+    stab = [_stability_poly(p, p.plant.nominal_values(), structure)]
+    lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
+    lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
+    pruned = polish_on_samples(p, structure, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    monkeypatch.setattr(ls, "_PRUNE_DB", np.inf)
+    monkeypatch.setattr(ls, "_PRUNE_FAR_DB", np.inf)
+    full = polish_on_samples(p, structure, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    assert pruned.feasible and full.feasible
+    assert pruned.n_points < 0.7 * full.n_points, (pruned.n_points, full.n_points)
+    assert abs(pruned.log10_khf - full.log10_khf) < 1e-4  # 0.002 dB
+    rep = qs.verify(p, qs.Design(pruned.zpk, None), omega=w, values=tpl.parameters,
+                    time_domain=False)
+    for c in rep.checks:
+        assert c.worst_excess_db <= -0.01 + 1e-6, (c.spec, c.worst_excess_db)
+
+
+def test_refinement_samples_a_failing_peak_next_to_a_sample_but_not_on_one():
+    """A resonance peak that moved by less than the neighbours' spacing (0.2 %)
+    from a sampled frequency still fails there: it is added. A peak at a sampled
+    frequency itself is not (the samples hold it already). Reference: the
+    excess curves are written by hand."""
+    from types import SimpleNamespace
+
+    from qftsynth.synth import _new_frequencies
+
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
+    omega = np.array([99.0, 99.8, 100.0, 100.1, 101.0, 500.0, 600.0, 700.0])
+    excess = np.array([-1.0, -0.5, -0.2, 0.003, -0.4, -1.0, 0.5, -1.0])
+    report = SimpleNamespace(omega=omega, spread=None, checks=[
+        SimpleNamespace(kind="stability", excess_by_frequency=excess)])
+    have = np.array([100.0, 600.0])
+    new = _new_frequencies(p, report, have, limit=8, neighbours=2, tol=0.0)
+    assert np.any(np.isclose(new, 100.1, rtol=1e-12))        # 0.1 % from a sample
+    assert not np.any(np.isclose(new, 600.0, rtol=1e-9))      # sampled already
+    assert np.all(np.abs(np.log(new[:, None] / have[None, :])) > 1e-9)
