@@ -1,7 +1,7 @@
 """One polish solve (``loopshape.polish_on_samples``): IPOPT's default MUMPS settings
 against the polish's (``loopshape._MUMPS``: QAMD ordering, a 50 % workspace), and
-every sampled point against only those that can bind (``loopshape._PRUNE_DB``,
-``_PRUNE_FAR_DB``), in the same run.
+every sampled point against only those that can bind (the polish's ``prune_db``
+and ``prune_far_db``), in the same run.
 
     python benchmarks/bench_polish.py [--example toolbox_1] [--plants 10] [--repeat 2]
 
@@ -59,25 +59,27 @@ def main() -> int:
           f"'{hand.name}', {values.shape[0]} plants x {omega.size} frequencies")
     print(f"{'setting':44} {'points':>7} {'status':>18} {'iter':>5} {'khf dB':>8} "
           f"{'best s':>7}")
-    tuned, prune = dict(ls._MUMPS), (ls._PRUNE_DB, ls._PRUNE_FAR_DB)
+    tuned = dict(ls._MUMPS)
+    prune = (SynthOptions().polish_prune_db, SynthOptions().polish_prune_far_db)
     settings = (("IPOPT's MUMPS defaults, every point", {}, (np.inf, np.inf)),
                 ("polish MUMPS (QAMD, 50 % workspace), every point", tuned, (np.inf, np.inf)),
                 ("polish MUMPS, points that can bind", tuned, prune))
     best = []
     for label, mumps, (near, far) in settings:
-        ls._MUMPS, ls._PRUNE_DB, ls._PRUNE_FAR_DB = mumps, near, far
+        ls._MUMPS = mumps
         times = []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             pol = ls.polish_on_samples(problem, structure, sign, x0, tpl, stab, lbx, ubx,
                                        margin_db=SynthOptions().polish_margin_db,
                                        tracking_margin_db=SynthOptions().polish_tracking_margin_db,
-                                       stability_shift=shift, max_iter=150)
+                                       stability_shift=shift, max_iter=150,
+                                       prune_db=near, prune_far_db=far)
             times.append(time.perf_counter() - t0)
         best.append(min(times))
         print(f"{label[:44]:44} {pol.n_points:7d} {pol.status[:18]:>18} {pol.iterations:5d} "
               f"{20 * pol.log10_khf:8.3f} {best[-1]:7.2f}", flush=True)
-    ls._MUMPS, (ls._PRUNE_DB, ls._PRUNE_FAR_DB) = tuned, prune
+    ls._MUMPS = tuned
     print(f"ratio first row / second: {best[0] / best[1]:.2f}; first / third: "
           f"{best[0] / best[2]:.2f}")
     return 0

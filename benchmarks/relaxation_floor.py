@@ -161,7 +161,8 @@ def main() -> int:
             return polish_on_samples(problem, structure, sign, x0, ver_tpl, stab, lbx, ubx,
                                      margin_db=0.0, tracking_margin_db=0.0,
                                      stability_shift=shift, max_iter=args.max_iter,
-                                     max_seconds=args.max_seconds)
+                                     max_seconds=args.max_seconds,
+                                     prune_db=np.inf, prune_far_db=np.inf)  # every point
 
         pol = _with_hard_limit(solve, args.max_seconds + 60.0)
         if pol is None:

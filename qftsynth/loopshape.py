@@ -438,7 +438,7 @@ def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: fl
 # dense columns (G's parameters touch every sampled point), which QAMD ordering (6)
 # handles; IPOPT's default workspace of 10x MUMPS's own estimate (1000 %) is
 # allocated at every factorization (MUMPS enlarges a short one itself).
-# python benchmarks/bench_polish.py: toolbox_1, 16,787 points, 5.37 s -> 1.89 s.
+# python benchmarks/bench_polish.py: toolbox_1, 16,787 points, 4.76 s -> 2.03 s.
 _MUMPS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 50}
 
 
@@ -835,8 +835,6 @@ class Polished:
 
 
 _POLISH_PENALTY = 1000.0  # log10 khf per dB of slack: far above every multiplier seen
-_PRUNE_DB = 3.0       # a sampled point this far below its group's worst is dropped ...
-_PRUNE_FAR_DB = 6.0   # ... and so is one this far below its limit
 
 
 def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np.ndarray,
@@ -845,8 +843,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
                       max_iter: int = 300, max_seconds: float = 600.0,
                       shape_prefilter: tuple | None = None,
-                      always: np.ndarray | None = None
-                      ) -> Polished:
+                      always: np.ndarray | None = None, prune_db: float = 3.0,
+                      prune_far_db: float = 6.0) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
     The bounds are an image of the specs on the Nichols chart, discretized in
@@ -887,6 +885,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         Template rows sampled at every frequency, on the boundary or not (the
         plants a dense check found: the sampled boundary is a polygon through
         template points, and a worst plant just inside it would stay unsampled).
+    prune_db, prune_far_db : float
+        A sampled point is dropped when, at the start, it lies more than
+        ``prune_db`` below its (spec, frequency) group's worst point or more than
+        ``prune_far_db`` below its limit, in every group it belongs to (the
+        nominal and ``always`` rows are kept). ``inf`` keeps every point.
 
     Returns
     -------
@@ -1027,15 +1030,15 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             f_cur[k] = 0.5 * ((up[k] - tj.max()) + (lo[k] - tj.min()))
     # F's parameters free (lbf = ubf fixes F: the program is then G's alone)
     f_free = shape_prefilter is not None and bool(np.any(f_lo < f_hi))
-    # only the points that can bind are kept: within _PRUNE_DB of their group's
-    # worst and at most _PRUNE_FAR_DB below the limit at the start, and the pinned
+    # only the points that can bind are kept: within prune_db of their group's
+    # worst and at most prune_far_db below the limit at the start, and the pinned
     # ones (the nominal, the plants a dense check found). The dense refinement
     # samples again whatever binds later. (A template boundary of 1,000 plants has
     # some 500 points per frequency; most lie far inside every bound.)
     e0 = excess(x_cur, f_cur)
     worst = np.full(n_groups, -np.inf)
     np.maximum.at(worst, group, e0)
-    near = e0 >= np.maximum(worst[group] - _PRUNE_DB, -_PRUNE_FAR_DB)
+    near = e0 >= np.maximum(worst[group] - prune_db, -prune_far_db)
     keep = pinned.copy()
     keep[point[near]] = True
     if not keep.all():

@@ -5,6 +5,10 @@ known on the dense grid; F must satisfy, at every frequency of the tracking
 band, max_i lower/|T_i| ≤ |F| ≤ min_i upper/|T_i|. The fit is a small NLP
 (casadi/IPOPT) over F's log-scaled roots and gain that maximizes the smallest
 clearance μ [dB] from both edges of the band; μ > 0 means F fits with room.
+Each of its starts first gets its zeros and gain from a convex program given
+its poles (:func:`convex_numerator`, cvxpy with clarabel): with the poles
+fixed, |F(jω)|² is linear in the coefficients of |N(jω)|², a polynomial in ω²,
+so the band is a set of linear inequalities on them.
 
 Takes: Problem, the family's |T| envelope (from a verification Report), the
 prefilter structure.  Returns: :class:`PrefilterFit`.
@@ -21,8 +25,8 @@ from .loopshape import Parametrization
 from .problem import PrefilterStructure, Problem
 from .tf import ZPK
 
-__all__ = ["PrefilterFit", "admissible_band", "fit_prefilter", "fit_prefilter_grown",
-           "prefilter_root_range"]
+__all__ = ["PrefilterFit", "admissible_band", "convex_numerator", "fit_prefilter",
+           "fit_prefilter_grown", "prefilter_root_range"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,70 @@ def prefilter_root_range(problem: Problem) -> tuple[float, float]:
     top = problem.tracking_spec.band[1]
     top = max(top if math.isfinite(top) else w_band.max(), w_band.max())
     return max(w_band.min(), 1e-12) / 100.0, top * 1e4
+
+
+def convex_numerator(omega: np.ndarray, lo_db: np.ndarray, hi_db: np.ndarray,
+                     poles: np.ndarray, n_zeros: int) -> ZPK | None:
+    """F = N/D with D's roots ``poles`` fixed and N of degree ``n_zeros`` chosen to
+    sit inside the band lo ≤ |F(jω)| ≤ hi [dB] with the largest relative room.
+
+    |N(jω)|² = P(ω²) = Σ c_k ω^(2k), so with t the room,
+    lo²·|D|²·(1 + t) ≤ P(ω²) ≤ hi²·|D|²·(1 − t) at every ω is linear in (c, t):
+    a linear program (cvxpy, clarabel), rows and columns scaled to order one.
+    P ≥ 0 is also imposed on a wide grid of ω² beyond the band. N is the
+    spectral factor of P with every zero in the left half-plane, so that
+    |N(jω)|² = P(ω²). Returns None when the program fails or N would have a zero
+    on the imaginary axis. (Room t > 0 means F fits; t is a ratio, not dB.)
+    """
+    import cvxpy as cp
+
+    w = np.asarray(omega, float)
+    poles = np.asarray(poles, complex)
+    ws = float(np.exp(np.mean(np.log(w))))  # frequency scale: x = (ω/ws)²
+    x = (w / ws) ** 2
+    # log of |D(jω)|² in the scaled variable, and the band's ends in |·|² [ln]
+    ln_d2 = np.sum(np.log(np.abs(1j * w[:, None] - poles[None, :]) ** 2), axis=1)
+    ln_lo = lo_db / 10.0 * math.log(10.0) + ln_d2
+    ln_hi = hi_db / 10.0 * math.log(10.0) + ln_d2
+    ln_mid = 0.5 * (ln_lo + ln_hi)
+    k = np.arange(n_zeros + 1)
+    # P(ω²) = Σ c_k ws^(2k) x^k; with rows divided by exp(ln_mid) and column k by its
+    # largest entry, the unknowns b_k are of order one
+    ln_a = k[None, :] * np.log(x)[:, None] - ln_mid[:, None]
+    col = ln_a.max(axis=0)
+    a = np.exp(ln_a - col[None, :])
+    x_wide = np.logspace(np.log10(x.min()) - 4, np.log10(x.max()) + 4, 200)
+    pos = np.exp(k[None, :] * np.log(x_wide)[:, None] - col[None, :] -
+                 (k[None, :] * np.log(x_wide)[:, None] - col[None, :]).max(axis=1,
+                                                                        keepdims=True))
+    b = cp.Variable(n_zeros + 1)
+    t = cp.Variable()
+    lo_r = np.exp(ln_lo - ln_mid)
+    hi_r = np.exp(ln_hi - ln_mid)
+    cons = [a @ b >= cp.multiply(lo_r, 1 + t), a @ b <= cp.multiply(hi_r, 1 - t),
+            pos @ b >= 0, t <= 1, t >= -1]
+    prob = cp.Problem(cp.Maximize(t), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError:
+        return None
+    if prob.status not in ("optimal", "optimal_inaccurate") or b.value is None:
+        return None
+    # c_k (coefficients in ω^(2k)) from b_k, in logs: c_k = b_k · e^(-col_k) / ws^(2k)
+    ln_c_scale = -col - 2.0 * k * math.log(ws)
+    bk = np.asarray(b.value, float)
+    if bk[-1] <= 0:
+        return None
+    # N(s)N(-s) = P(-s²): in s/ws, coefficients b_k e^(-col_k) (-1)^k on (s/ws)^(2k)
+    q = np.zeros(2 * n_zeros + 1)
+    q[2 * k] = bk * np.exp(-col + col[-1]) * (-1.0) ** k  # ascending, leading one scale
+    roots = np.roots(q[::-1]) * ws if n_zeros else np.zeros(0, complex)
+    left = roots[roots.real < 0]
+    if left.size != n_zeros or np.any(np.abs(roots.real) < 1e-9 * np.abs(roots)):
+        return None
+    # |N(jω)| = sqrt(c_n)·Π|jω - z|: the gain of N is sqrt(c_n)
+    gain = math.exp(0.5 * (math.log(bk[-1]) + ln_c_scale[-1]))
+    return ZPK(gain, left.astype(complex), poles)
 
 
 def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min: np.ndarray,
@@ -141,6 +209,7 @@ def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min:
         f0 = param.to_zpk(x0[:n])
         x0[0] = (centre[0] - 20 * np.log10(np.abs(f0.freqresp(w[:1]))[0])) / 20.0
         x0[:n] = np.clip(x0[:n], lbx[:n], ubx[:n])
+        x0[:n] = _convex_start(param, x0[:n], w, lo, hi, lbx[:n], ubx[:n])
         fz = param.to_zpk(x0[:n])
         x0[n] = float(np.min(np.minimum(20 * np.log10(np.abs(fz.freqresp(w))) - lo,
                                         hi - 20 * np.log10(np.abs(fz.freqresp(w))))))
@@ -157,6 +226,28 @@ def fit_prefilter(problem: Problem, omega: np.ndarray, t_max: np.ndarray, t_min:
         if best is None or clearance > best.clearance_db:
             best = PrefilterFit(zpk, clearance, w_all, lo_all, hi_all, status, structure)
     return best
+
+
+def _convex_start(param: Parametrization, x0: np.ndarray, w: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> np.ndarray:
+    """x0 with its zeros and gain from :func:`convex_numerator` given its poles, when
+    that fits the band better and has the structure's zeros (real or complex as
+    the structure says); else x0."""
+    from .loopshape import parameters_of
+
+    f0 = param.to_zpk(x0)
+    fc = convex_numerator(w, lo, hi, f0.poles, f0.zeros.size)
+    if fc is None:
+        return x0
+    try:
+        xc = np.clip(parameters_of(param, fc), lbx, ubx)
+    except ValueError:
+        return x0  # the band asks for zeros of another kind
+    def room(x):
+        m = 20 * np.log10(np.abs(param.to_zpk(x).freqresp(w)))
+        return float(np.min(np.minimum(m - lo, hi - m)))
+
+    return xc if room(xc) > room(x0) else x0
 
 
 def fit_prefilter_grown(problem: Problem, omega: np.ndarray, t_max: np.ndarray,

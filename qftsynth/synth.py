@@ -65,6 +65,9 @@ class SynthOptions:
         second is the room the G-alone polish leaves F).
     polish_rounds, polish_seconds : refinement rounds and the time budget of each
         polish (IPOPT's wall time is capped by it).
+    polish_prune_db, polish_prune_far_db : the polish drops a sampled point more
+        than this far below its (spec, frequency) group's worst point, or below
+        its limit, at the start [dB] (``inf``: every point).
     polish_handover_db : a bounds-stage G that fails by less than this (no
         unstable loop) is refined by the polish directly.
     polish_hops : basin hopping after certification (off: no gain on the examples).
@@ -89,6 +92,8 @@ class SynthOptions:
     polish_tracking_margin_db: float = 0.0002  # room left for the prefilter [dB]
     polish_rounds: int = 8
     polish_seconds: float = 120.0  # time budget of the polish stage (IPOPT wall-time capped)
+    polish_prune_db: float = 3.0
+    polish_prune_far_db: float = 6.0
     polish_handover_db: float = 0.5  # a bound-stage G failing by less goes to the polish
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
 
@@ -613,6 +618,8 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                                  tracking_margin_db=room, stability_shift=shift,
                                  max_iter=150 if prefilter is None else 300,
                                  shape_prefilter=prefilter, always=state.get("always"),
+                                 prune_db=opts.polish_prune_db,
+                                 prune_far_db=opts.polish_prune_far_db,
                                  max_seconds=state["deadline"] - time.perf_counter())
 
     local = False  # re-solve within _LOCAL_STEP of the last solution

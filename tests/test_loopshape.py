@@ -370,13 +370,11 @@ def test_auto_sign_is_settled_only_when_the_other_sign_cannot_work(num, den, int
     assert controller_signs(replace(prob, controller=fixed), fixed) == ([-1], "")
 
 
-def test_pruned_polish_matches_the_polish_on_every_point(monkeypatch):
-    """The polish drops sampled points far inside every bound (loopshape._PRUNE_DB,
-    _PRUNE_FAR_DB). Oracle: the same program with nothing dropped. From the same
+def test_pruned_polish_matches_the_polish_on_every_point():
+    """The polish drops sampled points far inside every bound (prune_db,
+    prune_far_db). Oracle: the same program with nothing dropped. From the same
     start both reach the same khf, and the pruned solution meets every spec on
     every sampled point, dropped ones included (verify on the samples)."""
-    import qftsynth.loopshape as ls
-
     p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
     structure = p.controller
     hand = p.hand_design("manual").controller
@@ -388,9 +386,8 @@ def test_pruned_polish_matches_the_polish_on_every_point(monkeypatch):
     lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
     lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
     pruned = polish_on_samples(p, structure, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
-    monkeypatch.setattr(ls, "_PRUNE_DB", np.inf)
-    monkeypatch.setattr(ls, "_PRUNE_FAR_DB", np.inf)
-    full = polish_on_samples(p, structure, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    full = polish_on_samples(p, structure, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01,
+                             prune_db=np.inf, prune_far_db=np.inf)
     assert pruned.feasible and full.feasible
     assert pruned.n_points < 0.7 * full.n_points, (pruned.n_points, full.n_points)
     assert abs(pruned.log10_khf - full.log10_khf) < 1e-4  # 0.002 dB
@@ -419,3 +416,44 @@ def test_refinement_samples_a_failing_peak_next_to_a_sample_but_not_on_one():
     assert np.any(np.isclose(new, 100.1, rtol=1e-12))        # 0.1 % from a sample
     assert not np.any(np.isclose(new, 600.0, rtol=1e-9))      # sampled already
     assert np.all(np.abs(np.log(new[:, None] / have[None, :])) > 1e-9)
+
+
+@pytest.mark.parametrize("zeros, poles, gain", [
+    ([-3.0], [-1.0, -10.0], 5.0),
+    ([-2.0 + 5.0j, -2.0 - 5.0j], [-1.0, -40.0, -8.0 + 6.0j, -8.0 - 6.0j], 30.0),
+    ([], [-0.5, -50.0], 25.0),
+])
+def test_convex_numerator_fits_a_band_around_a_known_prefilter(zeros, poles, gain):
+    """The band is ±0.5 dB around a known F (reference: that F fits it with
+    0.5 dB of room, and its numerator's |N(jω)|² is the best possible). Given F's
+    poles, the convex fit (cvxpy/clarabel) must find a numerator with at least
+    ~0.45 dB of room (its room is a ratio: t = 1 - 10^-0.05 = 0.109 at least,
+    i.e. ≥ 10·log10(1.109) = 0.45 dB from the lower edge), checked on a grid 20×
+    denser than the fit's, with every zero in the left half-plane."""
+    from qftsynth.prefilter import convex_numerator
+
+    f_true = qs.ZPK(gain, np.array(zeros, complex), np.array(poles, complex))
+    w_fit = np.logspace(-2, 3, 60)
+    m = 20 * np.log10(np.abs(f_true.freqresp(w_fit)))
+    f = convex_numerator(w_fit, m - 0.5, m + 0.5, np.array(poles, complex), len(zeros))
+    assert f is not None
+    assert np.all(f.zeros.real < 0)
+    w = np.logspace(-2, 3, 1200)
+    m_true = 20 * np.log10(np.abs(f_true.freqresp(w)))
+    m_fit = 20 * np.log10(np.abs(f.freqresp(w)))
+    room = np.min(np.minimum(m_fit - (m_true - 0.5), (m_true + 0.5) - m_fit))
+    assert room >= 0.44, room
+
+
+def test_convex_numerator_reports_a_band_it_cannot_meet():
+    """A band whose lower edge rises as ω³ cannot be met by one zero over two fixed
+    poles (|F| falls as 1/ω at high frequency): the room is negative, i.e. the
+    numerator found leaves the band (reference: the asymptote)."""
+    from qftsynth.prefilter import convex_numerator
+
+    w = np.logspace(-1, 2, 40)
+    lo = 60 * np.log10(w)  # +60 dB/decade
+    f = convex_numerator(w, lo - 0.1, lo + 0.1, np.array([-1.0, -2.0], complex), 1)
+    if f is not None:
+        m = 20 * np.log10(np.abs(f.freqresp(w)))
+        assert np.min(np.minimum(m - (lo - 0.1), (lo + 0.1) - m)) < 0
