@@ -86,7 +86,7 @@ class SynthOptions:
     retry_tracking_margin_db: float = 0.2
     polish_hops: int = 0  # basin hopping after certification; no gain seen on the examples
     polish: bool = True  # reshape G (and F) on the sampled closed loops themselves
-    # each 0.001 dB of room costs fip_paper about 0.05 dB of khf (its spread binds
+    # each 0.001 dB of room costs fip_paper about 0.06 dB of khf (its spread binds
     # where the band is 0.36 dB wide); the dense refinement handles the rest
     polish_margin_db: float = 0.001
     polish_tracking_margin_db: float = 0.0002  # room left for the prefilter [dB]
