@@ -909,6 +909,9 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     g_fun = ca.Function("g", [xs], [ca.vertcat(*g_db), ca.vertcat(*g_deg)])
     # the sampled points: template-boundary plants (and the nominal) per frequency
     cols, p_db, p_rad, pinned = [], [], [], []
+    # rows every program keeps, however far inside the bounds they start
+    pinned_rows = np.append(np.zeros(0, int) if always is None else np.asarray(always, int),
+                            templates.nominal_index)
     for j in range(n_w):
         resp = templates.response[:, j]
         idx = np.union1d(template_boundary(resp), [templates.nominal_index])
@@ -917,8 +920,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         cols.append(np.full(idx.size, j))
         p_db.append(20.0 * np.log10(np.abs(resp[idx])))
         p_rad.append(np.angle(resp[idx]))
-        pinned.append(np.isin(idx, [templates.nominal_index] if always is None
-                              else np.append(np.asarray(always, int), templates.nominal_index)))
+        pinned.append(np.isin(idx, pinned_rows))
     cols = np.concatenate(cols)
     p_db = np.concatenate(p_db)
     p_rad = np.concatenate(p_rad)

@@ -102,7 +102,7 @@ def convex_numerator(omega: np.ndarray, lo_db: np.ndarray, hi_db: np.ndarray,
     poles = np.asarray(poles, complex)
     ws = float(np.exp(np.mean(np.log(w))))  # frequency scale: x = (ω/ws)²
     x = (w / ws) ** 2
-    # log of |D(jω)|² in the scaled variable, and the band's ends in |·|² [ln]
+    # ln |D(jω)|², and the band's ends as ln of |N(jω)|² = |F|²·|D|²
     ln_d2 = np.sum(np.log(np.abs(1j * w[:, None] - poles[None, :]) ** 2), axis=1)
     ln_lo = lo_db / 10.0 * math.log(10.0) + ln_d2
     ln_hi = hi_db / 10.0 * math.log(10.0) + ln_d2
@@ -113,10 +113,10 @@ def convex_numerator(omega: np.ndarray, lo_db: np.ndarray, hi_db: np.ndarray,
     ln_a = k[None, :] * np.log(x)[:, None] - ln_mid[:, None]
     col = ln_a.max(axis=0)
     a = np.exp(ln_a - col[None, :])
+    # P ≥ 0 on ω² four decades either side of the band (each row scaled to a top of one)
     x_wide = np.logspace(np.log10(x.min()) - 4, np.log10(x.max()) + 4, 200)
-    pos = np.exp(k[None, :] * np.log(x_wide)[:, None] - col[None, :] -
-                 (k[None, :] * np.log(x_wide)[:, None] - col[None, :]).max(axis=1,
-                                                                        keepdims=True))
+    ln_pos = k[None, :] * np.log(x_wide)[:, None] - col[None, :]
+    pos = np.exp(ln_pos - ln_pos.max(axis=1, keepdims=True))
     b = cp.Variable(n_zeros + 1)
     t = cp.Variable()
     lo_r = np.exp(ln_lo - ln_mid)
@@ -135,9 +135,10 @@ def convex_numerator(omega: np.ndarray, lo_db: np.ndarray, hi_db: np.ndarray,
     bk = np.asarray(b.value, float)
     if bk[-1] <= 0:
         return None
-    # N(s)N(-s) = P(-s²): in s/ws, coefficients b_k e^(-col_k) (-1)^k on (s/ws)^(2k)
+    # N(s)N(-s) = P(-s²): in u = s/ws its coefficients are b_k e^(-col_k) (-1)^k on
+    # u^(2k) (all divided by e^(-col_n), which leaves the roots as they are)
     q = np.zeros(2 * n_zeros + 1)
-    q[2 * k] = bk * np.exp(-col + col[-1]) * (-1.0) ** k  # ascending, leading one scale
+    q[2 * k] = bk * np.exp(-col + col[-1]) * (-1.0) ** k  # ascending powers of u
     roots = np.roots(q[::-1]) * ws if n_zeros else np.zeros(0, complex)
     left = roots[roots.real < 0]
     if left.size != n_zeros or np.any(np.abs(roots.real) < 1e-9 * np.abs(roots)):
@@ -243,6 +244,7 @@ def _convex_start(param: Parametrization, x0: np.ndarray, w: np.ndarray, lo: np.
         xc = np.clip(parameters_of(param, fc), lbx, ubx)
     except ValueError:
         return x0  # the band asks for zeros of another kind
+
     def room(x):
         m = 20 * np.log10(np.abs(param.to_zpk(x).freqresp(w)))
         return float(np.min(np.minimum(m - lo, hi - m)))
