@@ -457,3 +457,43 @@ def test_convex_numerator_reports_a_band_it_cannot_meet():
     if f is not None:
         m = 20 * np.log10(np.abs(f.freqresp(w)))
         assert np.min(np.minimum(m - (lo - 0.1), (lo + 0.1) - m)) < 0
+
+
+def test_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off(
+        monkeypatch):
+    """When the refined bounds cut off every warm start of a refinement round, the
+    bounds stage searches again from fresh starts instead of stopping. Here the
+    first warm-only search is made to fail (its candidates marked as missing the
+    bounds); the round must still have feasible candidates, from the fresh starts.
+    Without the fallback it would end with none ("no feasible start")."""
+    import dataclasses
+
+    import qftsynth.synth as synth
+
+    real = synth.shape_loop
+    calls = []
+
+    def cut_off_first_warm_search(*args, warm=None, **kwargs):
+        options = args[5]
+        cands = real(*args, **kwargs) if warm is None else real(*args, warm=warm, **kwargs)
+        calls.append((options.n_starts, bool(warm)))
+        if warm and options.n_starts == 0 and sum(w for _, w in calls) == 1:
+            return [dataclasses.replace(c, min_margin_db=-1.0) for c in cands]
+        return cands
+
+    monkeypatch.setattr(synth, "shape_loop", cut_off_first_warm_search)
+    plant = qs.ExpressionPlant(["k"], ["1", "a"], [qs.Parameter("k", 1.0, 3.0),
+                                                    qs.Parameter("a", 0.5, 1.5)])
+    prob = qs.Problem(name="first-order", plant=plant,
+                      specs=[qs.Spec.stability(1.3),
+                             qs.Spec.output_disturbance(0.1, band=(0.0, 1.0))],
+                      design_omega=[0.1, 1.0, 10.0],
+                      controller=qs.ControllerStructure(real_zeros=1, real_poles=2),
+                      sampling=qs.Sampling("grid", 5))
+    log = []
+    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1, polish=False,
+                                                   frequencies_per_decade=1, max_rounds=2),
+                        progress=log.append)
+    assert any("no warm start meets the refined bounds" in line for line in log), log
+    assert calls[1] == (0, True) and calls[2][1] is False  # warm, then fresh starts
+    assert res.rounds[1]["feasible"] > 0, res.rounds
