@@ -272,8 +272,14 @@ def _run_once(problem: Problem, opts: SynthOptions,
     best: Candidate | None = None
     early = None  # a design certified by the polish straight from a bound round
     handed_over = False
+    # bounds that forbid every loop at some frequency (of the specs as given, not a
+    # narrowed band) rule out every controller: no search, straight to the diagnosis
+    searched = structures
+    if bnd.infeasible and opts.tracking_margin_db <= 0.0:
+        say("no controller can meet the specs at the frequencies above: no search")
+        searched = []
 
-    for structure in structures:
+    for structure in searched:
         chosen_structure = structure
         margin = opts.margin_db
         warm = []
@@ -397,7 +403,9 @@ def _run_once(problem: Problem, opts: SynthOptions,
     diagnosis: list[str] = []
     if best_overall is None:
         # nothing feasible at all: report the bounds' infeasibilities and a static design
-        diagnosis.append("no controller of the searched structure(s) meets the bounds at the "
+        diagnosis.append("no controller can meet the specs: at the frequencies below they "
+                         "forbid every loop" if bnd.infeasible and not searched else
+                         "no controller of the searched structure(s) meets the bounds at the "
                          "design frequencies")
         for inf in bnd.infeasible:
             diagnosis.append(f"{inf.spec} cannot be met at ω = {inf.omega:g} rad/s: {inf.reason}")

@@ -497,3 +497,38 @@ def test_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off
     assert any("no warm start meets the refined bounds" in line for line in log), log
     assert calls[1] == (0, True) and calls[2][1] is False  # warm, then fresh starts
     assert res.rounds[1]["feasible"] > 0, res.rounds
+
+
+def test_specs_that_forbid_every_loop_are_diagnosed_without_a_search():
+    """A tracking spec whose lower bound rises above its upper bound at some
+    design frequency rules out every controller. Reference, by hand: at
+    ω = 0.1 rad/s, upper = |1 + 0.12j| / |0.9975 + 0.1j| = 1.00466 (0.040 dB) and
+    lower = 1 / |0.975 + 0.1995j| = 1.00482 (0.042 dB). The synthesizer must say
+    so at once (no NLP start) and name that frequency."""
+    problem = qs.loads_spec("""
+name = "lower-above-upper"
+[plant]
+num = ["k"]
+den = ["1", "0", "0"]
+[plant.parameters]
+k = { min = 0.5, max = 5.0 }
+[frequencies]
+design = [0.1, 1, 10]
+[[specs]]
+type = "tracking"
+upper = { num = [1.2, 1], den = [0.25, 1, 1] }
+lower = { num = [1], den = [0.5, 2.5, 2, 1] }
+band = [0.0, 2.0]
+[controller]
+real_zeros = 1
+real_poles = 1
+""")
+    up = abs(1 + 0.12j) / abs(0.9975 + 0.1j)
+    lo = 1 / abs(0.975 + 0.1995j)
+    assert lo > up  # the hand computation above
+    res = run_synthesis(problem)
+    assert not res.certified
+    assert res.solver.get("starts", 0) == 0
+    assert res.diagnosis[0].startswith("no controller can meet the specs")
+    assert any("ω = 0.1 rad/s" in d and "below lower bound" in d for d in res.diagnosis), \
+        res.diagnosis
