@@ -100,7 +100,7 @@ upper = { num = [1.2, 1], den = [0.25, 1, 1] }
 lower = { num = [1], den = [0.5, 2, 2.5, 1] }
 band = [0.0, 2.0]
 [controller]
-real_zeros = 1
+real_zeros = 2
 real_poles = 2
 [prefilter]
 real_poles = 2
