@@ -469,15 +469,34 @@ def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOpt
     t0 = time.perf_counter()
     design = Design(g, f, problem=problem.name, name="synth")
     report = verify(problem, design, n_jobs=opts.n_jobs)
-    if problem.has_tracking and f_fit is not None and not report.check(
-            problem.tracking_spec.name).passed and f_fit.clearance_db > 0:
-        say("  tracking fails between fit points: refitting on every band frequency")
-        rep = best_overall[1]
-        f_fit = fit_prefilter(problem, rep.omega, rep.spread["t_max"], rep.spread["t_min"],
-                              f_fit.structure, n_points=10_000, seed=opts.seed)
-        design = Design(g, f_fit.zpk, problem=problem.name, name="synth")
-        report = verify(problem, design, n_jobs=opts.n_jobs)
+    if f_fit is not None:
+        design, report, f_fit = _refit_between_fit_points(problem, design, report, f_fit,
+                                                          best_overall[1], opts, say)
     timings["verification"] += time.perf_counter() - t0
+    return design, report, f_fit
+
+
+def _refit_between_fit_points(problem: Problem, design: Design, report: Report,
+                              f_fit: PrefilterFit, g_report: Report, opts: SynthOptions, say
+                              ) -> tuple[Design, Report, PrefilterFit]:
+    """F is fitted on a subset of the band's frequencies; where tracking then
+    exceeds its bound between them (by any amount: the synthesizer aims at ≤ 0 dB,
+    not only within tolerance_db) while the fit had room, fit F again on every band
+    frequency of G's report and keep whichever design verifies with the smaller
+    tracking excess, certification first."""
+    check = report.check(problem.tracking_spec.name)
+    if check.worst_excess_db <= _POLISH_TARGET_DB or f_fit.clearance_db <= 0:
+        return design, report, f_fit
+    say(f"  tracking exceeds its bound by {check.worst_excess_db:+.2g} dB between fit "
+        "points: refitting on every band frequency")
+    fit = fit_prefilter(problem, g_report.omega, g_report.spread["t_max"],
+                        g_report.spread["t_min"], f_fit.structure, n_points=10_000,
+                        seed=opts.seed)
+    again = Design(design.controller_zpk, fit.zpk, problem=problem.name, name="synth")
+    rep = verify(problem, again, n_jobs=opts.n_jobs)
+    if (rep.certified, -rep.check(problem.tracking_spec.name).worst_excess_db) > \
+            (report.certified, -check.worst_excess_db):
+        return again, rep, replace(fit, tried=f_fit.tried)
     return design, report, f_fit
 
 
@@ -525,6 +544,9 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         f = f_fit.zpk
     cand = Design(pol.zpk, f, problem=problem.name, name="synth")
     rep = verify(problem, cand, n_jobs=opts.n_jobs)
+    if f_fit is not None and not rep.n_unstable:
+        cand, rep, f_fit = _refit_between_fit_points(problem, cand, rep, f_fit, g_rep, opts,
+                                                     say)
     if rep.certified:
         say(f"  polished design certified on {rep.n_plants} plants × "
             f"{rep.omega.size} frequencies")
