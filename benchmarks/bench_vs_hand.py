@@ -20,8 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 import qftsynth as qs
 from qftsynth.synth import SynthOptions, run_synthesis
 
@@ -37,19 +35,6 @@ ALTERNATIVES = {
     "fip_paper": qs.ControllerStructure(integrators=2, real_zeros=1, complex_zeros=1,
                                         complex_poles=1),
 }
-
-
-def prefilter_structure(f: qs.ZPK) -> qs.PrefilterStructure:
-    """The structure (real and complex root counts) of a given prefilter."""
-    def count(roots):
-        roots = np.asarray(roots, complex)
-        n_complex = int(np.sum(np.abs(roots.imag) > 1e-9 * np.maximum(1.0, np.abs(roots))))
-        return roots.size - n_complex, n_complex // 2
-
-    rz, cz = count(f.zeros)
-    rp, cp = count(f.poles)
-    return qs.PrefilterStructure(real_zeros=rz, real_poles=rp, complex_zeros=cz,
-                                 complex_poles=cp)
 
 
 def main() -> int:
@@ -68,7 +53,7 @@ def main() -> int:
         runs = [("hand's", problem.controller, problem.prefilter),
                 ("alternative", ALTERNATIVES[name], problem.prefilter)]
         if hand.prefilter is not None and problem.prefilter is not None:
-            hand_f = prefilter_structure(hand.prefilter)
+            hand_f = qs.PrefilterStructure.of(hand.prefilter)
             if hand_f != problem.prefilter:
                 runs.append(("hand's G and F", problem.controller, hand_f))
         for label, structure, pre in runs:

@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .loopshape import Parametrization
+from .loopshape import Parametrization, parameters_of
 from .problem import PrefilterStructure, Problem
 from .tf import ZPK
 
@@ -234,8 +234,6 @@ def _convex_start(param: Parametrization, x0: np.ndarray, w: np.ndarray, lo: np.
     """x0 with its zeros and gain from :func:`convex_numerator` given its poles, when
     that fits the band better and has the structure's zeros (real or complex as
     the structure says); else x0."""
-    from .loopshape import parameters_of
-
     f0 = param.to_zpk(x0)
     fc = convex_numerator(w, lo, hi, f0.poles, f0.zeros.size)
     if fc is None:

@@ -312,6 +312,18 @@ class PrefilterStructure:
     def describe(self) -> str:
         return self.as_controller().describe()
 
+    @classmethod
+    def of(cls, f) -> PrefilterStructure:
+        """The structure (real roots and complex pairs) of a given prefilter ZPK."""
+        def counts(roots):
+            r = np.asarray(roots, complex)
+            pair = np.abs(r.imag) > 1e-9 * np.maximum(1.0, np.abs(r))
+            return int(np.sum(~pair)), int(np.sum(pair)) // 2
+
+        rz, cz = counts(f.zeros)
+        rp, cp = counts(f.poles)
+        return cls(real_zeros=rz, real_poles=rp, complex_zeros=cz, complex_poles=cp)
+
     def growth(self) -> list[PrefilterStructure]:
         """The structures the synthesizer tries, smallest first: this one, and when it
         was not given, with a real zero, then a real pole, then a real zero more."""

@@ -287,14 +287,7 @@ def _prefilter_structure_lines(problem, design) -> list[str]:
     f = design.prefilter_zpk
     if problem.prefilter is None or f is None:
         return []
-
-    def counts(roots):
-        r = np.asarray(roots, complex)
-        return int(np.sum(np.abs(r.imag) <= 1e-9 * np.maximum(1.0, np.abs(r)))), \
-            int(np.sum(r.imag > 1e-9 * np.maximum(1.0, np.abs(r))))
-    rz, cz = counts(f.zeros)
-    rp, cp = counts(f.poles)
-    found = PrefilterStructure(rz, rp, cz, cp).describe()
+    found = PrefilterStructure.of(f).describe()
     searched = problem.prefilter.describe() + ("" if problem.prefilter.given else
                                                " (the default; grown when it cannot "
                                                "follow the admissible band)")

@@ -137,10 +137,10 @@ def test_parameters_of_inverts_to_zpk(structure, x):
         assert np.allclose(np.sort_complex(a), np.sort_complex(b), rtol=1e-9, atol=1e-12)
 
 
-def test_polish_meets_the_sampled_specs_and_lowers_khf():
-    """Start from a design the dense check certifies; the polished G must have a
-    lower khf and meet every spec (with its margin) on the sampled plants and
-    frequencies, as the independent closed-loop check (verify) computes them."""
+def _toolbox1_polish_from_the_manual_design():
+    """toolbox_1 with its manual design as the start of a polish on the templates of
+    its design plants at its design frequencies plus 25 more: (problem, hand G,
+    start x0, templates, stability plants, lbx, ubx)."""
     p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
     structure = p.controller
     hand = p.hand_design("manual").controller
@@ -150,11 +150,18 @@ def test_polish_meets_the_sampled_specs_and_lowers_khf():
     tpl = qs.templates(p, w)
     stab = [_stability_poly(p, p.plant.nominal_values(), structure)]
     lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
-    pol = polish_on_samples(p, structure, 1, x0, tpl, stab, np.minimum(lbx, x0),
-                            np.maximum(ubx, x0), margin_db=0.01)
+    return p, hand, x0, tpl, stab, np.minimum(lbx, x0), np.maximum(ubx, x0)
+
+
+def test_polish_meets_the_sampled_specs_and_lowers_khf():
+    """Start from a design the dense check certifies; the polished G must have a
+    lower khf and meet every spec (with its margin) on the sampled plants and
+    frequencies, as the independent closed-loop check (verify) computes them."""
+    p, hand, x0, tpl, stab, lbx, ubx = _toolbox1_polish_from_the_manual_design()
+    pol = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
     assert pol.feasible, pol
     assert pol.log10_khf < np.log10(hand.gain) - 0.05  # at least 1 dB below the manual's
-    rep = qs.verify(p, qs.Design(pol.zpk, None), omega=w, values=tpl.parameters,
+    rep = qs.verify(p, qs.Design(pol.zpk, None), omega=tpl.omega, values=tpl.parameters,
                     time_domain=False)
     for c in rep.checks:
         assert c.worst_excess_db <= -0.01 + 1e-6, (c.spec, c.worst_excess_db)
@@ -375,23 +382,15 @@ def test_pruned_polish_matches_the_polish_on_every_point():
     prune_far_db). Oracle: the same program with nothing dropped. From the same
     start both reach the same khf, and the pruned solution meets every spec on
     every sampled point, dropped ones included (verify on the samples)."""
-    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
-    structure = p.controller
-    hand = p.hand_design("manual").controller
-    par = Parametrization(structure, 1)
-    x0 = parameters_of(par, hand)
-    w = np.union1d(p.design_omega, np.logspace(-1, 3, 25))
-    tpl = qs.templates(p, w)
-    stab = [_stability_poly(p, p.plant.nominal_values(), structure)]
-    lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
-    lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
-    pruned = polish_on_samples(p, structure, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
-    full = polish_on_samples(p, structure, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01,
+    p, _, x0, tpl, stab, lbx, ubx = _toolbox1_polish_from_the_manual_design()
+    pruned = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    full = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01,
                              prune_db=np.inf, prune_far_db=np.inf)
     assert pruned.feasible and full.feasible
     assert pruned.n_points < 0.7 * full.n_points, (pruned.n_points, full.n_points)
     assert abs(pruned.log10_khf - full.log10_khf) < 1e-4  # 0.002 dB
-    rep = qs.verify(p, qs.Design(pruned.zpk, None), omega=w, values=tpl.parameters,
+    rep = qs.verify(p, qs.Design(pruned.zpk, None), omega=tpl.omega,
+                    values=tpl.parameters,
                     time_domain=False)
     for c in rep.checks:
         assert c.worst_excess_db <= -0.01 + 1e-6, (c.spec, c.worst_excess_db)
