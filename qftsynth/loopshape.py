@@ -488,7 +488,12 @@ def _build_solver(data: _NLPData):
     opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
             "ipopt.max_iter": data.max_iter, "ipopt.tol": 1e-7,
             "ipopt.acceptable_tol": 1e-5,
-            "ipopt.mu_strategy": "adaptive"}
+            "ipopt.mu_strategy": "adaptive",
+            # quasi-Newton: casadi's exact Hessian of 40 B-spline fields takes
+            # 2 s of a 2.7 s solver build on toolbox-1 (the solve itself is fast);
+            # the examples reach the same optima (fip_paper's starts: 5/6 feasible
+            # against 3/6, NLP stage 9 s against 24 s)
+            "ipopt.hessian_approximation": "limited-memory"}
     solver = ca.nlpsol("loopshape", "ipopt", nlp, opts)
     margins = ca.Function("margins", [x, sign], [ca.vertcat(*g, r_mx)])
     return solver, lbg, margins, n_field
@@ -836,13 +841,50 @@ class Polished:
     nominal_stable: bool
     prefilter: ZPK | None = None
     x_prefilter: np.ndarray | None = None
+    n_working: int = 0  # the sampled points in the last program (constraint generation)
 
     @property
     def feasible(self) -> bool:
         return self.nominal_stable and self.max_violation_db <= 1e-6
 
 
+_BOUNDARY_CACHE: dict[bytes, np.ndarray] = {}
+
+
+def _boundary(resp: np.ndarray) -> np.ndarray:
+    """:func:`bounds.template_boundary` of one frequency's responses, remembered by
+    their digest: the polish's rounds sample the same frequencies again (15 ms
+    each, a second of a round's setup on toolbox-1's 74 frequencies)."""
+    import hashlib
+
+    from .bounds import template_boundary
+
+    key = hashlib.blake2b(np.ascontiguousarray(resp).tobytes(), digest_size=16).digest()
+    got = _BOUNDARY_CACHE.get(key)
+    if got is None:
+        if len(_BOUNDARY_CACHE) > 20000:
+            _BOUNDARY_CACHE.clear()
+        got = _BOUNDARY_CACHE[key] = template_boundary(resp)
+    return got
+
+
+def _rank_in_group(values: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Each entry's rank within its group, the largest value first (0)."""
+    order = np.lexsort((-values, group))
+    starts = np.r_[0, np.flatnonzero(np.diff(group[order])) + 1]
+    rank = np.empty(order.size, int)
+    rank[order] = np.arange(order.size) - np.repeat(starts, np.diff(np.r_[starts, order.size]))
+    return rank
+
+
 _POLISH_PENALTY = 1000.0  # log10 khf per dB of slack: far above every multiplier seen
+# a sampled point joins the polish's working set within this of its limit [dB]
+_WORKING_DB = 0.5
+_WORKING_PER_GROUP = 24
+_WORKING_SHARE = 0.4  # a working set above this share of the points: all of them
+_GENERATIONS = 12  # then every point
+_SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_HELD_DB = 1e-7  # a solution's excess within IPOPT's constraint tolerance [dB]
 
 
 def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np.ndarray,
@@ -905,8 +947,6 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     """
     import casadi as ca
 
-    from .bounds import template_boundary
-
     t_start = time.perf_counter()
     param = Parametrization(structure, int(sign))
     n = param.n
@@ -922,7 +962,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                             templates.nominal_index)
     for j in range(n_w):
         resp = templates.response[:, j]
-        idx = np.union1d(template_boundary(resp), [templates.nominal_index])
+        idx = np.union1d(_boundary(resp), [templates.nominal_index])
         if always is not None and len(always):
             idx = np.union1d(idx, np.asarray(always, int))
         cols.append(np.full(idx.size, j))
@@ -949,7 +989,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         shape_prefilter = None
         f = ca.MX.sym("f", n_f)  # free prefilter magnitude per tracking frequency [dB]
         f_mag = f
-    gdb_w, gdeg_w = g_fun(x)
+    # G's magnitude and phase at each frequency are variables of their own, tied to
+    # x by equality constraints (lifting): a point's rows then touch only its
+    # frequency's two, and IPOPT's KKT system stays block-sparse (G's parameters
+    # in every row made it 3 s an iteration at 55k rows on fip_paper)
+    gdb_w, gdeg_w = ca.MX.sym("gdb", n_w), ca.MX.sym("gdeg", n_w)
 
     def build(cols, p_db, p_rad):
         """Every spec's excess expression at the points (cols: frequency index,
@@ -999,7 +1043,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
 
         expr = ca.vertcat(*exprs)
         return (expr, cat(limits), cat(groups, int), cat(margins), cat(points, int), n_groups,
-                ca.Function("excess", [x, f], [expr]), ca.Function("t", [x], [t_db]))
+                ca.Function("excess", [gdb_w, gdeg_w, f], [expr]),
+                ca.Function("t", [gdb_w, gdeg_w], [t_db]))
 
     expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun = \
         build(cols, p_db, p_rad)
@@ -1012,7 +1057,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     slack = ca.MX.sym("slack", n_groups)
 
     def excess(xv, fv):
-        return np.asarray(excess_fun(xv, fv)).reshape(-1) - limit
+        return np.asarray(excess_fun(*g_fun(xv), fv)).reshape(-1) - limit
 
     def group_max(e):
         out = np.zeros(n_groups)
@@ -1031,7 +1076,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
             np.asarray(ubf, float)
     elif n_f:
         # start each prefilter magnitude in the middle of its admissible interval
-        t0 = np.asarray(t_fun(x_cur)).reshape(-1)
+        t0 = np.asarray(t_fun(*g_fun(x_cur))).reshape(-1)
         w_t = np.flatnonzero(track_w)
         up = 20.0 * np.log10(tracking.upper_mag(omega[w_t]))
         lo = 20.0 * np.log10(tracking.lower_mag(omega[w_t]))
@@ -1052,7 +1097,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     keep = pinned.copy()
     keep[point[near]] = True
     if not keep.all():
-        cols, p_db, p_rad = cols[keep], p_db[keep], p_rad[keep]
+        cols, p_db, p_rad, pinned = cols[keep], p_db[keep], p_rad[keep], pinned[keep]
         expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun = \
             build(cols, p_db, p_rad)
     n_points = cols.size
@@ -1060,16 +1105,10 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     # least a fifth of its margin: the start is then (nearly) feasible, which keeps
     # IPOPT's small-barrier warm start in its basin, and a solution on the relaxed
     # limit (within IPOPT's constraint tolerance) still holds the spec strictly
-    give = np.clip(group_max(excess(x_cur, f_cur))[group], 0.0, 0.8 * limit_margin)
+    give_group = np.clip(group_max(excess(x_cur, f_cur)), 0.0, None)
+    give = np.minimum(give_group[group], 0.8 * limit_margin)
     limit = limit + give
-    pick = ca.DM(ca.Sparsity.triplet(limit.size, n_groups, list(range(limit.size)),
-                                     group.tolist()), 1.0)
-    g_all = ca.vertcat(expr - ca.mtimes(pick, slack), routh)
-    ubg = np.concatenate([limit, np.full(n_routh, np.inf)])
-    lbg = np.concatenate([np.full(limit.size, -np.inf), np.zeros(n_routh)])
-    nlp = {"x": ca.vertcat(x, f, slack), "f": x[0] + _POLISH_PENALTY * ca.sum1(slack),
-           "g": g_all}
-    solver = ca.nlpsol("polish", "ipopt", nlp, {
+    opts = {
         "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
         "ipopt.max_iter": max_iter,
         # quasi-Newton (with F) converges slowly at the end: stop at 1e-4 in
@@ -1087,19 +1126,80 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         # with F's roots in the program the exact Hessian is far from convex
         # and IPOPT regularizes it into tiny steps; quasi-Newton does not stall
         "ipopt.hessian_approximation": "limited-memory" if f_free else "exact",
-        "ipopt.max_wall_time": max(1.0, float(max_seconds)), **_MUMPS})
-    # slacks start at each group's violation (a feasible start for IPOPT)
-    s0 = group_max(excess(x_cur, f_cur)) + 1e-4
-    res = solver(x0=np.concatenate([x_cur, f_cur, s0]),
-                 lbx=np.concatenate([lbx, f_lo, np.zeros(n_groups)]),
-                 ubx=np.concatenate([ubx, f_hi, np.full(n_groups, np.inf)]),
-                 lbg=lbg, ubg=ubg)
-    stats = solver.stats()
-    iterations = int(stats.get("iter_count", 0))
-    status = str(stats.get("return_status", "unknown"))
-    sol = np.asarray(res["x"]).reshape(-1)
-    x_cur = np.clip(sol[:n], lbx, ubx)
-    f_cur = np.clip(sol[n:n + f_cur.size], f_lo, f_hi)
+        **_MUMPS}
+    # Constraint generation. IPOPT's time goes into factorizing its KKT system,
+    # whose size grows with the rows (33k rows for toolbox-1's 14k points: 0.1 s
+    # an iteration, against 0.01 s for the function evaluations), and most points
+    # never bind. The program is solved on the points within _WORKING_DB of their
+    # limit or of their group's worst at the start; the points it then breaks, or
+    # comes within _WORKING_DB of, join, and it is solved again from there, until
+    # the solution holds on every sampled point.
+    e0 = excess(x_cur, f_cur)
+    worst = group_max(e0)[group]
+    near = (e0 >= -_WORKING_DB) | (e0 >= worst - _WORKING_DB)
+    # at most _WORKING_PER_GROUP of each group's, its worst first: where the
+    # template's responses lie within _WORKING_DB of each other (|T| ≈ 1 below
+    # crossover) or along a full band, every point is near and most are redundant
+    working = pinned.copy()
+    working[point[near & (_rank_in_group(e0, group) < _WORKING_PER_GROUP)]] = True
+    if working.sum() > _WORKING_SHARE * n_points:
+        working[:] = True  # most points bind: one program on them all
+    iterations, status, generation = 0, "unknown", 0
+    x_try, f_try = x_cur, f_cur
+    # a row is (group, point): its key, to find a working row's limit
+    row_key = group.astype(np.int64) * n_points + point
+    row_order = np.argsort(row_key)
+    while True:
+        sub = np.flatnonzero(working)
+        w_expr, _, w_group, _, w_point, _, _, _ = build(cols[sub], p_db[sub], p_rad[sub])
+        # the rows of the working points, in build's order: their limits
+        w_key = w_group.astype(np.int64) * n_points + sub[w_point]
+        w_rows = row_order[np.searchsorted(row_key, w_key, sorter=row_order)]
+        pick = ca.DM(ca.Sparsity.triplet(w_rows.size, n_groups, list(range(w_rows.size)),
+                                         w_group.tolist()), 1.0)
+        g_db_x, g_deg_x = g_fun(x)
+        g_all = ca.vertcat(w_expr - ca.mtimes(pick, slack), routh, gdb_w - g_db_x,
+                           gdeg_w - g_deg_x)
+        ubg = np.concatenate([limit[w_rows], np.full(n_routh, np.inf), np.zeros(2 * n_w)])
+        lbg = np.concatenate([np.full(w_rows.size, -np.inf), np.zeros(n_routh + 2 * n_w)])
+        nlp = {"x": ca.vertcat(x, gdb_w, gdeg_w, f, slack),
+               "f": x[0] + _POLISH_PENALTY * ca.sum1(slack), "g": g_all}
+        left = max_seconds - (time.perf_counter() - t_start)
+        solver = ca.nlpsol("polish", "ipopt", nlp, {
+            **opts, "ipopt.max_wall_time": max(1.0, float(left))})
+        # slacks start at each group's violation (a feasible start for IPOPT)
+        s0 = group_max(excess(x_try, f_try)) + 1e-4
+        y0 = np.concatenate([np.asarray(v).reshape(-1) for v in g_fun(x_try)])
+        free = np.full(2 * n_w, np.inf)
+        res = solver(x0=np.concatenate([x_try, y0, f_try, s0]),
+                     lbx=np.concatenate([lbx, -free, f_lo, np.zeros(n_groups)]),
+                     ubx=np.concatenate([ubx, free, f_hi, np.full(n_groups, np.inf)]),
+                     lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", "unknown"))
+        sol = np.asarray(res["x"]).reshape(-1)
+        x_try = np.clip(sol[:n], lbx, ubx)
+        f_try = np.clip(sol[n + 2 * n_w:n + 2 * n_w + f_cur.size], f_lo, f_hi)
+        e = excess(x_try, f_try)
+        out = ~working[point]
+        # (a solution that holds on every point is optimal on them all: the points
+        # left out do not bind)
+        if not np.any(out & (e > _HELD_DB)) or time.perf_counter() - t_start > max_seconds:
+            break
+        generation += 1
+        if status not in _SOLVED or generation >= _GENERATIONS:
+            # the points left out let the iterates wander off where IPOPT does not
+            # converge: the program on every point, from the start
+            working[:] = True
+            x_try, f_try = x_cur, f_cur
+            continue
+        # each group's worst points left out join (at most _WORKING_PER_GROUP), and
+        # the program goes on from its solution
+        ej = np.where(out, e, -np.inf)
+        join = out & (e >= -_WORKING_DB) & (_rank_in_group(ej, group) < _WORKING_PER_GROUP)
+        working[point[join]] = True
+    x_cur, f_cur = x_try, f_try
     viol = group_max(excess(x_cur, f_cur))
     zpk = param.to_zpk(x_cur)
     stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in stability_polys)
@@ -1108,7 +1208,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                     x_prefilter=f_cur if shape_prefilter else None,
                     iterations=iterations, seconds=time.perf_counter() - t_start,
                     max_violation_db=float(max(0.0, viol.max())) if viol.size else 0.0,
-                    n_points=n_points, nominal_stable=stable)
+                    n_points=n_points, nominal_stable=stable,
+                    n_working=int(working.sum()))
 
 
 @dataclass(frozen=True)

@@ -541,7 +541,8 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             t0 = time.perf_counter()
             out.early = _polish_on_samples(problem, structure, best,
                                            Design(best.zpk, None, problem=problem.name),
-                                           False, tpl, unstable_rows, opts, budget, say)
+                                           False, tpl, unstable_rows, opts, budget, say,
+                                           report=g_report)
             timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - t0
             if out.early is not None:
                 ranked = (best, out.early[1], [])
@@ -679,7 +680,7 @@ def _finish(problem: Problem, prep: Prepared, stage: BoundStage, opts: SynthOpti
         t0 = time.perf_counter()
         polished = _polish_on_samples(problem, stage.structure, stage.best, design,
                                       report.certified, stage.templates, stage.unstable_rows,
-                                      opts, budget, say)
+                                      opts, budget, say, report=stage.report)
         timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - t0
         if polished is not None:
             design, report, pol = polished
@@ -825,7 +826,8 @@ def _refit_between_fit_points(problem: Problem, design: Design, report: Report,
 def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: Candidate,
                        design: Design, certified: bool, tpl: Templates,
                        unstable_rows: list[np.ndarray], opts: SynthOptions, budget: _Budget,
-                       say) -> tuple[Design, Report, Polished] | None:
+                       say, report: Report | None = None
+                       ) -> tuple[Design, Report, Polished] | None:
     """Reshape G with every spec imposed on the sampled closed loops
     (:func:`loopshape.polish_on_samples`), refined by the dense check like the
     bound stage (each re-solve starts again from the same point, feasible for
@@ -833,7 +835,10 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     F are shaped together: from the polished G with the best-fitting F, else
     from ``design`` itself (certified, F included). Returns a certified result
     that beats ``design`` (lower khf, or certified where ``design`` is not), else
-    None."""
+    None. ``report``, the dense check of ``start``'s G, gives the polish's first
+    round its peaks within _NEAR_PEAK_DB of a limit (and its failing plants) to
+    sample besides ``tpl``'s: where the start fails or nearly does, the polish
+    would otherwise find them one round at a time."""
     param = Parametrization(structure, start.sign)
     # the bound stage's root range (a zero pushed to its top acts as a gain: khf
     # keeps falling as it moves out, so the range must be the same for both)
@@ -846,6 +851,8 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         [_stability_poly(problem, row, structure) for row in unstable_rows]
     state = {"omega": tpl.omega, "values": tpl.parameters, "stab": stab, "tpl": tpl,
              "deadline": time.perf_counter() + min(opts.polish_seconds, budget.left())}
+    if report is not None:
+        _sample_failures(problem, structure, report, state, opts, False, -_NEAR_PEAK_DB)
     khf0 = math.log10(abs(design.controller_zpk.gain)) if certified else math.inf
     room = opts.polish_tracking_margin_db
     got = _polish_rounds(problem, structure, start.sign, x0, lbx, ubx, room, state, opts,
@@ -969,7 +976,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
 
     def solve(x_start, lo, hi, prefilter):
         return polish_on_samples(problem, structure, sign, x_start, state["tpl"], state["stab"],
-                                 lo, hi, margin_db=opts.polish_margin_db,
+                                 lo, hi, margin_db=state.get("margin", opts.polish_margin_db),
                                  tracking_margin_db=room, stability_shift=shift,
                                  max_iter=150 if prefilter is None else 300,
                                  shape_prefilter=prefilter, always=state.get("always"),
@@ -1041,30 +1048,16 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                 prefilter = (prefilter[0], pol.x_prefilter, pol.x_prefilter, pol.x_prefilter)
             continue
         say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
-        new_w = _new_frequencies(problem, rep, state["omega"], opts.max_new_frequencies,
-                                 neighbours=2, tracking=with_f, tol=_POLISH_TARGET_DB)
-        # the failing plants are sampled at every frequency from now on, on their
-        # template's boundary or not
-        always = state.get("always", np.zeros(0, int))
-        known, new_rows = _failing_plants(problem, rep, state["values"], tracking=with_f,
-                                          tol=_POLISH_TARGET_DB)
-        known = np.setdiff1d(known, always)
-        n_have = state["values"].shape[0]
-        state["always"] = np.union1d(always, np.concatenate(
-            [known, np.arange(n_have, n_have + len(new_rows))])).astype(int)
-        if rep.n_unstable:
-            worst = rep.unstable_indices[np.argsort(
-                -rep.max_pole_real[rep.unstable_indices])][:3]
-            state["stab"] += [_stability_poly(problem, rep.parameters[i], structure)
-                              for i in worst]
-        if not new_w.size and not new_rows and not known.size and not rep.n_unstable:
+        worst_fail = max(f[1] for f in failures)
+        if worst_fail <= _PEAK_GAP_DB:
+            # a peak between the samples, next to them: the samples alone chase it
+            # a round at a time as it moves (toolbox-1: +0.003, then +0.002 dB at
+            # 190.4, then 189.3 rad/s); the margin grows by what it fell short
+            state["margin"] = state.get("margin", opts.polish_margin_db) + worst_fail
+        if not _sample_failures(problem, structure, rep, state, opts, with_f,
+                                _POLISH_TARGET_DB):
             # nothing left to sample: a design held within tolerance_db is kept
             return None if _failures(problem, rep, tracking=with_f) else (pol, rep)
-        state["omega"] = np.union1d(state["omega"], new_w)
-        if new_rows:
-            state["values"] = np.vstack([state["values"]] + [r[None, :] for r in new_rows])
-        state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
-                                         n_jobs=opts.n_jobs)
         if with_f:
             # G and F together: go on from this round's solution with F fixed (F fits
             # there; the failures left between the samples are small, and G alone,
@@ -1079,6 +1072,48 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         else:
             local = False
     return None
+
+
+# a failure this small after a polish round grows the polish's margin by itself [dB]
+_PEAK_GAP_DB = 0.02
+# the polish's first round samples the start's excess peaks within this of a limit
+# [dB] (constraint generation keeps the points that never bind out of its program)
+_NEAR_PEAK_DB = 1.0
+# frequencies sampled on either side of each peak, 0.008 decade apart: a resonance
+# peak moves as the polish reshapes G (toolbox-1: 213.6 -> 193.7 -> 191.5 rad/s,
+# 0.05 decade, over three rounds with two)
+_NEIGHBOURS = 6
+
+
+def _sample_failures(problem: Problem, structure: ControllerStructure, rep: Report,
+                     state: dict, opts: SynthOptions, with_f: bool, peak_db: float) -> bool:
+    """Sample what the dense check ``rep`` found for the polish's next round: the
+    peaks of every spec's excess above ``peak_db`` (with _NEIGHBOURS on either side), the
+    worst plant of every failing check (at every frequency from then on, on its
+    template's boundary or not), and the worst unstable plants' Routh
+    conditions. False when there was nothing new to sample."""
+    new_w = _new_frequencies(problem, rep, state["omega"], opts.max_new_frequencies,
+                             neighbours=_NEIGHBOURS, tracking=with_f, tol=peak_db)
+    always = state.get("always", np.zeros(0, int))
+    known, new_rows = _failing_plants(problem, rep, state["values"], tracking=with_f,
+                                      tol=_POLISH_TARGET_DB)
+    known = np.setdiff1d(known, always)
+    n_have = state["values"].shape[0]
+    state["always"] = np.union1d(always, np.concatenate(
+        [known, np.arange(n_have, n_have + len(new_rows))])).astype(int)
+    if rep.n_unstable:
+        worst = rep.unstable_indices[np.argsort(
+            -rep.max_pole_real[rep.unstable_indices])][:3]
+        state["stab"] += [_stability_poly(problem, rep.parameters[i], structure)
+                          for i in worst]
+    if not new_w.size and not new_rows and not known.size and not rep.n_unstable:
+        return False
+    state["omega"] = np.union1d(state["omega"], new_w)
+    if new_rows:
+        state["values"] = np.vstack([state["values"]] + [r[None, :] for r in new_rows])
+    state["tpl"] = compute_templates(problem, state["omega"], values=state["values"],
+                                     n_jobs=opts.n_jobs)
+    return True
 
 
 def _describe_failure(name: str, excess: float, omega: float) -> str:

@@ -397,6 +397,35 @@ def test_pruned_polish_matches_the_polish_on_every_point():
         assert c.worst_excess_db <= -0.01 + 1e-6, (c.spec, c.worst_excess_db)
 
 
+def test_polish_by_constraint_generation_matches_the_program_on_every_point(monkeypatch):
+    """The polish solves on a working set of the points near their limits and adds
+    the points its solution breaks (constraint generation). Oracle: the same
+    program on every kept point at once. From the manual design both end on
+    loops that meet every spec on every sampled point (verify on the samples),
+    the generated one no higher (here it lands in a lower basin, 105.8 dB
+    against 109.1 dB); from the oracle's optimum the generated program stays
+    there, with a working set that is a small part of the points."""
+    import qftsynth.loopshape as ls
+
+    p, _, x0, tpl, stab, lbx, ubx = _toolbox1_polish_from_the_manual_design()
+    generated = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    with monkeypatch.context() as m:
+        m.setattr(ls, "_WORKING_SHARE", 0.0)  # every point from the start
+        every = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    assert generated.feasible and every.feasible
+    assert every.n_working == every.n_points
+    assert generated.log10_khf <= every.log10_khf + 1e-4
+    for pol in (generated, every):
+        rep = qs.verify(p, qs.Design(pol.zpk, None), omega=tpl.omega,
+                        values=tpl.parameters, time_domain=False)
+        for c in rep.checks:
+            assert c.worst_excess_db <= -0.01 + 1e-6, (c.spec, c.worst_excess_db)
+    again = polish_on_samples(p, p.controller, 1, every.x, tpl, stab, lbx, ubx, margin_db=0.01)
+    assert again.feasible
+    assert again.n_working < 0.4 * again.n_points, (again.n_working, again.n_points)
+    assert abs(again.log10_khf - every.log10_khf) < 1e-4  # 0.002 dB
+
+
 def test_refinement_samples_a_failing_peak_next_to_a_sample_but_not_on_one():
     """A resonance peak that moved by less than the neighbours' spacing (0.2 %)
     from a sampled frequency still fails there: it is added. A peak at a sampled
