@@ -4,6 +4,14 @@ every sampled point against only those that can bind (the polish's ``prune_db``
 and ``prune_far_db``), in the same run.
 
     python benchmarks/bench_polish.py [--example toolbox_1] [--plants 10] [--repeat 2]
+    python benchmarks/bench_polish.py --synthesis [--example toolbox_1]
+
+``--synthesis`` instead records every polish program of a synthesis of the
+example (``run_synthesis``, one job) and solves each again twice: by constraint
+generation (the polish's working set, ``loopshape._WORKING_PER_GROUP``) and with
+every kept point in the program at once (``loopshape._WORKING_SHARE = 0``). Both
+must reach the same khf (or the working set a lower one: a solution that holds
+on every point is a local optimum of the whole program too).
 
 The program: the example's controller structure, started from its hand design
 (same structure), with every spec imposed on the template-boundary plants of a
@@ -33,14 +41,59 @@ from qftsynth.synth import SynthOptions, _stability_poly, design_frequencies
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def synthesis_programs(problem) -> int:
+    """The polish programs of one synthesis, by constraint generation and on every
+    point."""
+    import qftsynth.synth as synth
+
+    calls = []
+    solve = synth.polish_on_samples
+
+    def record(*a, **k):
+        calls.append((a, dict(k)))
+        return solve(*a, **k)
+
+    synth.polish_on_samples = record
+    try:
+        synth.run_synthesis(problem, options=SynthOptions(time_limit=None, n_jobs=1))
+    finally:
+        synth.polish_on_samples = solve
+    print(f"{problem.name}: {len(calls)} polish programs in its synthesis")
+    print(f"{'call':>4} {'points':>7} {'setting':22} {'working':>8} {'status':>18} "
+          f"{'iter':>5} {'khf dB':>10} {'s':>7}")
+    share = ls._WORKING_SHARE
+    totals = [0.0, 0.0]
+    for k, (a, kw) in enumerate(calls):
+        kw["max_seconds"] = 600.0
+        for j, (label, value) in enumerate((("constraint generation", share),
+                                            ("every point", 0.0))):
+            ls._WORKING_SHARE = value
+            t0 = time.perf_counter()
+            pol = ls.polish_on_samples(*a, **kw)
+            dt = time.perf_counter() - t0
+            totals[j] += dt
+            print(f"{k:4d} {pol.n_points:7d} {label:22} {pol.n_working:8d} "
+                  f"{pol.status[:18]:>18} {pol.iterations:5d} {20 * pol.log10_khf:10.4f} "
+                  f"{dt:7.2f}", flush=True)
+    ls._WORKING_SHARE = share
+    print(f"total: constraint generation {totals[0]:.1f} s, every point {totals[1]:.1f} s, "
+          f"ratio {totals[1] / max(totals[0], 1e-9):.1f}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--example", default="toolbox_1")
     ap.add_argument("--plants", type=int, default=10, help="grid points per parameter")
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--synthesis", action="store_true",
+                    help="the polish programs of a synthesis, with and without "
+                         "constraint generation")
     args = ap.parse_args()
     print("command: python benchmarks/bench_polish.py " + " ".join(sys.argv[1:]))
     problem = qs.load_spec(ROOT / "examples" / f"{args.example}.toml")
+    if args.synthesis:
+        return synthesis_programs(problem)
     hand = next(h for h in problem.hand_designs)
     structure = problem.controller
     sign = 1 if hand.controller.gain > 0 else -1

@@ -168,7 +168,11 @@ def _synth(args: argparse.Namespace) -> int:
                                                         f"{s}"))
     design = result.design
     report = result.report
-    print(f"{problem.name}: G = {design.controller_zpk.describe()}")
+    if design.extra.get("controller_found", True):
+        print(f"{problem.name}: G = {design.controller_zpk.describe()}")
+    else:
+        print(f"{problem.name}: no controller found (design.json holds G = 1, the plant "
+              "alone, verified as such)")
     if design.prefilter_zpk is not None:
         print(f"{problem.name}: F = {design.prefilter_zpk.describe()}")
     print(f"khf = {design.high_frequency_gain:.6g} ({design.khf_db:.2f} dB)")

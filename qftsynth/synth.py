@@ -648,6 +648,8 @@ def _run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], No
     timings["total"] = time.perf_counter() - t_start
     g = design.controller_zpk
     extra = {"certified": bool(report.certified), "structure": stage.structure.describe(),
+             # False: no search found a controller; G = 1 stands in (the plant alone)
+             "controller_found": stage.best is not None,
              "khf_db": 20 * math.log10(abs(g.gain)) if g.gain else None,
              "root_range": list(_root_range(problem)),
              "timings_s": timings, "solver": solver_stats, "rounds": rounds,

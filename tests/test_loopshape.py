@@ -564,3 +564,4 @@ real_poles = 1
     assert res.diagnosis[0].startswith("no controller can meet the specs")
     assert any("ω = 0.1 rad/s" in d and "below lower bound" in d for d in res.diagnosis), \
         res.diagnosis
+    assert res.design.extra["controller_found"] is False
