@@ -462,6 +462,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
     margin = opts.margin_db
     warm: list[tuple[int, np.ndarray]] = []
     restarted = False
+    rescreens = 0
     handed_over = False
     fresh = True  # this round starts from the global stage (round 0, or a restart)
     for rnd in range(opts.max_rounds):
@@ -477,6 +478,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
                          w_range=(problem.design_omega.min(), problem.design_omega.max()),
                          progress=say)
         ls_round = replace(ls_opts, margin_db=margin)
+        screened_now = fresh
         if fresh:
             g = _global(problem, structure, prep.signs, bnd, opts, say)
             out.globals.append(g)
@@ -505,11 +507,29 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         solver_stats["starts"] += len(cands)
         solver_stats["iterations"] += sum(c.iterations for c in cands)
         feas = sorted([c for c in cands if c.feasible], key=lambda c: c.log10_khf)
+        if not feas and screened_now and out.globals[-1].seeds:
+            # the NLP on the smoothed bound fields lost every seed, but each seed
+            # meets the exact bounds with a stabilizing gain by construction: the
+            # best goes on to the dense check and the polish (toolbox example 4's
+            # seeds: 851 feasible root sets, no NLP start feasible)
+            say("  no NLP start feasible: going on from the global stage's best seeds")
+            feas = [_seed_candidate(structure, s, k)
+                    for k, s in enumerate(out.globals[-1].seeds)]
         solver_stats["feasible"] += len(feas)
         info = {"round": rnd, "structure": structure.describe(),
                 "frequencies": int(bnd.omega.size), "plants": int(tpl.n_plants),
                 "stability_plants": len(stab), "starts": len(cands), "feasible": len(feas)}
         rounds.append(info)
+        if not feas and not screened_now and rescreens < _RESCREENS:
+            # the refined bounds cut off every warm start (the last G exploited a
+            # gap between the design frequencies that the dense check found): a
+            # fresh global stage on them
+            rescreens += 1
+            info["result"] = "no warm start met the refined bounds: a fresh global stage"
+            say(f"round {rnd}: no warm start feasible; a fresh global stage on the "
+                "refined bounds")
+            fresh = True
+            continue
         if not feas:
             info["result"] = "no start met the bounds at the design frequencies"
             say(f"round {rnd}: no feasible start ({len(cands)} starts)")
@@ -598,6 +618,21 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         out.best, out.report, out.failures = ranked
     out.templates, out.bounds = tpl, bnd
     return out
+
+
+# fresh global stages when the refined bounds cut off every warm start
+_RESCREENS = 2
+
+
+def _seed_candidate(structure: ControllerStructure, seed, k: int) -> Candidate:
+    """A global-stage seed as a bound-round candidate (it meets the bounds at the
+    design frequencies with the global stage's margin, and its gain stabilizes the
+    nominal loop)."""
+    zpk = Parametrization(structure, seed.sign).to_zpk(np.asarray(seed.x, float))
+    return Candidate(zpk=zpk, x=np.asarray(seed.x, float), sign=seed.sign,
+                     log10_khf=float(seed.log10_khf), status="global stage seed",
+                     min_margin_db=0.0, nominal_stable=True, iterations=0, seconds=0.0,
+                     start=k)
 
 
 def _failure_frequency(failures: list) -> float:
