@@ -1130,10 +1130,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     # Constraint generation. IPOPT's time goes into factorizing its KKT system,
     # whose size grows with the rows (33k rows for toolbox-1's 14k points: 0.1 s
     # an iteration, against 0.01 s for the function evaluations), and most points
-    # never bind. The program is solved on the points within _WORKING_DB of their
-    # limit or of their group's worst at the start; the points it then breaks, or
-    # comes within _WORKING_DB of, join, and it is solved again from there, until
-    # the solution holds on every sampled point.
+    # never bind. The program is solved on each group's worst points (at most
+    # _WORKING_PER_GROUP) within _WORKING_DB of their limit or of the group's
+    # worst at the start; while its solution breaks points left out, each group's
+    # worst of those within _WORKING_DB join and it goes on from there, until the
+    # solution holds on every sampled point (bench_polish.py --synthesis).
     e0 = excess(x_cur, f_cur)
     worst = group_max(e0)[group]
     near = (e0 >= -_WORKING_DB) | (e0 >= worst - _WORKING_DB)

@@ -913,7 +913,12 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     if f_fit is not None and not rep.n_unstable:
         cand, rep, f_fit = _refit_between_fit_points(problem, cand, rep, f_fit, g_rep, opts,
                                                      say)
-    if rep.certified:
+    # held only within tolerance_db (a fitted F a little outside the band) is not
+    # held: CONTRACT's "<= 0 means held", and the box search asks it too
+    # (dycops_dcmotor_fourth_order: F clearance -0.001 dB, tracking +0.0008 dB)
+    strict = rep.certified and not _failures(problem, rep, tracking=True,
+                                             tol=_POLISH_TARGET_DB)
+    if strict or (rep.certified and f_fit is None):
         say(f"  polished design certified on {rep.n_plants} plants × "
             f"{rep.omega.size} frequencies")
         return cand, rep, pol
@@ -1062,6 +1067,20 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             omegas = [w for w in omegas
                       if np.min(np.abs(np.log(state["omega"] / w))) > 1e-9]
             if not rows and not omegas and not new_known.size:
+                worst = max((c.excess_db for c in box.specs), default=-math.inf)
+                if 0.0 < worst <= _PEAK_GAP_DB and state.get("box_regrown", 0) < 2:
+                    # it fails by a little where it has sampled already (between
+                    # the sampled plants of a template's boundary): the margin
+                    # grows by that much and the polish goes on from here
+                    state["box_regrown"] = state.get("box_regrown", 0) + 1
+                    state["margin"] = state.get("margin", opts.polish_margin_db) + worst
+                    say(f"  box search: exceeds by {worst:+.4f} dB where it has sampled "
+                        "already; the polish's margin grows by that much")
+                    x0, local = pol.x, True
+                    if with_f:
+                        prefilter = (prefilter[0], pol.x_prefilter, pol.x_prefilter,
+                                     pol.x_prefilter)
+                    continue
                 if _box_additions(problem, box, with_f, problem.verification.tolerance_db)[0]:
                     say("  polish: the box search fails where it has sampled already")
                 return pol, rep

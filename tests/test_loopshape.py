@@ -565,3 +565,21 @@ real_poles = 1
     assert any("ω = 0.1 rad/s" in d and "below lower bound" in d for d in res.diagnosis), \
         res.diagnosis
     assert res.design.extra["controller_found"] is False
+
+
+def test_a_round_whose_nlp_loses_every_seed_goes_on_from_the_seeds(monkeypatch):
+    """When no NLP start ends feasible on the smoothed bound fields, the bound
+    round takes the global stage's seeds themselves (each meets the exact bounds
+    with a stabilizing gain): the synthesis still returns a searched controller,
+    the global stage's best, checked densely like any bound-round result."""
+    import qftsynth.synth as synth
+
+    monkeypatch.setattr(synth, "shape_loop", lambda *a, **k: [])  # the NLP finds nothing
+    p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
+    said = []
+    res = run_synthesis(p, options=SynthOptions(polish=False, max_rounds=1, time_limit=None),
+                        progress=said.append)
+    assert any("going on from the global stage's best seeds" in s for s in said), said
+    assert res.design.extra["controller_found"] is True
+    best = res.design.extra["global_stage"][0]["best_db"]
+    assert res.design.khf_db == pytest.approx(best, abs=1e-6)
