@@ -489,10 +489,9 @@ def _build_solver(data: _NLPData):
             "ipopt.max_iter": data.max_iter, "ipopt.tol": 1e-7,
             "ipopt.acceptable_tol": 1e-5,
             "ipopt.mu_strategy": "adaptive",
-            # quasi-Newton: casadi's exact Hessian of 40 B-spline fields takes
-            # 2 s of a 2.7 s solver build on toolbox-1 (the solve itself is fast);
-            # the examples reach the same optima (fip_paper's starts: 5/6 feasible
-            # against 3/6, NLP stage 9 s against 24 s)
+            # quasi-Newton: building casadi's exact Hessian of the B-spline fields
+            # was most of the solver's build (the solve itself is fast); the
+            # examples reached the same optima (one-off runs, docs/synthesis.md)
             "ipopt.hessian_approximation": "limited-memory"}
     solver = ca.nlpsol("loopshape", "ipopt", nlp, opts)
     margins = ca.Function("margins", [x, sign], [ca.vertcat(*g, r_mx)])
@@ -992,7 +991,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     # G's magnitude and phase at each frequency are variables of their own, tied to
     # x by equality constraints (lifting): a point's rows then touch only its
     # frequency's two, and IPOPT's KKT system stays block-sparse (G's parameters
-    # in every row made it 3 s an iteration at 55k rows on fip_paper)
+    # would otherwise be dense columns across every row)
     gdb_w, gdeg_w = ca.MX.sym("gdb", n_w), ca.MX.sym("gdeg", n_w)
 
     def build(cols, p_db, p_rad):
@@ -1128,13 +1127,13 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         "ipopt.hessian_approximation": "limited-memory" if f_free else "exact",
         **_MUMPS}
     # Constraint generation. IPOPT's time goes into factorizing its KKT system,
-    # whose size grows with the rows (33k rows for toolbox-1's 14k points: 0.1 s
-    # an iteration, against 0.01 s for the function evaluations), and most points
-    # never bind. The program is solved on each group's worst points (at most
-    # _WORKING_PER_GROUP) within _WORKING_DB of their limit or of the group's
-    # worst at the start; while its solution breaks points left out, each group's
-    # worst of those within _WORKING_DB join and it goes on from there, until the
-    # solution holds on every sampled point (bench_polish.py --synthesis).
+    # whose size grows with the rows (the function evaluations are a small part
+    # of an iteration), and most points never bind. The program is solved on
+    # each group's worst points (at most _WORKING_PER_GROUP) within _WORKING_DB
+    # of their limit or of the group's worst at the start; while its solution
+    # breaks points left out, each group's worst of those within _WORKING_DB
+    # join and it goes on from there, until the solution holds on every sampled
+    # point (bench_polish.py --synthesis).
     e0 = excess(x_cur, f_cur)
     worst = group_max(e0)[group]
     near = (e0 >= -_WORKING_DB) | (e0 >= worst - _WORKING_DB)

@@ -1073,7 +1073,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                     # the sampled plants of a template's boundary): the margin
                     # grows by that much and the polish goes on from here
                     state["box_regrown"] = state.get("box_regrown", 0) + 1
-                    state["margin"] = state.get("margin", opts.polish_margin_db) + worst
+                    _grow_margin(state, opts, worst)
                     say(f"  box search: exceeds by {worst:+.4f} dB where it has sampled "
                         "already; the polish's margin grows by that much")
                     x0, local = pol.x, True
@@ -1109,7 +1109,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             # a peak between the samples, next to them: the samples alone chase it
             # a round at a time as it moves (toolbox-1: +0.003, then +0.002 dB at
             # 190.4, then 189.3 rad/s); the margin grows by what it fell short
-            state["margin"] = state.get("margin", opts.polish_margin_db) + worst_fail
+            _grow_margin(state, opts, worst_fail)
         if not _sample_failures(problem, structure, rep, state, opts, with_f,
                                 _POLISH_TARGET_DB):
             # nothing left to sample: a design held within tolerance_db is kept
@@ -1139,6 +1139,12 @@ _NEAR_PEAK_DB = 1.0
 # peak moves as the polish reshapes G (toolbox-1: 213.6 -> 193.7 -> 191.5 rad/s,
 # 0.05 decade, over three rounds with two)
 _NEIGHBOURS = 6
+
+
+def _grow_margin(state: dict, opts: SynthOptions, by_db: float) -> None:
+    """The polish's margin (``state["margin"]``, from ``opts.polish_margin_db``)
+    grows by ``by_db``: a failure between samples that the samples cannot reach."""
+    state["margin"] = state.get("margin", opts.polish_margin_db) + by_db
 
 
 def _sample_failures(problem: Problem, structure: ControllerStructure, rep: Report,
