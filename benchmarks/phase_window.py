@@ -13,6 +13,9 @@ for far more. For each ``--phases`` grid this prints, per frequency, the lowest
 nominal-loop magnitude the bounds allow anywhere in ±2° of the nominal plant's
 phase and the phases where they allow it, and the lowest they allow at the
 nominal plant's phase −0.05° (a loop whose controller lags by 0.05° there).
+Each grid is uniform (``fine=False``); the last row, "360+f", is the first grid
+with the finer grids that ``qftsynth.bounds`` adds where the template is
+narrow (``Bounds.fine``), as synth computes them.
 """
 
 from __future__ import annotations
@@ -57,16 +60,18 @@ def main() -> int:
     print(f"{problem.name}: {tpl.n_plants} plants")
     print(f"{'phases':>7} {'bounds s':>8} {'ω rad/s':>9} {'template °':>10} "
           f"{'lowest dB':>9} {'where (deg)':>22} {'at P0 − 0.05° dB':>17}")
-    for n_phase in args.phases:
+    runs = [(n, False) for n in args.phases] + [(args.phases[0], True)]
+    for n_phase, fine in runs:
         t0 = time.perf_counter()
-        b = bounds(problem, tpl, n_phase=n_phase)
+        b = bounds(problem, tpl, n_phase=n_phase, fine=fine)
         dt = time.perf_counter() - t0
+        label = f"{n_phase}+f" if fine else str(n_phase)
         for j, w in enumerate(omega):
             ph0 = float(np.degrees(np.angle(p0[j])))
             low, where = lowest_allowed(b, j, ph0 + np.linspace(-2, 2, 8001))
             lag, _ = lowest_allowed(b, j, np.array([ph0 - 0.05]))
             where_txt = "-" if where is None else f"{where[0]:.3f} .. {where[1]:.3f}"
-            print(f"{n_phase:7d} {dt:8.1f} {w:9.4g} {spread[j]:10.4f} {low:9.2f} "
+            print(f"{label:>7} {dt:8.1f} {w:9.4g} {spread[j]:10.4f} {low:9.2f} "
                   f"{where_txt:>22} {lag:17.2f}", flush=True)
     return 0
 

@@ -59,6 +59,8 @@ __all__ = [
     "quadratic_forbidden",
     "union_intervals",
     "template_boundary",
+    "bracketing_nodes",
+    "fine_factors",
 ]
 
 _BLOCK_ELEMENTS = 131_072  # (phase × plant) elements per block: 1 MB per work buffer
@@ -94,6 +96,17 @@ class Bounds:
         P0(jω) at ``omega`` (to turn controller values into loop values).
     sampling : str
         How the templates were sampled.
+    fine : tuple, one entry per frequency
+        None, or the intersection's intervals on a finer uniform phase grid of
+        that frequency, shape (n_phase·r, k_max, 2) for an integer r > 1 (its
+        nodes −360 + 360·i/(n_phase·r); every r-th one is a node of
+        ``phase_deg``, with the same intervals as ``forbidden``). Computed where
+        the template spans less than two phase steps: there the bound's allowed
+        windows can be narrower than the grid (a tracking band of 10⁻⁵ dB far
+        below crossover allows a moderate |L0| only in a window of a few
+        hundredths of a degree). :meth:`margin_db` and the global stage read it;
+        the per-spec tables, the NLP's smoothed fields and the plots stay on
+        ``phase_deg``.
     """
 
     omega: np.ndarray
@@ -105,9 +118,17 @@ class Bounds:
     infeasible: tuple[Infeasibility, ...]
     nominal_response: np.ndarray
     sampling: str = ""
+    fine: tuple = ()
 
     def __post_init__(self) -> None:
         nf, nph = self.omega.size, self.phase_deg.size
+        if self.fine and len(self.fine) != nf:
+            raise ValueError(f"Bounds.fine must have one entry per frequency ({nf}), got "
+                             f"{len(self.fine)}")
+        for t in self.fine:
+            if t is not None and (t.shape[0] % nph or t.shape[1:] != self.forbidden.shape[2:]):
+                raise ValueError(f"a Bounds.fine table must be ({nph}·r, "
+                                 f"{self.forbidden.shape[2]}, 2), got {t.shape}")
         if self.forbidden.ndim != 4 or self.forbidden.shape[:2] != (nf, nph) or \
                 self.forbidden.shape[3] != 2:
             raise ValueError(f"Bounds.forbidden must be ({nf}, {nph}, k, 2), got "
@@ -118,6 +139,13 @@ class Bounds:
     @property
     def k_max(self) -> int:
         return self.forbidden.shape[2]
+
+    def table(self, j: int) -> np.ndarray:
+        """The finest intersection table at frequency index j, shape (m, k_max, 2)
+        on the uniform grid −360 + 360·i/m."""
+        if self.fine and self.fine[j] is not None:
+            return self.fine[j]
+        return self.forbidden[j]
 
     def frequency_index(self, omega: float) -> int:
         """Index of a bound frequency (exact up to 1e-9 relative)."""
@@ -145,19 +173,12 @@ class Bounds:
             One spec's bound instead of the intersection.
         """
         j = int(omega) if by_index else self.frequency_index(float(omega))
-        table = self.forbidden[j] if spec is None else \
+        table = self.table(j) if spec is None else \
             self.spec_forbidden[self.spec_names.index(spec), j]
         mag = np.asarray(mag_db, dtype=float)
         ph = np.asarray(phase_deg, dtype=float)
         mag, ph = np.broadcast_arrays(mag, ph)
-        n_phase = self.phase_deg.size
-        step = 360.0 / n_phase
-        pos = (np.mod(ph, 360.0) - 360.0 - self.phase_deg[0]) / step
-        pos = np.mod(pos, n_phase)
-        i0 = np.floor(pos).astype(int) % n_phase
-        on_node = np.isclose(pos, np.round(pos), atol=1e-9, rtol=0.0)
-        i0 = np.where(on_node, np.round(pos).astype(int) % n_phase, i0)
-        i1 = np.where(on_node, i0, (i0 + 1) % n_phase)
+        i0, i1 = bracketing_nodes(table.shape[0], ph)
         both = np.concatenate([table[i0], table[i1]], axis=-2)  # (..., 2k, 2)
         flat = both.reshape(-1, both.shape[-2], 2)
         merged = _union_nan(flat[..., 0].copy(), flat[..., 1].copy(), flat.shape[1])
@@ -190,6 +211,17 @@ class Bounds:
                            for i in self.infeasible],
             "forbidden_db": clean(self.forbidden),
         }
+
+
+def bracketing_nodes(n_nodes: int, phase_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i0, i1) of the phase nodes −360 + 360·i/n_nodes that bracket each
+    phase (any winding); i0 = i1 on a node (to 1e-9 of a step)."""
+    pos = np.mod(np.mod(phase_deg, 360.0) * (n_nodes / 360.0), n_nodes)
+    i0 = np.floor(pos).astype(int) % n_nodes
+    on_node = np.abs(pos - np.round(pos)) <= 1e-9
+    i0 = np.where(on_node, np.round(pos).astype(int) % n_nodes, i0)
+    i1 = np.where(on_node, i0, (i0 + 1) % n_nodes)
+    return i0, i1
 
 
 def _replace_inf(obj):
@@ -1421,8 +1453,37 @@ def template_boundary(rel: np.ndarray, *, alpha: float = 2.5) -> np.ndarray:
 # all specs
 # ---------------------------------------------------------------------------
 
+# Finer phase grids where the template is narrow (Bounds.fine): at least this many
+# nodes across the template's phase extent, at most this refinement of the grid,
+# and at most this many (template point × phase node) evaluations in all (a budget
+# shared by the refined frequencies, the narrowest first: about 5 s on this machine).
+_FINE_NODES_ACROSS = 6
+_FINE_MAX_FACTOR = 128
+_FINE_BUDGET = 2.0e7
+
+
+def fine_factors(rel: np.ndarray, n_phase: int) -> np.ndarray:
+    """Refinement r of the phase grid at each frequency (1 = none): where the
+    template ``rel`` (n_plants, n_freq) spans less than two phase steps,
+    r = ⌈_FINE_NODES_ACROSS · step / extent⌉ (at most _FINE_MAX_FACTOR), cut back,
+    the widest templates first, to fit _FINE_BUDGET."""
+    step = 360.0 / n_phase
+    # (rel = P/P0 is 1 at the nominal: a narrow template's angles are all near 0)
+    extent = np.degrees(np.ptp(np.angle(rel), axis=0)) if rel.size else np.zeros(rel.shape[1])
+    r = np.ones(rel.shape[1], dtype=int)
+    narrow = (extent < 2.0 * step) & (rel.shape[0] > 1)
+    with np.errstate(divide="ignore"):
+        want = np.ceil(_FINE_NODES_ACROSS * step / np.maximum(extent, 1e-12))
+    r[narrow] = np.clip(want[narrow], 2, _FINE_MAX_FACTOR).astype(int)
+    cost = lambda f: float(np.sum(np.where(f > 1, f, 0))) * n_phase * rel.shape[0]  # noqa: E731
+    while cost(r) > _FINE_BUDGET and np.any(r > 1):
+        k = int(np.argmax(r))
+        r[k] = r[k] // 2 if r[k] > 3 else 1
+    return r
+
+
 def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int = 360,
-           k_max: int = 4, pairs: str = "none", n_jobs: int = 1) -> Bounds:
+           k_max: int = 4, pairs: str = "none", n_jobs: int = 1, fine: bool = True) -> Bounds:
     """Compute the QFT bounds of every spec at the template frequencies.
 
     Parameters
@@ -1446,6 +1507,9 @@ def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int
         can be nearer the critical point than every boundary sample.
     n_jobs : int
         joblib workers over frequencies (1 = serial).
+    fine : bool
+        Where the template spans less than two phase steps, compute the bounds
+        on a finer phase grid too (``Bounds.fine``, :func:`fine_factors`).
 
     Returns
     -------
@@ -1468,19 +1532,22 @@ def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int
     rel_all = tpl.relative()
     p_abs_all = np.abs(tpl.response)
     p0_all = np.abs(tpl.nominal)
+    factors = fine_factors(rel_all, n_phase) if fine else np.ones(omega.size, dtype=int)
 
     def one_frequency(j: int):
         rel = rel_all[:, j]
         rows = None
         if any(s.kind == "tracking" and s.active(omega[j]) for s in specs):
             rows = template_boundary(rel) if pairs == "boundary" else None
+        r = int(factors[j])
+        grid = phase if r == 1 else -360.0 + 360.0 * np.arange(n_phase * r) / (n_phase * r)
         out = []
         for s in specs:
             if not s.active(omega[j]):
                 out.append(None)
                 continue
             out.append(spec_bound(s, rel, p_abs_all[:, j], float(p0_all[j]), float(omega[j]),
-                                  phase, k_max=k_max, pair_rows=rows,
+                                  grid, k_max=k_max, pair_rows=rows,
                                   method="auto" if pairs == "none" else "quadratic"))
         return out
 
@@ -1495,13 +1562,22 @@ def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int
     n_spec = len(specs)
     spec_forbidden = np.full((n_spec, omega.size, n_phase, k_max, 2), np.nan)
     active = np.zeros((n_spec, omega.size), dtype=bool)
+    fine_tables: list[np.ndarray | None] = [None] * omega.size
     for j, per in enumerate(results):
+        r = int(factors[j])
         for s_idx, table in enumerate(per):
             if table is not None:
-                spec_forbidden[s_idx, j] = table
+                spec_forbidden[s_idx, j] = table[::r]
                 active[s_idx, j] = True
+        if r > 1:
+            tables = [t for t in per if t is not None]
+            fine_tables[j] = _union_rows(tables, k_max) if tables else \
+                np.full((n_phase * r, k_max, 2), np.nan)
     combined = np.full((omega.size, n_phase, k_max, 2), np.nan)
     for j in range(omega.size):
+        if fine_tables[j] is not None:
+            combined[j] = fine_tables[j][::int(factors[j])]
+            continue
         tables = [spec_forbidden[s, j] for s in range(n_spec) if active[s, j]]
         if tables:
             combined[j] = _union_rows(tables, k_max)
@@ -1509,7 +1585,8 @@ def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int
     return Bounds(omega=omega, phase_deg=phase, forbidden=combined,
                   spec_names=tuple(s.name for s in specs), spec_forbidden=spec_forbidden,
                   spec_active=active, infeasible=tuple(infeasible),
-                  nominal_response=tpl.nominal.copy(), sampling=tpl.sampling)
+                  nominal_response=tpl.nominal.copy(), sampling=tpl.sampling,
+                  fine=tuple(fine_tables) if any(t is not None for t in fine_tables) else ())
 
 
 def _covers_everything(table: np.ndarray) -> np.ndarray:

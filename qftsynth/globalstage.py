@@ -45,12 +45,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bounds import Bounds
+from .bounds import Bounds, bracketing_nodes
 from .loopshape import Parametrization
 from .problem import ControllerStructure
 from .tf import polymul_rows
 
-__all__ = ["GlobalOptions", "Seed", "GlobalResult", "global_stage", "lowest_gain",
+__all__ = ["GlobalOptions", "Seed", "GlobalResult", "global_stage", "refine_seeds", "lowest_gain",
            "stable_gain_intervals"]
 
 _LOG10_GAIN_RANGE = (-12.0, 20.0)  # the NLP's box on log10 |gain|
@@ -138,16 +138,16 @@ def _unit_responses(param: Parametrization, roots: np.ndarray, omega: np.ndarray
 
 def _phase_intervals(bnd: Bounds, phase_deg: np.ndarray) -> np.ndarray:
     """Forbidden |L0| intervals [dB] at each (set, frequency) phase: both
-    bracketing phase nodes' intervals, shape (n_sets, n_freq, 2k, 2)."""
-    n_phase = bnd.phase_deg.size
-    step = 360.0 / n_phase
-    pos = np.mod((np.mod(phase_deg, 360.0) - 360.0 - bnd.phase_deg[0]) / step, n_phase)
-    i0 = np.floor(pos).astype(int) % n_phase
-    on_node = np.abs(pos - np.round(pos)) <= 1e-9
-    i0 = np.where(on_node, np.round(pos).astype(int) % n_phase, i0)
-    i1 = np.where(on_node, i0, (i0 + 1) % n_phase)
+    bracketing phase nodes' intervals (on the finer grid where the bounds have
+    one), shape (n_sets, n_freq, 2k, 2)."""
+    i0, i1 = bracketing_nodes(bnd.phase_deg.size, phase_deg)
     j = np.arange(bnd.omega.size)[None, :]
-    return np.concatenate([bnd.forbidden[j, i0], bnd.forbidden[j, i1]], axis=-2)
+    out = np.concatenate([bnd.forbidden[j, i0], bnd.forbidden[j, i1]], axis=-2)
+    for jf, table in enumerate(bnd.fine):
+        if table is not None:
+            f0, f1 = bracketing_nodes(table.shape[0], phase_deg[:, jf])
+            out[:, jf] = np.concatenate([table[f0], table[f1]], axis=-2)
+    return out
 
 
 def _allowed_gaps(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -487,6 +487,30 @@ def _refine(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, eval
     x = np.clip(res.x, lo, hi)
     c = f(x)
     return (x, c) if c <= c0 else (x0, c0)
+
+
+def refine_seeds(structure: ControllerStructure, starts: list[tuple[int, np.ndarray]],
+                 bnd: Bounds, plant: tuple[np.ndarray, np.ndarray, int] | None,
+                 root_range: tuple[float, float], options: GlobalOptions | None = None, *,
+                 zeta: tuple[float, float] = (0.1, 1.5), shift: float = 0.0) -> list[Seed]:
+    """The stage's refinement alone from given root sets (``(sign, x)``, x as the
+    :class:`~qftsynth.loopshape.Parametrization` vector; its gain is ignored) on
+    new bounds: each set's lowest feasible stabilizing gain, descended by
+    Nelder–Mead. Sets with no feasible gain nearby are dropped; best first."""
+    opts = options or GlobalOptions()
+    base = Parametrization(structure, 1)
+    lbx, ubx = base.bounds(root_range[0], root_range[1], zeta)
+    lo, hi = lbx[1:], ubx[1:]
+    out = []
+    for sign, x in starts:
+        prob = _Problem(Parametrization(structure, sign), bnd, bnd.nominal_response, plant,
+                        opts.margin_db, shift)
+        r, c = _refine(prob, np.clip(np.asarray(x, float)[1:], lo, hi), lo, hi,
+                       opts.refine_evals)
+        if np.isfinite(c) and c < 1e6:
+            out.append(Seed(sign, np.concatenate([[c], r]), float(c)))
+    out.sort(key=lambda s: s.log10_khf)
+    return out
 
 
 def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,

@@ -841,10 +841,15 @@ class Polished:
     prefilter: ZPK | None = None
     x_prefilter: np.ndarray | None = None
     n_working: int = 0  # the sampled points in the last program (constraint generation)
+    # the largest excess in units of its row's scale (a tracking band narrower
+    # than 1 dB: the band's width; else dB)
+    max_violation_scaled: float | None = None
 
     @property
     def feasible(self) -> bool:
-        return self.nominal_stable and self.max_violation_db <= 1e-6
+        v = self.max_violation_db if self.max_violation_scaled is None else \
+            self.max_violation_scaled
+        return self.nominal_stable and v <= 1e-6
 
 
 _BOUNDARY_CACHE: dict[bytes, np.ndarray] = {}
@@ -1006,7 +1011,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         th = ca.mtimes(to_points, gdeg_w) * (math.pi / 180.0) + ca.DM(p_rad)
         u = 10.0 ** (-m / 20.0)
         t_db = -10.0 * ca.log10(1.0 + 2.0 * u * ca.cos(th) + u * u)  # |T| at every point
-        exprs, limits, groups, margins, points = [], [], [], [], []
+        exprs, limits, groups, margins, points, scales = [], [], [], [], [], []
         n_groups = 0
         for spec in problem.specs:
             act = spec.active(omega)
@@ -1021,18 +1026,24 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                 # the room never takes more than 40 % of the band (it closes at DC)
                 room = np.minimum(tracking_margin_db, 0.2 * np.maximum(up_db - lo_db, 0.0))
                 # (a start without the room keeps the room it has, like any margin)
-                sides = ((t_sel + f_pt, up_db - room, room), (-(t_sel + f_pt), -lo_db - room, room))
+                # a band narrower than 1 dB: its rows in units of its width (IPOPT's
+                # tolerances and the slack's price are per unit; 10⁻⁵ dB bands far
+                # below crossover would otherwise sit inside them)
+                width = np.clip(up_db - lo_db, 1e-9, 1.0)
+                sides = ((t_sel + f_pt, up_db - room, room, width),
+                         (-(t_sel + f_pt), -lo_db - room, room, width))
             else:
                 sel = np.flatnonzero(act[cols])
                 e = {"stability": t_db, "output_disturbance": t_db - m,
                      "input_disturbance": t_db - m + ca.DM(p_db),
                      "control_effort": t_db - m + gdb_pt}[spec.kind]
                 sides = ((e[sel.tolist()], 20.0 * np.log10(spec.upper_mag(omega)) - margin_db,
-                          np.full(n_w, margin_db)),)
+                          np.full(n_w, margin_db), np.ones(n_w)),)
             group_of_freq = np.cumsum(act) - 1
-            for e, limit_w, margin_w in sides:
+            for e, limit_w, margin_w, scale_w in sides:
                 exprs.append(e)
                 limits.append(limit_w[cols[sel]])
+                scales.append(scale_w[cols[sel]])
                 margins.append(np.broadcast_to(margin_w, (n_w,))[cols[sel]])
                 groups.append(group_of_freq[cols[sel]] + n_groups)
                 points.append(sel)
@@ -1043,9 +1054,9 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         expr = ca.vertcat(*exprs)
         return (expr, cat(limits), cat(groups, int), cat(margins), cat(points, int), n_groups,
                 ca.Function("excess", [gdb_w, gdeg_w, f], [expr]),
-                ca.Function("t", [gdb_w, gdeg_w], [t_db]))
+                ca.Function("t", [gdb_w, gdeg_w], [t_db]), cat(scales))
 
-    expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun = \
+    expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun, scale = \
         build(cols, p_db, p_rad)
     hint = [_scale_hint(param.to_zpk(x0), pn, pd) for pn, pd, _ in stability_polys]
     xs_r = ca.SX.sym("xr", n)
@@ -1097,7 +1108,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     keep[point[near]] = True
     if not keep.all():
         cols, p_db, p_rad, pinned = cols[keep], p_db[keep], p_rad[keep], pinned[keep]
-        expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun = \
+        expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun, scale = \
             build(cols, p_db, p_rad)
     n_points = cols.size
     # a group the start violates keeps only the margin the start leaves it, but at
@@ -1151,16 +1162,17 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     row_order = np.argsort(row_key)
     while True:
         sub = np.flatnonzero(working)
-        w_expr, _, w_group, _, w_point, _, _, _ = build(cols[sub], p_db[sub], p_rad[sub])
+        w_expr, _, w_group, _, w_point, _, _, _, _ = build(cols[sub], p_db[sub], p_rad[sub])
         # the rows of the working points, in build's order: their limits
         w_key = w_group.astype(np.int64) * n_points + sub[w_point]
         w_rows = row_order[np.searchsorted(row_key, w_key, sorter=row_order)]
         pick = ca.DM(ca.Sparsity.triplet(w_rows.size, n_groups, list(range(w_rows.size)),
                                          w_group.tolist()), 1.0)
         g_db_x, g_deg_x = g_fun(x)
-        g_all = ca.vertcat(w_expr - ca.mtimes(pick, slack), routh, gdb_w - g_db_x,
-                           gdeg_w - g_deg_x)
-        ubg = np.concatenate([limit[w_rows], np.full(n_routh, np.inf), np.zeros(2 * n_w)])
+        g_all = ca.vertcat(w_expr * ca.DM(1.0 / scale[w_rows]) - ca.mtimes(pick, slack),
+                           routh, gdb_w - g_db_x, gdeg_w - g_deg_x)
+        ubg = np.concatenate([limit[w_rows] / scale[w_rows], np.full(n_routh, np.inf),
+                              np.zeros(2 * n_w)])
         lbg = np.concatenate([np.full(w_rows.size, -np.inf), np.zeros(n_routh + 2 * n_w)])
         nlp = {"x": ca.vertcat(x, gdb_w, gdeg_w, f, slack),
                "f": x[0] + _POLISH_PENALTY * ca.sum1(slack), "g": g_all}
@@ -1168,7 +1180,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         solver = ca.nlpsol("polish", "ipopt", nlp, {
             **opts, "ipopt.max_wall_time": max(1.0, float(left))})
         # slacks start at each group's violation (a feasible start for IPOPT)
-        s0 = group_max(excess(x_try, f_try)) + 1e-4
+        s0 = group_max(excess(x_try, f_try) / scale) + 1e-4
         y0 = np.concatenate([np.asarray(v).reshape(-1) for v in g_fun(x_try)])
         free = np.full(2 * n_w, np.inf)
         res = solver(x0=np.concatenate([x_try, y0, f_try, s0]),
@@ -1185,7 +1197,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         out = ~working[point]
         # (a solution that holds on every point is optimal on them all: the points
         # left out do not bind)
-        if not np.any(out & (e > _HELD_DB)) or time.perf_counter() - t_start > max_seconds:
+        if not np.any(out & (e > _HELD_DB * scale)) or \
+                time.perf_counter() - t_start > max_seconds:
             break
         generation += 1
         if status not in _SOLVED or generation >= _GENERATIONS:
@@ -1200,7 +1213,13 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         join = out & (e >= -_WORKING_DB) & (_rank_in_group(ej, group) < _WORKING_PER_GROUP)
         working[point[join]] = True
     x_cur, f_cur = x_try, f_try
-    viol = group_max(excess(x_cur, f_cur))
+    e_end = excess(x_cur, f_cur)
+    viol = group_max(e_end)
+    # feasible: every row within 10⁻⁶ of its limit (in its scale), or within 1 % of
+    # its margin (IPOPT stops with constraint violations up to its tolerance, which
+    # on a 10⁻⁵ dB band's rows exceeds 10⁻⁶; the margin still holds the spec)
+    viol_scaled = group_max(e_end / scale - np.maximum(0.0, 0.01 * limit_margin / scale
+                                                       - 1e-6))
     zpk = param.to_zpk(x_cur)
     stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in stability_polys)
     return Polished(zpk=zpk, x=x_cur, log10_khf=float(x_cur[0]), status=status,
@@ -1209,7 +1228,9 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                     iterations=iterations, seconds=time.perf_counter() - t_start,
                     max_violation_db=float(max(0.0, viol.max())) if viol.size else 0.0,
                     n_points=n_points, nominal_stable=stable,
-                    n_working=int(working.sum()))
+                    n_working=int(working.sum()),
+                    max_violation_scaled=float(max(0.0, viol_scaled.max())) if viol.size
+                    else 0.0)
 
 
 @dataclass(frozen=True)

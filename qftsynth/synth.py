@@ -24,7 +24,7 @@ import numpy as np
 from .bounds import Bounds
 from .bounds import bounds as compute_bounds
 from .design import Design
-from .globalstage import GlobalOptions, GlobalResult, global_stage
+from .globalstage import GlobalOptions, GlobalResult, global_stage, refine_seeds
 from .loopshape import (
     Candidate,
     DCParametrization,
@@ -399,6 +399,7 @@ def _roll_off(bnd: Bounds, problem: Problem, structure: ControllerStructure,
     n_phase = bnd.phase_deg.size
     step = 360.0 / n_phase
     changed = False
+    fine = list(bnd.fine)
     for j in rows:
         closed = np.any(np.isfinite(forb[j, :, :, 1]), axis=1)  # (n_phase,)
         for sign in signs:
@@ -420,7 +421,9 @@ def _roll_off(bnd: Bounds, problem: Problem, structure: ControllerStructure,
                 iv[k, 1] = np.inf  # the lowest closed interval, open upwards
                 iv[k + 1:] = np.nan
             changed = True
-    return replace(bnd, forbidden=forb) if changed else bnd
+            if bnd.fine:
+                fine[j] = None  # (above the root box: the coarse grid decides)
+    return replace(bnd, forbidden=forb, fine=tuple(fine)) if changed else bnd
 
 
 def _root_range(problem: Problem) -> tuple[float, float]:
@@ -507,14 +510,33 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         solver_stats["starts"] += len(cands)
         solver_stats["iterations"] += sum(c.iterations for c in cands)
         feas = sorted([c for c in cands if c.feasible], key=lambda c: c.log10_khf)
-        if not feas and screened_now and out.globals[-1].seeds:
-            # the NLP on the smoothed bound fields lost every seed, but each seed
+        if screened_now:
+            pool = list(out.globals[-1].seeds)
+        else:
+            # the warm starts' root sets on the refined bounds, by the global
+            # stage's exact cost (no smoothing)
+            t0 = time.perf_counter()
+            pool = _refine_warm(problem, structure, bnd, warm, opts)
+            timings["global stage"] = timings.get("global stage", 0.0) + \
+                time.perf_counter() - t0
+        if not feas and pool and (screened_now or rescreens >= _RESCREENS):
+            # the NLP on the smoothed bound fields lost every start, but each seed
             # meets the exact bounds with a stabilizing gain by construction: the
             # best goes on to the dense check and the polish (toolbox example 4's
             # seeds: 851 feasible root sets, no NLP start feasible)
             say("  no NLP start feasible: going on from the global stage's best seeds")
-            feas = [_seed_candidate(structure, s, k)
-                    for k, s in enumerate(out.globals[-1].seeds)]
+            feas = [_seed_candidate(structure, s, k) for k, s in enumerate(pool)]
+        elif feas and pool:
+            # a seed far cheaper than every NLP result: the smoothed fields (2°
+            # phase cells) hide an allowed window of the exact bounds that the seed
+            # uses (a narrow template's fine phase grid, Bounds.fine); it competes
+            lead = [_seed_candidate(structure, s, k) for k, s in enumerate(pool)
+                    if s.log10_khf < feas[0].log10_khf - _SEED_LEAD_DB / 20.0]
+            if lead:
+                say(f"  the global stage's best seed ({20 * lead[0].log10_khf:.2f} dB) is "
+                    f"{20 * (feas[0].log10_khf - lead[0].log10_khf):.2f} dB below the NLP's "
+                    "best: the seeds compete")
+                feas = sorted(lead + feas, key=lambda c: c.log10_khf)
         solver_stats["feasible"] += len(feas)
         info = {"round": rnd, "structure": structure.describe(),
                 "frequencies": int(bnd.omega.size), "plants": int(tpl.n_plants),
@@ -622,6 +644,20 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
 
 # fresh global stages when the refined bounds cut off every warm start
 _RESCREENS = 2
+# a global-stage seed this much cheaper than every NLP result [dB] joins the candidates
+_SEED_LEAD_DB = 1.0
+
+
+def _refine_warm(problem: Problem, structure: ControllerStructure, bnd: Bounds,
+                 warm: list[tuple[int, np.ndarray]], opts: SynthOptions) -> list:
+    """The global stage's refinement from the warm starts' root sets on ``bnd``."""
+    if not warm:
+        return []
+    plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
+    return refine_seeds(structure, warm, bnd, plant, _root_range(problem),
+                        GlobalOptions(margin_db=opts.margin_db, seed=opts.seed),
+                        zeta=LoopShapeOptions().zeta,
+                        shift=opts.stability_shift * float(problem.design_omega.min()))
 
 
 def _seed_candidate(structure: ControllerStructure, seed, k: int) -> Candidate:

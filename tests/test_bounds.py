@@ -1090,3 +1090,106 @@ def test_template_boundary_keeps_hull_vertices(example):
             for v in hull.vertices:
                 same = np.flatnonzero(np.all(np.abs(pts - pts[v]) < 1e-9, axis=1))
                 assert idx.intersection(same.tolist()), (name, j, v)
+
+
+# ---------------------------------------------------------------------------
+# finer phase grids where the template is narrow (Bounds.fine)
+# ---------------------------------------------------------------------------
+
+# The DC motor k·a/(s(s + a)), k, a in [1, 10] (Nataraj & Tharewal 2007, the
+# corpus's dcmotor_corridor): at 10⁻³ rad/s the template spans 0.05° of phase and
+# the tracking band 1.5/(s + 1.5) over 1/(s + 1)² is 7·10⁻⁶ dB wide.
+_NARROW = """
+name = "narrow"
+[plant]
+num = ["k*a"]
+den = ["1", "a", "0"]
+[plant.parameters]
+k = { nominal = 1.0, min = 1.0, max = 10.0 }
+a = { nominal = 1.0, min = 1.0, max = 10.0 }
+[templates]
+method = "grid"
+points = 4
+[frequencies]
+design = [0.001, 1.0]
+[[specs]]
+type = "stability"
+bound = 1.2
+[[specs]]
+type = "tracking"
+upper = { num = [1.5], den = [1, 1.5] }
+lower = { num = [1], den = [1, 2, 1] }
+band = [0.0, 60.0]
+[controller]
+real_zeros = 1
+real_poles = 1
+"""
+
+
+def test_fine_grid_only_where_the_template_is_narrow_and_equal_to_a_fine_uniform_grid():
+    """Oracle: the same bounds computed directly on the uniform grid of n_phase·r
+    nodes (fine=False). The coarse tables are every r-th fine node."""
+    from qftsynth.bounds import bounds, fine_factors
+
+    problem = qs.loads_spec(_NARROW)
+    tpl = qs.templates(problem)
+    r = fine_factors(tpl.relative(), 360)
+    assert r[1] == 1 and r[0] > 50  # 1 rad/s: the template spans tens of degrees
+    b = bounds(problem, tpl)
+    assert b.fine[1] is None and b.fine[0].shape[0] == 360 * r[0]
+    direct = bounds(problem, qs.templates(problem, tpl.omega[:1]), n_phase=360 * int(r[0]),
+                    fine=False)
+    np.testing.assert_array_equal(b.fine[0], direct.forbidden[0])
+    np.testing.assert_array_equal(b.forbidden[0], direct.forbidden[0][::r[0]])
+    coarse = bounds(problem, tpl, fine=False)
+    np.testing.assert_array_equal(b.forbidden, coarse.forbidden)
+    assert not coarse.fine
+
+
+def test_margin_db_reads_the_fine_grid_and_finds_the_narrow_window():
+    """At 10⁻³ rad/s a moderate |L0| is allowed only in a window of a few
+    hundredths of a degree near −90°: the 1° grid forbids every magnitude below
+    86 dB there, the fine grid allows 61.5 dB, as the 36,000-phase grid of
+    ``python benchmarks/phase_window.py`` finds on the same 100-plant template."""
+    from qftsynth.bounds import bounds
+
+    problem = qs.loads_spec(_NARROW.replace("points = 4", "points = 10"))
+    tpl = qs.templates(problem)
+    fine, coarse = bounds(problem, tpl), bounds(problem, tpl, fine=False)
+    # ±2° around the nominal plant's phase, as benchmarks/phase_window.py (off the
+    # 1° nodes themselves, where the coarse table is exact)
+    phases = np.degrees(np.angle(tpl.nominal[0])) + np.linspace(-2.0, 2.0, 8001)
+
+    def lowest(b):
+        for mag in np.arange(0.0, 140.0, 0.5):
+            if np.any(b.margin_db(0, np.full(phases.size, mag), phases, by_index=True) >= 0):
+                return mag
+        return np.inf
+
+    lo_fine, lo_coarse = lowest(fine), lowest(coarse)
+    assert lo_coarse >= 86.0 and lo_fine <= 62.0
+    # the window is real: the fine answer is where a direct exact computation at that
+    # phase allows it (every plant's |T| within the band, spread ≤ δ)
+    m = fine.margin_db(0, np.full(phases.size, lo_fine), phases, by_index=True)
+    ph = phases[np.argmax(m)]
+    l0 = 10 ** (lo_fine / 20) * np.exp(1j * np.radians(ph))
+    t = np.abs(l0 * tpl.relative()[:, 0] / (1 + l0 * tpl.relative()[:, 0]))
+    spec = problem.specs[1]
+    delta = spec.upper_mag(1e-3) / spec.lower_mag(1e-3)
+    assert t.max() / t.min() <= delta * (1 + 1e-12)
+
+
+def test_fine_factors_respect_the_budget(monkeypatch):
+    qb = importlib.import_module("qftsynth.bounds")
+
+    # a template 0.05° wide: ⌈6 nodes across · 1° / 0.05°⌉ = 120; 0.01° wide: 600,
+    # capped
+    rel = np.exp(1j * np.radians(np.linspace(0.0, 0.05, 50)))[:, None] * np.ones((1, 4))
+    assert np.all(qb.fine_factors(rel, 360) == 120)
+    tiny = np.exp(1j * np.radians(np.linspace(0.0, 0.01, 50)))[:, None]
+    assert qb.fine_factors(tiny, 360)[0] == qb._FINE_MAX_FACTOR
+    monkeypatch.setattr(qb, "_FINE_BUDGET", 50 * 360 * 100.0)
+    r = qb.fine_factors(rel, 360)
+    assert np.sum(r[r > 1]) * 360 * 50 <= 50 * 360 * 100.0
+    wide = np.exp(1j * np.radians(np.linspace(0.0, 5.0, 50)))[:, None]
+    assert qb.fine_factors(wide, 360)[0] == 1
