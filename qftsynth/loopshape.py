@@ -153,6 +153,33 @@ class Parametrization:
                     target += [complex(re, im), complex(re, -im)]
         return ZPK(self.sign * 10.0 ** x[0], np.array(zeros, complex), np.array(poles, complex))
 
+    @staticmethod
+    def vector_of(structure: ControllerStructure, zpk: ZPK) -> tuple[int, np.ndarray] | None:
+        """(sign, x) of a controller with exactly this structure's roots (integrators
+        at 0, the other roots in the open left half plane, as many real and complex
+        ones of each kind), else None."""
+        z, p = np.asarray(zpk.zeros, complex), np.asarray(zpk.poles, complex)
+        at_zero = np.abs(p) <= 1e-12
+        if np.any(np.abs(z) <= 1e-12) or int(at_zero.sum()) != structure.integrators:
+            return None
+        p = p[~at_zero]
+        parts = []
+        for roots, n_real, n_pairs in ((z, structure.real_zeros, structure.complex_zeros),
+                                       (p, structure.real_poles, structure.complex_poles)):
+            if np.any(roots.real >= 0.0):
+                return None
+            real = np.abs(roots.imag) <= 1e-9 * np.abs(roots)
+            upper = roots[~real & (roots.imag > 0)]
+            if int(real.sum()) != n_real or upper.size != n_pairs or \
+                    int((~real).sum()) != 2 * n_pairs:
+                return None
+            wn = np.abs(upper)
+            parts.append((np.sort(np.log10(-roots[real].real)),
+                          np.column_stack([np.log10(wn), -upper.real / wn]).ravel()))
+        x = np.concatenate([[math.log10(abs(zpk.gain))], parts[0][0], parts[1][0],
+                            parts[0][1], parts[1][1]])
+        return (1 if zpk.gain > 0 else -1), x
+
     def bounds(self, w_lo: float, w_hi: float, zeta: tuple[float, float]
                ) -> tuple[np.ndarray, np.ndarray]:
         lo = np.full(self.n, math.log10(w_lo))

@@ -434,11 +434,12 @@ def _root_range(problem: Problem) -> tuple[float, float]:
 
 
 def _global(problem: Problem, structure: ControllerStructure, signs: list[int], bnd: Bounds,
-            opts: SynthOptions, say) -> GlobalResult:
+            opts: SynthOptions, say, margin_db: float | None = None) -> GlobalResult:
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
     return global_stage(structure, signs, bnd, plant, _root_range(problem),
                         GlobalOptions(n_points=opts.global_points, n_seeds=opts.global_seeds,
-                                      margin_db=opts.margin_db, seed=opts.seed),
+                                      margin_db=opts.margin_db if margin_db is None
+                                      else margin_db, seed=opts.seed),
                         zeta=LoopShapeOptions().zeta,
                         shift=opts.stability_shift * float(problem.design_omega.min()),
                         progress=say)
@@ -468,6 +469,8 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
     rescreens = 0
     handed_over = False
     fresh = True  # this round starts from the global stage (round 0, or a restart)
+    n_phase = bnd.phase_deg.size
+    hand = _hand_starts(problem, structure, prep.signs)
     for rnd in range(opts.max_rounds):
         # (round 0 always runs: without it there is no design to return)
         if rnd > 0 and budget.spent("bound rounds"):
@@ -483,10 +486,23 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         ls_round = replace(ls_opts, margin_db=margin)
         screened_now = fresh
         if fresh:
-            g = _global(problem, structure, prep.signs, bnd, opts, say)
+            g = _global(problem, structure, prep.signs, bnd, opts, say,
+                        min(margin, opts.margin_db))
+            if hand:
+                # the spec's hand designs of this structure: their root sets by the
+                # global stage's exact cost, among its seeds
+                t0 = time.perf_counter()
+                own = _refine_warm(problem, structure, bnd, hand, opts,
+                                   min(margin, opts.margin_db))
+                say(f"  hand designs of this structure as starts: {len(hand)}, "
+                    f"{len(own)} with a feasible stabilizing gain on the bounds" +
+                    (f" (best {20 * own[0].log10_khf:.2f} dB)" if own else ""))
+                g = replace(g, seeds=tuple(sorted(g.seeds + tuple(own),
+                                                  key=lambda d: d.log10_khf)),
+                            seconds=g.seconds + time.perf_counter() - t0)
             out.globals.append(g)
             timings["global stage"] = timings.get("global stage", 0.0) + g.seconds
-            seeds = [(s.sign, s.x) for s in g.seeds] + warm
+            seeds = [(s.sign, s.x) for s in g.seeds] + warm + hand
             # random starts and basin hopping only where the screen found few basins:
             # from elsewhere the NLP tends to exploit the gaps between the design
             # frequencies (a resonance there) and the dense check sends it back
@@ -516,7 +532,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             # the warm starts' root sets on the refined bounds, by the global
             # stage's exact cost (no smoothing)
             t0 = time.perf_counter()
-            pool = _refine_warm(problem, structure, bnd, warm, opts)
+            pool = _refine_warm(problem, structure, bnd, warm, opts, min(margin, opts.margin_db))
             timings["global stage"] = timings.get("global stage", 0.0) + \
                 time.perf_counter() - t0
         if not feas and pool and (screened_now or rescreens >= _RESCREENS):
@@ -550,6 +566,24 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             info["result"] = "no warm start met the refined bounds: a fresh global stage"
             say(f"round {rnd}: no warm start feasible; a fresh global stage on the "
                 "refined bounds")
+            fresh = True
+            continue
+        if not feas and ranked is None and n_phase < _FINER_PHASES * opts.n_phase:
+            # nothing met the bounds yet: between phase nodes they forbid the union of
+            # both nodes' sets, which can be more conservative than the problem's
+            # room, and the margin may be more than it has (toolbox example 10's hand
+            # design is forbidden by 0.035 dB on the 0.5° grid, allowed by 0.014 dB
+            # on 0.125°): the same frequencies on a finer grid, a margin of
+            # _FINER_MARGIN_DB, and a fresh global stage
+            n_phase *= _FINER_PHASES
+            margin = min(margin, _FINER_MARGIN_DB)
+            info["result"] = f"no start met the bounds: bounds on {n_phase} phases"
+            say(f"round {rnd}: no feasible start; bounds again on a {360 / n_phase:g}° "
+                "phase grid and a fresh global stage")
+            t0 = time.perf_counter()
+            bnd = _roll_off(compute_bounds(prep.shaping, tpl, n_phase=n_phase, n_jobs=1),
+                            problem, structure, prep.signs)
+            timings["bounds"] += time.perf_counter() - t0
             fresh = True
             continue
         if not feas:
@@ -632,7 +666,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         t0 = time.perf_counter()
         tpl = compute_templates(problem, np.union1d(bnd.omega, new_w), values=values_now,
                                 n_jobs=opts.n_jobs)
-        bnd = _roll_off(compute_bounds(prep.shaping, tpl, n_phase=opts.n_phase, n_jobs=1),
+        bnd = _roll_off(compute_bounds(prep.shaping, tpl, n_phase=n_phase, n_jobs=1),
                         problem, structure, prep.signs)
         timings["bounds"] += time.perf_counter() - t0
         warm = [(c.sign, c.x) for c in feas[:3]]
@@ -644,18 +678,36 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
 
 # fresh global stages when the refined bounds cut off every warm start
 _RESCREENS = 2
+# when no start meets the bounds, they are computed again on this many times the phases
+_FINER_PHASES = 4
+_FINER_MARGIN_DB = 0.005
 # a global-stage seed this much cheaper than every NLP result [dB] joins the candidates
 _SEED_LEAD_DB = 1.0
 
 
+def _hand_starts(problem: Problem, structure: ControllerStructure, signs: list[int]
+                 ) -> list[tuple[int, np.ndarray]]:
+    """(sign, x) of the spec's hand designs whose controller has exactly this
+    structure and an allowed sign, its roots moved into the root box."""
+    lo, hi = Parametrization(structure, 1).bounds(*_root_range(problem),
+                                                  LoopShapeOptions().zeta)
+    out = []
+    for h in problem.hand_designs:
+        v = Parametrization.vector_of(structure, h.controller)
+        if v is not None and v[0] in signs:
+            out.append((v[0], np.clip(v[1], lo, hi)))
+    return out
+
+
 def _refine_warm(problem: Problem, structure: ControllerStructure, bnd: Bounds,
-                 warm: list[tuple[int, np.ndarray]], opts: SynthOptions) -> list:
+                 warm: list[tuple[int, np.ndarray]], opts: SynthOptions,
+                 margin_db: float) -> list:
     """The global stage's refinement from the warm starts' root sets on ``bnd``."""
     if not warm:
         return []
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
     return refine_seeds(structure, warm, bnd, plant, _root_range(problem),
-                        GlobalOptions(margin_db=opts.margin_db, seed=opts.seed),
+                        GlobalOptions(margin_db=margin_db, seed=opts.seed),
                         zeta=LoopShapeOptions().zeta,
                         shift=opts.stability_shift * float(problem.design_omega.min()))
 

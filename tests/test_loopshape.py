@@ -12,7 +12,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import qftsynth as qs
@@ -583,3 +583,30 @@ def test_a_round_whose_nlp_loses_every_seed_goes_on_from_the_seeds(monkeypatch):
     assert res.design.extra["controller_found"] is True
     best = res.design.extra["global_stage"][0]["best_db"]
     assert res.design.khf_db == pytest.approx(best, abs=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2), st.integers(0, 2), st.integers(0, 2), st.integers(0, 1),
+       st.integers(0, 2), st.integers(0, 2**31 - 1))
+def test_vector_of_inverts_to_zpk(n_int, rz, rp, cz, cp, seed):
+    """Parametrization.vector_of(structure, to_zpk(x)) gives x back (real roots of
+    one kind sorted, ζ < 1), and None for a controller of another structure."""
+    from qftsynth.loopshape import Parametrization
+
+    assume(rz + 2 * cz <= n_int + rp + 2 * cp)  # proper
+    structure = qs.ControllerStructure(integrators=n_int, real_zeros=rz, real_poles=rp,
+                                       complex_zeros=cz, complex_poles=cp)
+    rng = np.random.default_rng(seed)
+    param = Parametrization(structure, -1 if seed % 2 else 1)
+    x = rng.uniform(-2.0, 3.0, param.n)
+    sl = param.slices()
+    for name in ("cz", "cp"):
+        x[sl[name]][1::2] = rng.uniform(0.1, 0.95, (sl[name].stop - sl[name].start) // 2)
+    for name in ("rz", "rp"):
+        x[sl[name]] = np.sort(x[sl[name]])
+    sign, back = Parametrization.vector_of(structure, param.to_zpk(x))
+    assert sign == param.sign
+    np.testing.assert_allclose(back, x, atol=1e-9)
+    other = qs.ControllerStructure(integrators=n_int + 1, real_zeros=rz, real_poles=rp,
+                                   complex_zeros=cz, complex_poles=cp)
+    assert Parametrization.vector_of(other, param.to_zpk(x)) is None
