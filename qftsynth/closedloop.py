@@ -18,7 +18,8 @@ from .lti import batched_roots, pade_coefficients, trailing_zeros
 from .problem import Problem, Spec
 from .tf import ZPK, polymul_rows
 
-__all__ = ["PADE_ORDER", "STABILITY_TOL", "closed_loop_magnitudes", "spec_excess",
+__all__ = ["PADE_ORDER", "STABILITY_TOL", "closed_loop_magnitudes", "spec_excess", "spec_ratio",
+           "spec_keys",
            "loop_polynomials", "closed_loop_poles", "largest_real_part"]
 
 #: relative distance from the imaginary axis below which a pole counts as unstable
@@ -27,7 +28,12 @@ STABILITY_TOL = 1e-9
 PADE_ORDER = 6
 
 
-def closed_loop_magnitudes(pn: np.ndarray, pd: np.ndarray, gn: np.ndarray, gd: np.ndarray
+_SPEC_KEY = {"stability": "T", "tracking": "T", "output_disturbance": "S",
+             "input_disturbance": "PS", "control_effort": "GS"}
+
+
+def closed_loop_magnitudes(pn: np.ndarray, pd: np.ndarray, gn: np.ndarray, gd: np.ndarray,
+                           keys: tuple[str, ...] = ("T", "S", "PS", "GS")
                            ) -> dict[str, np.ndarray]:
     """|T|, |S|, |PS|, |GS| from the numerator and denominator values of P and G.
 
@@ -38,18 +44,45 @@ def closed_loop_magnitudes(pn: np.ndarray, pd: np.ndarray, gn: np.ndarray, gd: n
     gn, gd : ndarray, complex
         G(jω) numerator and denominator values, broadcastable against ``pn``.
 
+    keys : the magnitudes wanted (default all four).
+
     Returns
     -------
     dict of ndarray
-        Keys ``"T"``, ``"S"``, ``"PS"``, ``"GS"``, each of the broadcast shape;
-        inf where the closed-loop denominator vanishes (a pole on the jω axis),
-        since the values are never divided before they are combined.
+        Keys ``"T"``, ``"S"``, ``"PS"``, ``"GS"`` (those asked for), each of the
+        broadcast shape; inf where the closed-loop denominator vanishes (a pole on
+        the jω axis), since the values are never divided before they are combined.
     """
-    den_cl = pd * gd + pn * gn
+    pg, dg = pn * gn, pd * gd
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / np.abs(den_cl)
-        return {"T": np.abs(pn * gn) * inv, "S": np.abs(pd * gd) * inv,
-                "PS": np.abs(pn * gd) * inv, "GS": np.abs(pd * gn) * inv}
+        inv = 1.0 / np.abs(pg + dg)
+        make = {"T": lambda: np.abs(pg), "S": lambda: np.abs(dg),
+                "PS": lambda: np.abs(pn * gd), "GS": lambda: np.abs(pd * gn)}
+        return {k: make[k]() * inv for k in keys}
+
+
+def spec_keys(specs) -> tuple[str, ...]:
+    """The closed-loop magnitudes (:func:`closed_loop_magnitudes` keys) that these
+    specs constrain, and T (the tracking spread needs it)."""
+    return tuple(dict.fromkeys(["T"] + [_SPEC_KEY[s.kind] for s in specs]))
+
+
+def spec_ratio(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(constrained magnitude, excess as a ratio) of one spec: 10^(excess/20) of
+    :func:`spec_excess` without its logarithms (0 outside the band, inf where
+    undefined)."""
+    active = spec.active(omega)[None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if spec.kind == "tracking":
+            mag = mags["T"] * np.abs(fr)[None, :]
+            ratio = np.fmax(mag / spec.upper_mag(omega)[None, :],
+                            spec.lower_mag(omega)[None, :] / mag)
+        else:
+            mag = mags[_SPEC_KEY[spec.kind]]
+            ratio = mag / spec.upper_mag(omega)[None, :]
+    ratio = np.where(np.isnan(ratio), np.inf, ratio)
+    return mag, np.where(active, ratio, 0.0)
 
 
 def spec_excess(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray

@@ -23,7 +23,8 @@ from .closedloop import (
     closed_loop_poles,
     largest_real_part,
     loop_polynomials,
-    spec_excess,
+    spec_keys,
+    spec_ratio,
 )
 from .design import Design
 from .lti import pade_coefficients, step_batch
@@ -339,19 +340,23 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     t_max = np.full(omega.size, -np.inf)
     t_min = np.full(omega.size, np.inf)
     step_rows = max(1, 400_000 // max(1, omega.size))
+    keys = spec_keys(specs)
     curve_rows = []
     for start in range(0, n, step_rows):
         stop = min(n, start + step_rows)
         resp = problem.plant.response(values[start:stop], omega, n_jobs=n_jobs)
-        mags = closed_loop_magnitudes(resp.num, resp.den, gn[None, :], gd[None, :])
+        mags = closed_loop_magnitudes(resp.num, resp.den, gn[None, :], gd[None, :], keys)
         t_max = np.fmax(t_max, mags["T"].max(axis=0))
         t_min = np.fmin(t_min, mags["T"].min(axis=0))
         local_keep = keep[(keep >= start) & (keep < stop)] - start
         curve_rows.extend(local_keep + start)
         for sp in specs:
-            mag, excess = spec_excess(sp, mags, fr, omega)
-            idx = np.argmax(excess, axis=0)
-            val = excess[idx, np.arange(omega.size)]
+            # (the worst plant by the ratio: the logarithm of the maxima only)
+            mag, ratio = spec_ratio(sp, mags, fr, omega)
+            idx = np.argmax(ratio, axis=0)
+            with np.errstate(divide="ignore"):
+                val = 20.0 * np.log10(ratio[idx, np.arange(omega.size)])
+            val = np.where(sp.active(omega), val, -np.inf)
             better = val > worst[sp.name]
             worst[sp.name] = np.where(better, val, worst[sp.name])
             worst_idx[sp.name] = np.where(better, idx + start, worst_idx[sp.name])
