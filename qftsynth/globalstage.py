@@ -50,7 +50,8 @@ from .loopshape import Parametrization
 from .problem import ControllerStructure
 from .tf import polymul_rows
 
-__all__ = ["GlobalOptions", "Seed", "GlobalResult", "global_stage", "refine_seeds", "lowest_gain",
+__all__ = ["GlobalOptions", "Seed", "GlobalResult", "NominalCheck", "global_stage", "refine_seeds",
+           "lowest_gain",
            "stable_gain_intervals"]
 
 _LOG10_GAIN_RANGE = (-12.0, 20.0)  # the NLP's box on log10 |gain|
@@ -259,6 +260,41 @@ def _lead_trim(p: np.ndarray) -> np.ndarray:
     return p[nz[0]:] if nz.size else p[-1:]
 
 
+@dataclass(frozen=True)
+class NominalCheck:
+    """The specs on the nominal plant's closed loop over a dense grid: a necessary
+    condition for the family (the nominal plant is one of it) that the bounds,
+    known only at the design frequencies, cannot see between them. A root set
+    whose lowest gain puts a closed-loop peak of the nominal loop over a spec
+    between design frequencies is not a seed (the dense check would send it
+    back at once).
+
+    omega : ndarray (m,) [rad/s]; p0 : P0(jω) there, complex (m,);
+    limits : per spec, (magnitude key "T", "S", "PS" or "GS", upper |W| (m,),
+    active (m,) bool).
+    """
+
+    omega: np.ndarray
+    p0: np.ndarray
+    limits: tuple[tuple[str, np.ndarray, np.ndarray], ...]
+
+    def holds(self, param: Parametrization, roots: np.ndarray, log10_gain: np.ndarray
+              ) -> np.ndarray:
+        """Per root set (rows) at its gain: every spec held (ratio <= 1 + 1e-9)."""
+        g = (10.0 ** log10_gain)[:, None] * _unit_responses(param, roots, self.omega)
+        l0 = g * self.p0[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / np.abs(1.0 + l0)
+            mags = {"T": np.abs(l0) * inv, "S": inv, "PS": np.abs(self.p0)[None, :] * inv,
+                    "GS": np.abs(g) * inv}
+            ok = np.ones(roots.shape[0], dtype=bool)
+            for key, upper, active in self.limits:
+                if np.any(active):
+                    r = mags[key][:, active] / upper[active][None, :]
+                    ok &= ~np.any(~(r <= 1.0 + 1e-9), axis=1)  # NaN fails too
+        return ok
+
+
 @dataclass
 class _Problem:
     """What the cost needs, precomputed: the parametrization, the bound tables,
@@ -271,6 +307,7 @@ class _Problem:
     margin_db: float
     shift: float
     evaluations: int = 0
+    nominal: NominalCheck | None = None
 
     def lower_costs(self, roots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Allowed gain gaps (log10) for each root set, ignoring stability:
@@ -332,7 +369,17 @@ class _Problem:
 
     def costs(self, roots: np.ndarray) -> np.ndarray:
         """Lowest log10 gain in an allowed gap that stabilizes the nominal loop
-        (inf if none), for each root set (row)."""
+        (inf if none), for each root set (row); inf also where that gain breaks
+        a spec on the nominal loop between design frequencies (``nominal``)."""
+        out = self._costs(roots)
+        if self.nominal is not None:
+            rows = np.flatnonzero(np.isfinite(out))
+            if rows.size:
+                ok = self.nominal.holds(self.param, roots[rows], out[rows])
+                out[rows[~ok]] = np.inf
+        return out
+
+    def _costs(self, roots: np.ndarray) -> np.ndarray:
         start, end = self.lower_costs(roots)
         ok = start < end
         has = ok.any(axis=1)
@@ -429,7 +476,7 @@ def _stable_rows(char: np.ndarray) -> np.ndarray:
 
 def lowest_gain(structure: ControllerStructure, sign: int, roots: np.ndarray, bnd: Bounds,
                 plant: tuple[np.ndarray, np.ndarray, int] | None, *, margin_db: float = 0.0,
-                shift: float = 0.0) -> np.ndarray:
+                shift: float = 0.0, nominal: NominalCheck | None = None) -> np.ndarray:
     """The lowest log10 |gain| of each root set that meets every bound (by
     ``margin_db``) at every bound frequency and keeps the nominal closed loop's
     poles left of −shift; inf where no gain does.
@@ -445,7 +492,7 @@ def lowest_gain(structure: ControllerStructure, sign: int, roots: np.ndarray, bn
         :func:`qftsynth.synth` ``_stability_poly``), or None to ignore stability.
     """
     prob = _Problem(Parametrization(structure, sign), bnd, bnd.nominal_response, plant,
-                    margin_db, shift)
+                    margin_db, shift, nominal=nominal)
     return prob.costs(np.atleast_2d(np.asarray(roots, float)))
 
 
@@ -492,7 +539,8 @@ def _refine(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, eval
 def refine_seeds(structure: ControllerStructure, starts: list[tuple[int, np.ndarray]],
                  bnd: Bounds, plant: tuple[np.ndarray, np.ndarray, int] | None,
                  root_range: tuple[float, float], options: GlobalOptions | None = None, *,
-                 zeta: tuple[float, float] = (0.1, 1.5), shift: float = 0.0) -> list[Seed]:
+                 zeta: tuple[float, float] = (0.1, 1.5), shift: float = 0.0,
+                 nominal: NominalCheck | None = None) -> list[Seed]:
     """The stage's refinement alone from given root sets (``(sign, x)``, x as the
     :class:`~qftsynth.loopshape.Parametrization` vector; its gain is ignored) on
     new bounds: each set's lowest feasible stabilizing gain, descended by
@@ -504,7 +552,7 @@ def refine_seeds(structure: ControllerStructure, starts: list[tuple[int, np.ndar
     out = []
     for sign, x in starts:
         prob = _Problem(Parametrization(structure, sign), bnd, bnd.nominal_response, plant,
-                        opts.margin_db, shift)
+                        opts.margin_db, shift, nominal=nominal)
         r, c = _refine(prob, np.clip(np.asarray(x, float)[1:], lo, hi), lo, hi,
                        opts.refine_evals)
         if np.isfinite(c) and c < 1e6:
@@ -517,7 +565,7 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
                  plant: tuple[np.ndarray, np.ndarray, int] | None,
                  root_range: tuple[float, float], options: GlobalOptions | None = None, *,
                  zeta: tuple[float, float] = (0.1, 1.5), shift: float = 0.0,
-                 progress=None) -> GlobalResult:
+                 progress=None, nominal: NominalCheck | None = None) -> GlobalResult:
     """Screen the log-root box and return the best distinct seeds.
 
     Parameters
@@ -531,6 +579,9 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
     zeta : range of ζ of complex pairs.
     shift : nominal closed-loop poles must lie left of −shift [rad/s].
     progress : callable(str), optional
+    nominal : NominalCheck, optional
+        The specs on the nominal closed loop over a dense grid, required of every
+        seed.
 
     Returns
     -------
@@ -547,7 +598,7 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
     screened = feasible = evaluations = 0
     for sign in signs:
         prob = _Problem(Parametrization(structure, sign), bnd, bnd.nominal_response, plant,
-                        opts.margin_db, shift)
+                        opts.margin_db, shift, nominal=nominal)
         if lo.size == 0:  # a pure gain (with integrators): nothing to screen
             c = prob.costs(np.zeros((1, 0)))
             screened += 1

@@ -24,7 +24,7 @@ import numpy as np
 from .bounds import Bounds
 from .bounds import bounds as compute_bounds
 from .design import Design
-from .globalstage import GlobalOptions, GlobalResult, global_stage, refine_seeds
+from .globalstage import GlobalOptions, GlobalResult, NominalCheck, global_stage, refine_seeds
 from .loopshape import (
     Candidate,
     DCParametrization,
@@ -433,6 +433,27 @@ def _root_range(problem: Problem) -> tuple[float, float]:
     return problem.design_omega.min() / 10 ** d, problem.design_omega.max() * 10 ** d
 
 
+# the nominal closed loop's dense check in the global stage: at most this many of the
+# check grid's frequencies
+_NOMINAL_CHECK_POINTS = 1000
+
+
+def nominal_check(problem: Problem) -> NominalCheck:
+    """The specs other than tracking on the nominal plant's closed loop, over the
+    check grid (every k-th point, at most _NOMINAL_CHECK_POINTS) and the design
+    frequencies: what the global stage requires of every seed."""
+    w = problem.check_omega
+    w = np.union1d(w[::max(1, int(math.ceil(w.size / _NOMINAL_CHECK_POINTS)))],
+                   problem.design_omega)
+    resp = problem.plant.response(problem.plant.nominal_values()[None, :], w)
+    p0 = (resp.num / resp.den)[0]
+    key = {"stability": "T", "output_disturbance": "S", "input_disturbance": "PS",
+           "control_effort": "GS"}
+    limits = tuple((key[sp.kind], np.asarray(sp.upper_mag(w), float), sp.active(w))
+                   for sp in problem.specs if sp.kind in key)
+    return NominalCheck(w, p0, limits)
+
+
 def _global(problem: Problem, structure: ControllerStructure, signs: list[int], bnd: Bounds,
             opts: SynthOptions, say, margin_db: float | None = None) -> GlobalResult:
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
@@ -442,7 +463,7 @@ def _global(problem: Problem, structure: ControllerStructure, signs: list[int], 
                                       else margin_db, seed=opts.seed),
                         zeta=LoopShapeOptions().zeta,
                         shift=opts.stability_shift * float(problem.design_omega.min()),
-                        progress=say)
+                        progress=say, nominal=nominal_check(problem))
 
 
 def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructure,
@@ -709,7 +730,8 @@ def _refine_warm(problem: Problem, structure: ControllerStructure, bnd: Bounds,
     return refine_seeds(structure, warm, bnd, plant, _root_range(problem),
                         GlobalOptions(margin_db=margin_db, seed=opts.seed),
                         zeta=LoopShapeOptions().zeta,
-                        shift=opts.stability_shift * float(problem.design_omega.min()))
+                        shift=opts.stability_shift * float(problem.design_omega.min()),
+                        nominal=nominal_check(problem))
 
 
 def _seed_candidate(structure: ControllerStructure, seed, k: int) -> Candidate:

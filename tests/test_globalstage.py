@@ -109,3 +109,40 @@ def test_global_stage_seeds_meet_the_bounds_and_do_not_depend_on_the_seed():
             assert m >= 0.05 - 1e-6
         best.append(20 * s.log10_khf)
     assert max(best) - min(best) < 0.1
+
+
+def test_nominal_check_rejects_peaks_between_design_frequencies():
+    """toolbox example 4's fixed plant 10/(s(s+1)) with bounds at its two design
+    frequencies only (10 and 100 rad/s): most root sets' lowest gains put the
+    nominal |T| far over 1.2 between them. With the nominal check every finite
+    cost is a gain whose nominal |T|, evaluated directly (ZPK.freqresp, numpy)
+    on the check grid, holds both specs; and the check only removes sets."""
+    from qftsynth.synth import nominal_check
+
+    problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "toolbox_ex4_classical.toml")
+    omega = problem.design_omega
+    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=360)
+    st = problem.controller
+    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    param = Parametrization(st, 1)
+    lo, hi = param.bounds(omega.min() / 100, omega.max() * 100, (0.1, 1.5))
+    roots = np.random.default_rng(5).uniform(lo[1:], hi[1:], size=(400, param.n - 1))
+    check = nominal_check(problem)
+    plain = lowest_gain(st, 1, roots, bnd, plant)
+    checked = lowest_gain(st, 1, roots, bnd, plant, nominal=check)
+    assert np.all(checked[np.isfinite(checked)] == plain[np.isfinite(checked)])
+    assert np.isfinite(checked).sum() >= 3
+    w = problem.check_omega
+    p0 = 10.0 / (1j * w * (1j * w + 1.0))
+    rejected = 0
+    for x, c, c0 in zip(roots, checked, plain, strict=True):
+        if not np.isfinite(c0):
+            continue
+        l0 = p0 * param.to_zpk(np.concatenate([[c0], x])).freqresp(w)
+        t = np.abs(l0 / (1 + l0))
+        held = np.all(t <= 1.2 * (1 + 1e-6)) and np.all(t[w >= 10] <= 0.707 * (1 + 1e-6))
+        if np.isfinite(c):
+            assert held
+        elif not held:
+            rejected += 1
+    assert rejected >= 1  # the test sees sets the bounds alone let through
