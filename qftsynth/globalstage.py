@@ -69,6 +69,7 @@ class GlobalOptions:
         (and ζ) count as one basin.
     margin_db : clearance from every bound interval [dB].
     seed : scrambling of the Sobol sequence.
+    n_jobs : joblib workers for the refinements (1 = serial).
     """
 
     n_points: int = 4096
@@ -78,6 +79,7 @@ class GlobalOptions:
     distinct: float = 0.15
     margin_db: float = 0.05
     seed: int = 0
+    n_jobs: int = 1
 
 
 @dataclass(frozen=True)
@@ -561,6 +563,27 @@ def refine_seeds(structure: ControllerStructure, starts: list[tuple[int, np.ndar
     return out
 
 
+def _refine_one(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, evals: int
+                ) -> tuple[np.ndarray, float, int]:
+    before = prob.evaluations
+    x, c = _refine(prob, x0, lo, hi, evals)
+    return x, c, prob.evaluations - before
+
+
+def _refine_all(prob: _Problem, starts: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,
+                evals: int, n_jobs: int) -> list[tuple[np.ndarray, float]]:
+    """:func:`_refine` from each start, on ``n_jobs`` joblib workers (the
+    descents are independent and each is a few hundred small evaluations)."""
+    if n_jobs == 1 or len(starts) < 2:
+        return [_refine(prob, x, lo, hi, evals) for x in starts]
+    from joblib import Parallel, delayed
+
+    out = Parallel(n_jobs=n_jobs)(delayed(_refine_one)(prob, x, lo, hi, evals)
+                                  for x in starts)
+    prob.evaluations += sum(o[2] for o in out)
+    return [(o[0], o[1]) for o in out]
+
+
 def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
                  plant: tuple[np.ndarray, np.ndarray, int] | None,
                  root_range: tuple[float, float], options: GlobalOptions | None = None, *,
@@ -620,7 +643,8 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
         screened += pts.shape[0]
         feasible += int(np.isfinite(costs).sum())
         picks = _distinct(pts, costs, opts.n_refine, opts.distinct)
-        refined = [_refine(prob, pts[i], lo, hi, opts.refine_evals) for i in picks]
+        refined = _refine_all(prob, [pts[i] for i in picks], lo, hi, opts.refine_evals,
+                              opts.n_jobs)
         if refined:
             xs = np.array([r[0] for r in refined])
             cs = np.array([r[1] for r in refined])

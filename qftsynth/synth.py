@@ -460,7 +460,7 @@ def _global(problem: Problem, structure: ControllerStructure, signs: list[int], 
     return global_stage(structure, signs, bnd, plant, _root_range(problem),
                         GlobalOptions(n_points=opts.global_points, n_seeds=opts.global_seeds,
                                       margin_db=opts.margin_db if margin_db is None
-                                      else margin_db, seed=opts.seed),
+                                      else margin_db, seed=opts.seed, n_jobs=opts.n_jobs),
                         zeta=LoopShapeOptions().zeta,
                         shift=opts.stability_shift * float(problem.design_omega.min()),
                         progress=say, nominal=nominal_check(problem))
