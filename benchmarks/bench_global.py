@@ -2,6 +2,7 @@
 
     python benchmarks/bench_global.py [--only toolbox_1 ...] [--seeds 0 1 2]
                                       [SPEC.toml ...]
+    python benchmarks/bench_global.py --workers [toolbox_1 toolbox_2 fip_paper]
 
 For each problem the bound-stage NLP (the QFT bounds at the synthesizer's
 design frequencies, nominal stability, the same root box) is solved from
@@ -17,6 +18,12 @@ bounds (dB) for each seed, the spread over the seeds (dB), and the mean CPU
 seconds. Both are judged on the same program, so the lower khf is the better
 basin; neither is verified here (the synthesizer's dense check and polish come
 after either). Problems: the shipped examples by name, or spec files.
+
+``--workers``: the global stage alone (the synthesizer's bounds, nominal check
+and options) with its Nelder–Mead refinements serial (``n_jobs=1``) and on two
+joblib workers, each run twice in turn after one untimed run that starts the
+workers; printed: the wall seconds of each run, the best seed (dB) and the
+cost evaluations (the same for both: the refinements are the same descents).
 """
 
 from __future__ import annotations
@@ -68,12 +75,48 @@ def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]
     return (20 * min(feas) if feas else np.inf), cpu
 
 
+def workers(names: list[str]) -> None:
+    from dataclasses import replace
+
+    from qftsynth.globalstage import GlobalOptions, global_stage
+    from qftsynth.synth import _root_range, nominal_check
+
+    print(f"{'problem':34} {'serial s':>15} {'2 workers s':>15} {'best dB':>9} {'evals':>6}")
+    for name in names:
+        problem = load(name)
+        opts = SynthOptions()
+        prep = _prepare(problem, opts, {}, lambda s: None)
+        st = prep.structures[0]
+        bnd = _roll_off(prep.bounds, problem, st, prep.signs)
+        plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+        base = GlobalOptions(n_points=opts.global_points, n_seeds=opts.global_seeds,
+                             margin_db=opts.margin_db, seed=opts.seed)
+        args = (st, prep.signs, bnd, plant, _root_range(problem))
+        nominal = nominal_check(problem)
+        global_stage(*args, replace(base, n_jobs=2), nominal=nominal)  # start the workers
+        times = {1: [], 2: []}
+        for _ in range(2):
+            for n_jobs in (1, 2):
+                t0 = time.perf_counter()
+                r = global_stage(*args, replace(base, n_jobs=n_jobs), nominal=nominal)
+                times[n_jobs].append(time.perf_counter() - t0)
+        print(f"{problem.name[:34]:34} {' '.join(f'{t:6.2f}' for t in times[1]):>15} "
+              f"{' '.join(f'{t:6.2f}' for t in times[2]):>15} {r.best_db:9.2f} "
+              f"{r.evaluations:6d}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("problems", nargs="*", default=DEFAULT)
+    ap.add_argument("problems", nargs="*", default=None)
     ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    ap.add_argument("--workers", action="store_true",
+                    help="time the global stage serial and on two workers")
     args = ap.parse_args()
     print("command: python benchmarks/bench_global.py " + " ".join(sys.argv[1:]))
+    if args.workers:
+        workers(args.problems or ["toolbox_1", "toolbox_2", "fip_paper"])
+        return 0
+    args.problems = args.problems or DEFAULT
     print(f"{'problem':34} {'method':10} {'khf dB per seed':>30} {'spread':>7} {'cpu s':>6}")
     for name in args.problems:
         problem = load(name)
