@@ -146,3 +146,31 @@ def test_nominal_check_rejects_peaks_between_design_frequencies():
         elif not held:
             rejected += 1
     assert rejected >= 1  # the test sees sets the bounds alone let through
+
+
+def test_refine_seeds_descends_from_given_root_sets_and_meets_the_bounds():
+    """refine_seeds from the global stage's seeds themselves: each result costs no
+    more than its start's exact lowest gain (lowest_gain, the same cost), and meets
+    every bound by the margin at every design frequency (Bounds.margin_db)."""
+    from qftsynth.globalstage import refine_seeds
+
+    problem = qs.load_spec(ROOT / "examples" / "toolbox_1.toml")
+    omega = problem.design_omega
+    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=360)
+    st = problem.controller
+    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    box = (omega.min() / 100, omega.max() * 100)
+    res = global_stage(st, [1], bnd, plant, box, GlobalOptions(n_points=256, refine_evals=0))
+    assert res.seeds
+    starts = [(s.sign, s.x) for s in res.seeds]
+    out = refine_seeds(st, starts, bnd, plant, box, GlobalOptions(refine_evals=100))
+    assert out and len(out) <= len(starts)
+    before = min(lowest_gain(st, 1, x[None, 1:], bnd, plant, margin_db=0.05)[0]
+                 for _, x in starts)
+    assert out[0].log10_khf <= before + 1e-12
+    for seed in out:
+        g = Parametrization(st, seed.sign).to_zpk(seed.x)
+        l0 = bnd.nominal_response * g.freqresp(bnd.omega)
+        m = [bnd.margin_db(j, 20 * np.log10(abs(l0[j])), np.rad2deg(np.angle(l0[j])),
+                           by_index=True) for j in range(bnd.omega.size)]
+        assert min(m) >= 0.05 - 1e-6
