@@ -1475,8 +1475,7 @@ def fine_factors(rel: np.ndarray, n_phase: int) -> np.ndarray:
     with np.errstate(divide="ignore"):
         want = np.ceil(_FINE_NODES_ACROSS * step / np.maximum(extent, 1e-12))
     r[narrow] = np.clip(want[narrow], 2, _FINE_MAX_FACTOR).astype(int)
-    cost = lambda f: float(np.sum(np.where(f > 1, f, 0))) * n_phase * rel.shape[0]  # noqa: E731
-    while cost(r) > _FINE_BUDGET and np.any(r > 1):
+    while np.sum(r[r > 1]) * n_phase * rel.shape[0] > _FINE_BUDGET:
         k = int(np.argmax(r))
         r[k] = r[k] // 2 if r[k] > 3 else 1
     return r

@@ -18,8 +18,8 @@ from .lti import batched_roots, pade_coefficients, trailing_zeros
 from .problem import Problem, Spec
 from .tf import ZPK, polymul_rows
 
-__all__ = ["PADE_ORDER", "STABILITY_TOL", "closed_loop_magnitudes", "spec_excess", "spec_ratio",
-           "spec_keys",
+__all__ = ["PADE_ORDER", "SPEC_KEY", "STABILITY_TOL", "closed_loop_magnitudes", "spec_excess",
+           "spec_ratio", "spec_keys",
            "loop_polynomials", "closed_loop_poles", "largest_real_part"]
 
 #: relative distance from the imaginary axis below which a pole counts as unstable
@@ -28,7 +28,8 @@ STABILITY_TOL = 1e-9
 PADE_ORDER = 6
 
 
-_SPEC_KEY = {"stability": "T", "tracking": "T", "output_disturbance": "S",
+#: the closed-loop magnitude each spec kind constrains (closed_loop_magnitudes keys)
+SPEC_KEY = {"stability": "T", "tracking": "T", "output_disturbance": "S",
              "input_disturbance": "PS", "control_effort": "GS"}
 
 
@@ -64,7 +65,7 @@ def closed_loop_magnitudes(pn: np.ndarray, pd: np.ndarray, gn: np.ndarray, gd: n
 def spec_keys(specs) -> tuple[str, ...]:
     """The closed-loop magnitudes (:func:`closed_loop_magnitudes` keys) that these
     specs constrain, and T (the tracking spread needs it)."""
-    return tuple(dict.fromkeys(["T"] + [_SPEC_KEY[s.kind] for s in specs]))
+    return tuple(dict.fromkeys(["T"] + [SPEC_KEY[s.kind] for s in specs]))
 
 
 def spec_ratio(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray
@@ -79,7 +80,7 @@ def spec_ratio(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray
             ratio = np.fmax(mag / spec.upper_mag(omega)[None, :],
                             spec.lower_mag(omega)[None, :] / mag)
         else:
-            mag = mags[_SPEC_KEY[spec.kind]]
+            mag = mags[SPEC_KEY[spec.kind]]
             ratio = mag / spec.upper_mag(omega)[None, :]
     ratio = np.where(np.isnan(ratio), np.inf, ratio)
     return mag, np.where(active, ratio, 0.0)
@@ -106,20 +107,9 @@ def spec_excess(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray
         ``excess`` is 20·log10(value/bound) (tracking: the larger of the upper
         and the lower violation), -inf outside the band, +inf where undefined.
     """
-    active = spec.active(omega)[None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if spec.kind == "tracking":
-            mag = mags["T"] * np.abs(fr)[None, :]
-            up = spec.upper_mag(omega)[None, :]
-            lo = spec.lower_mag(omega)[None, :]
-            excess = np.fmax(20 * np.log10(mag / up), 20 * np.log10(lo / mag))
-        else:
-            key = {"stability": "T", "output_disturbance": "S", "input_disturbance": "PS",
-                   "control_effort": "GS"}[spec.kind]
-            mag = mags[key]
-            excess = 20 * np.log10(mag / spec.upper_mag(omega)[None, :])
-    excess = np.where(np.isnan(excess), np.inf, excess)
-    return mag, np.where(active, excess, -np.inf)
+    mag, ratio = spec_ratio(spec, mags, fr, omega)
+    with np.errstate(divide="ignore"):
+        return mag, 20.0 * np.log10(ratio)
 
 
 def loop_polynomials(problem: Problem, values: np.ndarray, g: ZPK

@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bounds import Bounds, bracketing_nodes
+from .closedloop import closed_loop_magnitudes
 from .loopshape import Parametrization
 from .problem import ControllerStructure
 from .tf import polymul_rows
@@ -284,12 +285,10 @@ class NominalCheck:
               ) -> np.ndarray:
         """Per root set (rows) at its gain: every spec held (ratio <= 1 + 1e-9)."""
         g = (10.0 ** log10_gain)[:, None] * _unit_responses(param, roots, self.omega)
-        l0 = g * self.p0[None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / np.abs(1.0 + l0)
-            mags = {"T": np.abs(l0) * inv, "S": inv, "PS": np.abs(self.p0)[None, :] * inv,
-                    "GS": np.abs(g) * inv}
-            ok = np.ones(roots.shape[0], dtype=bool)
+        mags = closed_loop_magnitudes(self.p0[None, :], 1.0, g, 1.0,
+                                      tuple(dict.fromkeys(k for k, _, _ in self.limits)))
+        ok = np.ones(roots.shape[0], dtype=bool)
+        with np.errstate(invalid="ignore"):
             for key, upper, active in self.limits:
                 if np.any(active):
                     r = mags[key][:, active] / upper[active][None, :]

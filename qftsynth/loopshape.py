@@ -869,14 +869,12 @@ class Polished:
     x_prefilter: np.ndarray | None = None
     n_working: int = 0  # the sampled points in the last program (constraint generation)
     # the largest excess in units of its row's scale (a tracking band narrower
-    # than 1 dB: the band's width; else dB)
-    max_violation_scaled: float | None = None
+    # than 1 dB: the band's width; else dB), less 1 % of the row's margin
+    max_violation_scaled: float = 0.0
 
     @property
     def feasible(self) -> bool:
-        v = self.max_violation_db if self.max_violation_scaled is None else \
-            self.max_violation_scaled
-        return self.nominal_stable and v <= 1e-6
+        return self.nominal_stable and self.max_violation_scaled <= 1e-6
 
 
 _BOUNDARY_CACHE: dict[bytes, np.ndarray] = {}

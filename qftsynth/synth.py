@@ -23,6 +23,7 @@ import numpy as np
 
 from .bounds import Bounds
 from .bounds import bounds as compute_bounds
+from .closedloop import SPEC_KEY
 from .design import Design
 from .globalstage import GlobalOptions, GlobalResult, NominalCheck, global_stage, refine_seeds
 from .loopshape import (
@@ -447,10 +448,8 @@ def nominal_check(problem: Problem) -> NominalCheck:
                    problem.design_omega)
     resp = problem.plant.response(problem.plant.nominal_values()[None, :], w)
     p0 = (resp.num / resp.den)[0]
-    key = {"stability": "T", "output_disturbance": "S", "input_disturbance": "PS",
-           "control_effort": "GS"}
-    limits = tuple((key[sp.kind], np.asarray(sp.upper_mag(w), float), sp.active(w))
-                   for sp in problem.specs if sp.kind in key)
+    limits = tuple((SPEC_KEY[sp.kind], np.asarray(sp.upper_mag(w), float), sp.active(w))
+                   for sp in problem.specs if sp.kind != "tracking")
     return NominalCheck(w, p0, limits)
 
 
