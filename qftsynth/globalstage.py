@@ -48,12 +48,13 @@ import numpy as np
 from .bounds import Bounds, bracketing_nodes
 from .closedloop import closed_loop_magnitudes
 from .loopshape import Parametrization
+from .lti import batched_roots
 from .problem import ControllerStructure
 from .tf import polymul_rows
 
 __all__ = ["GlobalOptions", "Seed", "GlobalResult", "NominalCheck", "global_stage", "refine_seeds",
            "lowest_gain",
-           "stable_gain_intervals"]
+           "stable_gain_intervals", "stable_gain_pieces"]
 
 _LOG10_GAIN_RANGE = (-12.0, 20.0)  # the NLP's box on log10 |gain|
 
@@ -258,6 +259,105 @@ def stable_gain_intervals(num: np.ndarray, den: np.ndarray, shift: float = 0.0
     return out
 
 
+def stable_gain_pieces(num: np.ndarray, den: np.ndarray, shift: float = 0.0
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`stable_gain_intervals` for many loops at once (rows).
+
+    num, den : ndarray (n, w), descending coefficients, one loop per row (the
+        same width; leading zeros allowed).
+    Returns (edges, stable): edges (n, q + 1) the breakpoints 0 < … < ∞ of each
+    row in increasing order (padding: +inf), stable (n, q) whether den + k·num
+    has every root left of −shift for k inside piece (edges[:, i], edges[:, i+1])
+    (padding pieces: False). The same breakpoints and one root test per piece as
+    the single-row function, batched over rows.
+    """
+    num = np.atleast_2d(np.asarray(num, float))
+    den = np.atleast_2d(np.asarray(den, float))
+    parts = []
+    for rows, nb, db in _lead_groups(num, den):
+        edges, ns, ds = _gain_breakpoints(nb, db, shift)
+        real = np.isfinite(edges[:, :-1])
+        i, j = np.nonzero(real)
+        stable = np.zeros(real.shape, dtype=bool)
+        stable[i, j] = _stable_at(ns[i], ds[i], _inside(edges[i, j], edges[i, j + 1]))
+        parts.append((rows, edges, stable))
+    q = max(p[1].shape[1] for p in parts)
+    out_e = np.full((num.shape[0], q), np.inf)
+    out_s = np.zeros((num.shape[0], q - 1), dtype=bool)
+    for rows, e, s in parts:
+        out_e[rows, :e.shape[1]] = e
+        out_s[rows, :s.shape[1]] = s
+    return out_e, out_s
+
+
+def _lead_groups(num: np.ndarray, den: np.ndarray):
+    """(rows, num, den) blocks of rows sharing their first column that is not zero in
+    both (the degree of den + k·num for k in general position)."""
+    nz = (num != 0.0) | (den != 0.0)
+    first = np.where(nz.any(axis=1), np.argmax(nz, axis=1), num.shape[1] - 1)
+    for f in np.unique(first):
+        rows = np.flatnonzero(first == f)
+        yield rows, num[rows, f:], den[rows, f:]
+
+
+def _gain_breakpoints(num: np.ndarray, den: np.ndarray, shift: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The gains where a root of den + k·num crosses Re s = −shift or leaves through
+    infinity, per row, as sorted edges [0, …, ∞] (padding +inf, one column per
+    possible crossing); with the shifted rows num(s − σ), den(s − σ). Rows whose
+    first column is not zero in both."""
+    n, w = num.shape
+    if shift:
+        m = _shift_matrix(w, shift)
+        num, den = num @ m, den @ m
+    unit = (1j) ** np.arange(w - 1, -1, -1)
+    nu, du = num * unit, den * unit
+    im = polymul_rows(du.imag, nu.real) - polymul_rows(du.real, nu.imag)  # Im(D·conj N)
+    roots = batched_roots(im)
+    omegas = np.full((n, max([r.size for r in roots] + [0]) + 1), np.nan)
+    omegas[:, 0] = 0.0
+    for i, r in enumerate(roots):
+        if r.size:
+            scale = np.max(np.maximum(1.0, np.abs(r)))
+            real = r.real[(np.abs(r.imag) <= 1e-7 * scale) & (r.real > 0)]
+            omegas[i, 1:1 + real.size] = real
+    s = 1j * np.nan_to_num(omegas)
+    nv = np.zeros(s.shape, complex)
+    dv = np.zeros(s.shape, complex)
+    for c in range(w):  # Horner, every row and point at once
+        nv = nv * s + num[:, c:c + 1]
+        dv = dv * s + den[:, c:c + 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = -dv / nv
+        lead = np.where((num[:, 0] != 0.0) & (den[:, 0] / num[:, 0] < 0),
+                        -den[:, 0] / num[:, 0], np.nan)
+    keep = (~np.isnan(omegas) & (np.abs(nv) > 0) & (k.real > 0)
+            & (np.abs(k.imag) <= 1e-6 * np.abs(k)))
+    breaks = np.concatenate([np.where(keep, k.real, np.nan), lead[:, None]], axis=1)
+    breaks = np.sort(np.where(np.isfinite(breaks) & (breaks > 0), breaks, np.inf), axis=1)
+    breaks[:, 1:][breaks[:, 1:] == breaks[:, :-1]] = np.inf  # duplicates
+    breaks = np.sort(breaks, axis=1)
+    edges = np.concatenate([np.zeros((n, 1)), breaks, np.full((n, 1), np.inf)], axis=1)
+    return edges, num, den
+
+
+def _inside(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A test gain strictly inside each piece (a, b), 0 <= a < b <= inf."""
+    finite = np.isfinite(b)
+    bb = np.where(finite, b, 1.0)
+    return np.where(a == 0.0, np.where(finite, bb / 10.0, 1.0),
+                    np.where(finite, np.sqrt(a * bb), a * 10.0))
+
+
+def _stable_at(num: np.ndarray, den: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """den + k·num Hurwitz, row by row at its gain k (rows already shifted)."""
+    char = den + gains[:, None] * num
+    stable = _stable_rows(char)
+    for i in np.flatnonzero(~stable & (char[:, 0] == 0.0)):  # the degree drops here
+        stable[i] = _is_stable(char[i])
+    return stable
+
+
 def _lead_trim(p: np.ndarray) -> np.ndarray:
     nz = np.flatnonzero(p)
     return p[nz[0]:] if nz.size else p[-1:]
@@ -400,9 +500,52 @@ class _Problem:
         # most often the lowest allowed gain stabilizes: one batched root test
         stable = _stable_rows(char)
         out[rows[stable]] = pick[rows[stable]]
-        for k in np.flatnonzero(~stable):
-            i = rows[k]
-            out[i] = self._cost_slow(nl[k], dl[k], start[i][ok[i]], end[i][ok[i]])
+        slow = np.flatnonzero(~stable)
+        if slow.size:
+            out[rows[slow]] = self._costs_unstable_pick(nl[slow], dl[slow], start[rows[slow]],
+                                                        end[rows[slow]])
+        return out
+
+    def _costs_unstable_pick(self, nl: np.ndarray, dl: np.ndarray, start: np.ndarray,
+                             end: np.ndarray) -> np.ndarray:
+        """For loops whose lowest allowed gain does not stabilize: the lowest point
+        of an allowed gap inside a stable gain piece, strictly inside both (a
+        breakpoint itself is marginal); inf where there is none. Rows of (nl, dl)
+        with their gaps (start, end), log10 gain (empty gaps: start >= end).
+
+        The same answer as :meth:`_cost_slow` row by row: per row the pieces
+        (:func:`stable_gain_pieces`' breakpoints) that meet a gap, lowest first,
+        are tested for stability until one holds, every row at once."""
+        out = np.full(nl.shape[0], np.inf)
+        for rows, nb, db in _lead_groups(nl, dl):
+            edges, ns, ds = _gain_breakpoints(nb, db, self.shift)
+            with np.errstate(divide="ignore"):
+                k = np.log10(edges)  # 0 -> -inf
+            st, en = start[rows], end[rows]
+            n, q = k.shape[0], k.shape[1] - 1
+            low = np.full((n, q), np.inf)  # per piece: lowest gap point in it
+            width = np.zeros((n, q))
+            r = np.arange(n)
+            for j in range(q):
+                lo = np.maximum(st, k[:, j:j + 1])
+                hi = np.minimum(en, k[:, j + 1:j + 2])
+                lo = np.where(lo < hi, lo, np.inf)
+                g = np.argmin(lo, axis=1)
+                low[:, j], width[:, j] = lo[r, g], hi[r, g] - lo[r, g]
+            order = np.argsort(low, axis=1)
+            todo = np.ones(n, dtype=bool)
+            for rank in range(q):
+                j = order[:, rank]
+                cand = todo & np.isfinite(low[r, j])
+                if not cand.any():
+                    break
+                i = np.flatnonzero(cand)
+                e = edges[i, j[i]], edges[i, j[i] + 1]
+                ok = _stable_at(ns[i], ds[i], _inside(*e))
+                hit = i[ok]
+                out[rows[hit]] = low[hit, j[hit]] + np.minimum(1e-4, 0.5 * width[hit, j[hit]])
+                todo[i] = False
+                todo[i[~ok]] = True
         return out
 
     def _cost_slow(self, nl: np.ndarray, dl: np.ndarray, starts: np.ndarray,

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.globalstage import GlobalOptions, global_stage, lowest_gain, stable_gain_intervals
+from qftsynth.globalstage import (
+    GlobalOptions,
+    global_stage,
+    lowest_gain,
+    stable_gain_intervals,
+    stable_gain_pieces,
+)
 from qftsynth.loopshape import Parametrization
 from qftsynth.synth import _stability_poly
 
@@ -174,3 +180,62 @@ def test_refine_seeds_descends_from_given_root_sets_and_meets_the_bounds():
         m = [bnd.margin_db(j, 20 * np.log10(abs(l0[j])), np.rad2deg(np.angle(l0[j])),
                            by_index=True) for j in range(bnd.omega.size)]
         assert min(m) >= 0.05 - 1e-6
+
+
+def test_stable_gain_pieces_agree_with_the_single_row_function():
+    """The batched breakpoints and piece tests (stable_gain_pieces) against
+    stable_gain_intervals row by row (the reference: one root test per piece,
+    checked against a gain scan above), on random loops of mixed degree with
+    common leading zeros, with and without a shift."""
+    rng = np.random.default_rng(11)
+    for shift in (0.0, 0.4):
+        rows_n, rows_d = [], []
+        for _ in range(120):
+            zeros = rng.uniform(-8, 3, size=rng.integers(0, 4))
+            poles = np.concatenate([rng.uniform(-8, 3, size=rng.integers(1, 5)),
+                                    np.zeros(rng.integers(0, 2))])
+            n = np.atleast_1d(np.poly(zeros)) * rng.choice([-1.0, 1.0])
+            d = np.atleast_1d(np.poly(poles))
+            w = 8  # common width: leading zeros in both for the low-order rows
+            rows_n.append(np.pad(n, (w - n.size, 0)))
+            rows_d.append(np.pad(d, (w - d.size, 0)))
+        edges, stable = stable_gain_pieces(np.array(rows_n), np.array(rows_d), shift)
+        for i in range(len(rows_n)):
+            want = stable_gain_intervals(rows_n[i], rows_d[i], shift)
+            got = []
+            for a, b, ok in zip(edges[i, :-1], edges[i, 1:], stable[i], strict=True):
+                if ok and a < b:
+                    if got and got[-1][1] == a:
+                        got[-1] = (got[-1][0], b)
+                    else:
+                        got.append((a, b))
+            assert len(got) == len(want), (i, got, want)
+            for (a, b), (c, d) in zip(got, want, strict=True):
+                assert a == pytest.approx(c, rel=1e-12) and b == pytest.approx(d, rel=1e-12)
+
+
+@pytest.mark.parametrize("example", ["toolbox_1", "toolbox_2"])
+def test_batched_cost_of_unstable_picks_equals_the_row_by_row_path(example):
+    """_costs_unstable_pick (every row at once) against _cost_slow (one row at a
+    time through stable_gain_intervals) on random root sets, both signs."""
+    from qftsynth.globalstage import _Problem
+
+    problem = qs.load_spec(ROOT / "examples" / f"{example}.toml")
+    omega = problem.design_omega
+    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=180)
+    st = problem.controller
+    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    for sign in (1, -1):
+        param = Parametrization(st, sign)
+        lo, hi = param.bounds(omega.min() / 100, omega.max() * 100, (0.1, 1.5))
+        roots = np.random.default_rng(3).uniform(lo[1:], hi[1:], size=(150, param.n - 1))
+        prob = _Problem(param, bnd, bnd.nominal_response, plant, 0.05, 0.0)
+        start, end = prob.lower_costs(roots)
+        nl, dl = prob._loops(roots)
+        fast = prob._costs_unstable_pick(nl, dl, start, end)
+        for i in range(roots.shape[0]):
+            gaps = start[i] < end[i]
+            slow = prob._cost_slow(nl[i], dl[i], start[i][gaps], end[i][gaps])
+            assert fast[i] == slow or abs(fast[i] - slow) < 1e-12, (sign, i, fast[i], slow)
+        if sign == 1:
+            assert np.isfinite(fast).sum() >= 10  # the test must see stabilizing sets
