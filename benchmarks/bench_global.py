@@ -2,7 +2,7 @@
 
     python benchmarks/bench_global.py [--only toolbox_1 ...] [--seeds 0 1 2]
                                       [SPEC.toml ...]
-    python benchmarks/bench_global.py --workers [toolbox_1 toolbox_2 fip_paper]
+    python benchmarks/bench_global.py --refine [toolbox_1 toolbox_2 fip_paper]
 
 For each problem the bound-stage NLP (the QFT bounds at the synthesizer's
 design frequencies, nominal stability, the same root box) is solved from
@@ -19,11 +19,13 @@ seconds. Both are judged on the same program, so the lower khf is the better
 basin; neither is verified here (the synthesizer's dense check and polish come
 after either). Problems: the shipped examples by name, or spec files.
 
-``--workers``: the global stage alone (the synthesizer's bounds, nominal check
-and options) with its Nelder–Mead refinements serial (``n_jobs=1``) and on two
-joblib workers, each run twice in turn after one untimed run that starts the
-workers; printed: the wall seconds of each run, the best seed (dB) and the
-cost evaluations (the same for both: the refinements are the same descents).
+``--refine``: the global stage alone (the synthesizer's bounds, nominal check
+and options) with its Nelder–Mead refinements one start at a time by scipy
+(``batched=False``, the reference) and all starts in lockstep with one batched
+cost call per step (``batched=True``, the default), each run twice in turn;
+printed: the wall seconds of each run, their ratio, the best seed (dB) of each
+and the cost evaluations of each (the same method: equal up to where a
+descent's last step stops at the evaluation limit).
 """
 
 from __future__ import annotations
@@ -75,13 +77,14 @@ def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]
     return (20 * min(feas) if feas else np.inf), cpu
 
 
-def workers(names: list[str]) -> None:
+def refine(names: list[str]) -> None:
     from dataclasses import replace
 
     from qftsynth.globalstage import GlobalOptions, global_stage
     from qftsynth.synth import _root_range, nominal_check
 
-    print(f"{'problem':34} {'serial s':>15} {'2 workers s':>15} {'best dB':>9} {'evals':>6}")
+    print(f"{'problem':34} {'scipy s':>15} {'batched s':>15} {'ratio':>6} "
+          f"{'best dB':>17} {'evals':>13}")
     for name in names:
         problem = load(name)
         opts = SynthOptions()
@@ -93,28 +96,32 @@ def workers(names: list[str]) -> None:
                              margin_db=opts.margin_db, seed=opts.seed)
         args = (st, prep.signs, bnd, plant, _root_range(problem))
         nominal = nominal_check(problem)
-        global_stage(*args, replace(base, n_jobs=2), nominal=nominal)  # start the workers
-        times = {1: [], 2: []}
+        times = {False: [], True: []}
+        got = {}
         for _ in range(2):
-            for n_jobs in (1, 2):
+            for batched in (False, True):
                 t0 = time.perf_counter()
-                r = global_stage(*args, replace(base, n_jobs=n_jobs), nominal=nominal)
-                times[n_jobs].append(time.perf_counter() - t0)
-        print(f"{problem.name[:34]:34} {' '.join(f'{t:6.2f}' for t in times[1]):>15} "
-              f"{' '.join(f'{t:6.2f}' for t in times[2]):>15} {r.best_db:9.2f} "
-              f"{r.evaluations:6d}", flush=True)
+                got[batched] = global_stage(*args, replace(base, batched=batched),
+                                            nominal=nominal)
+                times[batched].append(time.perf_counter() - t0)
+        ratio = np.mean(times[False]) / np.mean(times[True])
+        print(f"{problem.name[:34]:34} {' '.join(f'{t:6.2f}' for t in times[False]):>15} "
+              f"{' '.join(f'{t:6.2f}' for t in times[True]):>15} {ratio:6.2f} "
+              f"{got[False].best_db:8.2f} {got[True].best_db:8.2f} "
+              f"{got[False].evaluations:6d} {got[True].evaluations:6d}", flush=True)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("problems", nargs="*", default=None)
     ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
-    ap.add_argument("--workers", action="store_true",
-                    help="time the global stage serial and on two workers")
+    ap.add_argument("--refine", action="store_true",
+                    help="time the global stage with its refinements one at a time "
+                         "(scipy) and batched")
     args = ap.parse_args()
     print("command: python benchmarks/bench_global.py " + " ".join(sys.argv[1:]))
-    if args.workers:
-        workers(args.problems or ["toolbox_1", "toolbox_2", "fip_paper"])
+    if args.refine:
+        refine(args.problems or ["toolbox_1", "toolbox_2", "fip_paper"])
         return 0
     args.problems = args.problems or DEFAULT
     print(f"{'problem':34} {'method':10} {'khf dB per seed':>30} {'spread':>7} {'cpu s':>6}")

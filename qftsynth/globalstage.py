@@ -49,6 +49,7 @@ from .bounds import Bounds, bracketing_nodes
 from .closedloop import closed_loop_magnitudes
 from .loopshape import Parametrization
 from .lti import batched_roots
+from .neldermead import nelder_mead_batch
 from .problem import ControllerStructure
 from .tf import polymul_rows
 
@@ -71,7 +72,10 @@ class GlobalOptions:
         (and ζ) count as one basin.
     margin_db : clearance from every bound interval [dB].
     seed : scrambling of the Sobol sequence.
-    n_jobs : joblib workers for the refinements (1 = serial).
+    batched : the refinements advance together, one cost call per step for all
+        (:func:`qftsynth.neldermead.nelder_mead_batch`); False: one start at a time
+        by scipy's Nelder–Mead (the same method; the reference the batched one is
+        tested and benchmarked against).
     """
 
     n_points: int = 4096
@@ -81,7 +85,7 @@ class GlobalOptions:
     distinct: float = 0.15
     margin_db: float = 0.05
     seed: int = 0
-    n_jobs: int = 1
+    batched: bool = True
 
 
 @dataclass(frozen=True)
@@ -661,23 +665,59 @@ def _distinct(xs: np.ndarray, costs: np.ndarray, limit: int, tol: float) -> list
 
 def _refine(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, evals: int
             ) -> tuple[np.ndarray, float]:
-    """Nelder–Mead descent of the (piecewise smooth) cost inside the box."""
+    """Nelder–Mead descent of the (piecewise smooth) cost inside the box, one start,
+    by scipy (the reference for :func:`_refine_all`)."""
     from scipy.optimize import minimize
 
     def f(r: np.ndarray) -> float:
         c = prob.costs(np.clip(r, lo, hi)[None, :])[0]
-        return c if np.isfinite(c) else 1e6
+        return c if np.isfinite(c) else _INFEASIBLE
 
     c0 = f(x0)
     if x0.size == 0 or evals <= 0:
         return x0, c0
-    simplex = [x0] + [np.clip(x0 + 0.2 * np.eye(x0.size)[i], lo, hi) for i in range(x0.size)]
     res = minimize(f, x0, method="Nelder-Mead", bounds=list(zip(lo, hi, strict=True)),
                    options={"maxfev": evals, "xatol": 1e-3, "fatol": 1e-5,
-                            "initial_simplex": np.array(simplex)})
+                            "initial_simplex": _initial_simplex(x0, lo, hi)})
     x = np.clip(res.x, lo, hi)
     c = f(x)
     return (x, c) if c <= c0 else (x0, c0)
+
+
+_INFEASIBLE = 1e6  # the descents' cost of a set with no feasible stabilizing gain
+_STEP = 0.2  # the initial simplex's edge [decades, or ζ]
+
+
+def _initial_simplex(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """x0 and x0 + step·e_i, clipped (x0 − step·e_i where the clip leaves x0), as
+    :func:`~qftsynth.neldermead.nelder_mead_batch` builds it."""
+    eye = np.eye(x0.size)
+    up = np.clip(x0 + _STEP * eye, lo, hi)
+    down = np.clip(x0 - _STEP * eye, lo, hi)
+    same = np.all(up == x0[None, :], axis=1)
+    return np.vstack([x0, np.where(same[:, None], down, up)])
+
+
+def _refine_all(prob: _Problem, starts: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,
+                evals: int, batched: bool = True) -> list[tuple[np.ndarray, float]]:
+    """:func:`_refine` from each start, every descent advancing together (one
+    batched cost call per step for all of them: a row alone costs some 30 times
+    its share of a batch). Each start keeps its own point where the descent ends
+    no lower."""
+    if not batched or not starts:
+        return [_refine(prob, x, lo, hi, evals) for x in starts]
+    x0 = np.clip(np.array(starts, float), lo, hi)
+
+    def f(rows: np.ndarray) -> np.ndarray:
+        c = prob.costs(np.clip(rows, lo, hi))
+        return np.where(np.isfinite(c), c, _INFEASIBLE)
+
+    c0 = f(x0)
+    if x0.shape[1] == 0 or evals <= 0:
+        return list(zip(x0, c0, strict=True))
+    x, c, _ = nelder_mead_batch(f, x0, lo, hi, maxfev=evals, step=_STEP)
+    return [(x[i], float(c[i])) if c[i] <= c0[i] else (x0[i], float(c0[i]))
+            for i in range(x0.shape[0])]
 
 
 def refine_seeds(structure: ControllerStructure, starts: list[tuple[int, np.ndarray]],
@@ -694,36 +734,15 @@ def refine_seeds(structure: ControllerStructure, starts: list[tuple[int, np.ndar
     lbx, ubx = base.bounds(root_range[0], root_range[1], zeta)
     lo, hi = lbx[1:], ubx[1:]
     out = []
-    for sign, x in starts:
+    for sign in dict.fromkeys(s for s, _ in starts):
         prob = _Problem(Parametrization(structure, sign), bnd, bnd.nominal_response, plant,
                         opts.margin_db, shift, nominal=nominal)
-        r, c = _refine(prob, np.clip(np.asarray(x, float)[1:], lo, hi), lo, hi,
-                       opts.refine_evals)
-        if np.isfinite(c) and c < 1e6:
-            out.append(Seed(sign, np.concatenate([[c], r]), float(c)))
+        xs = [np.clip(np.asarray(x, float)[1:], lo, hi) for s, x in starts if s == sign]
+        for r, c in _refine_all(prob, xs, lo, hi, opts.refine_evals, opts.batched):
+            if np.isfinite(c) and c < _INFEASIBLE:
+                out.append(Seed(sign, np.concatenate([[c], r]), float(c)))
     out.sort(key=lambda s: s.log10_khf)
     return out
-
-
-def _refine_one(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, evals: int
-                ) -> tuple[np.ndarray, float, int]:
-    before = prob.evaluations
-    x, c = _refine(prob, x0, lo, hi, evals)
-    return x, c, prob.evaluations - before
-
-
-def _refine_all(prob: _Problem, starts: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,
-                evals: int, n_jobs: int) -> list[tuple[np.ndarray, float]]:
-    """:func:`_refine` from each start, on ``n_jobs`` joblib workers (the
-    descents are independent and each is a few hundred small evaluations)."""
-    if n_jobs == 1 or len(starts) < 2:
-        return [_refine(prob, x, lo, hi, evals) for x in starts]
-    from joblib import Parallel, delayed
-
-    out = Parallel(n_jobs=n_jobs)(delayed(_refine_one)(prob, x, lo, hi, evals)
-                                  for x in starts)
-    prob.evaluations += sum(o[2] for o in out)
-    return [(o[0], o[1]) for o in out]
 
 
 def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
@@ -786,7 +805,7 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
         feasible += int(np.isfinite(costs).sum())
         picks = _distinct(pts, costs, opts.n_refine, opts.distinct)
         refined = _refine_all(prob, [pts[i] for i in picks], lo, hi, opts.refine_evals,
-                              opts.n_jobs)
+                              opts.batched)
         if refined:
             xs = np.array([r[0] for r in refined])
             cs = np.array([r[1] for r in refined])

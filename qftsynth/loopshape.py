@@ -67,7 +67,9 @@ class LoopShapeOptions:
     first_iter : IPOPT iterations per start in a first pass; only when no start
         is feasible after it do the unfinished starts go on, up to ``max_iter``
         in all (starts that have not converged by then rarely become the best,
-        and most of the stage's time went into them).
+        and most of the stage's time went into them: over the corpus and the
+        shipped examples, every feasible solution of round 0 took at most 306
+        iterations, and no start continued past the first pass became feasible).
     n_jobs : joblib workers; starts are split into one chunk per worker.
     stability_shift : closed-loop poles must lie left of −shift·ω_min (Routh on
         the shifted polynomial).
@@ -80,7 +82,7 @@ class LoopShapeOptions:
     root_decades: float = 2.0
     zeta: tuple[float, float] = (0.1, 1.5)
     max_iter: int = 1500
-    first_iter: int = 700
+    first_iter: int = 400
     n_jobs: int = 1
     stability_shift: float = 0.01
     hops: int = 16

@@ -42,7 +42,7 @@ from .problem import ControllerStructure, Problem, Spec
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
 from .tf import ZPK
-from .verify import Report, verify
+from .verify import Report, verify, with_step_responses
 from .worstcase import box_notes, search_box
 
 __all__ = ["SynthOptions", "Synthesis", "synthesize", "run_synthesis", "design_frequencies"]
@@ -459,7 +459,7 @@ def _global(problem: Problem, structure: ControllerStructure, signs: list[int], 
     return global_stage(structure, signs, bnd, plant, _root_range(problem),
                         GlobalOptions(n_points=opts.global_points, n_seeds=opts.global_seeds,
                                       margin_db=opts.margin_db if margin_db is None
-                                      else margin_db, seed=opts.seed, n_jobs=opts.n_jobs),
+                                      else margin_db, seed=opts.seed),
                         zeta=LoopShapeOptions().zeta,
                         shift=opts.stability_shift * float(problem.design_omega.min()),
                         progress=say, nominal=nominal_check(problem))
@@ -786,6 +786,9 @@ def _run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], No
         if structure is not prep.structures[-1]:
             say(f"structure {structure.describe()} not certified; trying a larger one")
     design, report, f_fit, pol = _finish(problem, prep, stage, opts, budget, timings, say)
+    t0 = time.perf_counter()  # the returned design's step responses, simulated once
+    report = with_step_responses(problem, design, report)
+    timings["verification"] += time.perf_counter() - t0
     if pol is not None:
         solver_stats["polish_iterations"] = pol.iterations
     diagnosis = _diagnosis(prep, stage, report, budget, pol is not None)
@@ -937,7 +940,8 @@ def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOpt
     timings["prefilter"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     design = Design(g, f, problem=problem.name, name="synth")
-    report = verify(problem, design, n_jobs=opts.n_jobs, box_search=False)
+    report = verify(problem, design, time_domain=False, n_jobs=opts.n_jobs,
+                    box_search=False)
     if f_fit is not None:
         design, report, f_fit = _refit_between_fit_points(problem, design, report, f_fit,
                                                           best_overall[1], opts, say)
@@ -962,7 +966,8 @@ def _refit_between_fit_points(problem: Problem, design: Design, report: Report,
                         g_report.spread["t_min"], f_fit.structure, n_points=10_000,
                         seed=opts.seed)
     again = Design(design.controller_zpk, fit.zpk, problem=problem.name, name="synth")
-    rep = verify(problem, again, n_jobs=opts.n_jobs, box_search=False)
+    rep = verify(problem, again, time_domain=False, n_jobs=opts.n_jobs,
+                 box_search=False)
     if (rep.certified, -rep.check(problem.tracking_spec.name).worst_excess_db) > \
             (report.certified, -check.worst_excess_db):
         return again, rep, replace(fit, tried=f_fit.tried)
@@ -1018,7 +1023,8 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         say(f"  polish: F clearance {f_fit.clearance_db:+.3f} dB")
         f = f_fit.zpk
     cand = Design(pol.zpk, f, problem=problem.name, name="synth")
-    rep = verify(problem, cand, n_jobs=opts.n_jobs, box_search=False)
+    rep = verify(problem, cand, time_domain=False, n_jobs=opts.n_jobs,
+                 box_search=False)
     if f_fit is not None and not rep.n_unstable:
         cand, rep, f_fit = _refit_between_fit_points(problem, cand, rep, f_fit, g_rep, opts,
                                                      say)
@@ -1060,7 +1066,8 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
             return None
         pj = got[0]
         cand = Design(pj.zpk, pj.prefilter, problem=problem.name, name="synth")
-        rep = verify(problem, cand, n_jobs=opts.n_jobs, box_search=False)
+        rep = verify(problem, cand, time_domain=False, n_jobs=opts.n_jobs,
+                 box_search=False)
         if not rep.certified:
             return None
         say(f"  G and F certified on {rep.n_plants} plants × {rep.omega.size} "

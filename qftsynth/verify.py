@@ -33,7 +33,8 @@ from .problem import Problem
 from .tf import ZPK, polymul_rows
 from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box
 
-__all__ = ["Report", "SpecCheck", "StepSummary", "verify", "verification_samples"]
+__all__ = ["Report", "SpecCheck", "StepSummary", "verify", "verification_samples",
+           "with_step_responses"]
 
 
 
@@ -420,6 +421,24 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     box = search_box(problem, design, report, options=box_options)
     return replace(report, box=box, certified=certified and box.held,
                    notes=report.notes + tuple(box_notes(box)))
+
+
+def with_step_responses(problem: Problem, design: Design, report: Report, *,
+                        keep_curves: int = 60) -> Report:
+    """``report`` (a :func:`verify` of ``design`` made with ``time_domain=False``)
+    with the family's step responses added, as ``verify`` would have computed
+    them: for the same plants, the stable ones only. The synthesizer checks many
+    candidates in the frequency domain and simulates only the one it returns."""
+    if report.step is not None or problem.tracking_spec is None:
+        return report
+    g = design.controller_zpk
+    f = design.prefilter_zpk
+    values = report.parameters
+    notes: list[str] = []
+    step = _family_steps(problem, values, report.nominal_index, g, f,
+                         np.asarray(report.unstable_indices, int), keep_curves, notes,
+                         loop_polynomials(problem, values, g))
+    return replace(report, step=step, notes=report.notes + tuple(notes))
 
 
 def _resonance_frequencies(poles: list, omega_max: float, zeta_max: float = 0.7,

@@ -190,3 +190,22 @@ def test_batched_roots_and_steps_against_scipy():
         _, y = sig.step((trimmed[i], den[i]), T=res.t)
         assert np.allclose(res.curves[i], y, atol=1e-6)
     assert np.allclose(res.final, [1.0, 5.0])
+
+
+def test_step_responses_added_later_equal_the_full_check():
+    """with_step_responses on a frequency-domain-only report gives the step
+    summary that verify(time_domain=True) computes for the same design."""
+    import dataclasses
+
+    from qftsynth.verify import with_step_responses
+
+    problem = qs.load_spec(EXAMPLES / "toolbox_2.toml")
+    design = _hand(problem, problem.hand_designs[0].name)
+    full = qs.verify(problem, design, box_search=False)
+    quick = qs.verify(problem, design, time_domain=False, box_search=False)
+    assert quick.step is None and full.step is not None
+    later = with_step_responses(problem, design, quick)
+    for f in dataclasses.fields(full.step):
+        a, b = getattr(full.step, f.name), getattr(later.step, f.name)
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f.name)
+    assert later.certified == full.certified
