@@ -1152,7 +1152,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         # log10 khf (0.002 dB), far below what the dense refinement then moves
         "ipopt.tol": 1e-6 if f_free else 1e-8,
         "ipopt.acceptable_tol": 1e-4 if f_free else 1e-6,
-        "ipopt.acceptable_iter": 5 if f_free else 15,
+        # 15 iterations within the acceptable tolerance before IPOPT stops there
+        # (with 5, the joint G and F polish of horowitz_sidi_dcmotor stopped at
+        # 91.87 dB for seed 2 while seeds 0 and 1 went on to 91.43 dB; with 15
+        # seed 2 reaches 91.43 dB too)
+        "ipopt.acceptable_iter": 15,
         # a warm start: a small fixed barrier keeps IPOPT in the start's basin
         # (the adaptive barrier first pushes the iterate away from the active
         # constraints and often lands in a worse local optimum)
