@@ -1,0 +1,157 @@
+"""Exact zero-order-hold equivalents of plant samples (sampled-data QFT, CONTRACT §5).
+
+A digital controller drives the continuous plant through a zero-order hold
+(ZOH) and reads its output at the sampling instants. What it sees is the
+discrete transfer function
+
+    P_d(z) = (1 − z⁻¹)·Z{P(s)/s},
+
+exact at the sampling instants. A plant delay τ = kT + δ (k whole periods,
+0 ≤ δ < T) is handled exactly, not rounded: over one period the held input
+reaches the plant as u[i−k−1] for the first δ seconds and u[i−k] for the rest,
+so with Φ = e^{AT},
+
+    x[i+1] = Φ·x[i] + Γ₁·u[i−k−1] + Γ₀·u[i−k],
+    Γ₀ = ∫₀^{T−δ} e^{Aσ} dσ·B,   Γ₁ = e^{A(T−δ)}·∫₀^{δ} e^{Aσ} dσ·B
+
+(the modified z-transform; Franklin, Powell, Workman, "Digital Control of
+Dynamic Systems", 3rd ed., §4.3.4). Both integrals are blocks of one matrix
+exponential of the augmented matrix [[A, B], [0, 0]] (Van Loan 1978), computed
+for every plant sample at once (scipy.linalg.expm on a stack).
+
+Takes: continuous numerator/denominator rows (descending powers of s), delays,
+the period. Returns: numerator/denominator rows in descending powers of z.
+
+References
+----------
+Franklin, G. F., Powell, J. D., Workman, M. L. (1998). Digital Control of
+Dynamic Systems, 3rd ed., Addison-Wesley (ZOH equivalent with a fractional
+delay, the modified z-transform).
+Van Loan, C. F. (1978). Computing integrals involving the matrix exponential.
+IEEE Trans. Automat. Control 23(3), 395-404.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from .lti import _balance, _companion, _leading_trim
+
+__all__ = ["zoh_rows", "poly_rows"]
+
+
+def poly_rows(roots: np.ndarray) -> np.ndarray:
+    """Monic polynomials (descending) with the given roots, row by row:
+    (n, m) complex roots -> (n, m + 1) real coefficients (conjugate pairs
+    assumed)."""
+    roots = np.atleast_2d(roots)
+    out = np.ones((roots.shape[0], 1), dtype=complex)
+    for j in range(roots.shape[1]):
+        out = np.concatenate([out, np.zeros((out.shape[0], 1))], axis=1) \
+            - roots[:, j:j + 1] * np.concatenate([np.zeros((out.shape[0], 1)), out], axis=1)
+    return out.real
+
+
+def zoh_rows(num: np.ndarray, den: np.ndarray, period: float,
+             delay: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The exact ZOH equivalents P_d(z) of num/den·e^{−s·delay}, row by row.
+
+    Parameters
+    ----------
+    num, den : ndarray (n, ·), descending powers of s, proper (deg num ≤ deg den),
+        den not identically zero.
+    period : T [s] > 0
+    delay : [s] ≥ 0, one per row or one for all
+
+    Returns
+    -------
+    (num_z, den_z) : ndarray (n, w) each, descending powers of z, the same width
+        (leading zeros where a row's degree is lower); den_z monic.
+    """
+    num = np.atleast_2d(np.asarray(num, float))
+    den = np.atleast_2d(np.asarray(den, float))
+    n = den.shape[0]
+    if num.shape[0] != n:
+        num = np.broadcast_to(num, (n, num.shape[1]))
+    delay = np.broadcast_to(np.asarray(delay, float), (n,))
+    whole = np.floor(delay / period + 1e-12)
+    frac = np.clip(delay - whole * period, 0.0, None)
+    frac = np.where(frac < 1e-12 * period, 0.0, frac)
+    whole = whole.astype(int)
+    deg, _ = _leading_trim(den)
+    parts = []
+    for d in np.unique(deg):
+        for has_frac in (False, True):
+            rows = np.flatnonzero((deg == d) & ((frac > 0) == has_frac))
+            if rows.size == 0:
+                continue
+            cut = den.shape[1] - 1 - int(d)
+            nd = num[rows]
+            if nd.shape[1] < den.shape[1]:
+                nd = np.pad(nd, ((0, 0), (den.shape[1] - nd.shape[1], 0)))
+            if np.any(nd[:, :cut] != 0):
+                raise ValueError("zoh_rows: improper plant (numerator degree > denominator)")
+            nz, dz = _zoh_block(nd[:, cut:], den[rows, cut:], period,
+                                frac[rows] if has_frac else None)
+            parts.append((rows, nz, dz))
+    # z^{-k} of the whole periods, then one common width
+    width = max(p[2].shape[1] + int(whole[p[0]].max()) for p in parts)
+    num_z = np.zeros((n, width))
+    den_z = np.zeros((n, width))
+    for rows, nz, dz in parts:
+        for i, r in enumerate(rows):
+            k = int(whole[r])
+            dd = np.concatenate([dz[i], np.zeros(k)])  # times z^k
+            den_z[r, width - dd.size:] = dd
+            num_z[r, width - nz.shape[1]:] = nz[i]
+    return num_z, den_z
+
+
+def _zoh_block(num: np.ndarray, den: np.ndarray, period: float, frac: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH equivalents of rows of one degree m (leading den coefficient nonzero),
+    with a fractional delay 0 < δ < T per row, or none."""
+    n, m1 = den.shape
+    m = m1 - 1
+    lead = den[:, :1]
+    den_m, num_m = den / lead, num / lead
+    dfeed = num_m[:, 0]
+    if m == 0:  # a static gain: the hold changes nothing but the fractional delay
+        if frac is None:
+            return dfeed[:, None], np.ones((n, 1))
+        return np.stack([np.zeros(n), dfeed], axis=1), np.stack([np.ones(n), np.zeros(n)], axis=1)
+    a = _companion(den_m)
+    b = np.zeros((n, m, 1))
+    b[:, 0, 0] = 1.0
+    c = (num_m[:, 1:] - dfeed[:, None] * den_m[:, 1:])[:, None, :]
+    a, b, c = _balance(a, b, c)
+    aug = np.zeros((n, m + 1, m + 1))
+    aug[:, :m, :m] = a
+    aug[:, :m, m] = b[:, :, 0]
+    if frac is None:
+        e = scipy.linalg.expm(aug * period)
+        phi, gam = e[:, :m, :m], e[:, :m, m:]
+        # x[i+1] = Φx + Γu, y = Cx + Du
+        pa, ga, ca, da = phi, gam, c, dfeed
+    else:
+        e1 = scipy.linalg.expm(aug * (period - frac)[:, None, None])
+        e2 = scipy.linalg.expm(aug * frac[:, None, None])
+        phi = e1[:, :m, :m] @ e2[:, :m, :m]
+        gam0 = e1[:, :m, m:]
+        gam1 = e1[:, :m, :m] @ e2[:, :m, m:]
+        # state [x; u_prev]: x[i+1] = Φx + Γ₁u_prev + Γ₀u, u_prev[i+1] = u,
+        # y = Cx + D·u_prev (the output at iT still sees the previous input)
+        pa = np.zeros((n, m + 1, m + 1))
+        pa[:, :m, :m] = phi
+        pa[:, :m, m:] = gam1
+        ga = np.zeros((n, m + 1, 1))
+        ga[:, :m] = gam0
+        ga[:, m, 0] = 1.0
+        ca = np.concatenate([c, dfeed[:, None, None]], axis=2)
+        da = np.zeros(n)
+    # SISO: C(zI − Φ)⁻¹Γ = [det(zI − Φ + ΓC) − det(zI − Φ)] / det(zI − Φ)
+    den_z = poly_rows(np.linalg.eigvals(pa))
+    closed = poly_rows(np.linalg.eigvals(pa - ga @ ca))
+    num_z = closed - den_z + da[:, None] * den_z
+    return num_z, den_z
