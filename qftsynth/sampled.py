@@ -33,12 +33,101 @@ IEEE Trans. Automat. Control 23(3), 395-404.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import scipy.linalg
 
+from .errors import SpecError
 from .lti import _balance, _companion, _leading_trim
+from .plant import PlantFamily, PlantResponse, _horner
+from .tf import ZPK, polymul_rows
 
-__all__ = ["zoh_rows", "poly_rows"]
+__all__ = ["zoh_rows", "poly_rows", "SampledPlant"]
+
+
+class SampledPlant(PlantFamily):
+    """What a digital controller at period T sees of a continuous plant family:
+    the ZOH equivalent of each sample, P_d(z)·z^{−d} (CONTRACT §5).
+
+    Parameters
+    ----------
+    continuous : PlantFamily with coefficient polynomials (an ExpressionPlant, or a
+        CallablePlant returning transfer functions); its delays are discretized
+        exactly.
+    period : T [s] > 0
+    computation_delay : d, whole periods between sampling and the new output
+    anti_aliasing : ZPK, optional
+        A continuous filter A(s) before the sampler, in cascade with the plant
+        (discretized with it: P_d = (1 − z⁻¹)·Z{A·P/s}).
+
+    ``polynomials`` gives z-domain rows (descending powers of z) and ``response``
+    P_d(e^{jωT}) (ω in rad/s, up to π/T); ``delays`` are zero (they are in P_d).
+    The rows of the last parameter arrays asked for are kept (the templates, the
+    bounds and the verification ask for the same samples again and again).
+    """
+
+    def __init__(self, continuous: PlantFamily, period: float, *, computation_delay: int = 0,
+                 anti_aliasing: ZPK | None = None) -> None:
+        if not isinstance(continuous, PlantFamily):
+            raise SpecError("SampledPlant needs a continuous PlantFamily")
+        period = float(period)
+        if not np.isfinite(period) or period <= 0:
+            raise SpecError(f"sampling period must be finite and > 0 s, got {period:g}",
+                            table="sampling", key="period")
+        if int(computation_delay) != computation_delay or computation_delay < 0:
+            raise SpecError("computation_delay must be a whole number of periods >= 0, got "
+                            f"{computation_delay!r}", table="sampling", key="computation_delay")
+        self.continuous = continuous
+        self.parameters = continuous.parameters
+        self.period = period
+        self.computation_delay = int(computation_delay)
+        self.anti_aliasing = anti_aliasing
+        self._memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        values = np.atleast_2d(np.asarray(values, float))
+        key = hashlib.blake2b(np.ascontiguousarray(values).tobytes()
+                              + str(values.shape).encode(), digest_size=16).digest()
+        got = self._memo.get(key)
+        if got is not None:
+            return got
+        polys = self.continuous.polynomials(values)
+        if polys is None:
+            raise SpecError("a sampled-data problem needs the plant as a transfer function "
+                            "(coefficient polynomials); this plant family has none")
+        num, den = polys
+        if self.anti_aliasing is not None:
+            an, ad = self.anti_aliasing.num_den()
+            num, den = polymul_rows(num, an), polymul_rows(den, ad)
+        nz, dz = zoh_rows(num, den, self.period, self.continuous.delays(values))
+        if self.computation_delay:
+            d = self.computation_delay
+            nz = np.pad(nz, ((0, 0), (d, 0)))
+            dz = np.pad(dz, ((0, 0), (0, d)))  # times z^d
+        if len(self._memo) >= 4:
+            self._memo.clear()
+        self._memo[key] = (nz, dz)
+        return nz, dz
+
+    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
+                 ) -> PlantResponse:
+        """P_d(e^{jωT}) for parameter rows ``values`` at ``omega`` [rad/s]."""
+        nz, dz = self.polynomials(values)
+        z = np.exp(1j * np.asarray(omega, float) * self.period)[None, :]
+        return PlantResponse(_horner(nz, z), _horner(dz, z))
+
+    def lti(self, values: np.ndarray):
+        """python-control discrete transfer function (dt = T) of one row."""
+        import control
+
+        from .tf import strip_leading_zeros
+
+        nz, dz = self.polynomials(np.atleast_2d(values)[:1])
+        return control.tf(strip_leading_zeros(nz[0]), strip_leading_zeros(dz[0]), self.period)
+
+    def validate(self, values: np.ndarray) -> None:
+        self.continuous.validate(values)
 
 
 def poly_rows(roots: np.ndarray) -> np.ndarray:

@@ -97,3 +97,27 @@ def test_static_gain_and_improper_plant():
 def test_poly_rows():
     r = np.array([[1.0, -2.0, 0.5 + 1j, 0.5 - 1j]])
     np.testing.assert_allclose(poly_rows(r)[0], np.poly(r[0]).real)
+
+
+def test_sampled_plant_family_against_python_control():
+    """SampledPlant of an expression family with an anti-aliasing filter and one
+    period of computation delay: P_d(e^{jωT})·e^{−jωT} against python-control's
+    sample_system of P·A for every sample."""
+    from qftsynth.plant import ExpressionPlant, Parameter, sample_parameters
+    from qftsynth.sampled import SampledPlant
+    from qftsynth.tf import ZPK
+
+    fam = ExpressionPlant(["k"], ["1", "a", "0"], [Parameter("k", 1.0, 10.0),
+                                                   Parameter("a", 1.0, 10.0)])
+    aa = ZPK.from_coeffs([1.2e5], [1.0, 700.0, 1.2e5])  # a second-order low-pass
+    plant = SampledPlant(fam, T, computation_delay=1, anti_aliasing=aa)
+    values = sample_parameters(fam.parameters, "grid", 3)
+    w = np.array([0.1, 1.0, 10.0, 100.0, 300.0])
+    got = plant.response(values, w).value
+    z = np.exp(1j * w * T)
+    for i, row in enumerate(values):
+        p = control.tf([row[0]], [1.0, row[1], 0.0]) * aa.to_control()
+        ref = control.sample_system(p, T, method="zoh")(z) / z
+        np.testing.assert_allclose(got[i], ref, rtol=1e-7)
+    sys = plant.lti(values[0])
+    assert sys.dt == T
