@@ -103,7 +103,8 @@ def _check(args: argparse.Namespace) -> int:
     problem = load_spec(args.spec)
     if args.hand is not None:
         hand = problem.hand_design(args.hand)
-        design = Design(hand.controller, hand.prefilter, problem=problem.name, name=hand.name)
+        design = Design(hand.controller, hand.prefilter, problem=problem.name, name=hand.name,
+                        sampling_period=problem.digital.period if problem.digital else None)
     else:
         design = load_design(args.design)
         if design.problem and design.problem != problem.name:

@@ -39,6 +39,9 @@ class Design:
         Label (a hand design's name, "synth", a file name).
     extra : dict
         Further keys kept from / written to design.json (certificate, timings…).
+    sampling_period : float or None
+        A digital design (CONTRACT §5): G(z) and F(z) with z-plane roots at this
+        period [s]; None: continuous.
     """
 
     controller_zpk: ZPK
@@ -46,6 +49,14 @@ class Design:
     problem: str = ""
     name: str = ""
     extra: dict = field(default_factory=dict)
+    sampling_period: float | None = None
+
+    def __post_init__(self) -> None:
+        t = self.sampling_period
+        if t is not None and (isinstance(t, bool) or not isinstance(t, int | float)
+                              or not math.isfinite(t) or t <= 0):
+            raise SpecError(f"sampling_period must be a finite number of seconds > 0, got "
+                            f"{t!r}", key="sampling_period")
 
     @classmethod
     def from_tf(cls, controller: object, prefilter: object | None = None, **kwargs: Any
@@ -58,17 +69,23 @@ class Design:
 
     @property
     def controller(self):
-        """G(s) as a ``control.TransferFunction``."""
-        return self.controller_zpk.to_control()
+        """G(s) (or G(z), dt = the sampling period) as a ``control.TransferFunction``."""
+        return _to_control(self.controller_zpk, self.sampling_period)
 
     @property
     def prefilter(self):
-        """F(s) as a ``control.TransferFunction``, or None."""
-        return None if self.prefilter_zpk is None else self.prefilter_zpk.to_control()
+        """F as a ``control.TransferFunction``, or None."""
+        return None if self.prefilter_zpk is None else \
+            _to_control(self.prefilter_zpk, self.sampling_period)
 
     @property
     def high_frequency_gain(self) -> float:
-        """lim s^r G(s), r = #poles − #zeros (the zpk gain)."""
+        """lim s^r G(s), r = #poles − #zeros (the zpk gain); for a digital design
+        |G(−1)|, the gain at the Nyquist frequency."""
+        if self.sampling_period is not None:
+            from .wplane import nyquist_gain
+
+            return nyquist_gain(self.controller_zpk)
         return self.controller_zpk.gain
 
     @property
@@ -94,6 +111,7 @@ class Design:
             "controller": self.controller_zpk.to_dict(),
             "prefilter": None if self.prefilter_zpk is None else self.prefilter_zpk.to_dict(),
             "high_frequency_gain": self.high_frequency_gain,
+            "sampling_period": self.sampling_period,
         }
         out.update({k: v for k, v in self.extra.items() if k not in out})
         if report is not None:
@@ -163,12 +181,25 @@ def load_design(path: str | os.PathLike[str]) -> Design:
         f = _zpk_from_json(data["prefilter"], file, "prefilter")
     extra = {k: v for k, v in data.items()
              if k not in ("format", "problem", "name", "controller", "prefilter",
-                          "high_frequency_gain")}
+                          "high_frequency_gain", "sampling_period")}
     problem = data.get("problem", "")
     name = data.get("name", "") or Path(file).name
     if not isinstance(problem, str) or not isinstance(name, str):
         raise SpecError("'problem' and 'name' must be strings", file=file)
-    return Design(g, f, problem=problem, name=name, extra=extra)
+    period = data.get("sampling_period")
+    try:
+        return Design(g, f, problem=problem, name=name, extra=extra, sampling_period=period)
+    except SpecError as exc:
+        raise SpecError(exc.message, file=file, key="sampling_period") from None
+
+
+def _to_control(zpk: ZPK, period: float | None):
+    if period is None:
+        return zpk.to_control()
+    import control
+
+    num, den = zpk.num_den()
+    return control.tf(num, den, period)
 
 
 def _zpk_from_json(obj: Any, file: str, key: str) -> ZPK:

@@ -26,6 +26,7 @@ __all__ = [
     "ControllerStructure",
     "PrefilterStructure",
     "HandDesign",
+    "DigitalLoop",
     "Problem",
     "as_zpk",
 ]
@@ -339,11 +340,55 @@ class PrefilterStructure:
 
 @dataclass(frozen=True)
 class HandDesign:
-    """A given controller (and prefilter) to check and benchmark against."""
+    """A given controller (and prefilter) to check and benchmark against; in a
+    sampled-data problem both in z (``discretize``: the method that made them from
+    the file's continuous ones, or None)."""
 
     name: str
     controller: ZPK
     prefilter: ZPK | None = None
+    discretize: str | None = None
+
+
+@dataclass(frozen=True)
+class DigitalLoop:
+    """A digital controller at period T behind a zero-order hold (``[sampling]``,
+    CONTRACT §5): L(z) = G(z)·P_d(z)·z^{−d}, P_d the exact ZOH equivalent of the
+    plant (times the anti-aliasing filter).
+
+    period : T [s] > 0; computation_delay : d, whole periods;
+    anti_aliasing : ZPK in s, or None.
+    """
+
+    period: float
+    computation_delay: int = 0
+    anti_aliasing: ZPK | None = None
+
+    def __post_init__(self) -> None:
+        t = self.period
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) \
+                or t <= 0:
+            raise SpecError(f"period must be a finite number of seconds > 0, got {t!r}",
+                            table="sampling", key="period")
+        object.__setattr__(self, "period", float(t))
+        d = self.computation_delay
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            raise SpecError(f"computation_delay must be a whole number of periods >= 0, got "
+                            f"{d!r}", table="sampling", key="computation_delay")
+        if self.anti_aliasing is not None:
+            aa = as_zpk(self.anti_aliasing, "anti_aliasing")
+            if not aa.is_proper:
+                raise SpecError("anti_aliasing filter is improper (more zeros than poles)",
+                                table="sampling", key="anti_aliasing")
+            if np.any(aa.poles.real >= 0):
+                raise SpecError("anti_aliasing filter must be stable (poles in the left half "
+                                "plane)", table="sampling", key="anti_aliasing")
+            object.__setattr__(self, "anti_aliasing", aa)
+
+    @property
+    def nyquist(self) -> float:
+        """π/T [rad/s]."""
+        return math.pi / self.period
 
 
 @dataclass(frozen=True)
@@ -367,6 +412,10 @@ class Problem:
     prefilter : PrefilterStructure or None
         None when the problem has no tracking spec.
     hand_designs : tuple of HandDesign
+    digital : DigitalLoop or None
+        A sampled-data problem (CONTRACT §5): ``plant`` stays the continuous
+        family; every frequency lies in (0, π/T]; the check grid defaults to end
+        at π/T; controller and prefilter roots are z-plane roots.
     description : str
     source : str or None
         The spec file, if loaded from one.
@@ -382,6 +431,7 @@ class Problem:
     controller: ControllerStructure = field(default_factory=ControllerStructure)
     prefilter: PrefilterStructure | None = None
     hand_designs: tuple[HandDesign, ...] = ()
+    digital: DigitalLoop | None = None
     description: str = ""
     source: str | None = None
 
@@ -409,11 +459,27 @@ class Problem:
         object.__setattr__(self, "specs", tuple(renamed))
         design = _frequencies(self.design_omega, "design")
         object.__setattr__(self, "design_omega", design)
+        digital = self.digital
+        if digital is not None and not isinstance(digital, DigitalLoop):
+            raise SpecError("digital must be a DigitalLoop", table="sampling")
+        if digital is not None:
+            _below_nyquist(design, digital, "frequencies", "design")
         if self.check_omega is None:
-            check = np.logspace(np.log10(design[0]) - 1, np.log10(design[-1]) + 1, 2000)
+            top = np.log10(design[-1]) + 1
+            if digital is not None:  # up to the Nyquist frequency itself
+                top = np.log10(digital.nyquist)
+            check = np.logspace(np.log10(design[0]) - 1, top, 2000)
         else:
             check = _frequencies(self.check_omega, "check")
+            if digital is not None:
+                _below_nyquist(check, digital, "frequencies", "check")
         object.__setattr__(self, "check_omega", check)
+        if digital is not None:
+            for spec in specs:
+                if math.isfinite(spec.band[1]) and spec.band[1] > digital.nyquist * (1 + 1e-12):
+                    raise SpecError(f"{spec.name} band ends at {spec.band[1]:g} rad/s, above "
+                                    f"the Nyquist frequency pi/T = {digital.nyquist:.6g} "
+                                    "rad/s", table="specs", key="band")
         if self.prefilter is None and self.has_tracking:
             object.__setattr__(self, "prefilter", PrefilterStructure(given=False))
         if isinstance(self.plant.parameters, tuple) is False:
@@ -422,6 +488,20 @@ class Problem:
             if not isinstance(p, Parameter):
                 raise SpecError("plant parameters must be Parameter objects")
         object.__setattr__(self, "hand_designs", tuple(self.hand_designs))
+        loop_plant = self.plant
+        if digital is not None:
+            from .sampled import SampledPlant
+
+            loop_plant = SampledPlant(self.plant, digital.period,
+                                      computation_delay=digital.computation_delay,
+                                      anti_aliasing=digital.anti_aliasing)
+        object.__setattr__(self, "_loop_plant", loop_plant)
+
+    @property
+    def loop_plant(self) -> PlantFamily:
+        """The plant as the controller sees it: ``plant`` itself, or for a
+        sampled-data problem its ZOH equivalent P_d (responses at z = e^{jωT})."""
+        return self._loop_plant
 
     @property
     def has_tracking(self) -> bool:
@@ -441,6 +521,14 @@ class Problem:
         known = ", ".join(h.name for h in self.hand_designs) or "none"
         raise SpecError(f"no hand design named '{name}' (known: {known})",
                         file=self.source, table="hand_designs")
+
+
+def _below_nyquist(omega: np.ndarray, digital: DigitalLoop, table: str, key: str) -> None:
+    high = omega[omega > digital.nyquist * (1 + 1e-12)]
+    if high.size:
+        raise SpecError(f"{key} frequency {high[0]:g} rad/s is above the Nyquist frequency "
+                        f"pi/T = {digital.nyquist:.6g} rad/s (T = {digital.period:g} s)",
+                        table=table, key=key)
 
 
 def _frequencies(values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:

@@ -46,7 +46,7 @@ def save_figures(out: Path, problem: Problem, design: Design | None, report: Rep
     loop = None
     if design is not None:
         w = report.omega if report is not None else problem.check_omega
-        p0 = problem.plant.response(problem.plant.nominal_values()[None, :], w).value[0]
+        p0 = problem.loop_plant.response(problem.plant.nominal_values()[None, :], w).value[0]
         mag, ph = plots.nominal_loop(p0, design.controller_zpk, w)
         loop = (w, mag, ph)
     fig, ax = plt.subplots(figsize=(10, 7))

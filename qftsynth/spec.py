@@ -33,6 +33,7 @@ from .plant import ExpressionPlant, Parameter, sample_parameters
 from .problem import (
     SPEC_TYPES,
     ControllerStructure,
+    DigitalLoop,
     HandDesign,
     PrefilterStructure,
     Problem,
@@ -45,7 +46,9 @@ from .tf import ZPK
 __all__ = ["load_spec", "loads_spec", "parse_tf"]
 
 _TOP_KEYS = {"name", "description", "plant", "templates", "frequencies", "specs",
-             "controller", "prefilter", "hand_designs", "verification"}
+             "controller", "prefilter", "hand_designs", "verification", "sampling"}
+_SAMPLING_KEYS = {"period", "computation_delay", "anti_aliasing"}
+_DISCRETIZE = ("tustin", "zoh", "matched")
 _PLANT_KEYS = {"num", "den", "delay", "let", "parameters"}
 _PARAM_KEYS = {"nominal", "min", "max"}
 _TEMPLATE_KEYS = {"method", "points", "seed"}
@@ -69,7 +72,7 @@ _SPEC_REQUIRED = {
 _CONTROLLER_KEYS = {"integrators", "real_zeros", "real_poles", "complex_zeros",
                     "complex_poles", "sign", "max_order"}
 _PREFILTER_KEYS = {"real_zeros", "real_poles", "complex_zeros", "complex_poles"}
-_HAND_KEYS = {"name", "controller", "prefilter"}
+_HAND_KEYS = {"name", "controller", "prefilter", "discretize"}
 _TF_COEFF_KEYS = {"num", "den"}
 _TF_ZPK_KEYS = {"gain", "zeros", "poles"}
 
@@ -222,14 +225,17 @@ class _Loader:
             prefilter = self.prefilter(data["prefilter"])
         elif has_tracking:
             prefilter = PrefilterStructure(given=False)
-        hands = self.hand_designs(data.get("hand_designs", []))
+        digital = None
+        if "sampling" in data:
+            digital = self.digital(data["sampling"])
+        hands = self.hand_designs(data.get("hand_designs", []), digital)
         try:
             problem = Problem(name=name, plant=plant, specs=tuple(specs), design_omega=design,
                               check_omega=check, sampling=sampling, verification=verification,
                               controller=controller,
                               prefilter=prefilter if has_tracking else None,
                               hand_designs=tuple(hands), description=description,
-                              source=self.file)
+                              source=self.file, digital=digital)
         except SpecError as exc:
             raise exc.located(file=self.file) from None
         self.validate_plant(problem)
@@ -487,7 +493,23 @@ class _Loader:
         except SpecError as exc:
             raise exc.located(file=self.file) from None
 
-    def hand_designs(self, value: Any) -> list[HandDesign]:
+    def digital(self, value: Any) -> DigitalLoop:
+        value = self.table(value, "sampling", _SAMPLING_KEYS, ("period",))
+        period = self.number(value["period"], "sampling", "period", positive=True)
+        delay = value.get("computation_delay", 0)
+        if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
+            raise self.err(f"must be a whole number of periods >= 0, got {delay!r}",
+                           "sampling", "computation_delay")
+        aa = None
+        if "anti_aliasing" in value:
+            aa = self.tf(value["anti_aliasing"], "sampling", "anti_aliasing")
+        try:
+            return DigitalLoop(period, delay, aa)
+        except SpecError as exc:
+            raise exc.located(file=self.file) from None
+
+    def hand_designs(self, value: Any, digital: DigitalLoop | None = None
+                     ) -> list[HandDesign]:
         if not isinstance(value, list):
             raise self.err("expected [[hand_designs]] tables", None, "hand_designs")
         out: list[HandDesign] = []
@@ -506,7 +528,26 @@ class _Loader:
                 if not f.is_proper:
                     raise self.err("prefilter is improper (more zeros than poles)", where,
                                    "prefilter")
-            out.append(HandDesign(name, g, f))
+            method = None
+            if "discretize" in item:
+                method = self.string(item["discretize"], where, "discretize")
+                if digital is None:
+                    raise self.err("'discretize' needs a [sampling] table (the period)",
+                                   where, "discretize")
+                if method not in _DISCRETIZE:
+                    near = _nearest(method, list(_DISCRETIZE))
+                    extra = f" (did you mean '{near}'?)" if near else ""
+                    raise self.err(f"unknown method {method!r}{extra}; use tustin, zoh or "
+                                   "matched", where, "discretize")
+                if not g.is_proper:
+                    raise self.err("an improper controller cannot be discretized (more zeros "
+                                   "than poles)", where, "controller")
+                g = discretize(g, digital.period, method)
+                f = None if f is None else discretize(f, digital.period, method)
+            elif digital is not None and not g.is_proper:
+                raise self.err("a digital controller G(z) must be causal (no more zeros than "
+                               "poles)", where, "controller")
+            out.append(HandDesign(name, g, f, discretize=method))
         return out
 
     def validate_plant(self, problem: Problem) -> None:
@@ -558,6 +599,15 @@ class _Loader:
         if ver.random > limit:
             raise self.err(f"{ver.random:,} random verification samples are more than "
                            f"{limit:,}", "verification", "random")
+
+
+def discretize(g: ZPK, period: float, method: str) -> ZPK:
+    """A continuous G(s) as G(z) at ``period`` by python-control's
+    ``sample_system`` (``tustin`` without prewarping, ``zoh``, ``matched``)."""
+    import control
+
+    sys = control.sample_system(g.to_control(), period, method=method)
+    return ZPK.from_coeffs(np.asarray(sys.num[0][0], float), np.asarray(sys.den[0][0], float))
 
 
 def parse_tf(value: Any) -> ZPK:

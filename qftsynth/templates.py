@@ -180,7 +180,7 @@ def templates(problem: Problem, omega: np.ndarray | None = None, *,
                            f"{', '.join(problem.plant.names)}), got {values.shape}")
         values, idx = _with_nominal(values, problem.plant.nominal_values())
         how = f"{values.shape[0]} given samples"
-    response = family_response(problem.plant, values, omega, n_jobs=n_jobs)
+    response = family_response(problem.loop_plant, values, omega, n_jobs=n_jobs)
     bad = ~np.isfinite(response) | (response == 0)
     if np.any(bad):
         i, j = np.argwhere(bad)[0]
@@ -217,5 +217,6 @@ def family_response(plant: PlantFamily, values: np.ndarray, omega: np.ndarray, *
 
 def _is_vectorized(plant: PlantFamily) -> bool:
     from .plant import ExpressionPlant
+    from .sampled import SampledPlant
 
-    return isinstance(plant, ExpressionPlant)
+    return isinstance(plant, ExpressionPlant | SampledPlant)

@@ -27,6 +27,7 @@ from .closedloop import (
     spec_ratio,
 )
 from .design import Design
+from .errors import SpecError
 from .lti import pade_coefficients, step_batch
 from .plant import sample_parameters
 from .problem import Problem
@@ -277,6 +278,13 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     -------
     Report
     """
+    if problem.digital is not None or design.sampling_period is not None:
+        _same_period(problem, design)
+        from .digital import verify_digital
+
+        return verify_digital(problem, design, omega=omega, values=values, n_jobs=n_jobs,
+                              keep_curves=keep_curves, box_search=box_search,
+                              box_options=box_options)
     if box_search is None:
         box_search = values is None
     default_grid = omega is None
@@ -421,6 +429,22 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     box = search_box(problem, design, report, options=box_options)
     return replace(report, box=box, certified=certified and box.held,
                    notes=report.notes + tuple(box_notes(box)))
+
+
+def _same_period(problem: Problem, design: Design) -> None:
+    """A digital design on its own period's problem only (CONTRACT §5)."""
+    t_p = problem.digital.period if problem.digital is not None else None
+    t_d = design.sampling_period
+    if t_d is None and t_p is not None:
+        raise SpecError(f"design '{design.name}' has no sampling_period; the problem is "
+                        f"sampled at T = {t_p:g} s (give the design in z with "
+                        f"sampling_period = {t_p:g})", key="sampling_period")
+    if t_p is None:
+        raise SpecError(f"design '{design.name}' is digital (sampling_period = {t_d:g} s) but "
+                        "the problem has no [sampling] table", key="sampling_period")
+    if abs(t_d - t_p) > 1e-12 * t_p:
+        raise SpecError(f"design '{design.name}' was made at sampling_period = {t_d:g} s, the "
+                        f"problem samples at {t_p:g} s", key="sampling_period")
 
 
 def with_step_responses(problem: Problem, design: Design, report: Report, *,

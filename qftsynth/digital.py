@@ -1,0 +1,175 @@
+"""Sampled-data problems solved and verified through their w-plane equivalent.
+
+A problem with ``digital`` set (CONTRACT §5) is turned into the continuous
+problem it is exactly equivalent to in the w-plane (:mod:`qftsynth.wplane`):
+the plant family becomes the w-form of each sample's ZOH equivalent, every
+frequency ω becomes ν = (2/T)·tan(ωT/2), and each spec keeps its weight,
+evaluated at ω(ν). The dense check, the stability test and the box search of
+the continuous tool then answer for z = e^{jωT} and |z| < 1; their frequencies
+are mapped back to ω, and every closed loop's poles are also found directly in
+z (the characteristic polynomial of the ZOH equivalent and G(z), numpy roots):
+a plant counts as stable only if both agree.
+
+Takes: Problem with ``digital``; Design with z-plane roots.
+Returns: continuous w-problems, w-designs, and Reports in ω.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from .design import Design
+from .lti import batched_roots
+from .problem import Problem, Spec
+from .sampled import SampledPlant
+from .tf import ZPK, polymul_rows
+from .wplane import WarpedWeight, WPlant, nu_of, omega_of, zpk_z_to_w
+
+__all__ = ["sampled_plant", "w_problem", "w_design", "verify_digital", "z_poles_max"]
+
+# the Nyquist frequency itself is ν = ∞: the w-problem checks this close below it
+_NYQUIST_SHARE = 1.0 - 1e-7
+
+
+def sampled_plant(problem: Problem) -> SampledPlant:
+    """The ZOH equivalent of the problem's plant family at its period (the one
+    ``problem.loop_plant`` keeps, with its remembered rows)."""
+    plant = problem.loop_plant
+    if not isinstance(plant, SampledPlant):
+        raise ValueError("not a sampled-data problem (Problem.digital is None)")
+    return plant
+
+
+def _to_nu(omega: np.ndarray, period: float) -> np.ndarray:
+    omega = np.minimum(np.asarray(omega, float), math.pi / period * _NYQUIST_SHARE)
+    return nu_of(omega, period)
+
+
+def _warp(w: ZPK | None, period: float, power: int) -> WarpedWeight | None:
+    if w is None:
+        return None
+    return WarpedWeight(w.gain, w.zeros, w.poles, period=period, power=power)
+
+
+def w_problem(problem: Problem, fold: int = 0, fold_prefilter: int = 0) -> Problem:
+    """The continuous problem in w equivalent to the sampled ``problem``.
+
+    fold : the controller's (1 − wT/2)^fold factor moved into the plant (a
+        z-structure with fold more poles than zeros is then searched in w with
+        its own counts); |P/(1+L)| and |G/(1+L)| weights are corrected by
+        |1 − jνT/2|^{±fold} so that every spec says the same.
+    fold_prefilter : likewise for F in the tracking spec.
+    """
+    d = problem.digital
+    if d is None:
+        raise ValueError("w_problem needs a sampled-data problem (Problem.digital)")
+    t = d.period
+    power = {"input_disturbance": fold, "control_effort": -fold,
+             "tracking": -fold_prefilter}
+    specs = []
+    for sp in problem.specs:
+        k = power.get(sp.kind, 0)
+        lo, hi = sp.band
+        band = (float(_to_nu(lo, t)) if lo > 0 else 0.0,
+                math.inf if hi >= d.nyquist * _NYQUIST_SHARE else float(_to_nu(hi, t)))
+        specs.append(Spec(sp.kind, _warp(sp.bound, t, k), _warp(sp.lower, t, k), band, sp.name))
+    return Problem(
+        name=problem.name, plant=WPlant(sampled_plant(problem), fold), specs=tuple(specs),
+        design_omega=_to_nu(problem.design_omega, t), check_omega=_to_nu(problem.check_omega, t),
+        sampling=problem.sampling, verification=problem.verification,
+        controller=problem.controller, prefilter=problem.prefilter, hand_designs=(),
+        description=problem.description, source=problem.source)
+
+
+def w_design(problem: Problem, design: Design) -> Design:
+    """A z-plane design as the w-plane design of the same loop (no fold)."""
+    t = problem.digital.period
+    f = design.prefilter_zpk
+    return Design(zpk_z_to_w(design.controller_zpk, t),
+                  None if f is None else zpk_z_to_w(f, t), problem=design.problem,
+                  name=design.name, extra=design.extra)
+
+
+def z_poles_max(problem: Problem, values: np.ndarray, g: ZPK) -> np.ndarray:
+    """Largest |z| of each closed loop's poles, from the z-domain characteristic
+    polynomial den_d·den_G + num_d·num_G (the ZOH equivalent's rows, numpy roots)."""
+    nz, dz = sampled_plant(problem).polynomials(values)
+    gn, gd = g.num_den()
+    char_a = polymul_rows(dz, gd)
+    char_b = polymul_rows(nz, gn)
+    w = max(char_a.shape[1], char_b.shape[1])
+    char = np.pad(char_a, ((0, 0), (w - char_a.shape[1], 0))) + \
+        np.pad(char_b, ((0, 0), (w - char_b.shape[1], 0)))
+    return np.array([np.max(np.abs(r)) if r.size else 0.0 for r in batched_roots(char)])
+
+
+def verify_digital(problem: Problem, design: Design, **kwargs):
+    """:func:`qftsynth.verify.verify` of a z-plane design on a sampled problem:
+    the specs on the dense grid up to π/T at z = e^{jωT}, every verified closed
+    loop's poles inside the unit circle (found both in w and directly in z), the
+    box search in the w-plane. The Report's frequencies are in ω [rad/s];
+    ``max_pole_real`` holds ln(max |z|)/T per plant (the real part of the
+    equivalent s = ln(z)/T: < 0 inside the unit circle)."""
+    from .verify import verify
+
+    wp = w_problem(problem)
+    omega = kwargs.pop("omega", None)
+    if omega is not None:
+        omega = _to_nu(omega, problem.digital.period)
+    rep = verify(wp, w_design(problem, design), omega=omega, time_domain=False, **kwargs)
+    t = problem.digital.period
+    to_omega = _omega_mapper(t)
+    zmax = z_poles_max(problem, rep.parameters, design.controller_zpk)
+    with np.errstate(divide="ignore"):
+        sigma = np.log(zmax) / t
+    z_unstable = ~(zmax < 1.0 - 1e-12)
+    w_unstable = np.zeros(rep.n_plants, bool)
+    w_unstable[np.asarray(rep.unstable_indices, int)] = True
+    unstable = np.flatnonzero(z_unstable | w_unstable)
+    notes = list(rep.notes)
+    notes.append(f"sampled-data loop at T = {t:g} s (pi/T = {math.pi / t:.6g} rad/s): "
+                 "checked in the w-plane, closed-loop poles also found in z (max |z| "
+                 f"{float(np.max(zmax)):.6g}); step responses of the sampled loop are not "
+                 "simulated yet")
+    if np.any(z_unstable != w_unstable):
+        notes.append(f"{int(np.sum(z_unstable != w_unstable))} plants whose stability the "
+                     "z- and w-plane root tests judge differently (counted unstable)")
+    checks = tuple(replace(c, at_frequency=float(to_omega(c.at_frequency))) for c in rep.checks)
+    spread = rep.spread
+    if spread is not None:
+        spread = {**spread, "at_frequency": float(to_omega(spread["at_frequency"]))}
+    box = rep.box
+    if box is not None:
+        box = _box_in_omega(box, to_omega)
+    certified = all(c.passed for c in checks) and unstable.size == 0 and \
+        (box is None or box.held)
+    return replace(rep, omega=to_omega(rep.omega), checks=checks, spread=spread, box=box,
+                   max_pole_real=sigma, n_unstable=int(unstable.size),
+                   unstable_indices=unstable, certified=certified, notes=tuple(notes))
+
+
+def _omega_mapper(period: float):
+    def to_omega(nu):
+        nu = np.asarray(nu, float)
+        return np.where(np.isnan(nu), np.nan, omega_of(nu, period))
+    return to_omega
+
+
+def _box_in_omega(box, to_omega):
+    """The box search's frequencies (found in ν) in ω."""
+    def local(ms):
+        return tuple(replace(m, omega=float(to_omega(m.omega))) for m in ms)
+
+    specs = tuple(replace(c, omega=float(to_omega(c.omega)),
+                          sampled_omega=float(to_omega(c.sampled_omega)),
+                          local_maxima=local(c.local_maxima)) for c in box.specs)
+    out = replace(box, specs=specs)
+    if getattr(box, "spread", None) is not None:
+        s = box.spread
+        out = replace(out, spread=replace(s, omega=float(to_omega(s.omega)),
+                                          sampled_omega=float(to_omega(s.sampled_omega)),
+                                          local_maxima=local(s.local_maxima)))
+    return out

@@ -1,0 +1,155 @@
+"""Sampled-data problems (CONTRACT §5): spec, check and design.json.
+
+References: the sampled loop evaluated directly in z (ZOH equivalents from
+qftsynth.sampled, themselves tested against python-control; G(z) by numpy
+products over its roots) at z = e^{jωT} on the report's own grid; closed-loop
+poles by numpy.roots of the z-domain characteristic polynomial; python-control's
+sample_system for the ``discretize`` methods.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+
+import qftsynth as qs
+from qftsynth.cli import main
+from qftsynth.design import Design, load_design
+
+SPEC = """
+name = "digital-dc-motor"
+[plant]
+num = ["k"]
+den = ["1", "a", "0"]
+[plant.parameters]
+k = { min = 1.0, max = 4.0 }
+a = { min = 1.0, max = 3.0 }
+[sampling]
+period = 0.01
+computation_delay = 1
+[frequencies]
+design = [0.5, 1, 2, 5, 10, 50]
+check = { min = 0.05, max = 314.159, points = 400 }
+[verification]
+points = 6
+random = 10
+[[specs]]
+type = "stability"
+bound = 1.3
+[[specs]]
+type = "output_disturbance"
+bound = { num = [1, 0.2], den = [1, 2] }
+band = [0.0, 5.0]
+[controller]
+real_zeros = 1
+real_poles = 1
+[[hand_designs]]
+name = "lead_z"
+controller = { gain = 2.0, zeros = [0.95], poles = [0.6] }
+[[hand_designs]]
+name = "lead_s"
+controller = { num = [1.25, 6.41], den = [1, 51.1] }
+discretize = "tustin"
+[[hand_designs]]
+name = "too_much"
+controller = { gain = 3000.0, zeros = [0.95], poles = [0.6] }
+"""
+
+
+@pytest.fixture(scope="module")
+def problem(tmp_path_factory):
+    path = tmp_path_factory.mktemp("digital") / "digital.toml"
+    path.write_text(SPEC)
+    return qs.load_spec(path)
+
+
+def _design(problem, name):
+    h = problem.hand_design(name)
+    return Design(h.controller, h.prefilter, problem=problem.name, name=name,
+                  sampling_period=problem.digital.period)
+
+
+@pytest.mark.parametrize("name", ["lead_z", "too_much"])
+def test_check_equals_the_loop_evaluated_in_z(problem, name):
+    d = _design(problem, name)
+    rep = qs.verify(problem, d, box_search=False)
+    t = problem.digital.period
+    assert rep.omega.max() <= np.pi / t * (1 + 1e-9)
+    plant = problem.loop_plant
+    p = plant.response(rep.parameters, rep.omega).value
+    z = np.exp(1j * rep.omega * t)
+    g = d.controller_zpk(z)
+    loop = g[None, :] * p
+    worst_t = 20 * np.log10(np.max(np.abs(loop / (1 + loop))) / 1.3)
+    assert rep.check("stability").worst_excess_db == pytest.approx(worst_t, abs=1e-9)
+    wd = np.abs(problem.specs[1].bound.freqresp(rep.omega))
+    band = rep.omega <= 5.0
+    worst_s = 20 * np.log10(np.max(np.abs(1 / (1 + loop))[:, band] / wd[band]))
+    assert rep.check("output_disturbance").worst_excess_db == pytest.approx(worst_s, abs=1e-9)
+    # closed-loop poles in z, plant by plant (numpy.roots)
+    nz, dz = plant.polynomials(rep.parameters)
+    gn, gd = d.controller_zpk.num_den()
+    unstable = 0
+    for i in range(rep.n_plants):
+        char = np.polyadd(np.polymul(dz[i], gd), np.polymul(nz[i], gn))
+        unstable += bool(np.max(np.abs(np.roots(np.trim_zeros(char, "f")))) >= 1.0)
+    assert rep.n_unstable == unstable
+    if name == "too_much":  # a gain this high destabilizes the sampled loop
+        assert unstable > 0 and not rep.certified
+    else:
+        assert unstable == 0
+
+
+def test_discretize_tustin_equals_python_control(problem):
+    h = problem.hand_design("lead_s")
+    ref = control.sample_system(control.tf([1.25, 6.41], [1, 51.1]), 0.01, method="tustin")
+    z = np.exp(1j * np.array([0.3, 30.0, 300.0]) * 0.01)
+    np.testing.assert_allclose(h.controller(z), ref(z), rtol=1e-12)
+    assert h.discretize == "tustin"
+    # Tustin maps s = inf to z = -1: |G(-1)| is the continuous high-frequency gain
+    d = _design(problem, "lead_s")
+    assert d.high_frequency_gain == pytest.approx(1.25, rel=1e-9)
+
+
+def test_check_command_and_design_json(problem, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    spec = Path(problem.source)
+    verdict = 0 if qs.verify(problem, _design(problem, "lead_z")).certified else 1
+    assert main(["check", str(spec), "--hand", "lead_z"]) == verdict
+    out = capsys.readouterr().out
+    assert "khf = 2.4375" in out  # |G(-1)| = 2·|−1 − 0.95|/|−1 − 0.6|
+    d = _design(problem, "lead_z")
+    path = tmp_path / "design.json"
+    d.save(path)
+    data = json.loads(path.read_text())
+    assert data["sampling_period"] == 0.01
+    assert data["high_frequency_gain"] == pytest.approx(2.4375)
+    again = load_design(path)
+    assert again.sampling_period == 0.01
+    assert main(["check", str(spec), "--design", str(path)]) == verdict
+    # a design made at another period is bad input (exit 2), as is a continuous one
+    for period in (0.02, None):
+        other = Design(d.controller_zpk, None, name="other", sampling_period=period)
+        other.save(tmp_path / "other.json")
+        capsys.readouterr()
+        assert main(["check", str(spec), "--design", str(tmp_path / "other.json")]) == 2
+        assert "sampling_period" in capsys.readouterr().err
+
+
+def test_synth_on_a_sampled_problem_says_it_is_not_available(problem, tmp_path, monkeypatch,
+                                                             capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["synth", str(problem.source), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "digital controller" in err and "not available" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_check_grid_defaults_to_the_nyquist_frequency():
+    text = SPEC.replace("check = { min = 0.05, max = 314.159, points = 400 }\n", "")
+    problem = qs.loads_spec(text)
+    assert problem.check_omega.max() == pytest.approx(np.pi / 0.01, rel=1e-12)
