@@ -68,8 +68,11 @@ class LoopShapeOptions:
         is feasible after it do the unfinished starts go on, up to ``max_iter``
         in all (starts that have not converged by then rarely become the best,
         and most of the stage's time went into them: over the corpus and the
-        shipped examples, every feasible solution of round 0 took at most 306
-        iterations, and no start continued past the first pass became feasible).
+        shipped examples every feasible solution of round 0 took at most 306
+        iterations, and no start continued past the first pass became feasible;
+        400 was tried and lost toolbox_ex5_acc 19 dB: its starts all reach
+        −73.64 dB, the one that ran 700 iterations ends a little lower, and the
+        polish from the others' point stops at −54.33 dB).
     n_jobs : joblib workers; starts are split into one chunk per worker.
     stability_shift : closed-loop poles must lie left of −shift·ω_min (Routh on
         the shifted polynomial).
@@ -82,7 +85,7 @@ class LoopShapeOptions:
     root_decades: float = 2.0
     zeta: tuple[float, float] = (0.1, 1.5)
     max_iter: int = 1500
-    first_iter: int = 400
+    first_iter: int = 700
     n_jobs: int = 1
     stability_shift: float = 0.01
     hops: int = 16
