@@ -10,6 +10,7 @@ from .errors import InfeasibleError, QFTError, SpecError
 from .plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
 from .problem import (
     ControllerStructure,
+    DigitalLoop,
     HandDesign,
     PrefilterStructure,
     Problem,
@@ -34,6 +35,7 @@ __all__ = [
     "SpecCheck",
     "CallablePlant",
     "ControllerStructure",
+    "DigitalLoop",
     "ExpressionPlant",
     "HandDesign",
     "Infeasibility",
