@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _check(args: argparse.Namespace) -> int:
     from .bounds import bounds as compute_bounds
-    from .design import Design, load_design
+    from .design import hand_design, load_design
     from .report import write_check_report
     from .spec import load_spec
     from .templates import templates as compute_templates
@@ -102,9 +102,7 @@ def _check(args: argparse.Namespace) -> int:
 
     problem = load_spec(args.spec)
     if args.hand is not None:
-        hand = problem.hand_design(args.hand)
-        design = Design(hand.controller, hand.prefilter, problem=problem.name, name=hand.name,
-                        sampling_period=problem.digital.period if problem.digital else None)
+        design = hand_design(problem, args.hand)
     else:
         design = load_design(args.design)
         if design.problem and design.problem != problem.name:
@@ -169,13 +167,14 @@ def _synth(args: argparse.Namespace) -> int:
                                                         f"{s}"))
     design = result.design
     report = result.report
+    var = "z" if design.sampling_period is not None else "s"
     if design.extra.get("controller_found", True):
-        print(f"{problem.name}: G = {design.controller_zpk.describe()}")
+        print(f"{problem.name}: G({var}) = {design.controller_zpk.describe(var)}")
     else:
         print(f"{problem.name}: no controller found (design.json holds G = 1, the plant "
               "alone, verified as such)")
     if design.prefilter_zpk is not None:
-        print(f"{problem.name}: F = {design.prefilter_zpk.describe()}")
+        print(f"{problem.name}: F({var}) = {design.prefilter_zpk.describe(var)}")
     print(f"khf = {design.high_frequency_gain:.6g} ({design.khf_db:.2f} dB)")
     print(report.table())
     for line in result.diagnosis:

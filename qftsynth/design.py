@@ -18,7 +18,7 @@ import numpy as np
 from .errors import SpecError
 from .tf import ZPK
 
-__all__ = ["Design", "DESIGN_FORMAT", "load_design"]
+__all__ = ["Design", "DESIGN_FORMAT", "load_design", "hand_design"]
 
 DESIGN_FORMAT = "qftsynth.design/1"
 # written from a Report's box search (qftsynth.worstcase), beside "checks"
@@ -88,6 +88,15 @@ class Design:
             return nyquist_gain(self.controller_zpk)
         return self.controller_zpk.gain
 
+    def controller_response(self, omega: np.ndarray) -> np.ndarray:
+        """G at s = jω, or for a digital design at z = e^{jωT} (ω [rad/s])."""
+        return _response(self.controller_zpk, omega, self.sampling_period)
+
+    def prefilter_response(self, omega: np.ndarray) -> np.ndarray | None:
+        """F likewise, or None."""
+        return None if self.prefilter_zpk is None else \
+            _response(self.prefilter_zpk, omega, self.sampling_period)
+
     @property
     def khf_db(self) -> float:
         return 20.0 * math.log10(abs(self.high_frequency_gain)) if self.high_frequency_gain \
@@ -147,6 +156,16 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def hand_design(problem: Any, hand: Any) -> Design:
+    """A spec's ``[[hand_designs]]`` entry (a HandDesign, or its name) as a Design
+    of that problem (in z at the problem's period for a sampled problem)."""
+    if isinstance(hand, str):
+        hand = problem.hand_design(hand)
+    period = problem.digital.period if getattr(problem, "digital", None) else None
+    return Design(hand.controller, hand.prefilter, problem=problem.name, name=hand.name,
+                  sampling_period=period)
+
+
 def load_design(path: str | os.PathLike[str]) -> Design:
     """Read a design.json.
 
@@ -191,6 +210,13 @@ def load_design(path: str | os.PathLike[str]) -> Design:
         return Design(g, f, problem=problem, name=name, extra=extra, sampling_period=period)
     except SpecError as exc:
         raise SpecError(exc.message, file=file, key="sampling_period") from None
+
+
+def _response(zpk: ZPK, omega: np.ndarray, period: float | None) -> np.ndarray:
+    omega = np.asarray(omega, float)
+    if period is None:
+        return zpk.freqresp(omega)
+    return zpk(np.exp(1j * omega * period))
 
 
 def _to_control(zpk: ZPK, period: float | None):

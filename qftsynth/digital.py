@@ -28,7 +28,8 @@ from .sampled import SampledPlant
 from .tf import ZPK, polymul_rows
 from .wplane import WarpedWeight, WPlant, nu_of, omega_of, zpk_z_to_w
 
-__all__ = ["sampled_plant", "w_problem", "w_design", "verify_digital", "z_poles_max"]
+__all__ = ["sampled_plant", "w_problem", "w_design", "verify_digital", "z_poles_max",
+           "synthesize_digital"]
 
 # the Nyquist frequency itself is ν = ∞: the w-problem checks this close below it
 _NYQUIST_SHARE = 1.0 - 1e-7
@@ -43,8 +44,8 @@ def sampled_plant(problem: Problem) -> SampledPlant:
     return plant
 
 
-def _to_nu(omega: np.ndarray, period: float) -> np.ndarray:
-    omega = np.minimum(np.asarray(omega, float), math.pi / period * _NYQUIST_SHARE)
+def _to_nu(omega: np.ndarray, period: float, share: float = _NYQUIST_SHARE) -> np.ndarray:
+    omega = np.minimum(np.asarray(omega, float), math.pi / period * share)
     return nu_of(omega, period)
 
 
@@ -54,7 +55,8 @@ def _warp(w: ZPK | None, period: float, power: int) -> WarpedWeight | None:
     return WarpedWeight(w.gain, w.zeros, w.poles, period=period, power=power)
 
 
-def w_problem(problem: Problem, fold: int = 0, fold_prefilter: int = 0) -> Problem:
+def w_problem(problem: Problem, fold: int = 0, fold_prefilter: int = 0,
+              nyquist_share: float = _NYQUIST_SHARE) -> Problem:
     """The continuous problem in w equivalent to the sampled ``problem``.
 
     fold : the controller's (1 − wT/2)^fold factor moved into the plant (a
@@ -62,6 +64,7 @@ def w_problem(problem: Problem, fold: int = 0, fold_prefilter: int = 0) -> Probl
         its own counts); |P/(1+L)| and |G/(1+L)| weights are corrected by
         |1 − jνT/2|^{±fold} so that every spec says the same.
     fold_prefilter : likewise for F in the tracking spec.
+    nyquist_share : frequencies are checked up to this share of π/T (ν = ∞ at π/T).
     """
     d = problem.digital
     if d is None:
@@ -73,12 +76,14 @@ def w_problem(problem: Problem, fold: int = 0, fold_prefilter: int = 0) -> Probl
     for sp in problem.specs:
         k = power.get(sp.kind, 0)
         lo, hi = sp.band
-        band = (float(_to_nu(lo, t)) if lo > 0 else 0.0,
-                math.inf if hi >= d.nyquist * _NYQUIST_SHARE else float(_to_nu(hi, t)))
+        band = (float(_to_nu(lo, t, nyquist_share)) if lo > 0 else 0.0,
+                math.inf if hi >= d.nyquist * nyquist_share
+                else float(_to_nu(hi, t, nyquist_share)))
         specs.append(Spec(sp.kind, _warp(sp.bound, t, k), _warp(sp.lower, t, k), band, sp.name))
     return Problem(
         name=problem.name, plant=WPlant(sampled_plant(problem), fold), specs=tuple(specs),
-        design_omega=_to_nu(problem.design_omega, t), check_omega=_to_nu(problem.check_omega, t),
+        design_omega=_to_nu(problem.design_omega, t, nyquist_share),
+        check_omega=_to_nu(problem.check_omega, t, nyquist_share),
         sampling=problem.sampling, verification=problem.verification,
         controller=problem.controller, prefilter=problem.prefilter, hand_designs=(),
         description=problem.description, source=problem.source)
@@ -173,3 +178,70 @@ def _box_in_omega(box, to_omega):
                                           sampled_omega=float(to_omega(s.sampled_omega)),
                                           local_maxima=local(s.local_maxima)))
     return out
+
+
+def synthesize_digital(problem: Problem, options=None, progress=None):
+    """G(z) (and F(z)) for a sampled problem, by the continuous synthesizer on its
+    w-plane equivalent.
+
+    The z-structure's r = (poles + integrators − zeros) factors (1 − wT/2) are
+    folded into the w-plant (:func:`w_problem`), so the w-structure searched has
+    the z counts, its khf K_w gives |G(−1)| = K_w·(T/2)^r, and every root the
+    w-box allows maps inside the unit circle. F is fitted in w unfolded and maps
+    to z by the same substitution (an F with more poles than zeros gets its
+    surplus zeros at z = −1). The result is verified again in z
+    (:func:`verify_digital`, box search included): that report is the one
+    returned.
+    """
+    from .problem import HandDesign
+    from .synth import run_synthesis
+    from .wplane import nyquist_gain, zpk_w_to_z
+
+    t = problem.digital.period
+    st = problem.controller
+    fold = st.n_poles - st.n_zeros
+    hands = tuple(HandDesign(h.name, zpk_z_to_w(h.controller, t, fold),
+                             None if h.prefilter is None else zpk_z_to_w(h.prefilter, t),
+                             h.discretize)
+                  for h in problem.hand_designs)
+    # the synthesizer spreads its design frequencies in ν (the w-plant does not roll
+    # off: its bounds matter all the way up, where ω approaches π/T), and checks up
+    # to 10^-4 below π/T (ν about 6,000·2/T); the final check in z goes to 10^-7
+    wp = replace(w_problem(problem, fold=fold, nyquist_share=1.0 - 1e-4), hand_designs=hands)
+    if progress:
+        progress(f"digital controller at T = {t:g} s: synthesized on the w-plane equivalent "
+                 "(until the check in z below, frequencies are ν = (2/T)·tan(ωT/2) and khf "
+                 f"is K_w, |G(-1)| = K_w·(T/2)^{fold})")
+    res = run_synthesis(wp, options=options, progress=progress)
+    g = zpk_w_to_z(res.design.controller_zpk, t, fold)
+    f = None if res.design.prefilter_zpk is None else zpk_w_to_z(res.design.prefilter_zpk, t)
+    to_omega = _omega_mapper(t)
+    extra = dict(res.design.extra)
+    khf = nyquist_gain(g)
+    extra["khf_db"] = 20 * math.log10(khf) if khf > 0 else None
+    extra["w_plane"] = {"khf_w": res.design.controller_zpk.gain, "fold": fold,
+                        "root_range_w": extra.pop("root_range", None)}
+    for key in ("design_frequencies", "design_frequencies_given"):
+        if key in extra:
+            extra[key] = [float(to_omega(w)) for w in extra[key]]
+    extra["design_frequencies_added"] = {
+        f"{why} (in w: ν = (2/T)·tan(ωT/2))": [float(to_omega(w)) for w in ws]
+        for why, ws in extra.get("design_frequencies_added", {}).items()}
+    design = Design(g, f, problem=problem.name, name="synth", extra=extra,
+                    sampling_period=t)
+    report = verify_digital(problem, design)
+    if progress:
+        db = "-inf" if extra["khf_db"] is None else f"{extra['khf_db']:.2f}"
+        verdict = "certified" if report.certified else "NOT certified"
+        progress(f"sampled-data check in z: {verdict}, |G(-1)| = {khf:.6g} ({db} dB)")
+    extra["certified"] = bool(report.certified)
+    diagnosis = list(res.diagnosis)
+    if not report.certified and not diagnosis:
+        diagnosis.append("the design certified on the w-plane problem fails its check in z "
+                         "(see the report)")
+    bounds = res.bounds if res.bounds is None else replace(res.bounds,
+                                                           omega=to_omega(res.bounds.omega))
+    tpl = res.templates if res.templates is None else replace(res.templates,
+                                                              omega=to_omega(res.templates.omega))
+    return replace(res, design=design, report=report, diagnosis=diagnosis, bounds=bounds,
+                   templates=tpl)

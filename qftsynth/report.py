@@ -15,7 +15,7 @@ import numpy as np
 
 from .bounds import Bounds
 from .closedloop import PADE_ORDER
-from .design import Design, _jsonable
+from .design import Design, _jsonable, hand_design
 from .loopshape import LoopShapeOptions
 from .lti import pade_coefficients, step_batch, trailing_zeros
 from .prefilter import admissible_band
@@ -47,7 +47,8 @@ def save_figures(out: Path, problem: Problem, design: Design | None, report: Rep
     if design is not None:
         w = report.omega if report is not None else problem.check_omega
         p0 = problem.loop_plant.response(problem.plant.nominal_values()[None, :], w).value[0]
-        mag, ph = plots.nominal_loop(p0, design.controller_zpk, w)
+        l0 = p0 * design.controller_response(w)  # (at z = e^{jωT} for a digital design)
+        mag, ph = 20 * np.log10(np.abs(l0)), np.rad2deg(np.unwrap(np.angle(l0)))
         loop = (w, mag, ph)
     fig, ax = plt.subplots(figsize=(10, 7))
     plots.plot_nichols(bounds, loop=loop, ax=ax, given_omega=given,
@@ -114,6 +115,8 @@ def disturbance_responses(problem: Problem, design: Design, report: Report, *,
     ``y`` (n_curves, n_t), ``label``, ``n_stable``. Empty when the plant has no
     polynomial form or no kept loop is stable.
     """
+    if problem.digital is not None:
+        return []  # (the sampled loop's time responses are not simulated yet)
     kinds = [k for k in _DISTURBANCES if any(s.kind == k for s in problem.specs)]
     if not kinds and not problem.has_tracking:
         kinds = ["output_disturbance"]
@@ -223,14 +226,25 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
               f"**{'CERTIFIED' if report.certified else 'NOT CERTIFIED'}**: every spec on the "
               f"dense grid for every verified plant, and every closed loop stable{box_claim}"
               + ("." if report.certified else " — does not hold."), ""]
-    lines += ["## Design", "",
-              f"- G(s) = {g.describe()}",
-              f"- G(s) in time-constant form = {g.describe_time_constant()}",
-              f"- high-frequency gain khf = {g.gain:.6g} ({design.khf_db:.2f} dB)"]
+    if design.sampling_period is not None:
+        t = design.sampling_period
+        lines += ["## Design", "",
+                  f"- digital, sampling period T = {t:g} s (Nyquist frequency π/T = "
+                  f"{math.pi / t:.6g} rad/s), z-plane roots",
+                  f"- G(z) = {g.describe('z')}",
+                  f"- gain at the Nyquist frequency |G(−1)| = "
+                  f"{design.high_frequency_gain:.6g} ({design.khf_db:.2f} dB)"]
+        var = "z"
+    else:
+        lines += ["## Design", "",
+                  f"- G(s) = {g.describe()}",
+                  f"- G(s) in time-constant form = {g.describe_time_constant()}",
+                  f"- high-frequency gain khf = {g.gain:.6g} ({design.khf_db:.2f} dB)"]
+        var = "s"
     if design.prefilter_zpk is not None:
-        lines.append(f"- F(s) = {design.prefilter_zpk.describe()}")
+        lines.append(f"- F({var}) = {design.prefilter_zpk.describe(var)}")
     elif problem.has_tracking:
-        lines.append("- F(s): none given, checked with F = 1")
+        lines.append(f"- F({var}): none given, checked with F = 1")
     lines += ["", "## Verification set", "",
               f"- plants: {report.sampling}",
               f"- frequencies: {report.omega.size} points, {report.omega.min():.4g} … "
@@ -470,7 +484,7 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
         # of the final F in the band the final G leaves, on the check grid
         w, lo, hi = admissible_band(problem, rep.omega, rep.spread["t_max"],
                                     rep.spread["t_min"])
-        m = 20 * np.log10(np.abs(design.prefilter_zpk.freqresp(w)))
+        m = 20 * np.log10(np.abs(design.prefilter_response(w)))
         sections.append("- prefilter clearance inside the admissible band: "
                         f"{float(np.min(np.minimum(m - lo, hi - m))):+.4f} dB")
     sections += ["", "| round | design frequencies | template plants | plants with stability "
@@ -494,7 +508,7 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
                      f"| synthesized | {design.high_frequency_gain:.4g} | {design.khf_db:.2f} | "
                      f"{'yes' if report.certified else 'no'} | {report.n_unstable} |"]
         for h in problem.hand_designs:
-            hd = Design(h.controller, h.prefilter, problem=problem.name, name=h.name)
+            hd = hand_design(problem, h)
             hr = verify(problem, hd, time_domain=False)
             sections.append(f"| {h.name} | {hd.high_frequency_gain:.4g} | {hd.khf_db:.2f} | "
                             f"{'yes' if hr.certified else 'no'} | {hr.n_unstable} of "

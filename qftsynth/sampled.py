@@ -17,7 +17,7 @@ so with Φ = e^{AT},
 (the modified z-transform; Franklin, Powell, Workman, "Digital Control of
 Dynamic Systems", 3rd ed., §4.3.4). Both integrals are blocks of one matrix
 exponential of the augmented matrix [[A, B], [0, 0]] (Van Loan 1978), computed
-for every plant sample at once (scipy.linalg.expm on a stack).
+for every plant sample at once (:func:`expm_batch`).
 
 Takes: continuous numerator/denominator rows (descending powers of s), delays,
 the period. Returns: numerator/denominator rows in descending powers of z.
@@ -33,17 +33,16 @@ IEEE Trans. Automat. Control 23(3), 395-404.
 
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
-import scipy.linalg
 
 from .errors import SpecError
 from .lti import _balance, _companion, _leading_trim
 from .plant import PlantFamily, PlantResponse, _horner
 from .tf import ZPK, polymul_rows
 
-__all__ = ["zoh_rows", "poly_rows", "SampledPlant"]
+__all__ = ["zoh_rows", "poly_rows", "expm_batch", "SampledPlant"]
+
+_MEMO_ROWS = 500_000
 
 
 class SampledPlant(PlantFamily):
@@ -63,8 +62,9 @@ class SampledPlant(PlantFamily):
 
     ``polynomials`` gives z-domain rows (descending powers of z) and ``response``
     P_d(e^{jωT}) (ω in rad/s, up to π/T); ``delays`` are zero (they are in P_d).
-    The rows of the last parameter arrays asked for are kept (the templates, the
-    bounds and the verification ask for the same samples again and again).
+    The z-domain rows of every sample asked for are kept (up to 500,000: the
+    templates, the bounds, the verification and the box search ask for the same
+    samples again and again).
     """
 
     def __init__(self, continuous: PlantFamily, period: float, *, computation_delay: int = 0,
@@ -83,15 +83,29 @@ class SampledPlant(PlantFamily):
         self.period = period
         self.computation_delay = int(computation_delay)
         self.anti_aliasing = anti_aliasing
-        self._memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self._memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # z rows by sample
 
     def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         values = np.atleast_2d(np.asarray(values, float))
-        key = hashlib.blake2b(np.ascontiguousarray(values).tobytes()
-                              + str(values.shape).encode(), digest_size=16).digest()
-        got = self._memo.get(key)
-        if got is not None:
-            return got
+        keys = [row.tobytes() for row in values]
+        missing = [i for i, k in enumerate(keys) if k not in self._memo]
+        if missing:
+            rows = values[np.array(missing)]
+            nz, dz = self._discretize(rows)
+            if len(self._memo) + len(missing) > _MEMO_ROWS:
+                self._memo.clear()
+            for i, a, b in zip(missing, nz, dz, strict=True):
+                self._memo[keys[i]] = (a, b)
+        got = [self._memo[k] for k in keys]
+        width = max(a.size for a, _ in got)
+        nz = np.zeros((len(got), width))
+        dz = np.zeros((len(got), width))
+        for i, (a, b) in enumerate(got):  # leading zeros where a row's degree is lower
+            nz[i, width - a.size:] = a
+            dz[i, width - b.size:] = b
+        return nz, dz
+
+    def _discretize(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         polys = self.continuous.polynomials(values)
         if polys is None:
             raise SpecError("a sampled-data problem needs the plant as a transfer function "
@@ -105,9 +119,6 @@ class SampledPlant(PlantFamily):
             d = self.computation_delay
             nz = np.pad(nz, ((0, 0), (d, 0)))
             dz = np.pad(dz, ((0, 0), (0, d)))  # times z^d
-        if len(self._memo) >= 4:
-            self._memo.clear()
-        self._memo[key] = (nz, dz)
         return nz, dz
 
     def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
@@ -128,6 +139,46 @@ class SampledPlant(PlantFamily):
 
     def validate(self, values: np.ndarray) -> None:
         self.continuous.validate(values)
+
+
+# Padé 13 coefficients and its 1-norm threshold (Higham 2005, Table 10.2)
+_PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0,
+           1187353796428800.0, 129060195264000.0, 10559470521600.0, 670442572800.0,
+           33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+_THETA13 = 5.371920351148152
+
+
+def expm_batch(a: np.ndarray) -> np.ndarray:
+    """e^A of every matrix of the stack a (n, m, m): scaling and squaring with the
+    degree-13 Padé approximant (Higham 2005, "The scaling and squaring method
+    for the matrix exponential revisited", SIAM J. Matrix Anal. Appl. 26(4)),
+    vectorized over the stack (scipy.linalg.expm takes a stack but works matrix
+    by matrix: a millisecond each, the ZOH of thousands of plant samples' cost).
+    Matrices with the same number of squarings go together."""
+    a = np.asarray(a, float)
+    n, m, _ = a.shape
+    out = np.empty_like(a)
+    norm = np.abs(a).sum(axis=1).max(axis=-1)  # 1-norm
+    with np.errstate(divide="ignore"):
+        squarings = np.maximum(0, np.ceil(np.log2(norm / _THETA13))).astype(int)
+    squarings[~np.isfinite(norm)] = 0
+    eye = np.eye(m)[None]
+    b = _PADE13
+    for k in np.unique(squarings):
+        rows = np.flatnonzero(squarings == k)
+        x = a[rows] / 2.0 ** k
+        x2 = x @ x
+        x4 = x2 @ x2
+        x6 = x4 @ x2
+        u = x @ (x6 @ (b[13] * x6 + b[11] * x4 + b[9] * x2) + b[7] * x6 + b[5] * x4
+                 + b[3] * x2 + b[1] * eye)
+        v = x6 @ (b[12] * x6 + b[10] * x4 + b[8] * x2) + b[6] * x6 + b[4] * x4 \
+            + b[2] * x2 + b[0] * eye
+        r = np.linalg.solve(v - u, v + u)
+        for _ in range(int(k)):
+            r = r @ r
+        out[rows] = r
+    return out
 
 
 def poly_rows(roots: np.ndarray) -> np.ndarray:
@@ -219,13 +270,13 @@ def _zoh_block(num: np.ndarray, den: np.ndarray, period: float, frac: np.ndarray
     aug[:, :m, :m] = a
     aug[:, :m, m] = b[:, :, 0]
     if frac is None:
-        e = scipy.linalg.expm(aug * period)
+        e = expm_batch(aug * period)
         phi, gam = e[:, :m, :m], e[:, :m, m:]
         # x[i+1] = Φx + Γu, y = Cx + Du
         pa, ga, ca, da = phi, gam, c, dfeed
     else:
-        e1 = scipy.linalg.expm(aug * (period - frac)[:, None, None])
-        e2 = scipy.linalg.expm(aug * frac[:, None, None])
+        e1 = expm_batch(aug * (period - frac)[:, None, None])
+        e2 = expm_batch(aug * frac[:, None, None])
         phi = e1[:, :m, :m] @ e2[:, :m, :m]
         gam0 = e1[:, :m, m:]
         gam1 = e1[:, :m, :m] @ e2[:, :m, m:]

@@ -25,7 +25,6 @@ from .bounds import Bounds
 from .bounds import bounds as compute_bounds
 from .closedloop import SPEC_KEY
 from .design import Design
-from .errors import QFTError
 from .globalstage import GlobalOptions, GlobalResult, NominalCheck, global_stage, refine_seeds
 from .loopshape import (
     Candidate,
@@ -266,10 +265,10 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     on a band narrowed by ``retry_tracking_margin_db`` and the better certified
     result is returned.
     """
-    if problem.digital is not None:
-        raise QFTError(f"{problem.name}: synthesis of a digital controller ([sampling]) is not "
-                       "available yet; `qftsynth check` verifies a given G(z) (or a continuous "
-                       "design with `discretize`) on the sampled loop")
+    if problem.digital is not None:  # G(z) on the w-plane equivalent, checked again in z
+        from .digital import synthesize_digital
+
+        return synthesize_digital(problem, options, progress)
     opts = options or SynthOptions()
     budget = _Budget(opts.time_limit)
     first = _run_once(problem, opts, progress, budget)

@@ -168,19 +168,20 @@ class ZPK:
             "poles": [[float(p.real), float(p.imag)] for p in _ordered(self.poles)],
         }
 
-    def describe(self) -> str:
-        """Readable zpk text, e.g. ``5.5e5 (s+42) / ((s+123.5)^2 + 213.9^2)``."""
+    def describe(self, var: str = "s") -> str:
+        """Readable zpk text, e.g. ``5.5e5 (s+42) / ((s+123.5)^2 + 213.9^2)``
+        (``var="z"`` for a digital controller's z-plane roots)."""
         def factors(roots: np.ndarray) -> list[str]:
             out = []
             for r in _ordered(roots):
                 if abs(r.imag) > 0 and r.imag < 0:
                     continue
                 if r.imag > 0:
-                    out.append(f"(s^2 {_signed(-2 * r.real)}s + {abs(r) ** 2:.6g})")
+                    out.append(f"({var}^2 {_signed(-2 * r.real)}{var} + {abs(r) ** 2:.6g})")
                 elif r.real == 0:
-                    out.append("s")
+                    out.append(var)
                 else:
-                    out.append(f"(s {_signed(-r.real)})")
+                    out.append(f"({var} {_signed(-r.real)})")
             return out
         num = " ".join(factors(self.zeros)) or "1"
         den = " ".join(factors(self.poles)) or "1"

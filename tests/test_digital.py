@@ -140,16 +140,59 @@ def test_check_command_and_design_json(problem, tmp_path, monkeypatch, capsys):
         assert "sampling_period" in capsys.readouterr().err
 
 
-def test_synth_on_a_sampled_problem_says_it_is_not_available(problem, tmp_path, monkeypatch,
-                                                             capsys):
-    monkeypatch.chdir(tmp_path)
-    assert main(["synth", str(problem.source), "--out", str(tmp_path / "o")]) == 2
-    err = capsys.readouterr().err
-    assert "digital controller" in err and "not available" in err
-    assert not (tmp_path / "o").exists()
-
-
 def test_check_grid_defaults_to_the_nyquist_frequency():
     text = SPEC.replace("check = { min = 0.05, max = 314.159, points = 400 }\n", "")
     problem = qs.loads_spec(text)
     assert problem.check_omega.max() == pytest.approx(np.pi / 0.01, rel=1e-12)
+
+
+SYNTH_SPEC = """
+name = "digital-lead"
+[plant]
+num = ["k"]
+den = ["1", "a", "0"]
+[plant.parameters]
+k = { min = 1.0, max = 4.0 }
+a = { min = 1.0, max = 3.0 }
+[templates]
+points = 4
+[sampling]
+period = 0.02
+computation_delay = 1
+[frequencies]
+design = [0.2, 0.5, 1, 2, 5, 10]
+[verification]
+points = 8
+random = 50
+[[specs]]
+type = "stability"
+bound = 1.3
+[[specs]]
+type = "output_disturbance"
+bound = { num = [1.2, 0.0], den = [1, 0.5] }
+band = [0.0, 1.0]
+[controller]
+real_zeros = 1
+real_poles = 1
+"""
+
+
+def test_synth_writes_a_certified_z_design_that_check_agrees_with(tmp_path, monkeypatch,
+                                                                  capsys):
+    """synth on a sampled spec: a design in z (sampling_period, z-plane roots inside
+    the unit circle, high_frequency_gain = |G(-1)| evaluated directly), certified,
+    and `qftsynth check` of its design.json agrees."""
+    monkeypatch.chdir(tmp_path)
+    spec = tmp_path / "digital_lead.toml"
+    spec.write_text(SYNTH_SPEC)
+    out = tmp_path / "out"
+    status = main(["synth", str(spec), "--out", str(out), "--time-limit", "120"])
+    capsys.readouterr()
+    data = json.loads((out / "design.json").read_text())
+    assert data["sampling_period"] == 0.02
+    assert status == 0 and data["certified"] is True
+    g = load_design(out / "design.json").controller_zpk
+    assert np.all(np.abs(g.poles) < 1.0) and np.all(np.abs(g.zeros) < 1.0)
+    assert data["high_frequency_gain"] == pytest.approx(abs(g(np.array([-1.0 + 0j]))[0]),
+                                                        rel=1e-9)
+    assert main(["check", str(spec), "--design", str(out / "design.json")]) == 0
