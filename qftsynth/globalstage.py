@@ -49,7 +49,7 @@ from .bounds import Bounds, bracketing_nodes
 from .closedloop import closed_loop_magnitudes
 from .loopshape import Parametrization
 from .lti import batched_roots
-from .neldermead import nelder_mead_batch
+from .neldermead import initial_simplex, nelder_mead_batch
 from .problem import ControllerStructure
 from .tf import polymul_rows
 
@@ -678,7 +678,7 @@ def _refine(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, eval
         return x0, c0
     res = minimize(f, x0, method="Nelder-Mead", bounds=list(zip(lo, hi, strict=True)),
                    options={"maxfev": evals, "xatol": 1e-3, "fatol": 1e-5,
-                            "initial_simplex": _initial_simplex(x0, lo, hi)})
+                            "initial_simplex": initial_simplex(x0, lo, hi, _STEP)[0]})
     x = np.clip(res.x, lo, hi)
     c = f(x)
     return (x, c) if c <= c0 else (x0, c0)
@@ -686,16 +686,6 @@ def _refine(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, eval
 
 _INFEASIBLE = 1e6  # the descents' cost of a set with no feasible stabilizing gain
 _STEP = 0.2  # the initial simplex's edge [decades, or ζ]
-
-
-def _initial_simplex(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """x0 and x0 + step·e_i, clipped (x0 − step·e_i where the clip leaves x0), as
-    :func:`~qftsynth.neldermead.nelder_mead_batch` builds it."""
-    eye = np.eye(x0.size)
-    up = np.clip(x0 + _STEP * eye, lo, hi)
-    down = np.clip(x0 - _STEP * eye, lo, hi)
-    same = np.all(up == x0[None, :], axis=1)
-    return np.vstack([x0, np.where(same[:, None], down, up)])
 
 
 def _refine_all(prob: _Problem, starts: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,

@@ -32,9 +32,21 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["nelder_mead_batch"]
+__all__ = ["nelder_mead_batch", "initial_simplex"]
 
 _RHO, _CHI, _PSI, _SIGMA = 1.0, 2.0, 0.5, 0.5
+
+
+def initial_simplex(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, step: float
+                    ) -> np.ndarray:
+    """Each start's simplex, x0 and x0 + step·e_i clipped into the box (x0 − step·e_i
+    where the clip leaves x0 unchanged): (m, d) starts -> (m, d + 1, d)."""
+    x0 = np.atleast_2d(x0)
+    eye = np.eye(x0.shape[1])[None]
+    up = np.clip(x0[:, None, :] + step * eye, lo, hi)
+    down = np.clip(x0[:, None, :] - step * eye, lo, hi)
+    same = np.all(up == x0[:, None, :], axis=2)
+    return np.concatenate([x0[:, None, :], np.where(same[:, :, None], down, up)], axis=1)
 
 
 def nelder_mead_batch(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, lo: np.ndarray,
@@ -59,11 +71,7 @@ def nelder_mead_batch(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, lo:
     m, d = x0.shape
     if m == 0 or d == 0:
         return x0, (f(x0) if m else np.zeros(0)), m
-    eye = np.eye(d)
-    up = np.clip(x0[:, None, :] + step * eye[None], lo, hi)
-    down = np.clip(x0[:, None, :] - step * eye[None], lo, hi)
-    same = np.all(up == x0[:, None, :], axis=2)
-    sim = np.concatenate([x0[:, None, :], np.where(same[:, :, None], down, up)], axis=1)
+    sim = initial_simplex(x0, lo, hi, step)
     fs = f(sim.reshape(-1, d)).reshape(m, d + 1)
     nfev = np.full(m, d + 1)
     total = m * (d + 1)
