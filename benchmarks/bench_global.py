@@ -25,7 +25,9 @@ and options) with its Nelder–Mead refinements one start at a time by scipy
 cost call per step (``batched=True``, the default), each run twice in turn;
 printed: the wall seconds of each run, their ratio, the best seed (dB) of each
 and the cost evaluations of each (the same method: equal up to where a
-descent's last step stops at the evaluation limit).
+descent's last step stops at the evaluation limit); then the cost of one root
+set's exact cost evaluated alone and as one of a batch of 400 (the same 400
+random root sets of the box, ms per set), the reason for batching.
 """
 
 from __future__ import annotations
@@ -80,11 +82,12 @@ def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]
 def refine(names: list[str]) -> None:
     from dataclasses import replace
 
-    from qftsynth.globalstage import GlobalOptions, global_stage
+    from qftsynth.globalstage import GlobalOptions, _Problem, global_stage
+    from qftsynth.loopshape import Parametrization
     from qftsynth.synth import _root_range, nominal_check
 
     print(f"{'problem':34} {'scipy s':>15} {'batched s':>15} {'ratio':>6} "
-          f"{'best dB':>17} {'evals':>13}")
+          f"{'best dB':>17} {'evals':>13} {'ms/set alone':>12} {'in a batch':>10}")
     for name in names:
         problem = load(name)
         opts = SynthOptions()
@@ -105,10 +108,25 @@ def refine(names: list[str]) -> None:
                                             nominal=nominal)
                 times[batched].append(time.perf_counter() - t0)
         ratio = np.mean(times[False]) / np.mean(times[True])
+        sign = prep.signs[0]
+        param = Parametrization(st, sign)
+        lo, hi = param.bounds(*_root_range(problem), LoopShapeOptions().zeta)
+        roots = np.random.default_rng(3).uniform(lo[1:], hi[1:], size=(400, param.n - 1))
+        prob = _Problem(param, bnd, bnd.nominal_response, plant, opts.margin_db,
+                        opts.stability_shift * float(problem.design_omega.min()),
+                        nominal=nominal)
+        t0 = time.perf_counter()
+        for r in roots:
+            prob.costs(r[None, :])
+        alone = (time.perf_counter() - t0) / roots.shape[0] * 1e3
+        t0 = time.perf_counter()
+        prob.costs(roots)
+        batch = (time.perf_counter() - t0) / roots.shape[0] * 1e3
         print(f"{problem.name[:34]:34} {' '.join(f'{t:6.2f}' for t in times[False]):>15} "
               f"{' '.join(f'{t:6.2f}' for t in times[True]):>15} {ratio:6.2f} "
               f"{got[False].best_db:8.2f} {got[True].best_db:8.2f} "
-              f"{got[False].evaluations:6d} {got[True].evaluations:6d}", flush=True)
+              f"{got[False].evaluations:6d} {got[True].evaluations:6d} "
+              f"{alone:12.3f} {batch:10.3f}", flush=True)
 
 
 def main() -> int:

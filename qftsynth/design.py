@@ -161,7 +161,7 @@ def hand_design(problem: Any, hand: Any) -> Design:
     of that problem (in z at the problem's period for a sampled problem)."""
     if isinstance(hand, str):
         hand = problem.hand_design(hand)
-    period = problem.digital.period if getattr(problem, "digital", None) else None
+    period = problem.digital.period if problem.digital is not None else None
     return Design(hand.controller, hand.prefilter, problem=problem.name, name=hand.name,
                   sampling_period=period)
 

@@ -194,7 +194,7 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
     returned.
     """
     from .problem import HandDesign
-    from .synth import run_synthesis
+    from .synth import SynthOptions, run_synthesis
     from .wplane import nyquist_gain, zpk_w_to_z
 
     t = problem.digital.period
@@ -212,7 +212,8 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
         progress(f"digital controller at T = {t:g} s: synthesized on the w-plane equivalent "
                  "(until the check in z below, frequencies are ν = (2/T)·tan(ωT/2) and khf "
                  f"is K_w, |G(-1)| = K_w·(T/2)^{fold})")
-    res = run_synthesis(wp, options=options, progress=progress)
+    res = run_synthesis(wp, options=replace(options or SynthOptions(), step_responses=False),
+                        progress=progress)
     g = zpk_w_to_z(res.design.controller_zpk, t, fold)
     f = None if res.design.prefilter_zpk is None else zpk_w_to_z(res.design.prefilter_zpk, t)
     to_omega = _omega_mapper(t)

@@ -152,9 +152,9 @@ def expm_batch(a: np.ndarray) -> np.ndarray:
     """e^A of every matrix of the stack a (n, m, m): scaling and squaring with the
     degree-13 Padé approximant (Higham 2005, "The scaling and squaring method
     for the matrix exponential revisited", SIAM J. Matrix Anal. Appl. 26(4)),
-    vectorized over the stack (scipy.linalg.expm takes a stack but works matrix
-    by matrix: a millisecond each, the ZOH of thousands of plant samples' cost).
-    Matrices with the same number of squarings go together."""
+    vectorized over the stack (scipy.linalg.expm takes a stack but works matrix by
+    matrix; `python benchmarks/bench_sampled.py` compares the two). Matrices with
+    the same number of squarings go together."""
     a = np.asarray(a, float)
     n, m, _ = a.shape
     out = np.empty_like(a)

@@ -81,6 +81,9 @@ class SynthOptions:
         when the first certified G but no prefilter fitted it.
     polish : reshape G (and, where F of the given structure does not fit, G and F
         together) on the sampled closed loops after the bounds stage.
+    step_responses : simulate the returned design's family step responses (False:
+        the report has none; the digital synthesis checks its w-plane result again
+        in z, where a continuous simulation of the w-system means nothing).
     polish_margin_db, polish_tracking_margin_db : margins in the polish [dB] (the
         second is the room the G-alone polish leaves F).
     polish_rounds, polish_seconds : refinement rounds and the time budget of each
@@ -110,6 +113,7 @@ class SynthOptions:
     tracking_margin_db: float = 0.0
     retry_tracking_margin_db: float = 0.2
     polish: bool = True  # reshape G (and F) on the sampled closed loops themselves
+    step_responses: bool = True
     # each 0.001 dB of room costs fip_paper about 0.06 dB of khf (its spread binds
     # where the band is 0.36 dB wide); the dense refinement handles the rest
     polish_margin_db: float = 0.001
@@ -790,9 +794,10 @@ def _run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], No
         if structure is not prep.structures[-1]:
             say(f"structure {structure.describe()} not certified; trying a larger one")
     design, report, f_fit, pol = _finish(problem, prep, stage, opts, budget, timings, say)
-    t0 = time.perf_counter()  # the returned design's step responses, simulated once
-    report = with_step_responses(problem, design, report)
-    timings["verification"] += time.perf_counter() - t0
+    if opts.step_responses:
+        t0 = time.perf_counter()  # the returned design's step responses, simulated once
+        report = with_step_responses(problem, design, report)
+        timings["verification"] += time.perf_counter() - t0
     if pol is not None:
         solver_stats["polish_iterations"] = pol.iterations
     diagnosis = _diagnosis(prep, stage, report, budget, pol is not None)
@@ -1070,8 +1075,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
             return None
         pj = got[0]
         cand = Design(pj.zpk, pj.prefilter, problem=problem.name, name="synth")
-        rep = verify(problem, cand, time_domain=False, n_jobs=opts.n_jobs,
-                 box_search=False)
+        rep = verify(problem, cand, time_domain=False, n_jobs=opts.n_jobs, box_search=False)
         if not rep.certified:
             return None
         say(f"  G and F certified on {rep.n_plants} plants × {rep.omega.size} "
