@@ -602,8 +602,22 @@ class _Loader:
 
 
 def discretize(g: ZPK, period: float, method: str) -> ZPK:
-    """A continuous G(s) as G(z) at ``period`` by python-control's
-    ``sample_system`` (``tustin`` without prewarping, ``zoh``, ``matched``)."""
+    """A continuous G(s) as G(z) at ``period``: ``tustin`` (without prewarping) is
+    the bilinear substitution s = (2/T)(z − 1)/(z + 1), done root by root
+    (:func:`qftsynth.wplane.zpk_w_to_z`); ``zoh`` the exact ZOH equivalent
+    (:func:`qftsynth.sampled.zoh_rows`); ``matched`` python-control's
+    ``sample_system``. (python-control's Tustin goes through a state space, which
+    warns of ill-conditioning for coefficients spread over many decades.)"""
+    if method == "tustin":
+        from .wplane import zpk_w_to_z
+
+        return zpk_w_to_z(g, period)
+    if method == "zoh":
+        from .sampled import zoh_rows
+
+        num, den = g.num_den()
+        nz, dz = zoh_rows(num[None, :], den[None, :], period)
+        return ZPK.from_coeffs(nz[0], dz[0])
     import control
 
     sys = control.sample_system(g.to_control(), period, method=method)

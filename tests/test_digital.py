@@ -196,3 +196,16 @@ def test_synth_writes_a_certified_z_design_that_check_agrees_with(tmp_path, monk
     assert data["high_frequency_gain"] == pytest.approx(abs(g(np.array([-1.0 + 0j]))[0]),
                                                         rel=1e-9)
     assert main(["check", str(spec), "--design", str(out / "design.json")]) == 0
+
+
+@pytest.mark.parametrize("method", ["tustin", "zoh", "matched"])
+def test_discretize_methods_equal_python_control(method):
+    """spec.discretize against python-control's sample_system, on the toolbox_2
+    manual controller (coefficients over eight decades)."""
+    from qftsynth.spec import discretize
+    from qftsynth.tf import ZPK
+
+    g = ZPK.from_coeffs([3.0787e6, 3.5365e8, 3.8529e8], [1, 1528.8, 1.0636e6, 4.281e7])
+    ref = control.sample_system(g.to_control(), 1e-3, method=method)
+    z = np.exp(1j * np.array([0.3, 30.0, 300.0, 3000.0]) * 1e-3)
+    np.testing.assert_allclose(discretize(g, 1e-3, method)(z), ref(z), rtol=1e-9)
