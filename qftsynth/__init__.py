@@ -18,7 +18,8 @@ from .problem import (
     Spec,
     VerificationSampling,
 )
-from .spec import load_spec, loads_spec
+from .simulate import NonlinearPlant, Simulation, simulate
+from .spec import discretize, load_spec, loads_spec
 from .synth import Synthesis, SynthOptions, run_synthesis, synthesize
 from .templates import Templates, templates
 from .tf import ZPK
@@ -44,9 +45,11 @@ __all__ = [
     "PlantFamily",
     "PoleWorstCase",
     "PrefilterStructure",
+    "NonlinearPlant",
     "Problem",
     "QFTError",
     "Sampling",
+    "Simulation",
     "Spec",
     "SpecError",
     "SynthOptions",
@@ -55,9 +58,11 @@ __all__ = [
     "VerificationSampling",
     "ZPK",
     "bounds",
+    "discretize",
     "load_design",
     "load_spec",
     "loads_spec",
+    "simulate",
     "run_synthesis",
     "search_box",
     "synthesize",

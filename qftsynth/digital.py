@@ -120,6 +120,8 @@ def verify_digital(problem: Problem, design: Design, **kwargs):
     equivalent s = ln(z)/T: < 0 inside the unit circle)."""
     from .verify import verify
 
+    time_domain = kwargs.pop("time_domain", True)
+    keep = kwargs.get("keep_curves", 60)
     wp = w_problem(problem)
     omega = kwargs.pop("omega", None)
     if omega is not None:
@@ -137,8 +139,7 @@ def verify_digital(problem: Problem, design: Design, **kwargs):
     notes = list(rep.notes)
     notes.append(f"sampled-data loop at T = {t:g} s (pi/T = {math.pi / t:.6g} rad/s): "
                  "checked in the w-plane, closed-loop poles also found in z (max |z| "
-                 f"{float(np.max(zmax)):.6g}); step responses of the sampled loop are not "
-                 "simulated yet")
+                 f"{float(np.max(zmax)):.6g})")
     if np.any(z_unstable != w_unstable):
         notes.append(f"{int(np.sum(z_unstable != w_unstable))} plants whose stability the "
                      "z- and w-plane root tests judge differently (counted unstable)")
@@ -151,9 +152,89 @@ def verify_digital(problem: Problem, design: Design, **kwargs):
         box = _box_in_omega(box, to_omega)
     certified = all(c.passed for c in checks) and unstable.size == 0 and \
         (box is None or box.held)
-    return replace(rep, omega=to_omega(rep.omega), checks=checks, spread=spread, box=box,
-                   max_pole_real=sigma, n_unstable=int(unstable.size),
-                   unstable_indices=unstable, certified=certified, notes=tuple(notes))
+    out = replace(rep, omega=to_omega(rep.omega), checks=checks, spread=spread, box=box,
+                  max_pole_real=sigma, n_unstable=int(unstable.size),
+                  unstable_indices=unstable, certified=certified, notes=tuple(notes))
+    if time_domain:
+        out = with_hybrid_steps(problem, design, out, keep_curves=keep)
+    return out
+
+
+def closed_loop_dc(problem: Problem, values: np.ndarray, g: ZPK, f: ZPK | None) -> np.ndarray:
+    """y/r at z = 1 of each sampled closed loop F·G·P_d/(1 + G·P_d): the step
+    response's final value, exact (common (z − 1) factors of the numerator and
+    the characteristic polynomial cancelled first, e.g. a plant zero at s = 0
+    against an integrator of G)."""
+    nz, dz = sampled_plant(problem).polynomials(values)
+    gn, gd = g.num_den()
+    fz = f if f is not None else ZPK.constant(1.0)
+    fn, fd = fz.num_den()
+    char_a, char_b = polymul_rows(dz, gd), polymul_rows(nz, gn)
+    w = max(char_a.shape[1], char_b.shape[1])
+    char = np.pad(char_a, ((0, 0), (w - char_a.shape[1], 0))) + \
+        np.pad(char_b, ((0, 0), (w - char_b.shape[1], 0)))
+    num = polymul_rows(polymul_rows(nz, gn), fn)
+    den = polymul_rows(char, fd)
+    out = np.empty(values.shape[0])
+    for i in range(values.shape[0]):
+        a, b = np.trim_zeros(num[i], "f"), np.trim_zeros(den[i], "f")
+        for _ in range(b.size):
+            va, vb = np.sum(a), np.sum(b)
+            if abs(va) > 1e-9 * np.sum(np.abs(a)) or abs(vb) > 1e-9 * np.sum(np.abs(b)) \
+                    or a.size < 2 or b.size < 2:
+                break
+            a, b = np.polydiv(a, [1.0, -1.0])[0], np.polydiv(b, [1.0, -1.0])[0]
+        vb = np.sum(b)
+        out[i] = np.sum(a) / vb if vb != 0 else np.nan
+    return out
+
+
+def with_hybrid_steps(problem: Problem, design: Design, report, *, keep_curves: int = 60):
+    """``report`` with the family's step responses of the sampled-data loop (tracking
+    problems): the continuous plant output between the samples too, from
+    :func:`qftsynth.simulate.hybrid_steps` (exact per sub-step, the ZOH input
+    held), for the plants whose closed loop is stable; overshoot and settling of
+    the continuous output, and the overshoot the samples alone show."""
+    from .simulate import hybrid_steps
+    from .verify import StepSummary, _step_horizon
+
+    if report.step is not None or problem.tracking_spec is None:
+        return report
+    n = report.n_plants
+    unstable = np.asarray(report.unstable_indices, int)
+    stable = np.setdiff1d(np.arange(n), unstable)
+    if stable.size == 0:
+        return replace(report, notes=report.notes + (
+            "step responses skipped: every closed loop is unstable",))
+    nominal_index = report.nominal_index
+    order = np.concatenate([[nominal_index] if nominal_index in stable else [],
+                            stable[stable != nominal_index]]).astype(int)
+    t_end = _step_horizon(problem)
+    period = problem.digital.period
+    n_k = max(2, int(math.ceil(t_end / period - 1e-9)))
+    substeps = int(np.clip(math.ceil(2000 / n_k), 4, 20))
+    values = report.parameters[order]
+    g, f = design.controller_zpk, design.prefilter_zpk
+    final = closed_loop_dc(problem, values, g, f)
+    keep = min(keep_curves, order.size)
+    hs = hybrid_steps(problem, values, g, f, t_end, final, substeps=substeps, keep=keep)
+    nominal = order.size > 0 and order[0] == nominal_index
+    diff = hs.overshoot_pct - hs.overshoot_samples_pct
+    inter = float(np.nanmax(diff)) if np.any(np.isfinite(diff)) else math.nan
+    note = (f"sampled-data loop: window 0 … {t_end:.4g} s, {n_k} periods of T = {period:g} s, "
+            f"the continuous output on {substeps} points per period (exact between the "
+            f"samples); overshoot between the samples up to {inter:.3g} percentage points "
+            "above what the samples show")
+    step = StepSummary(
+        t=hs.t, overshoot_pct=hs.overshoot_pct, settling_time=hs.settling_time,
+        peak_u=hs.peak_u, u_end=hs.u_end, final=final, curves_y=hs.curves_y,
+        curves_u=hs.curves_u,
+        nominal_overshoot_pct=float(hs.overshoot_pct[0]) if nominal else math.nan,
+        nominal_settling_time=float(hs.settling_time[0]) if nominal else math.nan,
+        nominal_peak_u=float(hs.peak_u[0]) if nominal else math.nan,
+        u_bounded=bool(np.all(np.isfinite(hs.peak_u))), note=note,
+        overshoot_samples_pct=hs.overshoot_samples_pct)
+    return replace(report, step=step)
 
 
 def _omega_mapper(period: float):

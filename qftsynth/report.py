@@ -290,6 +290,10 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                   f"{np.nanmax(st.overshoot_pct):.2f} %, settling time up to "
                   f"{_t(float(np.nanmax(st.settling_time)))}, peak |u| up to "
                   f"{_u(float(np.nanmax(st.peak_u)))}"]
+        if st.overshoot_samples_pct is not None:
+            lines.append(f"- at the sampling instants alone: overshoot up to "
+                         f"{np.nanmax(st.overshoot_samples_pct):.2f} % (the rest is between "
+                         "the samples)")
         if st.u_bounded and np.any(np.abs(st.final) > 0):
             grow = np.abs(st.u_end) >= 0.999 * st.peak_u
             if np.mean(grow) > 0.5:

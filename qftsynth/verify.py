@@ -86,6 +86,9 @@ class StepSummary:
     nominal_peak_u: float
     u_bounded: bool
     note: str = ""
+    overshoot_samples_pct: np.ndarray | None = None
+    """Sampled-data loops: the overshoot seen at the sampling instants only
+    (``overshoot_pct`` is the continuous output's, between the samples too)."""
 
 
 @dataclass(frozen=True)
@@ -283,8 +286,8 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
         from .digital import verify_digital
 
         return verify_digital(problem, design, omega=omega, values=values, n_jobs=n_jobs,
-                              keep_curves=keep_curves, box_search=box_search,
-                              box_options=box_options)
+                              time_domain=time_domain, keep_curves=keep_curves,
+                              box_search=box_search, box_options=box_options)
     if box_search is None:
         box_search = values is None
     default_grid = omega is None

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lti import _leading_trim
 from .plant import PlantFamily, PlantResponse
 from .sampled import SampledPlant
 from .tf import ZPK, polymul_rows
@@ -182,7 +183,17 @@ class WPlant(PlantFamily):
 
     def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         nz, dz = self.sampled.polynomials(values)
-        nw, dw = bilinear_rows(nz, self.period), bilinear_rows(dz, self.period)
+        nw, dw = np.zeros_like(nz), np.zeros_like(dz)
+        # each row at its own degree: mapping a row padded with leading zeros would
+        # add a common factor (1 − wT/2) to its numerator and denominator, a root
+        # at w = 2/T (z = ∞) of every closed loop's characteristic polynomial
+        deg, _ = _leading_trim(dz)
+        width = dz.shape[1]
+        for d in np.unique(deg):
+            rows = np.flatnonzero(deg == d)
+            cut = width - 1 - int(d)
+            nw[rows, cut:] = bilinear_rows(nz[rows, cut:], self.period)
+            dw[rows, cut:] = bilinear_rows(dz[rows, cut:], self.period)
         if self.fold:
             nw = polymul_rows(nw, self._fold_poly())
             dw = np.pad(dw, ((0, 0), (self.fold, 0)))

@@ -209,3 +209,26 @@ def test_discretize_methods_equal_python_control(method):
     ref = control.sample_system(g.to_control(), 1e-3, method=method)
     z = np.exp(1j * np.array([0.3, 30.0, 300.0, 3000.0]) * 1e-3)
     np.testing.assert_allclose(discretize(g, 1e-3, method)(z), ref(z), rtol=1e-9)
+
+
+def test_w_and_z_stability_agree_on_a_family_of_mixed_degrees(tmp_path):
+    """An uncertain delay that can be zero gives ZOH equivalents of two degrees in one
+    family. Mapping a row padded with a leading zero to w would add the common
+    factor (1 − wT/2), a closed-loop root at w = 2/T, and judge stable loops
+    unstable (found by the simulator's tests); the reference is numpy's roots in z."""
+    spec = SPEC.replace('den = ["1", "a", "0"]', 'den = ["1", "a", "0"]\ndelay = "tau"')
+    spec = spec.replace("a = { min = 1.0, max = 3.0 }",
+                        "a = { min = 1.0, max = 3.0 }\ntau = { min = 0.0, max = 0.0137 }")
+    path = tmp_path / "mixed.toml"
+    path.write_text(spec)
+    problem = qs.load_spec(path)
+    d = _design(problem, "lead_z")
+    rep = qs.verify(problem, d, box_search=False, time_domain=False)
+    assert not any("judge differently" in n for n in rep.notes)
+    z = problem.loop_plant
+    nz, dz = z.polynomials(rep.parameters)
+    gn, gd = d.controller_zpk.num_den()
+    stable = [np.max(np.abs(np.roots(np.polyadd(np.polymul(a, gd), np.polymul(b, gn))))) < 1
+              for a, b in zip(dz, nz, strict=True)]
+    assert rep.n_unstable == len(stable) - sum(stable)
+    assert np.unique([np.flatnonzero(r)[0] for r in dz]).size >= 2  # degrees differ indeed
