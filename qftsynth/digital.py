@@ -7,8 +7,9 @@ frequency ω becomes ν = (2/T)·tan(ωT/2), and each spec keeps its weight,
 evaluated at ω(ν). The dense check, the stability test and the box search of
 the continuous tool then answer for z = e^{jωT} and |z| < 1; their frequencies
 are mapped back to ω, and every closed loop's poles are also found directly in
-z (the characteristic polynomial of the ZOH equivalent and G(z), numpy roots):
-a plant counts as stable only if both agree.
+z, as the eigenvalues of the closed loop in state space (:func:`z_poles_max_ss`);
+these decide a plant's stability (they keep their digits where a short period
+crowds the poles near z = 1, which the polynomial tests do not).
 
 Takes: Problem with ``digital``; Design with z-plane roots.
 Returns: continuous w-problems, w-designs, and Reports in ω.
@@ -101,14 +102,60 @@ def w_design(problem: Problem, design: Design) -> Design:
 def z_poles_max(problem: Problem, values: np.ndarray, g: ZPK) -> np.ndarray:
     """Largest |z| of each closed loop's poles, from the z-domain characteristic
     polynomial den_d·den_G + num_d·num_G (the ZOH equivalent's rows, numpy roots)."""
-    nz, dz = sampled_plant(problem).polynomials(values)
+    plant = sampled_plant(problem)
+    nz, dz = plant.polynomials(values)
     gn, gd = g.num_den()
     char_a = polymul_rows(dz, gd)
     char_b = polymul_rows(nz, gn)
     w = max(char_a.shape[1], char_b.shape[1])
     char = np.pad(char_a, ((0, 0), (w - char_a.shape[1], 0))) + \
         np.pad(char_b, ((0, 0), (w - char_b.shape[1], 0)))
+    # a plant with P(0) = 0 against an integrator of G (a pole at z = 1 exactly): the
+    # loop's common factor (z − 1) is cancelled, as the continuous check cancels s
+    if np.any(g.poles == 1.0):
+        cancel = np.flatnonzero(plant.zero_at_one(values))
+        for i in cancel:
+            q = np.polydiv(np.trim_zeros(char[i], "f"), [1.0, -1.0])[0]
+            char[i] = 0.0
+            char[i, w - q.size:] = q
     return np.array([np.max(np.abs(r)) if r.size else 0.0 for r in batched_roots(char)])
+
+
+def z_poles_max_ss(problem: Problem, values: np.ndarray, g: ZPK) -> np.ndarray:
+    """Largest |z| of each closed loop's poles, as eigenvalues of the closed loop in
+    state space: each plant's exact ZOH discretization (matrix exponential, its
+    delays as states), G(z) as a cascade of sections, the computation delay as
+    states. Better conditioned than the roots of the expanded characteristic
+    polynomial when T is short against the loop's time constants (every pole then
+    crowds near z = 1); the mode a plant zero at s = 0 cancels against an
+    integrator of G (an eigenvalue at z = 1) is left out, as the polynomial tests
+    cancel it."""
+    from .lti import _leading_trim
+    from .simulate import _closed_loop, _lift, _linear_rows, discrete_ss
+
+    d = problem.digital
+    num, den = problem.plant.polynomials(values)
+    delay = problem.plant.delays(values)
+    width = den.shape[1]
+    if num.shape[1] < width:
+        num = np.pad(num, ((0, 0), (width - num.shape[1], 0)))
+    deg, _ = _leading_trim(den)
+    g_ss = discrete_ss(g)
+    cancel = sampled_plant(problem).zero_at_one(values) & bool(np.any(g.poles == 1.0))
+    out = np.empty(values.shape[0])
+    for dd in np.unique(deg):
+        sel = np.flatnonzero(deg == dd)
+        cut = width - 1 - int(dd)
+        rows = _linear_rows(num[sel, cut:], den[sel, cut:], delay[sel], d.period,
+                            d.anti_aliasing)
+        a_bar, _, _ = _closed_loop(_lift(rows, 1), g_ss, None, d.computation_delay)
+        lam = np.linalg.eigvals(a_bar[:, :-1, :-1])  # without the step's constant state
+        for i, r in enumerate(sel):
+            ev = lam[i]
+            if cancel[r] and ev.size:
+                ev = np.delete(ev, np.argmin(np.abs(ev - 1.0)))
+            out[r] = float(np.max(np.abs(ev))) if ev.size else 0.0
+    return out
 
 
 def verify_digital(problem: Problem, design: Design, **kwargs):
@@ -129,27 +176,33 @@ def verify_digital(problem: Problem, design: Design, **kwargs):
     rep = verify(wp, w_design(problem, design), omega=omega, time_domain=False, **kwargs)
     t = problem.digital.period
     to_omega = _omega_mapper(t)
-    zmax = z_poles_max(problem, rep.parameters, design.controller_zpk)
+    # the z-plane test: the closed loop's eigenvalues in state space (accurate also
+    # where a short period crowds every pole near z = 1); the w-plane polynomial
+    # test of the continuous check is compared with it, and where they disagree
+    # the state-space test decides (its reference: high-precision roots, tests)
+    zmax = z_poles_max_ss(problem, rep.parameters, design.controller_zpk)
     with np.errstate(divide="ignore"):
         sigma = np.log(zmax) / t
     z_unstable = ~(zmax < 1.0 - 1e-12)
     w_unstable = np.zeros(rep.n_plants, bool)
     w_unstable[np.asarray(rep.unstable_indices, int)] = True
-    unstable = np.flatnonzero(z_unstable | w_unstable)
+    differ = np.flatnonzero(z_unstable != w_unstable)
+    unstable = np.flatnonzero(z_unstable)
     notes = list(rep.notes)
     notes.append(f"sampled-data loop at T = {t:g} s (pi/T = {math.pi / t:.6g} rad/s): "
-                 "checked in the w-plane, closed-loop poles also found in z (max |z| "
+                 "checked in the w-plane; closed-loop poles as eigenvalues in z (max |z| "
                  f"{float(np.max(zmax)):.6g})")
-    if np.any(z_unstable != w_unstable):
-        notes.append(f"{int(np.sum(z_unstable != w_unstable))} plants whose stability the "
-                     "z- and w-plane root tests judge differently (counted unstable)")
+    if differ.size:
+        notes.append(f"{differ.size} plants whose stability the w-plane polynomial test "
+                     "judges otherwise than the eigenvalues in z (the eigenvalues decide: "
+                     f"{int(np.sum(z_unstable[differ]))} of them unstable)")
     checks = tuple(replace(c, at_frequency=float(to_omega(c.at_frequency))) for c in rep.checks)
     spread = rep.spread
     if spread is not None:
         spread = {**spread, "at_frequency": float(to_omega(spread["at_frequency"]))}
     box = rep.box
     if box is not None:
-        box = _box_in_omega(box, to_omega)
+        box = _box_in_omega(box, to_omega, t, float(np.max(sigma)))
     certified = all(c.passed for c in checks) and unstable.size == 0 and \
         (box is None or box.held)
     out = replace(rep, omega=to_omega(rep.omega), checks=checks, spread=spread, box=box,
@@ -244,8 +297,19 @@ def _omega_mapper(period: float):
     return to_omega
 
 
-def _box_in_omega(box, to_omega):
-    """The box search's frequencies (found in ν) in ω."""
+def _s_of_w(p: complex, period: float) -> complex:
+    """The pole p found in w as the equivalent s = ln(z)/T, z = (1 + pT/2)/(1 − pT/2):
+    its real part is ln|z|/T (< 0 inside the unit circle)."""
+    a = 0.5 * period
+    if p == 1.0 / a:
+        return complex(math.inf)
+    z = (1.0 + a * p) / (1.0 - a * p)
+    return complex(np.log(z)) / period if z != 0 else complex(-math.inf)
+
+
+def _box_in_omega(box, to_omega, period: float, sampled_sigma: float):
+    """The box search's frequencies (found in ν) in ω, and its worst closed-loop pole
+    (found in w) as ln(z)/T, the measure the sampled check reports."""
     def local(ms):
         return tuple(replace(m, omega=float(to_omega(m.omega))) for m in ms)
 
@@ -258,6 +322,12 @@ def _box_in_omega(box, to_omega):
         out = replace(out, spread=replace(s, omega=float(to_omega(s.omega)),
                                           sampled_omega=float(to_omega(s.sampled_omega)),
                                           local_maxima=local(s.local_maxima)))
+    if box.poles is not None:
+        p = box.poles
+        s = _s_of_w(complex(p.pole), period)
+        out = replace(out, poles=replace(p, pole=s, max_real=max(s.real, 0.0) if p.max_real >= 0
+                                         else min(s.real, -1e-300),
+                                         sampled_max_real=sampled_sigma))
     return out
 
 

@@ -121,6 +121,20 @@ class SampledPlant(PlantFamily):
             dz = np.pad(dz, ((0, 0), (0, d)))  # times z^d
         return nz, dz
 
+    def zero_at_one(self, values: np.ndarray) -> np.ndarray:
+        """Per row: True when P_d has an exact zero at z = 1, i.e. P(0) = 0 (the
+        continuous numerator has a factor s, the denominator none). Then
+        P_d(1) = P(0)·A(0) = 0 exactly, a zero the rows hold only to rounding: the
+        w-plane and z-plane root tests use this to cancel it against an
+        integrator of G as the continuous check cancels s against s."""
+        from .lti import trailing_zeros
+
+        polys = self.continuous.polynomials(np.atleast_2d(np.asarray(values, float)))
+        if polys is None:
+            return np.zeros(np.atleast_2d(values).shape[0], bool)
+        num, den = polys
+        return (trailing_zeros(num) > 0) & (trailing_zeros(den) == 0)
+
     def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
                  ) -> PlantResponse:
         """P_d(e^{jωT}) for parameter rows ``values`` at ``omega`` [rad/s]."""

@@ -194,6 +194,9 @@ class WPlant(PlantFamily):
             cut = width - 1 - int(d)
             nw[rows, cut:] = bilinear_rows(nz[rows, cut:], self.period)
             dw[rows, cut:] = bilinear_rows(dz[rows, cut:], self.period)
+        # P(0) = 0: P_d(1) = 0 exactly, so the w-numerator's constant term is 0 (it
+        # holds only to rounding; the check cancels w against an integrator of G)
+        nw[self.sampled.zero_at_one(values), -1] = 0.0
         if self.fold:
             nw = polymul_rows(nw, self._fold_poly())
             dw = np.pad(dw, ((0, 0), (self.fold, 0)))

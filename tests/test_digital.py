@@ -10,6 +10,7 @@ sample_system for the ``discretize`` methods.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import control
@@ -232,3 +233,84 @@ def test_w_and_z_stability_agree_on_a_family_of_mixed_degrees(tmp_path):
               for a, b in zip(dz, nz, strict=True)]
     assert rep.n_unstable == len(stable) - sum(stable)
     assert np.unique([np.flatnonzero(r)[0] for r in dz]).size >= 2  # degrees differ indeed
+
+
+CORPUS = Path(__file__).resolve().parents[1] / "benchmarks" / "corpus"
+
+
+@pytest.mark.parametrize("name, certified", [("toolbox_ex12_digital_T1ms", True),
+                                             ("toolbox_ex12_digital_T10ms", False)])
+def test_published_discrete_designs(name, certified):
+    """The QFT Toolbox user's guide (Borghesani, Chait & Yaniv, Terasoft 2003),
+    Example 12 (demo qftex12.m): G(z) for T = 1 ms holds every spec; the T = 10 ms
+    G(z) misses the output-disturbance bound at the low end of the check grid for
+    k = 1, a = 5, b = 30 (a plant of the demo's own set). Reference for the miss:
+    |1/(1 + G(1)·P_d(1))| against the bound's DC value |0.02·2400/169|, by hand
+    (at z = 1 the ZOH equivalent equals P(0) = k/(ab))."""
+    problem = qs.load_spec(CORPUS / f"{name}.toml")
+    d = _design(problem, "manual")
+    rep = qs.verify(problem, d, time_domain=False)
+    assert rep.certified is certified
+    assert rep.n_unstable == 0
+    if not certified:
+        c = rep.check("output_disturbance")
+        g = d.controller_zpk
+        g1 = g.gain * np.prod(1 - g.zeros).real / np.prod(1 - g.poles).real
+        s_dc = 1.0 / (1.0 + g1 * 1.0 / (5 * 30))
+        want = 20 * np.log10(s_dc / (0.02 * 2400 / 169))
+        assert c.worst_excess_db == pytest.approx(want, abs=2e-3)  # 0.01 rad/s is nearly DC
+        assert c.at_frequency <= 0.011
+
+
+def test_state_space_poles_against_high_precision_roots():
+    """A period short against the loop's time constants crowds every closed-loop
+    pole near z = 1, where roots of the expanded polynomial lose their digits.
+    Reference: the exact ZOH equivalent of k/(s(s+a)) (Franklin, Powell &
+    Workman, Table of z-transforms: P_d = k[(aT − 1 + e^{−aT})z + (1 − e^{−aT} −
+    aT·e^{−aT})]/(a²(z − 1)(z − e^{−aT}))), the characteristic polynomial with
+    G(z), and its roots by mpmath at 60 digits."""
+    import mpmath as mp
+
+    from qftsynth.digital import z_poles_max_ss
+    from qftsynth.problem import DigitalLoop
+
+    mp.mp.dps = 60
+    t = 2e-5
+    problem = qs.loads_spec(SPEC.replace("period = 0.01", f"period = {t}").replace(
+        'check = { min = 0.05, max = 314.159, points = 400 }', ""))
+    problem = replace(problem, digital=DigitalLoop(t, 0))
+    g = qs.ZPK(40.0, [1 - 0.5 * t, 1 - 3.0 * t], [1 - 40.0 * t, 1 - 90.0 * t])  # slow lead
+    values = np.array([[1.0, 1.0], [4.0, 3.0], [2.0, 1.7]])
+    want = []
+    for k, a in values:
+        k, a, tt = mp.mpf(k), mp.mpf(a), mp.mpf(t)
+        e = mp.e ** (-a * tt)
+        pn = [k * (a * tt - 1 + e) / a ** 2, k * (1 - e - a * tt * e) / a ** 2]
+        pd = [mp.mpf(1), -(1 + e), e]
+        zn = [mp.mpf(1)]
+        for r in g.zeros.real:
+            zn = _mp_mul(zn, [mp.mpf(1), -mp.mpf(r)])
+        zd = [mp.mpf(1)]
+        for r in g.poles.real:
+            zd = _mp_mul(zd, [mp.mpf(1), -mp.mpf(r)])
+        zn = [mp.mpf(g.gain) * c for c in zn]
+        char = _mp_add(_mp_mul(pd, zd), _mp_mul(pn, zn))
+        want.append(max(abs(r) for r in mp.polyroots(char, maxsteps=500, extraprec=200)))
+    got = z_poles_max_ss(problem, values, g)
+    for w, x in zip(want, got, strict=True):
+        assert abs(float(1 - w) - (1 - x)) < 1e-6 * float(1 - w)  # 1 − |z| to 6 digits
+
+
+def _mp_mul(a, b):
+    out = [0] * (len(a) + len(b) - 1)
+    for i, x in enumerate(a):
+        for j, y in enumerate(b):
+            out[i + j] += x * y
+    return out
+
+
+def _mp_add(a, b):
+    n = max(len(a), len(b))
+    a = [0] * (n - len(a)) + list(a)
+    b = [0] * (n - len(b)) + list(b)
+    return [x + y for x, y in zip(a, b, strict=True)]
