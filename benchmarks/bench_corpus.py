@@ -49,12 +49,38 @@ WITHIN_DB = 0.5
 # ---------------------------------------------------------------------------
 
 def root_box(problem) -> tuple[float, float]:
-    return (float(problem.design_omega.min()) / 10 ** ROOT_DECADES,
-            float(problem.design_omega.max()) * 10 ** ROOT_DECADES)
+    """The synthesizer's root box; for a sampled problem in ν = (2/T)·tan(ωT/2),
+    where its roots are searched (the w-plane)."""
+    w = problem.design_omega
+    if problem.digital is not None:
+        from qftsynth.wplane import nu_of
+
+        w = nu_of(np.minimum(w, problem.digital.nyquist * (1 - 1e-4)), problem.digital.period)
+    return (float(w.min()) / 10 ** ROOT_DECADES, float(w.max()) * 10 ** ROOT_DECADES)
 
 
-def structure_of(zpk) -> dict:
-    """Counts of a controller's roots in the [controller] table's terms."""
+def as_searched(zpk, problem):
+    """A controller as the synthesizer searched it: a z-plane design in w (roots
+    at z = −1 dropped: they are the fold, w = ∞)."""
+    if problem.digital is None:
+        return zpk
+    from qftsynth.wplane import zpk_z_to_w
+
+    return zpk_z_to_w(zpk, problem.digital.period)
+
+
+def khf_db_of(zpk, problem) -> float:
+    """khf in dB: |G(−1)| for a z-plane design."""
+    if problem.digital is None:
+        return 20 * math.log10(abs(zpk.gain))
+    from qftsynth.wplane import nyquist_gain
+
+    return 20 * math.log10(nyquist_gain(zpk))
+
+
+def structure_of(zpk, digital: bool = False) -> dict:
+    """Counts of a controller's roots in the [controller] table's terms (integrators:
+    poles at s = 0, or at z = 1 for a z-plane design)."""
     def split(roots):
         r = np.asarray(roots, complex)
         pair = np.abs(r.imag) > 1e-9 * np.maximum(1.0, np.abs(r))
@@ -62,7 +88,7 @@ def structure_of(zpk) -> dict:
 
     zr, zc = split(zpk.zeros)
     pr, pc = split(zpk.poles)
-    origin = np.abs(pr) < 1e-12
+    origin = np.abs(pr - (1.0 if digital else 0.0)) < 1e-12
     return {"integrators": int(origin.sum()), "real_zeros": int(zr.size),
             "real_poles": int((~origin).sum()), "complex_zeros": int(zc.size) // 2,
             "complex_poles": int(pc.size) // 2}
@@ -119,16 +145,18 @@ def best_known(stem: str, problem, reference: dict) -> tuple[float | None, str]:
             and np.allclose(ref.get("root_box", [0, 0]), box, rtol=1e-9) \
             and not ref.get("gain_at_floor"):
         candidates.append((float(ref["khf_db"]), "reference"))
+    digital = problem.digital is not None
     for hand in problem.hand_designs:
         g = hand.controller
-        if structure_of(g) != wanted or not in_box(g, box) or \
+        if structure_of(g, digital) != wanted or not in_box(as_searched(g, problem), box) or \
                 (problem.controller.sign != "auto" and
                  int(np.sign(g.gain)) != int(problem.controller.sign)):
             continue
-        report = qs.verify(problem, qs.Design(g, hand.prefilter, problem=problem.name,
-                                              name=hand.name), time_domain=False)
+        report = qs.verify(problem, qs.Design(
+            g, hand.prefilter, problem=problem.name, name=hand.name,
+            sampling_period=problem.digital.period if digital else None), time_domain=False)
         if report.certified:
-            candidates.append((20 * math.log10(abs(g.gain)), f"hand:{hand.name}"))
+            candidates.append((khf_db_of(g, problem), f"hand:{hand.name}"))
     if not candidates:
         return None, ""
     return min(candidates)
@@ -155,7 +183,7 @@ def child(stem: str, jobs: int, time_limit: float, seed: int) -> dict:
     g = res.design.controller_zpk
     return {"certified": bool(res.certified), "khf_db": float(res.design.khf_db),
             "structure": res.structure.describe(),
-            "edge": edge_roots(g, root_box(problem)),
+            "edge": edge_roots(as_searched(g, problem), root_box(problem)),
             "controller": g.describe(), "wall_s": wall,
             "worst_db": max((c.worst_excess_db for c in res.report.checks), default=math.nan),
             "diagnosis": list(res.diagnosis), "timings": {k: float(v) for k, v in

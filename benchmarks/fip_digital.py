@@ -66,16 +66,22 @@ DEG = math.pi / 180
 # -- problems ---------------------------------------------------------------------
 
 def sampled_problem(base: qs.Problem, period: float, delay: int = 1,
-                    kappa: float = 1.0) -> qs.Problem:
+                    kappa: float = 1.0, stability: float | None = None,
+                    tracking: bool = True) -> qs.Problem:
     """``base`` with a digital loop at ``period``: design frequencies above π/T
     dropped, every band cut at π/T, the check grid to π/T; with ``kappa`` < 1 the
     tracking models time-scaled, α(s/κ) and β(s/κ), and the tracking band and
-    design frequencies scaled by κ."""
+    design frequencies scaled by κ; ``stability`` replaces the bound 1.2 on
+    |L/(1+L)|; ``tracking=False`` drops the tracking spec (and the prefilter)."""
     ny = math.pi / period
     specs = []
     for s in base.specs:
         lo, hi = s.band
         bound, lower = s.bound, s.lower
+        if s.kind == "tracking" and not tracking:
+            continue
+        if s.kind == "stability" and stability is not None:
+            bound = ZPK.constant(stability)
         if s.kind == "tracking" and kappa != 1.0:
             bound, lower = _time_scaled(bound, kappa), _time_scaled(lower, kappa)
             hi = hi * kappa
@@ -85,7 +91,9 @@ def sampled_problem(base: qs.Problem, period: float, delay: int = 1,
     w = w[w <= ny * (1 - 1e-9)]
     return dataclasses.replace(base, digital=qs.DigitalLoop(period, delay), specs=tuple(specs),
                                design_omega=w, check_omega=None, hand_designs=(),
-                               name=f"{base.name}-T{period * 1e3:g}ms")
+                               prefilter=base.prefilter if tracking else None,
+                               name=f"{base.name}-T{period * 1e3:g}ms-d{delay}-k{kappa:g}-M"
+                               f"{stability or 1.2:g}{'' if tracking else '-stability'}")
 
 
 def _time_scaled(m: ZPK | None, kappa: float) -> ZPK | None:
@@ -266,6 +274,133 @@ def step_run(problem, design, c, amp_deg=5.0, t_final=0.3):
                     plant=fip_plant(c, 0.0), saturation=V_MAX, quantization=ENCODER_STEP)
 
 
+def _period_row(base, cont: Design, t: float, delay: int, opts: SynthOptions) -> dict:
+    """One row of the sweep: (a) the continuous design by Tustin, checked sampled;
+    (b) a design synthesized at T."""
+    pt = sampled_problem(base, t, delay)
+    tus = Design(discretize(cont.controller_zpk, t, "tustin"),
+                 discretize(cont.prefilter_zpk, t, "tustin")
+                 if cont.prefilter_zpk is not None else None,
+                 problem=pt.name, name="tustin", sampling_period=t)
+    rep_a = qs.verify(pt, tus, time_domain=False)
+    worst_a = max([c.worst_excess_db for c in rep_a.checks if math.isfinite(c.worst_excess_db)]
+                  or [math.nan])
+    verdict_a = "certified" if rep_a.certified else (
+        f"fails ({rep_a.n_unstable} of {rep_a.n_plants} unstable)" if rep_a.n_unstable
+        else "fails")
+    ok_b, d, wall = _certifies(pt, opts)
+    khf = d.khf_db if d is not None else math.nan
+    wc = crossover(pt, d) if d is not None else math.nan
+    print(f"| {delay} | {t * 1e3:g} | {math.pi / t:.4g} | {verdict_a} | {_fmt(worst_a, '+.2f')} | "
+          f"{'certified' if ok_b else 'not certified'} | {_fmt(khf) if ok_b else '—'} | "
+          f"{_fmt(wc, '.4g') if ok_b else '—'} | {_fmt(wc * t, '.2f') if ok_b else '—'} | "
+          f"{wall:.0f} |", flush=True)
+    return {"T": t, "delay": delay, "a": rep_a.certified, "b": ok_b, "khf": khf, "wc": wc,
+            "design": d}
+
+
+# -- relaxing the specs ------------------------------------------------------------
+
+_CACHE: dict = {}
+_CACHE_PATH: Path | None = None
+
+
+def _certifies(problem: qs.Problem, opts: SynthOptions) -> tuple[bool, Design | None, float]:
+    """Synthesize: (certified, design or None, wall s). With ``--cache`` a result
+    found there is reused (its wall time is the one measured when it was made)."""
+    import pickle
+
+    key = problem.name
+    if key in _CACHE:
+        return _CACHE[key]
+    t = time.perf_counter()
+    try:
+        res = run_synthesis(problem, options=opts)
+        out = (bool(res.report.certified), res.design, time.perf_counter() - t)
+    except qs.QFTError as e:
+        print(f"  ({problem.name}: {e})", file=sys.stderr)
+        out = (False, None, time.perf_counter() - t)
+    _CACHE[key] = out
+    if _CACHE_PATH is not None:
+        _CACHE_PATH.write_bytes(pickle.dumps(_CACHE))
+    return out
+
+
+def relax(base: qs.Problem, period: float, delay: int, opts: SynthOptions, quick: bool):
+    """The paper's specs relaxed as little as needed to certify at ``period``, one
+    spec after the other: first the smallest stability bound M (|L/(1+L)| ≤ M, the
+    paper's 1.2) with which the stability spec alone certifies (bisection on
+    [1.2, 2.4]); then, with that M, the largest κ (tracking models α(s/κ), β(s/κ):
+    every step target 1/κ times slower) with which both certify (halving from 1
+    down to 1/64, then a bisection)."""
+    print(f"\n## Relaxed specs at the board's period T = {period * 1e3:g} ms, d = {delay}\n")
+    print("| step | stability bound M | κ | certified | \\|G(−1)\\| dB | wall s |")
+    print("|---|---|---|---|---|---|")
+
+    def attempt(**kw):
+        return _certifies(sampled_problem(base, period, delay, **kw), opts)
+
+    def row(step, m, k, ok, des, wall):
+        db = _fmt(des.khf_db) if ok else "—"
+        print(f"| {step} | {m:.3g} | {'—' if k is None else f'{k:.3g}'} | "
+              f"{'yes' if ok else 'no'} | {db} | {wall:.0f} |", flush=True)
+
+    lo, hi = 1.2, 2.4
+    ok, res, wall = attempt(stability=lo, tracking=False)
+    row("stability alone", lo, None, ok, res, wall)
+    if not ok:
+        ok, res, wall = attempt(stability=hi, tracking=False)
+        row("stability alone", hi, None, ok, res, wall)
+        if not ok:
+            print("no stability bound up to 2.4 certifies at the board's period")
+            return None
+        for _ in range(2 if quick else 4):
+            mid = 0.5 * (lo + hi)
+            ok, res, wall = attempt(stability=mid, tracking=False)
+            row("stability alone", mid, None, ok, res, wall)
+            if ok:
+                hi = mid
+            else:
+                lo = mid
+        m = hi
+    else:
+        m = lo
+    k_lo, k_hi, best = 0.0, 1.0, None
+    ok, res, wall = attempt(kappa=1.0, stability=m)
+    row("with tracking", m, 1.0, ok, res, wall)
+    if ok:
+        best = (1.0, res)
+    else:
+        for k in (0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625):
+            ok, res, wall = attempt(kappa=k, stability=m)
+            row("with tracking", m, k, ok, res, wall)
+            if ok:
+                k_lo, best = k, (k, res)
+                break
+            k_hi = k
+        if best is None:
+            print("no κ down to 1/64 certifies with that stability bound: the comparison below "
+                  "uses the design for stability alone (no prefilter)")
+            _, des, _ = attempt(stability=m, tracking=False)
+            return {"T": period, "design": des, "kappa": None, "stability": m,
+                    "problem": sampled_problem(base, period, delay, stability=m,
+                                               tracking=False)}
+        for _ in range(1 if quick else 2):
+            k = 0.5 * (k_lo + k_hi)
+            ok, res, wall = attempt(kappa=k, stability=m)
+            row("with tracking", m, k, ok, res, wall)
+            if ok:
+                k_lo, best = k, (k, res)
+            else:
+                k_hi = k
+    kappa, des = best
+    print(f"\nrelaxed specs that certify at T = {period * 1e3:g} ms: |L/(1+L)| ≤ {m:.3g} (the "
+          f"paper: 1.2) and the tracking models time-scaled by κ = {kappa:.3g} (step targets "
+          f"{1 / kappa:.3g}× slower: {40 / kappa:.0f} ms settling instead of 40 ms)")
+    return {"T": period, "design": des, "kappa": kappa, "stability": m,
+            "problem": sampled_problem(base, period, delay, kappa=kappa, stability=m)}
+
+
 # -- main -------------------------------------------------------------------------
 
 def _fmt(x, spec=".2f"):
@@ -277,100 +412,61 @@ def _fmt(x, spec=".2f"):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--periods", type=float, nargs="+",
-                    default=[1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2])
+                    default=[5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2])
     ap.add_argument("--board", type=float, default=1e-3, help="the board's period [s]")
-    ap.add_argument("--delay", type=int, default=1, help="computation delay [periods]")
+    ap.add_argument("--delays", type=int, nargs="+", default=[0, 1],
+                    help="computation delays of the sweep [periods]")
+    ap.add_argument("--delay", type=int, default=1,
+                    help="computation delay at the board [periods]")
     ap.add_argument("--time-limit", type=float, default=240.0, help="per synthesis [s]")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="keep every synthesis result in this file and reuse them")
     args = ap.parse_args(argv)
+    global _CACHE_PATH
+    if args.cache is not None:
+        import pickle
+
+        _CACHE_PATH = args.cache
+        if args.cache.exists():
+            _CACHE.update(pickle.loads(args.cache.read_bytes()))
     if args.quick:
-        args.periods = [5e-4, 2e-3]
+        args.periods = [1e-4, 1e-3]
+        args.delays = [0]
     t_start = time.perf_counter()
     base = qs.load_spec(ROOT / "examples" / "fip_paper.toml")
     opts = SynthOptions(time_limit=args.time_limit)
 
     print("# The flywheel pendulum as a digital loop\n")
-    t0 = time.perf_counter()
-    cont = run_synthesis(base, options=opts)
-    print(f"continuous design (examples/fip_paper.toml): khf {cont.design.khf_db:.2f} dB, "
-          f"certified {cont.report.certified}, crossover {crossover(base, cont.design):.4g} "
-          f"rad/s ({time.perf_counter() - t0:.0f} s)\n")
+    ok_c, cont_design, wall_c = _certifies(base, opts)
+    print(f"continuous design (examples/fip_paper.toml): khf {cont_design.khf_db:.2f} dB, "
+          f"certified {ok_c}, crossover {crossover(base, cont_design):.4g} rad/s "
+          f"({wall_c:.0f} s)\n")
 
-    print(f"## Sampling periods (computation delay {args.delay} period)\n")
-    print("| T [ms] | π/T [rad/s] | (a) Tustin of the continuous design | worst excess dB | "
+    print("## Sampling periods\n")
+    print("| d | T [ms] | π/T [rad/s] | (a) Tustin of the continuous design | worst excess dB | "
           "(b) synthesized at T | \\|G(−1)\\| dB | ω_c [rad/s] | ω_c·T | wall s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     sweep = []
-    for t in args.periods:
-        pt = sampled_problem(base, t, args.delay)
-        tus = Design(discretize(cont.design.controller_zpk, t, "tustin"),
-                     discretize(cont.design.prefilter_zpk, t, "tustin")
-                     if cont.design.prefilter_zpk is not None else None,
-                     problem=pt.name, name="tustin", sampling_period=t)
-        rep_a = qs.verify(pt, tus, time_domain=False)
-        worst_a = max([c.worst_excess_db for c in rep_a.checks if math.isfinite(c.worst_excess_db)]
-                      or [math.nan])
-        verdict_a = "certified" if rep_a.certified else (
-            f"fails ({rep_a.n_unstable} of {rep_a.n_plants} unstable)" if rep_a.n_unstable
-            else "fails")
-        t1 = time.perf_counter()
-        try:
-            res = run_synthesis(pt, options=opts)
-            d = res.design
-            ok_b = bool(res.report.certified)
-            khf = 20 * math.log10(nyquist_gain(d.controller_zpk))
-            wc = crossover(pt, d)
-        except qs.QFTError as e:
-            d, ok_b, khf, wc = None, False, math.nan, math.nan
-            print(f"  (synthesis at T = {t:g}: {e})", file=sys.stderr)
-        wall = time.perf_counter() - t1
-        sweep.append({"T": t, "a": rep_a.certified, "b": ok_b, "khf": khf, "wc": wc, "design": d})
-        print(f"| {t * 1e3:g} | {math.pi / t:.4g} | {verdict_a} | {_fmt(worst_a, '+.2f')} | "
-              f"{'certified' if ok_b else 'not certified'} | {_fmt(khf)} | {_fmt(wc, '.4g')} | "
-              f"{_fmt(wc * t, '.2f')} | {wall:.0f} |", flush=True)
-    ok = [s["T"] for s in sweep if s["b"]]
-    print(f"\nlongest period with a certified design for the paper's specs: "
-          f"{max(ok) * 1e3:g} ms" if ok else "\nno period of the sweep certifies the paper's specs")
+    for delay in args.delays:
+        for t in args.periods:
+            sweep.append(_period_row(base, cont_design, t, delay, opts))
+    for delay in args.delays:
+        ok = [s["T"] for s in sweep if s["b"] and s["delay"] == delay]
+        print(f"\nd = {delay}: longest period with a certified design for the paper's specs: "
+              + (f"{max(ok) * 1e3:g} ms" if ok else "none in the sweep"))
 
     # the board
     tb = args.board
-    board = next((s for s in sweep if math.isclose(s["T"], tb) and s["b"]), None)
-    kappa = 1.0
+    board = next((s for s in sweep if math.isclose(s["T"], tb) and s["b"] and
+                  s["delay"] == args.delay), None)
     if board is None:
-        print(f"\n## Relaxed specs at the board's period T = {tb * 1e3:g} ms\n")
-        print("| κ (step targets κ× slower… 1/κ) | certified | \\|G(−1)\\| dB |")
-        print("|---|---|---|")
-        lo, hi = 0.0, 1.0
-        best = None
-        for kk in ([0.5, 0.25, 0.125] if args.quick else [0.5, 0.25, 0.375, 0.125, 0.0625]):
-            if best is not None and kk <= lo:
-                continue
-            if kk >= hi:
-                continue
-            pk = sampled_problem(base, tb, args.delay, kk)
-            try:
-                res = run_synthesis(pk, options=opts)
-                okk = bool(res.report.certified)
-            except qs.QFTError:
-                res, okk = None, False
-            print(f"| {kk:g} | {'yes' if okk else 'no'} | "
-                  f"{_fmt(res.design.khf_db if res else math.nan)} |", flush=True)
-            if okk:
-                lo, best = kk, (kk, res)
-            else:
-                hi = kk
-        if best is None:
-            print("no relaxation tried certifies at the board's period")
+        board = relax(base, tb, args.delay, opts, args.quick)
+        if board is None:
             return 1
-        kappa, res = best
-        board = {"T": tb, "design": res.design, "problem": sampled_problem(base, tb, args.delay,
-                                                                           kappa)}
-        print(f"\nlargest κ certified: {kappa:g} (settling and rise targets {1 / kappa:g}× "
-              "the paper's)")
     else:
         board["problem"] = sampled_problem(base, tb, args.delay)
-
     pb = board["problem"]
     qft = _digital(board["design"], tb, "digital QFT")
     pid = pid_design(tb, pb)
@@ -406,35 +502,44 @@ def main(argv=None) -> int:
               f"{_fmt(st.overshoot_pct, '.1f')} | {_fmt(st.settling_time * 1e3, '.0f')} | "
               f"{st.peak_u:.1f} |", flush=True)
     if args.out:
-        _figures(args.out, sweep, sims, tb)
+        _figures(args.out, sweep, sims, tb, board if "kappa" in board else None)
     print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
     return 0
 
 
-def _figures(out: Path, sweep, sims, tb):
+def _figures(out: Path, sweep, sims, tb, board=None):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    t = np.array([s["T"] for s in sweep]) * 1e3
-    khf = np.array([s["khf"] for s in sweep])
-    okb = np.array([s["b"] for s in sweep])
-    ax.semilogx(t, khf, "-", color="0.6")
-    ax.semilogx(t[okb], khf[okb], "o", color="tab:green", label="synthesized at T: certified")
-    ax.semilogx(t[~okb], khf[~okb], "x", color="tab:red", ms=9,
-                label="synthesized at T: not certified")
-    for s in sweep:
-        if s["a"]:
-            ax.axvline(s["T"] * 1e3, color="tab:blue", alpha=0.15, lw=6)
+    fig, ax = plt.subplots(figsize=(8.5, 4.8))
+    colors = {0: "tab:green", 1: "tab:blue", 2: "tab:purple"}
+    ok_all = [s["khf"] for s in sweep if s["b"]]
+    floor = (min(ok_all) - 10) if ok_all else 0.0
+    for delay in sorted({s["delay"] for s in sweep}):
+        rows = [s for s in sweep if s["delay"] == delay]
+        t = np.array([s["T"] for s in rows]) * 1e3
+        okb = np.array([s["b"] for s in rows])
+        khf = np.array([s["khf"] for s in rows])
+        c = colors.get(delay, "0.3")
+        if okb.any():
+            ax.semilogx(t[okb], khf[okb], "o-", color=c,
+                        label=f"d = {delay}: synthesized at T, certified (|G(−1)|)")
+        if (~okb).any():
+            ax.semilogx(t[~okb], np.full((~okb).sum(), floor + 2 * delay), "x", color=c, ms=9,
+                        label=f"d = {delay}: no certified design found (time limit)")
+    if board is not None:
+        ax.semilogx([board["T"] * 1e3], [board["design"].khf_db], "*", color="tab:red", ms=14,
+                    label=f"board, relaxed specs (M = {board['stability']:.3g}, " + (
+                        f"κ = {board['kappa']:.3g})" if board["kappa"] else "no tracking)"))
     ax.set_xlabel("sampling period T [ms]")
     ax.set_ylabel("|G(−1)| [dB]")
-    ax.set_title("FIP, paper's specs: the digital designs by sampling period "
-                 "(blue bands: the continuous design, Tustin, certifies)", fontsize=9)
+    ax.set_title("FIP, the paper's specs: digital designs synthesized at each period "
+                 "(d: periods of computation delay)", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "fip_digital_periods.png", dpi=110)
     plt.close(fig)

@@ -159,9 +159,16 @@ def _clean(roots: list) -> np.ndarray:
 
 def nyquist_gain(g: ZPK) -> float:
     """|G(−1)| of a z-domain controller (CONTRACT §5's high_frequency_gain)."""
-    num, den = g.num_den_at(np.array([-1.0 + 0j]))
-    with np.errstate(divide="ignore"):
-        return float(np.abs(num[0] / den[0]))
+    at_z = np.abs(g.zeros + 1.0) <= _AT_MINUS_ONE
+    at_p = np.abs(g.poles + 1.0) <= _AT_MINUS_ONE
+    surplus = int(at_p.sum()) - int(at_z.sum())  # roots at z = −1 cancel pairwise
+    if surplus > 0:
+        return math.inf
+    if surplus < 0 or g.gain == 0:
+        return 0.0
+    rest = ZPK(g.gain, g.zeros[~at_z], g.poles[~at_p])
+    num, den = rest.num_den_at(np.array([-1.0 + 0j]))
+    return float(np.abs(num[0] / den[0]))
 
 
 class WPlant(PlantFamily):

@@ -65,7 +65,8 @@ def test_file_loads_cites_and_states_a_structure(path):
 def test_hand_design_evaluates(path, hand):
     problem = qs.load_spec(path)
     h = problem.hand_design(hand)
-    design = qs.Design(h.controller, h.prefilter, problem=problem.name, name=h.name)
+    design = qs.Design(h.controller, h.prefilter, problem=problem.name, name=h.name,
+                       sampling_period=problem.digital.period if problem.digital else None)
     omega = np.union1d(problem.check_omega[::10], problem.design_omega)
     values = problem.plant.nominal_values()[None, :]
     if problem.plant.uncertain:

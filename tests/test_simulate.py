@@ -270,3 +270,25 @@ def test_discrete_ss_realizes_g(tmp_path):
     got = np.array([(c @ np.linalg.solve(zz * np.eye(a.shape[0]) - a, b))[0, 0] + d for zz in z])
     want = g.gain * np.prod(z[:, None] - g.zeros, axis=1) / np.prod(z[:, None] - g.poles, axis=1)
     assert np.allclose(got, want, rtol=1e-10)
+
+
+def test_fip_nonlinear_model_linearizes_to_the_example():
+    """benchmarks/fip_digital.py's nonlinear pendulum (the paper's equations (5)-(6)
+    with sin θ₁, output −θ₁): its Jacobian at rest gives the example's nominal
+    P(jω) (examples/fip_paper.toml, written from the paper's transfer-function
+    formula) to rounding; and the state stays at rest when it starts there."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("fip_digital", root / "benchmarks" /
+                                                  "fip_digital.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    base = qs.load_spec(root / "examples" / "fip_paper.toml")
+    c = mod.fip_constants(base)
+    assert mod._check_sign(base, c) < 1e-6
+    plant = mod.fip_plant(c, 0.0)
+    assert np.all(plant.rhs(0.0, np.zeros(3), 0.0) == 0.0)
+    # gravity pulls a tilted rod further (the upright position is unstable)
+    assert plant.rhs(0.0, np.array([0.1, 0.0, 0.0]), 0.0)[1] > 0
