@@ -424,9 +424,14 @@ def _roll_off(bnd: Bounds, problem: Problem, structure: ControllerStructure,
                 while closed[i] and i != i0 and len(run) < n_phase:
                     run.append(i)
                     i = (i + direction) % n_phase
-            for i in run:
+            # (a contour closed all round the chart is met from both directions: each
+            # phase node once)
+            for i in dict.fromkeys(run):
                 iv = forb[j, i]
-                k = int(np.flatnonzero(np.isfinite(iv[:, 1]))[0])
+                finite = np.flatnonzero(np.isfinite(iv[:, 1]))
+                if finite.size == 0:  # already open upwards (the other sign's pass)
+                    continue
+                k = int(finite[0])
                 iv[k, 1] = np.inf  # the lowest closed interval, open upwards
                 iv[k + 1:] = np.nan
             changed = True

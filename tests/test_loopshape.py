@@ -8,6 +8,7 @@ certificate of the synthesized design).
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -28,6 +29,8 @@ from qftsynth.loopshape import (
 )
 from qftsynth.prefilter import fit_prefilter
 from qftsynth.synth import SynthOptions, _stability_poly, run_synthesis
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 @settings(max_examples=200, deadline=None)
@@ -610,3 +613,31 @@ def test_vector_of_inverts_to_zpk(n_int, rz, rp, cz, cp, seed):
     other = qs.ControllerStructure(integrators=n_int + 1, real_zeros=rz, real_poles=rp,
                                    complex_zeros=cz, complex_poles=cp)
     assert Parametrization.vector_of(other, param.to_zpk(x)) is None
+
+
+def test_roll_off_with_both_signs_on_one_contour():
+    """_roll_off opens the closed bound contours above the root box upwards, once per
+    controller sign. With ``sign = auto`` both signs can land on the same contour:
+    the second pass found its intervals already open and raised IndexError (seen on
+    the flywheel pendulum at T = 5 ms, benchmarks/fip_digital.py). Reference: the
+    rule itself, written out — every phase node of a closed contour above the box
+    ends with one interval, its lower end kept and open upwards."""
+    from qftsynth.synth import _roll_off, _root_range
+
+    problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
+    top = _root_range(problem)[1]
+    n_phase, k_max = 36, 3
+    omega = np.array([10.0, 10 * top])
+    forb = np.full((2, n_phase, k_max, 2), np.nan)
+    forb[1, :, 0] = [-5.0, 3.0]   # a contour closed all round the chart
+    forb[1, :, 1] = [6.0, 8.0]
+    bnd = qs.Bounds(omega=omega, phase_deg=np.linspace(-360, 0, n_phase, endpoint=False),
+                    forbidden=forb, spec_names=("stability",),
+                    spec_forbidden=forb[None], spec_active=np.ones((1, 2), bool),
+                    infeasible=(), nominal_response=np.array([1.0 + 0j, 1e-3 + 0j]),
+                    sampling="test", fine=(None, None))
+    out = _roll_off(bnd, problem, problem.controller, [1, -1])
+    assert np.all(out.forbidden[1, :, 0, 0] == -5.0)
+    assert np.all(np.isinf(out.forbidden[1, :, 0, 1]))
+    assert np.all(np.isnan(out.forbidden[1, :, 1:]))
+    assert np.array_equal(out.forbidden[0], bnd.forbidden[0], equal_nan=True)
