@@ -468,9 +468,18 @@ def main(argv=None) -> int:
     else:
         board["problem"] = sampled_problem(base, tb, args.delay)
     pb = board["problem"]
-    qft = _digital(board["design"], tb, "digital QFT")
+    m = board.get("stability", 1.2)
+    designs = [_digital(board["design"], tb, f"digital QFT (M = {m:.3g})")]
+    # the same synthesis with the widest stability bound the relaxation tried: a
+    # smaller margin buys a much lower |G(−1)| (the gain the encoder's steps meet)
+    if m < 2.4:
+        ok_w, wide, _ = _certifies(sampled_problem(base, tb, args.delay, stability=2.4,
+                                                   tracking=False), opts)
+        if ok_w:
+            designs.append(_digital(wide, tb, "digital QFT (M = 2.4)"))
     pid = pid_design(tb, pb)
     lqg, info = lqg_design(tb, pb, args.delay)
+    designs += [pid, lqg]
     c = fip_constants(base)
     print(f"\n## The nonlinear pendulum at T = {tb * 1e3:g} ms, d = {args.delay}, "
           f"|e_a| ≤ {V_MAX:g} V, encoder step {ENCODER_STEP / DEG:.3f}°\n")
@@ -478,31 +487,41 @@ def main(argv=None) -> int:
           f"largest relative difference {_check_sign(base, c):.2e}")
     print(f"LQR: regulator |z| max {info['regulator_poles_abs_max']:.4f}, observer |z| max "
           f"{info['observer_poles_abs_max']:.4f}\n")
+    print("Family: the linear sampled loop on the 5,126 verification plants (the board's "
+          f"spec: |L/(1+L)| ≤ {m:.3g}"
+          + (f", tracking time-scaled by κ = {board['kappa']:.3g})" if board.get("kappa")
+             else ", no tracking spec)")
+          + ". |G(−1)|·q: the size of the voltage step one encoder count causes at the "
+          "Nyquist frequency. Ripple: peak-to-peak e_a over the last 0.9 s of a 3 s catch "
+          "from 5°, with the encoder and with an ideal sensor.\n")
     rows = []
     sims = {}
-    for d in (qft, pid, lqg):
+    for d in designs:
         rep = qs.verify(pb, d, time_domain=False, box_search=False)
         ang = largest_caught(pb, d, c, steps=16 if not args.quick else 8)
         ok5, s5 = catches(pb, d, c, 5 * DEG)
         _, s5q = catches(pb, d, c, 5 * DEG, quant=False)
         st = step_run(pb, d, c)
         sims[d.name] = (s5, st)
-        rows.append((d.name, rep, ang, s5, s5q, st))
-    print("| controller | \\|G(−1)\\| dB | family (linear, sampled) | largest caught θ₁(0) | "
-          "peak \\|e_a\\| catching 5° [V] | ripple with encoder [V p-p] | without [V p-p] | "
-          "5° step: overshoot % | 5 % settling [ms] | peak \\|e_a\\| [V] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, rep, ang, s5, s5q, st in rows:
-        d = {"digital QFT": qft, pid.name: pid, lqg.name: lqg}[name]
-        fam = ("certified" if rep.certified else
-               f"{rep.n_unstable} of {rep.n_plants} unstable" if rep.n_unstable
-               else "stable, specs fail")
-        print(f"| {name} | {20 * math.log10(nyquist_gain(d.controller_zpk)):.1f} | {fam} | "
-              f"{ang:.1f}° | {s5.peak_u:.1f} | {s5.ripple_u(0.3):.3f} | {s5q.ripple_u(0.3):.2e} | "
+        rows.append((d, rep, ang, s5, s5q, st))
+    print("| controller | \\|G(−1)\\| dB | \\|G(−1)\\|·q [V] | family (linear, sampled loop) | "
+          "largest caught θ₁(0) | peak \\|e_a\\| catching 5° [V] | ripple, encoder "
+          "[V p-p] | ripple, ideal sensor [V p-p] | 5° step: overshoot % | 5 % settling [ms] "
+          "| peak \\|e_a\\| [V] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for d, rep, ang, s5, s5q, st in rows:
+        if rep.n_unstable:
+            fam = f"{rep.n_unstable} of {rep.n_plants} unstable"
+        else:  # the largest |L/(1+L)| over the family, from the stability row's excess
+            peak = m * 10 ** (rep.check("stability").worst_excess_db / 20)
+            fam = f"all {rep.n_plants} stable, max \\|L/(1+L)\\| {peak:.3g}"
+        g1 = nyquist_gain(d.controller_zpk)
+        print(f"| {d.name} | {20 * math.log10(g1):.1f} | {g1 * ENCODER_STEP:.3g} | {fam} | "
+              f"{ang:.1f}° | {s5.peak_u:.1f} | {s5.ripple_u(0.3):.3g} | {s5q.ripple_u(0.3):.2g} | "
               f"{_fmt(st.overshoot_pct, '.1f')} | {_fmt(st.settling_time * 1e3, '.0f')} | "
               f"{st.peak_u:.1f} |", flush=True)
     if args.out:
-        _figures(args.out, sweep, sims, tb, board if "kappa" in board else None)
+        _figures(args.out, sweep, sims, tb, board if "stability" in board else None)
     print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
     return 0
 

@@ -314,3 +314,30 @@ def _mp_add(a, b):
     a = [0] * (n - len(a)) + list(a)
     b = [0] * (n - len(b)) + list(b)
     return [x + y for x, y in zip(a, b, strict=True)]
+
+
+def test_fip_board_example():
+    """examples/fip_digital.toml: the pendulum at T = 1 ms with one period of delay.
+    The paper's PID (derivative filtered, Tustin) leaves closed loops of the family
+    unstable there; reference: the closed-loop poles of a few of those plants by
+    numpy roots of the z-domain characteristic polynomial (python-control's
+    sample_system for the ZOH equivalent)."""
+    problem = qs.load_spec(Path(__file__).resolve().parents[1] / "examples" / "fip_digital.toml")
+    assert problem.digital.period == 0.001 and problem.digital.computation_delay == 1
+    d = _design(problem, "paper_pid_tustin")
+    rep = qs.verify(problem, d, time_domain=False, box_search=False)
+    assert not rep.certified and rep.n_unstable > 0
+    t = problem.digital.period
+    g = control.tf(*d.controller_zpk.num_den(), t)
+    stable = np.setdiff1d(np.arange(rep.n_plants), rep.unstable_indices)
+    for i in list(rep.unstable_indices[:3]) + list(stable[:3]):
+        p = problem.plant.lti(rep.parameters[i])
+        loop = g * control.sample_system(p, t, "zoh") * control.tf([1], [1, 0], t)
+        den = np.polyadd(np.atleast_1d(np.squeeze(loop.den[0][0])),
+                         np.atleast_1d(np.squeeze(loop.num[0][0])))
+        roots = np.roots(den)
+        # the plant's zero at s = 0 (z = 1) cancels the PID's integrator: that mode
+        # is left out, as the check leaves it out
+        roots = np.delete(roots, np.argmin(np.abs(roots - 1.0)))
+        unstable = np.max(np.abs(roots)) >= 1
+        assert unstable == (i in set(rep.unstable_indices.tolist()))
