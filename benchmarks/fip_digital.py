@@ -382,6 +382,15 @@ def relax(base: qs.Problem, period: float, delay: int, opts: SynthOptions, quick
             print("no κ down to 1/64 certifies with that stability bound: the comparison below "
                   "uses the design for stability alone (no prefilter)")
             _, des, _ = attempt(stability=m, tracking=False)
+            for k in (1.0, 0.015625):  # why: the family's tracking spread with that G
+                pk = sampled_problem(base, period, delay, kappa=k, stability=m)
+                rep = qs.verify(pk, Design(des.controller_zpk, None, problem=pk.name, name="g",
+                                           sampling_period=period),
+                                time_domain=False, box_search=False)
+                print(f"  the stability-alone G against the tracking spec at κ = {k:g}: the "
+                      f"family's spread (F-independent) exceeds the allowed one by "
+                      f"{rep.spread['worst_db']:+.2f} dB at {rep.spread['at_frequency']:.3g} "
+                      "rad/s")
             return {"T": period, "design": des, "kappa": None, "stability": m,
                     "problem": sampled_problem(base, period, delay, stability=m,
                                                tracking=False)}
