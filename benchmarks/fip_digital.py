@@ -28,7 +28,7 @@ Every number printed is computed in the run. Usage::
                                      [--time-limit 240] [--out docs/figures] [--quick]
 
 ``--quick`` runs two periods and a coarse angle search (minutes, for a look).
-The full run takes about an hour on the 2-core development machine.
+The full run takes about 45 minutes on the 2-core development machine.
 
 Sources: the plant and its parameters are the paper's (§II); the voltage limit
 is the motor's nominal voltage, 30 V: the paper's motor constants (R_a 2.07 Ω,
@@ -67,12 +67,14 @@ DEG = math.pi / 180
 
 def sampled_problem(base: qs.Problem, period: float, delay: int = 1,
                     kappa: float = 1.0, stability: float | None = None,
-                    tracking: bool = True) -> qs.Problem:
+                    tracking: bool = True, larger: bool = False) -> qs.Problem:
     """``base`` with a digital loop at ``period``: design frequencies above π/T
     dropped, every band cut at π/T, the check grid to π/T; with ``kappa`` < 1 the
     tracking models time-scaled, α(s/κ) and β(s/κ), and the tracking band and
     design frequencies scaled by κ; ``stability`` replaces the bound 1.2 on
-    |L/(1+L)|; ``tracking=False`` drops the tracking spec (and the prefilter)."""
+    |L/(1+L)|; ``tracking=False`` drops the tracking spec (and the prefilter);
+    ``larger``: the controller gets one more real zero and one more real pole than
+    the paper's structure."""
     ny = math.pi / period
     specs = []
     for s in base.specs:
@@ -92,8 +94,13 @@ def sampled_problem(base: qs.Problem, period: float, delay: int = 1,
     return dataclasses.replace(base, digital=qs.DigitalLoop(period, delay), specs=tuple(specs),
                                design_omega=w, check_omega=None, hand_designs=(),
                                prefilter=base.prefilter if tracking else None,
+                               controller=dataclasses.replace(
+                                   base.controller, real_zeros=base.controller.real_zeros + 1,
+                                   real_poles=base.controller.real_poles + 1)
+                               if larger else base.controller,
                                name=f"{base.name}-T{period * 1e3:g}ms-d{delay}-k{kappa:g}-M"
-                               f"{stability or 1.2:g}{'' if tracking else '-stability'}")
+                               f"{stability or 1.2:g}{'' if tracking else '-stability'}"
+                               f"{'-larger' if larger else ''}")
 
 
 def _time_scaled(m: ZPK | None, kappa: float) -> ZPK | None:
@@ -379,8 +386,8 @@ def relax(base: qs.Problem, period: float, delay: int, opts: SynthOptions, quick
                 break
             k_hi = k
         if best is None:
-            print("no κ down to 1/64 certifies with that stability bound: the comparison below "
-                  "uses the design for stability alone (no prefilter)")
+            print("no κ down to 1/64 certifies with that stability bound and the paper's "
+                  "structure")
             _, des, _ = attempt(stability=m, tracking=False)
             for k in (1.0, 0.015625):  # why: the family's tracking spread with that G
                 pk = sampled_problem(base, period, delay, kappa=k, stability=m)
@@ -391,9 +398,23 @@ def relax(base: qs.Problem, period: float, delay: int, opts: SynthOptions, quick
                       f"family's spread (F-independent) exceeds the allowed one by "
                       f"{rep.spread['worst_db']:+.2f} dB at {rep.spread['at_frequency']:.3g} "
                       "rad/s")
-            return {"T": period, "design": des, "kappa": None, "stability": m,
-                    "problem": sampled_problem(base, period, delay, stability=m,
-                                               tracking=False)}
+            out = {"T": period, "design": des, "kappa": None, "stability": m,
+                   "problem": sampled_problem(base, period, delay, stability=m,
+                                              tracking=False)}
+            # one real zero and one real pole more: the tracking spec with the least
+            # relaxation tried first, then the widest stability bound
+            for mm, k in ((m, 0.25), (m, 0.0625), (2.4, 0.25), (2.4, 0.0625)):
+                ok, res, wall = attempt(kappa=k, stability=mm, larger=True)
+                row("with tracking, one zero and one pole more", mm, k, ok, res, wall)
+                if ok:
+                    out["tracking"] = {"design": res, "kappa": k, "stability": mm,
+                                       "problem": sampled_problem(base, period, delay, kappa=k,
+                                                                  stability=mm, larger=True)}
+                    print(f"\nwith one real zero and one real pole more than the paper's "
+                          f"structure: |L/(1+L)| ≤ {mm:.3g} and the step targets {1 / k:g}× "
+                          f"slower ({40 / k:.0f} ms settling) certify")
+                    break
+            return out
         for _ in range(1 if quick else 2):
             k = 0.5 * (k_lo + k_hi)
             ok, res, wall = attempt(kappa=k, stability=m)
@@ -486,6 +507,10 @@ def main(argv=None) -> int:
                                                    tracking=False), opts)
         if ok_w:
             designs.append(_digital(wide, tb, "digital QFT (M = 2.4)"))
+    trk = board.get("tracking")
+    if trk is not None:
+        designs.append(_digital(trk["design"], tb, f"digital QFT with tracking (M = "
+                                f"{trk['stability']:.3g}, κ = {trk['kappa']:.3g}, larger)"))
     pid = pid_design(tb, pb)
     lqg, info = lqg_design(tb, pb, args.delay)
     designs += [pid, lqg]
