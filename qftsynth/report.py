@@ -125,7 +125,7 @@ def disturbance_responses(problem: Problem, design: Design, report: Report, *,
     polynomial form or no kept loop is stable.
     """
     if problem.digital is not None:
-        return []  # (the sampled loop's time responses are not simulated yet)
+        return []  # (a sampled loop's disturbance responses: qftsynth.simulate)
     kinds = [k for k in _DISTURBANCES if any(s.kind == k for s in problem.specs)]
     if not kinds and not problem.has_tracking:
         kinds = ["output_disturbance"]
