@@ -308,6 +308,19 @@ def _period_row(base, cont: Design, t: float, delay: int, opts: SynthOptions) ->
 
 # -- relaxing the specs ------------------------------------------------------------
 
+def _bisect(test, good: float, bad: float, steps: int, found=None):
+    """``steps`` bisections between a value where ``test`` succeeds and one where it
+    fails; ``test(x) -> (ok, result)``. Returns (the last good value, its result)."""
+    for _ in range(steps):
+        mid = 0.5 * (good + bad)
+        ok, res = test(mid)
+        if ok:
+            good, found = mid, res
+        else:
+            bad = mid
+    return good, found
+
+
 _CACHE: dict = {}
 _CACHE_PATH: Path | None = None
 
@@ -361,15 +374,13 @@ def relax(base: qs.Problem, period: float, delay: int, opts: SynthOptions, quick
         if not ok:
             print("no stability bound up to 2.4 certifies at the board's period")
             return None
-        for _ in range(2 if quick else 4):
-            mid = 0.5 * (lo + hi)
-            ok, res, wall = attempt(stability=mid, tracking=False)
-            row("stability alone", mid, None, ok, res, wall)
-            if ok:
-                hi = mid
-            else:
-                lo = mid
-        m = hi
+        def stable_at(mm):
+            ok, res, wall = attempt(stability=mm, tracking=False)
+            row("stability alone", mm, None, ok, res, wall)
+            return ok, res
+
+        # certifies at hi, not at lo: the smallest bound that does
+        m, _ = _bisect(stable_at, good=hi, bad=lo, steps=2 if quick else 4)
     else:
         m = lo
     k_lo, k_hi, best = 0.0, 1.0, None
@@ -415,14 +426,14 @@ def relax(base: qs.Problem, period: float, delay: int, opts: SynthOptions, quick
                           f"slower ({40 / k:.0f} ms settling) certify")
                     break
             return out
-        for _ in range(1 if quick else 2):
-            k = 0.5 * (k_lo + k_hi)
+        def tracks_at(k):
             ok, res, wall = attempt(kappa=k, stability=m)
             row("with tracking", m, k, ok, res, wall)
-            if ok:
-                k_lo, best = k, (k, res)
-            else:
-                k_hi = k
+            return ok, res
+
+        # certifies at k_lo, not at k_hi: the largest κ that does
+        best = _bisect(tracks_at, good=k_lo, bad=k_hi, steps=1 if quick else 2,
+                       found=best[1])
     kappa, des = best
     print(f"\nrelaxed specs that certify at T = {period * 1e3:g} ms: |L/(1+L)| ≤ {m:.3g} (the "
           f"paper: 1.2) and the tracking models time-scaled by κ = {kappa:.3g} (step targets "
@@ -569,8 +580,6 @@ def _figures(out: Path, sweep, sims, tb, board=None):
     out.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8.5, 4.8))
     colors = {0: "tab:green", 1: "tab:blue", 2: "tab:purple"}
-    ok_all = [s["khf"] for s in sweep if s["b"]]
-    floor = (min(ok_all) - 10) if ok_all else 0.0
     for delay in sorted({s["delay"] for s in sweep}):
         rows = [s for s in sweep if s["delay"] == delay]
         t = np.array([s["T"] for s in rows]) * 1e3
@@ -580,9 +589,11 @@ def _figures(out: Path, sweep, sims, tb, board=None):
         if okb.any():
             ax.semilogx(t[okb], khf[okb], "o-", color=c,
                         label=f"d = {delay}: synthesized at T, certified (|G(−1)|)")
-        if (~okb).any():
-            ax.semilogx(t[~okb], np.full((~okb).sum(), floor + 2 * delay), "x", color=c, ms=9,
-                        label=f"d = {delay}: no certified design found (time limit)")
+        if (~okb).any():  # on the bottom edge: there is no |G(−1)| to show
+            ax.semilogx(t[~okb], np.full((~okb).sum(), 0.04 + 0.06 * delay), "x", color=c,
+                        ms=9, transform=ax.get_xaxis_transform(), clip_on=False,
+                        label=f"d = {delay}: no certified design found (time limit; "
+                        "drawn on the bottom edge)")
     if board is not None:
         ax.semilogx([board["T"] * 1e3], [board["design"].khf_db], "*", color="tab:red", ms=14,
                     label=f"board, relaxed specs (M = {board['stability']:.3g}, " + (

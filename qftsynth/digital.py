@@ -23,14 +23,13 @@ from dataclasses import replace
 import numpy as np
 
 from .design import Design
-from .lti import batched_roots
 from .problem import Problem, Spec
 from .sampled import SampledPlant
 from .tf import ZPK, polymul_rows
 from .wplane import WarpedWeight, WPlant, nu_of, omega_of, zpk_z_to_w
 
-__all__ = ["sampled_plant", "w_problem", "w_design", "verify_digital", "z_poles_max",
-           "synthesize_digital"]
+__all__ = ["sampled_plant", "w_problem", "w_design", "verify_digital",
+           "z_poles_max_ss", "synthesize_digital"]
 
 # the Nyquist frequency itself is ν = ∞: the w-problem checks this close below it
 _NYQUIST_SHARE = 1.0 - 1e-7
@@ -97,28 +96,6 @@ def w_design(problem: Problem, design: Design) -> Design:
     return Design(zpk_z_to_w(design.controller_zpk, t),
                   None if f is None else zpk_z_to_w(f, t), problem=design.problem,
                   name=design.name, extra=design.extra)
-
-
-def z_poles_max(problem: Problem, values: np.ndarray, g: ZPK) -> np.ndarray:
-    """Largest |z| of each closed loop's poles, from the z-domain characteristic
-    polynomial den_d·den_G + num_d·num_G (the ZOH equivalent's rows, numpy roots)."""
-    plant = sampled_plant(problem)
-    nz, dz = plant.polynomials(values)
-    gn, gd = g.num_den()
-    char_a = polymul_rows(dz, gd)
-    char_b = polymul_rows(nz, gn)
-    w = max(char_a.shape[1], char_b.shape[1])
-    char = np.pad(char_a, ((0, 0), (w - char_a.shape[1], 0))) + \
-        np.pad(char_b, ((0, 0), (w - char_b.shape[1], 0)))
-    # a plant with P(0) = 0 against an integrator of G (a pole at z = 1 exactly): the
-    # loop's common factor (z − 1) is cancelled, as the continuous check cancels s
-    if np.any(g.poles == 1.0):
-        cancel = np.flatnonzero(plant.zero_at_one(values))
-        for i in cancel:
-            q = np.polydiv(np.trim_zeros(char[i], "f"), [1.0, -1.0])[0]
-            char[i] = 0.0
-            char[i, w - q.size:] = q
-    return np.array([np.max(np.abs(r)) if r.size else 0.0 for r in batched_roots(char)])
 
 
 def z_poles_max_ss(problem: Problem, values: np.ndarray, g: ZPK) -> np.ndarray:

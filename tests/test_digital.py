@@ -299,6 +299,14 @@ def test_state_space_poles_against_high_precision_roots():
     got = z_poles_max_ss(problem, values, g)
     for w, x in zip(want, got, strict=True):
         assert abs(float(1 - w) - (1 - x)) < 1e-6 * float(1 - w)  # 1 − |z| to 6 digits
+    # the expanded polynomial's roots (numpy, double precision) do not: why the check
+    # uses the eigenvalues
+    nz, dz = problem.loop_plant.polynomials(values)
+    gn, gd = g.num_den()
+    poly = np.array([np.max(np.abs(np.roots(np.polyadd(np.polymul(a, gd), np.polymul(b, gn)))))
+                     for a, b in zip(dz, nz, strict=True)])
+    err = np.abs((1 - poly) - (1 - got)) / (1 - got)
+    assert np.max(err) > 1.0
 
 
 def _mp_mul(a, b):
