@@ -173,6 +173,9 @@ def _synth(args: argparse.Namespace) -> int:
     var = "z" if design.sampling_period is not None else "s"
     if design.extra.get("controller_found", True):
         print(f"{problem.name}: G({var}) = {design.controller_zpk.describe(var)}")
+    elif "closest" in design.extra:
+        print(f"{problem.name}: no controller of the structure meets the specs; the closest "
+              f"found (design.json): G({var}) = {design.controller_zpk.describe(var)}")
     else:
         print(f"{problem.name}: no controller found (design.json holds G = 1, the plant "
               "alone, verified as such)")

@@ -41,11 +41,11 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .bounds import Bounds, bracketing_nodes
+from .bounds import Bounds, _union_nan, bracketing_nodes
 from .closedloop import closed_loop_magnitudes
 from .loopshape import Parametrization
 from .lti import batched_roots
@@ -54,7 +54,7 @@ from .problem import ControllerStructure
 from .tf import polymul_rows
 
 __all__ = ["GlobalOptions", "Seed", "GlobalResult", "NominalCheck", "global_stage", "refine_seeds",
-           "lowest_gain",
+           "least_relaxation", "lowest_gain",
            "stable_gain_intervals", "stable_gain_pieces"]
 
 _LOG10_GAIN_RANGE = (-12.0, 20.0)  # the NLP's box on log10 |gain|
@@ -385,6 +385,11 @@ class NominalCheck:
     p0: np.ndarray
     limits: tuple[tuple[str, np.ndarray, np.ndarray], ...]
 
+    def relaxed(self, db: float) -> NominalCheck:
+        """The same check with every limit raised by ``db``."""
+        f = 10.0 ** (db / 20.0)
+        return replace(self, limits=tuple((k, u * f, a) for k, u, a in self.limits))
+
     def holds(self, param: Parametrization, roots: np.ndarray, log10_gain: np.ndarray
               ) -> np.ndarray:
         """Per root set (rows) at its gain: every spec held (ratio <= 1 + 1e-9)."""
@@ -424,6 +429,12 @@ class _Problem:
         phase = np.rad2deg(np.angle(l1))
         iv = _phase_intervals(self.bnd, phase)  # (n, f, 2k, 2) in |L0| dB
         m = self.margin_db
+        if m < 0:  # a relaxation shrinks the union of the intervals, not each one
+            n, f, k2, _ = iv.shape
+            iv = _union_nan(iv[..., 0].reshape(-1, k2).copy(),
+                            iv[..., 1].reshape(-1, k2).copy(), k2).reshape(n, f, k2, 2)
+            gone = iv[..., 1] - iv[..., 0] <= -2.0 * m
+            iv[gone] = np.nan
         lo = (iv[..., 0] - m - mag1[:, :, None]) / 20.0
         hi = (iv[..., 1] + m - mag1[:, :, None]) / 20.0
         bad = ~np.isfinite(mag1)  # a loop with a zero or a pole on a design frequency
@@ -810,3 +821,46 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
                  f"stabilizing gain), {len(seeds)} seeds, best {result.best_db:.2f} dB "
                  f"({result.seconds:.1f} s)")
     return result
+
+
+def least_relaxation(structure: ControllerStructure, signs: list[int], bnd: Bounds,
+                     plant: tuple[np.ndarray, np.ndarray, int] | None,
+                     root_range: tuple[float, float], options: GlobalOptions | None = None, *,
+                     zeta: tuple[float, float] = (0.1, 1.5), shift: float = 0.0,
+                     nominal: NominalCheck | None = None, tol_db: float = 0.05,
+                     max_db: float = 64.0) -> tuple[float, GlobalResult] | None:
+    """The least relaxation of the bounds at which the screen finds a root set of
+    ``structure`` with a feasible stabilizing gain.
+
+    Relaxed by δ dB, every forbidden interval of |L0| shrinks by δ at both ends
+    (the screen's margin is −δ) and every limit of the nominal dense check rises
+    by δ. δ is found by doubling from 1 dB (up to ``max_db``), then bisection to
+    ``tol_db``. The screen samples the box, so δ is an upper bound on what the
+    structure needs, not a proof that less cannot do: it says how far from the
+    specs the closest controller of the structure the search can find is.
+
+    Returns (δ [dB], the global stage at δ: its seeds are that closest
+    controller), or None when even ``max_db`` finds none.
+    """
+    opts = options or GlobalOptions()
+
+    def screen(db: float) -> GlobalResult:
+        return global_stage(structure, signs, bnd, plant, root_range,
+                            replace(opts, margin_db=-db), zeta=zeta, shift=shift,
+                            nominal=None if nominal is None else nominal.relaxed(db))
+
+    lo, hi = 0.0, 1.0
+    found = screen(hi)
+    while not found.seeds:
+        if hi >= max_db:
+            return None
+        lo, hi = hi, min(2.0 * hi, max_db)
+        found = screen(hi)
+    while hi - lo > tol_db:
+        mid = 0.5 * (lo + hi)
+        got = screen(mid)
+        if got.seeds:
+            hi, found = mid, got
+        else:
+            lo = mid
+    return hi, found

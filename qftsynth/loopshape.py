@@ -33,7 +33,7 @@ from functools import cached_property
 import numpy as np
 
 from .bounds import Bounds
-from .problem import ControllerStructure
+from .problem import ROOT_DECADES, ControllerStructure
 from .tf import ZPK
 
 __all__ = [
@@ -82,7 +82,7 @@ class LoopShapeOptions:
     margin_db: float = 0.05
     n_starts: int = 8
     seed: int = 0
-    root_decades: float = 2.0
+    root_decades: float = ROOT_DECADES
     zeta: tuple[float, float] = (0.1, 1.5)
     max_iter: int = 1500
     first_iter: int = 700
@@ -619,7 +619,9 @@ def _nominal_stable(g: ZPK, pn: np.ndarray, pd: np.ndarray) -> bool:
 def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[BoundField],
                p0: np.ndarray, stability_polys: list[tuple[np.ndarray, np.ndarray, int]],
                options: LoopShapeOptions, *, warm: list[tuple[int, np.ndarray]] = (),
-               w_range: tuple[float, float] | None = None, progress=None) -> list[Candidate]:
+               w_range: tuple[float, float] | None = None,
+               root_range: tuple[float, float] | None = None,
+               progress=None) -> list[Candidate]:
     """Solve the loop-shaping NLP from several starts.
 
     Parameters
@@ -633,7 +635,9 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
         stable (the nominal first); ``cancel`` is the count of s factors
         cancelled in L.
     warm : (sign, x) warm starts, tried first.
-    w_range : (ω_lo, ω_hi) widened by ``options.root_decades`` for the roots.
+    w_range : (ω_lo, ω_hi) of the design frequencies: widened by
+        ``options.root_decades`` for the roots (unless ``root_range`` is given).
+    root_range : (ω_lo, ω_hi), the box of every root magnitude [rad/s].
     progress : callable(str), optional
 
     Returns
@@ -643,8 +647,11 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
     omega = np.array([f.omega for f in fields])
     p0_db = 20 * np.log10(np.abs(p0))
     p0_deg = np.rad2deg(np.unwrap(np.angle(p0)))
-    w_lo = (w_range[0] if w_range else omega.min()) / 10 ** options.root_decades
-    w_hi = (w_range[1] if w_range else omega.max()) * 10 ** options.root_decades
+    if root_range is not None:
+        w_lo, w_hi = root_range
+    else:
+        w_lo = (w_range[0] if w_range else omega.min()) / 10 ** options.root_decades
+        w_hi = (w_range[1] if w_range else omega.max()) * 10 ** options.root_decades
     rng = np.random.default_rng(options.seed)
     base = Parametrization(structure, 1)
     lbx, ubx = base.bounds(w_lo, w_hi, options.zeta)

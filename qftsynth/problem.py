@@ -228,6 +228,11 @@ class VerificationSampling:
         return k
 
 
+# the default controller root box: the design frequencies widened by this many
+# decades on either side (``[controller] root_range`` replaces it)
+ROOT_DECADES = 2.0
+
+
 @dataclass(frozen=True)
 class ControllerStructure:
     """Pole-zero structure the synthesizer searches (``[controller]``)."""
@@ -239,8 +244,20 @@ class ControllerStructure:
     complex_poles: int = 0
     sign: int | str = "auto"
     max_order: int | None = None
+    # (ω_lo, ω_hi) [rad/s]: the box of every root magnitude; None: the default,
+    # the design frequencies widened by ROOT_DECADES on each side
+    root_range: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.root_range is not None:
+            rr = self.root_range
+            ok = isinstance(rr, (tuple, list)) and len(rr) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in rr)
+            if not ok or not 0 < rr[0] < rr[1]:
+                raise SpecError(f"root_range must be [lo, hi] with 0 < lo < hi (rad/s), got "
+                                f"{rr!r}", table="controller", key="root_range")
+            object.__setattr__(self, "root_range", (float(rr[0]), float(rr[1])))
         for name in ("integrators", "real_zeros", "real_poles", "complex_zeros",
                      "complex_poles"):
             v = getattr(self, name)
@@ -464,6 +481,10 @@ class Problem:
             raise SpecError("digital must be a DigitalLoop", table="sampling")
         if digital is not None:
             _below_nyquist(design, digital, "frequencies", "design")
+            if self.controller.root_range is not None:
+                raise SpecError("root_range is for continuous controllers (a sampled "
+                                "controller's roots are z-plane roots, inside the unit "
+                                "circle)", table="controller", key="root_range")
         if self.check_omega is None:
             top = np.log10(design[-1]) + 1
             if digital is not None:  # up to the Nyquist frequency itself
@@ -502,6 +523,16 @@ class Problem:
         """The plant as the controller sees it: ``plant`` itself, or for a
         sampled-data problem its ZOH equivalent P_d (responses at z = e^{jωT})."""
         return self._loop_plant
+
+    @property
+    def root_range(self) -> tuple[float, float]:
+        """The box of every controller root magnitude (ω_lo, ω_hi) [rad/s]:
+        ``controller.root_range``, or the design frequencies widened by
+        ROOT_DECADES on either side (khf comparisons hold only within one box)."""
+        if self.controller.root_range is not None:
+            return self.controller.root_range
+        widen = 10.0 ** ROOT_DECADES
+        return float(self.design_omega.min()) / widen, float(self.design_omega.max()) * widen
 
     @property
     def has_tracking(self) -> bool:

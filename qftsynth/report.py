@@ -16,10 +16,9 @@ import numpy as np
 from .bounds import Bounds
 from .closedloop import PADE_ORDER
 from .design import Design, _jsonable, hand_design
-from .loopshape import LoopShapeOptions
 from .lti import pade_coefficients, step_batch, trailing_zeros
 from .prefilter import admissible_band
-from .problem import PrefilterStructure, Problem
+from .problem import ROOT_DECADES, PrefilterStructure, Problem
 from .templates import Templates, plant_samples
 from .tf import polymul_rows
 from .verify import Report
@@ -446,12 +445,13 @@ def write_bounds(out: Path, problem: Problem, bounds: Bounds, templates: Templat
     return paths
 
 
-def root_range_notes(problem: Problem, g) -> list[str]:
-    """Notes on controller roots at the ends of the search range: the design
-    frequencies widened by ``LoopShapeOptions.root_decades`` on either side."""
-    widen = 10.0 ** LoopShapeOptions.root_decades
-    w_lo = problem.design_omega.min() / widen
-    w_hi = problem.design_omega.max() * widen
+def root_range_notes(problem: Problem, g, root_range: tuple[float, float] | None = None
+                     ) -> list[str]:
+    """Notes on controller roots at the ends of the search range (``root_range``,
+    default the problem's root box)."""
+    if problem.digital is not None:  # z-plane roots: no box in rad/s
+        return []
+    w_lo, w_hi = root_range or problem.root_range
     notes = []
     for what, roots in (("zero", g.zeros), ("pole", g.poles)):
         for r in np.abs(np.asarray(roots, complex)):
@@ -491,7 +491,10 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
     if "polish_iterations" in result.solver:
         sections.append("- polished on the sampled closed loops: IPOPT iterations "
                         f"{result.solver['polish_iterations']}")
-    sections += [f"- {note}" for note in root_range_notes(problem, design.controller_zpk)]
+    box = design.extra.get("root_range")
+    sections += [f"- {note}" for note in
+                 root_range_notes(problem, design.controller_zpk,
+                                  tuple(box) if problem.digital is None and box else None)]
     rep = result.report
     if design.prefilter_zpk is not None and rep.spread is not None:
         # of the final F in the band the final G leaves, on the check grid
@@ -599,6 +602,16 @@ def _search_lines(problem: Problem, result) -> list[str]:
                      "with a feasible stabilizing gain"
                      + (f", best {best:.2f} dB" if best is not None and
                         math.isfinite(best) else ""))
+    box, default = extra.get("root_range"), extra.get("root_range_default")
+    if box and problem.digital is None:
+        if problem.controller.root_range:
+            how = "given as [controller] root_range"
+        elif default:
+            how = ("widened a decade at each end: no controller met the bounds with its "
+                   f"roots in the default [{default[0]:.4g}, {default[1]:.4g}] rad/s")
+        else:
+            how = f"the design frequencies widened {10 ** ROOT_DECADES:g}× on either side"
+        lines.append(f"- controller root box: [{box[0]:.4g}, {box[1]:.4g}] rad/s ({how})")
     per_round = [r.get("starts", 0) for r in result.rounds]
     lines.append(f"- NLP starts: {result.solver.get('starts', 0)} in {len(per_round)} bound "
                  f"round{'s' if len(per_round) != 1 else ''}"

@@ -70,7 +70,7 @@ _SPEC_REQUIRED = {
     "control_effort": ("bound",),
 }
 _CONTROLLER_KEYS = {"integrators", "real_zeros", "real_poles", "complex_zeros",
-                    "complex_poles", "sign", "max_order"}
+                    "complex_poles", "sign", "max_order", "root_range"}
 _PREFILTER_KEYS = {"real_zeros", "real_poles", "complex_zeros", "complex_poles"}
 _HAND_KEYS = {"name", "controller", "prefilter", "discretize"}
 _TF_COEFF_KEYS = {"num", "den"}
@@ -474,6 +474,18 @@ class _Loader:
             if sign not in ("auto", 1, -1) or isinstance(sign, bool):
                 raise self.err(f"must be \"auto\", 1 or -1, got {sign!r}", "controller", "sign")
             kwargs["sign"] = sign
+        if "root_range" in t:
+            rr = t["root_range"]
+            if not isinstance(rr, list) or len(rr) != 2:
+                got = (f"{len(rr)} entr{'y' if len(rr) == 1 else 'ies'}" if isinstance(rr, list)
+                       else _kind(rr))
+                raise self.err(f"expected [lo, hi] in rad/s, got {got}", "controller",
+                               "root_range")
+            lo, hi = (self.number(v, "controller", "root_range", positive=True) for v in rr)
+            if lo >= hi:
+                raise self.err(f"root_range [{lo:g}, {hi:g}] needs lo < hi", "controller",
+                               "root_range")
+            kwargs["root_range"] = (float(lo), float(hi))
         try:
             return ControllerStructure(**kwargs)
         except SpecError as exc:

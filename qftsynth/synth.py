@@ -23,9 +23,23 @@ import numpy as np
 
 from .bounds import Bounds
 from .bounds import bounds as compute_bounds
-from .closedloop import SPEC_KEY
+from .closedloop import (
+    SPEC_KEY,
+    closed_loop_magnitudes,
+    closed_loop_poles,
+    largest_real_part,
+    spec_excess,
+    spec_keys,
+)
 from .design import Design
-from .globalstage import GlobalOptions, GlobalResult, NominalCheck, global_stage, refine_seeds
+from .globalstage import (
+    GlobalOptions,
+    GlobalResult,
+    NominalCheck,
+    global_stage,
+    least_relaxation,
+    refine_seeds,
+)
 from .loopshape import (
     Candidate,
     DCParametrization,
@@ -94,6 +108,9 @@ class SynthOptions:
     polish_handover_db : a bounds-stage G that fails by less than this (no
         unstable loop) is refined by the polish directly.
     stability_shift : closed-loop poles left of −shift·(lowest design frequency).
+    widen_root_decades : when no controller of the structure meets the bounds with
+        its roots in the default root box, the search runs again in a box this many
+        decades wider at each end (0: never; a ``[controller] root_range`` is kept).
     """
 
     seed: int = 0
@@ -129,6 +146,7 @@ class SynthOptions:
     # first G fails by 4.7 dB there and the polish certifies it in 4 rounds
     polish_handover_db: float = 6.0
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
+    widen_root_decades: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -267,7 +285,10 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     A tracking problem is first shaped on its own tracking band; if the prefilter
     then cannot fit (the band left by G is too thin somewhere), G is shaped again
     on a band narrowed by ``retry_tracking_margin_db`` and the better certified
-    result is returned.
+    result is returned. When no controller of the structure meets the bounds with
+    its roots in the default root box, the search runs once more in a box
+    ``widen_root_decades`` wider at each end; design.json then records both boxes
+    (``root_range``, ``root_range_default``).
     """
     if problem.digital is not None:  # G(z) on the w-plane equivalent, checked again in z
         from .digital import synthesize_digital
@@ -275,15 +296,157 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
         return synthesize_digital(problem, options, progress)
     opts = options or SynthOptions()
     budget = _Budget(opts.time_limit)
-    first = _run_once(problem, opts, progress, budget)
+    say = progress or (lambda s: None)
+    result = _passes(problem, opts, say, budget)
+    if result.design.extra.get("controller_found", True) or not result.rounds:
+        return result
+    d = opts.widen_root_decades
+    if d <= 0 or problem.controller.root_range is not None or budget.spent("wider root box"):
+        return _closest(problem, result, opts, say, budget)
+    # no controller of the structure meets the bounds with its roots in the default
+    # box: a loop that needs a root beyond it (the maglev's lead must reach past
+    # 100·ω_max to cross over where its tracking spread at 0.1 rad/s asks) gets
+    # one more search in a box a decade wider at each end, said as such
+    lo, hi = problem.root_range
+    wide = (lo / 10 ** d, hi * 10 ** d)
+    say(f"no controller with its roots in [{lo:.4g}, {hi:.4g}] rad/s: searching again "
+        f"in [{wide[0]:.4g}, {wide[1]:.4g}] rad/s")
+    wider = replace(problem, controller=replace(problem.controller, root_range=wide))
+    second = _passes(wider, opts, say, budget)
+    for key, value in result.timings.items():
+        second.timings[f"default root box: {key}"] = value
+    second.design.extra["root_range_default"] = [lo, hi]
+    if not second.design.extra.get("controller_found", False):
+        second.diagnosis.append(f"the default root box [{lo:.4g}, {hi:.4g}] rad/s was "
+                                "searched first: no controller there either")
+        return _closest(wider, second, opts, say, budget)
+    return second
+
+
+def _least_excess(problem: Problem, structure: ControllerStructure, tpl: Templates, seed,
+                  opts: SynthOptions) -> tuple[ZPK, float]:
+    """G of ``structure`` that minimizes the worst excess [dB] of every spec over the
+    design templates (tracking: the spread max|T|/min|T| against upper/lower, which
+    no prefilter can change), every template plant's closed loop stable; a
+    Nelder–Mead descent from the global stage's ``seed`` within the root box."""
+    from scipy.optimize import minimize
+
+    param = Parametrization(structure, seed.sign)
+    lbx, ubx = param.bounds(*_root_range(problem), LoopShapeOptions().zeta)
+    lbx[0], ubx[0] = -12.0, 20.0
+    omega, resp = tpl.omega, tpl.response
+    shift = opts.stability_shift * float(problem.design_omega.min())
+    specs = [(sp, sp.active(omega)) for sp in problem.specs]
+    spread_room = {id(sp): 20 * np.log10(sp.upper_mag(omega) / sp.lower_mag(omega))
+                   for sp, _ in specs if sp.kind == "tracking"}
+
+    def worst(x: np.ndarray) -> float:
+        g = param.to_zpk(np.clip(x, lbx, ubx))
+        poles, _ = closed_loop_poles(problem, tpl.parameters, g)
+        sigma = float(np.max(largest_real_part(poles)))
+        if not sigma < -shift:  # unstable (or nearly): worse than any excess
+            return 1e3 + min(sigma + shift, 1e3)
+        mags = closed_loop_magnitudes(resp, 1.0, g.freqresp(omega)[None, :], 1.0,
+                                      spec_keys(problem.specs))
+        out = -np.inf
+        for sp, active in specs:
+            if not active.any():
+                continue
+            if sp.kind == "tracking":
+                t = mags["T"][:, active]
+                with np.errstate(divide="ignore"):
+                    spread = 20 * np.log10(t.max(axis=0) / t.min(axis=0))
+                out = max(out, float(np.max(spread - spread_room[id(sp)][active])))
+            else:
+                _, ex = spec_excess(sp, mags, None, omega)
+                out = max(out, float(np.max(ex[:, active])))
+        return out if np.isfinite(out) else 1e3
+
+    x0 = np.clip(np.asarray(seed.x, float), lbx, ubx)
+    res = minimize(worst, x0, method="Nelder-Mead",
+                   options={"maxfev": 200 * x0.size, "xatol": 1e-4, "fatol": 1e-4})
+    x = np.clip(res.x, lbx, ubx) if res.fun < worst(x0) else x0
+    return param.to_zpk(x), float(min(res.fun, worst(x0)))
+
+
+def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
+             budget: _Budget) -> Synthesis:
+    """No controller of the structure meets the bounds: the closest one the global
+    stage finds (the least relaxation of the bounds it needs,
+    :func:`qftsynth.globalstage.least_relaxation`), verified, becomes the returned
+    (uncertified) design, and the diagnosis says how far it is from the specs."""
+    extra = dict(result.design.extra)
+    if budget.spent("closest controller"):
+        extra["diagnosis"] = result.diagnosis
+        return replace(result, design=replace(result.design, extra=extra))
+    t0 = time.perf_counter()
+    structure = result.structure
+    signs, _ = controller_signs(problem, structure)
+    plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
+    got = least_relaxation(structure, signs, result.bounds, plant, _root_range(problem),
+                           GlobalOptions(n_points=opts.global_points, n_seeds=1,
+                                         seed=opts.seed),
+                           zeta=LoopShapeOptions().zeta,
+                           shift=opts.stability_shift * float(problem.design_omega.min()),
+                           nominal=nominal_check(problem))
+    timings = dict(result.timings)
+    timings["closest controller"] = time.perf_counter() - t0
+    diagnosis = list(result.diagnosis)
+    if got is None:
+        diagnosis.append("no root set of the structure meets the bounds even relaxed by "
+                         "64 dB")
+        extra.update(diagnosis=diagnosis, timings_s=timings)
+        return replace(result, design=replace(result.design, extra=extra),
+                       diagnosis=diagnosis, timings=timings)
+    relax_db, found = got
+    seed = found.seeds[0]
+    g0 = Parametrization(structure, seed.sign).to_zpk(np.asarray(seed.x, float))
+    say(f"closest controller: the bounds relaxed by {relax_db:.2f} dB admit "
+        f"{g0.describe()} ({20 * seed.log10_khf:.2f} dB); reshaping it for the least "
+        "excess over the specs")
+    g, worst = _least_excess(problem, structure, result.templates, seed, opts)
+    say(f"  least worst excess on the design templates {worst:+.3f} dB: {g.describe()}; "
+        "verifying it")
+    g_rep = verify(problem, Design(g, None, problem=problem.name, name="closest"),
+                   time_domain=False, n_jobs=opts.n_jobs, box_search=False)
+    design, report, f_fit = _prefilter_and_verify(problem, g, (None, g_rep, []), opts,
+                                                  timings, say)
+    report = _certify(problem, design, report, opts, timings, say)
+    if opts.step_responses:
+        report = with_step_responses(problem, design, report)
+    misses = [f"{c.spec} by {c.worst_excess_db:+.3f} dB at ω = {c.at_frequency:.4g} rad/s"
+              for c in report.checks if not c.passed]
+    if report.n_unstable:
+        misses.append(f"stability: {report.n_unstable} of {report.n_plants} closed loops "
+                      "unstable")
+    diagnosis.append(
+        f"the closest controller of the structure found (the QFT bounds admit a root set "
+        f"of it only relaxed by {relax_db:.2f} dB; from there reshaped for the least worst "
+        "excess over the specs on the design templates: a local search, no proof that "
+        f"less cannot do) is the returned design, G = {g.describe()}; it misses "
+        + ("; ".join(misses) if misses else "nothing on the sampled check") +
+        ". A larger structure ([controller] max_order) or wider specs may meet them")
+    timings["closest controller"] = time.perf_counter() - t0
+    extra.update(diagnosis=diagnosis, timings_s=timings,
+                 closest={"relaxation_db": relax_db, "least_excess_db": worst,
+                          "misses": misses})
+    design = Design(g, design.prefilter_zpk, problem=problem.name, name="synth", extra=extra)
+    return replace(result, design=design, report=report, diagnosis=diagnosis,
+                   timings=timings, prefilter_fit=f_fit)
+
+
+def _passes(problem: Problem, opts: SynthOptions, say, budget: _Budget) -> Synthesis:
+    """One synthesis, and (when its G certified but no prefilter fitted the band it
+    leaves) a second one on a tracking band narrowed by ``retry_tracking_margin_db``;
+    the better certified result."""
+    first = _run_once(problem, opts, say, budget)
     retry = opts.retry_tracking_margin_db
     if first.certified or not problem.has_tracking or retry <= opts.tracking_margin_db or \
             not first.rounds or first.rounds[-1].get("failures") != [] or \
             budget.spent("retry"):
         return first
-    say = progress or (lambda s: None)
     say(f"prefilter does not fit: shaping G again on a tracking band narrowed by {retry:g} dB")
-    second = _run_once(problem, replace(opts, tracking_margin_db=retry), progress, budget)
+    second = _run_once(problem, replace(opts, tracking_margin_db=retry), say, budget)
     for key, value in first.timings.items():
         second.timings[f"first pass: {key}"] = value
     return second if second.certified else first
@@ -441,10 +604,9 @@ def _roll_off(bnd: Bounds, problem: Problem, structure: ControllerStructure,
 
 
 def _root_range(problem: Problem) -> tuple[float, float]:
-    """The box of every controller root magnitude [rad/s] (the NLP's and the
-    global stage's; khf comparisons hold only within the same box)."""
-    d = LoopShapeOptions().root_decades
-    return problem.design_omega.min() / 10 ** d, problem.design_omega.max() * 10 ** d
+    """The box of every controller root magnitude [rad/s] (the NLP's, the global
+    stage's and the polish's; khf comparisons hold only within the same box)."""
+    return problem.root_range
 
 
 # the nominal closed loop's dense check in the global stage: at most this many of the
@@ -515,7 +677,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         t0 = time.perf_counter()
         search = partial(shape_loop, structure, prep.signs, fields, bnd.nominal_response, stab,
                          w_range=(problem.design_omega.min(), problem.design_omega.max()),
-                         progress=say)
+                         root_range=_root_range(problem), progress=say)
         ls_round = replace(ls_opts, margin_db=margin)
         screened_now = fresh
         if fresh:
@@ -1007,9 +1169,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     param = Parametrization(structure, start.sign)
     # the bound stage's root range (a zero pushed to its top acts as a gain: khf
     # keeps falling as it moves out, so the range must be the same for both)
-    ls = LoopShapeOptions()
-    lbx, ubx = param.bounds(problem.design_omega.min() / 10 ** ls.root_decades,
-                            problem.design_omega.max() * 10 ** ls.root_decades, ls.zeta)
+    lbx, ubx = param.bounds(*_root_range(problem), LoopShapeOptions().zeta)
     x0 = start.x
     lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
     stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)] + \

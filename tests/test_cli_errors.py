@@ -240,7 +240,16 @@ CASES = [
          'sign = "auto"', "sign = 2", ("[controller]", "key 'sign'", '"auto", 1 or -1')),
     Case("improper_controller", "controller structure with more zeros than poles",
          "real_zeros = 2", "real_zeros = 5", ("[controller]", "improper")),
+    Case("root_range_reversed", "controller root_range with lo > hi",
+         'sign = "auto"', 'sign = "auto"\nroot_range = [100.0, 0.1]',
+         ("[controller]", "key 'root_range'", "lo < hi")),
+    Case("root_range_single", "controller root_range with one entry",
+         'sign = "auto"', 'sign = "auto"\nroot_range = [100.0]',
+         ("[controller]", "key 'root_range'", "[lo, hi]", "1 entry")),
     # -- sampled-data problems (CONTRACT §5) ----------------------------------
+    Case("root_range_digital", "controller root_range in a sampled-data problem",
+         'sign = "auto"\n', 'sign = "auto"\nroot_range = [0.1, 100.0]\n\n[sampling]\n'
+         "period = 0.001\n", ("[controller]", "key 'root_range'", "z-plane")),
     Case("sampling_above_nyquist", "design frequency above the Nyquist frequency pi/T",
          "[controller]\nreal_zeros = 2", "[sampling]\nperiod = 0.5\n\n[controller]\nreal_zeros = 2",
          ("[frequencies]", "key 'design'", "Nyquist")),

@@ -141,6 +141,8 @@ VARIANTS = [
     ("[controller]", "sign = 2", 'sign = "auto"', "sign = 2"),
     ("[controller]", "max_order = 0", "max_order = 3", "max_order = 0"),
     ("[controller]", "max_ordr = 3", "max_order = 3", "max_ordr = 3"),
+    ("[controller]", "root_range = [100.0, 0.1]", "max_order = 3",
+     "max_order = 3\nroot_range = [100.0, 0.1]"),
     ("[prefilter]", "real_zeros = 3  (in [prefilter])", "[prefilter]\nreal_zeros = 0",
      "[prefilter]\nreal_zeros = 3"),
     ("[prefilter]", "real_zero = 0", "[prefilter]\nreal_zeros = 0", "[prefilter]\nreal_zero = 0"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import qftsynth as qs
 from qftsynth.globalstage import (
     GlobalOptions,
     global_stage,
+    least_relaxation,
     lowest_gain,
     stable_gain_intervals,
     stable_gain_pieces,
@@ -239,3 +241,50 @@ def test_batched_cost_of_unstable_picks_equals_the_row_by_row_path(example):
             assert fast[i] == slow or abs(fast[i] - slow) < 1e-12, (sign, i, fast[i], slow)
         if sign == 1:
             assert np.isfinite(fast).sum() >= 10  # the test must see stabilizing sets
+
+
+def test_least_relaxation_against_a_brute_force_over_gain_and_pole():
+    """toolbox_1's bounds with G = K/(s + p), p confined to [0.5, 5] rad/s: no
+    such G meets them. The least relaxation the bisection over the screen finds
+    is compared with the obvious search: every (p, K) on a fine grid (0.002
+    decades in p, 0.04 dB in K), the depth of the loop in the forbidden set by
+    Bounds.margin_db (a code path of its own) at every design frequency, the
+    smallest worst depth of a nominally stable loop."""
+    p = qs.load_spec(ROOT / "examples" / "toolbox_1.toml")
+    st = qs.ControllerStructure(real_poles=1, root_range=(0.5, 5.0))
+    p = replace(p, controller=st)
+    bnd = qs.bounds(p, qs.templates(p), n_phase=360)
+    plant = _stability_poly(p, p.plant.nominal_values(), st)
+    got = least_relaxation(st, [1, -1], bnd, plant, p.root_range,
+                           GlobalOptions(n_points=4096, n_seeds=1), tol_db=0.05)
+    assert got is not None
+    relax, found = got
+    pn, pd, _ = plant
+    lk = np.linspace(2.0, 5.0, 1501)  # log10 K (the gains where the loop can be stable)
+    best = np.inf
+    for sign in (1, -1):
+        for q in np.linspace(np.log10(0.5), np.log10(5.0), 501):
+            l1 = bnd.nominal_response * sign / (1j * bnd.omega + 10 ** q)
+            depth = np.zeros(lk.size)
+            for j in range(bnd.omega.size):
+                m = bnd.margin_db(j, 20 * np.log10(abs(l1[j])) + 20 * lk,
+                                  np.full(lk.size, np.rad2deg(np.angle(l1[j]))), by_index=True)
+                depth = np.maximum(depth, -m)
+            den = np.polymul(pd, [1, 10 ** q])
+            dens = den[None, :] + np.pad(pn, (den.size - pn.size, 0))[None, :] * \
+                (sign * 10 ** lk)[:, None]
+            n = den.size - 1  # companion matrices, all gains at once
+            comp = np.zeros((lk.size, n, n))
+            comp[:, 0, :] = -dens[:, 1:] / dens[:, :1]
+            comp[:, np.arange(1, n), np.arange(n - 1)] = 1.0
+            stable = np.linalg.eigvals(comp).real.max(axis=1) < 0
+            best = min(best, float(np.min(np.where(stable, depth, np.inf))))
+    assert best > 10.0  # (far from feasible: the relaxation is worth measuring)
+    assert best - 0.02 <= relax <= best + 0.05 + 0.02, (relax, best)
+    # its seed meets the bounds relaxed by that much, and a stabilizing gain
+    seed = found.seeds[0]
+    g = Parametrization(st, seed.sign).to_zpk(seed.x)
+    l0 = bnd.nominal_response * g.freqresp(bnd.omega)
+    worst = max(-float(bnd.margin_db(j, 20 * np.log10(abs(l0[j])), np.rad2deg(np.angle(l0[j])),
+                                     by_index=True)) for j in range(bnd.omega.size))
+    assert worst <= relax + 1e-6

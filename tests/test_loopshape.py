@@ -641,3 +641,52 @@ def test_roll_off_with_both_signs_on_one_contour():
     assert np.all(np.isinf(out.forbidden[1, :, 0, 1]))
     assert np.all(np.isnan(out.forbidden[1, :, 1:]))
     assert np.array_equal(out.forbidden[0], bnd.forbidden[0], equal_nan=True)
+
+
+def _maglev_small():
+    """purohit_maglev_unstable (k/(s² − a), lead, |T| <= 1.2, a tracking band
+    from 0.1 rad/s) on a 3-point grid and a 600-point check grid: its lead must
+    cross over near 1,500 rad/s with a pole near 3,900 rad/s, above the default
+    root box's top (100 × 30 rad/s)."""
+    p = qs.load_spec(EXAMPLES.parent / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
+    return replace(p, sampling=qs.Sampling("grid", 3), check_omega=np.logspace(-2, 4, 600))
+
+
+_FAST = SynthOptions(n_starts=0, hops=0, global_points=1024, max_rounds=1, polish=False)
+
+
+def test_no_controller_in_the_default_root_box_widens_it_once():
+    p = _maglev_small()
+    said = []
+    res = run_synthesis(p, options=_FAST, progress=said.append)
+    lo, hi = p.root_range
+    assert (lo, hi) == (0.001, 3000.0)
+    assert any("no controller with its roots in [0.001, 3000] rad/s" in s for s in said), said
+    assert res.certified, res.diagnosis
+    assert res.design.extra["root_range"] == [lo / 10, hi * 10]
+    assert res.design.extra["root_range_default"] == [lo, hi]
+    assert np.max(np.abs(res.design.controller_zpk.poles)) > hi  # what the wider box was for
+    assert qs.verify(p, res.design, time_domain=False).certified  # an independent check
+
+
+def test_a_given_root_range_is_kept_and_the_closest_controller_returned():
+    """With the default box given as [controller] root_range nothing widens it: no
+    controller meets the bounds there, and the synthesis returns the closest one it
+    finds, its roots in the box, with what it misses as the dense check says."""
+    p = _maglev_small()
+    p = replace(p, controller=replace(p.controller, root_range=p.root_range))
+    res = run_synthesis(p, options=_FAST)
+    assert not res.certified
+    extra = res.design.extra
+    assert extra["controller_found"] is False and extra["root_range"] == [0.001, 3000.0]
+    g = res.design.controller_zpk
+    roots = np.abs(np.concatenate([g.zeros, g.poles]))
+    assert np.all((roots >= 0.001 * (1 - 1e-9)) & (roots <= 3000.0 * (1 + 1e-9)))
+    closest = extra["closest"]
+    assert closest["relaxation_db"] > 0
+    rep = qs.verify(p, res.design, time_domain=False)
+    failing = {c.spec: c.worst_excess_db for c in rep.checks if not c.passed}
+    assert failing and len(closest["misses"]) == len(failing) + (rep.n_unstable > 0)
+    for spec, excess in failing.items():
+        assert any(m.startswith(f"{spec} by {excess:+.3f} dB") for m in closest["misses"])
+    assert any("closest controller" in d for d in res.diagnosis)
