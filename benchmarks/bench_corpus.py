@@ -11,7 +11,9 @@ half plus two minutes. ``--jobs`` is the synthesizer's ``n_jobs``.
 
 One row per problem: the controller structure, whether the result is
 certified, khf (dB), the root box [ω_min/100, 100·ω_max] of the design
-frequencies, the roots on its edge, the wall time, the best known khf for the
+frequencies (marked * when no controller of the structure met the bounds there
+and the synthesizer searched a box a decade wider at each end: no gap then), the
+roots on its edge, the wall time, the best known khf for the
 same structure and box -- the certified ``benchmarks/corpus/reference.json``
 entry (``benchmarks/corpus_reference.py``; not when its gain sits at the floor of
 the search's gain box, where the specs do not bound khf from below) and every
@@ -181,9 +183,15 @@ def child(stem: str, jobs: int, time_limit: float, seed: int) -> dict:
     res = run_synthesis(problem, options=SynthOptions(**kwargs))
     wall = time.perf_counter() - t0
     g = res.design.controller_zpk
+    extra = res.design.extra
+    # the box searched last (a decade wider at each end when the default held no
+    # controller of the structure)
+    box = extra.get("root_range") or (extra.get("w_plane") or {}).get("root_range_w") or \
+        root_box(problem)
     return {"certified": bool(res.certified), "khf_db": float(res.design.khf_db),
             "structure": res.structure.describe(),
-            "edge": edge_roots(as_searched(g, problem), root_box(problem)),
+            "root_box": [float(b) for b in box],
+            "edge": edge_roots(as_searched(g, problem), tuple(box)),
             "controller": g.describe(), "wall_s": wall,
             "worst_db": max((c.worst_excess_db for c in res.report.checks), default=math.nan),
             "diagnosis": list(res.diagnosis), "timings": {k: float(v) for k, v in
@@ -218,14 +226,22 @@ def run_child(stem: str, args) -> dict:
 # the table
 # ---------------------------------------------------------------------------
 
+def widened(problem, r: dict) -> bool:
+    """The synthesizer searched a wider box than the default (none of the structure
+    met the bounds in it): its khf does not compare with the default box's best."""
+    return "root_box" in r and not np.allclose(r["root_box"], root_box(problem), rtol=1e-9)
+
+
 def row_text(stem: str, problem, r: dict, best: float | None, source: str) -> str:
-    box = root_box(problem)
-    box_txt = f"[{box[0]:.3g}, {box[1]:.3g}]"
+    box = r.get("root_box", root_box(problem))
+    wide = widened(problem, r)
+    # (a box the synthesizer widened is marked *: the best known is of the default box)
+    box_txt = f"[{box[0]:.3g}, {box[1]:.3g}]" + ("*" if wide else "")
     best_txt = f"{best:.2f} ({source})" if best is not None else "-"
     if "error" in r:
         return (f"{stem:36} {problem.controller.describe():58} {'error':>9} {'':>8} "
                 f"{box_txt:>20} {'':24} {r['wall_s']:7.1f} {best_txt:>22} {'':>7}")
-    gap = f"{r['khf_db'] - best:+7.2f}" if best is not None else f"{'-':>7}"
+    gap = f"{r['khf_db'] - best:+7.2f}" if best is not None and not wide else f"{'-':>7}"
     return (f"{stem:36} {r['structure']:58} {'yes' if r['certified'] else 'no':>9} "
             f"{r['khf_db']:8.2f} {box_txt:>20} {'; '.join(r['edge']) or '-':24} "
             f"{r['wall_s']:7.1f} {best_txt:>22} {gap}")
@@ -270,7 +286,8 @@ def main() -> int:
             continue
         if r["certified"]:
             n_cert += 1
-            if best is not None and r["khf_db"] - best <= WITHIN_DB:
+            if best is not None and not widened(problem, r) and \
+                    r["khf_db"] - best <= WITHIN_DB:
                 n_close += 1
         else:
             notes.append(f"{stem}: worst excess {r['worst_db']:+.4g} dB; "
