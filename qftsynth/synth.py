@@ -664,6 +664,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
     rescreens = 0
     handed_over = False
     fresh = True  # this round starts from the global stage (round 0, or a restart)
+    extended_low = False  # bounds were added below the lowest design frequency
     n_phase = bnd.phase_deg.size
     hand = _hand_starts(problem, structure, prep.signs)
     for rnd in range(opts.max_rounds):
@@ -821,6 +822,19 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             say("  the polish did not certify: back to the bounds stage")
         # refine: frequencies, plants, stability constraints
         new_w = _new_frequencies(problem, g_report, bnd.omega, opts.max_new_frequencies)
+        below = _below_design(new_w, bnd.omega, opts.frequencies_per_decade)
+        if below.size:
+            # a failure below every design frequency: the loop is unbounded down
+            # there, and one frequency a round only moves the failing peak within
+            # that range (a low-frequency resonance of the controller, round after
+            # round); bound the whole range down to it at once
+            new_w = np.union1d(new_w, below)
+            msg = (f"  failure below the lowest design frequency: {below.size} frequencies "
+                   f"down to {below.min():.3g} rad/s")
+            if not extended_low:  # the landscape changed: look at the whole box again
+                extended_low = fresh = True
+                msg += " and a fresh global stage"
+            say(msg)
         runaway = _runaway(rounds)
         if runaway:
             top = max(r["failure_omega"] for r in rounds[-3:])
@@ -1316,10 +1330,11 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                                  max_seconds=state["deadline"] - time.perf_counter())
 
     local = False  # re-solve within _LOCAL_STEP of the last solution
+    kept = None  # a certified result IPOPT left at its iteration limit, gone on from
     for rnd in range(opts.polish_rounds):
         if time.perf_counter() > state["deadline"]:
             say(f"  polish: time budget ({opts.polish_seconds:g} s) spent")
-            return None
+            return kept
         if local:
             pol = solve(x0, np.maximum(lbx, x0 - _LOCAL_STEP), np.minimum(ubx, x0 + _LOCAL_STEP),
                         prefilter)
@@ -1336,7 +1351,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         if not pol.feasible:
             say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
                 + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
-            return None
+            return kept
         rep = verify(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
                                      name="synth"),
                      time_domain=False, n_jobs=opts.n_jobs)
@@ -1372,7 +1387,19 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                     continue
                 if _box_additions(problem, box, with_f, problem.verification.tolerance_db)[0]:
                     say("  polish: the box search fails where it has sampled already")
-                return pol, rep
+                    return _lower(kept, (pol, rep))
+                if pol.status == "Maximum_Iterations_Exceeded" and \
+                        rnd + 1 < opts.polish_rounds and \
+                        (kept is None or pol.log10_khf < kept[0].log10_khf - _GOING_ON):
+                    # certified where IPOPT stopped at its iteration limit, not at an
+                    # optimum: go on from there while khf still falls (toolbox_ex5_acc
+                    # stopped at -73.50 dB for one seed, -73.61 for another)
+                    kept = (pol, rep)
+                    say("  polish: certified where IPOPT reached its iteration limit; "
+                        "going on from there")
+                    x0, local = pol.x, True
+                    continue
+                return _lower(kept, (pol, rep))
             # (a peak between the check frequencies, or a plant between the samples)
             say(f"  box search: exceeds between the samples (worst at ω = "
                 f"{box_worst_omega(box):.4g} rad/s): {len(rows)} plants and {len(omegas)} "
@@ -1402,7 +1429,8 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         if not _sample_failures(problem, structure, rep, state, opts, with_f,
                                 _POLISH_TARGET_DB):
             # nothing left to sample: a design held within tolerance_db is kept
-            return None if _failures(problem, rep, tracking=with_f) else (pol, rep)
+            return kept if _failures(problem, rep, tracking=with_f) else \
+                _lower(kept, (pol, rep))
         if with_f:
             # G and F together: go on from this round's solution with F fixed (F fits
             # there; the failures left between the samples are small, and G alone,
@@ -1416,7 +1444,17 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             x0, local = pol.x, True
         else:
             local = False
-    return None
+    return kept
+
+
+# a certified polish left at IPOPT's iteration limit goes on while khf falls by more
+# than this [log10] (0.01 dB)
+_GOING_ON = 0.0005
+
+
+def _lower(a: tuple | None, b: tuple) -> tuple:
+    """Of two (Polished, Report) results, the one with the lower khf."""
+    return b if a is None or b[0].log10_khf <= a[0].log10_khf else a
 
 
 # a failure this small after a polish round grows the polish's margin by itself [dB]
@@ -1624,6 +1662,17 @@ def _failures(problem: Problem, report: Report, tracking: bool = False,
         out.append((f"closed-loop stability ({report.n_unstable} unstable)",
                     float(report.max_pole_real[i]), math.nan))
     return out
+
+
+def _below_design(new_w: np.ndarray, have: np.ndarray, per_decade: float) -> np.ndarray:
+    """Log-spaced frequencies (``per_decade``) from a fifth of a decade below the
+    lowest of ``new_w`` up to the lowest of ``have``, when ``new_w`` reaches below
+    ``have`` (empty otherwise)."""
+    if not new_w.size or new_w.min() >= have.min() or per_decade <= 0:
+        return np.zeros(0)
+    lo, hi = math.log10(new_w.min()) - 0.2, math.log10(have.min())
+    n = max(2, int(round((hi - lo) * per_decade)) + 1)
+    return np.logspace(lo, hi, n)[:-1]
 
 
 def _new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: int,

@@ -690,3 +690,33 @@ def test_a_given_root_range_is_kept_and_the_closest_controller_returned():
     for spec, excess in failing.items():
         assert any(m.startswith(f"{spec} by {excess:+.3f} dB") for m in closest["misses"])
     assert any("closest controller" in d for d in res.diagnosis)
+
+
+def test_failures_below_the_design_frequencies_bound_that_whole_range():
+    """_below_design: one failure below the lowest design frequency brings bounds on
+    the whole range down to a fifth of a decade below it, at the design grid's
+    spacing; none when every failure is above the lowest design frequency."""
+    from qftsynth.synth import _below_design
+
+    have = np.array([0.01, 0.1, 1.0])
+    got = _below_design(np.array([0.003, 0.5]), have, 8.0)
+    assert got.max() < 0.01 and got.min() == pytest.approx(0.003 / 10 ** 0.2)
+    steps = np.diff(np.log10(np.append(got, 0.01)))
+    assert np.allclose(steps, steps[0]) and steps[0] <= 1 / 8 + 1e-12
+    assert _below_design(np.array([0.02, 0.5]), have, 8.0).size == 0
+    assert _below_design(np.zeros(0), have, 8.0).size == 0
+
+
+def test_toolbox_ex5_with_seed_2_reaches_the_basin_of_the_other_seeds():
+    """QFT Toolbox example 5 (ACC benchmark, |T| <= 2.25, a zero and a complex pole
+    pair): seeds 0 and 1 certified -73.50 and -73.64 dB, seed 2 only -68.12 dB
+    (its NLP optimum failed the dense check below 0.01 rad/s, the lowest design
+    frequency, and the rounds chased that peak one frequency at a time). With
+    that range bounded at once, a fresh global stage, and the polish going on
+    where IPOPT stopped at its iteration limit, seed 2 certifies within 0.1 dB of
+    the best of the three seeds' bound-stage optima (-73.64 dB)."""
+    p = qs.load_spec(EXAMPLES.parent / "benchmarks" / "corpus" / "toolbox_ex5_acc.toml")
+    res = run_synthesis(p, options=SynthOptions(seed=2))
+    assert res.certified, res.diagnosis
+    assert res.design.khf_db <= -73.64 + 0.1
+    assert qs.verify(p, res.design, time_domain=False).certified
