@@ -1060,8 +1060,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                 t_sel = t_db[sel.tolist()]
                 up_db = 20.0 * np.log10(spec.upper_mag(omega))
                 lo_db = 20.0 * np.log10(spec.lower_mag(omega))
-                # the room never takes more than 40 % of the band (it closes at DC)
-                room = np.minimum(tracking_margin_db, 0.2 * np.maximum(up_db - lo_db, 0.0))
+                # the room never takes more than 10 % of the band (it closes at DC)
+                room = np.minimum(tracking_margin_db, 0.05 * np.maximum(up_db - lo_db, 0.0))
                 # (a start without the room keeps the room it has, like any margin)
                 # a band narrower than 1 dB: its rows in units of its width (IPOPT's
                 # tolerances and the slack's price are per unit; 10⁻⁵ dB bands far
