@@ -152,7 +152,7 @@ class StepResult:
 
 
 def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, *,
-               keep: int = 0, tol: float = 0.05) -> StepResult:
+               keep: int = 0, tol: float = 0.05, block: int = 32) -> StepResult:
     """Exact (zero-order-hold) unit-step responses of num/den rows.
 
     Parameters
@@ -167,6 +167,10 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
         Rows whose whole y(t) is returned.
     tol : float
         Settling band (0.05 = 5 %).
+    block : int
+        Samples computed together from one state (y at k + j from x_k through
+        C·Φ^j, j < block); 1: the plain recursion one sample at a time (the
+        reference the blocks are tested against).
     """
     num = np.atleast_2d(np.asarray(num, dtype=float))
     den = np.atleast_2d(np.asarray(den, dtype=float))
@@ -183,7 +187,7 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
                 raise ValueError("step_batch: improper system (numerator degree > denominator)")
             kept = int(np.sum(rows < keep))  # rows ascend: the group's kept rows come first
             parts[int(d)] = (rows, step_batch(num[rows, cut:], den[rows, cut:], t_end, n_t,
-                                              keep=kept, tol=tol))
+                                              keep=kept, tol=tol, block=block))
         return _merge_steps(parts, num.shape[0], n_t, keep)
     n, d1 = den.shape
     d = d1 - 1
@@ -214,13 +218,25 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
         e = scipy.linalg.expm(aug)
     phi = e[:, :d, :d]
     gam = e[:, :d, d]
+    run = _run_blocks if block > 1 else _run_steps
+    peak, peak_abs, y, last_out, curves = run(phi, gam, c[:, 0, :], dfeed, final,
+                                              tol * np.abs(final), n_t, keep, block)
+    settling = np.where(last_out < 0, 0.0,
+                        np.where(last_out >= n_t - 1, np.inf,
+                                 t[np.minimum(last_out + 1, n_t - 1)]))
+    settling = np.where(np.isfinite(final), settling, np.inf)
+    return StepResult(t, final, peak, peak_abs, y, settling, curves)
+
+
+def _run_steps(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: int):
+    """The recursion x_{k+1} = Φ x_k + Γ, y_k = C x_k + D, one sample at a time:
+    (peak, peak |y|, last y, last sample outside the band, kept curves)."""
+    n, d = gam.shape
     x = np.zeros((n, d))
-    cc = c[:, 0, :]
     peak = np.full(n, -np.inf)
     peak_abs = np.zeros(n)
     last_out = np.full(n, -1)
     curves = np.zeros((min(keep, n), n_t))
-    band = tol * np.abs(final)
     y = dfeed.copy()
     with np.errstate(all="ignore"):
         for k in range(n_t):
@@ -232,11 +248,48 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
             if keep:
                 curves[:, k] = y[:keep]
             x = np.einsum("nij,nj->ni", phi, x) + gam
-    settling = np.where(last_out < 0, 0.0,
-                        np.where(last_out >= n_t - 1, np.inf,
-                                 t[np.minimum(last_out + 1, n_t - 1)]))
-    settling = np.where(np.isfinite(final), settling, np.inf)
-    return StepResult(t, final, peak, peak_abs, y, settling, curves)
+    return peak, peak_abs, y, last_out, curves
+
+
+def _run_blocks(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: int):
+    """:func:`_run_steps` by blocks of ``block`` samples: y_{k+j} = C Φ^j x_k +
+    C (Σ_{i<j} Φ^i) Γ + D for j < block, then x_{k+block} = Φ^block x_k + Σ Φ^i Γ.
+    A sample costs d multiplications per system instead of d², and the loop runs
+    n_t/block times."""
+    n, d = gam.shape
+    m = max(1, min(block, n_t))
+    cp = np.empty((n, m, d))  # C Φ^j
+    hg = np.empty((n, m))      # C (Σ_{i<j} Φ^i) Γ
+    row, acc = cc.copy(), np.zeros((n, d))
+    with np.errstate(all="ignore"):
+        for j in range(m):
+            cp[:, j] = row
+            hg[:, j] = np.einsum("ni,ni->n", cc, acc)
+            acc = np.einsum("nij,nj->ni", phi, acc) + gam
+            row = np.einsum("ni,nij->nj", row, phi)
+        phi_m = np.linalg.matrix_power(phi, m)
+    gam_m = acc
+    x = np.zeros((n, d))
+    peak = np.full(n, -np.inf)
+    peak_abs = np.zeros(n)
+    last_out = np.full(n, -1)
+    curves = np.zeros((min(keep, n), n_t))
+    y = dfeed.copy()
+    with np.errstate(all="ignore"):
+        for k0 in range(0, n_t, m):
+            w = min(m, n_t - k0)
+            ys = np.einsum("nmi,ni->nm", cp[:, :w], x) + hg[:, :w] + dfeed[:, None]
+            peak = np.fmax(peak, np.max(ys, axis=1))
+            peak_abs = np.fmax(peak_abs, np.max(np.abs(ys), axis=1))
+            outside = ~(np.abs(ys - final[:, None]) <= band[:, None])
+            has = outside.any(axis=1)
+            last = k0 + (w - 1) - np.argmax(outside[:, ::-1], axis=1)
+            last_out = np.where(has, last, last_out)
+            if keep:
+                curves[:, k0:k0 + w] = ys[:keep]
+            y = ys[:, w - 1]
+            x = np.einsum("nij,nj->ni", phi_m, x) + gam_m
+    return peak, peak_abs, y, last_out, curves
 
 
 def _merge_steps(parts: dict, n: int, n_t: int, keep: int) -> StepResult:

@@ -192,6 +192,33 @@ def test_batched_roots_and_steps_against_scipy():
     assert np.allclose(res.final, [1.0, 5.0])
 
 
+def test_step_blocks_equal_the_plain_recursion():
+    """step_batch computes 32 samples at a time from one state (C·Φ^j); the plain
+    recursion one sample at a time (block=1) is the reference: every metric and
+    the kept curves agree to rounding, on rows of mixed degree, a lightly damped
+    pair, a settling time inside a block and an n_t that is no multiple of 32."""
+    rng = np.random.default_rng(7)
+    num, den = [], []
+    for i in range(60):
+        pair = complex(-rng.uniform(0.05, 3.0), rng.uniform(1.0, 20.0))
+        d = np.real(np.poly([pair, pair.conjugate(), -rng.uniform(0.5, 40.0)]))
+        n = np.real(np.poly([-rng.uniform(0.2, 10.0)])) if i % 3 else np.array([1.0])
+        n = n * d[-1] / n[-1]
+        if i % 4 == 0:  # a row of lower degree (one pole less)
+            d = np.real(np.poly([pair, pair.conjugate()]))
+            n = np.array([d[-1]])
+        num.append(np.pad(n, (4 - n.size, 0)))
+        den.append(np.pad(d, (4 - d.size, 0)))
+    num, den = np.array(num), np.array(den)
+    plain = step_batch(num, den, 12.0, 1999, keep=5, block=1)
+    fast = step_batch(num, den, 12.0, 1999, keep=5)
+    for name in ("final", "peak", "peak_abs", "end", "settling_time"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(plain, name), rtol=1e-10,
+                                   atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(fast.curves, plain.curves, rtol=1e-10, atol=1e-12)
+    assert np.isfinite(plain.settling_time).sum() > 30  # the settling test is exercised
+
+
 def test_step_responses_added_later_equal_the_full_check():
     """with_step_responses on a frequency-domain-only report gives the step
     summary that verify(time_domain=True) computes for the same design."""
