@@ -70,11 +70,12 @@ class LoopShapeOptions:
         and most of the stage's time went into them: over the corpus and the
         shipped examples every feasible solution of round 0 took at most 306
         iterations, and no start continued past the first pass became feasible;
-        400 once lost toolbox_ex5_acc 19 dB, when its polish stopped at its
-        iteration limit far from the others' optimum; since the polish goes on
-        from such a stop and the low-frequency failures are bounded at once,
-        350 gives the corpus the same khf or lower, every problem certified as
-        before: `python benchmarks/bench_corpus.py --jobs 2`, docs/synthesis.md).
+        400 was tried and lost toolbox_ex5_acc 19 dB: its starts all reach
+        −73.64 dB, the one that ran 700 iterations ends a little lower, and the
+        polish from the others' point stops at −54.33 dB; 350 was tried again
+        with the polish going on from its iteration limit and the low-frequency
+        failures bounded at once: the corpus kept its khf with seed 0, but
+        toolbox_ex5_acc with seed 1 ended at −63.62 dB instead of −73.63 dB).
     n_jobs : joblib workers; starts are split into one chunk per worker.
     stability_shift : closed-loop poles must lie left of −shift·ω_min (Routh on
         the shifted polynomial).
@@ -87,7 +88,7 @@ class LoopShapeOptions:
     root_decades: float = ROOT_DECADES
     zeta: tuple[float, float] = (0.1, 1.5)
     max_iter: int = 1500
-    first_iter: int = 350
+    first_iter: int = 700
     n_jobs: int = 1
     stability_shift: float = 0.01
     hops: int = 16
