@@ -41,7 +41,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "benchmarks" / "corpus"
 REFERENCE = CORPUS / "reference.json"
-ROOT_DECADES = 2.0      # the synthesizer's root box: [w_min/100, 100 w_max]
 EDGE_DECADES = 0.01     # a root this close to an end of the box "sits on the edge"
 WITHIN_DB = 0.5
 
@@ -51,13 +50,15 @@ WITHIN_DB = 0.5
 # ---------------------------------------------------------------------------
 
 def root_box(problem) -> tuple[float, float]:
-    """The synthesizer's root box; for a sampled problem in ν = (2/T)·tan(ωT/2),
-    where its roots are searched (the w-plane)."""
-    w = problem.design_omega
-    if problem.digital is not None:
-        from qftsynth.wplane import nu_of
+    """The synthesizer's default root box (``Problem.root_range``); for a sampled
+    problem in ν = (2/T)·tan(ωT/2), where its roots are searched (the w-plane)."""
+    if problem.digital is None:
+        return problem.root_range
+    from qftsynth.problem import ROOT_DECADES
+    from qftsynth.wplane import nu_of
 
-        w = nu_of(np.minimum(w, problem.digital.nyquist * (1 - 1e-4)), problem.digital.period)
+    w = nu_of(np.minimum(problem.design_omega, problem.digital.nyquist * (1 - 1e-4)),
+              problem.digital.period)
     return (float(w.min()) / 10 ** ROOT_DECADES, float(w.max()) * 10 ** ROOT_DECADES)
 
 

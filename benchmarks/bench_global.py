@@ -84,7 +84,7 @@ def refine(names: list[str]) -> None:
 
     from qftsynth.globalstage import GlobalOptions, _Problem, global_stage
     from qftsynth.loopshape import Parametrization
-    from qftsynth.synth import _root_range, nominal_check
+    from qftsynth.synth import nominal_check
 
     print(f"{'problem':34} {'scipy s':>15} {'batched s':>15} {'ratio':>6} "
           f"{'best dB':>17} {'evals':>13} {'ms/set alone':>12} {'in a batch':>10}")
@@ -97,7 +97,7 @@ def refine(names: list[str]) -> None:
         plant = _stability_poly(problem, problem.plant.nominal_values(), st)
         base = GlobalOptions(n_points=opts.global_points, n_seeds=opts.global_seeds,
                              margin_db=opts.margin_db, seed=opts.seed)
-        args = (st, prep.signs, bnd, plant, _root_range(problem))
+        args = (st, prep.signs, bnd, plant, problem.root_range)
         nominal = nominal_check(problem)
         times = {False: [], True: []}
         got = {}
@@ -110,7 +110,7 @@ def refine(names: list[str]) -> None:
         ratio = np.mean(times[False]) / np.mean(times[True])
         sign = prep.signs[0]
         param = Parametrization(st, sign)
-        lo, hi = param.bounds(*_root_range(problem), LoopShapeOptions().zeta)
+        lo, hi = param.bounds(*problem.root_range, LoopShapeOptions().zeta)
         roots = np.random.default_rng(3).uniform(lo[1:], hi[1:], size=(400, param.n - 1))
         prob = _Problem(param, bnd, bnd.nominal_response, plant, opts.margin_db,
                         opts.stability_shift * float(problem.design_omega.min()),

@@ -350,6 +350,8 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
     extra["khf_db"] = 20 * math.log10(khf) if khf > 0 else None
     extra["w_plane"] = {"khf_w": res.design.controller_zpk.gain, "fold": fold,
                         "root_range_w": extra.pop("root_range", None)}
+    if "root_range_default" in extra:  # (the w-box was widened: both boxes are in ν)
+        extra["w_plane"]["root_range_default_w"] = extra.pop("root_range_default")
     for key in ("design_frequencies", "design_frequencies_given"):
         if key in extra:
             extra[key] = [float(to_omega(w)) for w in extra[key]]

@@ -493,8 +493,7 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
                         f"{result.solver['polish_iterations']}")
     box = design.extra.get("root_range")
     sections += [f"- {note}" for note in
-                 root_range_notes(problem, design.controller_zpk,
-                                  tuple(box) if problem.digital is None and box else None)]
+                 root_range_notes(problem, design.controller_zpk, tuple(box) if box else None)]
     rep = result.report
     if design.prefilter_zpk is not None and rep.spread is not None:
         # of the final F in the band the final G leaves, on the check grid

@@ -208,7 +208,7 @@ def design_frequencies(problem: Problem, per_decade: float, *, above_decades: fl
         added[f"{per_decade:g} per decade over the check range"] = [float(x) for x in extra]
         out = np.union1d(out, extra)
     if above_decades > 0:
-        top = _root_range(problem)[1] * 10.0 ** above_decades
+        top = problem.root_range[1] * 10.0 ** above_decades
         start = max(out.max(), hi)
         if top > start * 1.5:
             n = max(2, int(round(3 * math.log10(top / start))) + 1)
@@ -332,7 +332,7 @@ def _least_excess(problem: Problem, structure: ControllerStructure, tpl: Templat
     from scipy.optimize import minimize
 
     param = Parametrization(structure, seed.sign)
-    lbx, ubx = param.bounds(*_root_range(problem), LoopShapeOptions().zeta)
+    lbx, ubx = param.bounds(*problem.root_range, LoopShapeOptions().zeta)
     lbx[0], ubx[0] = -12.0, 20.0
     omega, resp = tpl.omega, tpl.response
     shift = opts.stability_shift * float(problem.design_omega.min())
@@ -363,10 +363,12 @@ def _least_excess(problem: Problem, structure: ControllerStructure, tpl: Templat
         return out if np.isfinite(out) else 1e3
 
     x0 = np.clip(np.asarray(seed.x, float), lbx, ubx)
+    at_x0 = worst(x0)
     res = minimize(worst, x0, method="Nelder-Mead",
                    options={"maxfev": 200 * x0.size, "xatol": 1e-4, "fatol": 1e-4})
-    x = np.clip(res.x, lbx, ubx) if res.fun < worst(x0) else x0
-    return param.to_zpk(x), float(min(res.fun, worst(x0)))
+    if res.fun < at_x0:
+        return param.to_zpk(np.clip(res.x, lbx, ubx)), float(res.fun)
+    return param.to_zpk(x0), float(at_x0)
 
 
 def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
@@ -383,16 +385,16 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
     structure = result.structure
     signs, _ = controller_signs(problem, structure)
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
-    got = least_relaxation(structure, signs, result.bounds, plant, _root_range(problem),
+    got = least_relaxation(structure, signs, result.bounds, plant, problem.root_range,
                            GlobalOptions(n_points=opts.global_points, n_seeds=1,
                                          seed=opts.seed),
                            zeta=LoopShapeOptions().zeta,
                            shift=opts.stability_shift * float(problem.design_omega.min()),
                            nominal=nominal_check(problem))
     timings = dict(result.timings)
-    timings["closest controller"] = time.perf_counter() - t0
     diagnosis = list(result.diagnosis)
     if got is None:
+        timings["closest controller"] = time.perf_counter() - t0
         diagnosis.append("no root set of the structure meets the bounds even relaxed by "
                          "64 dB")
         extra.update(diagnosis=diagnosis, timings_s=timings)
@@ -562,7 +564,7 @@ def _roll_off(bnd: Bounds, problem: Problem, structure: ControllerStructure,
     loop crosses over below the root box's top. Frequencies in or below the
     root box are left as they are.
     """
-    top = _root_range(problem)[1]
+    top = problem.root_range[1]
     rows = np.flatnonzero(bnd.omega > top)
     if rows.size == 0:
         return bnd
@@ -603,12 +605,6 @@ def _roll_off(bnd: Bounds, problem: Problem, structure: ControllerStructure,
     return replace(bnd, forbidden=forb, fine=tuple(fine)) if changed else bnd
 
 
-def _root_range(problem: Problem) -> tuple[float, float]:
-    """The box of every controller root magnitude [rad/s] (the NLP's, the global
-    stage's and the polish's; khf comparisons hold only within the same box)."""
-    return problem.root_range
-
-
 # the nominal closed loop's dense check in the global stage: at most this many of the
 # check grid's frequencies
 _NOMINAL_CHECK_POINTS = 1000
@@ -631,7 +627,7 @@ def nominal_check(problem: Problem) -> NominalCheck:
 def _global(problem: Problem, structure: ControllerStructure, signs: list[int], bnd: Bounds,
             opts: SynthOptions, say, margin_db: float | None = None) -> GlobalResult:
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
-    return global_stage(structure, signs, bnd, plant, _root_range(problem),
+    return global_stage(structure, signs, bnd, plant, problem.root_range,
                         GlobalOptions(n_points=opts.global_points, n_seeds=opts.global_seeds,
                                       margin_db=opts.margin_db if margin_db is None
                                       else margin_db, seed=opts.seed),
@@ -678,7 +674,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         t0 = time.perf_counter()
         search = partial(shape_loop, structure, prep.signs, fields, bnd.nominal_response, stab,
                          w_range=(problem.design_omega.min(), problem.design_omega.max()),
-                         root_range=_root_range(problem), progress=say)
+                         root_range=problem.root_range, progress=say)
         ls_round = replace(ls_opts, margin_db=margin)
         screened_now = fresh
         if fresh:
@@ -898,7 +894,7 @@ def _hand_starts(problem: Problem, structure: ControllerStructure, signs: list[i
                  ) -> list[tuple[int, np.ndarray]]:
     """(sign, x) of the spec's hand designs whose controller has exactly this
     structure and an allowed sign, its roots moved into the root box."""
-    lo, hi = Parametrization(structure, 1).bounds(*_root_range(problem),
+    lo, hi = Parametrization(structure, 1).bounds(*problem.root_range,
                                                   LoopShapeOptions().zeta)
     out = []
     for h in problem.hand_designs:
@@ -915,7 +911,7 @@ def _refine_warm(problem: Problem, structure: ControllerStructure, bnd: Bounds,
     if not warm:
         return []
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
-    return refine_seeds(structure, warm, bnd, plant, _root_range(problem),
+    return refine_seeds(structure, warm, bnd, plant, problem.root_range,
                         GlobalOptions(margin_db=margin_db, seed=opts.seed),
                         zeta=LoopShapeOptions().zeta,
                         shift=opts.stability_shift * float(problem.design_omega.min()),
@@ -988,7 +984,7 @@ def _run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], No
              # False: no search found a controller; G = 1 stands in (the plant alone)
              "controller_found": stage.best is not None,
              "khf_db": 20 * math.log10(abs(g.gain)) if g.gain else None,
-             "root_range": list(_root_range(problem)),
+             "root_range": list(problem.root_range),
              "timings_s": timings, "solver": solver_stats, "rounds": rounds,
              "design_frequencies": [float(w) for w in stage.bounds.omega],
              "design_frequencies_given": [float(w) for w in problem.design_omega],
@@ -1081,7 +1077,7 @@ def _diagnosis(prep: Prepared, stage: BoundStage, report: Report, budget: _Budge
     """Why the result is not certified (empty when it is)."""
     out: list[str] = []
     if stage.best is None:
-        top = _root_range(prep.shaping)[1]
+        top = prep.shaping.root_range[1]
         out.append("no controller can meet the specs: at the frequencies below they "
                    "forbid every loop" if prep.hopeless else
                    "no controller of the searched structure(s) meets the bounds at the "
@@ -1183,7 +1179,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     param = Parametrization(structure, start.sign)
     # the bound stage's root range (a zero pushed to its top acts as a gain: khf
     # keeps falling as it moves out, so the range must be the same for both)
-    lbx, ubx = param.bounds(*_root_range(problem), LoopShapeOptions().zeta)
+    lbx, ubx = param.bounds(*problem.root_range, LoopShapeOptions().zeta)
     x0 = start.x
     lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
     stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)] + \

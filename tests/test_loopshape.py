@@ -622,10 +622,10 @@ def test_roll_off_with_both_signs_on_one_contour():
     the flywheel pendulum at T = 5 ms, benchmarks/fip_digital.py). Reference: the
     rule itself, written out — every phase node of a closed contour above the box
     ends with one interval, its lower end kept and open upwards."""
-    from qftsynth.synth import _roll_off, _root_range
+    from qftsynth.synth import _roll_off
 
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
-    top = _root_range(problem)[1]
+    top = problem.root_range[1]
     n_phase, k_max = 36, 3
     omega = np.array([10.0, 10 * top])
     forb = np.full((2, n_phase, k_max, 2), np.nan)
