@@ -125,7 +125,7 @@ class Design:
         out.update({k: v for k, v in self.extra.items() if k not in out})
         if report is not None:
             out["certified"] = bool(report.certified)
-            out["checks"] = [c.to_dict() for c in report.checks]
+            out["checks"] = [c.to_dict() for c in report.checks + report.step_checks]
             out["family_stability"] = report.stability_dict()
             out["verification"] = report.sampling_dict()
             # a box result read from an older design.json must not outlive a new check

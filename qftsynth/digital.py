@@ -225,8 +225,9 @@ def with_hybrid_steps(problem: Problem, design: Design, report, *, keep_curves: 
     :func:`qftsynth.simulate.hybrid_steps` (exact per sub-step, the ZOH input
     held), for the plants whose closed loop is stable; overshoot and settling of
     the continuous output, and the overshoot the samples alone show."""
+    from .lti import rise_times
     from .simulate import hybrid_steps
-    from .verify import StepSummary, _step_horizon
+    from .verify import StepSummary, _step_horizon, step_target_checks
 
     if report.step is not None or problem.tracking_spec is None:
         return report
@@ -246,8 +247,14 @@ def with_hybrid_steps(problem: Problem, design: Design, report, *, keep_curves: 
     values = report.parameters[order]
     g, f = design.controller_zpk, design.prefilter_zpk
     final = closed_loop_dc(problem, values, g, f)
-    keep = min(keep_curves, order.size)
-    hs = hybrid_steps(problem, values, g, f, t_end, final, substeps=substeps, keep=keep)
+    targets = problem.tracking_spec.step
+    band = targets.settling_band if targets is not None else 0.05
+    # a rise-time target needs every response's curve (the crossings are taken from it)
+    keep = order.size if targets is not None and targets.rise_time is not None else \
+        min(keep_curves, order.size)
+    hs = hybrid_steps(problem, values, g, f, t_end, final, substeps=substeps, keep=keep,
+                      band=band)
+    rise = rise_times(hs.t, hs.curves_y, final) if keep == order.size else None
     nominal = order.size > 0 and order[0] == nominal_index
     diff = hs.overshoot_pct - hs.overshoot_samples_pct
     inter = float(np.nanmax(diff)) if np.any(np.isfinite(diff)) else math.nan
@@ -263,8 +270,15 @@ def with_hybrid_steps(problem: Problem, design: Design, report, *, keep_curves: 
         nominal_settling_time=float(hs.settling_time[0]) if nominal else math.nan,
         nominal_peak_u=float(hs.peak_u[0]) if nominal else math.nan,
         u_bounded=bool(np.all(np.isfinite(hs.peak_u))), note=note,
-        overshoot_samples_pct=hs.overshoot_samples_pct)
-    return replace(report, step=step)
+        overshoot_samples_pct=hs.overshoot_samples_pct, rise_time=rise, settling_band=band,
+        plant_rows=order)
+    checks = step_target_checks(problem, report.parameters, step, unstable,
+                                problem.verification.tolerance_db)
+    if keep > keep_curves:
+        step = replace(step, curves_y=step.curves_y[:keep_curves],
+                       curves_u=step.curves_u[:keep_curves])
+    return replace(report, step=step, step_checks=checks,
+                   certified=report.certified and all(c.passed for c in checks))
 
 
 def _omega_mapper(period: float):

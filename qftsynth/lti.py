@@ -25,6 +25,7 @@ __all__ = [
     "pade_coefficients",
     "StepResult",
     "step_batch",
+    "rise_times",
 ]
 
 
@@ -135,6 +136,10 @@ class StepResult:
         Last time |y − final| > tol·|final| (inf if not settled within the window).
     curves : ndarray, shape (n_keep, n_t)
         y(t) of the first ``keep`` systems.
+    rise_time : ndarray, shape (n,) [s]
+        10–90 % rise time: between the first crossings of 0.1·final and
+        0.9·final, each interpolated linearly between its two samples (inf if
+        0.9·final is not reached within the window).
     """
 
     t: np.ndarray
@@ -144,6 +149,7 @@ class StepResult:
     end: np.ndarray
     settling_time: np.ndarray
     curves: np.ndarray
+    rise_time: np.ndarray | None = None
 
     @property
     def overshoot_pct(self) -> np.ndarray:
@@ -219,13 +225,45 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
     phi = e[:, :d, :d]
     gam = e[:, :d, d]
     run = _run_blocks if block > 1 else _run_steps
-    peak, peak_abs, y, last_out, curves = run(phi, gam, c[:, 0, :], dfeed, final,
-                                              tol * np.abs(final), n_t, keep, block)
+    peak, peak_abs, y, last_out, curves, cross = run(phi, gam, c[:, 0, :], dfeed, final,
+                                                     tol * np.abs(final), n_t, keep, block)
     settling = np.where(last_out < 0, 0.0,
                         np.where(last_out >= n_t - 1, np.inf,
                                  t[np.minimum(last_out + 1, n_t - 1)]))
     settling = np.where(np.isfinite(final), settling, np.inf)
-    return StepResult(t, final, peak, peak_abs, y, settling, curves)
+    rise = np.where(np.isfinite(final), (cross[1] - cross[0]) * dt, np.inf)
+    return StepResult(t, final, peak, peak_abs, y, settling, curves, rise)
+
+
+class _Crossings:
+    """First crossings of 0.1·final and 0.9·final, in (fractional) samples."""
+
+    def __init__(self, final: np.ndarray, dfeed: np.ndarray) -> None:
+        self.sign = np.where(final < 0, -1.0, 1.0)
+        self.levels = (0.1 * np.abs(final), 0.9 * np.abs(final))
+        self.at = [np.full(final.size, np.inf), np.full(final.size, np.inf)]
+        self.prev = dfeed * self.sign  # y before the first sample: only used at k = 0
+
+    def update(self, k0: int, ys: np.ndarray) -> None:
+        """``ys`` (n, w): samples k0 … k0 + w − 1."""
+        ys = ys * self.sign[:, None]
+        ext = np.concatenate([self.prev[:, None], ys], axis=1)
+        for i, level in enumerate(self.levels):
+            todo = ~np.isfinite(self.at[i])
+            if not np.any(todo):
+                continue
+            hit = ys[todo] >= level[todo, None]
+            has = hit.any(axis=1)
+            j = np.argmax(hit, axis=1)
+            rows = np.flatnonzero(todo)[has]
+            j = j[has]
+            y1 = ys[rows, j]
+            y0 = ext[rows, j]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                frac = np.where((j + k0 > 0) & (y1 > y0), (level[rows] - y0) / (y1 - y0), 1.0)
+            self.at[i][rows] = k0 + j - 1.0 + np.clip(frac, 0.0, 1.0)
+            self.at[i][rows] = np.where(j + k0 == 0, 0.0, self.at[i][rows])
+        self.prev = ys[:, -1]
 
 
 def _run_steps(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: int):
@@ -237,6 +275,7 @@ def _run_steps(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: int
     peak_abs = np.zeros(n)
     last_out = np.full(n, -1)
     curves = np.zeros((min(keep, n), n_t))
+    cross = _Crossings(final, dfeed)
     y = dfeed.copy()
     with np.errstate(all="ignore"):
         for k in range(n_t):
@@ -245,10 +284,11 @@ def _run_steps(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: int
             peak_abs = np.fmax(peak_abs, np.abs(y))
             outside = ~(np.abs(y - final) <= band)
             last_out = np.where(outside, k, last_out)
+            cross.update(k, y[:, None])
             if keep:
                 curves[:, k] = y[:keep]
             x = np.einsum("nij,nj->ni", phi, x) + gam
-    return peak, peak_abs, y, last_out, curves
+    return peak, peak_abs, y, last_out, curves, cross.at
 
 
 def _run_blocks(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: int):
@@ -274,6 +314,7 @@ def _run_blocks(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: in
     peak_abs = np.zeros(n)
     last_out = np.full(n, -1)
     curves = np.zeros((min(keep, n), n_t))
+    cross = _Crossings(final, dfeed)
     y = dfeed.copy()
     with np.errstate(all="ignore"):
         for k0 in range(0, n_t, m):
@@ -285,17 +326,18 @@ def _run_blocks(phi, gam, cc, dfeed, final, band, n_t: int, keep: int, block: in
             has = outside.any(axis=1)
             last = k0 + (w - 1) - np.argmax(outside[:, ::-1], axis=1)
             last_out = np.where(has, last, last_out)
+            cross.update(k0, ys)
             if keep:
                 curves[:, k0:k0 + w] = ys[:keep]
             y = ys[:, w - 1]
             x = np.einsum("nij,nj->ni", phi_m, x) + gam_m
-    return peak, peak_abs, y, last_out, curves
+    return peak, peak_abs, y, last_out, curves, cross.at
 
 
 def _merge_steps(parts: dict, n: int, n_t: int, keep: int) -> StepResult:
     any_part = next(iter(parts.values()))[1]
     out = {name: np.empty(n) for name in ("final", "peak", "peak_abs", "end",
-                                          "settling_time")}
+                                          "settling_time", "rise_time")}
     curves = np.zeros((min(keep, n), n_t))
     for rows, res in parts.values():
         for name in out:
@@ -303,7 +345,7 @@ def _merge_steps(parts: dict, n: int, n_t: int, keep: int) -> StepResult:
         kept = rows[rows < keep]
         curves[kept] = res.curves[:kept.size]
     return StepResult(any_part.t, out["final"], out["peak"], out["peak_abs"], out["end"],
-                      out["settling_time"], curves)
+                      out["settling_time"], curves, out["rise_time"])
 
 
 def _metrics(t: np.ndarray, y: np.ndarray, final: np.ndarray, keep: int, tol: float
@@ -314,8 +356,18 @@ def _metrics(t: np.ndarray, y: np.ndarray, final: np.ndarray, keep: int, tol: fl
     last = np.where(any_out, y.shape[1] - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
     settling = np.where(last < 0, 0.0, np.where(last >= t.size - 1, np.inf,
                                                  t[np.minimum(last + 1, t.size - 1)]))
+    # a constant output (no states) has no rise: it is at its final value from t = 0
     return StepResult(t, final, y.max(axis=1), np.abs(y).max(axis=1), y[:, -1], settling,
-                      y[:keep].copy())
+                      y[:keep].copy(), np.zeros(final.size))
+
+
+def rise_times(t: np.ndarray, curves: np.ndarray, final: np.ndarray) -> np.ndarray:
+    """10–90 % rise time of each curve (n, n_t) against its final value (n,), the
+    crossings interpolated linearly between samples; inf if 90 % is never reached."""
+    cross = _Crossings(np.asarray(final, float), curves[:, 0])
+    cross.update(0, curves)
+    dt = t[1] - t[0] if t.size > 1 else 0.0
+    return (cross.at[1] - cross.at[0]) * dt
 
 
 def strip_rows(coeffs: np.ndarray) -> list[np.ndarray]:

@@ -687,12 +687,27 @@ def plot_steps(report, *, axes=None, title: str | None = None,
     final = float(np.nanmedian(step.final)) if step.final.size else 1.0
     if not math.isfinite(final) or final == 0:
         final = 1.0
-    axes[0].axhspan(0.95 * final, 1.05 * final, color="g", alpha=0.1)
+    band = step.settling_band
+    axes[0].axhspan((1 - band) * final, (1 + band) * final, color="g", alpha=0.1)
     handles = [Line2D([], [], color="k", lw=1.6, label="nominal plant")] if nominal else []
     handles += [Line2D([], [], color="tab:blue", lw=0.8,
                        label=f"{n_shown - int(nominal)} {'more ' if nominal else ''}of the "
                        f"{step.overshoot_pct.size} stable plants"),
-               Patch(color="g", alpha=0.15, label="±5 % of the final value (settling band)")]
+               Patch(color="g", alpha=0.15,
+                     label=f"±{100 * band:g} % of the final value (settling band)")]
+    # step targets (CONTRACT §6): the overshoot limit and the settling deadline
+    for c in getattr(report, "step_checks", ()):
+        if c.kind == "step_overshoot":
+            axes[0].axhline((1 + c.target) * final, color="k", ls=":", lw=1.0)
+            handles.append(Line2D([], [], color="k", ls=":", lw=1.0,
+                                  label=f"overshoot target {100 * c.target:g} %"))
+        elif c.kind in ("step_settling_time", "step_rise_time"):
+            ls = "-." if c.kind == "step_settling_time" else ":"
+            color = "tab:purple" if c.kind == "step_settling_time" else "tab:brown"
+            axes[0].axvline(c.target, color=color, ls=ls, lw=1.0)
+            what = "settling" if c.kind == "step_settling_time" else "10–90 % rise"
+            handles.append(Line2D([], [], color=color, ls=ls, lw=1.0,
+                                  label=f"{what} target {c.target:.4g} s"))
     styles = iter([("r", "--"), ("darkgreen", "--"), ("m", "-.")])
     for label, (tt, yy) in (targets or {}).items():
         c, ls = next(styles, ("0.3", "--"))

@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import SpecError
 from .plant import SAMPLING_METHODS, Parameter, PlantFamily, default_grid_points
+from .steptargets import StepTargets, derive_tracking_models
 from .tf import ZPK
 
 __all__ = [
@@ -78,6 +79,10 @@ class Spec:
         Frequencies [rad/s] where the spec applies; ``(0, inf)`` by default.
     name : str
         Label used in tables (defaults to ``kind``, numbered if repeated).
+    step : StepTargets or None
+        Tracking only: the step-response targets ``bound`` and ``lower`` were
+        derived from (:func:`qftsynth.steptargets.derive_tracking_models`);
+        verification then checks the family's step responses against them too.
     """
 
     kind: str
@@ -85,6 +90,7 @@ class Spec:
     lower: ZPK | None = None
     band: tuple[float, float] = (0.0, math.inf)
     name: str = ""
+    step: StepTargets | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in SPEC_TYPES:
@@ -115,6 +121,8 @@ class Spec:
                             "(|L/(1+L)| -> 1 where the loop gain is high)")
         if not self.name:
             object.__setattr__(self, "name", self.kind)
+        if self.step is not None and self.kind != "tracking":
+            raise SpecError(f"{self.kind} spec takes no step targets (tracking only)")
 
     @property
     def meaning(self) -> str:
@@ -141,6 +149,21 @@ class Spec:
     @classmethod
     def tracking(cls, upper: object, lower: object, band=(0.0, math.inf)) -> Spec:
         return cls("tracking", as_zpk(upper), as_zpk(lower), band=tuple(band))
+
+    @classmethod
+    def tracking_step(cls, overshoot: float, settling_time: float, *,
+                      rise_time: float | None = None, settling_band: float = 0.02,
+                      band=(0.0, math.inf), name: str = "") -> Spec:
+        """A tracking spec from step-response targets (CONTRACT §6): the upper and
+        lower models come from :func:`qftsynth.steptargets.derive_tracking_models`."""
+        targets = StepTargets(overshoot, settling_time, rise_time, settling_band)
+        models = derive_tracking_models(targets)
+        return cls("tracking", models.upper, models.lower, band=tuple(band), name=name,
+                   step=targets)
+
+    @property
+    def has_step_targets(self) -> bool:
+        return self.step is not None
 
     @classmethod
     def output_disturbance(cls, bound: object, band=(0.0, math.inf)) -> Spec:

@@ -19,6 +19,7 @@ from .design import Design, _jsonable, hand_design
 from .lti import pade_coefficients, step_batch, trailing_zeros
 from .prefilter import admissible_band
 from .problem import ROOT_DECADES, PrefilterStructure, Problem
+from .steptargets import derive_tracking_models
 from .templates import Templates, plant_samples
 from .tf import polymul_rows
 from .verify import Report
@@ -268,6 +269,17 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                            if _uncertain(problem, k))
         lines.append(f"| {c.spec} | {spec.meaning} | {c.worst_excess_db:+.4f} | "
                      f"{c.at_frequency:.4g} | {params} | {'yes' if c.passed else '**no**'} |")
+    for c in report.step_checks:
+        params = ", ".join(f"{k}={v:.4g}" for k, v in c.at_parameters.items()
+                           if _uncertain(problem, k))
+        lines.append(f"| {c.spec} | family step responses: {_target_cell(c)} | "
+                     f"{c.worst_excess_db:+.4f} | | {params} | "
+                     f"{'yes' if c.passed else '**no**'} |")
+    tracking = problem.tracking_spec
+    if tracking is not None and tracking.step is not None:
+        lines += ["", "Tracking bounds derived from the step targets "
+                  "(docs/spec.md, \"Step targets\"):", ""]
+        lines += [f"- {x}" for x in derive_tracking_models(tracking.step).lines()]
     if report.spread is not None:
         sp = report.spread
         lines += ["", "Tracking spread (independent of F: can any prefilter fix it?): worst "
@@ -290,9 +302,10 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     lines += box_section(problem, report)
     if report.step is not None:
         st = report.step
+        band = f"{100 * st.settling_band:g} %"
         lines += ["", "## Step responses of the family", "",
                   f"- {st.note}",
-                  f"- nominal: overshoot {st.nominal_overshoot_pct:.2f} %, 5 % settling time "
+                  f"- nominal: overshoot {st.nominal_overshoot_pct:.2f} %, {band} settling time "
                   f"{_t(st.nominal_settling_time)}, peak |u| {_u(st.nominal_peak_u)}",
                   f"- family ({st.overshoot_pct.size} stable plants): overshoot up to "
                   f"{np.nanmax(st.overshoot_pct):.2f} %, settling time up to "
@@ -383,6 +396,19 @@ def _proof_cell(proof: str | None, upper_db: float | None, boxes: int) -> str:
         return ""
     bound = f" (excess ≤ {_db(upper_db)} dB)" if upper_db is not None else ""
     return f"{proof}{bound}, {boxes} sub-boxes"
+
+
+def _target_cell(c) -> str:
+    def text(x: float | None) -> str:
+        if x is None or not math.isfinite(x):
+            return "∞ (an unstable or unsettled loop)" if x is not None else ""
+        if c.kind == "step_overshoot":
+            return f"{100 * x:.3g} %"
+        return f"{1e3 * x:.4g} ms" if x < 1.0 else f"{x:.4g} s"
+
+    what = {"step_overshoot": "overshoot", "step_settling_time": "settling time",
+            "step_rise_time": "10–90 % rise time"}[c.kind]
+    return f"worst {what} {text(c.value)}, target ≤ {text(c.target)}"
 
 
 def _db(x: float) -> str:

@@ -41,6 +41,7 @@ from .problem import (
     Spec,
     VerificationSampling,
 )
+from .steptargets import StepTargets, TrackingModels, derive_tracking_models
 from .tf import ZPK
 
 __all__ = ["load_spec", "loads_spec", "parse_tf"]
@@ -57,18 +58,19 @@ _CHECK_KEYS = {"min", "max", "points"}
 _VERIFY_KEYS = {"points", "random", "seed", "tolerance_db"}
 _SPEC_KEYS = {
     "stability": {"type", "bound", "band", "name"},
-    "tracking": {"type", "upper", "lower", "band", "name"},
+    "tracking": {"type", "upper", "lower", "step", "band", "name"},
     "output_disturbance": {"type", "bound", "band", "name"},
     "input_disturbance": {"type", "bound", "band", "name"},
     "control_effort": {"type", "bound", "band", "name"},
 }
 _SPEC_REQUIRED = {
     "stability": ("bound",),
-    "tracking": ("upper", "lower"),
+    "tracking": (),  # upper and lower, or step: checked in specs()
     "output_disturbance": ("bound",),
     "input_disturbance": ("bound",),
     "control_effort": ("bound",),
 }
+_STEP_KEYS = {"overshoot", "settling_time", "rise_time", "settling_band"}
 _CONTROLLER_KEYS = {"integrators", "real_zeros", "real_poles", "complex_zeros",
                     "complex_poles", "sign", "max_order", "root_range"}
 _PREFILTER_KEYS = {"real_zeros", "real_poles", "complex_zeros", "complex_poles"}
@@ -406,7 +408,20 @@ class _Loader:
             if "band" in item:
                 band = self.band(item["band"], where)
             name = self.string(item.get("name", kind), where, "name") if "name" in item else ""
-            if kind == "tracking":
+            step = None
+            if kind == "tracking" and "step" in item:
+                for key in ("upper", "lower"):
+                    if key in item:
+                        raise self.err("give either 'step' (targets the tool turns into "
+                                       "bounds) or 'upper' and 'lower', not both", where, key)
+                step = self.step_targets(item["step"], where)
+                models = self.tracking_models(step, where)
+                args = (models.upper, models.lower)
+            elif kind == "tracking":
+                for key in ("upper", "lower"):
+                    if key not in item:
+                        raise self.err("missing required key (or give 'step' targets "
+                                       "instead of 'upper' and 'lower')", where, key)
                 upper = self.tf(item["upper"], where, "upper")
                 lower = self.tf(item["lower"], where, "lower")
                 args = (upper, lower)
@@ -419,7 +434,7 @@ class _Loader:
                                    "is unbounded; give the spec a finite 'band' or use a "
                                    "proper weight", where, label)
             try:
-                out.append(Spec(kind, args[0], args[1], band, name))
+                out.append(Spec(kind, args[0], args[1], band, name, step=step))
             except SpecError as exc:
                 key = "bound" if kind != "tracking" else None
                 if "band" in exc.message:
@@ -428,6 +443,24 @@ class _Loader:
             if kind == "tracking":
                 self.check_tracking_order(out[-1], where)
         return out
+
+    def step_targets(self, value: Any, where: str) -> StepTargets:
+        table = f"{where}.step"
+        self.table(value, table, _STEP_KEYS, ("overshoot", "settling_time"))
+        args = {}
+        for key in sorted(_STEP_KEYS):
+            if key in value:
+                args[key] = self.number(value[key], table, key)
+        try:
+            return StepTargets(**args)
+        except SpecError as exc:
+            raise exc.located(file=self.file, table=table, key=exc.key) from None
+
+    def tracking_models(self, step: StepTargets, where: str) -> TrackingModels:
+        try:
+            return derive_tracking_models(step)
+        except SpecError as exc:
+            raise exc.located(file=self.file, table=f"{where}.step", key=exc.key) from None
 
     def check_tracking_order(self, spec: Spec, where: str) -> None:
         # Only obvious inversions are rejected here; the bounds stage reports

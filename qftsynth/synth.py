@@ -53,6 +53,7 @@ from .loopshape import (
 from .lti import pade_coefficients, trailing_zeros
 from .prefilter import PrefilterFit, fit_prefilter, fit_prefilter_grown, prefilter_root_range
 from .problem import ControllerStructure, Problem, Spec
+from .steptargets import derive_tracking_models
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
 from .tf import ZPK
@@ -97,7 +98,10 @@ class SynthOptions:
         together) on the sampled closed loops after the bounds stage.
     step_responses : simulate the returned design's family step responses (False:
         the report has none; the digital synthesis checks its w-plane result again
-        in z, where a continuous simulation of the w-system means nothing).
+        in z, where a continuous simulation of the w-system means nothing). Step
+        targets of a tracking spec are checked on them.
+    step_rounds : rounds of shaping again on a narrowed tracking band when the
+        design meets the frequency-domain specs but misses step targets.
     polish_margin_db, polish_tracking_margin_db : margins in the polish [dB] (the
         second is the room the G-alone polish leaves F).
     polish_rounds, polish_seconds : refinement rounds and the time budget of each
@@ -131,6 +135,7 @@ class SynthOptions:
     retry_tracking_margin_db: float = 0.2
     polish: bool = True  # reshape G (and F) on the sampled closed loops themselves
     step_responses: bool = True
+    step_rounds: int = 3
     # each 0.001 dB of room costs fip_paper about 0.06 dB of khf (its spread binds
     # where the band is 0.36 dB wide); the dense refinement handles the rest
     polish_margin_db: float = 0.001
@@ -156,16 +161,56 @@ class _NarrowedTracking(Spec):
 
     margin_db: float = 0.0
 
+    def _raw(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(upper, lower) before the margin: the spec's own models."""
+        return Spec.upper_mag(self, omega), Spec.lower_mag(self, omega)
+
     def _shrink(self, omega: np.ndarray) -> np.ndarray:
-        width = 20 * np.log10(Spec.upper_mag(self, omega) / Spec.lower_mag(self, omega))
+        up, lo = self._raw(omega)
+        width = 20 * np.log10(up / lo)
         m = np.minimum(self.margin_db, 0.4 * np.maximum(width, 0.0))
         return 10.0 ** (m / 40.0)
 
     def upper_mag(self, omega):
-        return Spec.upper_mag(self, omega) / self._shrink(omega)
+        return self._raw(omega)[0] / self._shrink(omega)
 
     def lower_mag(self, omega):
-        return Spec.lower_mag(self, omega) * self._shrink(omega)
+        return self._raw(omega)[1] * self._shrink(omega)
+
+
+@dataclass(frozen=True)
+class _StepNarrowed(_NarrowedTracking):
+    """A tracking band narrowed where a missed step target says it matters, always
+    inside the spec's own band (so a design meeting it meets the spec's).
+
+    In dB about the band's centre line c(ω) with half-width h(ω), the new band is
+    [c − s_lo·h, c + s_up·h], where each side keeps the share
+    s(ω) = Π (1 − (1 − q)·w(ω)) of the factors below, w(ω) = 1/(1 + (ω/ω_e)⁴)
+    fading the narrowing out above its edge ω_e:
+
+    - ``q_settle`` both sides, up to ω_e = ω_n of the upper model (slow tails
+      and a late settling are a low-frequency matter);
+    - ``q_upper`` the upper side, up to 2·ω_n (overshoot is the peak of |F·T|);
+    - ``q_lower`` the lower side, up to 2·ω_n (a slow rise is a low lower side).
+    """
+
+    q_settle: float = 1.0
+    q_upper: float = 1.0
+    q_lower: float = 1.0
+    omega_n: float = 1.0
+
+    def _raw(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        omega = np.asarray(omega, dtype=float)
+        up, lo = np.log(Spec.upper_mag(self, omega)), np.log(Spec.lower_mag(self, omega))
+        c, h = (up + lo) / 2.0, np.maximum((up - lo) / 2.0, 0.0)
+
+        def fade(q: float, edge: float) -> np.ndarray:
+            return 1.0 - (1.0 - q) / (1.0 + (omega / edge) ** 4)
+
+        settle = fade(self.q_settle, self.omega_n)
+        s_up = settle * fade(self.q_upper, 2.0 * self.omega_n)
+        s_lo = settle * fade(self.q_lower, 2.0 * self.omega_n)
+        return np.exp(c + s_up * h), np.exp(c - s_lo * h)
 
 
 def _tightened(problem: Problem, margin_db: float) -> Problem:
@@ -173,8 +218,9 @@ def _tightened(problem: Problem, margin_db: float) -> Problem:
     designed on it leaves the prefilter that much room."""
     if margin_db <= 0 or not problem.has_tracking:
         return problem
-    specs = tuple(_NarrowedTracking(s.kind, s.bound, s.lower, s.band, s.name,
-                                    margin_db=margin_db) if s.kind == "tracking" else s
+    specs = tuple(replace(s, margin_db=margin_db) if isinstance(s, _NarrowedTracking)
+                  else _NarrowedTracking(s.kind, s.bound, s.lower, s.band, s.name,
+                                         margin_db=margin_db) if s.kind == "tracking" else s
                   for s in problem.specs)
     return replace(problem, specs=specs)
 
@@ -297,6 +343,123 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     opts = options or SynthOptions()
     budget = _Budget(opts.time_limit)
     say = progress or (lambda s: None)
+    result = _search(problem, opts, say, budget)
+    if not (_has_step_targets(problem) and opts.step_responses):
+        return result
+    return _meet_step_targets(problem, result, opts, say, budget)
+
+
+def _meet_step_targets(problem: Problem, result: Synthesis, opts: SynthOptions, say,
+                       budget: _Budget) -> Synthesis:
+    """Step targets the frequency-domain design misses: narrow the tracking band where
+    the missed target says it matters (:class:`_StepNarrowed`: the low-frequency band
+    for a late settling, the upper side for overshoot, the lower side for a slow
+    rise), each missed target halving its side's share, for up to
+    ``opts.step_rounds`` rounds. Each round first fits F again in the narrowed band
+    with G kept (the step responses are F·T's, and a refit takes seconds); only when
+    the band G leaves is too thin for that are G and F shaped again on it. Every
+    result is verified against the spec's own band and targets; the best is returned."""
+    tracking = problem.tracking_spec
+    models = derive_tracking_models(tracking.step)
+    shares = {"q_settle": 1.0, "q_upper": 1.0, "q_lower": 1.0}
+    side = {"step_overshoot": "q_upper", "step_settling_time": "q_settle",
+            "step_rise_time": "q_lower"}
+    history: list[dict] = []
+    best = result
+    g_spread: tuple[ZPK, Report] | None = None
+    for _ in range(opts.step_rounds):
+        rep = best.report
+        missed = [c for c in rep.step_checks if not c.passed]
+        held = all(c.passed for c in rep.checks) and rep.n_unstable == 0 and \
+            (rep.box is None or rep.box.held)
+        if rep.certified or not missed or not held or budget.spent("step targets"):
+            break
+        for c in missed:
+            shares[side[c.kind]] *= 0.5
+        narrowed = _StepNarrowed(tracking.kind, tracking.bound, tracking.lower, tracking.band,
+                                 tracking.name, tracking.step, omega_n=models.omega_n,
+                                 **shares)
+        refined = replace(problem, specs=tuple(narrowed if sp is tracking else sp
+                                               for sp in problem.specs))
+        say("step targets missed (" + "; ".join(
+            f"{c.spec} {c.worst_excess_db:+.2f} dB" for c in missed) + "): the tracking band "
+            "narrowed to the shares " + ", ".join(
+                f"{k[2:]} {v:g}" for k, v in shares.items() if v < 1.0) + "; F fitted again")
+        timings = dict(best.timings)
+        g = best.design.controller_zpk
+        if g_spread is None or g_spread[0] is not g:
+            g_spread = (g, verify(problem, Design(g, None, problem=problem.name, name="synth"),
+                                  time_domain=False, n_jobs=opts.n_jobs, box_search=False))
+        g_rep = g_spread[1]
+        t0 = time.perf_counter()
+        fit = fit_prefilter_grown(refined, g_rep.omega, g_rep.spread["t_max"],
+                                  g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+        timings["prefilter"] = timings.get("prefilter", 0.0) + time.perf_counter() - t0
+        design = Design(g, fit.zpk, problem=problem.name, name="synth",
+                        extra=dict(best.design.extra))
+        got = replace(best, design=design, prefilter_fit=fit,
+                      report=_step_check(problem, design, opts, timings, say), timings=timings)
+        how = "F fitted again"
+        if not got.report.certified and fit.clearance_db < 0 and \
+                not budget.spent("step targets: G and F again"):
+            say("  F does not fit the narrowed band G leaves: shaping G and F again on it")
+            again = _search(refined, opts, say, budget)
+            timings = dict(again.timings)
+            again = replace(again, report=_step_check(problem, again.design, opts, timings,
+                                                      say), timings=timings)
+            if _step_rank(again) < _step_rank(got):
+                got, how = again, "G and F shaped again"
+        history.append({"shares": {k[2:]: v for k, v in shares.items()},
+                        "missed": [c.spec for c in missed], "how": how,
+                        "certified": bool(got.report.certified),
+                        "khf_db": 20 * math.log10(abs(got.design.high_frequency_gain))})
+        say(f"  {how}: " + ("certified" if got.report.certified else "not certified: " + "; ".join(
+            f"{c.spec} {c.worst_excess_db:+.2f} dB" for c in got.report.all_checks
+            if not c.passed)))
+        if _step_rank(got) < _step_rank(best):
+            best = got
+    extra = dict(best.design.extra)
+    extra["certified"] = bool(best.report.certified)
+    diagnosis = [d for d in best.diagnosis if best.report.certified is False]
+    if history:
+        extra["step_refinement"] = history
+    missed = [c for c in best.report.step_checks if not c.passed]
+    if missed and all(c.passed for c in best.report.checks):
+        diagnosis.append("the frequency-domain specs hold but step targets do not: " + "; ".join(
+            f"{c.spec} {c.value:.4g} against {c.target:.4g}" for c in missed)
+            + (f" (after {len(history)} rounds on narrowed bands)" if history else ""))
+    extra["diagnosis"] = diagnosis
+    return replace(best, design=replace(best.design, extra=extra), diagnosis=diagnosis)
+
+
+def _step_check(problem: Problem, design: Design, opts: SynthOptions, timings: dict, say
+                ) -> Report:
+    """The whole certificate of ``design`` against the spec's own band and targets:
+    dense check, box search, family step responses."""
+    t0 = time.perf_counter()
+    rep = verify(problem, design, time_domain=False, n_jobs=opts.n_jobs, box_search=False)
+    rep = with_step_responses(problem, design, _certify(problem, design, rep, opts, timings,
+                                                        say))
+    timings["verification"] = timings.get("verification", 0.0) + time.perf_counter() - t0
+    return rep
+
+
+def _step_rank(result: Synthesis) -> tuple:
+    rep = result.report
+    failing = [c for c in rep.all_checks if not c.passed]
+    return (not rep.certified, len(failing) + rep.n_unstable,
+            sum(max(0.0, min(c.worst_excess_db, 1e3)) for c in failing),
+            math.log10(abs(result.design.high_frequency_gain)))
+
+
+def _has_step_targets(problem: Problem) -> bool:
+    tracking = problem.tracking_spec
+    return tracking is not None and tracking.step is not None
+
+
+def _search(problem: Problem, opts: SynthOptions, say, budget: _Budget) -> Synthesis:
+    """The synthesis of the frequency-domain specs: two passes, a wider root box when
+    the default one holds no controller, the closest controller when none is found."""
     result = _passes(problem, opts, say, budget)
     if result.design.extra.get("controller_found", True) or not result.rounds:
         return result

@@ -35,7 +35,7 @@ from .tf import ZPK, polymul_rows
 from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box
 
 __all__ = ["Report", "SpecCheck", "StepSummary", "verify", "verification_samples",
-           "with_step_responses"]
+           "with_step_responses", "step_target_checks"]
 
 
 
@@ -58,12 +58,20 @@ class SpecCheck:
     at_parameters: dict[str, float]
     excess_by_frequency: np.ndarray = field(repr=False)
     worst_plant_by_frequency: np.ndarray | None = field(default=None, repr=False)
+    value: float | None = None
+    """Step-target rows: the family's worst figure (overshoot as a fraction,
+    times in s); ``worst_excess_db`` is then 20·log10(value/target)."""
+    target: float | None = None
 
     def to_dict(self) -> dict:
-        return {"spec": self.spec, "type": self.kind, "passed": self.passed,
-                "worst_excess_db": _finite_or_none(self.worst_excess_db),
-                "at_frequency": _finite_or_none(self.at_frequency),
-                "at_parameters": self.at_parameters}
+        out = {"spec": self.spec, "type": self.kind, "passed": self.passed,
+               "worst_excess_db": _finite_or_none(self.worst_excess_db),
+               "at_frequency": _finite_or_none(self.at_frequency),
+               "at_parameters": self.at_parameters}
+        if self.target is not None:
+            out["value"] = _finite_or_none(self.value)
+            out["target"] = self.target
+        return out
 
 
 @dataclass(frozen=True)
@@ -89,6 +97,13 @@ class StepSummary:
     overshoot_samples_pct: np.ndarray | None = None
     """Sampled-data loops: the overshoot seen at the sampling instants only
     (``overshoot_pct`` is the continuous output's, between the samples too)."""
+    rise_time: np.ndarray | None = None
+    """10–90 % rise time of each response [s]."""
+    settling_band: float = 0.05
+    """The band ``settling_time`` is measured into (the step targets' band when
+    the tracking spec has them, else 5 %)."""
+    plant_rows: np.ndarray | None = None
+    """The row of ``Report.parameters`` of each entry."""
 
 
 @dataclass(frozen=True)
@@ -143,12 +158,21 @@ class Report:
     step: StepSummary | None
     notes: tuple[str, ...] = ()
     box: BoxSearch | None = None
+    step_checks: tuple[SpecCheck, ...] = ()
+    """One row per step target of a tracking spec (overshoot, settling time,
+    rise time) over the family's step responses; part of ``certified``."""
 
     @property
     def certified_on_samples(self) -> bool:
-        """Every spec held on the dense grid and every verified closed loop stable
-        (the sampled certificate, without the box search)."""
-        return all(c.passed for c in self.checks) and self.n_unstable == 0
+        """Every spec held on the dense grid, every step target on the family's
+        responses, and every verified closed loop stable (the sampled
+        certificate, without the box search)."""
+        return all(c.passed for c in self.checks + self.step_checks) and self.n_unstable == 0
+
+    @property
+    def all_checks(self) -> tuple[SpecCheck, ...]:
+        """Frequency-domain rows, then step-target rows."""
+        return self.checks + self.step_checks
 
     @property
     def n_plants(self) -> int:
@@ -185,9 +209,13 @@ class Report:
 
     def table(self) -> str:
         """Plain-text table: spec, worst excess, where, plants unstable."""
-        rows = [("spec", "type", "worst excess dB", "at ω rad/s", "held")]
+        rows = [("spec", "type", "worst excess dB", "at ω rad/s, or value (target)", "held")]
         for c in self.checks:
             rows.append((c.spec, c.kind, _fmt_db(c.worst_excess_db), _fmt(c.at_frequency),
+                         "yes" if c.passed else "NO"))
+        for c in self.step_checks:
+            rows.append((c.spec, c.kind, _fmt_db(c.worst_excess_db),
+                         f"{_target_text(c.kind, c.value)} (≤ {_target_text(c.kind, c.target)})",
                          "yes" if c.passed else "NO"))
         if self.spread is not None:
             rows.append(("(spread)", "tracking, F-independent", _fmt_db(self.spread["worst_db"]),
@@ -203,6 +231,14 @@ class Report:
             if k == 0:
                 lines.append("  ".join("-" * w for w in widths))
         return "\n".join(lines)
+
+
+def _target_text(kind: str, x: float | None) -> str:
+    if x is None or not math.isfinite(x):
+        return "∞" if x is not None else ""
+    if kind == "step_overshoot":
+        return f"{100 * x:.3g} %"
+    return f"{1e3 * x:.4g} ms" if x < 1.0 else f"{x:.4g} s"
 
 
 def _fmt(x: float) -> str:
@@ -416,17 +452,22 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
 
     unstable = np.flatnonzero(~(max_real < 0.0))
     step = None
+    step_checks: tuple[SpecCheck, ...] = ()
     if time_domain and tracking is not None:
         step = _family_steps(problem, values, nominal_index, g, f, unstable, keep_curves, notes,
                              loops)
-    certified = all(c.passed for c in checks) and unstable.size == 0
+        step_checks = step_target_checks(problem, values, step, unstable,
+                                         problem.verification.tolerance_db)
+    elif tracking is not None and tracking.step is not None:
+        notes.append(STEP_TARGETS_SKIPPED)
+    certified = all(c.passed for c in (*checks, *step_checks)) and unstable.size == 0
     report = Report(problem=problem.name, design=design.name, certified=certified,
                     checks=tuple(checks), omega=omega, parameters=values,
                     names=problem.plant.names, nominal_index=nominal_index, sampling=sampling,
                     n_unstable=int(unstable.size), unstable_indices=unstable,
                     max_pole_real=max_real, spread=spread, envelopes=envelopes,
                     curves={"indices": np.asarray(curve_rows), **curves}, step=step,
-                    notes=tuple(notes))
+                    notes=tuple(notes), step_checks=step_checks)
     if not box_search:
         return report
     box = search_box(problem, design, report, options=box_options)
@@ -462,10 +503,14 @@ def with_step_responses(problem: Problem, design: Design, report: Report, *,
     f = design.prefilter_zpk
     values = report.parameters
     notes: list[str] = []
-    step = _family_steps(problem, values, report.nominal_index, g, f,
-                         np.asarray(report.unstable_indices, int), keep_curves, notes,
-                         loop_polynomials(problem, values, g))
-    return replace(report, step=step, notes=report.notes + tuple(notes))
+    unstable = np.asarray(report.unstable_indices, int)
+    step = _family_steps(problem, values, report.nominal_index, g, f, unstable, keep_curves,
+                         notes, loop_polynomials(problem, values, g))
+    checks = step_target_checks(problem, values, step, unstable,
+                                problem.verification.tolerance_db)
+    kept = tuple(n for n in report.notes if n != STEP_TARGETS_SKIPPED)
+    return replace(report, step=step, notes=kept + tuple(notes), step_checks=checks,
+                   certified=report.certified and all(c.passed for c in checks))
 
 
 def _resonance_frequencies(poles: list, omega_max: float, zeta_max: float = 0.7,
@@ -524,6 +569,10 @@ def _slow_frequencies(problem: Problem, g: ZPK, f: ZPK | None, poles: list | Non
     return np.logspace(np.log10(end), np.log10(omega_min), n, endpoint=False)
 
 
+STEP_TARGETS_SKIPPED = ("step targets not checked (verified without time-domain responses): "
+                        "'certified' covers the frequency-domain specs only")
+
+
 def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
                            loops: tuple | None) -> tuple[np.ndarray, str, list | None]:
     """(largest pole real part per plant, a note, the closed-loop poles per plant or None)."""
@@ -555,8 +604,10 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
     fnum, fden = fz.num_den()
     char = den_l[order] + num_l[order]
     t_end = _step_horizon(problem)
+    targets = problem.tracking_spec.step
+    band = targets.settling_band if targets is not None else 0.05
     y = step_batch(polymul_rows(num_l[order], fnum), polymul_rows(char, fden), t_end,
-                   keep=min(keep, order.size))
+                   keep=min(keep, order.size), tol=band)
     # u/r = F·G/(1+PG): its own numerator G_num·P_den over the UNcancelled characteristic
     # polynomial, so that a plant zero at s = 0 shows up as the unbounded effort it causes.
     u_bounded = g.is_proper
@@ -600,7 +651,49 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
         nominal_overshoot_pct=float(y.overshoot_pct[0]) if nominal_pos is not None else math.nan,
         nominal_settling_time=float(y.settling_time[0]) if nominal_pos is not None else math.nan,
         nominal_peak_u=float(peak_u[0]) if nominal_pos is not None else math.nan,
-        u_bounded=u_bounded, note=note)
+        u_bounded=u_bounded, note=note, rise_time=y.rise_time, settling_band=band,
+        plant_rows=order)
+
+
+def step_target_checks(problem: Problem, values: np.ndarray, step: StepSummary | None,
+                       unstable: np.ndarray, tolerance_db: float) -> tuple[SpecCheck, ...]:
+    """One row per step target of the tracking spec, over the family's responses.
+
+    ``worst_excess_db`` = 20·log10(worst/target) over the stable plants' responses
+    (overshoot as a fraction of each response's own final value, settling into the
+    targets' band, 10–90 % rise); a family with unstable loops, or with no
+    responses, fails every row (+inf).
+    """
+    spec = problem.tracking_spec
+    if spec is None or spec.step is None:
+        return ()
+    targets = spec.step
+    rows = [("overshoot", "step_overshoot", targets.overshoot),
+            ("settling time", "step_settling_time", targets.settling_time)]
+    if targets.rise_time is not None:
+        rows.append(("rise time", "step_rise_time", targets.rise_time))
+    out = []
+    nan_curve = np.full(1, -np.inf)
+    for label, kind, target in rows:
+        if step is None or step.plant_rows is None or step.plant_rows.size == 0:
+            value, at = math.inf, {}
+        else:
+            figures = {"step_overshoot": step.overshoot_pct / 100.0,
+                       "step_settling_time": step.settling_time,
+                       "step_rise_time": step.rise_time}[kind]
+            figures = np.where(np.isnan(figures), np.inf, figures)
+            k = int(np.argmax(figures))
+            value = float(figures[k])
+            at = {n: float(v) for n, v in zip(problem.plant.names,
+                                              values[step.plant_rows[k]], strict=True)}
+        if unstable.size:
+            value = math.inf
+        with np.errstate(divide="ignore"):
+            excess = 20.0 * math.log10(value / target) if value > 0 else -math.inf
+        passed = bool(excess <= tolerance_db)
+        out.append(SpecCheck(f"{spec.name}: {label}", kind, passed, excess, math.nan, at,
+                             nan_curve, None, value, target))
+    return tuple(out)
 
 
 def _step_horizon(problem: Problem) -> float:

@@ -98,6 +98,26 @@ VARIANTS = [
     ("[[specs]]", "bnad = [0.0, 5.0]", "band = [0.0, 5.0]", "bnad = [0.0, 5.0]"),
     ("[[specs]]", "(no lower in the tracking spec)",
      "lower = { gain = 24, zeros = [], poles = [-2, -3, -4] }\n", ""),
+    ("[[specs]]", "step = { overshoot = 0.1, settling_time = 2.0 }  (beside upper and lower)",
+     "lower = { gain = 24, zeros = [], poles = [-2, -3, -4] }\n",
+     "lower = { gain = 24, zeros = [], poles = [-2, -3, -4] }\n"
+     "step = { overshoot = 0.1, settling_time = 2.0 }\n"),
+    ("[[specs]]", "step = { overshoot = 10, settling_time = 2.0 }",
+     "upper = { num = [12.5, 25], den = [1, 6, 25] }\n"
+     "lower = { gain = 24, zeros = [], poles = [-2, -3, -4] }\n",
+     "step = { overshoot = 10, settling_time = 2.0 }\n"),
+    ("[[specs]]", "step = { overshoot = 0.1, settling = 2.0 }",
+     "upper = { num = [12.5, 25], den = [1, 6, 25] }\n"
+     "lower = { gain = 24, zeros = [], poles = [-2, -3, -4] }\n",
+     "step = { overshoot = 0.1, settling = 2.0 }\n"),
+    ("[[specs]]", "step = { overshoot = 0.1, settling_time = 2.0, rise_time = 2.5 }",
+     "upper = { num = [12.5, 25], den = [1, 6, 25] }\n"
+     "lower = { gain = 24, zeros = [], poles = [-2, -3, -4] }\n",
+     "step = { overshoot = 0.1, settling_time = 2.0, rise_time = 2.5 }\n"),
+    ("[[specs]]", "step = { overshoot = 0.1, settling_time = 2.0, settling_band = 5 }",
+     "upper = { num = [12.5, 25], den = [1, 6, 25] }\n"
+     "lower = { gain = 24, zeros = [], poles = [-2, -3, -4] }\n",
+     "step = { overshoot = 0.1, settling_time = 2.0, settling_band = 5 }\n"),
     ("[[specs]]", "upper = { gain = 0.1, zeros = [], poles = [-1, -1, -1, -1] }",
      "upper = { num = [12.5, 25], den = [1, 6, 25] }",
      "upper = { gain = 0.1, zeros = [], poles = [-1, -1, -1, -1] }"),
