@@ -16,11 +16,12 @@ import numpy as np
 
 from .lti import batched_roots, pade_coefficients, trailing_zeros
 from .problem import Problem, Spec
+from .statespace import BatchSS, ClosedLoop, closed_loop, with_delay
 from .tf import ZPK, polymul_rows
 
 __all__ = ["PADE_ORDER", "SPEC_KEY", "STABILITY_TOL", "closed_loop_magnitudes", "spec_excess",
            "spec_ratio", "spec_keys",
-           "loop_polynomials", "closed_loop_poles", "largest_real_part"]
+           "loop_polynomials", "closed_loop_poles", "state_space_loops", "largest_real_part"]
 
 #: relative distance from the imaginary axis below which a pole counts as unstable
 STABILITY_TOL = 1e-9
@@ -181,14 +182,23 @@ def closed_loop_poles(problem: Problem, values: np.ndarray, g: ZPK,
     -------
     poles : list of ndarray of complex, one per row
     polynomial : bool
-        False for a family without polynomial form: its poles come from
-        python-control's state-space feedback, one row at a time (no delay).
+        False for a family with neither polynomial nor state-space form: its
+        poles come from python-control's state-space feedback, one row at a time
+        (no delay). A state-space family (True) has them as the eigenvalues of
+        its closed-loop state matrices (:func:`state_space_loops`).
     """
     if loops is None:
         loops = loop_polynomials(problem, values, g)
     if loops is not None:
         num_l, den_l, _ = loops
         return batched_roots(den_l + num_l), True
+    groups = state_space_loops(problem, values, g)
+    if groups is not None:
+        poles: list[np.ndarray] = [np.zeros(0, complex)] * np.atleast_2d(values).shape[0]
+        for rows, cl in groups:
+            for i, p in zip(rows, cl.poles(), strict=True):
+                poles[i] = p
+        return poles, True
     import control
 
     out = []
@@ -197,6 +207,35 @@ def closed_loop_poles(problem: Problem, values: np.ndarray, g: ZPK,
         cl = control.feedback(control.series(g.to_control(), sys), 1)
         out.append(np.asarray(cl.poles(), dtype=complex))
     return out, False
+
+
+def state_space_loops(problem: Problem, values: np.ndarray, g: ZPK
+                      ) -> list[tuple[np.ndarray, ClosedLoop]] | None:
+    """The closed loops of a state-space family's rows, or None for a family
+    without state-space matrices.
+
+    Returns
+    -------
+    list of (rows, ClosedLoop)
+        ``rows`` (int array) index ``values``; one group for the rows without a
+        delay, one for those with one (its Padé approximant of order
+        :data:`PADE_ORDER` in series: one more block of states).
+    """
+    values = np.atleast_2d(np.asarray(values, dtype=float))
+    mats = problem.plant.state_space(values)
+    if mats is None:
+        return None
+    plant = BatchSS(*mats)
+    delay = problem.plant.delays(values)
+    out = []
+    for rows in (np.flatnonzero(delay <= 0), np.flatnonzero(delay > 0)):
+        if rows.size == 0:
+            continue
+        sys = plant.take(rows)
+        if delay[rows[0]] > 0:
+            sys = with_delay(sys, delay[rows], PADE_ORDER)
+        out.append((rows, closed_loop(sys, g)))
+    return out
 
 
 def largest_real_part(poles: list[np.ndarray]) -> np.ndarray:

@@ -25,6 +25,7 @@ __all__ = [
     "pade_coefficients",
     "StepResult",
     "step_batch",
+    "step_batch_ss",
 ]
 
 
@@ -209,6 +210,50 @@ def step_batch(num: np.ndarray, den: np.ndarray, t_end: float, n_t: int = 2000, 
     b = np.zeros((n, d, 1))
     b[:, 0, 0] = 1.0
     c = (num_m[:, 1:] - dfeed[:, None] * den_m[:, 1:])[:, None, :]
+    return _step_states(a, b, c, dfeed, final, t, keep, tol, block)
+
+
+def step_batch_ss(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, t_end: float,
+                  n_t: int = 2000, *, keep: int = 0, tol: float = 0.05, block: int = 32
+                  ) -> StepResult:
+    """Exact (zero-order-hold) unit-step responses of SISO state-space rows.
+
+    Parameters
+    ----------
+    a, b, c, d : ndarray, shapes (n, nx, nx), (n, nx, 1), (n, 1, nx), (n, 1, 1)
+        The systems ẋ = Ax + Bu, y = Cx + Du (one state dimension for all rows).
+    t_end, n_t, keep, tol, block
+        As :func:`step_batch`.
+
+    Notes
+    -----
+    The same recursion as :func:`step_batch`, on the given matrices (balanced)
+    instead of a companion form of polynomials: a high-order lightly damped
+    system keeps its digits. The final value is D − C A⁻¹ B (inf where A is
+    singular).
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c = np.asarray(c, dtype=float)
+    dfeed = np.asarray(d, dtype=float)[:, 0, 0].copy()
+    t = np.linspace(0.0, t_end, n_t)
+    if a.shape[1] == 0:
+        return _metrics(t, np.repeat(dfeed[:, None], n_t, axis=1), dfeed, keep, tol)
+    final = np.full(a.shape[0], np.inf)
+    for i in range(a.shape[0]):  # one solve each: a singular row must not stop the others
+        try:
+            final[i] = dfeed[i] - (c[i] @ np.linalg.solve(a[i], b[i]))[0, 0]
+        except np.linalg.LinAlgError:
+            pass
+    return _step_states(a, b, c, dfeed, final, t, keep, tol, block)
+
+
+def _step_states(a: np.ndarray, b: np.ndarray, c: np.ndarray, dfeed: np.ndarray,
+                 final: np.ndarray, t: np.ndarray, keep: int, tol: float, block: int
+                 ) -> StepResult:
+    """Step responses of (A, B, C, D) rows, balanced, on the uniform grid ``t``."""
+    n, d = a.shape[0], a.shape[1]
+    n_t = t.size
     a, b, c = _balance(a, b, c)
     dt = t[1] - t[0]
     aug = np.zeros((n, d + 1, d + 1))

@@ -131,6 +131,14 @@ class PlantFamily:
         """python-control system for one parameter row (delay not included)."""
         raise NotImplementedError
 
+    def state_space(self, values: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """(A (n, nx, nx), B (n, nx, 1), C (n, 1, nx), D (n, 1, 1)) per row, delay not
+        included; None for a family that is not given in state space. A family with
+        these matrices has its closed-loop poles and step responses computed from
+        them (:mod:`qftsynth.statespace`), never from polynomials."""
+        return None
+
     def validate(self, values: np.ndarray) -> None:
         """Raise SpecError if the family is ill-defined at any row of ``values``."""
 
@@ -153,23 +161,8 @@ class ExpressionPlant(PlantFamily):
                  parameters: Sequence[Parameter], *, let: Mapping[str, object] | None = None,
                  delay: object = 0.0) -> None:
         self.parameters = tuple(parameters)
-        names = [p.name for p in self.parameters]
-        if len(set(names)) != len(names):
-            raise SpecError("parameter names must be unique")
-        self.let: tuple[tuple[str, Expression], ...] = ()
-        known = list(names)
-        lets = []
-        for key, text in (let or {}).items():
-            if key in known:
-                raise SpecError(f"let name '{key}' shadows a parameter or earlier let name",
-                                table="plant.let", key=key)
-            try:
-                lets.append((key, parse_expression(text, known, what=f"let {key}")))
-            except SpecError as exc:
-                raise exc.located(table="plant.let", key=key) from None
-            known.append(key)
-        self.let = tuple(lets)
-        self._known = tuple(known)
+        self.let = parse_lets(self.parameters, let)
+        self._known = tuple(p.name for p in self.parameters) + tuple(k for k, _ in self.let)
         if len(num) == 0 or len(den) == 0:
             raise SpecError("num and den need at least one coefficient", table="plant")
         self.num = tuple(self._parse(c, f"num[{i}]", "num") for i, c in enumerate(num))
@@ -183,11 +176,7 @@ class ExpressionPlant(PlantFamily):
             raise exc.located(table="plant", key=key) from None
 
     def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
-        values = np.atleast_2d(np.asarray(values, dtype=float))
-        env = {p.name: values[:, i] for i, p in enumerate(self.parameters)}
-        for key, expr in self.let:
-            env[key] = np.broadcast_to(expr.evaluate(env), (values.shape[0],))
-        return env
+        return evaluate_env(self.parameters, self.let, values)
 
     def _coeffs(self, exprs: tuple[Expression, ...], env: dict, n: int) -> np.ndarray:
         return np.stack([np.broadcast_to(e.evaluate(env), (n,)) for e in exprs], axis=1)
@@ -254,6 +243,39 @@ class ExpressionPlant(PlantFamily):
         if np.all(deg_num < 0):
             raise SpecError("numerator is identically zero: the plant has no input",
                             table="plant", key="num")
+
+
+def parse_lets(parameters: Sequence[Parameter], let: Mapping[str, object] | None
+               ) -> tuple[tuple[str, Expression], ...]:
+    """The ``[plant.let]`` names parsed in order (each may use the parameters and
+    the earlier lets); SpecError for duplicate parameter names, a shadowing let
+    name or a bad expression."""
+    names = [p.name for p in parameters]
+    if len(set(names)) != len(names):
+        raise SpecError("parameter names must be unique")
+    known = list(names)
+    lets = []
+    for key, text in (let or {}).items():
+        if key in known:
+            raise SpecError(f"let name '{key}' shadows a parameter or earlier let name",
+                            table="plant.let", key=key)
+        try:
+            lets.append((key, parse_expression(text, known, what=f"let {key}")))
+        except SpecError as exc:
+            raise exc.located(table="plant.let", key=key) from None
+        known.append(key)
+    return tuple(lets)
+
+
+def evaluate_env(parameters: Sequence[Parameter], lets: tuple[tuple[str, Expression], ...],
+                 values: np.ndarray) -> dict[str, np.ndarray]:
+    """Every parameter and let name -> its values over the rows of ``values``
+    (n, n_parameters), each shape (n,)."""
+    values = np.atleast_2d(np.asarray(values, dtype=float))
+    env = {p.name: values[:, i] for i, p in enumerate(parameters)}
+    for key, expr in lets:
+        env[key] = np.broadcast_to(expr.evaluate(env), (values.shape[0],))
+    return env
 
 
 class CallablePlant(PlantFamily):

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from .bounds import Bounds
-from .closedloop import PADE_ORDER
+from .closedloop import PADE_ORDER, state_space_loops
 from .design import Design, _jsonable, hand_design
-from .lti import pade_coefficients, step_batch, trailing_zeros
+from .lti import pade_coefficients, step_batch, step_batch_ss, trailing_zeros
 from .prefilter import admissible_band
 from .problem import ROOT_DECADES, PrefilterStructure, Problem
 from .templates import Templates, plant_samples
@@ -141,7 +141,7 @@ def disturbance_responses(problem: Problem, design: Design, report: Report, *,
     values = report.parameters[rows]
     polys = problem.plant.polynomials(values)
     if polys is None:
-        return []
+        return _disturbance_state_space(problem, design, values, kinds, int(stable.sum()), n_t)
     pn, pd = polys
     delay = problem.plant.delays(values)
     if np.any(delay > 0):
@@ -165,6 +165,42 @@ def disturbance_responses(problem: Problem, design: Design, report: Report, *,
         out.append({"t": r.t, "y": r.curves, "label": _DISTURBANCES[kind],
                     "n_stable": int(stable.sum())})
     return out
+
+
+def _disturbance_state_space(problem: Problem, design: Design, values: np.ndarray,
+                             kinds: list[str], n_stable: int, n_t: int) -> list[dict]:
+    """:func:`disturbance_responses` of a state-space family: y/d from the closed
+    loops' matrices (no polynomials); [] for a family with neither form."""
+    groups = state_space_loops(problem, values, design.controller_zpk)
+    if groups is None:
+        return []
+    decay = np.concatenate([-p.real[p.real < 0] for _, cl in groups for p in cl.poles()])
+    cap = 1000.0 / float(problem.design_omega.min())
+    t_end = float(min(cap, 8.0 / decay.min())) if decay.size else cap
+    out = []
+    for kind in kinds:
+        source = "d_out" if kind == "output_disturbance" else "d_in"
+        first, final = _state_space_steps(groups, values.shape[0], source, t_end, n_t)
+        t = np.linspace(0.0, t_end, n_t)
+        # the window as disturbance_responses chooses it
+        t_win = min(t_end, max(3.0 * _settled(t, first, final), t_end / 200.0))
+        curves = _state_space_steps(groups, values.shape[0], source, t_win, n_t)[0] \
+            if t_win < t_end else first
+        out.append({"t": np.linspace(0.0, t_win, n_t), "y": curves,
+                    "label": _DISTURBANCES[kind], "n_stable": n_stable})
+    return out
+
+
+def _state_space_steps(groups: list, n: int, source: str, t_end: float, n_t: int
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """(y curves (n, n_t), final values (n,)) of the unit step at input ``source``."""
+    curves = np.zeros((n, n_t))
+    final = np.empty(n)
+    for rows, cl in groups:
+        sys = cl.step_system("y", source)
+        r = step_batch_ss(sys.a, sys.b, sys.c, sys.d, t_end, n_t, keep=rows.size)
+        curves[rows], final[rows] = r.curves, r.final
+    return curves, final
 
 
 def _pad_left(a: np.ndarray, width: int) -> np.ndarray:

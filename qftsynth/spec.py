@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import SpecError
 from .expr import parse_expression
-from .plant import ExpressionPlant, Parameter, sample_parameters
+from .plant import ExpressionPlant, Parameter, PlantFamily, sample_parameters
 from .problem import (
     SPEC_TYPES,
     ControllerStructure,
@@ -41,6 +41,7 @@ from .problem import (
     Spec,
     VerificationSampling,
 )
+from .statespace import StateSpacePlant
 from .tf import ZPK
 
 __all__ = ["load_spec", "loads_spec", "parse_tf"]
@@ -49,7 +50,14 @@ _TOP_KEYS = {"name", "description", "plant", "templates", "frequencies", "specs"
              "controller", "prefilter", "hand_designs", "verification", "sampling"}
 _SAMPLING_KEYS = {"period", "computation_delay", "anti_aliasing"}
 _DISCRETIZE = ("tustin", "zoh", "matched")
-_PLANT_KEYS = {"num", "den", "delay", "let", "parameters"}
+# The forms a [plant] may take: (required keys, optional keys) of each. A plant
+# has the keys of exactly one form, plus the common ones.
+_PLANT_FORMS = {
+    "transfer function": (("num", "den"), ()),
+    "state space": (("A", "B", "C"), ("D",)),
+}
+_PLANT_COMMON = {"delay", "let", "parameters"}
+_PLANT_KEYS = _PLANT_COMMON.union(*(set(r) | set(o) for r, o in _PLANT_FORMS.values()))
 _PARAM_KEYS = {"nominal", "min", "max"}
 _TEMPLATE_KEYS = {"method", "points", "seed"}
 _FREQ_KEYS = {"design", "check"}
@@ -228,6 +236,13 @@ class _Loader:
         digital = None
         if "sampling" in data:
             digital = self.digital(data["sampling"])
+            if isinstance(plant, StateSpacePlant):
+                # the sampled-data path (qftsynth.sampled, digital, wplane) works on
+                # z-domain polynomials; a state-space plant must not be turned into them
+                raise self.err("a state-space plant cannot be sampled yet: a [sampling] "
+                               "problem needs the plant as num/den (its exact ZOH "
+                               "equivalent is formed from the coefficients); drop [sampling] "
+                               "or give num and den", "plant", "A")
         hands = self.hand_designs(data.get("hand_designs", []), digital)
         try:
             problem = Problem(name=name, plant=plant, specs=tuple(specs), design_omega=design,
@@ -242,7 +257,8 @@ class _Loader:
         return problem
 
     def parameters(self, plant: Any) -> list[Parameter]:
-        plant = self.table(plant, "plant", _PLANT_KEYS, ("num", "den"))
+        plant = self.table(plant, "plant", _PLANT_KEYS)
+        self.plant_form(plant)
         raw = plant.get("parameters", {})
         if not isinstance(raw, Mapping):
             raise self.err(f"must be a table, got {_kind(raw)}", "plant", "parameters")
@@ -274,7 +290,48 @@ class _Loader:
                 out.append(Parameter.fixed(key, v))
         return out
 
-    def plant(self, plant: Mapping[str, Any], parameters: list[Parameter]) -> ExpressionPlant:
+    def plant_form(self, plant: Mapping[str, Any]) -> str:
+        """Which of :data:`_PLANT_FORMS` the [plant] table is written in: the keys of
+        one form only, all its required keys present."""
+        given = [(form, [k for k in (*req, *opt) if k in plant])
+                 for form, (req, opt) in _PLANT_FORMS.items()]
+        given = [(form, keys) for form, keys in given if keys]
+        if len(given) > 1:
+            (first, keys1), (second, keys2) = given[:2]
+            raise self.err(f"the plant is given both as a {first} ({', '.join(keys1)}) and "
+                           f"as a {second} ({', '.join(keys2)}); keep one form",
+                           "plant", keys2[0])
+        form = given[0][0] if given else "transfer function"
+        required, optional = _PLANT_FORMS[form]
+        for key in required:
+            if key not in plant:
+                extra = f" (a {form} plant needs {', '.join(required)}"
+                extra += f"; {', '.join(optional)} optional)" if optional else ")"
+                raise self.err("missing required key" + extra, "plant", key)
+        return form
+
+    def plant(self, plant: Mapping[str, Any], parameters: list[Parameter]) -> PlantFamily:
+        self.lets(plant)
+        delay = plant.get("delay", 0.0)
+        if isinstance(delay, bool) or not isinstance(delay, int | float | str):
+            raise self.err(f"expected a number or an expression string, got {_kind(delay)}",
+                           "plant", "delay")
+        if isinstance(delay, int | float):
+            self.number(delay, "plant", "delay", minimum=0.0)
+        build = {"transfer function": self.plant_tf,
+                 "state space": self.plant_ss}[self.plant_form(plant)]
+        try:
+            return build(plant, parameters, delay)
+        except SpecError as exc:
+            raise exc.located(file=self.file, table="plant") from None
+
+    def plant_ss(self, plant: Mapping[str, Any], parameters: list[Parameter], delay: Any
+                 ) -> StateSpacePlant:
+        # shapes and entries are checked (with the key named) by StateSpacePlant
+        return StateSpacePlant(plant["A"], plant["B"], plant["C"], plant.get("D"), parameters,
+                               let=dict(plant.get("let", {})), delay=delay)
+
+    def lets(self, plant: Mapping[str, Any]) -> None:
         let = plant.get("let", {})
         if not isinstance(let, Mapping):
             raise self.err(f"must be a table, got {_kind(let)}", "plant", "let")
@@ -286,6 +343,9 @@ class _Loader:
                                "plant.let", key)
             if isinstance(value, float) and not math.isfinite(value):
                 raise self.err(f"must be finite, got {value}", "plant.let", key)
+
+    def plant_tf(self, plant: Mapping[str, Any], parameters: list[Parameter], delay: Any
+                 ) -> ExpressionPlant:
         coeffs = {}
         for key in ("num", "den"):
             value = plant[key]
@@ -299,17 +359,8 @@ class _Loader:
                 if isinstance(c, float) and not math.isfinite(c):
                     raise self.err(f"coefficient {i} must be finite, got {c}", "plant", key)
             coeffs[key] = value
-        delay = plant.get("delay", 0.0)
-        if isinstance(delay, bool) or not isinstance(delay, int | float | str):
-            raise self.err(f"expected a number or an expression string, got {_kind(delay)}",
-                           "plant", "delay")
-        if isinstance(delay, int | float):
-            self.number(delay, "plant", "delay", minimum=0.0)
-        try:
-            return ExpressionPlant(coeffs["num"], coeffs["den"], parameters, let=dict(let),
-                                   delay=delay)
-        except SpecError as exc:
-            raise exc.located(file=self.file, table="plant") from None
+        return ExpressionPlant(coeffs["num"], coeffs["den"], parameters,
+                               let=dict(plant.get("let", {})), delay=delay)
 
     def sampling(self, value: Any) -> Sampling:
         t = self.table(value, "templates", _TEMPLATE_KEYS)

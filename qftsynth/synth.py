@@ -1537,7 +1537,7 @@ def _dc_gain_box(problem: Problem, structure: ControllerStructure, values: np.nd
     spec = problem.tracking_spec
     if spec is None or spec.band[0] > 0:
         return None
-    polys = problem.plant.polynomials(np.atleast_2d(values))
+    polys = _plant_polynomials(problem, np.atleast_2d(values))
     if polys is None:
         return None
     kn = trailing_zeros(polys[0])
@@ -1620,10 +1620,25 @@ def _dc_sensitivity_spec(problem: Problem, p_dc: float | None) -> str:
     return ""
 
 
+def _plant_polynomials(problem: Problem, values: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The plant rows' (num, den); a state-space family's from its poles and zeros
+    (:func:`qftsynth.statespace.transfer_polynomials`: the NLP's Routh conditions
+    need a polynomial; everything that certifies uses the matrices)."""
+    polys = problem.plant.polynomials(values)
+    if polys is None:
+        mats = problem.plant.state_space(values)
+        if mats is not None:
+            from .statespace import transfer_polynomials
+
+            polys = transfer_polynomials(*mats)
+    return polys
+
+
 def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStructure
                     ) -> tuple[np.ndarray, np.ndarray, int]:
     """(num, den, s-factors cancelled in L) of one plant, Padé for a delay."""
-    polys = problem.plant.polynomials(np.asarray(row, float)[None, :])
+    polys = _plant_polynomials(problem, np.asarray(row, float)[None, :])
     if polys is None:
         raise NotImplementedError("synthesis needs a polynomial plant family")
     pn, pd = polys

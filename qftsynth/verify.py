@@ -25,10 +25,11 @@ from .closedloop import (
     loop_polynomials,
     spec_keys,
     spec_ratio,
+    state_space_loops,
 )
 from .design import Design
 from .errors import SpecError
-from .lti import pade_coefficients, step_batch
+from .lti import StepResult, pade_coefficients, step_batch, step_batch_ss
 from .plant import sample_parameters
 from .problem import Problem
 from .tf import ZPK, polymul_rows
@@ -532,6 +533,12 @@ def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
         return largest_real_part(poles), ("closed-loop poles from python-control state-space "
                                           "feedback (callable plant)"), None
     note = ""
+    if loops is None:  # a state-space family: eigenvalues of the closed-loop matrices
+        note = "closed-loop poles: eigenvalues of the closed-loop state matrix (state-space plant)"
+        if np.any(problem.plant.delays(values) > 0):
+            note += (f"; time delay as its Padé approximant of order {PADE_ORDER} for the "
+                     "poles and step responses")
+        return largest_real_part(poles), note, poles
     if np.any(problem.plant.delays(values) > 0):
         note = (f"time delay approximated by a Padé approximant of order {PADE_ORDER} for "
                 "the closed-loop poles and step responses")
@@ -541,20 +548,26 @@ def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
 def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: ZPK,
                   f: ZPK | None, unstable: np.ndarray, keep: int, notes: list[str],
                   loops: tuple | None) -> StepSummary | None:
-    if loops is None:
+    state_space = loops is None and problem.plant.state_space(values[:1]) is not None
+    if loops is None and not state_space:
         notes.append("step responses skipped: the plant family has no polynomial form")
         return None
-    num_l, den_l, common = loops
     stable = np.setdiff1d(np.arange(values.shape[0]), unstable)
     if stable.size == 0:
         notes.append("step responses skipped: every closed loop is unstable")
         return None
     order = np.concatenate([[nominal_index] if nominal_index in stable else [],
                             stable[stable != nominal_index]]).astype(int)
+    t_end = _step_horizon(problem)
+    if state_space:
+        y, (peak_u, u_end, curves_u, u_bounded) = _state_space_steps(
+            problem, values[order], g, f, t_end, min(keep, order.size))
+        return _step_summary(y, peak_u, u_end, curves_u, u_bounded,
+                             order.size > 0 and order[0] == nominal_index, t_end)
+    num_l, den_l, common = loops
     fz = f if f is not None else ZPK.constant(1.0)
     fnum, fden = fz.num_den()
     char = den_l[order] + num_l[order]
-    t_end = _step_horizon(problem)
     y = step_batch(polymul_rows(num_l[order], fnum), polymul_rows(char, fden), t_end,
                    keep=min(keep, order.size))
     # u/r = F·G/(1+PG): its own numerator G_num·P_den over the UNcancelled characteristic
@@ -592,15 +605,53 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
         peak_u = np.full(order.size, np.inf)
         u_end = np.full(order.size, np.nan)
         curves_u = np.zeros((0, y.t.size))
-    nominal_pos = 0 if order.size and order[0] == nominal_index else None
+    return _step_summary(y, peak_u, u_end, curves_u, u_bounded,
+                         bool(order.size and order[0] == nominal_index), t_end)
+
+
+def _step_summary(y, peak_u, u_end, curves_u, u_bounded: bool, nominal_first: bool,
+                  t_end: float) -> StepSummary:
     note = f"window 0 … {t_end:.4g} s, 2000 samples, zero-order-hold exact"
     return StepSummary(
         t=y.t, overshoot_pct=y.overshoot_pct, settling_time=y.settling_time, peak_u=peak_u,
         u_end=u_end, final=y.final, curves_y=y.curves, curves_u=curves_u,
-        nominal_overshoot_pct=float(y.overshoot_pct[0]) if nominal_pos is not None else math.nan,
-        nominal_settling_time=float(y.settling_time[0]) if nominal_pos is not None else math.nan,
-        nominal_peak_u=float(peak_u[0]) if nominal_pos is not None else math.nan,
+        nominal_overshoot_pct=float(y.overshoot_pct[0]) if nominal_first else math.nan,
+        nominal_settling_time=float(y.settling_time[0]) if nominal_first else math.nan,
+        nominal_peak_u=float(peak_u[0]) if nominal_first else math.nan,
         u_bounded=u_bounded, note=note)
+
+
+def _state_space_steps(problem: Problem, values: np.ndarray, g: ZPK, f: ZPK | None,
+                       t_end: float, keep: int):
+    """Step responses y and u of F·T and F·G·S for stable rows of a state-space
+    family, from the closed loops' matrices (no polynomials): (y StepResult,
+    (peak |u|, u(t_end), kept u curves, u bounded)), rows in the order given."""
+    n = values.shape[0]
+    ys: dict[str, list] = {"y": [], "u": []}
+    rows_all = []
+    for rows, cl in state_space_loops(problem, values, g):
+        kept = int(np.sum(rows < keep))  # rows ascend: the group's kept rows come first
+        for out in ("y", "u"):
+            sys = cl.step_system(out, "r", f)
+            ys[out].append(step_batch_ss(sys.a, sys.b, sys.c, sys.d, t_end, keep=kept))
+        rows_all.append(rows)
+    y, u = (_merge_rows(ys[k], rows_all, n, keep) for k in ("y", "u"))
+    return y, (u.peak_abs, u.end, u.curves, True)
+
+
+def _merge_rows(parts: list, rows: list, n: int, keep: int):
+    """StepResults of row groups back in one, in the rows' order."""
+    if len(parts) == 1:
+        return parts[0]
+    merged = {k: np.empty(n) for k in ("final", "peak", "peak_abs", "end", "settling_time")}
+    curves = np.zeros((min(keep, n), parts[0].t.size))
+    for part, r in zip(parts, rows, strict=True):
+        for k in merged:
+            merged[k][r] = getattr(part, k)
+        kept = r[r < keep]
+        curves[kept] = part.curves[:kept.size]
+    return StepResult(parts[0].t, merged["final"], merged["peak"], merged["peak_abs"],
+                      merged["end"], merged["settling_time"], curves)
 
 
 def _step_horizon(problem: Problem) -> float:
