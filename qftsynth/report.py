@@ -315,7 +315,9 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     stab = report.stability_dict()
     lines += ["", "## Closed-loop stability of the family", "",
               f"- {report.n_unstable} of {report.n_plants} verified plants have an unstable "
-              "closed loop (after cancelling exact common factors of L = PG at s = 0)",
+              + ("closed loop (eigenvalues of the closed-loop state matrix: nothing cancelled)"
+                 if problem.plant.state_space(report.parameters[:1]) is not None else
+                 "closed loop (after cancelling exact common factors of L = PG at s = 0)"),
               f"- nominal closed loop stable: {'yes' if stab['nominal_stable'] else '**no**'}",
               f"- largest closed-loop pole real part: {stab['max_pole_real_part']}"]
     if report.n_unstable:
