@@ -54,6 +54,11 @@ _SPECS_BLOCK = (
 _UPPER = "upper = { num = [0.6584, 19.752], den = [1, 4, 19.752] }\n"
 _LOWER = "lower = { gain = 120, zeros = [], poles = [-3, -4, -10] }\n"
 _PAIR = '"-2.8+2.8566j", "-2.8-2.8566j"'
+# the base plant as num/den, and pieces of the same plant in state space (CONTRACT §7)
+_TF = 'num = ["ka"]\nden = ["1", "a", "0"]\n'
+_A = 'A = [[0, 1], [0, "-a"]]\n'
+_B = 'B = [[0], ["ka"]]\n'
+_C = 'C = [[1, 0]]\n'
 
 CASES = [
     # -- missing required keys ----------------------------------------------
@@ -274,6 +279,37 @@ CASES = [
     Case("unknown_spec_type", "misspelt spec type",
          'type = "stability"', 'type = "stabilty"',
          ("[specs[0]]", "key 'type'", "did you mean 'stability'")),
+    # -- state-space plants (CONTRACT §7) --------------------------------------
+    Case("ss_both_forms", "num/den and A/B/C in one [plant]", _TF, _TF + _A + _B + _C,
+         ("[plant]", "key 'A'", "both as a transfer function")),
+    Case("ss_missing_c", "a state-space [plant] without C", _TF, _A + _B,
+         ("[plant]", "key 'C'", "missing required key")),
+    Case("ss_a_not_square", "a 2x3 state matrix A", _TF,
+         'A = [[0, 1, 0], [0, "-a", 0]]\n' + _B + _C, ("[plant]", "key 'A'", "square", "2×3")),
+    Case("ss_a_empty", "an empty state matrix A", _TF, "A = []\n" + _B + _C,
+         ("[plant]", "key 'A'", "empty")),
+    Case("ss_rows_ragged", "rows of A of different lengths", _TF,
+         "A = [[0, 1], [0]]\n" + _B + _C,
+         ("[plant]", "key 'A'", "row 1 has 1 entries", "same length")),
+    Case("ss_b_not_column", "B written as a row", _TF, _A + 'B = [[0, "ka"]]\n' + _C,
+         ("[plant]", "key 'B'", "2×1", "1×2")),
+    Case("ss_c_not_row", "C written as a column", _TF, _A + _B + "C = [[1], [0]]\n",
+         ("[plant]", "key 'C'", "1×2", "2×1")),
+    Case("ss_d_not_scalar", "D with two entries", _TF, _A + _B + _C + "D = [[0, 0]]\n",
+         ("[plant]", "key 'D'", "1×1", "1×2")),
+    Case("ss_entry_not_number", "a boolean entry in A", _TF,
+         "A = [[0, 1], [0, true]]\n" + _B + _C,
+         ("[plant]", "key 'A'", "A[1][1]", "number or an expression")),
+    Case("ss_unknown_name", "an unknown name in an entry of B", _TF,
+         _A + 'B = [[0], ["kb"]]\n' + _C, ("[plant]", "key 'B'", "B[1][0]", "unknown name 'kb'")),
+    Case("ss_not_finite", "A[1][1] = -a/(k - 2) is infinite at the grid point k = 2", _TF,
+         'A = [[0, 1], [0, "-a/(k - 2)"]]\n' + _B + _C,
+         ("[plant]", "key 'A'", "not finite", "k=2")),
+    Case("ss_no_input", "B identically zero", _TF, _A + "B = [[0], [0]]\n" + _C,
+         ("[plant]", "key 'B'", "no input")),
+    Case("ss_with_sampling", "a state-space plant in a sampled-data problem",
+         _TF + "delay = 0.0\n", _A + _B + _C + "delay = 0.0\n\n[sampling]\nperiod = 0.001\n",
+         ("[plant]", "key 'A'", "cannot be sampled", "[sampling]")),
 ]
 
 IDS = [c.stem for c in CASES]
