@@ -20,6 +20,7 @@ from .problem import (
 )
 from .simulate import NonlinearPlant, Simulation, simulate
 from .spec import discretize, load_spec, loads_spec
+from .statespace import StateSpacePlant
 from .synth import Synthesis, SynthOptions, run_synthesis, synthesize
 from .templates import Templates, templates
 from .tf import ZPK
@@ -52,6 +53,7 @@ __all__ = [
     "Simulation",
     "Spec",
     "SpecError",
+    "StateSpacePlant",
     "SynthOptions",
     "Synthesis",
     "Templates",

@@ -53,8 +53,8 @@ _DISCRETIZE = ("tustin", "zoh", "matched")
 # The forms a [plant] may take: (required keys, optional keys) of each. A plant
 # has the keys of exactly one form, plus the common ones.
 _PLANT_FORMS = {
-    "transfer function": (("num", "den"), ()),
-    "state space": (("A", "B", "C"), ("D",)),
+    "transfer-function": (("num", "den"), ()),
+    "state-space": (("A", "B", "C"), ("D",)),
 }
 _PLANT_COMMON = {"delay", "let", "parameters"}
 _PLANT_KEYS = _PLANT_COMMON.union(*(set(r) | set(o) for r, o in _PLANT_FORMS.values()))
@@ -298,14 +298,14 @@ class _Loader:
         given = [(form, keys) for form, keys in given if keys]
         if len(given) > 1:
             (first, keys1), (second, keys2) = given[:2]
-            raise self.err(f"the plant is given both as a {first} ({', '.join(keys1)}) and "
-                           f"as a {second} ({', '.join(keys2)}); keep one form",
+            raise self.err(f"the plant is given both in {first} form ({', '.join(keys1)}) "
+                           f"and in {second} form ({', '.join(keys2)}); keep one form",
                            "plant", keys2[0])
-        form = given[0][0] if given else "transfer function"
+        form = given[0][0] if given else "transfer-function"
         required, optional = _PLANT_FORMS[form]
         for key in required:
             if key not in plant:
-                extra = f" (a {form} plant needs {', '.join(required)}"
+                extra = f" (the {form} form needs {', '.join(required)}"
                 extra += f"; {', '.join(optional)} optional)" if optional else ")"
                 raise self.err("missing required key" + extra, "plant", key)
         return form
@@ -318,8 +318,8 @@ class _Loader:
                            "plant", "delay")
         if isinstance(delay, int | float):
             self.number(delay, "plant", "delay", minimum=0.0)
-        build = {"transfer function": self.plant_tf,
-                 "state space": self.plant_ss}[self.plant_form(plant)]
+        build = {"transfer-function": self.plant_tf,
+                 "state-space": self.plant_ss}[self.plant_form(plant)]
         try:
             return build(plant, parameters, delay)
         except SpecError as exc:

@@ -281,7 +281,7 @@ CASES = [
          ("[specs[0]]", "key 'type'", "did you mean 'stability'")),
     # -- state-space plants (CONTRACT §7) --------------------------------------
     Case("ss_both_forms", "num/den and A/B/C in one [plant]", _TF, _TF + _A + _B + _C,
-         ("[plant]", "key 'A'", "both as a transfer function")),
+         ("[plant]", "key 'A'", "both in transfer-function form")),
     Case("ss_missing_c", "a state-space [plant] without C", _TF, _A + _B,
          ("[plant]", "key 'C'", "missing required key")),
     Case("ss_a_not_square", "a 2x3 state matrix A", _TF,

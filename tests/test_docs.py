@@ -28,6 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 SPEC_MD = DOCS / "spec.md"
 
+# the complete example's plant, and the same plant in state space (x = [y, y'])
+_TF = 'num = ["k"]\nden = ["1/p", "1", "0"]'
+_SS_A = 'A = [[0, 1], [0, "-p"]]'
+_SS_B = 'B = [[0], ["k*p"]]'
+_SS = _SS_A + "\n" + _SS_B + "\nC = [[1, 0]]"
+
 # (section of docs/spec.md's error list, what the user wrote, replace this, by this)
 # applied to the complete example of docs/spec.md ("Every table at once")
 VARIANTS = [
@@ -44,6 +50,24 @@ VARIANTS = [
     ("[plant]", 'num = [true]', 'num = ["k"]', "num = [true]"),
     ("[plant]", "delay = -0.1", 'delay = "T"', "delay = -0.1"),
     ("[plant]", 'delay = "T - 0.01"', 'delay = "T"', 'delay = "T - 0.01"'),
+    ("[plant] in state space", 'A = [[0, 1], [0, "-p"]] beside num and den', _TF,
+     _TF + '\nA = [[0, 1], [0, "-p"]]'),
+    ("[plant] in state space", "A and B without C", _TF, _SS_A + "\n" + _SS_B),
+    ("[plant] in state space", 'A = [[0, 1, 0], [0, "-p", 0]]', _TF,
+     _SS.replace(_SS_A, 'A = [[0, 1, 0], [0, "-p", 0]]')),
+    ("[plant] in state space", "A = []", _TF, _SS.replace(_SS_A, "A = []")),
+    ("[plant] in state space", "A = [[0, 1], [0]]", _TF, _SS.replace(_SS_A, "A = [[0, 1], [0]]")),
+    ("[plant] in state space", "A = [0, 1]", _TF, _SS.replace(_SS_A, "A = [0, 1]")),
+    ("[plant] in state space", 'B = [[0, "k*p"]]', _TF, _SS.replace(_SS_B, 'B = [[0, "k*p"]]')),
+    ("[plant] in state space", "C = [[1], [0]]", _TF,
+     _SS.replace("C = [[1, 0]]", "C = [[1], [0]]")),
+    ("[plant] in state space", "D = [[0, 0]]", _TF, _SS + "\nD = [[0, 0]]"),
+    ("[plant] in state space", 'B = [[0], ["k*q"]]', _TF, _SS.replace(_SS_B, 'B = [[0], ["k*q"]]')),
+    ("[plant] in state space", 'A = [[0, 1], [0, "-p/(k - 5)"]]', _TF,
+     _SS.replace(_SS_A, 'A = [[0, 1], [0, "-p/(k - 5)"]]')),
+    ("[plant] in state space", "B = [[0], [0]]", _TF, _SS.replace(_SS_B, "B = [[0], [0]]")),
+    ("[plant] in state space", "(the state-space plant with a [sampling] table)",
+     _TF + '\ndelay = "T"', _SS + '\ndelay = "T"\n\n[sampling]\nperiod = 0.001\n#'),
     ("expressions", 'num = ["kk"]', 'num = ["k"]', 'num = ["kk"]'),
     ("expressions", 'num = ["k^2"]', 'num = ["k"]', 'num = ["k^2"]'),
     ("expressions", 'num = ["sinh(k)"]', 'num = ["k"]', 'num = ["sinh(k)"]'),

@@ -260,7 +260,7 @@ def test_transfer_polynomials_of_toolbox_2():
 
 _BAD = [
     ('A = [["0", "1"], ["0", "-a"]]\nB = [[0], ["k*a"]]\nC = [[1, 0]]\nnum = ["k*a"]',
-     "key 'A'", "both as a transfer function (num) and as a state space"),
+     "key 'A'", "both in transfer-function form (num) and in state-space form"),
     ('A = [[0, 1], [0, "-a"]]\nB = [[0], ["k*a"]]', "key 'C'", "missing required key"),
     ('A = [[0, 1, 0], [0, "-a", 0]]\nB = [[0], ["k*a"]]\nC = [[1, 0]]', "key 'A'",
      "square"),
