@@ -456,7 +456,8 @@ class Problem:
         if not isinstance(self.name, str) or not self.name.strip():
             raise SpecError("problem name must be a non-empty string", key="name")
         if not isinstance(self.plant, PlantFamily):
-            raise SpecError("plant must be a PlantFamily (ExpressionPlant or CallablePlant)")
+            raise SpecError("plant must be a PlantFamily (ExpressionPlant, StateSpacePlant or "
+                            "CallablePlant)")
         specs = tuple(self.specs)
         if not specs:
             raise SpecError("at least one spec is needed", table="specs")

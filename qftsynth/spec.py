@@ -244,6 +244,13 @@ class _Loader:
                                "equivalent is formed from the coefficients); drop [sampling] "
                                "or give num and den", "plant", "A")
         hands = self.hand_designs(data.get("hand_designs", []), digital)
+        if isinstance(plant, StateSpacePlant):
+            for i, hand in enumerate(hands):
+                if not hand.controller.is_proper:
+                    raise self.err("an improper controller (more zeros than poles) cannot "
+                                   "be checked with a state-space plant: the loop is closed "
+                                   "in state space; add a filter pole per extra zero",
+                                   f"hand_designs[{i}]", "controller")
         try:
             problem = Problem(name=name, plant=plant, specs=tuple(specs), design_omega=design,
                               check_omega=check, sampling=sampling, verification=verification,

@@ -155,20 +155,36 @@ class StateSpacePlant(PlantFamily):
         env = self._env(values)
         return np.broadcast_to(self.delay.evaluate(env), (values.shape[0],)).astype(float)
 
-    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
+    def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int | None = 1
                  ) -> PlantResponse:
         """P(jω) for parameter rows ``values`` (n, n_parameters) at ``omega`` (n_freq,)
-        [rad/s], by :func:`ss_response` (den = 0 where jω is exactly a pole)."""
+        [rad/s], by :func:`ss_response` (den = 0 where jω is exactly a pole).
+
+        ``n_jobs`` follows joblib (1: this process; -1: every worker of the active
+        backend): the matrices are evaluated here and the solves spread over the
+        workers in a few large chunks. Results do not depend on ``n_jobs``.
+        """
+        from joblib import Parallel, delayed, effective_n_jobs
+
         values = np.atleast_2d(np.asarray(values, dtype=float))
         omega = np.asarray(omega, dtype=float).reshape(-1)
         s = 1j * omega
+        n = values.shape[0]
         # rows a few at a time: the matrices of 250,000 samples would not fit
         per = max(1, _SOLVE_BLOCK // max(1, self.n_states ** 2))
-        num = np.empty((values.shape[0], omega.size), complex)
-        den = np.empty((values.shape[0], omega.size), complex)
-        for start in range(0, values.shape[0], per):
-            sl = slice(start, start + per)
-            num[sl], den[sl] = ss_response(*self.state_space(values[sl]), s)
+        workers = 1 if n_jobs == 1 else max(1, int(effective_n_jobs(n_jobs)))
+        if workers > 1:
+            per = min(per, max(1, math.ceil(n / (3 * workers))))
+        chunks = [slice(i, min(n, i + per)) for i in range(0, n, per)]
+        if workers > 1 and len(chunks) > 1:
+            parts = Parallel(n_jobs=n_jobs, batch_size=1)(
+                delayed(ss_response)(*self.state_space(values[sl]), s) for sl in chunks)
+        else:
+            parts = [ss_response(*self.state_space(values[sl]), s) for sl in chunks]
+        num = np.empty((n, omega.size), complex)
+        den = np.empty((n, omega.size), complex)
+        for sl, (pn, pd) in zip(chunks, parts, strict=True):
+            num[sl], den[sl] = pn, pd
         delay = self.delays(values)
         if np.any(delay != 0.0):
             num = num * np.exp(-s[None, :] * delay[:, None])

@@ -121,6 +121,16 @@ def test_high_order_family_exact_where_polynomials_lose_it():
     assert worst_tf > 1.0
 
 
+def test_response_does_not_depend_on_n_jobs():
+    plant = _mass_chain(10)
+    rows = sample_parameters(plant.parameters, "random", 40, seed=1)
+    omega = np.logspace(-2, 1, 50)
+    one = plant.response(rows, omega, n_jobs=1)
+    two = plant.response(rows, omega, n_jobs=2)
+    np.testing.assert_array_equal(one.num, two.num)
+    np.testing.assert_array_equal(one.den, two.den)
+
+
 def test_exact_pole_on_the_axis_gives_zero_denominator():
     # an undamped mode at 2 rad/s: (jωI − A) is exactly singular at ω = 2
     a = np.array([[[0.0, 1.0], [-4.0, 0.0]]])
@@ -297,3 +307,10 @@ def test_state_space_plant_with_sampling_is_bad_input():
     with pytest.raises(qs.SpecError, match=r"\[plant\] key 'A'.*cannot be sampled"):
         qs.loads_spec(text.replace("design = [0.1, 0.5, 1, 2, 10, 15, 100]",
                                    "design = [0.1, 0.5, 1, 2, 10, 15, 100]"), file="s.toml")
+
+
+def test_improper_hand_design_with_state_space_plant_is_bad_input():
+    text = TOOLBOX_2.read_text(encoding="utf-8").replace(_TB2_TF, _TB2_SS)
+    text += '\n[[hand_designs]]\nname = "pid"\ncontroller = { num = [1, 2, 1], den = [1, 0] }\n'
+    with pytest.raises(qs.SpecError, match=r"\[hand_designs\[1\]\] key 'controller'.*improper"):
+        qs.loads_spec(text, file="pid.toml")
