@@ -276,7 +276,9 @@ def _step_states(a: np.ndarray, b: np.ndarray, c: np.ndarray, dfeed: np.ndarray,
                         np.where(last_out >= n_t - 1, np.inf,
                                  t[np.minimum(last_out + 1, n_t - 1)]))
     settling = np.where(np.isfinite(final), settling, np.inf)
-    rise = np.where(np.isfinite(final), (cross[1] - cross[0]) * dt, np.inf)
+    with np.errstate(invalid="ignore"):  # never reaching 10 %: inf − inf
+        rise = np.where(np.isfinite(final) & np.isfinite(cross[1]),
+                        (cross[1] - cross[0]) * dt, np.inf)
     return StepResult(t, final, peak, peak_abs, y, settling, curves, rise)
 
 
