@@ -57,6 +57,7 @@ __all__ = [
     "bounds",
     "spec_bound",
     "quadratic_forbidden",
+    "general_quadratic",
     "union_intervals",
     "template_boundary",
     "bracketing_nodes",
@@ -481,7 +482,8 @@ def _coefficients(kind: str, tau: np.ndarray, cos_t: np.ndarray, w: float,
 
 def spec_bound(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float, omega: float,
                phase_deg: np.ndarray, *, k_max: int = 4, method: str = "auto",
-               pair_rows: np.ndarray | None = None) -> np.ndarray:
+               pair_rows: np.ndarray | None = None,
+               general: tuple[np.ndarray, ...] | None = None) -> np.ndarray:
     """Forbidden |L0| intervals of one spec at one frequency.
 
     Parameters
@@ -513,6 +515,10 @@ def spec_bound(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float, om
     pair_rows : ndarray of int, optional
         ``method="quadratic"`` only: template rows that enter the tracking pairs
         (default all).
+    general : tuple of 4 ndarray of complex, shape (n_plants,), optional
+        General and margins specs (``spec.is_general``), required for them:
+        (A, B/P0, C, D/P0) of each template plant at ``omega``
+        (:func:`general_quadratic`).
 
     Returns
     -------
@@ -522,8 +528,52 @@ def spec_bound(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float, om
         raise ValueError("method must be 'auto', 'search' or 'quadratic'")
     if pair_rows is not None and method != "quadratic":
         raise ValueError("pair_rows needs method='quadratic'")
+    if spec.is_general:
+        if general is None:
+            raise ValueError(f"{spec.kind} bound needs its terms (A, B/P0, C, D/P0)")
+        return _to_db(_drop_degenerate(_general_bound(general, float(spec.upper_mag(omega)),
+                                                      np.deg2rad(phase_deg), k_max)))
     return _to_db(_spec_bound_linear(spec, rel, p_abs, p0_abs, omega, phase_deg, k_max,
                                      pair_rows, method))
+
+
+def general_quadratic(terms: tuple[np.ndarray, ...], w: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a, K, c) of the allowed quadratic of a general spec, per template plant.
+
+    With G = L0/P0, L0 = l·e^{jψ}, and (A, b, C, d) = (A, B/P0, C, D/P0) of a plant,
+    |A + B·G|² <= W²·|C + D·G|² reads a·l² + 2·Re(K·e^{jψ})·l + c >= 0 with
+
+        a = W²|d|² − |b|²,  K = W²·conj(C)·d − conj(A)·b,  c = W²|C|² − |A|².
+
+    (A = 0, B = D = P, C = 1 gives the stability quadratic τ²(W²−1) l² +
+    2W²τ cos(ψ + θ) l + W² of :func:`_coefficients`.)
+    """
+    a_, b_, c_, d_ = (np.asarray(t, dtype=complex) for t in terms)
+    w2 = w * w
+    qa = w2 * np.abs(d_) ** 2 - np.abs(b_) ** 2
+    k = w2 * np.conj(c_) * d_ - np.conj(a_) * b_
+    qc = w2 * np.abs(c_) ** 2 - np.abs(a_) ** 2
+    return qa, k, qc
+
+
+def _general_bound(terms: tuple[np.ndarray, ...], w: float, psi: np.ndarray, k_max: int
+                   ) -> np.ndarray:
+    """Union over template plants of a general spec's forbidden |L0| (linear), every
+    root case of the quadratic (:func:`general_quadratic`); the phase enters only
+    through cos(ψ + ∠K)."""
+    qa, k, qc = general_quadratic(terms, w)
+    bad = np.flatnonzero(~(np.isfinite(qa) & np.isfinite(k) & np.isfinite(qc)))
+    if bad.size:
+        raise ValueError(f"general bound: the terms of template point {int(bad[0])} are "
+                         "not finite")
+    k_abs, k_arg = np.abs(k), np.angle(k)
+
+    def make(rs: slice, cs: slice):
+        cos_t = np.cos(psi[rs, None] + k_arg[None, cs])
+        return qa[None, cs], k_abs[None, cs] * cos_t, qc[None, cs]
+
+    return _blocked_union(make, psi.size, qa.size, k_max)
 
 
 def _spec_bound_linear(spec: Spec, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float,
@@ -1532,6 +1582,13 @@ def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int
     p_abs_all = np.abs(tpl.response)
     p0_all = np.abs(tpl.nominal)
     factors = fine_factors(rel_all, n_phase) if fine else np.ones(omega.size, dtype=int)
+    # general and margins specs: (A, B/P0, C, D/P0) of every template plant
+    general = {}
+    for s in specs:
+        if s.is_general:
+            a_, b_, c_, d_ = s.terms.at(problem.plant, tpl.parameters, omega, tpl.response)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                general[s.name] = (a_, b_ / tpl.nominal[None, :], c_, d_ / tpl.nominal[None, :])
 
     def one_frequency(j: int):
         rel = rel_all[:, j]
@@ -1545,9 +1602,11 @@ def bounds(problem: Problem, templates: Templates | None = None, *, n_phase: int
             if not s.active(omega[j]):
                 out.append(None)
                 continue
+            terms = tuple(t[:, j] for t in general[s.name]) if s.is_general else None
             out.append(spec_bound(s, rel, p_abs_all[:, j], float(p0_all[j]), float(omega[j]),
                                   grid, k_max=k_max, pair_rows=rows,
-                                  method="auto" if pairs == "none" else "quadratic"))
+                                  method="auto" if pairs == "none" else "quadratic",
+                                  general=terms))
         return out
 
     if n_jobs == 1 or omega.size == 1:

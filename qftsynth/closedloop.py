@@ -19,7 +19,7 @@ from .problem import Problem, Spec
 from .tf import ZPK, polymul_rows
 
 __all__ = ["PADE_ORDER", "SPEC_KEY", "STABILITY_TOL", "closed_loop_magnitudes", "spec_excess",
-           "spec_ratio", "spec_keys",
+           "spec_ratio", "spec_keys", "spec_key", "with_general",
            "loop_polynomials", "closed_loop_poles", "largest_real_part"]
 
 #: relative distance from the imaginary axis below which a pole counts as unstable
@@ -64,8 +64,32 @@ def closed_loop_magnitudes(pn: np.ndarray, pd: np.ndarray, gn: np.ndarray, gd: n
 
 def spec_keys(specs) -> tuple[str, ...]:
     """The closed-loop magnitudes (:func:`closed_loop_magnitudes` keys) that these
-    specs constrain, and T (the tracking spread needs it)."""
-    return tuple(dict.fromkeys(["T"] + [SPEC_KEY[s.kind] for s in specs]))
+    specs constrain, and T (the tracking spread needs it). General and margins
+    specs are not among them: :func:`with_general` adds theirs."""
+    return tuple(dict.fromkeys(["T"] + [SPEC_KEY[s.kind] for s in specs
+                                        if not s.is_general]))
+
+
+def spec_key(spec: Spec) -> str:
+    """The magnitude key a spec reads: a :data:`SPEC_KEY`, or ``"general:<name>"``
+    for a general or margins spec (its own |(A + B·G)/(C + D·G)|)."""
+    return f"general:{spec.name}" if spec.is_general else SPEC_KEY[spec.kind]
+
+
+def with_general(mags: dict, specs, problem: Problem, values: np.ndarray,
+                 omega: np.ndarray, pn: np.ndarray, pd: np.ndarray, gn: np.ndarray,
+                 gd: np.ndarray, *, grid: bool = True) -> dict:
+    """``mags`` with |(A + B·G)/(C + D·G)| of every general and margins spec added
+    under :func:`spec_key` (:func:`qftsynth.general.general_magnitude`: rows
+    ``values`` on the grid ``omega``, or with ``grid=False`` row i at ω_i, with
+    P = pn/pd and G = gn/gd there)."""
+    from .general import general_magnitude
+
+    for sp in specs:
+        if sp.is_general:
+            mags[spec_key(sp)] = general_magnitude(sp.terms, problem.plant, values, omega,
+                                                   gn, gd, pn, pd, grid=grid)
+    return mags
 
 
 def spec_ratio(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray
@@ -80,7 +104,7 @@ def spec_ratio(spec: Spec, mags: dict, fr: np.ndarray | None, omega: np.ndarray
             ratio = np.fmax(mag / spec.upper_mag(omega)[None, :],
                             spec.lower_mag(omega)[None, :] / mag)
         else:
-            mag = mags[SPEC_KEY[spec.kind]]
+            mag = mags[spec_key(spec)]
             ratio = mag / spec.upper_mag(omega)[None, :]
     ratio = np.where(np.isnan(ratio), np.inf, ratio)
     return mag, np.where(active, ratio, 0.0)

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .errors import SpecError
+from .general import GeneralTerms, known_names
+from .margins import margin_disc, margin_terms
 from .plant import SAMPLING_METHODS, Parameter, PlantFamily, default_grid_points
 from .tf import ZPK
 
@@ -32,7 +34,7 @@ __all__ = [
 ]
 
 SPEC_TYPES = ("stability", "tracking", "output_disturbance", "input_disturbance",
-              "control_effort")
+              "control_effort", "margins", "general")
 
 _SPEC_MEANING = {
     "stability": "|L/(1+L)| <= W",
@@ -40,6 +42,8 @@ _SPEC_MEANING = {
     "output_disturbance": "|1/(1+L)| <= |W|",
     "input_disturbance": "|P/(1+L)| <= |W|",
     "control_effort": "|G/(1+L)| <= |W|",
+    "margins": "gain and phase margin of every loop",
+    "general": "|(A + B G)/(C + D G)| <= |W|",
 }
 
 
@@ -78,6 +82,12 @@ class Spec:
         Frequencies [rad/s] where the spec applies; ``(0, inf)`` by default.
     name : str
         Label used in tables (defaults to ``kind``, numbered if repeated).
+    terms : GeneralTerms or None
+        ``general``: A, B, C, D of |(A + B·G)/(C + D·G)| <= |W|. ``margins``: its
+        synthesis region as the general spec |1/(c + L)| <= 1/r
+        (:func:`qftsynth.margins.margin_disc`), set from the margins. None otherwise.
+    gain_margin_db, phase_margin_deg : float or None
+        ``margins`` only: the margins every loop must have [dB], [deg] (at least one).
     """
 
     kind: str
@@ -85,10 +95,14 @@ class Spec:
     lower: ZPK | None = None
     band: tuple[float, float] = (0.0, math.inf)
     name: str = ""
+    terms: GeneralTerms | None = None
+    gain_margin_db: float | None = None
+    phase_margin_deg: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in SPEC_TYPES:
             raise SpecError(f"unknown spec type '{self.kind}'; use one of {', '.join(SPEC_TYPES)}")
+        self._general_terms()
         object.__setattr__(self, "bound", as_zpk(self.bound, f"{self.kind} bound"))
         if self.kind == "tracking":
             if self.lower is None:
@@ -116,9 +130,41 @@ class Spec:
         if not self.name:
             object.__setattr__(self, "name", self.kind)
 
+    def _general_terms(self) -> None:
+        """Checks and derived fields of the margins and general kinds."""
+        if self.kind != "margins" and (self.gain_margin_db is not None or
+                                       self.phase_margin_deg is not None):
+            raise SpecError(f"{self.kind} spec takes no gain_margin_db or phase_margin_deg")
+        if self.kind == "margins":
+            c, r = margin_disc(self.gain_margin_db, self.phase_margin_deg)
+            object.__setattr__(self, "terms", margin_terms(c))
+            object.__setattr__(self, "bound", ZPK.constant(1.0 / r))
+            for key in ("gain_margin_db", "phase_margin_deg"):
+                v = getattr(self, key)
+                object.__setattr__(self, key, None if v is None else float(v))
+        elif self.kind == "general":
+            if self.terms is None:
+                raise SpecError("general spec needs A, B, C and D")
+            if not isinstance(self.terms, GeneralTerms):
+                raise SpecError("general spec terms must be a GeneralTerms")
+        elif self.terms is not None:
+            raise SpecError(f"{self.kind} spec takes no A, B, C, D terms")
+
     @property
     def meaning(self) -> str:
         return _SPEC_MEANING[self.kind]
+
+    @property
+    def is_general(self) -> bool:
+        """Constrains |(A + B·G)/(C + D·G)| (the general and margins kinds)."""
+        return self.terms is not None
+
+    @property
+    def margin_disc(self) -> tuple[float, float] | None:
+        """(c, r) of a margins spec's synthesis disc |L + c| < r, else None."""
+        if self.kind != "margins":
+            return None
+        return margin_disc(self.gain_margin_db, self.phase_margin_deg)
 
     def active(self, omega: np.ndarray) -> np.ndarray:
         """Boolean mask of the frequencies inside the band."""
@@ -153,6 +199,28 @@ class Spec:
     @classmethod
     def control_effort(cls, bound: object, band=(0.0, math.inf)) -> Spec:
         return cls("control_effort", as_zpk(bound), band=tuple(band))
+
+    @classmethod
+    def margins(cls, gain_margin_db: float | None = None,
+                phase_margin_deg: float | None = None, band=(0.0, math.inf)) -> Spec:
+        """Gain margin [dB] and phase margin [deg] of every plant's loop (either may be
+        None, not both)."""
+        return cls("margins", ZPK.constant(1.0), band=tuple(band),
+                   gain_margin_db=gain_margin_db, phase_margin_deg=phase_margin_deg)
+
+    @classmethod
+    def general(cls, A: object, B: object, C: object, D: object, bound: object,
+                band=(0.0, math.inf)) -> Spec:
+        """|(A + B·G)/(C + D·G)| <= |bound|.
+
+        A..D: a number, an expression string over the plant's parameter and let
+        names, a ``(num, den)`` pair of coefficient lists (numbers or expression
+        strings, descending powers of s), a ``control.TransferFunction``, or
+        :meth:`qftsynth.general.FamilyTF.the_plant` for P itself. Expressions are
+        checked against the plant's names when the Problem is built.
+        """
+        return cls("general", as_zpk(bound), band=tuple(band),
+                   terms=GeneralTerms(A, B, C, D))
 
 
 @dataclass(frozen=True)
@@ -470,8 +538,9 @@ class Problem:
         for spec in specs:
             if names[spec.name] > 1:
                 seen[spec.name] = seen.get(spec.name, 0) + 1
-                spec = Spec(spec.kind, spec.bound, spec.lower, spec.band,
-                            f"{spec.name}#{seen[spec.name]}")
+                spec = replace(spec, name=f"{spec.name}#{seen[spec.name]}")
+            if spec.kind == "general":
+                spec = replace(spec, terms=spec.terms.bind(known_names(self.plant)))
             renamed.append(spec)
         object.__setattr__(self, "specs", tuple(renamed))
         design = _frequencies(self.design_omega, "design")
@@ -497,6 +566,10 @@ class Problem:
         object.__setattr__(self, "check_omega", check)
         if digital is not None:
             for spec in specs:
+                if spec.is_general:
+                    raise SpecError(f"{spec.kind} specs are not supported for sampled-data "
+                                    "problems yet ([sampling] table)", table="specs",
+                                    key="type")
                 if math.isfinite(spec.band[1]) and spec.band[1] > digital.nyquist * (1 + 1e-12):
                     raise SpecError(f"{spec.name} band ends at {spec.band[1]:g} rad/s, above "
                                     f"the Nyquist frequency pi/T = {digital.nyquist:.6g} "
