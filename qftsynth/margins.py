@@ -42,12 +42,29 @@ from .general import FamilyTF, GeneralTerms
 from .tf import ZPK
 
 __all__ = ["margin_disc", "margin_terms", "m_circle_equivalent", "LoopMargins",
-           "loop_margins"]
+           "loop_margins", "margin_grid"]
 
 # bisection steps in log ω per crossing: 2^-50 of a grid step
 _BISECTIONS = 50
 # rows evaluated together at their distinct frequencies
 _CHUNK = 32
+# the margins grid reaches this many decades beyond the check grid on either side
+# (at this many points a decade): a crossing just outside it would go unseen
+_MARGIN_DECADES = 2.0
+_MARGIN_PER_DECADE = 50
+
+
+def margin_grid(omega: np.ndarray, spec) -> tuple[np.ndarray, np.ndarray]:
+    """The frequencies [rad/s] where a margins spec's crossings are sought: the check
+    grid ``omega`` (increasing) widened by two decades on either side at 50 points a
+    decade, within the spec's band. Returns (inside, extra): the mask of ``omega``
+    in the band and the added frequencies (both ends: the union is increasing)."""
+    lo, hi = float(omega.min()), float(omega.max())
+    k = int(_MARGIN_DECADES * _MARGIN_PER_DECADE)
+    below = lo * np.logspace(-_MARGIN_DECADES, 0, k, endpoint=False)
+    above = hi * np.logspace(0, _MARGIN_DECADES, k + 1)[1:]
+    extra = np.concatenate([below, above])
+    return spec.active(omega), extra[spec.active(extra)]
 
 
 def margin_disc(gain_margin_db: float | None, phase_margin_deg: float | None

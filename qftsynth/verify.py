@@ -25,10 +25,12 @@ from .closedloop import (
     loop_polynomials,
     spec_keys,
     spec_ratio,
+    with_general,
 )
 from .design import Design
 from .errors import SpecError
 from .lti import pade_coefficients, step_batch
+from .margins import LoopMargins, loop_margins, margin_grid
 from .plant import sample_parameters
 from .problem import Problem
 from .tf import ZPK, polymul_rows
@@ -58,12 +60,18 @@ class SpecCheck:
     at_parameters: dict[str, float]
     excess_by_frequency: np.ndarray = field(repr=False)
     worst_plant_by_frequency: np.ndarray | None = field(default=None, repr=False)
+    margins: dict | None = None
+    """``margins`` specs: the family's worst margins (:func:`_margins_check`)."""
 
     def to_dict(self) -> dict:
-        return {"spec": self.spec, "type": self.kind, "passed": self.passed,
-                "worst_excess_db": _finite_or_none(self.worst_excess_db),
-                "at_frequency": _finite_or_none(self.at_frequency),
-                "at_parameters": self.at_parameters}
+        out = {"spec": self.spec, "type": self.kind, "passed": self.passed,
+               "worst_excess_db": _finite_or_none(self.worst_excess_db),
+               "at_frequency": _finite_or_none(self.at_frequency),
+               "at_parameters": self.at_parameters}
+        if self.margins is not None:
+            out.update({k: _finite_or_none(v) if isinstance(v, float) else v
+                        for k, v in self.margins.items()})
+        return out
 
 
 @dataclass(frozen=True)
@@ -189,6 +197,7 @@ class Report:
         for c in self.checks:
             rows.append((c.spec, c.kind, _fmt_db(c.worst_excess_db), _fmt(c.at_frequency),
                          "yes" if c.passed else "NO"))
+            rows.extend(_margin_rows(c))
         if self.spread is not None:
             rows.append(("(spread)", "tracking, F-independent", _fmt_db(self.spread["worst_db"]),
                          _fmt(self.spread["at_frequency"]),
@@ -207,6 +216,27 @@ class Report:
 
 def _fmt(x: float) -> str:
     return "" if x is None or not math.isfinite(x) else f"{x:.4g}"
+
+
+def _margin_rows(c: SpecCheck) -> list[tuple[str, ...]]:
+    """A margins check's worst gain and phase margin as table rows of their own."""
+    m = c.margins
+    if m is None:
+        return []
+    out = []
+    if m["required_gain_margin_db"] is not None:
+        gm = m["worst_gain_margin_db"]
+        out.append(("  gain margin", f">= {m['required_gain_margin_db']:g} dB",
+                    "inf (no -180 deg crossing)" if gm is None or math.isinf(gm)
+                    else f"{gm:.3f} dB", _fmt(m["gain_margin_at_frequency"]),
+                    "yes" if not m["gain_margin_shortfall_db"] > 0 else "NO"))
+    if m["required_phase_margin_deg"] is not None:
+        pm = m["worst_phase_margin_deg"]
+        out.append(("  phase margin", f">= {m['required_phase_margin_deg']:g} deg",
+                    "inf (no gain crossover)" if pm is None or math.isinf(pm)
+                    else f"{pm:.3f} deg", _fmt(m["phase_margin_at_frequency"]),
+                    "yes" if not m["phase_margin_shortfall_deg"] > 0 else "NO"))
+    return out
 
 
 def _fmt_db(x: float) -> str:
@@ -354,10 +384,18 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     step_rows = max(1, 400_000 // max(1, omega.size))
     keys = spec_keys(specs)
     curve_rows = []
+    margin_parts: dict[str, list[LoopMargins]] = {sp.name: [] for sp in specs
+                                                  if sp.kind == "margins"}
     for start in range(0, n, step_rows):
         stop = min(n, start + step_rows)
         resp = problem.plant.response(values[start:stop], omega, n_jobs=n_jobs)
         mags = closed_loop_magnitudes(resp.num, resp.den, gn[None, :], gd[None, :], keys)
+        with_general(mags, specs, problem, values[start:stop], omega, resp.num, resp.den,
+                     gn[None, :], gd[None, :])
+        for sp in specs:
+            if sp.kind == "margins":
+                margin_parts[sp.name].append(_chunk_margins(problem, sp, g, values[start:stop],
+                                                            omega, resp, n_jobs))
         t_max = np.fmax(t_max, mags["T"].max(axis=0))
         t_min = np.fmin(t_min, mags["T"].min(axis=0))
         local_keep = keep[(keep >= start) & (keep < stop)] - start
@@ -391,8 +429,11 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
             w_db, at, params = -math.inf, math.nan, {}
             notes.append(f"spec '{sp.name}' has no check frequency inside its band")
         passed = bool(w_db <= problem.verification.tolerance_db) and not math.isnan(w_db)
-        checks.append(SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc,
-                                worst_idx[sp.name]))
+        check = SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc, worst_idx[sp.name])
+        if sp.kind == "margins":
+            check = _margins_check(problem, sp, check, _join(margin_parts[sp.name]), values,
+                                   omega)
+        checks.append(check)
         envelopes[sp.name] = {"max": env_max[sp.name], "min": env_min[sp.name],
                               "bound": np.abs(sp.bound.freqresp(omega)),
                               "lower": None if sp.lower is None
@@ -432,6 +473,92 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     box = search_box(problem, design, report, options=box_options)
     return replace(report, box=box, certified=certified and box.held,
                    notes=report.notes + tuple(box_notes(box)))
+
+
+def _chunk_margins(problem: Problem, spec, g: ZPK, values: np.ndarray, omega: np.ndarray,
+                   resp, n_jobs: int) -> LoopMargins:
+    """Margins of a chunk of rows from L on :func:`qftsynth.margins.margin_grid`."""
+    inside, extra = margin_grid(omega, spec)
+    w = np.concatenate([omega[inside], extra])
+    order = np.argsort(w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p = resp.num[:, inside] / resp.den[:, inside]
+        if extra.size:
+            r2 = problem.plant.response(values, extra, n_jobs=n_jobs)
+            p = np.concatenate([p, r2.num / r2.den], axis=1)
+        loop = p[:, order] * g.freqresp(w[order])[None, :]
+    return loop_margins(problem, g, values, w[order], loop)
+
+
+def _join(parts: list[LoopMargins]) -> LoopMargins:
+    return LoopMargins(*(np.concatenate([getattr(p, f) for p in parts])
+                         for f in ("gain_margin_db", "gain_omega", "phase_margin_deg",
+                                   "phase_omega")))
+
+
+def _margins_check(problem: Problem, spec, disc: SpecCheck, lm: LoopMargins,
+                   values: np.ndarray, omega: np.ndarray) -> SpecCheck:
+    """The margins row: the family's worst gain margin (least |GM| in dB) and worst
+    phase margin, each against its requirement.
+
+    ``worst_excess_db`` is the larger of the gain-margin shortfall (required minus
+    worst |GM|, dB) and the phase-margin shortfall in dB, 20·log10(sin(PM_req/2) /
+    sin(PM/2)): the ratio of the required to the achieved distance |1 + L| =
+    2·sin(PM/2) of the gain crossover from −1 (+inf for PM <= 0). Both <= 0 means
+    held. The per-frequency excess (for the refinement and the box search's starts)
+    is the synthesis disc's, raised at each failing crossing to its shortfall.
+    """
+    names = problem.plant.names
+    gm_req, pm_req = spec.gain_margin_db, spec.phase_margin_deg
+    exc = disc.excess_by_frequency.copy()
+    idx = disc.worst_plant_by_frequency.copy()
+    gm_abs = np.abs(lm.gain_margin_db)
+    i_g = int(np.argmin(gm_abs))
+    worst_gm = float(lm.gain_margin_db[i_g])
+    gm_short = -math.inf if gm_req is None else float(gm_req - gm_abs[i_g])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pm_short_db = np.where(lm.phase_margin_deg > 0,
+                               20.0 * np.log10(math.sin(math.radians(pm_req or 90.0) / 2.0) /
+                                               np.sin(np.radians(np.minimum(
+                                                   lm.phase_margin_deg, 180.0)) / 2.0)),
+                               np.inf)
+    i_p = int(np.argmin(lm.phase_margin_deg))
+    worst_pm = float(lm.phase_margin_deg[i_p])
+    pm_short = -math.inf if pm_req is None else float(pm_req - worst_pm)
+    pm_db = -math.inf if pm_req is None else float(pm_short_db[i_p])
+    # each plant's shortfall at its crossing frequency (the refinement adds those)
+    for short, w_at in ((None if gm_req is None else gm_req - gm_abs, lm.gain_omega),
+                        (None if pm_req is None else pm_short_db, lm.phase_omega)):
+        if short is None:
+            continue
+        for i in np.flatnonzero((short > 0) & np.isfinite(w_at)):
+            j = int(np.argmin(np.abs(np.log(omega / w_at[i]))))
+            if short[i] > exc[j]:
+                exc[j], idx[j] = short[i], i
+    worst = max(gm_short, pm_db)
+    use_gain = gm_short >= pm_db
+    at_row, at_w = (i_g, lm.gain_omega[i_g]) if use_gain else (i_p, lm.phase_omega[i_p])
+    params = {k: float(v) for k, v in zip(names, values[at_row], strict=True)}
+    tol = problem.verification.tolerance_db
+    c, r = spec.margin_disc
+    info = {
+        "required_gain_margin_db": gm_req, "required_phase_margin_deg": pm_req,
+        "worst_gain_margin_db": worst_gm,
+        "gain_margin_at_frequency": float(lm.gain_omega[i_g]),
+        "gain_margin_at_parameters": {k: float(v) for k, v in zip(names, values[i_g],
+                                                                  strict=True)},
+        "gain_margin_shortfall_db": gm_short if gm_req is not None else None,
+        "worst_phase_margin_deg": worst_pm,
+        "phase_margin_at_frequency": float(lm.phase_omega[i_p]),
+        "phase_margin_at_parameters": {k: float(v) for k, v in zip(names, values[i_p],
+                                                                   strict=True)},
+        "phase_margin_shortfall_deg": pm_short if pm_req is not None else None,
+        "synthesis_disc": {"center": -c, "radius": r,
+                           "worst_excess_db": _finite_or_none(disc.worst_excess_db)},
+    }
+    return replace(disc, passed=bool(worst <= tol), worst_excess_db=float(worst),
+                   at_frequency=float(at_w), at_parameters=params, excess_by_frequency=exc,
+                   worst_plant_by_frequency=idx, margins=info)
 
 
 def _same_period(problem: Problem, design: Design) -> None:

@@ -50,6 +50,7 @@ from .closedloop import (
     closed_loop_poles,
     largest_real_part,
     spec_excess,
+    with_general,
 )
 from .design import Design
 from .interval import ROUNDING
@@ -591,7 +592,9 @@ class _PointLoop:
             i = np.arange(inverse.size)
             pn[sl], pd[sl] = resp.num[i, inverse], resp.den[i, inverse]
         gn, gd = self.g.num_den_at(1j * omega)
-        return closed_loop_magnitudes(pn[None, :], pd[None, :], gn[None, :], gd[None, :])
+        mags = closed_loop_magnitudes(pn[None, :], pd[None, :], gn[None, :], gd[None, :])
+        return with_general(mags, self.problem.specs, self.problem, rows, omega, pn, pd, gn,
+                            gd, grid=False)
 
     def prefilter(self, omega: np.ndarray) -> np.ndarray | None:
         return None if self.f is None else self.f.freqresp(omega)
@@ -693,6 +696,8 @@ def _search_spec(spec: Spec, check, box: _Box, loop: _PointLoop, report: Report,
     sampled = dict(sampled_excess_db=float(check.worst_excess_db),
                    sampled_omega=float(check.at_frequency),
                    sampled_parameters=dict(check.at_parameters))
+    if spec.kind == "margins":
+        return _search_margins(spec, check, box, loop, report, opts, tol, sampled)
     band = box.band(spec)
     peaks = _peaks(check.excess_by_frequency, report.omega, opts.starts,
                    opts.separation_decades)
@@ -710,7 +715,9 @@ def _search_spec(spec: Spec, check, box: _Box, loop: _PointLoop, report: Report,
                           float(report.omega[j])) for j in peaks]
     maxima, evaluations = _search(excess, space, starts, opts)
     proof = _attempt(loop.problem, opts, not maxima[0].value <= tol, lambda: _prove_spec(
-        spec, loop.problem, space, loop.g, loop.f, excess, opts, tol))
+        spec, loop.problem, space, loop.g, loop.f, excess, opts, tol)) \
+        if not spec.is_general else (Proof("unavailable", math.nan, 0) if opts.rigorous
+                                     else None)
     maxima = _with_counterexample(maxima, proof, space, opts.keep)
     worst = maxima[0]
     return BoxWorstCase(spec.name, spec.kind, worst.value, worst.omega, worst.parameters,
@@ -729,6 +736,59 @@ def _attempt(problem: Problem, opts: BoxSearchOptions, violated: bool,
     if not isinstance(problem.plant, ExpressionPlant):
         return Proof("unavailable", math.nan, 0)
     return prove()
+
+
+def _search_margins(spec: Spec, check, box: _Box, loop: _PointLoop, report: Report,
+                    opts: BoxSearchOptions, tol: float, sampled: dict) -> BoxWorstCase:
+    """Maximize a margins spec's shortfall over the parameters alone: at each point
+    the plant's margins from its loop on the sampled check's frequencies, every
+    crossing refined (:func:`qftsynth.margins.loop_margins`), as the check computes
+    them. Starts: the plants of the worst gain and of the worst phase margin, and the
+    worst plants at the highest peaks of the synthesis disc's excess. No interval
+    proof (the margins are not a function of one frequency)."""
+    from .margins import loop_margins, margin_grid
+
+    problem = loop.problem
+    inside, extra = margin_grid(report.omega, spec)
+    w = np.sort(np.concatenate([report.omega[inside], extra]))
+    gm_req, pm_req = spec.gain_margin_db, spec.phase_margin_deg
+    s_req = math.sin(math.radians(pm_req or 90.0) / 2.0)
+
+    def shortfall(x: np.ndarray) -> np.ndarray:
+        rows = box.rows(x)
+        resp = problem.plant.response(rows, w, n_jobs=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lm = loop_margins(problem, loop.g, rows, w, resp.num / resp.den *
+                              loop.g.freqresp(w)[None, :])
+            out = np.full(rows.shape[0], -np.inf)
+            if gm_req is not None:
+                out = np.fmax(out, gm_req - np.abs(lm.gain_margin_db))
+            if pm_req is not None:
+                pm = lm.phase_margin_deg
+                out = np.fmax(out, np.where(pm > 0, 20 * np.log10(
+                    s_req / np.sin(np.radians(np.minimum(pm, 180.0)) / 2.0)), np.inf))
+        return out
+
+    m = check.margins or {}
+    rows = [box.base_row(m[k]) for k in ("gain_margin_at_parameters",
+                                         "phase_margin_at_parameters") if m.get(k)]
+    for j in _peaks(check.excess_by_frequency, report.omega, opts.starts,
+                    opts.separation_decades):
+        rows.append(report.parameters[int(check.worst_plant_by_frequency[j])])
+    starts = [box.unit(r) for r in rows[:opts.starts]]
+    if box.k == 0 or not starts or w.size < 2:
+        return BoxWorstCase(spec.name, spec.kind, float(check.worst_excess_db),
+                            float(check.at_frequency), dict(check.at_parameters),
+                            evaluations=0, held=bool(check.passed), **sampled)
+    counter = _Counter()
+    found = [_ascend(shortfall, x0, opts, counter) for x0 in starts]
+    maxima = [LocalMaximum(v, math.nan, box.params(box.rows(x[None, :])[0]))
+              for v, x in _distinct(found, opts.keep)]
+    proof = Proof("unavailable", math.nan, 0) if opts.rigorous else None
+    worst = maxima[0]
+    return BoxWorstCase(spec.name, spec.kind, worst.value, worst.omega, worst.parameters,
+                        evaluations=counter.points, held=bool(worst.value <= tol),
+                        local_maxima=tuple(maxima), **_proof_fields(proof), **sampled)
 
 
 def _with_counterexample(maxima: list[LocalMaximum], proof: Proof | None, space: _Space,
