@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .errors import SpecError
-from .expr import Expression, parse_expression
+from .expr import parse_expression
 from .tf import ZPK
 
 __all__ = ["FamilyTF", "GeneralTerms", "TERM_KEYS", "plant_env", "known_names",

@@ -379,16 +379,20 @@ class NominalCheck:
     omega : ndarray (m,) [rad/s]; p0 : P0(jω) there, complex (m,);
     limits : per spec, (magnitude key "T", "S", "PS" or "GS", upper |W| (m,),
     active (m,) bool).
+    general : per general or margins spec, ((A, B, C, D) of the nominal plant, each
+    complex (m,), upper |W| (m,), active (m,) bool): |A + B·G| <= |W|·|C + D·G|.
     """
 
     omega: np.ndarray
     p0: np.ndarray
     limits: tuple[tuple[str, np.ndarray, np.ndarray], ...]
+    general: tuple = ()
 
     def relaxed(self, db: float) -> NominalCheck:
         """The same check with every limit raised by ``db``."""
         f = 10.0 ** (db / 20.0)
-        return replace(self, limits=tuple((k, u * f, a) for k, u, a in self.limits))
+        return replace(self, limits=tuple((k, u * f, a) for k, u, a in self.limits),
+                       general=tuple((t, u * f, a) for t, u, a in self.general))
 
     def holds(self, param: Parametrization, roots: np.ndarray, log10_gain: np.ndarray
               ) -> np.ndarray:
@@ -402,6 +406,12 @@ class NominalCheck:
                 if np.any(active):
                     r = mags[key][:, active] / upper[active][None, :]
                     ok &= ~np.any(~(r <= 1.0 + 1e-9), axis=1)  # NaN fails too
+            for (a, b, c, d), upper, active in self.general:
+                if np.any(active):
+                    ga = g[:, active]
+                    r = np.abs(a[active] + b[active] * ga) / (
+                        np.abs(c[active] + d[active] * ga) * upper[active][None, :])
+                    ok &= ~np.any(~(r <= 1.0 + 1e-9), axis=1)
         return ok
 
 

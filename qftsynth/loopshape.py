@@ -895,6 +895,23 @@ class Polished:
 _BOUNDARY_CACHE: dict[bytes, np.ndarray] = {}
 
 
+def _general_db(ca, terms: tuple[np.ndarray, ...], rows: np.ndarray, cols: np.ndarray,
+                g_db, g_rad):
+    """20·log10 |(A + B·G)/(C + D·G)| at sampled points as a casadi expression: the
+    terms (each (n_plants, n_freq) complex) at (rows, cols), G of magnitude ``g_db``
+    [dB] and phase ``g_rad`` [rad] (casadi column vectors, one entry a point)."""
+    g = 10.0 ** (g_db / 20.0)
+    g_re, g_im = g * ca.cos(g_rad), g * ca.sin(g_rad)
+    a_, b_, c_, d_ = (t[rows, cols] for t in terms)
+
+    def abs2(x, y):
+        re = ca.DM(x.real) + ca.DM(y.real) * g_re - ca.DM(y.imag) * g_im
+        im = ca.DM(x.imag) + ca.DM(y.real) * g_im + ca.DM(y.imag) * g_re
+        return re * re + im * im + 1e-300  # (a zero numerator: -3000 dB, not -inf)
+
+    return 10.0 * ca.log10(abs2(a_, b_)) - 10.0 * ca.log10(abs2(c_, d_))
+
+
 def _boundary(resp: np.ndarray) -> np.ndarray:
     """:func:`bounds.template_boundary` of one frequency's responses, remembered by
     their digest: the polish's rounds sample the same frequencies again (15 ms
@@ -1000,7 +1017,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     g_db, g_deg = param.loop_sx(xs, omega, np.zeros(n_w), np.zeros(n_w))
     g_fun = ca.Function("g", [xs], [ca.vertcat(*g_db), ca.vertcat(*g_deg)])
     # the sampled points: template-boundary plants (and the nominal) per frequency
-    cols, p_db, p_rad, pinned = [], [], [], []
+    cols, p_db, p_rad, pinned, plant_rows = [], [], [], [], []
     # rows every program keeps, however far inside the bounds they start
     pinned_rows = np.append(np.zeros(0, int) if always is None else np.asarray(always, int),
                             templates.nominal_index)
@@ -1010,10 +1027,18 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         if always is not None and len(always):
             idx = np.union1d(idx, np.asarray(always, int))
         cols.append(np.full(idx.size, j))
+        plant_rows.append(idx)
         p_db.append(20.0 * np.log10(np.abs(resp[idx])))
         p_rad.append(np.angle(resp[idx]))
         pinned.append(np.isin(idx, pinned_rows))
     cols = np.concatenate(cols)
+    plant_rows = np.concatenate(plant_rows)
+    # general and margins specs: (A, B, C, D) of every template plant (the sampled
+    # points are the boundary of the template in P: for terms that depend on the
+    # parameters otherwise, a heuristic the dense check corrects)
+    general_terms = {sp.name: sp.terms.at(problem.plant, templates.parameters, omega,
+                                          templates.response)
+                     for sp in problem.specs if sp.is_general}
     p_db = np.concatenate(p_db)
     p_rad = np.concatenate(p_rad)
     pinned = np.concatenate(pinned)
@@ -1039,10 +1064,10 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     # would otherwise be dense columns across every row)
     gdb_w, gdeg_w = ca.MX.sym("gdb", n_w), ca.MX.sym("gdeg", n_w)
 
-    def build(cols, p_db, p_rad):
+    def build(cols, p_db, p_rad, prow):
         """Every spec's excess expression at the points (cols: frequency index,
-        p_db/p_rad: the plant's response), each row's limit, group (one spec side at
-        one frequency), margin and point."""
+        p_db/p_rad: the plant's response, prow: the template row), each row's limit,
+        group (one spec side at one frequency), margin and point."""
         n_points = cols.size
         to_points = ca.DM(ca.Sparsity.triplet(n_points, n_w, list(range(n_points)),
                                               cols.tolist()), 1.0)
@@ -1072,6 +1097,12 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                 width = np.clip(up_db - lo_db, 1e-9, 1.0)
                 sides = ((t_sel + f_pt, up_db - room, room, width),
                          (-(t_sel + f_pt), -lo_db - room, room, width))
+            elif spec.is_general:
+                sel = np.flatnonzero(act[cols])
+                e = _general_db(ca, general_terms[spec.name], prow[sel], cols[sel],
+                                gdb_pt[sel.tolist()], th[sel.tolist()] - ca.DM(p_rad[sel]))
+                sides = ((e, 20.0 * np.log10(spec.upper_mag(omega)) - margin_db,
+                          np.full(n_w, margin_db), np.ones(n_w)),)
             else:
                 sel = np.flatnonzero(act[cols])
                 e = {"stability": t_db, "output_disturbance": t_db - m,
@@ -1097,7 +1128,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                 ca.Function("t", [gdb_w, gdeg_w], [t_db]), cat(scales))
 
     expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun, scale = \
-        build(cols, p_db, p_rad)
+        build(cols, p_db, p_rad, plant_rows)
     hint = [_scale_hint(param.to_zpk(x0), pn, pd) for pn, pd, _ in stability_polys]
     xs_r = ca.SX.sym("xr", n)
     routh_sx = _routh_sx(param, xs_r, float(sign), stability_polys, stability_shift, hint)
@@ -1148,8 +1179,9 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     keep[point[near]] = True
     if not keep.all():
         cols, p_db, p_rad, pinned = cols[keep], p_db[keep], p_rad[keep], pinned[keep]
+        plant_rows = plant_rows[keep]
         expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun, scale = \
-            build(cols, p_db, p_rad)
+            build(cols, p_db, p_rad, plant_rows)
     n_points = cols.size
     # a group the start violates keeps only the margin the start leaves it, but at
     # least a fifth of its margin: the start is then (nearly) feasible, which keeps
@@ -1206,7 +1238,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     row_order = np.argsort(row_key)
     while True:
         sub = np.flatnonzero(working)
-        w_expr, _, w_group, _, w_point, _, _, _, _ = build(cols[sub], p_db[sub], p_rad[sub])
+        w_expr, _, w_group, _, w_point, _, _, _, _ = build(cols[sub], p_db[sub], p_rad[sub],
+                                                               plant_rows[sub])
         # the rows of the working points, in build's order: their limits
         w_key = w_group.astype(np.int64) * n_points + sub[w_point]
         w_rows = row_order[np.searchsorted(row_key, w_key, sorter=row_order)]

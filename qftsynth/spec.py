@@ -29,6 +29,7 @@ import numpy as np
 
 from .errors import SpecError
 from .expr import parse_expression
+from .general import TERM_KEYS, FamilyTF, GeneralTerms, known_names
 from .plant import ExpressionPlant, Parameter, sample_parameters
 from .problem import (
     SPEC_TYPES,
@@ -61,6 +62,8 @@ _SPEC_KEYS = {
     "output_disturbance": {"type", "bound", "band", "name"},
     "input_disturbance": {"type", "bound", "band", "name"},
     "control_effort": {"type", "bound", "band", "name"},
+    "margins": {"type", "gain_margin_db", "phase_margin_deg", "band", "name"},
+    "general": {"type", "A", "B", "C", "D", "bound", "band", "name"},
 }
 _SPEC_REQUIRED = {
     "stability": ("bound",),
@@ -68,6 +71,8 @@ _SPEC_REQUIRED = {
     "output_disturbance": ("bound",),
     "input_disturbance": ("bound",),
     "control_effort": ("bound",),
+    "margins": (),
+    "general": ("A", "B", "C", "D", "bound"),
 }
 _CONTROLLER_KEYS = {"integrators", "real_zeros", "real_poles", "complex_zeros",
                     "complex_poles", "sign", "max_order", "root_range"}
@@ -217,7 +222,7 @@ class _Loader:
         sampling = self.sampling(data.get("templates", {}))
         design, check = self.frequencies(data["frequencies"])
         verification = self.verification(data.get("verification", {}))
-        specs = self.specs(data["specs"])
+        specs = self.specs(data["specs"], plant)
         controller = self.controller(data.get("controller", {}))
         has_tracking = any(s.kind == "tracking" for s in specs)
         prefilter = None
@@ -384,7 +389,7 @@ class _Loader:
             raise self.err(f"frequency {w:g} rad/s is outside [{lo:g}, {hi:g}] rad/s "
                            "(frequencies are in rad/s)", table, key)
 
-    def specs(self, value: Any) -> list[Spec]:
+    def specs(self, value: Any, plant: ExpressionPlant | None = None) -> list[Spec]:
         if not isinstance(value, list) or not value:
             raise self.err("expected at least one [[specs]] table", None, "specs")
         out = []
@@ -406,6 +411,9 @@ class _Loader:
             if "band" in item:
                 band = self.band(item["band"], where)
             name = self.string(item.get("name", kind), where, "name") if "name" in item else ""
+            if kind in ("margins", "general"):
+                out.append(self.general_spec(kind, item, where, band, name, plant))
+                continue
             if kind == "tracking":
                 upper = self.tf(item["upper"], where, "upper")
                 lower = self.tf(item["lower"], where, "lower")
@@ -428,6 +436,100 @@ class _Loader:
             if kind == "tracking":
                 self.check_tracking_order(out[-1], where)
         return out
+
+    def general_spec(self, kind: str, item: Mapping[str, Any], where: str,
+                     band: tuple[float, float], name: str,
+                     plant: ExpressionPlant | None) -> Spec:
+        """A margins or general spec (its keys already checked against the table)."""
+        if kind == "margins":
+            if "gain_margin_db" not in item and "phase_margin_deg" not in item:
+                raise self.err("a margins spec needs gain_margin_db, phase_margin_deg or "
+                               "both", where, "gain_margin_db")
+            margins = {}
+            for key, unit in (("gain_margin_db", "dB"), ("phase_margin_deg", "degrees")):
+                if key in item:
+                    v = item[key]
+                    if isinstance(v, bool) or not isinstance(v, int | float):
+                        raise self.err(f"expected a number of {unit}, got {_kind(v)}", where,
+                                       key)
+                    margins[key] = float(v)
+            try:
+                return Spec("margins", ZPK.constant(1.0), band=band, name=name, **margins)
+            except SpecError as exc:
+                raise exc.located(file=self.file, table=where) from None
+        terms = {key: self.family_tf(item[key], where, key) for key in TERM_KEYS}
+        bound = self.tf(item["bound"], where, "bound")
+        if not bound.is_proper and not math.isfinite(band[1]):
+            raise self.err("weight is improper (more zeros than poles) and the band is "
+                           "unbounded; give the spec a finite 'band' or use a proper weight",
+                           where, "bound")
+        try:
+            general = GeneralTerms(**terms)
+        except SpecError as exc:
+            raise exc.located(file=self.file, table=where,
+                              key="D" if "C + D" in exc.message else "B") from None
+        if plant is not None:
+            try:
+                general = general.bind(known_names(plant))
+            except SpecError as exc:
+                raise exc.located(file=self.file, table=where) from None
+        try:
+            return Spec("general", bound, band=band, name=name, terms=general)
+        except SpecError as exc:
+            raise exc.located(file=self.file, table=where, key="bound") from None
+
+    def family_tf(self, value: Any, where: str, key: str) -> FamilyTF:
+        """A general spec's term: a number or expression, {num, den} of numbers or
+        expressions, or {gain, zeros, poles} with a number or expression gain."""
+        if isinstance(value, bool):
+            raise self.err("expected a number, an expression string or a transfer function "
+                           "table, got a boolean", where, key)
+        if isinstance(value, int | float):
+            if not math.isfinite(value):
+                raise self.err(f"must be finite, got {value}", where, key)
+            return FamilyTF(gain=float(value))
+        if isinstance(value, str):
+            return FamilyTF(gain=value)
+        if not isinstance(value, Mapping):
+            raise self.err(f"expected a number, an expression, {{num, den}} or {{gain, zeros, "
+                           f"poles}}, got {_kind(value)}", where, key)
+        keys = set(value)
+        if keys & _TF_ZPK_KEYS and not keys & _TF_COEFF_KEYS:
+            gain = value.get("gain")
+            rest = {k: v for k, v in value.items() if k != "gain"}
+            base = self.tf({"gain": 1, **rest}, where, key)
+            if gain is None:
+                raise self.err("zpk transfer function is missing 'gain'", where, key)
+            if isinstance(gain, bool) or not isinstance(gain, int | float | str):
+                raise self.err(f"gain: expected a number or an expression string, got "
+                               f"{_kind(gain)}", where, key)
+            return FamilyTF(gain=gain, base=base)
+        if keys & _TF_ZPK_KEYS:
+            raise self.err("mixes {num, den} and {gain, zeros, poles} forms", where, key)
+        for k in keys - _TF_COEFF_KEYS:
+            hint = _nearest(k, _TF_COEFF_KEYS | _TF_ZPK_KEYS)
+            raise self.err(f"unknown transfer function key '{k}'"
+                           + (f"; did you mean '{hint}'?" if hint else ""), where, key)
+        coeffs = {}
+        for k in ("num", "den"):
+            if k not in value:
+                raise self.err(f"transfer function is missing '{k}'", where, key)
+            lst = value[k]
+            if not isinstance(lst, list) or not lst:
+                raise self.err(f"'{k}' must be a non-empty list of coefficients (numbers or "
+                               "expression strings)", where, key)
+            if len(lst) > 64:
+                raise self.err(f"'{k}' has more than 64 coefficients", where, key)
+            for i, c in enumerate(lst):
+                if isinstance(c, bool) or not isinstance(c, int | float | str):
+                    raise self.err(f"{k}[{i}]: expected a number or an expression string, "
+                                   f"got {_kind(c)}", where, key)
+                if isinstance(c, float) and not math.isfinite(c):
+                    raise self.err(f"{k}[{i}]: must be finite, got {c}", where, key)
+            coeffs[k] = tuple(lst)
+        if all(isinstance(c, int | float) and c == 0 for c in coeffs["den"]):
+            raise self.err("denominator is identically zero", where, key)
+        return FamilyTF(num=coeffs["num"], den=coeffs["den"])
 
     def check_tracking_order(self, spec: Spec, where: str) -> None:
         # Only obvious inversions are rejected here; the bounds stage reports
@@ -582,6 +684,34 @@ class _Loader:
             plant.validate(np.concatenate(samples))
         except SpecError as exc:
             raise exc.located(file=self.file) from None
+        self.validate_general(problem, np.concatenate(samples))
+
+    def validate_general(self, problem: Problem, values: np.ndarray) -> None:
+        """Every general spec's A..D finite, with a nonzero denominator, at every sample
+        the loader evaluates the plant at (at a few frequencies of the check range)."""
+        w = np.geomspace(problem.check_omega.min(), problem.check_omega.max(), 7)
+        for i, sp in enumerate(problem.specs):
+            if sp.kind != "general":
+                continue
+            where = f"specs[{i}] (general)"
+            resp = np.ones((values.shape[0], w.size), complex)
+            vals = sp.terms.at(problem.plant, values, w, resp)
+            for key, v, tf in zip(TERM_KEYS, vals, sp.terms.terms(), strict=True):
+                bad = np.argwhere(~np.isfinite(v))
+                if bad.size and not tf.plant:
+                    r = values[bad[0][0]]
+                    row = ", ".join(f"{k}={x:.6g}" for k, x in zip(problem.plant.names, r,
+                                                                    strict=True))
+                    raise self.err(f"{key} is not finite at ω = {w[bad[0][1]]:g} rad/s for "
+                                   f"({row}) (a zero denominator, or a division by zero "
+                                   "in an expression?)", where, key)
+            c, d = vals[2], vals[3]
+            dead = np.flatnonzero(np.all(c == 0, axis=1) & np.all(d == 0, axis=1))
+            if dead.size:
+                row = ", ".join(f"{k}={x:.6g}" for k, x in zip(problem.plant.names,
+                                                                values[dead[0]], strict=True))
+                raise self.err(f"C + D·G is identically zero for ({row}): C and D vanish "
+                               "there", where, "D")
 
     def check_sample_counts(self, problem: Problem, n_unc: int, pts: int | None,
                             k: int) -> None:

@@ -30,6 +30,7 @@ from .closedloop import (
     largest_real_part,
     spec_excess,
     spec_keys,
+    with_general,
 )
 from .design import Design
 from .globalstage import (
@@ -346,8 +347,9 @@ def _least_excess(problem: Problem, structure: ControllerStructure, tpl: Templat
         sigma = float(np.max(largest_real_part(poles)))
         if not sigma < -shift:  # unstable (or nearly): worse than any excess
             return 1e3 + min(sigma + shift, 1e3)
-        mags = closed_loop_magnitudes(resp, 1.0, g.freqresp(omega)[None, :], 1.0,
-                                      spec_keys(problem.specs))
+        gw = g.freqresp(omega)[None, :]
+        mags = closed_loop_magnitudes(resp, 1.0, gw, 1.0, spec_keys(problem.specs))
+        with_general(mags, problem.specs, problem, tpl.parameters, omega, resp, 1.0, gw, 1.0)
         out = -np.inf
         for sp, active in specs:
             if not active.any():
@@ -620,8 +622,12 @@ def nominal_check(problem: Problem) -> NominalCheck:
     resp = problem.plant.response(problem.plant.nominal_values()[None, :], w)
     p0 = (resp.num / resp.den)[0]
     limits = tuple((SPEC_KEY[sp.kind], np.asarray(sp.upper_mag(w), float), sp.active(w))
-                   for sp in problem.specs if sp.kind != "tracking")
-    return NominalCheck(w, p0, limits)
+                   for sp in problem.specs if sp.kind != "tracking" and not sp.is_general)
+    nominal = problem.plant.nominal_values()[None, :]
+    general = tuple((tuple(t[0] for t in sp.terms.at(problem.plant, nominal, w, p0[None, :])),
+                     np.asarray(sp.upper_mag(w), float), sp.active(w))
+                    for sp in problem.specs if sp.is_general)
+    return NominalCheck(w, p0, limits, general)
 
 
 def _global(problem: Problem, structure: ControllerStructure, signs: list[int], bnd: Bounds,
