@@ -603,6 +603,11 @@ def plot_closed_loop(report, spec: str, *, ax=None, title: str | None = None,
     ax.set_ylabel("magnitude [dB]")
     from .verify import _fmt_db
 
+    if title is None and check.margins is not None:
+        m, disc = check.margins, check.margins["synthesis_disc"]
+        gm, pm = m["worst_gain_margin_db"], m["worst_phase_margin_deg"]
+        title = (f"{spec}: worst GM {gm:.3g} dB, PM {pm:.3g} deg; shown: the synthesis "
+                 f"disc's |{disc['radius']:.3g}/(L + {-disc['center']:.3g})| <= 1")
     ax.set_title(title or f"{spec}: worst excess {_fmt_db(check.worst_excess_db)} dB at "
                  f"ω = {check.at_frequency:.4g} rad/s")
     ax.grid(True, which="both", alpha=0.3)

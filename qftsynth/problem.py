@@ -152,6 +152,16 @@ class Spec:
 
     @property
     def meaning(self) -> str:
+        if self.kind == "margins":
+            parts = [f"GM >= {self.gain_margin_db:g} dB" if self.gain_margin_db is not None
+                     else "", f"PM >= {self.phase_margin_deg:g} deg"
+                     if self.phase_margin_deg is not None else ""]
+            c, r = self.margin_disc
+            return (" and ".join(p for p in parts if p) + " for every loop (synthesis: "
+                    f"|L + {c:.4g}| >= {r:.4g})")
+        if self.kind == "general":
+            a, b, c, d = (t.describe() for t in self.terms.terms())
+            return f"|({a} + {b}·G)/({c} + {d}·G)| <= |W|"
         return _SPEC_MEANING[self.kind]
 
     @property

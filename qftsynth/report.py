@@ -268,6 +268,7 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                            if _uncertain(problem, k))
         lines.append(f"| {c.spec} | {spec.meaning} | {c.worst_excess_db:+.4f} | "
                      f"{c.at_frequency:.4g} | {params} | {'yes' if c.passed else '**no**'} |")
+    lines += _margins_lines(report)
     if report.spread is not None:
         sp = report.spread
         lines += ["", "Tracking spread (independent of F: can any prefilter fix it?): worst "
@@ -314,6 +315,33 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     if figures:
         lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     return "\n".join(lines) + "\n"
+
+
+def _margins_lines(report: Report) -> list[str]:
+    """The worst gain and phase margin of the family, per margins spec."""
+    out = []
+    for c in report.checks:
+        m = c.margins
+        if m is None:
+            continue
+        disc = m["synthesis_disc"]
+        out += ["", f"Margins '{c.spec}' (crossings of every verified plant's loop, refined "
+                "between the grid points):", ""]
+        for what, key, unit, req in (("gain margin", "gain_margin", "dB",
+                                      m["required_gain_margin_db"]),
+                                     ("phase margin", "phase_margin", "deg",
+                                      m["required_phase_margin_deg"])):
+            worst = m[f"worst_{key}_{unit}"]
+            at = m[f"{key}_at_frequency"]
+            text = ("inf (no crossing)" if worst is None or not math.isfinite(worst)
+                    else f"{worst:.3f} {unit} at ω = {at:.4g} rad/s")
+            need = f" (required >= {req:g} {unit})" if req is not None else " (not required)"
+            out.append(f"- worst {what}: {text}{need}")
+        disc_db = math.nan if disc["worst_excess_db"] is None else disc["worst_excess_db"]
+        out.append(f"- synthesis region avoided: |L + {-disc['center']:.4g}| < "
+                   f"{disc['radius']:.4g}; the loops' worst excess over it "
+                   f"{_db(disc_db)} dB (conservative: the margins decide)")
+    return out
 
 
 def box_section(problem: Problem, report: Report) -> list[str]:

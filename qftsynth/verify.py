@@ -532,9 +532,12 @@ def _margins_check(problem: Problem, spec, disc: SpecCheck, lm: LoopMargins,
         if short is None:
             continue
         for i in np.flatnonzero((short > 0) & np.isfinite(w_at)):
-            j = int(np.argmin(np.abs(np.log(omega / w_at[i]))))
-            if short[i] > exc[j]:
-                exc[j], idx[j] = short[i], i
+            # both grid points that bracket the crossing: one of them may be a design
+            # frequency already, where the disc holds and the crossing still fails
+            j1 = int(np.clip(np.searchsorted(omega, w_at[i]), 0, omega.size - 1))
+            for j in {max(j1 - 1, 0), j1}:
+                if short[i] > exc[j]:
+                    exc[j], idx[j] = short[i], i
     worst = max(gm_short, pm_db)
     use_gain = gm_short >= pm_db
     at_row, at_w = (i_g, lm.gain_omega[i_g]) if use_gain else (i_p, lm.phase_omega[i_p])
