@@ -54,6 +54,10 @@ _SPECS_BLOCK = (
 _UPPER = "upper = { num = [0.6584, 19.752], den = [1, 4, 19.752] }\n"
 _LOWER = "lower = { gain = 120, zeros = [], poles = [-3, -4, -10] }\n"
 _PAIR = '"-2.8+2.8566j", "-2.8-2.8566j"'
+_CTRL = "[controller]\nreal_zeros = 2"
+_GD = 'D = { num = ["ka"], den = [1, "a", 0] }\n'
+_GENERAL = ('[[specs]]\ntype = "general"\nA = 0\nB = { num = ["ka"], den = [1, "a", 0] }\n'
+            "C = 1\n" + _GD + "bound = 1.2\n\n")
 
 CASES = [
     # -- missing required keys ----------------------------------------------
@@ -271,6 +275,43 @@ CASES = [
     Case("unknown_method", "misspelt sampling method",
          'method = "grid"', 'method = "grdi"',
          ("[templates]", "key 'method'", "did you mean 'grid'")),
+    # -- margins and general specs (CONTRACT §6) ------------------------------
+    Case("margins_no_keys", "margins spec with neither gain_margin_db nor phase_margin_deg",
+         _CTRL, '[[specs]]\ntype = "margins"\n\n' + _CTRL,
+         ("[specs[2] (margins)]", "key 'gain_margin_db'", "phase_margin_deg or both")),
+    Case("margins_negative_gain", "negative gain margin",
+         _CTRL, '[[specs]]\ntype = "margins"\ngain_margin_db = -6.0\n\n' + _CTRL,
+         ("[specs[2] (margins)]", "key 'gain_margin_db'", "> 0 dB")),
+    Case("margins_gain_nan", "gain margin not finite",
+         _CTRL, '[[specs]]\ntype = "margins"\ngain_margin_db = nan\n\n' + _CTRL,
+         ("[specs[2] (margins)]", "key 'gain_margin_db'", "finite")),
+    Case("margins_phase_180", "phase margin of 180 degrees",
+         _CTRL, '[[specs]]\ntype = "margins"\nphase_margin_deg = 180\n\n' + _CTRL,
+         ("[specs[2] (margins)]", "key 'phase_margin_deg'", "(0, 180)")),
+    Case("margins_phase_zero", "phase margin of 0 degrees",
+         _CTRL, '[[specs]]\ntype = "margins"\nphase_margin_deg = 0\n\n' + _CTRL,
+         ("[specs[2] (margins)]", "key 'phase_margin_deg'", "(0, 180)")),
+    Case("margins_phase_string", "phase margin given as a string",
+         _CTRL, '[[specs]]\ntype = "margins"\nphase_margin_deg = "40"\n\n' + _CTRL,
+         ("[specs[2] (margins)]", "key 'phase_margin_deg'", "expected a number")),
+    Case("general_missing_d", "general spec without D",
+         _CTRL, _GENERAL.replace(_GD, "") + _CTRL,
+         ("[specs[2] (general)]", "key 'D'", "missing")),
+    Case("general_missing_bound", "general spec without bound",
+         _CTRL, _GENERAL.replace("bound = 1.2\n", "") + _CTRL,
+         ("[specs[2] (general)]", "key 'bound'", "missing")),
+    Case("general_unknown_name", "general spec term naming an unknown parameter",
+         _CTRL, _GENERAL.replace("A = 0", 'A = "q*k"') + _CTRL,
+         ("[specs[2] (general)]", "key 'A'", "unknown name 'q'")),
+    Case("general_cd_zero", "general spec with C = 0 and D = 0",
+         _CTRL, _GENERAL.replace("C = 1", "C = 0").replace(_GD, "D = 0\n") + _CTRL,
+         ("[specs[2] (general)]", "key 'D'", "identically zero")),
+    Case("general_unknown_key", "misspelt key in a general spec",
+         _CTRL, _GENERAL.replace("C = 1", "E = 1") + _CTRL,
+         ("[specs[2] (general)]", "key 'E'", "valid keys: A, B, C, D")),
+    Case("general_term_zero_den", "general spec term with a zero denominator for a sample",
+         _CTRL, _GENERAL.replace("A = 0", 'A = { num = [1], den = ["k - 2"] }') + _CTRL,
+         ("[specs[2] (general)]", "key 'A'", "not finite")),
     Case("unknown_spec_type", "misspelt spec type",
          'type = "stability"', 'type = "stabilty"',
          ("[specs[0]]", "key 'type'", "did you mean 'stability'")),
