@@ -331,7 +331,7 @@ def _margins_lines(report: Report) -> list[str]:
                                       m["required_gain_margin_db"]),
                                      ("phase margin", "phase_margin", "deg",
                                       m["required_phase_margin_deg"])):
-            worst = m[f"worst_{key}_{unit}"]
+            worst = m[f"worst_{key}_{unit.lower()}"]
             at = m[f"{key}_at_frequency"]
             text = ("inf (no crossing)" if worst is None or not math.isfinite(worst)
                     else f"{worst:.3f} {unit} at ω = {at:.4g} rad/s")
