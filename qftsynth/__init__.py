@@ -7,6 +7,7 @@ loop shaping → prefilter → verification → design.json, report, figures.
 from .bounds import Bounds, Infeasibility, bounds
 from .design import Design, load_design
 from .errors import InfeasibleError, QFTError, SpecError
+from .general import FamilyTF, GeneralTerms
 from .plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
 from .problem import (
     ControllerStructure,
@@ -38,6 +39,8 @@ __all__ = [
     "ControllerStructure",
     "DigitalLoop",
     "ExpressionPlant",
+    "FamilyTF",
+    "GeneralTerms",
     "HandDesign",
     "Infeasibility",
     "InfeasibleError",

@@ -22,7 +22,7 @@ import pytest
 import qftsynth as qs
 from qftsynth.design import hand_design
 from qftsynth.general import FamilyTF
-from qftsynth.margins import loop_margins, margin_disc, m_circle_equivalent
+from qftsynth.margins import loop_margins, m_circle_equivalent, margin_disc
 from qftsynth.plant import ExpressionPlant, Parameter
 
 BASE = """
