@@ -30,6 +30,10 @@ SPEC_MD = DOCS / "spec.md"
 
 # (section of docs/spec.md's error list, what the user wrote, replace this, by this)
 # applied to the complete example of docs/spec.md ("Every table at once")
+_STAB = 'type = "stability"\nbound = 1.3'
+_GEN = 'type = "general"\nA = 0\nB = { num = ["k"], den = ["1/p", 1, 0] }\nC = 1\n'
+_GEN_D = 'D = { num = ["k"], den = ["1/p", 1, 0] }\n'
+
 VARIANTS = [
     ("top level", 'name = "servo/full"', 'name = "servo-full"', 'name = "servo/full"'),
     ("top level", 'name = ""', 'name = "servo-full"', 'name = ""'),
@@ -104,6 +108,20 @@ VARIANTS = [
     ("[[specs]]", "bound = { num = [1, 0, 0], den = [1, 1] }  (no band)",
      "bound = { num = [1, 0], den = [1, 1] }\nband = [0.0, 1.0]",
      "bound = { num = [1, 0, 0], den = [1, 1] }"),
+    ("margins and general specs", "(margins with neither key)", _STAB, 'type = "margins"'),
+    ("margins and general specs", "gain_margin_db = -6.0", _STAB,
+     'type = "margins"\ngain_margin_db = -6.0'),
+    ("margins and general specs", "phase_margin_deg = 180", _STAB,
+     'type = "margins"\nphase_margin_deg = 180'),
+    ("margins and general specs", "phase_margin_deg = 95", _STAB,
+     'type = "margins"\nphase_margin_deg = 95'),
+    ("margins and general specs", "(general without D)", _STAB, _GEN + "bound = 1.3"),
+    ("margins and general specs", 'A = "q*k"', _STAB,
+     _GEN.replace("A = 0", 'A = "q*k"') + _GEN_D + "bound = 1.3"),
+    ("margins and general specs", "C = 0 and D = 0", _STAB,
+     _GEN.replace("C = 1", "C = 0") + "D = 0\nbound = 1.3"),
+    ("margins and general specs", 'A = { num = [1], den = ["k - 2"] }', _STAB,
+     _GEN.replace("A = 0", 'A = { num = [1], den = ["k - 2"] }') + "D = 1\nbound = 1.3"),
     ("transfer functions", "upper = { num = [12.5, 25], dne = [1, 6, 25] }",
      "upper = { num = [12.5, 25], den = [1, 6, 25] }",
      "upper = { num = [12.5, 25], dne = [1, 6, 25] }"),
