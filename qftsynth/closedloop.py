@@ -5,7 +5,8 @@ search over the parameter box (:mod:`qftsynth.worstcase`): the constrained
 magnitudes |T|, |S|, |PS|, |GS| from kept-apart numerator and denominator
 values, each spec's excess in dB, the loop polynomials of L = PG with exact
 common factors of s cancelled, and the closed-loop poles with the stability
-rule the certificate uses.
+rule the certificate uses (for a measured family, whose poles are unknown,
+the Nyquist verdict on its measured frequencies instead).
 
 Takes: Problem, parameter rows, ZPK controller.  Returns: arrays.
 """
@@ -15,12 +16,15 @@ from __future__ import annotations
 import numpy as np
 
 from .lti import batched_roots, pade_coefficients, trailing_zeros
+from .measured import MeasuredPlant
+from .nyquist import NyquistVerdict, measured_verdict
 from .problem import Problem, Spec
 from .tf import ZPK, polymul_rows
 
 __all__ = ["PADE_ORDER", "SPEC_KEY", "STABILITY_TOL", "closed_loop_magnitudes", "spec_excess",
            "spec_ratio", "spec_keys",
-           "loop_polynomials", "closed_loop_poles", "largest_real_part"]
+           "loop_polynomials", "closed_loop_poles", "largest_real_part", "nyquist_stability",
+           "closed_loop_sigma"]
 
 #: relative distance from the imaginary axis below which a pole counts as unstable
 STABILITY_TOL = 1e-9
@@ -183,7 +187,15 @@ def closed_loop_poles(problem: Problem, values: np.ndarray, g: ZPK,
     polynomial : bool
         False for a family without polynomial form: its poles come from
         python-control's state-space feedback, one row at a time (no delay).
+
+    Raises
+    ------
+    NotImplementedError
+        A measured family (no model, no poles: see :func:`nyquist_stability`).
     """
+    if isinstance(problem.plant, MeasuredPlant):
+        raise NotImplementedError("a measured plant has no closed-loop poles: use "
+                                  "nyquist_stability")
     if loops is None:
         loops = loop_polynomials(problem, values, g)
     if loops is not None:
@@ -197,6 +209,41 @@ def closed_loop_poles(problem: Problem, values: np.ndarray, g: ZPK,
         cl = control.feedback(control.series(g.to_control(), sys), 1)
         out.append(np.asarray(cl.poles(), dtype=complex))
     return out, False
+
+
+def nyquist_stability(problem: Problem, values: np.ndarray, g: ZPK
+                      ) -> NyquistVerdict | None:
+    """The Nyquist verdict of every row's closed loop for a measured family, on its
+    measured frequencies (:func:`qftsynth.nyquist.measured_verdict`); None for a
+    family with a model (its poles are computed instead).
+
+    Parameters
+    ----------
+    problem : Problem
+    values : ndarray, shape (n, n_parameters)
+    g : ZPK
+
+    Returns
+    -------
+    NyquistVerdict or None
+    """
+    plant = problem.plant
+    if not isinstance(plant, MeasuredPlant):
+        return None
+    w = plant.omega
+    return measured_verdict(plant.response(values, w).num, w, g,
+                            unstable_poles=plant.unstable_poles,
+                            integrators=plant.integrators)
+
+
+def closed_loop_sigma(problem: Problem, values: np.ndarray, g: ZPK) -> np.ndarray:
+    """Largest closed-loop pole real part per row [1/s], shape (n,), as
+    :func:`largest_real_part` of :func:`closed_loop_poles`; for a measured family the
+    Nyquist verdict's stand-in (−inf stable, +inf unstable or unknown)."""
+    verdict = nyquist_stability(problem, values, g)
+    if verdict is not None:
+        return verdict.sigma()
+    return largest_real_part(closed_loop_poles(problem, values, g)[0])
 
 
 def largest_real_part(poles: list[np.ndarray]) -> np.ndarray:

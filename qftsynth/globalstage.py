@@ -24,7 +24,12 @@ bracketing nodes' intervals is forbidden, as :meth:`Bounds.margin_db` reads
 them), so a seed meets the bounds at the design frequencies up to
 ``margin_db``; the NLP then moves it onto the smoothed bound field.
 
-Takes: Bounds, ControllerStructure, the nominal plant's stability polynomial.
+For a measured nominal plant (no polynomial) the stable gains come from the
+Nyquist criterion on its measured frequencies instead
+(:func:`qftsynth.nyquist.gain_pieces`).
+
+Takes: Bounds, ControllerStructure, the nominal plant's stability polynomial
+(or its measured response, :class:`~qftsynth.nyquist.NyquistPlant`).
 Returns: :class:`GlobalResult` (seeds for :func:`qftsynth.loopshape.shape_loop`).
 
 References
@@ -50,6 +55,13 @@ from .closedloop import closed_loop_magnitudes
 from .loopshape import Parametrization
 from .lti import batched_roots
 from .neldermead import initial_simplex, nelder_mead_batch
+from .nyquist import (
+    NyquistPlant,
+    contour_frequencies,
+    gain_pieces,
+    measured_loop,
+    nyquist_verdict,
+)
 from .problem import ControllerStructure
 from .tf import polymul_rows
 
@@ -506,6 +518,12 @@ class _Problem:
         if self.plant is None:
             out[has] = pick[has]
             return out
+        if isinstance(self.plant, NyquistPlant):
+            rows = np.flatnonzero(has)
+            if rows.size:
+                out[rows] = self._costs_nyquist(roots[rows], pick[rows], start[rows],
+                                                end[rows])
+            return out
         rows = np.flatnonzero(has)
         if rows.size == 0:
             return out
@@ -561,6 +579,47 @@ class _Problem:
                 out[rows[hit]] = low[hit, j[hit]] + np.minimum(1e-4, 0.5 * width[hit, j[hit]])
                 todo[i] = False
                 todo[i[~ok]] = True
+        return out
+
+    def _costs_nyquist(self, roots: np.ndarray, pick: np.ndarray, start: np.ndarray,
+                       end: np.ndarray) -> np.ndarray:
+        """:meth:`_costs` for a measured nominal plant: the closed loop is judged by the
+        Nyquist criterion on the measured frequencies (no polynomials, no shift); the
+        lowest allowed gap point is kept where its gain is stable, else the lowest
+        gap point inside a stable gain piece (:func:`qftsynth.nyquist.gain_pieces`)."""
+        plant = self.plant
+        sl = self.param.slices()
+        cols = [i for name in ("rz", "rp") for i in range(sl[name].start, sl[name].stop)]
+        cols += [i for name in ("cz", "cp") for i in range(sl[name].start, sl[name].stop, 2)]
+        x = np.concatenate([np.zeros((roots.shape[0], 1)), roots], axis=1)
+        w_lo, w_hi = contour_frequencies(plant.omega, 10.0 ** x[:, cols] if cols else [])
+        l1, w, top = measured_loop(
+            plant.response[None, :], plant.omega, _unit_responses(self.param, roots, w_lo),
+            _unit_responses(self.param, roots, plant.omega),
+            _unit_responses(self.param, roots, w_hi), w_lo, plant.integrators)
+        p_ol = plant.unstable_poles  # (the screened roots all lie in the left half plane)
+        m = plant.integrators + self.param.structure.integrators
+        out = np.full(roots.shape[0], np.inf)
+        ok = nyquist_verdict((10.0 ** pick)[:, None] * l1, w, open_loop_rhp=p_ol,
+                             integrators=m, high_magnitude=(10.0 ** pick) * top).stable
+        out[ok] = pick[ok]
+        slow = np.flatnonzero(~ok)
+        if slow.size == 0:
+            return out
+        edges, stable = gain_pieces(l1[slow], w, open_loop_rhp=p_ol, integrators=m,
+                                    high_magnitude=top[slow])
+        with np.errstate(divide="ignore"):
+            k = np.log10(edges)
+        for r, i in enumerate(slow):
+            pieces = np.flatnonzero(stable[r])
+            if pieces.size == 0:
+                continue
+            lo = np.maximum(start[i][:, None], k[r, pieces][None, :])
+            hi = np.minimum(end[i][:, None], k[r, pieces + 1][None, :])
+            good = lo < hi
+            if good.any():
+                a, b = np.unravel_index(np.argmin(np.where(good, lo, np.inf)), lo.shape)
+                out[i] = lo[a, b] + min(1e-4, 0.5 * (hi[a, b] - lo[a, b]))
         return out
 
     def _cost_slow(self, nl: np.ndarray, dl: np.ndarray, starts: np.ndarray,

@@ -10,7 +10,11 @@ conservative by taking the worst value over neighbouring phase nodes), fitted
 by casadi's 2-D B-spline. Nominal closed-loop stability is enforced with the
 Routh conditions of the (frequency-scaled) characteristic polynomial and
 re-checked exactly on the roots afterwards; plants found unstable during
-verification get Routh conditions of their own. The objective is the
+verification get Routh conditions of their own. A measured plant (no
+polynomials) has no Routh conditions: its closed loop is checked afterwards
+by the Nyquist criterion on its measured frequencies
+(:class:`~qftsynth.nyquist.NyquistPlant`), and starts are picked among
+Nyquist-stable gains. The objective is the
 high-frequency gain log10 |khf| (the zpk gain). IPOPT solves from several
 starts (heuristic and seeded random), in parallel with joblib.
 
@@ -33,6 +37,7 @@ from functools import cached_property
 import numpy as np
 
 from .bounds import Bounds
+from .nyquist import NyquistPlant
 from .problem import ROOT_DECADES, ControllerStructure
 from .tf import ZPK
 
@@ -452,7 +457,10 @@ def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: fl
     routh = []
     gnum, gden = param.controller_polys_sx(xs, sign=sign)
     n_int = param.structure.integrators
-    for k, (pn, pd, cancel) in enumerate(stability_polys):
+    for k, entry in enumerate(stability_polys):
+        if isinstance(entry, NyquistPlant):  # measured: no polynomial, checked afterwards
+            continue
+        pn, pd, cancel = entry
         # char = pd·s^n_int·gden + pn·gnum, with s^cancel divided out
         den_l = _polymul_sx([float(c) for c in pd], gden + [0.0] * n_int)
         num_l = _polymul_sx([float(c) for c in pn], gnum)
@@ -562,7 +570,7 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
         mar = np.asarray(margins(x, float(sign))).reshape(-1)[:n_field] - data.margin_db
         param = Parametrization(data.param.structure, int(sign))
         zpk = param.to_zpk(x)
-        stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in data.stability_polys)
+        stable = all(_entry_stable(zpk, e) for e in data.stability_polys)
         return Candidate(zpk=zpk, x=x, sign=int(sign), log10_khf=float(x[0]), status=status,
                          min_margin_db=float(mar.min()) if mar.size else 0.0,
                          nominal_stable=stable, iterations=iters,
@@ -604,6 +612,18 @@ def _loop_polys(g: ZPK, pn: np.ndarray, pd: np.ndarray
     nl = np.pad(nl, (width - nl.size, 0))
     dl = np.pad(dl, (width - dl.size, 0))
     return nl, dl, nl + dl
+
+
+def _entry_stable(g: ZPK, entry) -> bool:
+    """One stability plant's closed loop under G: roots of the characteristic
+    polynomial for (num, den, cancel), the Nyquist verdict for a measured plant."""
+    if isinstance(entry, NyquistPlant):
+        return entry.stable(g)
+    return _nominal_stable(g, entry[0], entry[1])
+
+
+def _entry_hint(g: ZPK, entry) -> float:
+    return 1.0 if isinstance(entry, NyquistPlant) else _scale_hint(g, entry[0], entry[1])
 
 
 def _nominal_stable(g: ZPK, pn: np.ndarray, pd: np.ndarray) -> bool:
@@ -673,7 +693,7 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
         if progress:
             progress("  no start stabilizes the nominal loop")
         return []
-    hint = [_scale_hint(base.to_zpk(starts[0][2]), pn, pd) for pn, pd, _ in stability_polys]
+    hint = [_entry_hint(base.to_zpk(starts[0][2]), e) for e in stability_polys]
     first = min(options.first_iter, options.max_iter)
     data = _NLPData(base, omega, p0_db, p0_deg, fields, stability_polys, lbx, ubx,
                     options.margin_db, first, hint,
@@ -826,9 +846,12 @@ def _best_gain(param: Parametrization, x: np.ndarray, fields: list[BoundField],
 
 def _stable_gains(g: ZPK, plant: tuple[np.ndarray, np.ndarray, int], log_gains: np.ndarray
                   ) -> np.ndarray:
-    """Nominal closed-loop stability of sign·10^lk·G/|gain| for each lk (batched roots)."""
+    """Nominal closed-loop stability of sign·10^lk·G/|gain| for each lk (batched roots;
+    the Nyquist verdict for a measured plant)."""
     from .lti import batched_roots
 
+    if isinstance(plant, NyquistPlant):
+        return plant.stable_gains(g, log_gains)
     pn, pd, cancel = plant
     nl, dl, _ = _loop_polys(ZPK(np.sign(g.gain), g.zeros, g.poles), pn, pd)
     chars = dl[None, :] + (10.0 ** log_gains)[:, None] * nl[None, :]
@@ -1098,7 +1121,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
 
     expr, limit, group, limit_margin, point, n_groups, excess_fun, t_fun, scale = \
         build(cols, p_db, p_rad)
-    hint = [_scale_hint(param.to_zpk(x0), pn, pd) for pn, pd, _ in stability_polys]
+    hint = [_entry_hint(param.to_zpk(x0), e) for e in stability_polys]
     xs_r = ca.SX.sym("xr", n)
     routh_sx = _routh_sx(param, xs_r, float(sign), stability_polys, stability_shift, hint)
     routh = ca.Function("routh", [xs_r], [ca.vertcat(*routh_sx) if routh_sx
@@ -1265,7 +1288,7 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     viol_scaled = group_max(e_end / scale - np.maximum(0.0, 0.01 * limit_margin / scale
                                                        - 1e-6))
     zpk = param.to_zpk(x_cur)
-    stable = all(_nominal_stable(zpk, pn, pd) for pn, pd, _ in stability_polys)
+    stable = all(_entry_stable(zpk, e) for e in stability_polys)
     return Polished(zpk=zpk, x=x_cur, log10_khf=float(x_cur[0]), status=status,
                     prefilter=shape_prefilter[0].to_zpk(f_cur) if shape_prefilter else None,
                     x_prefilter=f_cur if shape_prefilter else None,

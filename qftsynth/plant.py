@@ -134,6 +134,18 @@ class PlantFamily:
     def validate(self, values: np.ndarray) -> None:
         """Raise SpecError if the family is ill-defined at any row of ``values``."""
 
+    # -- families of finitely many plants (measured data) --------------------
+    def cases(self) -> np.ndarray | None:
+        """Every plant of a family of finitely many, as parameter rows (n, n_parameters);
+        None (the default) for a family over a parameter box. Design templates and
+        verification then use exactly these rows, and nothing lies between them."""
+        return None
+
+    def measured_omega(self) -> np.ndarray | None:
+        """The frequencies [rad/s] where the family is known, shape (n_freq,); None (the
+        default): known at every frequency."""
+        return None
+
 
 class ExpressionPlant(PlantFamily):
     """Plant with coefficients given as expressions of the parameters.

@@ -477,21 +477,31 @@ class Problem:
         design = _frequencies(self.design_omega, "design")
         object.__setattr__(self, "design_omega", design)
         digital = self.digital
+        measured = self.plant.measured_omega() if isinstance(self.plant, PlantFamily) else None
         if digital is not None and not isinstance(digital, DigitalLoop):
             raise SpecError("digital must be a DigitalLoop", table="sampling")
+        if digital is not None and measured is not None:
+            raise SpecError("a measured plant cannot drive a sampled-data loop (its ZOH "
+                            "equivalent needs a model); remove [sampling]", table="sampling")
         if digital is not None:
             _below_nyquist(design, digital, "frequencies", "design")
             if self.controller.root_range is not None:
                 raise SpecError("root_range is for continuous controllers (a sampled "
                                 "controller's roots are z-plane roots, inside the unit "
                                 "circle)", table="controller", key="root_range")
-        if self.check_omega is None:
+        if measured is not None:
+            _within_data(design, measured, "design")
+        if self.check_omega is None and measured is not None:
+            check = np.asarray(measured, dtype=float)  # the data's own frequencies
+        elif self.check_omega is None:
             top = np.log10(design[-1]) + 1
             if digital is not None:  # up to the Nyquist frequency itself
                 top = np.log10(digital.nyquist)
             check = np.logspace(np.log10(design[0]) - 1, top, 2000)
         else:
             check = _frequencies(self.check_omega, "check")
+            if measured is not None:
+                _within_data(check, measured, "check")
             if digital is not None:
                 _below_nyquist(check, digital, "frequencies", "check")
         object.__setattr__(self, "check_omega", check)
@@ -560,6 +570,16 @@ def _below_nyquist(omega: np.ndarray, digital: DigitalLoop, table: str, key: str
         raise SpecError(f"{key} frequency {high[0]:g} rad/s is above the Nyquist frequency "
                         f"pi/T = {digital.nyquist:.6g} rad/s (T = {digital.period:g} s)",
                         table=table, key=key)
+
+
+def _within_data(omega: np.ndarray, measured: np.ndarray, key: str) -> None:
+    """Frequencies of a measured family lie within its data's range (CONTRACT §7)."""
+    lo, hi = float(measured[0]), float(measured[-1])
+    out = omega[(omega < lo * (1 - 1e-12)) | (omega > hi * (1 + 1e-12))]
+    if out.size:
+        raise SpecError(f"{key} frequency {out[0]:g} rad/s is outside the measured data's "
+                        f"range [{lo:g}, {hi:g}] rad/s (nothing is known there)",
+                        table="frequencies", key=key)
 
 
 def _frequencies(values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:

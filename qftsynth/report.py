@@ -17,6 +17,7 @@ from .bounds import Bounds
 from .closedloop import PADE_ORDER
 from .design import Design, _jsonable, hand_design
 from .lti import pade_coefficients, step_batch, trailing_zeros
+from .measured import MeasuredPlant
 from .prefilter import admissible_band
 from .problem import ROOT_DECADES, PrefilterStructure, Problem
 from .templates import Templates, plant_samples
@@ -225,11 +226,15 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                     figures: list[Path] = (), title: str | None = None,
                     extra_sections: list[str] = ()) -> str:
     g = design.controller_zpk
+    measured = isinstance(problem.plant, MeasuredPlant)
     lines = [f"# {title or f'qftsynth check: {problem.name} / {design.name}'}", ""]
     if problem.description:
         lines += [problem.description, ""]
     box_claim = (", and no worse case found over the parameter box"
                  if report.box is not None else "")
+    if measured:
+        box_claim = (" (by the Nyquist criterion), for every measured case at the measured "
+                     "frequencies, nothing known between them")
     lines += ["## Verdict", "",
               f"**{'CERTIFIED' if report.certified else 'NOT CERTIFIED'}**: every spec on the "
               f"dense grid for every verified plant, and every closed loop stable{box_claim}"
@@ -256,16 +261,17 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     lines += ["", "## Verification set", "",
               f"- plants: {report.sampling}",
               f"- frequencies: {report.omega.size} points, {report.omega.min():.4g} … "
-              f"{report.omega.max():.4g} rad/s: the check grid and the design frequencies"
-              + (", plus the additions listed in the notes" if any(
-                  "check grid added" in n for n in report.notes) else ""),
+              f"{report.omega.max():.4g} rad/s: "
+              + ("the measured frequencies; nothing is known between them" if measured else
+                 "the check grid and the design frequencies"
+                 + (", plus the additions listed in the notes" if any(
+                    "check grid added" in n for n in report.notes) else "")),
               f"- a spec is held when its worst excess is ≤ "
               f"{problem.verification.tolerance_db:g} dB", "",
               "## Specs", "", "| spec | meaning | worst excess (dB) | at ω (rad/s) | at "
               "parameters | held |", "|---|---|---|---|---|---|"]
     for c, spec in zip(report.checks, problem.specs, strict=True):
-        params = ", ".join(f"{k}={v:.4g}" for k, v in c.at_parameters.items()
-                           if _uncertain(problem, k))
+        params = _where(problem, c.at_parameters)
         lines.append(f"| {c.spec} | {spec.meaning} | {c.worst_excess_db:+.4f} | "
                      f"{c.at_frequency:.4g} | {params} | {'yes' if c.passed else '**no**'} |")
     if report.spread is not None:
@@ -277,12 +283,17 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                      if sp["worst_db"] <= problem.verification.tolerance_db else
                      "**no prefilter can fix it** (the loop must change).")]
     stab = report.stability_dict()
-    lines += ["", "## Closed-loop stability of the family", "",
-              f"- {report.n_unstable} of {report.n_plants} verified plants have an unstable "
-              "closed loop (after cancelling exact common factors of L = PG at s = 0)",
-              f"- nominal closed loop stable: {'yes' if stab['nominal_stable'] else '**no**'}",
-              f"- largest closed-loop pole real part: {stab['max_pole_real_part']}"]
-    if report.n_unstable:
+    lines += ["", "## Closed-loop stability of the family", ""]
+    if report.nyquist is not None:
+        lines += nyquist_lines(problem, report)
+    else:
+        lines += [f"- {report.n_unstable} of {report.n_plants} verified plants have an "
+                  "unstable closed loop (after cancelling exact common factors of L = PG at "
+                  "s = 0)",
+                  f"- nominal closed loop stable: "
+                  f"{'yes' if stab['nominal_stable'] else '**no**'}",
+                  f"- largest closed-loop pole real part: {stab['max_pole_real_part']}"]
+    if report.n_unstable and report.nyquist is None:
         i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
         params = ", ".join(f"{k}={v:.4g}" for k, v in report.parameters_at(i).items()
                            if _uncertain(problem, k))
@@ -319,6 +330,10 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
 def box_section(problem: Problem, report: Report) -> list[str]:
     """Lines of the section "Worst case over the parameter box" (a box search's result)."""
     lines = ["", "## Worst case over the parameter box", ""]
+    if isinstance(problem.plant, MeasuredPlant):
+        return lines + ["Not searched: a measured family has no parameter box. The "
+                        "certificate covers the measured cases at the measured frequencies "
+                        "only; nothing is known between them."]
     box = report.box
     if box is None:
         return lines + ["Not searched (verified with `box_search=False`): the certificate "
@@ -392,6 +407,37 @@ def _db(x: float) -> str:
 
 def _params_text(problem: Problem, params: dict[str, float]) -> str:
     return ", ".join(f"{k}={v:.5g}" for k, v in params.items() if _uncertain(problem, k))
+
+
+def _where(problem: Problem, params: dict[str, float]) -> str:
+    """A verified plant for a table: its uncertain parameters, or a measured case's label."""
+    if isinstance(problem.plant, MeasuredPlant) and "case" in params:
+        return f"case '{problem.plant.label_of(params['case'])}'"
+    return ", ".join(f"{k}={v:.4g}" for k, v in params.items() if _uncertain(problem, k))
+
+
+def nyquist_lines(problem: Problem, report: Report) -> list[str]:
+    """The closed-loop stability lines of a measured family (Nyquist verdict per case)."""
+    v = report.nyquist
+    plant = problem.plant
+    labels = [plant.label_of(row) for row in report.parameters]
+    unstable = np.flatnonzero(v.known & (v.rhp_poles != 0))
+    unknown = np.flatnonzero(~v.known)
+    lines = [f"- judged by the Nyquist criterion on the measured frequencies (closed-loop "
+             f"RHP poles Z = N + P_ol, with the declared unstable_poles = "
+             f"{plant.unstable_poles} and integrators = {plant.integrators}); no poles are "
+             "known",
+             f"- {int(np.sum(v.stable))} of {v.known.size} cases stable, {unstable.size} "
+             f"unstable, {unknown.size} unknown",
+             f"- nominal case '{labels[report.nominal_index]}': "
+             f"{v.describe(report.nominal_index)}",
+             f"- largest |L| above the highest measured frequency (bound; must be < 1): "
+             f"{float(np.max(v.high_magnitude)):.3g}"]
+    for i in unstable[:10]:
+        lines.append(f"- case '{labels[i]}': {v.describe(i)}")
+    for i in unknown[:10]:
+        lines.append(f"- case '{labels[i]}': {v.describe(i)}")
+    return lines
 
 
 def _uncertain(problem: Problem, name: str) -> bool:

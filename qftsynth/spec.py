@@ -29,6 +29,7 @@ import numpy as np
 
 from .errors import SpecError
 from .expr import parse_expression
+from .measured import MeasuredPlant, read_frd_csv
 from .plant import ExpressionPlant, Parameter, sample_parameters
 from .problem import (
     SPEC_TYPES,
@@ -50,6 +51,8 @@ _TOP_KEYS = {"name", "description", "plant", "templates", "frequencies", "specs"
 _SAMPLING_KEYS = {"period", "computation_delay", "anti_aliasing"}
 _DISCRETIZE = ("tustin", "zoh", "matched")
 _PLANT_KEYS = {"num", "den", "delay", "let", "parameters"}
+# the data form of [plant] (CONTRACT §7): measured frequency responses
+_MEASURED_KEYS = {"data", "unstable_poles", "integrators", "nominal_case"}
 _PARAM_KEYS = {"nominal", "min", "max"}
 _TEMPLATE_KEYS = {"method", "points", "seed"}
 _FREQ_KEYS = {"design", "check"}
@@ -212,10 +215,15 @@ class _Loader:
         if any(c in name for c in "/\\\0") or name in (".", ".."):
             raise self.err("must be a short id without path separators", None, "name")
         description = self.string(data.get("description", ""), None, "description")
-        parameters = self.parameters(data["plant"])
-        plant = self.plant(data["plant"], parameters)
+        measured = None
+        if isinstance(data["plant"], Mapping) and "data" in data["plant"]:
+            plant = measured = self.measured_plant(data["plant"])  # CONTRACT §7 data form
+            self.measured_only(data)
+        else:
+            parameters = self.parameters(data["plant"])
+            plant = self.plant(data["plant"], parameters)
         sampling = self.sampling(data.get("templates", {}))
-        design, check = self.frequencies(data["frequencies"])
+        design, check = self.frequencies(data["frequencies"], measured)
         verification = self.verification(data.get("verification", {}))
         specs = self.specs(data["specs"])
         controller = self.controller(data.get("controller", {}))
@@ -348,7 +356,10 @@ class _Loader:
                            "verification", "tolerance_db")
         return VerificationSampling(points=points, random=random, seed=seed, tolerance_db=tol)
 
-    def frequencies(self, value: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    def frequencies(self, value: Any, measured: MeasuredPlant | None = None
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+        if measured is not None:
+            return self.measured_frequencies(value, measured)
         t = self.table(value, "frequencies", _FREQ_KEYS, ("design",))
         design = t["design"]
         if not isinstance(design, list) or not design:
@@ -377,6 +388,102 @@ class _Loader:
             check = np.logspace(math.log10(lo), math.log10(hi), n)
             check = np.union1d(check, np.asarray(design, dtype=float))
         return np.asarray(design, dtype=float), check
+
+    # -- a measured plant (CONTRACT §7: [plant] data = "file.csv") -------------
+    def measured_plant(self, plant: Mapping[str, Any]) -> MeasuredPlant:
+        mixed = sorted(set(plant) & _PLANT_KEYS)
+        if mixed:
+            raise self.err(f"a data plant takes no '{mixed[0]}': the measured responses are "
+                           "the plant (a [plant] table is either num/den or data)", "plant",
+                           mixed[0])
+        self.table(plant, "plant", _MEASURED_KEYS, ("data", "unstable_poles"))
+        path = self.string(plant["data"], "plant", "data")
+        if not path.strip():
+            raise self.err("must name a CSV file", "plant", "data")
+        counts = {}
+        for key in ("unstable_poles", "integrators"):
+            v = plant.get(key, 0)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise self.err(f"must be a whole number >= 0, got {_kind(v)}", "plant", key)
+            if v > 64:
+                raise self.err(f"{v} poles is not a plant (at most 64)", "plant", key)
+            counts[key] = v
+        nominal = plant.get("nominal_case")
+        if nominal is not None:
+            if isinstance(nominal, bool) or not isinstance(nominal, str | int):
+                raise self.err(f"expected a case label (string or integer), got "
+                               f"{_kind(nominal)}", "plant", "nominal_case")
+            nominal = str(nominal)
+        base = Path(self.file).parent if self.file and self.file != "<string>" else Path(".")
+        csv_path = Path(path) if Path(path).is_absolute() else base / path
+        try:
+            data = read_frd_csv(csv_path)
+            return MeasuredPlant(data, nominal_case=nominal, **counts)
+        except SpecError as exc:
+            raise exc.located(file=self.file, table="plant",
+                              key=exc.key or "data") from None
+
+    def measured_only(self, data: Mapping[str, Any]) -> None:
+        """Tables that mean nothing for a measured family are bad input, not ignored."""
+        if "templates" in data:
+            raise self.err("a data plant's templates are its measured cases; remove "
+                           "[templates]", "templates")
+        ver = data.get("verification", {})
+        if isinstance(ver, Mapping):
+            for key in ("points", "random", "seed"):
+                if key in ver:
+                    raise self.err("a data plant is verified on its measured cases (no "
+                                   "parameter samples); only tolerance_db applies",
+                                   "verification", key)
+        if "sampling" in data:
+            raise self.err("a measured plant cannot drive a sampled-data loop (its ZOH "
+                           "equivalent needs a model); remove [sampling]", "sampling")
+
+    def measured_frequencies(self, value: Any, plant: MeasuredPlant
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """``design`` optional (default: measured frequencies, 3 per decade); every
+        frequency within the data's range; the check grid is the measured
+        frequencies within ``check = {min, max}`` (no ``points``)."""
+        t = self.table(value, "frequencies", _FREQ_KEYS)
+        w = plant.omega
+        lo_w, hi_w = float(w[0]), float(w[-1])
+        if "design" in t:
+            design = t["design"]
+            if not isinstance(design, list) or not design:
+                raise self.err("expected a non-empty list of frequencies [rad/s]",
+                               "frequencies", "design")
+            for i, x in enumerate(design):
+                if isinstance(x, bool) or not isinstance(x, int | float) or \
+                        not math.isfinite(x) or x <= 0:
+                    raise self.err(f"entry {i} must be a finite number > 0 rad/s, got {x!r}",
+                                   "frequencies", "design")
+                self.within_data(x, plant, "frequencies", "design")
+            design = np.asarray(design, dtype=float)
+        else:
+            design = measured_design_frequencies(w)
+        check = w
+        if "check" in t:
+            c = self.table(t["check"], "frequencies.check", _CHECK_KEYS, ("min", "max"))
+            if "points" in c:
+                raise self.err("a data plant is checked at its measured frequencies; give "
+                               "only min and max", "frequencies.check", "points")
+            lo = self.number(c["min"], "frequencies.check", "min", positive=True)
+            hi = self.number(c["max"], "frequencies.check", "max", positive=True)
+            if lo >= hi:
+                raise self.err(f"min {lo:g} >= max {hi:g}", "frequencies.check", "min")
+            self.within_data(lo, plant, "frequencies.check", "min")
+            self.within_data(hi, plant, "frequencies.check", "max")
+            check = w[(w >= lo * (1 - 1e-12)) & (w <= hi * (1 + 1e-12))]
+            if check.size == 0:
+                raise self.err(f"no measured frequency lies in [{lo:g}, {hi:g}] rad/s "
+                               f"(measured: {lo_w:g} … {hi_w:g})", "frequencies.check", "min")
+        return design, check
+
+    def within_data(self, w: float, plant: MeasuredPlant, table: str, key: str) -> None:
+        lo, hi = float(plant.omega[0]), float(plant.omega[-1])
+        if not lo * (1 - 1e-12) <= w <= hi * (1 + 1e-12):
+            raise self.err(f"frequency {w:g} rad/s is outside the measured data's range "
+                           f"[{lo:g}, {hi:g}] rad/s (nothing is known there)", table, key)
 
     def omega_in_range(self, w: float, table: str, key: str) -> None:
         lo, hi = _OMEGA_RANGE
@@ -564,6 +671,8 @@ class _Loader:
 
     def validate_plant(self, problem: Problem) -> None:
         plant = problem.plant
+        if plant.cases() is not None:  # a measured family: read and checked already
+            return
         n_unc = len(plant.uncertain)
         pts = problem.sampling.resolved_points(n_unc)
         ver = problem.verification
@@ -611,6 +720,18 @@ class _Loader:
         if ver.random > limit:
             raise self.err(f"{ver.random:,} random verification samples are more than "
                            f"{limit:,}", "verification", "random")
+
+
+def measured_design_frequencies(omega: np.ndarray, per_decade: float = 3.0) -> np.ndarray:
+    """Default design frequencies of a measured plant: the measured frequencies
+    nearest to a log-spaced set of ``per_decade`` per decade over the data's range
+    (both ends included), so that bounds are computed on data, not interpolations."""
+    omega = np.asarray(omega, dtype=float)
+    decades = math.log10(omega[-1] / omega[0])
+    target = np.logspace(math.log10(omega[0]), math.log10(omega[-1]),
+                         max(2, int(round(decades * per_decade)) + 1))
+    idx = np.abs(np.log(omega)[None, :] - np.log(target)[:, None]).argmin(axis=1)
+    return omega[np.unique(idx)]
 
 
 def discretize(g: ZPK, period: float, method: str) -> ZPK:

@@ -26,8 +26,7 @@ from .bounds import bounds as compute_bounds
 from .closedloop import (
     SPEC_KEY,
     closed_loop_magnitudes,
-    closed_loop_poles,
-    largest_real_part,
+    closed_loop_sigma,
     spec_excess,
     spec_keys,
 )
@@ -51,6 +50,8 @@ from .loopshape import (
     shape_loop,
 )
 from .lti import pade_coefficients, trailing_zeros
+from .measured import MeasuredPlant
+from .nyquist import NyquistPlant
 from .prefilter import PrefilterFit, fit_prefilter, fit_prefilter_grown, prefilter_root_range
 from .problem import ControllerStructure, Problem, Spec
 from .templates import Templates, plant_samples
@@ -193,6 +194,9 @@ def design_frequencies(problem: Problem, per_decade: float, *, above_decades: fl
     Returns the frequencies [rad/s], and with ``with_reasons`` also a dict from
     why a frequency was added to the list of those added for it.
     """
+    measured = problem.plant.measured_omega()
+    if measured is not None:
+        return _measured_design_frequencies(problem, measured, per_decade, with_reasons)
     # from the lowest spec frequency (below it the loop gain only grows, and the
     # narrow low-frequency templates make phase-sharp bounds) to the top of the check grid
     given = problem.design_omega
@@ -216,6 +220,34 @@ def design_frequencies(problem: Problem, per_decade: float, *, above_decades: fl
             added["above the check range, to a decade over the root box "
                   "(crossover and roll-off)"] = [float(x) for x in above]
             out = np.union1d(out, above)
+    return (out, added) if with_reasons else out
+
+
+def _measured_design_frequencies(problem: Problem, measured: np.ndarray, per_decade: float,
+                                 with_reasons: bool):
+    """:func:`design_frequencies` of a measured plant: the spec's design frequencies
+    plus the measured frequencies nearest to ``per_decade`` log-spaced ones over the
+    whole check grid (measured frequencies). From its bottom, not from the lowest
+    design frequency: a measured plant has no Routh conditions that would keep the
+    family's closed loops stable where no bound constrains the loop, so the bounds
+    (stability among them) cover every measured frequency. Nothing above the data
+    (nothing is known there: the Nyquist verdict asks |L| < 1 at the top instead)."""
+    given = problem.design_omega
+    lo, hi = problem.check_omega.min(), problem.check_omega.max()
+    out = given.copy()
+    added: dict[str, list[float]] = {}
+    if per_decade > 0 and hi > lo:
+        target = np.logspace(math.log10(lo), math.log10(hi),
+                             max(2, int(round(math.log10(hi / lo) * per_decade)) + 1))
+        inside = measured[(measured >= lo) & (measured <= hi)]
+        if inside.size:
+            near = inside[np.abs(np.log(inside)[None, :] - np.log(target)[:, None])
+                          .argmin(axis=1)]
+            extra = [float(x) for x in np.unique(near)
+                     if np.min(np.abs(np.log(given / x))) > 0.1]
+            added[f"the measured frequencies nearest to {per_decade:g} per decade over the "
+                  "check range"] = extra
+            out = np.union1d(out, extra)
     return (out, added) if with_reasons else out
 
 
@@ -342,8 +374,7 @@ def _least_excess(problem: Problem, structure: ControllerStructure, tpl: Templat
 
     def worst(x: np.ndarray) -> float:
         g = param.to_zpk(np.clip(x, lbx, ubx))
-        poles, _ = closed_loop_poles(problem, tpl.parameters, g)
-        sigma = float(np.max(largest_real_part(poles)))
+        sigma = float(np.max(closed_loop_sigma(problem, tpl.parameters, g)))
         if not sigma < -shift:  # unstable (or nearly): worse than any excess
             return 1e3 + min(sigma + shift, 1e3)
         mags = closed_loop_magnitudes(resp, 1.0, g.freqresp(omega)[None, :], 1.0,
@@ -1029,6 +1060,10 @@ def _certify(problem: Problem, design: Design, report: Report, opts: SynthOption
     polish ran it on this very design)."""
     if report.box is not None:
         return report
+    if problem.plant.cases() is not None:
+        note = ("box search skipped: a measured family has no parameter box (its plants are "
+                "the measured cases, nothing lies between them)")
+        return report if note in report.notes else replace(report, notes=report.notes + (note,))
     t0 = time.perf_counter()
     box = search_box(problem, design, report)
     timings["certificate"] = timings.get("certificate", 0.0) + time.perf_counter() - t0
@@ -1577,9 +1612,12 @@ def controller_signs(problem: Problem, structure: ControllerStructure
         return [int(problem.controller.sign)], ""
     nominal = problem.plant.nominal_values()
     try:
-        pn, pd, cancel = _stability_poly(problem, nominal, structure)
+        plant = _stability_poly(problem, nominal, structure)
     except NotImplementedError:
         return [1, -1], ""
+    if isinstance(plant, NyquistPlant):  # measured: no polynomials to read signs from
+        return [1, -1], ""
+    pn, pd, cancel = plant
     kn = int(trailing_zeros(pn[None, :])[0])
     kd = int(trailing_zeros(pd[None, :])[0])
     integrators_left = kd + structure.integrators - cancel
@@ -1621,8 +1659,13 @@ def _dc_sensitivity_spec(problem: Problem, p_dc: float | None) -> str:
 
 
 def _stability_poly(problem: Problem, row: np.ndarray, structure: ControllerStructure
-                    ) -> tuple[np.ndarray, np.ndarray, int]:
-    """(num, den, s-factors cancelled in L) of one plant, Padé for a delay."""
+                    ) -> tuple[np.ndarray, np.ndarray, int] | NyquistPlant:
+    """(num, den, s-factors cancelled in L) of one plant, Padé for a delay; for a
+    measured plant its case as a :class:`~qftsynth.nyquist.NyquistPlant` (no
+    polynomials: loop shaping and the global stage judge its closed loop by the
+    Nyquist criterion on the measured frequencies)."""
+    if isinstance(problem.plant, MeasuredPlant):
+        return problem.plant.nyquist_plant(np.asarray(row, float))
     polys = problem.plant.polynomials(np.asarray(row, float)[None, :])
     if polys is None:
         raise NotImplementedError("synthesis needs a polynomial plant family")

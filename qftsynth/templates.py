@@ -124,6 +124,10 @@ def plant_samples(problem: Problem, sampling: Sampling | None = None
     """
     sampling = sampling or problem.sampling
     plant = problem.plant
+    cases = plant.cases()
+    if cases is not None:  # a measured family: its cases are its plants
+        return cases, int(np.flatnonzero(np.all(cases == plant.nominal_values(), axis=1))[0]), \
+            f"every measured case ({cases.shape[0]})"
     n_unc = len(plant.uncertain)
     pts = sampling.resolved_points(n_unc)
     values = sample_parameters(plant.parameters, sampling.method, pts, sampling.seed)

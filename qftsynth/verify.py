@@ -23,12 +23,15 @@ from .closedloop import (
     closed_loop_poles,
     largest_real_part,
     loop_polynomials,
+    nyquist_stability,
     spec_keys,
     spec_ratio,
 )
 from .design import Design
 from .errors import SpecError
 from .lti import pade_coefficients, step_batch
+from .measured import MeasuredPlant, measured_notes
+from .nyquist import NyquistVerdict
 from .plant import sample_parameters
 from .problem import Problem
 from .tf import ZPK, polymul_rows
@@ -122,7 +125,11 @@ class Report:
     notes : tuple of str
     box : BoxSearch or None
         The worst case over the parameter box (None when ``verify`` ran with
-        ``box_search=False``); ``certified`` includes it.
+        ``box_search=False``, and for a measured family, which has no box);
+        ``certified`` includes it.
+    nyquist : NyquistVerdict or None
+        A measured family: the Nyquist verdict of every verified case (then
+        ``max_pole_real`` is its stand-in, −inf stable, +inf unstable or unknown).
     """
 
     problem: str
@@ -143,6 +150,7 @@ class Report:
     step: StepSummary | None
     notes: tuple[str, ...] = ()
     box: BoxSearch | None = None
+    nyquist: NyquistVerdict | None = None
 
     @property
     def certified_on_samples(self) -> bool:
@@ -229,6 +237,10 @@ def verification_samples(problem: Problem) -> tuple[np.ndarray, int, str]:
     See :class:`~qftsynth.problem.VerificationSampling` for the default.
     """
     plant = problem.plant
+    cases = plant.cases()
+    if cases is not None:  # a measured family: every case, nothing between them
+        nominal_index = int(np.flatnonzero(np.all(cases == plant.nominal_values(), axis=1))[0])
+        return cases, nominal_index, f"every measured case ({cases.shape[0]} plants)"
     n_unc = len(plant.uncertain)
     nominal = plant.nominal_values()
     if n_unc == 0:
@@ -288,10 +300,13 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
         return verify_digital(problem, design, omega=omega, values=values, n_jobs=n_jobs,
                               time_domain=time_domain, keep_curves=keep_curves,
                               box_search=box_search, box_options=box_options)
+    measured = isinstance(problem.plant, MeasuredPlant)
     if box_search is None:
         box_search = values is None
-    default_grid = omega is None
-    if omega is None:
+    default_grid = omega is None and not measured
+    if omega is None and measured:  # the measured frequencies only (CONTRACT §7)
+        omega = problem.check_omega
+    elif omega is None:
         omega = np.union1d(problem.check_omega, problem.design_omega)
     omega = np.asarray(omega, dtype=float)
     if values is None:
@@ -318,9 +333,14 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
                      "its control effort for a step is not bounded (an impulse at t = 0)")
 
     loops = loop_polynomials(problem, values, g)
-    max_real, stability_note, cl_poles = _closed_loop_stability(problem, values, g, loops)
-    if stability_note:
-        notes.append(stability_note)
+    verdict = nyquist_stability(problem, values, g)
+    if verdict is not None:
+        max_real, cl_poles = verdict.sigma(), None
+        notes += measured_notes(problem.plant, verdict)
+    else:
+        max_real, stability_note, cl_poles = _closed_loop_stability(problem, values, g, loops)
+        if stability_note:
+            notes.append(stability_note)
     if default_grid and cl_poles is not None:
         extra = _resonance_frequencies(cl_poles, omega.max())
         if extra.size:
@@ -426,7 +446,11 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
                     n_unstable=int(unstable.size), unstable_indices=unstable,
                     max_pole_real=max_real, spread=spread, envelopes=envelopes,
                     curves={"indices": np.asarray(curve_rows), **curves}, step=step,
-                    notes=tuple(notes))
+                    notes=tuple(notes), nyquist=verdict)
+    if box_search and measured:
+        return replace(report, notes=report.notes + (
+            "box search skipped: a measured family has no parameter box (its plants are "
+            "the measured cases, nothing lies between them)",))
     if not box_search:
         return report
     box = search_box(problem, design, report, options=box_options)
@@ -541,6 +565,10 @@ def _closed_loop_stability(problem: Problem, values: np.ndarray, g: ZPK,
 def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: ZPK,
                   f: ZPK | None, unstable: np.ndarray, keep: int, notes: list[str],
                   loops: tuple | None) -> StepSummary | None:
+    if isinstance(problem.plant, MeasuredPlant):
+        notes.append("step responses skipped: they cannot be simulated from measured "
+                     "frequency responses")
+        return None
     if loops is None:
         notes.append("step responses skipped: the plant family has no polynomial form")
         return None

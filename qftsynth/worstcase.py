@@ -408,8 +408,16 @@ def search_box(problem: Problem, design: Design, report: Report, *,
     Returns
     -------
     BoxSearch
+        Empty (nothing searched, held) for a family of finitely many plants
+        (``problem.plant.cases()``, e.g. measured data): it has no box.
     """
     opts = options or BoxSearchOptions()
+    if problem.plant.cases() is not None:
+        # a family of finitely many plants (measured cases): no box between them, so
+        # nothing to search; verify and synth say so in the report
+        return BoxSearch(specs=(), spread=None, poles=None, searched=(),
+                         tolerance_db=problem.verification.tolerance_db, seconds=0.0,
+                         method="not searched: the family has no parameter box")
     t0 = time.perf_counter()
     box = _Box(problem, report)
     g = design.controller_zpk
