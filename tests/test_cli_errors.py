@@ -55,6 +55,25 @@ _UPPER = "upper = { num = [0.6584, 19.752], den = [1, 4, 19.752] }\n"
 _LOWER = "lower = { gain = 120, zeros = [], poles = [-3, -4, -10] }\n"
 _PAIR = '"-2.8+2.8566j", "-2.8-2.8566j"'
 
+# the plant, templates, frequencies and verification of the base spec, and the same in
+# the data form of [plant] (CONTRACT §7) with tests/malformed/rig_ok.csv: two cases at
+# 0.01 ... 100 rad/s of k a/(s (s + a)); a data case breaks one key of it or names a
+# small CSV of its own, tests/malformed/rig_<what>.csv
+_MODEL_BLOCK = (
+    '[plant]\nnum = ["ka"]\nden = ["1", "a", "0"]\ndelay = 0.0\n\n[plant.let]\nka = "k*a"\n\n'
+    "[plant.parameters]\nk = { nominal = 1.0, min = 1.0, max = 3.0 }\n"
+    "a = { nominal = 1.0, min = 1.0, max = 10.0 }\n\n[templates]\nmethod = \"grid\"\n"
+    "points = 3\nseed = 0\n\n[frequencies]\ndesign = [0.1, 1, 10]\n"
+    "check = { min = 0.01, max = 100.0, points = 200 }\n\n[verification]\nrandom = 50\n"
+)
+
+
+def _data(csv: str = "rig_ok.csv", plant: str = "unstable_poles = 0\nintegrators = 1\n",
+          frequencies: str = "design = [0.1, 1, 10]\ncheck = { min = 0.01, max = 100.0 }\n",
+          more: str = "") -> str:
+    return (f'[plant]\ndata = "{csv}"\n{plant}\n[frequencies]\n{frequencies}' + more)
+
+
 CASES = [
     # -- missing required keys ----------------------------------------------
     Case("missing_name", "no top-level 'name'",
@@ -274,6 +293,63 @@ CASES = [
     Case("unknown_spec_type", "misspelt spec type",
          'type = "stability"', 'type = "stabilty"',
          ("[specs[0]]", "key 'type'", "did you mean 'stability'")),
+    # -- measured plants: [plant] data = "file.csv" (CONTRACT §7) ------------
+    Case("data_file_missing", "data plant whose CSV file does not exist",
+         _MODEL_BLOCK, _data("rig_nowhere.csv"),
+         ("[plant]", "key 'data'", "cannot read data file", "rig_nowhere.csv")),
+    Case("data_missing_column", "data CSV without the 'im' column",
+         _MODEL_BLOCK, _data("rig_missing_column.csv"),
+         ("[plant]", "key 'data'", "rig_missing_column.csv, line 2", "missing column 'im'")),
+    Case("data_no_header", "data CSV without a header row",
+         _MODEL_BLOCK, _data("rig_no_header.csv"),
+         ("[plant]", "key 'data'", "rig_no_header.csv, line 1", "unknown column")),
+    Case("data_not_a_number", "data CSV with a value that is not a number",
+         _MODEL_BLOCK, _data("rig_not_a_number.csv"),
+         ("[plant]", "key 'data'", "line 5, column 're'", "not a number: 'x0.5'")),
+    Case("data_not_finite", "data CSV with a nan",
+         _MODEL_BLOCK, _data("rig_not_finite.csv"),
+         ("[plant]", "key 'data'", "line 5, column 'im'", "must be finite")),
+    Case("data_omega_not_positive", "data CSV with omega = 0",
+         _MODEL_BLOCK, _data("rig_omega_zero.csv"),
+         ("[plant]", "key 'data'", "line 3, column 'omega'", "must be > 0")),
+    Case("data_duplicate_frequency", "data CSV repeating a frequency of a case",
+         _MODEL_BLOCK, _data("rig_duplicate_frequency.csv"),
+         ("[plant]", "key 'data'", "line 5, column 'omega'", "repeats line 4")),
+    Case("data_case_frequencies", "data CSV whose cases have different frequencies",
+         _MODEL_BLOCK, _data("rig_case_frequencies.csv"),
+         ("[plant]", "key 'data'", "line 10, column 'omega'", "case 'B'",
+          "every case must have the same frequencies")),
+    Case("data_one_frequency", "data CSV with a single frequency",
+         _MODEL_BLOCK, _data("rig_one_frequency.csv"),
+         ("[plant]", "key 'data'", "at least 2")),
+    Case("data_missing_unstable_poles", "data plant without unstable_poles",
+         _MODEL_BLOCK, _data(plant="integrators = 1\n"),
+         ("[plant]", "key 'unstable_poles'", "missing required key")),
+    Case("data_unstable_poles_negative", "data plant with unstable_poles = -1",
+         _MODEL_BLOCK, _data(plant="unstable_poles = -1\nintegrators = 1\n"),
+         ("[plant]", "key 'unstable_poles'", "whole number >= 0")),
+    Case("data_unknown_key", "misspelt key of a data plant",
+         _MODEL_BLOCK, _data(plant="unstable_poles = 0\nintegrator = 1\n"),
+         ("[plant]", "key 'integrator'", "did you mean 'integrators'")),
+    Case("data_with_num", "data plant that also gives num",
+         _MODEL_BLOCK, _data(plant='unstable_poles = 0\nnum = ["1"]\n'),
+         ("[plant]", "key 'num'", "a data plant takes no 'num'")),
+    Case("data_nominal_case_unknown", "nominal_case that is not a case of the data",
+         _MODEL_BLOCK, _data(plant='unstable_poles = 0\nintegrators = 1\nnominal_case = "C"\n'),
+         ("[plant]", "key 'nominal_case'", "no case 'C'")),
+    Case("data_with_templates", "data plant with a [templates] table",
+         _MODEL_BLOCK, _data(more='\n[templates]\nmethod = "grid"\n'),
+         ("[templates]", "measured cases")),
+    Case("data_verification_points", "data plant with [verification] random",
+         _MODEL_BLOCK, _data(more="\n[verification]\nrandom = 50\n"),
+         ("[verification]", "key 'random'", "only tolerance_db")),
+    Case("data_check_points", "data plant with check points",
+         _MODEL_BLOCK, _data(frequencies="design = [0.1, 1, 10]\n"
+                             "check = { min = 0.01, max = 100.0, points = 200 }\n"),
+         ("[frequencies.check]", "key 'points'", "measured frequencies")),
+    Case("data_design_outside", "design frequency above the measured range",
+         _MODEL_BLOCK, _data(frequencies="design = [0.1, 1, 1000]\n"),
+         ("[frequencies]", "key 'design'", "outside the measured data's range")),
 ]
 
 IDS = [c.stem for c in CASES]
