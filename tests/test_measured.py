@@ -275,7 +275,8 @@ def test_data_verdict_matches_model(tmp_path: Path):
         # per frequency too (the worst plant may differ, the worst value may not)
         inside = np.isfinite(a.excess_by_frequency) & np.isfinite(b.excess_by_frequency)
         assert inside.sum() > 100
-        assert np.max(np.abs(a.excess_by_frequency - b.excess_by_frequency)[inside]) <= bound
+        diff = a.excess_by_frequency[inside] - b.excess_by_frequency[inside]
+        assert np.max(np.abs(diff)) <= bound
     g = hand.controller
     for bad in (ZPK(-g.gain, g.zeros, g.poles), ZPK(30 * g.gain, g.zeros, g.poles)):
         d = qs.Design(bad, hand.prefilter, problem="x", name="bad")
