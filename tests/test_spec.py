@@ -637,8 +637,15 @@ controller = { gain = 2, zeros = [-0.5], poles = [0] }
 prefilter = 1
 """
 
-SEEDS = [tomllib.loads(SMALL_SPEC)] + [tomllib.loads(p.read_text(encoding="utf-8"))
-                                       for p in EXAMPLE_FILES]
+def _example_doc(path: Path) -> dict:
+    doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    plant = doc.get("plant", {})
+    if "data" in plant:  # a measured plant's CSV is relative to its spec file
+        plant["data"] = str(path.parent / plant["data"])
+    return doc
+
+
+SEEDS = [tomllib.loads(SMALL_SPEC)] + [_example_doc(p) for p in EXAMPLE_FILES]
 
 VALID_KEYS = sorted({"name", "description", "plant", "templates", "frequencies", "specs",
                      "controller", "prefilter", "hand_designs", "verification", "num", "den",
