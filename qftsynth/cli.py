@@ -123,7 +123,7 @@ def _check(args: argparse.Namespace) -> int:
         import numpy as np
 
         print(f"step responses: overshoot up to {np.nanmax(st.overshoot_pct):.2f} %, "
-              f"5 % settling up to {np.nanmax(st.settling_time):.4g} s, "
+              f"{100 * st.settling_band:g} % settling up to {np.nanmax(st.settling_time):.4g} s, "
               f"peak |u| up to {np.nanmax(st.peak_u):.4g}")
         if st.overshoot_samples_pct is not None:
             print(f"  (sampled loop, continuous output: at the sampling instants alone the "

@@ -400,15 +400,20 @@ def _meet_step_targets(problem: Problem, result: Synthesis, opts: SynthOptions, 
     history: list[dict] = []
     best = result
     g_spread: tuple[ZPK, Report] | None = None
-    for _ in range(opts.step_rounds):
+    t_start = time.perf_counter()
+    spent = {"before the step rounds": float(result.timings.get("total", 0.0))}
+    for k in range(opts.step_rounds):
+        t_round = time.perf_counter()
         rep = best.report
         missed = [c for c in rep.step_checks if not c.passed]
-        held = all(c.passed for c in rep.checks) and rep.n_unstable == 0 and \
-            (rep.box is None or rep.box.held)
-        if rep.certified or not missed or not held or budget.spent("step targets"):
+        if rep.certified or not missed or not _frequency_certified(rep) or \
+                budget.spent("step targets"):
             break
         for c in missed:
-            shares[side[c.kind]] *= 0.5
+            # halved once per doubling of the miss (fip_step misses settling 2.3-fold:
+            # a quarter of the low-frequency band certifies where half did not)
+            ratio = c.value / c.target if math.isfinite(c.value) else 16.0
+            shares[side[c.kind]] *= 0.5 ** min(4, max(1, math.ceil(math.log2(ratio))))
         narrowed = _StepNarrowed(tracking.kind, tracking.bound, tracking.lower, tracking.band,
                                  tracking.name, tracking.step, omega_n=models.omega_n,
                                  **shares)
@@ -446,23 +451,34 @@ def _meet_step_targets(problem: Problem, result: Synthesis, opts: SynthOptions, 
                         "missed": [c.spec for c in missed], "how": how,
                         "certified": bool(got.report.certified),
                         "khf_db": 20 * math.log10(abs(got.design.high_frequency_gain))})
+        spent[f"step round {k + 1} ({how})"] = time.perf_counter() - t_round
         say(f"  {how}: " + ("certified" if got.report.certified else "not certified: " + "; ".join(
             f"{c.spec} {c.worst_excess_db:+.2f} dB" for c in got.report.all_checks
             if not c.passed)))
         if _step_rank(got) < _step_rank(best):
             best = got
+    timings = dict(best.timings)
+    if history:
+        # the returned design's own stages, then what the whole synthesis spent
+        timings.update(spent)
+        timings["total"] = spent["before the step rounds"] + time.perf_counter() - t_start
     extra = dict(best.design.extra)
     extra["certified"] = bool(best.report.certified)
+    extra["timings_s"] = timings
     diagnosis = [d for d in best.diagnosis if best.report.certified is False]
     if history:
         extra["step_refinement"] = history
     missed = [c for c in best.report.step_checks if not c.passed]
-    if missed and all(c.passed for c in best.report.checks):
-        diagnosis.append("the frequency-domain specs hold but step targets do not: " + "; ".join(
-            f"{c.spec} {c.value:.4g} against {c.target:.4g}" for c in missed)
-            + (f" (after {len(history)} rounds on narrowed bands)" if history else ""))
+    if missed and _frequency_certified(best.report):
+        diagnosis.append(
+            "the frequency-domain specs hold but not every step target"
+            + (f", after {len(history)} rounds on tracking bands narrowed for them"
+               if history else " (no time was left to narrow the band for them)")
+            + ": a larger [prefilter] or [controller] structure, or looser targets, may "
+            "meet them")
     extra["diagnosis"] = diagnosis
-    return replace(best, design=replace(best.design, extra=extra), diagnosis=diagnosis)
+    return replace(best, design=replace(best.design, extra=extra), diagnosis=diagnosis,
+                   timings=timings)
 
 
 def _step_check(problem: Problem, design: Design, opts: SynthOptions, timings: dict, say
@@ -639,7 +655,9 @@ def _passes(problem: Problem, opts: SynthOptions, say, budget: _Budget) -> Synth
     the better certified result."""
     first = _run_once(problem, opts, say, budget)
     retry = opts.retry_tracking_margin_db
-    if first.certified or not problem.has_tracking or retry <= opts.tracking_margin_db or \
+    # (step targets are not this pass's business: _meet_step_targets narrows for them)
+    if _frequency_certified(first.report) or not problem.has_tracking or \
+            retry <= opts.tracking_margin_db or \
             not first.rounds or first.rounds[-1].get("failures") != [] or \
             budget.spent("retry"):
         return first
@@ -647,7 +665,14 @@ def _passes(problem: Problem, opts: SynthOptions, say, budget: _Budget) -> Synth
     second = _run_once(problem, replace(opts, tracking_margin_db=retry), say, budget)
     for key, value in first.timings.items():
         second.timings[f"first pass: {key}"] = value
-    return second if second.certified else first
+    return second if _frequency_certified(second.report) else first
+
+
+def _frequency_certified(report: Report) -> bool:
+    """Certified but for step targets: every spec on the dense grid and the box, every
+    closed loop stable."""
+    return all(c.passed for c in report.checks) and report.n_unstable == 0 and \
+        (report.box is None or report.box.held)
 
 
 class _Budget:
@@ -1304,8 +1329,12 @@ def _diagnosis(prep: Prepared, stage: BoundStage, report: Report, budget: _Budge
                            f"at ω = {c.at_frequency:.4g} rad/s")
         if report.n_unstable:
             out.append(f"{report.n_unstable} of {report.n_plants} closed loops unstable")
+        for c in report.step_checks:
+            if not c.passed:
+                out.append(f"{c.spec}: the family's worst {c.value:.4g} against the target "
+                           f"{c.target:.4g} ({c.worst_excess_db:+.2f} dB)")
         box = getattr(report, "box", None)
-        if box is not None and not out:
+        if box is not None and not box.held and not out:
             out.append("the worst case over the parameter box exceeds a bound between "
                        "the verification samples (see the box search)")
     if budget.cut:
@@ -1477,12 +1506,19 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         if budget.spent("joint G and F polish"):
             say("  time limit reached: G and F are not shaped together")
             break
-        state["deadline"] = time.perf_counter() + min(opts.polish_seconds, budget.left())
+        # the second start is a fallback from farther away: a quarter of the budget
+        share = 1.0 if label == starts[0][0] else 0.25
+        state["deadline"] = time.perf_counter() + min(share * opts.polish_seconds,
+                                                      budget.left())
         found = attempt(xg, xf, lbf, ubf, khf0)
         if found is not None and state["deadline"] - time.perf_counter() > 45.0:
             # the refinement kept F fixed; with the time left (same budget), free F
             # once more on every sample the refinement has gathered
             say("  polish: time left: G and F again, F free, from the certified design")
+            # at most a quarter of the budget: an improvement is small when it comes
+            # (fip_step's ran 189 s to the wall-time limit and ended 11 dB worse)
+            state["deadline"] = min(state["deadline"],
+                                    time.perf_counter() + 0.25 * opts.polish_seconds)
             pj = found[2]
             again = attempt(pj.x, np.clip(pj.x_prefilter, lbf, ubf), lbf, ubf, pj.log10_khf)
             found = again or found

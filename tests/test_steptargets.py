@@ -187,3 +187,31 @@ def test_without_time_domain_the_targets_are_not_claimed():
     rep = qs.verify(problem, design, time_domain=False, box_search=False)
     assert rep.step_checks == ()
     assert any("step targets not checked" in n for n in rep.notes)
+
+
+def test_narrowed_band_stays_inside_the_derived_band():
+    """The refinement's band (synth._StepNarrowed) is nested in the spec's, keeps the
+    share asked for at low frequency and fades back to the full band above ω_n."""
+    from qftsynth.synth import _StepNarrowed
+
+    spec = qs.Spec.tracking_step(0.2, 0.04, band=(0.0, 1000.0))
+    models = derive_tracking_models(spec.step)
+    w = np.logspace(-2, 4, 400)
+    up, lo = np.abs(spec.bound.freqresp(w)), np.abs(spec.lower.freqresp(w))
+    for shares in ({"q_settle": 0.25}, {"q_upper": 0.5}, {"q_lower": 0.5},
+                   {"q_settle": 0.5, "q_upper": 0.5, "q_lower": 0.25}):
+        nar = _StepNarrowed(spec.kind, spec.bound, spec.lower, spec.band, spec.name,
+                            spec.step, omega_n=models.omega_n, **shares)
+        nu, nl = nar.upper_mag(w), nar.lower_mag(w)
+        assert np.all(nu <= up * (1 + 1e-12)) and np.all(nl >= lo * (1 - 1e-12))
+        assert np.all(nu > nl)
+        # at low frequency each side keeps its share of the half-width about the centre
+        c = np.sqrt(up[0] * lo[0])
+        q_up = shares.get("q_settle", 1.0) * shares.get("q_upper", 1.0)
+        q_lo = shares.get("q_settle", 1.0) * shares.get("q_lower", 1.0)
+        assert np.log(nu[0] / c) == pytest.approx(q_up * np.log(up[0] / c), rel=1e-3)
+        assert np.log(c / nl[0]) == pytest.approx(q_lo * np.log(c / lo[0]), rel=1e-3)
+        # two decades above ω_n the band is (within 0.1 %) the spec's own again
+        far = w > 100 * models.omega_n
+        assert np.allclose(nu[far], up[far], rtol=1e-3) and np.allclose(nl[far], lo[far],
+                                                                        rtol=1e-3)
