@@ -111,6 +111,13 @@ def margin_disc(gain_margin_db: float | None, phase_margin_deg: float | None
     return c, math.sqrt(c * c - 1.0)
 
 
+#: the synthesis disc's radius over the exact one: loops kept outside the larger disc
+#: at the sampled frequencies keep their margins between them too (toolbox_1 with
+#: 6 dB / 40° on the exact disc: a gain crossover slipped to PM 39.81° between two
+#: check frequencies, round after round). For 6 dB / 40° it is worth 0.9° of PM.
+SYNTHESIS_RADIUS = 1.02
+
+
 def margin_terms(c: float) -> GeneralTerms:
     """|1/(c + L)| <= 1/r as the general spec A = 1, B = 0, C = c, D = P."""
     return GeneralTerms(FamilyTF(gain=1.0), FamilyTF(gain=0.0), FamilyTF(gain=float(c)),

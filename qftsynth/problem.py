@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import SpecError
 from .general import GeneralTerms, known_names
-from .margins import margin_disc, margin_terms
+from .margins import SYNTHESIS_RADIUS, margin_disc, margin_terms
 from .plant import SAMPLING_METHODS, Parameter, PlantFamily, default_grid_points
 from .steptargets import StepTargets, derive_tracking_models
 from .tf import ZPK
@@ -146,7 +146,7 @@ class Spec:
         if self.kind == "margins":
             c, r = margin_disc(self.gain_margin_db, self.phase_margin_deg)
             object.__setattr__(self, "terms", margin_terms(c))
-            object.__setattr__(self, "bound", ZPK.constant(1.0 / r))
+            object.__setattr__(self, "bound", ZPK.constant(1.0 / (SYNTHESIS_RADIUS * r)))
             for key in ("gain_margin_db", "phase_margin_deg"):
                 v = getattr(self, key)
                 object.__setattr__(self, key, None if v is None else float(v))

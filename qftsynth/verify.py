@@ -32,7 +32,7 @@ from .closedloop import (
 from .design import Design
 from .errors import SpecError
 from .lti import StepResult, pade_coefficients, step_batch, step_batch_ss
-from .margins import LoopMargins, loop_margins, margin_grid
+from .margins import SYNTHESIS_RADIUS, LoopMargins, loop_margins, margin_grid
 from .measured import MeasuredPlant, measured_notes
 from .nyquist import NyquistVerdict
 from .plant import sample_parameters
@@ -621,7 +621,7 @@ def _margins_check(problem: Problem, spec, disc: SpecCheck, lm: LoopMargins,
         "phase_margin_at_parameters": {k: float(v) for k, v in zip(names, values[i_p],
                                                                    strict=True)},
         "phase_margin_shortfall_deg": pm_short if pm_req is not None else None,
-        "synthesis_disc": {"center": -c, "radius": r,
+        "synthesis_disc": {"center": -c, "radius": SYNTHESIS_RADIUS * r,
                            "worst_excess_db": _finite_or_none(disc.worst_excess_db)},
     }
     return replace(disc, passed=bool(worst <= tol), worst_excess_db=float(worst),
