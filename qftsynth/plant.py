@@ -155,7 +155,28 @@ class PlantFamily:
         return None
 
 
-class ExpressionPlant(PlantFamily):
+class _ExpressionFamily(PlantFamily):
+    """A family whose entries are expressions over its parameters and lets (the
+    num/den and the state-space forms): parsing with the table and key named,
+    and the batched environment of parameter and let values."""
+
+    def _names(self, parameters: Sequence[Parameter], let: Mapping[str, object] | None
+               ) -> None:
+        self.parameters = tuple(parameters)
+        self.let = parse_lets(self.parameters, let)
+        self._known = tuple(p.name for p in self.parameters) + tuple(k for k, _ in self.let)
+
+    def _parse(self, value: object, what: str, key: str) -> Expression:
+        try:
+            return parse_expression(value, self._known, what=what)
+        except SpecError as exc:
+            raise exc.located(table="plant", key=key) from None
+
+    def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
+        return evaluate_env(self.parameters, self.let, values)
+
+
+class ExpressionPlant(_ExpressionFamily):
     """Plant with coefficients given as expressions of the parameters.
 
     Parameters
@@ -172,23 +193,12 @@ class ExpressionPlant(PlantFamily):
     def __init__(self, num: Sequence[object], den: Sequence[object],
                  parameters: Sequence[Parameter], *, let: Mapping[str, object] | None = None,
                  delay: object = 0.0) -> None:
-        self.parameters = tuple(parameters)
-        self.let = parse_lets(self.parameters, let)
-        self._known = tuple(p.name for p in self.parameters) + tuple(k for k, _ in self.let)
+        self._names(parameters, let)
         if len(num) == 0 or len(den) == 0:
             raise SpecError("num and den need at least one coefficient", table="plant")
         self.num = tuple(self._parse(c, f"num[{i}]", "num") for i, c in enumerate(num))
         self.den = tuple(self._parse(c, f"den[{i}]", "den") for i, c in enumerate(den))
         self.delay = self._parse(delay, "delay", "delay")
-
-    def _parse(self, value: object, what: str, key: str) -> Expression:
-        try:
-            return parse_expression(value, self._known, what=what)
-        except SpecError as exc:
-            raise exc.located(table="plant", key=key) from None
-
-    def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
-        return evaluate_env(self.parameters, self.let, values)
 
     def _coeffs(self, exprs: tuple[Expression, ...], env: dict, n: int) -> np.ndarray:
         return np.stack([np.broadcast_to(e.evaluate(env), (n,)) for e in exprs], axis=1)

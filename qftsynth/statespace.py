@@ -34,16 +34,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SpecError
-from .expr import Expression, parse_expression
 from .lti import _balance, _companion, pade_coefficients
 from .plant import (
     Parameter,
-    PlantFamily,
     PlantResponse,
     _check_finite,
+    _ExpressionFamily,
     _format_row,
-    evaluate_env,
-    parse_lets,
 )
 from .tf import ZPK
 
@@ -56,7 +53,7 @@ MATRIX_KEYS = ("A", "B", "C", "D")
 _SOLVE_BLOCK = 1 << 20
 
 
-class StateSpacePlant(PlantFamily):
+class StateSpacePlant(_ExpressionFamily):
     """SISO plant family ẋ = A x + B u, y = C x + D u (e^{-s·delay} on top).
 
     Parameters
@@ -91,9 +88,7 @@ class StateSpacePlant(PlantFamily):
                  C: Sequence[Sequence[object]], D: Sequence[Sequence[object]] | None = None,
                  parameters: Sequence[Parameter] = (), *,
                  let: Mapping[str, object] | None = None, delay: object = 0.0) -> None:
-        self.parameters = tuple(parameters)
-        self.let = parse_lets(self.parameters, let)
-        self._known = tuple(p.name for p in self.parameters) + tuple(k for k, _ in self.let)
+        self._names(parameters, let)
         a = _rows(A, "A")
         if not a:
             raise SpecError("A is empty: give the n×n state matrix as a list of n rows "
@@ -120,15 +115,6 @@ class StateSpacePlant(PlantFamily):
                                     for i, row in enumerate(rows))
                          for key, rows in zip(MATRIX_KEYS, (a, b, c, d), strict=True)}
         self.delay = self._parse(delay, "delay", "delay")
-
-    def _parse(self, value: object, what: str, key: str) -> Expression:
-        try:
-            return parse_expression(value, self._known, what=what)
-        except SpecError as exc:
-            raise exc.located(table="plant", key=key) from None
-
-    def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
-        return evaluate_env(self.parameters, self.let, values)
 
     def _matrix(self, key: str, env: dict, n: int) -> np.ndarray:
         """One matrix for n rows, shape (n, rows, cols): constant entries once,
