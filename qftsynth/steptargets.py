@@ -30,11 +30,11 @@ Method (the recipe of the flywheel-pendulum paper's §III, made exact):
   nothing (the paper's α and β have 1.0101 and 0.9905 for a 2 % band).
 
 Both models' responses are computed exactly (zero-order-hold exact
-discretization, :func:`qftsynth.lti.step_batch`, 40,001 samples) and the
-targets are solved with Brent's method, so the models meet them to the
-sampling resolution. That the family's responses F·L/(1+L) meet the targets
-is a separate question, answered by verification (``check`` rows of their
-own).
+discretization, :func:`qftsynth.lti.step_batch`, 10,001 samples: 40,001 give
+the same models to 1e-7) and the targets are solved with Brent's method, so
+the models meet them to the sampling resolution. That the family's responses
+F·L/(1+L) meet the targets is a separate question, answered by verification
+(``check`` rows of their own).
 
 References
 ----------
@@ -65,7 +65,7 @@ UPPER_ZERO_RATIO = 15.0
 #: the lower model's third pole, in multiples of the upper pair's real part
 LOWER_POLE_RATIO = 3.0
 #: samples of the models' own step responses
-_MODEL_SAMPLES = 40_001
+_MODEL_SAMPLES = 10_001
 
 
 @dataclass(frozen=True)

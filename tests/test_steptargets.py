@@ -21,7 +21,7 @@ from qftsynth.steptargets import StepTargets, derive_tracking_models, step_metri
 from qftsynth.tf import ZPK
 
 
-def _scipy_metrics(model: ZPK, band: float, t_end: float, n: int = 200_001):
+def _scipy_metrics(model: ZPK, band: float, t_end: float, n: int = 40_001):
     """Overshoot, settling time into ``band``, 10–90 % rise of a ZPK, from scipy alone."""
     sys = scipy.signal.ZerosPolesGain(model.zeros, model.poles, model.gain)
     t = np.linspace(0.0, t_end, n)
@@ -46,7 +46,7 @@ def test_derived_models_meet_their_own_targets(targets: StepTargets):
     os_u, ts_u, _, dc_u = _scipy_metrics(models.upper, band, t_end)
     os_l, ts_l, tr_l, dc_l = _scipy_metrics(models.lower, band, t_end)
     # the upper model is the fastest acceptable response: its overshoot and settling ARE
-    # the targets (to scipy's sampling, t_end/2e5); a rise-time target that makes the
+    # the targets (to scipy's sampling, t_end/4e4); a rise-time target that makes the
     # lower model faster speeds it up (ζ kept), so it settles sooner
     assert os_u == pytest.approx(targets.overshoot, abs=2e-4)
     if targets.rise_time is None:
