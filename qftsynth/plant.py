@@ -175,6 +175,19 @@ class _ExpressionFamily(PlantFamily):
     def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
         return evaluate_env(self.parameters, self.let, values)
 
+    def _check_lets(self, values: np.ndarray, env: dict[str, np.ndarray]) -> None:
+        for key, _ in self.let:
+            _check_finite(env[key], values, self.names, f"let '{key}'", "plant.let", key)
+
+    def _check_delay(self, values: np.ndarray) -> None:
+        delay = self.delays(values)
+        _check_finite(delay, values, self.names, "delay", "plant", "delay")
+        bad = np.flatnonzero(delay < 0)
+        if bad.size:
+            raise SpecError(f"delay is negative ({delay[bad[0]]:g}) at "
+                            f"{_format_row(values[bad[0]], self.names)}",
+                            table="plant", key="delay")
+
 
 class ExpressionPlant(_ExpressionFamily):
     """Plant with coefficients given as expressions of the parameters.
@@ -235,20 +248,12 @@ class ExpressionPlant(_ExpressionFamily):
 
     def validate(self, values: np.ndarray) -> None:
         values = np.atleast_2d(values)
-        env = self._env(values)
-        for key, _ in self.let:
-            _check_finite(env[key], values, self.names, f"let '{key}'", "plant.let", key)
+        self._check_lets(values, self._env(values))
         num, den = self.polynomials(values)
         for arr, key in ((num, "num"), (den, "den")):
             for j in range(arr.shape[1]):
                 _check_finite(arr[:, j], values, self.names, f"{key}[{j}]", "plant", key)
-        delay = self.delays(values)
-        _check_finite(delay, values, self.names, "delay", "plant", "delay")
-        bad = np.flatnonzero(delay < 0)
-        if bad.size:
-            raise SpecError(f"delay is negative ({delay[bad[0]]:g}) at "
-                            f"{_format_row(values[bad[0]], self.names)}",
-                            table="plant", key="delay")
+        self._check_delay(values)
         deg_num = _degrees(num)
         deg_den = _degrees(den)
         zero_den = np.flatnonzero(deg_den < 0)

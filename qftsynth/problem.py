@@ -217,10 +217,6 @@ class Spec:
         return cls("tracking", models.upper, models.lower, band=tuple(band), name=name,
                    step=targets)
 
-    @property
-    def has_step_targets(self) -> bool:
-        return self.step is not None
-
     @classmethod
     def output_disturbance(cls, bound: object, band=(0.0, math.inf)) -> Spec:
         return cls("output_disturbance", as_zpk(bound), band=tuple(band))

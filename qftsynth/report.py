@@ -23,7 +23,7 @@ from .problem import ROOT_DECADES, PrefilterStructure, Problem
 from .steptargets import derive_tracking_models
 from .templates import Templates, plant_samples
 from .tf import polymul_rows
-from .verify import Report
+from .verify import Report, step_figure_text
 
 __all__ = ["write_check_report", "write_bounds", "write_synthesis_report", "markdown_report",
            "save_figures", "box_section", "disturbance_responses", "tracking_model_steps",
@@ -481,11 +481,8 @@ def _proof_cell(proof: str | None, upper_db: float | None, boxes: int) -> str:
 
 def _target_cell(c) -> str:
     def text(x: float | None) -> str:
-        if x is None or not math.isfinite(x):
-            return "∞ (an unstable or unsettled loop)" if x is not None else ""
-        if c.kind == "step_overshoot":
-            return f"{100 * x:.3g} %"
-        return f"{1e3 * x:.4g} ms" if x < 1.0 else f"{x:.4g} s"
+        out = step_figure_text(c.kind, x)
+        return out + " (an unstable or unsettled loop)" if out == "∞" else out
 
     what = {"step_overshoot": "overshoot", "step_settling_time": "settling time",
             "step_rise_time": "10–90 % rise time"}[c.kind]

@@ -40,7 +40,6 @@ from .plant import (
     PlantResponse,
     _check_finite,
     _ExpressionFamily,
-    _format_row,
 )
 from .tf import ZPK
 
@@ -187,21 +186,14 @@ class StateSpacePlant(_ExpressionFamily):
         values = np.atleast_2d(np.asarray(values, dtype=float))
         env = self._env(values)
         n = values.shape[0]
-        for key, _ in self.let:
-            _check_finite(env[key], values, self.names, f"let '{key}'", "plant.let", key)
+        self._check_lets(values, env)
         for key in MATRIX_KEYS:
             for i, row in enumerate(self.matrices[key]):
                 for j, e in enumerate(row):
                     if e.names:
                         _check_finite(np.broadcast_to(e.evaluate(env), (n,)), values,
                                       self.names, f"{key}[{i}][{j}] = {e.text!r}", "plant", key)
-        delay = self.delays(values)
-        _check_finite(delay, values, self.names, "delay", "plant", "delay")
-        bad = np.flatnonzero(delay < 0)
-        if bad.size:
-            raise SpecError(f"delay is negative ({delay[bad[0]]:g}) at "
-                            f"{_format_row(values[bad[0]], self.names)}",
-                            table="plant", key="delay")
+        self._check_delay(values)
         nominal = self.state_space(self.nominal_values()[None, :])
         if not np.any(nominal[1]) or not np.any(nominal[2]):
             key = "B" if not np.any(nominal[1]) else "C"

@@ -127,13 +127,6 @@ class StepTargets:
             parts.append(f"10–90 % rise within {_seconds(self.rise_time)}")
         return ", ".join(parts)
 
-    def scaled(self, overshoot: float = 1.0, settling_time: float = 1.0,
-               rise_time: float = 1.0) -> StepTargets:
-        """Targets multiplied by the given factors (the refinement's tighter targets)."""
-        return StepTargets(self.overshoot * overshoot, self.settling_time * settling_time,
-                           None if self.rise_time is None else self.rise_time * rise_time,
-                           self.settling_band)
-
 
 @dataclass(frozen=True)
 class StepMetrics:
@@ -304,8 +297,6 @@ def _solve_rate(gap, start: float) -> float:
         if gap(lo) > 0.0:
             break
         lo /= 2.0
-    if lo == hi:
-        return hi
     return float(brentq(gap, lo, hi, xtol=1e-9 * hi))
 
 

@@ -465,7 +465,7 @@ def _meet_step_targets(problem: Problem, result: Synthesis, opts: SynthOptions, 
     extra = dict(best.design.extra)
     extra["certified"] = bool(best.report.certified)
     extra["timings_s"] = timings
-    diagnosis = [d for d in best.diagnosis if best.report.certified is False]
+    diagnosis = [] if best.report.certified else list(best.diagnosis)
     if history:
         extra["step_refinement"] = history
     missed = [c for c in best.report.step_checks if not c.passed]

@@ -41,7 +41,7 @@ from .tf import ZPK, polymul_rows
 from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box
 
 __all__ = ["Report", "SpecCheck", "StepSummary", "verify", "verification_samples",
-           "with_step_responses", "step_target_checks"]
+           "with_step_responses", "step_target_checks", "step_figure_text"]
 
 
 
@@ -66,7 +66,8 @@ class SpecCheck:
     worst_plant_by_frequency: np.ndarray | None = field(default=None, repr=False)
     value: float | None = None
     """Step-target rows: the family's worst figure (overshoot as a fraction,
-    times in s); ``worst_excess_db`` is then 20·log10(value/target)."""
+    times in s); ``worst_excess_db`` is then 20·log10(value/target), and
+    ``excess_by_frequency`` a single −inf (the row has no frequency)."""
     target: float | None = None
     margins: dict | None = None
     """``margins`` specs: the family's worst margins (:func:`_margins_check`)."""
@@ -232,7 +233,8 @@ class Report:
             rows.extend(_margin_rows(c))
         for c in self.step_checks:
             rows.append((c.spec, c.kind, _fmt_db(c.worst_excess_db),
-                         f"{_target_text(c.kind, c.value)} (≤ {_target_text(c.kind, c.target)})",
+                         f"{step_figure_text(c.kind, c.value)} "
+                         f"(≤ {step_figure_text(c.kind, c.target)})",
                          "yes" if c.passed else "NO"))
         if self.spread is not None:
             rows.append(("(spread)", "tracking, F-independent", _fmt_db(self.spread["worst_db"]),
@@ -250,7 +252,9 @@ class Report:
         return "\n".join(lines)
 
 
-def _target_text(kind: str, x: float | None) -> str:
+def step_figure_text(kind: str, x: float | None) -> str:
+    """A step-target row's figure: overshoot in %, times in ms or s, ∞ for an
+    unstable or unsettled loop."""
     if x is None or not math.isfinite(x):
         return "∞" if x is not None else ""
     if kind == "step_overshoot":
@@ -863,8 +867,7 @@ def step_target_checks(problem: Problem, values: np.ndarray, step: StepSummary |
                                               values[step.plant_rows[k]], strict=True)}
         if unstable.size:
             value = math.inf
-        with np.errstate(divide="ignore"):
-            excess = 20.0 * math.log10(value / target) if value > 0 else -math.inf
+        excess = 20.0 * math.log10(value / target) if value > 0 else -math.inf
         passed = bool(excess <= tolerance_db)
         out.append(SpecCheck(f"{spec.name}: {label}", kind, passed, excess, math.nan, at,
                              nan_curve, None, value, target))
