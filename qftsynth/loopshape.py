@@ -209,33 +209,49 @@ class Parametrization:
                 sign=None):
         """casadi SX: (mag_db, phase_deg) of L0 at each ω (lists of expressions).
 
-        ``sign`` may be symbolic (±1); default the parametrization's own.
+        ``sign`` may be symbolic (±1); default the parametrization's own. The
+        expressions of one frequency are built once, with ω, the plant's response
+        and the sign symbolic, and evaluated at every ω by casadi (``map``): built
+        term by term in Python, toolbox-1's 120 frequencies took 0.26 s, most of a
+        polish round's setup.
         """
+        import casadi as ca
+
+        n_w = len(omega)
+        if n_w == 0:
+            return [], []
+        one = self._frequency_function()
+        sign = self.sign if sign is None else sign
+        mags, phases = one.map(n_w)(x, ca.DM(np.asarray(omega, float)).T,
+                                    ca.DM(np.asarray(p0_db, float)).T,
+                                    ca.DM(np.asarray(p0_deg, float)).T, sign)
+        return ca.vertsplit(mags.T), ca.vertsplit(phases.T)
+
+    def _frequency_function(self):
+        """casadi Function (x, ω, |P| dB, ∠P deg, sign) → (|L0| dB, ∠L0 deg) at one
+        frequency, the same operations in the same order for every ω."""
         import casadi as ca
 
         sl = self.slices()
         s = self.structure
-        sign = self.sign if sign is None else sign
-        mags, phases = [], []
-        for w, pdb, pdeg in zip(omega, p0_db, p0_deg, strict=True):
-            mag = pdb + 20.0 * x[0] - 20.0 * s.integrators * math.log10(w)
-            ph = pdeg - 90.0 * s.integrators + 90.0 * (1.0 - sign)
-            for sign_r, name in ((1.0, "rz"), (-1.0, "rp")):
-                for i in range(sl[name].start, sl[name].stop):
-                    a = ca.exp(_LN10 * x[i])
-                    mag += sign_r * 10.0 * ca.log10(w * w + a * a)
-                    ph += sign_r * ca.atan2(w, a) * 180.0 / math.pi
-            for sign_r, name in ((1.0, "cz"), (-1.0, "cp")):
-                for i in range(sl[name].start, sl[name].stop, 2):
-                    wn = ca.exp(_LN10 * x[i])
-                    zeta = x[i + 1]
-                    re = wn * wn - w * w
-                    im = 2.0 * zeta * wn * w
-                    mag += sign_r * 10.0 * ca.log10(re * re + im * im)
-                    ph += sign_r * ca.atan2(im, re) * 180.0 / math.pi
-            mags.append(mag)
-            phases.append(ph)
-        return mags, phases
+        x = ca.SX.sym("x", self.n)
+        w, pdb, pdeg, sign = (ca.SX.sym(nm) for nm in ("w", "pdb", "pdeg", "sign"))
+        mag = pdb + 20.0 * x[0] - 20.0 * s.integrators * ca.log10(w)
+        ph = pdeg - 90.0 * s.integrators + 90.0 * (1.0 - sign)
+        for sign_r, name in ((1.0, "rz"), (-1.0, "rp")):
+            for i in range(sl[name].start, sl[name].stop):
+                a = ca.exp(_LN10 * x[i])
+                mag += sign_r * 10.0 * ca.log10(w * w + a * a)
+                ph += sign_r * ca.atan2(w, a) * 180.0 / math.pi
+        for sign_r, name in ((1.0, "cz"), (-1.0, "cp")):
+            for i in range(sl[name].start, sl[name].stop, 2):
+                wn = ca.exp(_LN10 * x[i])
+                zeta = x[i + 1]
+                re = wn * wn - w * w
+                im = 2.0 * zeta * wn * w
+                mag += sign_r * 10.0 * ca.log10(re * re + im * im)
+                ph += sign_r * ca.atan2(im, re) * 180.0 / math.pi
+        return ca.Function("loop_at", [x, w, pdb, pdeg, sign], [mag, ph])
 
     def controller_polys_sx(self, x, sign=None):
         """casadi SX coefficient lists (descending) of G's numerator and denominator
@@ -425,6 +441,9 @@ class _NLPData:
     max_iter: int
     scale_hint: list[float] = field(default_factory=list)
     stability_shift: float = 0.0
+    # log10 khf of a controller known to meet the bounds (the global stage's best
+    # seed, the last round's best): a start still far above it late is given up
+    reference_log10: float | None = None
 
 
 def _periodic_bspline(fld: BoundField) -> tuple[list[list[float]], np.ndarray]:
@@ -489,6 +508,61 @@ def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: fl
 _MUMPS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 50}
 
 
+# A start whose objective (log10 khf plus the slacks' penalty) is still more than
+# _HOPELESS_LOG10 (40 dB) above the best known controller after _HOPELESS_AFTER
+# iterations is given up ("User_Requested_Stop"; it goes on with the unfinished
+# starts when no start is feasible). On toolbox_2, 4 of its 8 starts ran their 700
+# iterations 40-60 dB above the best seed and ended infeasible: 70 % of the stage's
+# time; every feasible round-0 solution of the corpus was within 20 dB of its best
+# known by iteration 300.
+_HOPELESS_AFTER = 300
+_HOPELESS_LOG10 = 2.0
+
+
+def _hopeless_callback(n_x: int, n_g: int, state: dict):
+    """A casadi iteration callback that stops IPOPT when the iterate is hopeless:
+    ``state["reference"]`` (log10 khf) set, at least _HOPELESS_AFTER iterations
+    (``state["iter"]``, reset by the caller per solve), and the objective above the
+    reference by more than _HOPELESS_LOG10."""
+    import casadi as ca
+
+    class Hopeless(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("hopeless", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            name = ca.nlpsol_out(i)
+            if name == "f":
+                return ca.Sparsity.scalar()
+            if name in ("x", "lam_x"):
+                return ca.Sparsity.dense(n_x)
+            if name in ("g", "lam_g"):
+                return ca.Sparsity.dense(n_g)
+            return ca.Sparsity(0, 0)
+
+        def eval(self, arg):
+            state["iter"] += 1
+            ref = state.get("reference")
+            stop = ref is not None and state["iter"] >= _HOPELESS_AFTER and \
+                float(arg[1]) > ref + _HOPELESS_LOG10
+            return [1 if stop else 0]
+
+    return Hopeless()
+
+
 def _build_solver(data: _NLPData):
     import casadi as ca
 
@@ -536,9 +610,13 @@ def _build_solver(data: _NLPData):
             # was most of the solver's build (the solve itself is fast); the
             # examples reached the same optima (one-off runs, docs/synthesis.md)
             "ipopt.hessian_approximation": "limited-memory"}
+    state = {"iter": 0, "reference": data.reference_log10}
+    callback = _hopeless_callback(n + n_field, n_field + n_routh, state)
+    opts["iteration_callback"] = callback
     solver = ca.nlpsol("loopshape", "ipopt", nlp, opts)
     margins = ca.Function("margins", [x, sign], [ca.vertcat(*g, r_mx)])
-    return solver, lbg, margins, n_field
+    # (the callback object must outlive the solver: it is returned with it)
+    return solver, lbg, margins, n_field, (callback, state)
 
 
 def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops: int = 0,
@@ -546,7 +624,7 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
     """Solve from each start, then ``hops`` rounds of monotonic basin hopping: perturb
     the incumbent's roots (±0.3 decade, ζ ±0.2), re-pick a stabilizing gain, re-solve,
     keep it if it is feasible and lower."""
-    solver, lbg, margins, n_field = _build_solver(data)
+    solver, lbg, margins, n_field, (_callback, hopeless) = _build_solver(data)
     n = data.param.n
     lbx = np.concatenate([data.lbx, np.zeros(n_field)])
     ubx = np.concatenate([data.ubx, np.full(n_field, np.inf)])
@@ -557,6 +635,7 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
         g0 = np.asarray(margins(x0, float(sign))).reshape(-1)[:n_field]
         s0 = np.maximum(0.0, lbg[:n_field] - g0) + 1e-3
         s0 = np.where(np.isfinite(s0), s0, 1e3)
+        hopeless["iter"] = 0
         try:
             res = solver(x0=np.concatenate([x0, s0]), p=float(sign), lbx=lbx, ubx=ubx,
                          lbg=lbg, ubg=np.inf)
@@ -576,7 +655,14 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
                          nominal_stable=stable, iterations=iters,
                          seconds=time.perf_counter() - t0, start=k)
 
-    out = [solve(k, sign, x0) for k, sign, x0 in starts]
+    out = []
+    for k, sign, x0 in starts:
+        out.append(solve(k, sign, x0))
+        if out[-1].feasible:
+            # a feasible start of this batch is a reference too
+            ref = hopeless.get("reference")
+            hopeless["reference"] = out[-1].log10_khf if ref is None else \
+                min(ref, out[-1].log10_khf)
     if hops and out:
         rng = np.random.default_rng(seed)
         sl = data.param.slices()
@@ -644,6 +730,7 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
                options: LoopShapeOptions, *, warm: list[tuple[int, np.ndarray]] = (),
                w_range: tuple[float, float] | None = None,
                root_range: tuple[float, float] | None = None,
+               reference_log10: float | None = None,
                progress=None) -> list[Candidate]:
     """Solve the loop-shaping NLP from several starts.
 
@@ -661,6 +748,10 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
     w_range : (ω_lo, ω_hi) of the design frequencies: widened by
         ``options.root_decades`` for the roots (unless ``root_range`` is given).
     root_range : (ω_lo, ω_hi), the box of every root magnitude [rad/s].
+    reference_log10 : log10 khf of a controller known to meet the bounds, optional:
+        a start still far above it late in its first pass is given up
+        (_HOPELESS_AFTER); a feasible start's result is a reference for the
+        starts after it in its worker.
     progress : callable(str), optional
 
     Returns
@@ -697,18 +788,20 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
     first = min(options.first_iter, options.max_iter)
     data = _NLPData(base, omega, p0_db, p0_deg, fields, stability_polys, lbx, ubx,
                     options.margin_db, first, hint,
-                    options.stability_shift * float(w_range[0] if w_range else omega.min()))
+                    options.stability_shift * float(w_range[0] if w_range else omega.min()),
+                    reference_log10)
     workers = options.n_jobs if options.n_jobs > 0 else 2
     # a worker builds its own solver and (the first time) starts a process: below
     # three starts a worker that costs more than its starts take
     workers = max(1, min(workers, (len(starts) + options.hops) // 3))
     out = _solve_parallel(data, starts, workers, options.hops, options.seed)
-    unfinished = [i for i, c in enumerate(out) if c.status == "Maximum_Iterations_Exceeded"]
+    unfinished = [i for i, c in enumerate(out) if c.status in _UNFINISHED]
     if first < options.max_iter and unfinished and not any(c.feasible for c in out):
         if progress:
             progress(f"  no start feasible after {first} iterations: {len(unfinished)} "
                      f"unfinished ones go on (up to {options.max_iter} in all)")
-        more = _solve_parallel(replace(data, max_iter=options.max_iter - first),
+        more = _solve_parallel(replace(data, max_iter=options.max_iter - first,
+                                       reference_log10=None),
                                [(i, out[i].sign, out[i].x) for i in unfinished], workers, 0,
                                options.seed)
         for c in more:  # (each keeps its start's number and the iterations of both)
@@ -719,6 +812,11 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
         progress(f"  {len(out)} starts solved"
                  + (f", best khf {10 ** best.log10_khf:.6g}" if best else ", none feasible"))
     return out
+
+
+# statuses of a start that stopped before converging (at its iteration limit, or
+# given up as hopeless)
+_UNFINISHED = ("Maximum_Iterations_Exceeded", "User_Requested_Stop")
 
 
 def _solve_parallel(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], workers: int,
@@ -978,7 +1076,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       max_iter: int = 300, max_seconds: float = 600.0,
                       shape_prefilter: tuple | None = None,
                       always: np.ndarray | None = None, prune_db: float = 3.0,
-                      prune_far_db: float = 6.0) -> Polished:
+                      prune_far_db: float = 6.0, boundary_rows: int | None = None
+                      ) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
     The bounds are an image of the specs on the Nichols chart, discretized in
@@ -1024,6 +1123,12 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         ``prune_db`` below its (spec, frequency) group's worst point or more than
         ``prune_far_db`` below its limit, in every group it belongs to (the
         nominal and ``always`` rows are kept). ``inf`` keeps every point.
+    boundary_rows : int, optional
+        The template's boundary is taken over its first ``boundary_rows`` rows (the
+        grid), and every later row (plants a dense check added) is sampled at every
+        frequency: the boundary of the grid is then the same from round to round,
+        and remembered (a row added to the template changed every frequency's
+        boundary, 15 ms each, a second of toolbox-1's polish rounds).
 
     Returns
     -------
@@ -1044,9 +1149,13 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     # rows every program keeps, however far inside the bounds they start
     pinned_rows = np.append(np.zeros(0, int) if always is None else np.asarray(always, int),
                             templates.nominal_index)
+    n_rows = templates.response.shape[0]
+    later = np.zeros(0, int) if boundary_rows is None else \
+        np.arange(min(boundary_rows, n_rows), n_rows)
     for j in range(n_w):
         resp = templates.response[:, j]
-        idx = np.union1d(_boundary(resp), [templates.nominal_index])
+        base = resp if boundary_rows is None else resp[:boundary_rows]
+        idx = np.union1d(np.union1d(_boundary(base), later), [templates.nominal_index])
         if always is not None and len(always):
             idx = np.union1d(idx, np.asarray(always, int))
         cols.append(np.full(idx.size, j))
@@ -1372,25 +1481,29 @@ class DCParametrization:
         return x
 
     def mag_db_sx(self, x, omega: np.ndarray) -> list:
-        """casadi SX: 20·log10|F(jω)| at each ω."""
+        """casadi SX: 20·log10|F(jω)| at each ω (one frequency's expression, mapped
+        over ω like :meth:`Parametrization.loop_sx`)."""
         import casadi as ca
 
+        n_w = len(omega)
+        if n_w == 0:
+            return []
         sl = self.slices()
-        out = []
-        for w in omega:
-            mag = 20.0 * x[0]
-            for sign_r, name in ((1.0, "rz"), (-1.0, "rp")):
-                for i in range(sl[name].start, sl[name].stop):
-                    r = w * ca.exp(-_LN10 * x[i])
-                    mag += sign_r * 10.0 * ca.log10(1.0 + r * r)
-            for sign_r, name in ((1.0, "cz"), (-1.0, "cp")):
-                for i in range(sl[name].start, sl[name].stop, 2):
-                    r = w * ca.exp(-_LN10 * x[i])
-                    re = 1.0 - r * r
-                    im = 2.0 * x[i + 1] * r
-                    mag += sign_r * 10.0 * ca.log10(re * re + im * im)
-            out.append(mag)
-        return out
+        xs = ca.SX.sym("x", self.n)
+        w = ca.SX.sym("w")
+        mag = 20.0 * xs[0]
+        for sign_r, name in ((1.0, "rz"), (-1.0, "rp")):
+            for i in range(sl[name].start, sl[name].stop):
+                r = w * ca.exp(-_LN10 * xs[i])
+                mag += sign_r * 10.0 * ca.log10(1.0 + r * r)
+        for sign_r, name in ((1.0, "cz"), (-1.0, "cp")):
+            for i in range(sl[name].start, sl[name].stop, 2):
+                r = w * ca.exp(-_LN10 * xs[i])
+                re = 1.0 - r * r
+                im = 2.0 * xs[i + 1] * r
+                mag += sign_r * 10.0 * ca.log10(re * re + im * im)
+        one = ca.Function("fmag_at", [xs, w], [mag])
+        return ca.vertsplit(one.map(n_w)(x, ca.DM(np.asarray(omega, float)).T).T)
 
 
 def parameters_of(param: Parametrization, zpk: ZPK) -> np.ndarray:

@@ -14,6 +14,7 @@ Takes: Problem.  Returns: :class:`Synthesis` (``synthesize`` returns its Design)
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -376,10 +377,48 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     opts = options or SynthOptions()
     budget = _Budget(opts.time_limit)
     say = progress or (lambda s: None)
+    _start_workers(opts.n_jobs)
     result = _search(problem, opts, say, budget)
     if not (_has_step_targets(problem) and opts.step_responses):
         return result
     return _meet_step_targets(problem, result, opts, say, budget)
+
+
+def _warm_worker() -> int:
+    """Import what the NLP starts and the checks need, and load IPOPT's plugin."""
+    import casadi as ca
+
+    from . import synth  # noqa: F401  (the modules the parallel tasks run)
+
+    x = ca.SX.sym("x")
+    ca.nlpsol("warm", "ipopt", {"x": x, "f": x * x}, {"ipopt.print_level": 0,
+                                                      "print_time": 0, "ipopt.sb": "yes"})
+    return os.getpid()
+
+
+def _start_workers(n_jobs: int) -> None:
+    """Start joblib's loky worker processes in the background (they take about 2 s to
+    start and import qftsynth, casadi and IPOPT's plugin; the first parallel stage
+    then finds them ready while the templates, bounds and global stage run here).
+    Only for the default loky backend: a backend that ``joblib.parallel_config``
+    chose (threads, dask) is left as it is."""
+    if n_jobs == 1:
+        return
+    import threading
+
+    from joblib import Parallel, delayed
+    from joblib._parallel_backends import LokyBackend
+    from joblib.parallel import get_active_backend
+
+    backend, _ = get_active_backend()
+    if not isinstance(backend, LokyBackend):
+        return
+    workers = n_jobs if n_jobs > 0 else os.cpu_count() or 1
+    if workers < 2:
+        return
+    threading.Thread(target=lambda: Parallel(n_jobs=workers)(
+        delayed(_warm_worker)() for _ in range(workers)), daemon=True,
+        name="qftsynth-warm-workers").start()
 
 
 def _meet_step_targets(problem: Problem, result: Synthesis, opts: SynthOptions, say,
@@ -924,9 +963,11 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             # from elsewhere the NLP tends to exploit the gaps between the design
             # frequencies (a resonance there) and the dense check sends it back
             few = len(g.seeds) < 2
+            # the best seed meets these bounds: a start far above it late is given up
+            ref = min((s.log10_khf for s in g.seeds), default=None)
             cands = search(replace(ls_round, n_starts=opts.n_starts if few else 0,
                                    hops=opts.hops if few else 0, seed=opts.seed + rnd),
-                           warm=seeds)
+                           warm=seeds, reference_log10=ref)
             fresh = False
         else:
             cands = search(replace(ls_round, n_starts=0, seed=opts.seed + rnd, hops=4),
@@ -1418,6 +1459,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
     stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)] + \
         [_stability_poly(problem, row, structure) for row in unstable_rows]
     state = {"omega": tpl.omega, "values": tpl.parameters, "stab": stab, "tpl": tpl,
+             "n_grid": int(tpl.parameters.shape[0]),
              "deadline": time.perf_counter() + min(opts.polish_seconds, budget.left())}
     if report is not None:
         _sample_failures(problem, structure, report, state, opts, False, -_NEAR_PEAK_DB)
@@ -1563,6 +1605,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                                  shape_prefilter=prefilter, always=state.get("always"),
                                  prune_db=opts.polish_prune_db,
                                  prune_far_db=opts.polish_prune_far_db,
+                                 boundary_rows=state.get("n_grid"),
                                  max_seconds=state["deadline"] - time.perf_counter())
 
     local = False  # re-solve within _LOCAL_STEP of the last solution
