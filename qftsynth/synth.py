@@ -1482,8 +1482,9 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         say(f"  polish: F clearance {f_fit.clearance_db:+.3f} dB")
         f = f_fit.zpk
     cand = Design(pol.zpk, f, problem=problem.name, name="synth")
-    rep = verify(problem, cand, time_domain=False, n_jobs=opts.n_jobs,
-                 box_search=False)
+    # (without a prefilter the design is the polished G, which g_rep checked)
+    rep = g_rep if f is None else verify(problem, cand, time_domain=False,
+                                         n_jobs=opts.n_jobs, box_search=False)
     if f_fit is not None and not rep.n_unstable:
         cand, rep, f_fit = _refit_between_fit_points(problem, cand, rep, f_fit, g_rep, opts,
                                                      say)
