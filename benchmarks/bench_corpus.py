@@ -276,12 +276,14 @@ def main() -> int:
           f"{'best known dB':>22} {'gap dB':>7}")
     walls, n_cert, n_close = [], 0, 0
     notes = []
+    stages: dict[str, dict] = {}
     for stem in stems:
         problem = qs.load_spec(CORPUS / f"{stem}.toml")
         r = run_child(stem, args)
         best, source = best_known(stem, problem, reference)
         print(row_text(stem, problem, r, best, source), flush=True)
         walls.append(r["wall_s"])
+        stages[stem] = r.get("timings", {})
         if "error" in r:
             notes.append(f"{stem}: {r['error']}")
             continue
@@ -298,7 +300,25 @@ def main() -> int:
           f"known {n_close}")
     for line in notes:
         print(f"  {line}")
+    print_stages(stages)
     return 0
+
+
+def print_stages(stages: dict[str, dict]) -> None:
+    """Where each problem's time went: the synthesizer's own stage timings [s]
+    (``Synthesis.timings``; the rest of the wall time is starting the workers and
+    what no stage counts), and each stage's median over the problems."""
+    names = list(dict.fromkeys(k for t in stages.values() for k in t if k != "total"))
+    if not names:
+        return
+    print("\nstages [s] (Synthesis.timings)")
+    print(f"{'problem':36} {'total':>7} " + " ".join(f"{n[:12]:>12}" for n in names))
+    for stem, t in stages.items():
+        print(f"{stem:36} {t.get('total', math.nan):7.1f} "
+              + " ".join(f"{t.get(n, 0.0):12.1f}" for n in names))
+    med = {n: float(np.median([t.get(n, 0.0) for t in stages.values()])) for n in names}
+    total = float(np.median([t.get("total", math.nan) for t in stages.values()]))
+    print(f"{'median':36} {total:7.1f} " + " ".join(f"{med[n]:12.1f}" for n in names))
 
 
 if __name__ == "__main__":

@@ -81,6 +81,10 @@ class LoopShapeOptions:
         with the polish going on from its iteration limit and the low-frequency
         failures bounded at once: the corpus kept its khf with seed 0, but
         toolbox_ex5_acc with seed 1 ended at −63.62 dB instead of −73.63 dB).
+        Within the first pass a start still 40 dB above a controller known to meet
+        the bounds after 300 iterations is given up (``shape_loop``'s
+        ``reference_log10``, _HOPELESS_AFTER): it goes on with the unfinished
+        ones when no start is feasible.
     n_jobs : joblib workers; starts are split into one chunk per worker.
     stability_shift : closed-loop poles must lie left of −shift·ω_min (Routh on
         the shifted polynomial).
@@ -444,6 +448,7 @@ class _NLPData:
     # log10 khf of a controller known to meet the bounds (the global stage's best
     # seed, the last round's best): a start still far above it late is given up
     reference_log10: float | None = None
+    give_up: bool = True  # False: no start is given up (the unfinished ones' second pass)
 
 
 def _periodic_bspline(fld: BoundField) -> tuple[list[list[float]], np.ndarray]:
@@ -521,9 +526,9 @@ _HOPELESS_LOG10 = 2.0
 
 def _hopeless_callback(n_x: int, n_g: int, state: dict):
     """A casadi iteration callback that stops IPOPT when the iterate is hopeless:
-    ``state["reference"]`` (log10 khf) set, at least _HOPELESS_AFTER iterations
-    (``state["iter"]``, reset by the caller per solve), and the objective above the
-    reference by more than _HOPELESS_LOG10."""
+    ``state["on"]``, ``state["reference"]`` (log10 khf) set, at least
+    _HOPELESS_AFTER iterations (``state["iter"]``, reset by the caller per solve),
+    and the objective above the reference by more than _HOPELESS_LOG10."""
     import casadi as ca
 
     class Hopeless(ca.Callback):
@@ -556,7 +561,7 @@ def _hopeless_callback(n_x: int, n_g: int, state: dict):
         def eval(self, arg):
             state["iter"] += 1
             ref = state.get("reference")
-            stop = ref is not None and state["iter"] >= _HOPELESS_AFTER and \
+            stop = state["on"] and ref is not None and state["iter"] >= _HOPELESS_AFTER and \
                 float(arg[1]) > ref + _HOPELESS_LOG10
             return [1 if stop else 0]
 
@@ -610,7 +615,7 @@ def _build_solver(data: _NLPData):
             # was most of the solver's build (the solve itself is fast); the
             # examples reached the same optima (one-off runs, docs/synthesis.md)
             "ipopt.hessian_approximation": "limited-memory"}
-    state = {"iter": 0, "reference": data.reference_log10}
+    state = {"iter": 0, "reference": data.reference_log10, "on": data.give_up}
     callback = _hopeless_callback(n + n_field, n_field + n_routh, state)
     opts["iteration_callback"] = callback
     solver = ca.nlpsol("loopshape", "ipopt", nlp, opts)
@@ -801,7 +806,7 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
             progress(f"  no start feasible after {first} iterations: {len(unfinished)} "
                      f"unfinished ones go on (up to {options.max_iter} in all)")
         more = _solve_parallel(replace(data, max_iter=options.max_iter - first,
-                                       reference_log10=None),
+                                       reference_log10=None, give_up=False),
                                [(i, out[i].sign, out[i].x) for i in unfinished], workers, 0,
                                options.seed)
         for c in more:  # (each keeps its start's number and the iterations of both)

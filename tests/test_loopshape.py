@@ -720,3 +720,64 @@ def test_toolbox_ex5_with_seed_2_reaches_the_basin_of_the_other_seeds():
     assert res.certified, res.diagnosis
     assert res.design.khf_db <= -73.64 + 0.1
     assert qs.verify(p, res.design, time_domain=False).certified
+
+
+def test_a_start_far_above_the_reference_is_given_up_and_goes_on_when_none_is_feasible(
+        monkeypatch):
+    """The bound-stage NLP gives up a start whose objective is still more than
+    _HOPELESS_LOG10 above ``reference_log10`` after _HOPELESS_AFTER iterations
+    (IPOPT's "User_Requested_Stop", through casadi's iteration callback). Here the
+    rule fires from the first iteration against an unreachable reference (10⁻²⁰):
+    every start stops at once. With the first pass's results then marked infeasible,
+    the given-up starts go on without the rule (up to max_iter) and reach the
+    optimum of the same search without a reference (the reference result)."""
+    import dataclasses
+
+    import qftsynth.loopshape as ls
+    from qftsynth.loopshape import LoopShapeOptions, shape_loop
+    from qftsynth.synth import _prepare, _roll_off
+
+    plant = qs.ExpressionPlant(["k"], ["1", "a"], [qs.Parameter("k", 1.0, 3.0),
+                                                    qs.Parameter("a", 0.5, 1.5)])
+    prob = qs.Problem(name="first-order", plant=plant,
+                      specs=[qs.Spec.stability(1.3),
+                             qs.Spec.output_disturbance(0.1, band=(0.0, 1.0))],
+                      design_omega=[0.1, 1.0, 10.0],
+                      controller=qs.ControllerStructure(real_zeros=1, real_poles=1),
+                      sampling=qs.Sampling("grid", 5))
+    prep = _prepare(prob, SynthOptions(frequencies_per_decade=1, n_jobs=1), {},
+                    lambda s: None)
+    structure = prep.structures[0]
+    bnd = _roll_off(prep.bounds, prob, structure, prep.signs)
+    fields = bound_fields(bnd, phase_step_deg=1.0, dilation_deg=0.0)
+    stab = [_stability_poly(prob, prob.plant.nominal_values(), structure)]
+
+    def search(reference):
+        return shape_loop(structure, prep.signs, fields, bnd.nominal_response, stab,
+                          LoopShapeOptions(n_starts=3, seed=0, hops=0),
+                          w_range=(0.1, 10.0), root_range=prob.root_range,
+                          reference_log10=reference)
+
+    free = search(None)
+    assert all(c.status == "Solve_Succeeded" and c.iterations > 2 for c in free), free
+    best_free = min(c.log10_khf for c in free if c.feasible)
+    monkeypatch.setattr(ls, "_HOPELESS_AFTER", 1)
+    passes = []
+    real_parallel = ls._solve_parallel
+
+    def record(data, *args, **kwargs):
+        out = real_parallel(data, *args, **kwargs)
+        passes.append((data.reference_log10, [(c.status, c.iterations) for c in out]))
+        if len(passes) == 1:  # the first pass: as if no start were feasible
+            out = [dataclasses.replace(c, nominal_stable=False) for c in out]
+        return out
+
+    monkeypatch.setattr(ls, "_solve_parallel", record)
+    given_up = search(-20.0)
+    assert passes[0][0] == -20.0
+    assert all(st == "User_Requested_Stop" and it <= 2 for st, it in passes[0][1]), passes
+    # the second pass: the given-up starts, without the rule
+    assert passes[1][0] is None
+    assert all(st != "User_Requested_Stop" for st, _ in passes[1][1]), passes
+    best = min(c.log10_khf for c in given_up if c.feasible)
+    assert abs(best - best_free) < 1e-3, (best, best_free)
