@@ -306,11 +306,18 @@ def main() -> int:
 
 def print_stages(stages: dict[str, dict]) -> None:
     """Where each problem's time went: the synthesizer's own stage timings [s]
-    (``Synthesis.timings``; the rest of the wall time is starting the workers and
-    what no stage counts), and each stage's median over the problems."""
-    names = list(dict.fromkeys(k for t in stages.values() for k in t if k != "total"))
+    (``Synthesis.timings``; the rest of the wall time is what no stage counts),
+    and each stage's median over the problems."""
+    seen = [k for t in stages.values() for k in t if k != "total"]
+    # the stages most problems have; the rest (a widened box's second search, the
+    # w-plane's own) summed as "other"
+    names = [k for k in dict.fromkeys(seen) if 2 * seen.count(k) >= len(stages)]
     if not names:
         return
+    stages = {stem: {**{n: t.get(n, 0.0) for n in names},
+                     "other": sum(v for k, v in t.items() if k not in names and k != "total"),
+                     "total": t.get("total", math.nan)} for stem, t in stages.items()}
+    names.append("other")
     print("\nstages [s] (Synthesis.timings)")
     print(f"{'problem':36} {'total':>7} " + " ".join(f"{n[:12]:>12}" for n in names))
     for stem, t in stages.items():
