@@ -105,18 +105,23 @@ def test_prefilter_fits_inside_band():
     assert r2.check("tracking").passed
 
 
+def _first_order_problem(controller: qs.ControllerStructure) -> qs.Problem:
+    """k/(s + a), k in [1, 3], a in [0.5, 1.5]: stability 1.3 and output disturbance
+    0.1 up to 1 rad/s, three design frequencies, a 5-point grid."""
+    plant = qs.ExpressionPlant(["k"], ["1", "a"], [qs.Parameter("k", 1.0, 3.0),
+                                                    qs.Parameter("a", 0.5, 1.5)])
+    return qs.Problem(name="first-order", plant=plant,
+                      specs=[qs.Spec.stability(1.3),
+                             qs.Spec.output_disturbance(0.1, band=(0.0, 1.0))],
+                      design_omega=[0.1, 1.0, 10.0], controller=controller,
+                      sampling=qs.Sampling("grid", 5))
+
+
 def test_small_problem_is_synthesized_and_certified():
     """A first-order plant with ±50 % gain and pole uncertainty, a stability and an
     output-disturbance spec: the synthesizer must return a certified design,
     and the independent dense check must agree."""
-    plant = qs.ExpressionPlant(["k"], ["1", "a"], [qs.Parameter("k", 1.0, 3.0),
-                                                    qs.Parameter("a", 0.5, 1.5)])
-    prob = qs.Problem(name="first-order", plant=plant,
-                      specs=[qs.Spec.stability(1.3),
-                             qs.Spec.output_disturbance(0.1, band=(0.0, 1.0))],
-                      design_omega=[0.1, 1.0, 10.0],
-                      controller=qs.ControllerStructure(real_zeros=1, real_poles=2),
-                      sampling=qs.Sampling("grid", 5))
+    prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=2))
     res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1))
     assert res.certified, res.diagnosis
     again = qs.verify(prob, res.design, time_domain=False)
@@ -516,14 +521,7 @@ def test_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off
         return cands
 
     monkeypatch.setattr(synth, "shape_loop", cut_off_first_warm_search)
-    plant = qs.ExpressionPlant(["k"], ["1", "a"], [qs.Parameter("k", 1.0, 3.0),
-                                                    qs.Parameter("a", 0.5, 1.5)])
-    prob = qs.Problem(name="first-order", plant=plant,
-                      specs=[qs.Spec.stability(1.3),
-                             qs.Spec.output_disturbance(0.1, band=(0.0, 1.0))],
-                      design_omega=[0.1, 1.0, 10.0],
-                      controller=qs.ControllerStructure(real_zeros=1, real_poles=2),
-                      sampling=qs.Sampling("grid", 5))
+    prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=2))
     log = []
     res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1, polish=False,
                                                    frequencies_per_decade=1, max_rounds=2),
@@ -737,14 +735,7 @@ def test_a_start_far_above_the_reference_is_given_up_and_goes_on_when_none_is_fe
     from qftsynth.loopshape import LoopShapeOptions, shape_loop
     from qftsynth.synth import _prepare, _roll_off
 
-    plant = qs.ExpressionPlant(["k"], ["1", "a"], [qs.Parameter("k", 1.0, 3.0),
-                                                    qs.Parameter("a", 0.5, 1.5)])
-    prob = qs.Problem(name="first-order", plant=plant,
-                      specs=[qs.Spec.stability(1.3),
-                             qs.Spec.output_disturbance(0.1, band=(0.0, 1.0))],
-                      design_omega=[0.1, 1.0, 10.0],
-                      controller=qs.ControllerStructure(real_zeros=1, real_poles=1),
-                      sampling=qs.Sampling("grid", 5))
+    prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=1))
     prep = _prepare(prob, SynthOptions(frequencies_per_decade=1, n_jobs=1), {},
                     lambda s: None)
     structure = prep.structures[0]
