@@ -2,18 +2,25 @@
 
     nice -n 10 python benchmarks/corpus_reference.py [--only NAME ...] [--seeds 0 1]
                                                     [--time-limit 360] [--out FILE]
+                                                    [--widen-decades D]
 
 For every spec file in ``benchmarks/corpus/`` (``--only``: file stems) and the
 controller sign the spec allows ("auto": both, screened), differential evolution
 (scipy) minimizes log10 khf plus a penalty over the same log-scaled parameters
 the synthesizer uses (:class:`qftsynth.loopshape.Parametrization`), inside the
-synthesizer's root box [ω_min/100, 100·ω_max] of the design frequencies
-(ζ of complex pairs in [0.1, 1.5]). The penalty imposes EVERY spec on the
-design plant set at the design frequencies (the spec's plus 16 per decade over
-the check range, as the synthesizer adds 8): stability |T|, output disturbance |S|, input
-disturbance |P S|, control effort |G S| against their bounds, and tracking as
-the F-independent spread max|T|/min|T| against upper/lower; plus the nominal
-closed loop's poles (Padé for a delay). A Nelder-Mead polish of the penalty and
+synthesizer's root box ``Problem.root_range`` ([ω_min/100, 100·ω_max] of the
+spec's design frequencies; ζ of complex pairs in [0.1, 1.5]). ``--widen-decades
+D`` searches that box D decades wider at each end instead, the box
+:func:`qftsynth.synth.run_synthesis` searches when no controller of the
+structure meets the bounds in the default one (``SynthOptions.widen_root_decades``;
+not for a ``[controller] root_range``, which the synthesizer never widens, nor a
+sampled-data problem, whose box the synthesizer takes in the w-plane). The
+penalty imposes EVERY spec on the design plant set at the design frequencies
+(the spec's plus 16 per decade over the check range, as the synthesizer adds 8):
+stability |T|, output disturbance |S|, input disturbance |P S|, control effort
+|G S| against their bounds, and tracking as the F-independent spread
+max|T|/min|T| against upper/lower; plus the nominal closed loop's poles (Padé
+for a delay). A Nelder-Mead polish of the penalty and
 an SLSQP solve (log10 khf subject to every excess) follow. With a
 tracking spec, F of the problem's prefilter structure (grown as the
 synthesizer grows an unspecified one) is then fitted into the band
@@ -32,7 +39,11 @@ Results go to ``benchmarks/corpus/reference.json`` (merged: a run keeps, per
 problem, the better of its result and the stored one, certified first, and
 lists the other in ``other_runs``), written after every problem: khf (dB),
 certified, G and F (zpk, design.json form), the worst excess per spec, the
-command, seeds, wall time, the root box and the roots on its edge.
+command, seeds, wall time, the root box and the roots on its edge. An entry of a
+widened box goes to a map of its own, ``"widened"``: {file stem: {"D": entry}}
+(D as ``f"{D:g}"``; the entry also holds ``root_box_default`` and
+``widen_decades``), merged the same way, so it never replaces or mixes with the
+default box's entry in ``"problems"``.
 
 Brute force on purpose (numpy over every sampled plant, no bounds, no
 gradients): an independent estimate of where each problem's optimum lies, not a
@@ -69,7 +80,6 @@ from qftsynth.verify import verification_samples
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "benchmarks" / "corpus"
 ZETA = (0.1, 1.5)              # the synthesizer's damping range for complex pairs
-ROOT_DECADES = 2.0             # roots in [w_min/100, 100 w_max] of the design frequencies
 LOG10_GAIN = (-8.0, 14.0)      # |zpk gain| searched
 MARGIN_DB = 0.01               # every spec imposed this far inside its bound
 EDGE_DECADES = 0.01            # a root this close to the box end "sits on the edge"
@@ -88,9 +98,11 @@ class RootBox:
     w_hi: float
 
     @classmethod
-    def of(cls, problem: Problem) -> RootBox:
-        return cls(problem.design_omega.min() / 10 ** ROOT_DECADES,
-                   problem.design_omega.max() * 10 ** ROOT_DECADES)
+    def of(cls, problem: Problem, widen_decades: float = 0.0) -> RootBox:
+        """The synthesizer's default box (``Problem.root_range``), ``widen_decades``
+        wider at each end as ``qftsynth.synth._search`` widens it."""
+        lo, hi = problem.root_range
+        return cls(lo / 10 ** widen_decades, hi * 10 ** widen_decades)
 
     def bounds(self, param: Parametrization) -> list[tuple[float, float]]:
         lo, hi = param.bounds(self.w_lo, self.w_hi, ZETA)
@@ -620,9 +632,25 @@ def signs_of(structure: ControllerStructure) -> list[int]:
     return [1, -1] if structure.sign == "auto" else [int(structure.sign)]
 
 
-def reference(path: Path, seeds: list[int], seconds: float, say) -> dict:
+def check_widening(problem: Problem, path: Path, widen_decades: float) -> None:
+    """Refuse a widened box the synthesizer would never search."""
+    if widen_decades < 0:
+        raise SystemExit(f"--widen-decades must be >= 0, got {widen_decades:g}")
+    if widen_decades == 0:
+        return
+    if problem.controller.root_range is not None:
+        raise SystemExit(f"{path.name}: [controller] root_range is given; the synthesizer "
+                         "never widens it (drop --widen-decades)")
+    if problem.digital is not None:
+        raise SystemExit(f"{path.name}: a sampled-data problem's root box is taken in the "
+                         "w-plane, which this search does not model (drop --widen-decades)")
+
+
+def reference(path: Path, seeds: list[int], seconds: float, say,
+              widen_decades: float = 0.0) -> dict:
     problem = qs.load_spec(path)
-    box = RootBox.of(problem)
+    check_widening(problem, path, widen_decades)
+    box = RootBox.of(problem, widen_decades)
     signs = signs_of(problem.controller)
     t0 = time.perf_counter()
     runs = []
@@ -641,7 +669,7 @@ def reference(path: Path, seeds: list[int], seconds: float, say) -> dict:
         if _better(r, best):
             best = r
     rep = best.report
-    return {
+    entry = {
         "file": str(path.relative_to(ROOT)),
         "problem": problem.name,
         "structure": problem.controller.describe(),
@@ -669,6 +697,10 @@ def reference(path: Path, seeds: list[int], seconds: float, say) -> dict:
         "wall_s": wall,
         "time_limit_s": seconds,
     }
+    if widen_decades > 0:
+        entry["root_box_default"] = list(problem.root_range)
+        entry["widen_decades"] = widen_decades
+    return entry
 
 
 def _keep_better(new: dict, old: dict | None) -> dict:
@@ -697,14 +729,19 @@ def _zpk_of(d: dict) -> ZPK:
 
 
 def annotate(path: Path) -> int:
-    """Recompute ``roots_on_box_edge`` and ``gain_at_floor`` of every stored entry."""
+    """Recompute ``roots_on_box_edge`` and ``gain_at_floor`` of every stored entry
+    (those of widened boxes against their own box)."""
     data = json.loads(path.read_text())
-    for stem, entry in data["problems"].items():
+    stored = [(stem, 0.0, entry) for stem, entry in data["problems"].items()]
+    stored += [(stem, float(d), entry) for stem, by_d in data.get("widened", {}).items()
+               for d, entry in by_d.items()]
+    for stem, d, entry in stored:
         problem = qs.load_spec(CORPUS / f"{stem}.toml")
         g = _zpk_of(entry["controller"])
-        entry["roots_on_box_edge"] = RootBox.of(problem).edge_roots(g)
+        entry["roots_on_box_edge"] = RootBox.of(problem, d).edge_roots(g)
         entry["gain_at_floor"] = math.log10(abs(g.gain)) <= LOG10_GAIN[0] + EDGE_DECADES
-        print(f"{stem:36} {'; '.join(entry['roots_on_box_edge']) or '-'}")
+        label = stem if d == 0 else f"{stem} (widened {d:g})"
+        print(f"{label:36} {'; '.join(entry['roots_on_box_edge']) or '-'}")
     path.write_text(json.dumps(data, indent=1, sort_keys=False) + "\n")
     return 0
 
@@ -723,6 +760,10 @@ def main() -> int:
                     help="seconds per problem, split over the seeds (with both signs "
                     "allowed, a fifth of each seed's share screens the two)")
     ap.add_argument("--out", type=Path, default=CORPUS / "reference.json")
+    ap.add_argument("--widen-decades", type=float, default=0.0,
+                    help="search the root box this many decades wider at each end, as "
+                    "the synthesizer widens it (SynthOptions.widen_root_decades); stored "
+                    "apart from the default box's entries, under \"widened\"")
     ap.add_argument("--annotate", action="store_true",
                     help="only recompute the box-edge notes of the entries in --out "
                     "from their stored G (no search)")
@@ -740,16 +781,28 @@ def main() -> int:
     data = json.loads(args.out.read_text()) if args.out.exists() else {}
     data.setdefault("format", "qftsynth.corpus-reference/1")
     problems = data.setdefault("problems", {})
+    d = args.widen_decades
+    for path in files:   # before any search: a refused file stops the run at once
+        check_widening(qs.load_spec(path), path, d)
 
     def say(msg: str) -> None:
         print(msg, flush=True)
 
     print(f"{'problem':36} {'khf dB':>8} {'certified':>9} {'wall s':>7}  edge roots")
     for path in files:
-        say(f"  {path.stem}:")
-        entry = reference(path, args.seeds, args.time_limit, say)
+        if d > 0:
+            box = RootBox.of(qs.load_spec(path), d)
+            say(f"  {path.stem}: root box [{box.w_lo:.4g}, {box.w_hi:.4g}] rad/s "
+                f"(the default widened {d:g} decades at each end)")
+        else:
+            say(f"  {path.stem}:")
+        entry = reference(path, args.seeds, args.time_limit, say, d)
         entry["command"] = command
-        problems[path.stem] = _keep_better(entry, problems.get(path.stem))
+        if d > 0:
+            slot = data.setdefault("widened", {}).setdefault(path.stem, {})
+            slot[f"{d:g}"] = _keep_better(entry, slot.get(f"{d:g}"))
+        else:
+            problems[path.stem] = _keep_better(entry, problems.get(path.stem))
         args.out.write_text(json.dumps(data, indent=1, sort_keys=False) + "\n")
         print(f"{path.stem:36} {entry['khf_db']:8.2f} {'yes' if entry['certified'] else 'no':>9} "
               f"{entry['wall_s']:7.1f}  {'; '.join(entry['roots_on_box_edge']) or '-'}",
