@@ -12,14 +12,15 @@ half plus two minutes. ``--jobs`` is the synthesizer's ``n_jobs``.
 One row per problem: the controller structure, whether the result is
 certified, khf (dB), the root box [ω_min/100, 100·ω_max] of the design
 frequencies (marked * when no controller of the structure met the bounds there
-and the synthesizer searched a box a decade wider at each end: no gap then), the
-roots on its edge, the wall time, the best known khf for the
-same structure and box -- the certified ``benchmarks/corpus/reference.json``
-entry (``benchmarks/corpus_reference.py``; not when its gain sits at the floor of
+and the synthesizer searched a box a decade wider at each end), the roots on its
+edge, the wall time, the best known khf for the same structure and the box the
+synthesizer searched -- the certified ``benchmarks/corpus/reference.json``
+entry of that box (``benchmarks/corpus_reference.py``; a widened box's under
+``"widened"``, from ``--widen-decades``; not when its gain sits at the floor of
 the search's gain box, where the specs do not bound khf from below) and every
-hand design of the file
-that certifies, has the structure and keeps its roots in the box -- and the
-gap (khf − best known, dB). Then the median wall time and the counts:
+hand design of the file that certifies, has the structure and keeps its roots
+in the box -- and the gap (khf − best known, dB). A widened row with no
+reference of its box has no best known. Then the median wall time and the counts:
 certified, and certified within 0.5 dB of the best known. A problem that does
 not certify gets a line with the synthesizer's diagnosis (or the error).
 """
@@ -133,21 +134,37 @@ def in_box(zpk, box: tuple[float, float]) -> bool:
 # best known: the reference search and the hand designs
 # ---------------------------------------------------------------------------
 
-def best_known(stem: str, problem, reference: dict) -> tuple[float | None, str]:
+def best_known(stem: str, problem, reference: dict, run: dict | None = None
+               ) -> tuple[float | None, str]:
     """(khf dB, where from) of the lowest certified design with the problem's
-    structure inside its root box."""
+    structure inside the root box the synthesizer searched: the default box, or
+    the wider one of a ``run`` (:func:`child`'s dict) whose box it widened.
+
+    ``reference`` is reference.json as read: the default box's entries under
+    ``"problems"``, a widened box's under ``"widened"`` (file stem, then the
+    decades widened); an entry counts only where its ``root_box`` is the box.
+    """
     import qftsynth as qs
 
-    box = root_box(problem)
+    wide = run is not None and widened(problem, run)
+    if wide:
+        box = tuple(run["root_box"])
+        refs = list(reference.get("widened", {}).get(stem, {}).values())
+        where = ", widened box"
+    else:
+        box = root_box(problem)
+        refs = [reference.get("problems", {}).get(stem)]
+        where = ""
     wanted = wanted_structure(problem)
     candidates = []
-    ref = reference.get(stem)
-    # a reference at the floor of its gain box says the specs do not bound khf
-    # from below: no best known then
-    if ref and ref.get("certified") and ref.get("structure") == problem.controller.describe() \
-            and np.allclose(ref.get("root_box", [0, 0]), box, rtol=1e-9) \
-            and not ref.get("gain_at_floor"):
-        candidates.append((float(ref["khf_db"]), "reference"))
+    for ref in refs:
+        # a reference at the floor of its gain box says the specs do not bound khf
+        # from below: no best known then
+        if ref and ref.get("certified") and \
+                ref.get("structure") == problem.controller.describe() \
+                and np.allclose(ref.get("root_box", [0, 0]), box, rtol=1e-9) \
+                and not ref.get("gain_at_floor"):
+            candidates.append((float(ref["khf_db"]), "reference" + where))
     digital = problem.digital is not None
     for hand in problem.hand_designs:
         g = hand.controller
@@ -159,7 +176,7 @@ def best_known(stem: str, problem, reference: dict) -> tuple[float | None, str]:
             g, hand.prefilter, problem=problem.name, name=hand.name,
             sampling_period=problem.digital.period if digital else None), time_domain=False)
         if report.certified:
-            candidates.append((khf_db_of(g, problem), f"hand:{hand.name}"))
+            candidates.append((khf_db_of(g, problem), f"hand:{hand.name}{where}"))
     if not candidates:
         return None, ""
     return min(candidates)
@@ -229,20 +246,20 @@ def run_child(stem: str, args) -> dict:
 
 def widened(problem, r: dict) -> bool:
     """The synthesizer searched a wider box than the default (none of the structure
-    met the bounds in it): its khf does not compare with the default box's best."""
+    met the bounds in it): its khf compares with that box's best known only."""
     return "root_box" in r and not np.allclose(r["root_box"], root_box(problem), rtol=1e-9)
 
 
 def row_text(stem: str, problem, r: dict, best: float | None, source: str) -> str:
     box = r.get("root_box", root_box(problem))
     wide = widened(problem, r)
-    # (a box the synthesizer widened is marked *: the best known is of the default box)
+    # (a box the synthesizer widened is marked *: the best known is of that box)
     box_txt = f"[{box[0]:.3g}, {box[1]:.3g}]" + ("*" if wide else "")
     best_txt = f"{best:.2f} ({source})" if best is not None else "-"
     if "error" in r:
         return (f"{stem:36} {problem.controller.describe():58} {'error':>9} {'':>8} "
                 f"{box_txt:>20} {'':24} {r['wall_s']:7.1f} {best_txt:>22} {'':>7}")
-    gap = f"{r['khf_db'] - best:+7.2f}" if best is not None and not wide else f"{'-':>7}"
+    gap = f"{r['khf_db'] - best:+7.2f}" if best is not None else f"{'-':>7}"
     return (f"{stem:36} {r['structure']:58} {'yes' if r['certified'] else 'no':>9} "
             f"{r['khf_db']:8.2f} {box_txt:>20} {'; '.join(r['edge']) or '-':24} "
             f"{r['wall_s']:7.1f} {best_txt:>22} {gap}")
@@ -269,7 +286,7 @@ def main() -> int:
         if unknown:
             raise SystemExit(f"--only: no corpus file {', '.join(sorted(unknown))}")
         stems = [s for s in stems if s in args.only]
-    reference = json.loads(REFERENCE.read_text())["problems"] if REFERENCE.exists() else {}
+    reference = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
     print("command: python benchmarks/bench_corpus.py " + " ".join(sys.argv[1:]))
     print(f"{'problem':36} {'structure':58} {'certified':>9} {'khf dB':>8} "
           f"{'root box rad/s':>20} {'roots on box edge':24} {'wall s':>7} "
@@ -280,7 +297,7 @@ def main() -> int:
     for stem in stems:
         problem = qs.load_spec(CORPUS / f"{stem}.toml")
         r = run_child(stem, args)
-        best, source = best_known(stem, problem, reference)
+        best, source = best_known(stem, problem, reference, r)
         print(row_text(stem, problem, r, best, source), flush=True)
         walls.append(r["wall_s"])
         stages[stem] = r.get("timings", {})
@@ -289,8 +306,7 @@ def main() -> int:
             continue
         if r["certified"]:
             n_cert += 1
-            if best is not None and not widened(problem, r) and \
-                    r["khf_db"] - best <= WITHIN_DB:
+            if best is not None and r["khf_db"] - best <= WITHIN_DB:
                 n_close += 1
         else:
             notes.append(f"{stem}: worst excess {r['worst_db']:+.4g} dB; "

@@ -80,3 +80,52 @@ def test_hand_design_evaluates(path, hand):
         assert not math.isnan(check.worst_excess_db)
     if (path.stem, hand) in HOLDS:
         assert report.certified, report.table()
+
+
+def _bench_corpus():
+    import importlib.util
+
+    path = CORPUS.parent / "bench_corpus.py"
+    spec = importlib.util.spec_from_file_location("bench_corpus", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_best_known_takes_the_reference_of_the_box_the_run_searched():
+    """bench_corpus.best_known: a run in the widened box [1e-4, 3e4] (the default
+    [1e-3, 3e3] a decade wider at each end, as the synthesizer widens it) is
+    compared with the reference entry of that box, a default-box run with the
+    default box's; a widened run with no reference of its box has none. Fake
+    entries (no synthesis, no search); the maglev file has no hand designs."""
+    bench = _bench_corpus()
+    stem = "purohit_maglev_unstable"
+    problem = qs.load_spec(CORPUS / f"{stem}.toml")
+    structure = problem.controller.describe()
+    default_box = list(problem.root_range)
+    assert np.allclose(default_box, [1e-3, 3e3])
+    wide_box = [default_box[0] / 10, default_box[1] * 10]
+
+    def entry(khf_db, box):
+        return {"certified": True, "structure": structure, "root_box": box,
+                "khf_db": khf_db, "gain_at_floor": False}
+
+    reference = {"problems": {stem: entry(90.0, default_box)},
+                 "widened": {stem: {"1": entry(77.5, wide_box)}}}
+    wide_run = {"root_box": wide_box, "khf_db": 78.0, "certified": True}
+    default_run = {"root_box": default_box, "khf_db": 91.0, "certified": True}
+
+    best, source = bench.best_known(stem, problem, reference, wide_run)
+    assert best == 77.5 and "widened" in source
+    assert bench.best_known(stem, problem, reference, default_run) == (90.0, "reference")
+    assert bench.best_known(stem, problem, reference) == (90.0, "reference")
+    # no reference of the widened box: none (the default box's does not compare)
+    assert bench.best_known(stem, problem, {"problems": reference["problems"]},
+                            wide_run) == (None, "")
+    # a widened box's entry never serves a default-box run
+    assert bench.best_known(stem, problem, {"widened": reference["widened"]},
+                            default_run) == (None, "")
+    # the row: a gap against the widened box's reference
+    row = bench.row_text(stem, problem, {**wide_run, "structure": structure, "edge": [],
+                                         "wall_s": 1.0}, best, source)
+    assert "[0.0001, 3e+04]*" in row and row.rstrip().endswith("+0.50")
