@@ -517,9 +517,9 @@ _MUMPS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 50}
 # _HOPELESS_LOG10 (40 dB) above the best known controller after _HOPELESS_AFTER
 # iterations is given up ("User_Requested_Stop"; it goes on with the unfinished
 # starts when no start is feasible). On toolbox_2, 4 of its 8 starts ran their 700
-# iterations 40-60 dB above the best seed and ended infeasible: 70 % of the stage's
-# time; every feasible round-0 solution of the corpus was within 20 dB of its best
-# known by iteration 300.
+# iterations 40-60 dB above the best seed and ended infeasible: 85 % of the stage's
+# CPU time; its two starts that reach the optimum were 12 dB above the seed at
+# iteration 200 (one had been far above it at 150). Over the corpus no khf changed.
 _HOPELESS_AFTER = 300
 _HOPELESS_LOG10 = 2.0
 
