@@ -71,10 +71,44 @@ def _brute_lowest(structure, sign, x_roots, bnd, plant, margin_db):
     nl, dl = np.pad(nl, (w - nl.size, 0)), np.pad(dl, (w - dl.size, 0))
     if cancel:
         nl, dl = nl[:-cancel], dl[:-cancel]
-    for i in np.flatnonzero(ok):
-        if _stable(dl + 10 ** gains[i] * nl):
-            return gains[i]
+    # the first allowed gain whose closed loop is stable: every allowed gain's
+    # characteristic roots, in order, a block at a time (np.linalg.eigvals of the
+    # companion matrices; the same roots np.roots finds one polynomial at a time)
+    idx = np.flatnonzero(ok)
+    for k in range(0, idx.size, 2048):
+        block = idx[k:k + 2048]
+        stable = _stable_rows(dl[None, :] + 10.0 ** gains[block, None] * nl[None, :])
+        if stable.any():
+            return gains[block[int(np.argmax(stable))]]
     return np.inf
+
+
+def _stable_rows(chars: np.ndarray) -> np.ndarray:
+    """_stable of each row (descending coefficients), rows of one degree at once."""
+    lead = chars[:, 0]
+    out = np.zeros(chars.shape[0], bool)
+    regular = lead != 0.0
+    for i in np.flatnonzero(~regular):  # a degree that drops: one at a time
+        out[i] = _stable(chars[i])
+    rows = chars[regular]
+    n = chars.shape[1] - 1
+    if rows.shape[0] and n:
+        comp = np.zeros((rows.shape[0], n, n))
+        comp[:, 0, :] = -rows[:, 1:] / rows[:, :1]
+        comp[:, np.arange(1, n), np.arange(n - 1)] = 1.0
+        out[regular] = np.all(np.linalg.eigvals(comp).real < 0.0, axis=1)
+    elif rows.shape[0]:
+        out[regular] = True
+    return out
+
+
+def test_the_block_stability_oracle_agrees_with_np_roots():
+    """_stable_rows (the scan's blocks) against _stable (np.roots, one at a time) on
+    random polynomials, a degree drop among them."""
+    rng = np.random.default_rng(5)
+    chars = rng.normal(size=(300, 6)) + np.array([3.0, 4.0, 5.0, 3.0, 1.5, 0.5])
+    chars[::50, 0] = 0.0
+    assert (_stable_rows(chars) == np.array([_stable(c) for c in chars])).all()
 
 
 @pytest.mark.parametrize("example", ["toolbox_1", "toolbox_2"])
