@@ -14,12 +14,19 @@ certified, khf (dB), the root box [ω_min/100, 100·ω_max] of the design
 frequencies (marked * when no controller of the structure met the bounds there
 and the synthesizer searched a box a decade wider at each end), the roots on its
 edge, the wall time, the best known khf for the same structure and the box the
-synthesizer searched -- the certified ``benchmarks/corpus/reference.json``
-entry of that box (``benchmarks/corpus_reference.py``; a widened box's under
-``"widened"``, from ``--widen-decades``; not when its gain sits at the floor of
-the search's gain box, where the specs do not bound khf from below) and every
-hand design of the file that certifies, has the structure and keeps its roots
-in the box -- and the gap (khf − best known, dB). A widened row with no
+synthesizer searched -- the ``benchmarks/corpus/reference.json`` entry of that
+box (``benchmarks/corpus_reference.py``; a widened box's under ``"widened"``,
+from ``--widen-decades``; not when its gain sits at the floor of the search's
+gain box, where the specs do not bound khf from below) and every hand design of
+the file that has the structure and keeps its roots in the box -- and the gap
+(khf − best known, dB). A design counts as best known only when it holds
+strictly, the project's rule: every worst excess <= 0 dB over the verification
+set, box search included (``qftsynth.verify`` on the problem with
+``tolerance_db`` = 0; verify itself certifies within the tolerance, and so did
+the reference search). A reference entry that holds only within the tolerance,
+or fails, counts through its ``"strict"`` repair
+(``benchmarks/strict_reference.py``) where that holds, labelled "reference,
+strict". A widened row with no
 reference of its box has no best known. Then the median wall time and the counts:
 certified, and certified within 0.5 dB of the best known. A problem that does
 not certify gets a line with the synthesizer's diagnosis (or the error).
@@ -134,18 +141,66 @@ def in_box(zpk, box: tuple[float, float]) -> bool:
 # best known: the reference search and the hand designs
 # ---------------------------------------------------------------------------
 
+def holds_strictly(problem, g, f, name: str) -> bool:
+    """The project's rule: every spec's worst excess <= 0 dB over the verification
+    set, box search included (:func:`qftsynth.verify` on the problem with
+    ``tolerance_db`` = 0; verify itself certifies within the tolerance)."""
+    from dataclasses import replace
+
+    import qftsynth as qs
+
+    strict = replace(problem, verification=replace(problem.verification, tolerance_db=0.0))
+    digital = problem.digital is not None
+    report = qs.verify(strict, qs.Design(
+        g, f, problem=problem.name, name=name,
+        sampling_period=problem.digital.period if digital else None), time_domain=False)
+    return bool(report.certified)
+
+
+def _zpk_of(d: dict):
+    from qftsynth.tf import ZPK
+
+    return ZPK(d["gain"], np.array([complex(*z) for z in d["zeros"]], complex),
+               np.array([complex(*p) for p in d["poles"]], complex))
+
+
+def _stored_excess_ok(excess: dict) -> bool:
+    return all(v <= 0.0 for v in excess.values())
+
+
+def reference_khf(problem, ref: dict) -> tuple[float | None, str]:
+    """(khf dB, "reference" or "reference, strict") of a reference entry that holds
+    strictly: the search's own result when it does (certified, every stored worst
+    excess <= 0, and :func:`holds_strictly`), else its ``"strict"`` repair
+    (``benchmarks/strict_reference.py``) when that does; (None, "") otherwise."""
+    if ref.get("certified") and ref.get("n_unstable", 0) == 0 and \
+            _stored_excess_ok(ref.get("worst_excess_db", {})) and \
+            holds_strictly(problem, _zpk_of(ref["controller"]),
+                           _zpk_of(ref["prefilter"]) if ref.get("prefilter") else None,
+                           "reference"):
+        return float(ref["khf_db"]), "reference"
+    rep = ref.get("strict")
+    if rep and rep.get("holds") and _stored_excess_ok(rep.get("worst_excess_db", {})) and \
+            holds_strictly(problem, _zpk_of(rep["controller"]),
+                           _zpk_of(rep["prefilter"]) if rep.get("prefilter") else None,
+                           "reference, strict"):
+        return float(rep["khf_db"]), "reference, strict"
+    return None, ""
+
+
 def best_known(stem: str, problem, reference: dict, run: dict | None = None
                ) -> tuple[float | None, str]:
-    """(khf dB, where from) of the lowest certified design with the problem's
-    structure inside the root box the synthesizer searched: the default box, or
-    the wider one of a ``run`` (:func:`child`'s dict) whose box it widened.
+    """(khf dB, where from) of the lowest design that holds strictly (every worst
+    excess <= 0 dB, :func:`holds_strictly`) with the problem's structure inside
+    the root box the synthesizer searched: the default box, or the wider one of
+    a ``run`` (:func:`child`'s dict) whose box it widened.
 
     ``reference`` is reference.json as read: the default box's entries under
     ``"problems"``, a widened box's under ``"widened"`` (file stem, then the
-    decades widened); an entry counts only where its ``root_box`` is the box.
+    decades widened); an entry counts only where its ``root_box`` is the box,
+    with its own khf when it holds strictly, else its ``"strict"`` repair's
+    (:func:`reference_khf`). Hand designs are judged by the same rule.
     """
-    import qftsynth as qs
-
     wide = run is not None and widened(problem, run)
     if wide:
         box = tuple(run["root_box"])
@@ -160,11 +215,12 @@ def best_known(stem: str, problem, reference: dict, run: dict | None = None
     for ref in refs:
         # a reference at the floor of its gain box says the specs do not bound khf
         # from below: no best known then
-        if ref and ref.get("certified") and \
-                ref.get("structure") == problem.controller.describe() \
+        if ref and ref.get("structure") == problem.controller.describe() \
                 and np.allclose(ref.get("root_box", [0, 0]), box, rtol=1e-9) \
                 and not ref.get("gain_at_floor"):
-            candidates.append((float(ref["khf_db"]), "reference" + where))
+            khf, source = reference_khf(problem, ref)
+            if khf is not None:
+                candidates.append((khf, source + where))
     digital = problem.digital is not None
     for hand in problem.hand_designs:
         g = hand.controller
@@ -172,10 +228,7 @@ def best_known(stem: str, problem, reference: dict, run: dict | None = None
                 (problem.controller.sign != "auto" and
                  int(np.sign(g.gain)) != int(problem.controller.sign)):
             continue
-        report = qs.verify(problem, qs.Design(
-            g, hand.prefilter, problem=problem.name, name=hand.name,
-            sampling_period=problem.digital.period if digital else None), time_domain=False)
-        if report.certified:
+        if holds_strictly(problem, g, hand.prefilter, hand.name):
             candidates.append((khf_db_of(g, problem), f"hand:{hand.name}{where}"))
     if not candidates:
         return None, ""

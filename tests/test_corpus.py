@@ -82,6 +82,9 @@ def test_hand_design_evaluates(path, hand):
         assert report.certified, report.table()
 
 
+_FAKE_G = {"gain": 1.0, "zeros": [], "poles": []}
+
+
 def _bench_corpus():
     import importlib.util
 
@@ -92,7 +95,7 @@ def _bench_corpus():
     return mod
 
 
-def test_best_known_takes_the_reference_of_the_box_the_run_searched():
+def test_best_known_takes_the_reference_of_the_box_the_run_searched(monkeypatch):
     """bench_corpus.best_known: a run in the widened box [1e-4, 3e4] (the default
     [1e-3, 3e3] a decade wider at each end, as the synthesizer widens it) is
     compared with the reference entry of that box, a default-box run with the
@@ -108,7 +111,11 @@ def test_best_known_takes_the_reference_of_the_box_the_run_searched():
 
     def entry(khf_db, box):
         return {"certified": True, "structure": structure, "root_box": box,
-                "khf_db": khf_db, "gain_at_floor": False}
+                "khf_db": khf_db, "gain_at_floor": False, "n_unstable": 0,
+                "worst_excess_db": {"stability": -0.1}, "controller": _FAKE_G,
+                "prefilter": None}
+
+    monkeypatch.setattr(bench, "holds_strictly", lambda problem, g, f, name: True)
 
     reference = {"problems": {stem: entry(90.0, default_box)},
                  "widened": {stem: {"1": entry(77.5, wide_box)}}}
@@ -129,3 +136,53 @@ def test_best_known_takes_the_reference_of_the_box_the_run_searched():
     row = bench.row_text(stem, problem, {**wide_run, "structure": structure, "edge": [],
                                          "wall_s": 1.0}, best, source)
     assert "[0.0001, 3e+04]*" in row and row.rstrip().endswith("+0.50")
+
+
+def test_best_known_counts_only_designs_that_hold_strictly(monkeypatch):
+    """bench_corpus.best_known: a reference entry counts with its own khf only when
+    it holds strictly (certified, every stored worst excess <= 0, and the strict
+    re-verification); one that holds only within tolerance_db, or fails, counts
+    through its "strict" repair when that holds, labelled "reference, strict";
+    else not at all. Fake entries; the strict verdict faked by G's gain (no
+    synthesis, no verification)."""
+    bench = _bench_corpus()
+    stem = "purohit_maglev_unstable"
+    problem = qs.load_spec(CORPUS / f"{stem}.toml")
+    holding_gains = {1.0, 3.0}
+    monkeypatch.setattr(bench, "holds_strictly",
+                        lambda problem, g, f, name: float(g.gain) in holding_gains)
+
+    def g(gain):
+        return {**_FAKE_G, "gain": gain}
+
+    def entry(worst, gain=1.0, certified=True, strict=None):
+        e = {"certified": certified, "structure": problem.controller.describe(),
+             "root_box": list(problem.root_range), "khf_db": 90.0, "gain_at_floor": False,
+             "n_unstable": 0, "worst_excess_db": {"stability": -0.2, "tracking": worst},
+             "controller": g(gain), "prefilter": None}
+        if strict is not None:
+            e["strict"] = strict
+        return e
+
+    def repair(khf_db, gain=3.0, holds=True, worst=-1e-6):
+        return {"holds": holds, "khf_db": khf_db, "controller": g(gain), "prefilter": None,
+                "worst_excess_db": {"stability": -0.2, "tracking": worst}}
+
+    def best(e):
+        return bench.best_known(stem, problem, {"problems": {stem: e}})
+
+    # holds strictly: its own khf, even with a repair stored beside it
+    assert best(entry(-1e-6, strict=repair(93.0))) == (90.0, "reference")
+    # within the tolerance only (+3.3e-6 dB): the strict repair's khf
+    assert best(entry(3.3e-6, strict=repair(93.19))) == (93.19, "reference, strict")
+    # stored excesses <= 0 but the strict re-verification (box search) fails
+    assert best(entry(-1e-6, gain=2.0, strict=repair(91.0))) == (91.0, "reference, strict")
+    # an uncertified entry with a repair that holds
+    assert best(entry(0.03, certified=False, strict=repair(95.0))) == \
+        (95.0, "reference, strict")
+    # no repair, or one that does not hold (by its flag, its stored excess, or the
+    # strict re-verification): no best known
+    assert best(entry(3.3e-6)) == (None, "")
+    assert best(entry(3.3e-6, strict=repair(93.0, holds=False))) == (None, "")
+    assert best(entry(3.3e-6, strict=repair(93.0, worst=2e-7))) == (None, "")
+    assert best(entry(3.3e-6, strict=repair(93.0, gain=4.0))) == (None, "")
