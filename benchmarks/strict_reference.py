@@ -24,7 +24,9 @@ grid, as the reference search fits it; verify then judges G and F together.
    (to 0.005 dB).
 2. Nelder-Mead over the log-scaled parameters the search uses
    (:class:`qftsynth.loopshape.Parametrization`, inside the entry's root box)
-   on log10 khf + 10^6·max(0, worst excess + ``--margin-db``) [dB], from the best
+   on log10 khf where the design holds, and 100 + log10(worst excess [dB] +
+   ``--margin-db``) where it fails (above any that holds, whatever its khf),
+   from the best
    point that held (else the gain step that came closest), until
    ``--time-limit`` is spent.
 
@@ -60,13 +62,15 @@ GAIN_STEPS_DB = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0,
 BISECT_DB = 0.005       # resolution of the gain bisection
 UNSTABLE_DB = 10.0      # the "excess" of a design with an unstable closed loop
 NM_STEP = 0.01          # Nelder-Mead's initial simplex: this far along each log parameter
-# the excesses left are 1e-7..1e-2 dB while closing them costs up to dB of khf: the
-# penalty must outweigh that (1e-7 dB costs as much as 0.002 dB of khf)
-PENALTY_PER_DB = 1e6
+# a design that fails costs more than any that holds (log10 khf <= 14, the search's
+# gain box), whatever its khf: FAIL_COST + log10(excess + margin) [dB], to bring
+# excesses from 1e-2 down to 1e-11 dB alike. A penalty weighed against khf instead
+# slid along excesses of 1e-10 dB towards a khf 3-5 dB lower that never held.
+FAIL_COST = 100.0
 # near DC a band from 0 closes like ω² (T(0) = upper(0) = lower(0) = 1): at 1e-6
-# rad/s its width is rounding (1e-15 dB); only a band narrower than this is empty
-# without asking the fit and verify
-BAND_NOISE_DB = 1e-12
+# rad/s its width is rounding (1e-15 dB); only a band narrower than this is taken
+# as empty without asking the fit and verify
+BAND_NOISE_DB = 1e-9
 
 
 def strict(problem: Problem) -> Problem:
@@ -175,8 +179,8 @@ class _OutOfTime(Exception):
 
 def local_search(judge: Judge, x0: np.ndarray, bounds: list[tuple[float, float]],
                  margin_db: float, deadline: float, say) -> list[Trial]:
-    """Step 2: Nelder-Mead on log10 khf + PENALTY_PER_DB·max(0, worst + margin) from
-    ``x0``."""
+    """Step 2: Nelder-Mead from ``x0`` on log10 khf where the design holds, else on
+    FAIL_COST + log10(worst + margin) (worst excess in dB)."""
     tried: list[Trial] = []
     best = [math.inf]
 
@@ -185,7 +189,8 @@ def local_search(judge: Judge, x0: np.ndarray, bounds: list[tuple[float, float]]
             raise _OutOfTime
         t = judge(x)
         tried.append(t)
-        c = float(x[0] + PENALTY_PER_DB * max(0.0, t.worst_db + margin_db))
+        c = float(x[0]) if t.holds else \
+            FAIL_COST + math.log10(max(t.worst_db, 0.0) + margin_db)
         if judge.calls % 25 == 0:
             say(f"    local search, call {judge.calls}: khf {t.khf_db:.3f} dB, "
                 f"worst {t.worst_db:+.3g} dB")
@@ -266,8 +271,10 @@ def main() -> int:
                     help="seconds per entry; the local search stops there")
     ap.add_argument("--max-excess", type=float, default=0.1,
                     help="repair only entries whose worst excess is at most this [dB]")
-    ap.add_argument("--margin-db", type=float, default=1e-9,
-                    help="the local search's penalty starts this far inside every bound")
+    ap.add_argument("--margin-db", type=float, default=1e-12,
+                    help="a failing design costs FAIL_COST + log10(its worst excess + this) [dB]: "
+                    "the floor of the log where the excess is 0 and the design still fails "
+                    "(an unstable loop, a strict rounding)")
     ap.add_argument("--out", type=Path, default=cr.CORPUS / "reference.json")
     args = ap.parse_args()
     data = json.loads(args.out.read_text())
