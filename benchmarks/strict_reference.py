@@ -19,9 +19,10 @@ candidate G gets F refitted by the project's prefilter fit
 band [lower/min|T|, upper/max|T|] over the verification plant set on the dense
 grid, as the reference search fits it; verify then judges G and F together.
 
-1. G's gain alone, raised by 0.01, 0.02, 0.05, 0.1, ... 10 dB until it holds,
-   then bisected between the last step that failed and the first that held
-   (to 0.005 dB).
+1. G's gain alone, raised by 0.01, 0.02, 0.05, 0.1, ... 10 dB until it holds
+   (when no step holds, 8 more between the step that came closest and the
+   next), then bisected between the last rise that failed and the first that
+   held (to 0.005 dB).
 2. Nelder-Mead over the log-scaled parameters the search uses
    (:class:`qftsynth.loopshape.Parametrization`, inside the entry's root box)
    on log10 khf where the design holds, and 100 + log10(worst excess [dB] +
@@ -60,6 +61,7 @@ import corpus_reference as cr  # noqa: E402
 
 GAIN_STEPS_DB = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
 BISECT_DB = 0.005       # resolution of the gain bisection
+FINE_STEPS = 8          # when no step holds: this many between the closest and the next
 UNSTABLE_DB = 10.0      # the "excess" of a design with an unstable closed loop
 NM_STEP = 0.01          # Nelder-Mead's initial simplex: this far along each log parameter
 # a design that fails costs more than any that holds (log10 khf <= 14, the search's
@@ -111,33 +113,41 @@ class Judge:
     def __call__(self, x: np.ndarray) -> Trial:
         self.calls += 1
         g = self.param.to_zpk(x)
-        f = None
+        f, gap = None, -math.inf
         if self.problem.has_tracking:
             w, lo, hi, t_max, t_min = cr.admissible_band(self.problem, g)
             width = hi - lo
             if not np.all(np.isfinite(width)):
                 return Trial(x.copy(), g, None, UNSTABLE_DB, {}, -1, False)
-            if width.min() < -BAND_NOISE_DB:
-                # no F fits a band of negative width: every F leaves it by at least
-                # half that, so neither the fit nor the verification is needed
-                gap = float(-0.5 * width.min())
-                return Trial(x.copy(), g, None, gap, {"tracking (band)": gap}, -1, False)
-            f = fit_prefilter(self.strict, w, t_max, t_min, self.f_structure,
-                              seed=self.seed).zpk
+            # no F fits a band of negative width: every F leaves it by at least half
+            # that, so the fit is skipped and the other specs are verified with F = 1;
+            # where the fit is tried, a failing design's worst is at least that too,
+            # which leads the local search towards a band with room for F
+            gap = float(-0.5 * width.min())
+            if gap <= 0.5 * BAND_NOISE_DB:
+                f = fit_prefilter(self.strict, w, t_max, t_min, self.f_structure,
+                                  seed=self.seed).zpk
         report = qs.verify(self.strict, qs.Design(g, f, problem=self.problem.name,
                                                   name="strict"), time_domain=False)
-        excess = {c.spec: float(c.worst_excess_db) for c in report.checks}
+        no_f = self.problem.has_tracking and f is None
+        excess = {c.spec: float(c.worst_excess_db) for c in report.checks
+                  if not (no_f and c.kind == "tracking")}
         if report.box is not None:
             for b in report.box.specs:
-                excess[b.spec] = max(excess.get(b.spec, -math.inf), float(b.excess_db))
+                if not (no_f and b.kind in ("tracking", "tracking_spread")):
+                    excess[b.spec] = max(excess.get(b.spec, -math.inf), float(b.excess_db))
+        if no_f:
+            excess["tracking (band)"] = gap
         worst = max(excess.values(), default=-math.inf)
         unstable = report.n_unstable > 0 or (report.box is not None and
                                              report.box.poles is not None and
                                              not report.box.poles.stable)
         if unstable or not np.isfinite(worst):
             worst = UNSTABLE_DB
-        return Trial(x.copy(), g, f, float(worst), excess, int(report.n_unstable),
-                     bool(report.certified))
+        holds = bool(report.certified) and not no_f
+        if not holds:
+            worst = max(worst, gap)
+        return Trial(x.copy(), g, f, float(worst), excess, int(report.n_unstable), holds)
 
 
 def raise_gain(judge: Judge, x0: np.ndarray, say) -> tuple[Trial | None, list[Trial]]:
@@ -160,6 +170,18 @@ def raise_gain(judge: Judge, x0: np.ndarray, say) -> tuple[Trial | None, list[Tr
             held = (d, t)
             break
         lo_db = d
+    if held is None:
+        # one excess falls with the gain as another rises past its bound between two
+        # steps: scan that interval finely, after the step that came closest
+        k = int(np.argmin([t.worst_db for t in tried]))
+        if k + 1 < len(GAIN_STEPS_DB):
+            lo_db = GAIN_STEPS_DB[k]
+            for d in np.linspace(lo_db, GAIN_STEPS_DB[k + 1], FINE_STEPS + 2)[1:-1]:
+                t = at(float(d))
+                if t.holds:
+                    held = (float(d), t)
+                    break
+                lo_db = float(d)
     if held is None:
         return None, tried
     hi_db, best = held
