@@ -446,7 +446,8 @@ class _NLPData:
     scale_hint: list[float] = field(default_factory=list)
     stability_shift: float = 0.0
     # log10 khf of a controller known to meet the bounds (the global stage's best
-    # seed, the last round's best): a start still far above it late is given up
+    # seed in a fresh round; a batch's feasible starts add their own as they end):
+    # a start still far above it late is given up
     reference_log10: float | None = None
     give_up: bool = True  # False: no start is given up (the unfinished ones' second pass)
 
