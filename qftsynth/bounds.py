@@ -1488,8 +1488,11 @@ def template_boundary(rel: np.ndarray, *, alpha: float = 2.5) -> np.ndarray:
     keep = lengths.max(axis=1) <= alpha * np.median(lengths)
     kept = edges[keep].reshape(-1, 2)
     kept = np.sort(kept, axis=1)
-    e, counts = np.unique(kept, axis=0, return_counts=True)
-    boundary_unique = np.unique(e[counts == 1].ravel())
+    # an edge on one kept triangle only is a boundary edge (each edge as one integer:
+    # np.unique over rows sorts a structured view, 40 times slower)
+    code, counts = np.unique(kept[:, 0] * uniq.shape[0] + kept[:, 1], return_counts=True)
+    once = code[counts == 1]
+    boundary_unique = np.unique(np.concatenate([once // uniq.shape[0], once % uniq.shape[0]]))
     # vertices not in any kept triangle are isolated: keep them too
     in_kept = np.zeros(uniq.shape[0], dtype=bool)
     in_kept[simp[keep].ravel()] = True

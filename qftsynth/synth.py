@@ -1463,6 +1463,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
              "deadline": time.perf_counter() + min(opts.polish_seconds, budget.left())}
     if report is not None:
         _sample_failures(problem, structure, report, state, opts, False, -_NEAR_PEAK_DB)
+        state["screen"] = _screen_rows(report)  # (the start's own dense check)
     khf0 = math.log10(abs(design.controller_zpk.gain)) if certified else math.inf
     room = opts.polish_tracking_margin_db
     got = _polish_rounds(problem, structure, start.sign, x0, lbx, ubx, room, state, opts,
@@ -1632,15 +1633,14 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
                 + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
             return kept
-        rep = verify(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
-                                     name="synth"),
-                     time_domain=False, n_jobs=opts.n_jobs)
         with_f = prefilter is not None
+        design = Design(pol.zpk, pol.prefilter, problem=problem.name, name="synth")
+        rep, screened = _polish_check(problem, design, state, opts, with_f)
         failures = _failures(problem, rep, tracking=with_f, tol=_POLISH_TARGET_DB)
         if not failures:
-            # the samples hold: search the parameter box between them
-            box = search_box(problem, Design(pol.zpk, pol.prefilter, problem=problem.name,
-                                             name="synth"), rep)
+            # the samples hold: search the parameter box between them (the dense
+            # check searched it already)
+            box = rep.box if rep.box is not None else search_box(problem, design, rep)
             rows, omegas = _box_additions(problem, box, with_f, _POLISH_TARGET_DB)
             have = state["values"]
             always = state.get("always", np.zeros(0, int))
@@ -1708,7 +1708,10 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             _grow_margin(state, opts, worst_fail)
         if not _sample_failures(problem, structure, rep, state, opts, with_f,
                                 _POLISH_TARGET_DB):
-            # nothing left to sample: a design held within tolerance_db is kept
+            # nothing left to sample: a design held within tolerance_db is kept (on
+            # the whole dense check, not only on its screen)
+            if screened:
+                rep, _ = _polish_check(problem, design, {}, opts, with_f)
             return kept if _failures(problem, rep, tracking=with_f) else \
                 _lower(kept, (pol, rep))
         if with_f:
@@ -1725,6 +1728,45 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         else:
             local = False
     return kept
+
+
+def _polish_check(problem: Problem, design: Design, state: dict, opts: SynthOptions,
+                  with_f: bool) -> tuple[Report, bool]:
+    """The dense check of a polish round's design, box search included, and False;
+    or, when it fails on the screen (``state["screen"]``: the plants where the last
+    dense check was worst at some frequency), the screen's check and True. A round
+    that still fails where the last one did costs a fraction of the dense check
+    (toolbox-2: 0.03 s against 0.5 s, three rounds of four); a failure on the screen
+    is one of the dense check (its plants are verification samples)."""
+    rows = state.get("screen")
+    if rows is not None:
+        quick = verify(problem, design, values=rows, time_domain=False, n_jobs=opts.n_jobs,
+                       box_search=False)
+        if _failures(problem, quick, tracking=with_f, tol=_POLISH_TARGET_DB):
+            return quick, True
+    rep = verify(problem, design, time_domain=False, n_jobs=opts.n_jobs)
+    state["screen"] = _screen_rows(rep)
+    return rep, False
+
+
+# the screen is skipped when it would hold more than this share of the dense check's
+# plants (it would save little)
+_SCREEN_SHARE = 0.25
+
+
+def _screen_rows(rep: Report) -> np.ndarray | None:
+    """Parameter rows of the plants where ``rep`` found a spec's worst case at some
+    frequency (the spread's extremes, the unstable loops and the nominal too), or
+    None when they are more than _SCREEN_SHARE of its plants."""
+    idx = [c.worst_plant_by_frequency[np.isfinite(c.excess_by_frequency)]
+           for c in rep.checks if c.worst_plant_by_frequency is not None]
+    if rep.spread is not None and "t_rows" in rep.spread:
+        idx.append(rep.spread["t_rows"].ravel())
+    idx += [np.asarray(rep.unstable_indices, int), np.array([rep.nominal_index])]
+    rows = np.unique(np.concatenate(idx).astype(int))
+    if rows.size > _SCREEN_SHARE * rep.n_plants:
+        return None
+    return rep.parameters[rows]
 
 
 # a certified polish left at IPOPT's iteration limit goes on while khf falls by more

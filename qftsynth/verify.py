@@ -139,7 +139,8 @@ class Report:
         Largest real part of each closed loop's poles.
     spread : dict or None
         Tracking only: per-frequency ``family_db`` (max|T_i|/min|T_i|) and
-        ``allowed_db`` (upper/lower), and the worst excess.
+        ``allowed_db`` (upper/lower), and the worst excess; ``t_max``/``t_min``, and
+        ``t_rows`` (2, n_freq), the rows of ``parameters`` where they occur.
     envelopes : dict
         Per spec, per frequency: ``max``/``min`` of the constrained magnitude
         over plants and the ``bound`` (for plots).
@@ -441,6 +442,7 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     curves = {sp.name: [] for sp in specs}
     t_max = np.full(omega.size, -np.inf)
     t_min = np.full(omega.size, np.inf)
+    t_rows = np.zeros((2, omega.size), dtype=int)  # the plants of t_max and t_min
     step_rows = max(1, 400_000 // max(1, omega.size))
     keys = spec_keys(specs)
     curve_rows = []
@@ -456,6 +458,12 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
             if sp.kind == "margins":
                 margin_parts[sp.name].append(_chunk_margins(problem, sp, g, values[start:stop],
                                                             omega, resp, n_jobs))
+        finite = ~np.isnan(mags["T"])
+        hi = np.argmax(np.where(finite, mags["T"], -np.inf), axis=0)
+        lo = np.argmin(np.where(finite, mags["T"], np.inf), axis=0)
+        cols = np.arange(omega.size)
+        t_rows[0] = np.where(mags["T"][hi, cols] > t_max, hi + start, t_rows[0])
+        t_rows[1] = np.where(mags["T"][lo, cols] < t_min, lo + start, t_rows[1])
         t_max = np.fmax(t_max, mags["T"].max(axis=0))
         t_min = np.fmin(t_min, mags["T"].min(axis=0))
         local_keep = keep[(keep >= start) & (keep < stop)] - start
@@ -513,7 +521,7 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
         j = int(np.argmax(exc))
         spread = {"family_db": fam, "allowed_db": allowed, "worst_db": float(exc[j]),
                   "at_frequency": float(omega[j]) if np.any(active) else math.nan,
-                  "t_max": t_max, "t_min": t_min}
+                  "t_max": t_max, "t_min": t_min, "t_rows": t_rows}
 
     unstable = np.flatnonzero(~(max_real < 0.0))
     step = None

@@ -772,3 +772,45 @@ def test_a_start_far_above_the_reference_is_given_up_and_goes_on_when_none_is_fe
     assert all(st != "User_Requested_Stop" for st, _ in passes[1][1]), passes
     best = min(c.log10_khf for c in given_up if c.feasible)
     assert abs(best - best_free) < 1e-3, (best, best_free)
+
+
+def test_polish_screen_failure_is_real_and_a_pass_goes_on_to_the_dense_check():
+    """The polish's screen (the plants where the last dense check was worst) judges
+    a round that still fails: its failure must be a real one (reference: |T| of
+    that plant at that frequency through python-control, plant by plant), and a
+    design that holds on the screen gets the whole dense check, box search
+    included."""
+    import control
+
+    from qftsynth.synth import _failures, _polish_check, _screen_rows
+    from qftsynth.verify import verification_samples
+
+    p = qs.load_spec(EXAMPLES / "toolbox_1.toml")
+    h = p.hand_design("manual")
+    good = qs.Design(h.controller, None, name="manual")
+    opts = SynthOptions(n_jobs=1)
+    state: dict = {}
+    full, screened = _polish_check(p, good, state, opts, False)
+    assert not screened and full.box is not None
+    assert full.n_plants == qs.verify(p, good, time_domain=False, box_search=False).n_plants
+    rows = state["screen"]
+    assert rows is not None and 0 < rows.shape[0] <= 0.25 * full.n_plants
+    assert np.array_equal(rows, _screen_rows(full))
+    # the manual's stability peak is near 66 rad/s: 2 dB more gain breaks it
+    loud = qs.ZPK(h.controller.gain * 10 ** (2 / 20), h.controller.zeros, h.controller.poles)
+    bad = qs.Design(loud, None, name="louder")
+    quick, screened = _polish_check(p, bad, state, opts, False)
+    assert screened and quick.n_plants <= rows.shape[0] + 1
+    fails = _failures(p, quick, tol=0.0)
+    assert fails
+    c = quick.check("stability")
+    assert c.worst_excess_db > 0
+    row = np.array([c.at_parameters[k] for k in p.plant.names])
+    assert np.any(np.all(np.isclose(verification_samples(p)[0], row[None, :]), axis=1))
+    k, a, b = row
+    loop = control.tf([k], [1, a + b, a * b]) * bad.controller
+    t = abs(control.feedback(loop, 1)(1j * c.at_frequency))
+    assert 20 * np.log10(t / 1.2) == pytest.approx(c.worst_excess_db, abs=1e-6)
+    # the held design again: the screen holds, so the dense check is run
+    again, screened = _polish_check(p, good, state, opts, False)
+    assert not screened and again.n_plants == full.n_plants

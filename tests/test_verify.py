@@ -133,6 +133,28 @@ def test_tracking_without_prefilter_uses_unit_prefilter_and_reports_spread():
     assert r.check("tracking").worst_excess_db > 0.5
 
 
+def test_spread_extreme_plants_are_the_rows_of_t_max_and_t_min():
+    # brute force: |T| of every plant at every frequency, one plant at a time through
+    # python-control, and its argmax/argmin over the plants
+    p = qs.load_spec(EXAMPLES / "toolbox_2.toml")
+    h = p.hand_design("manual")
+    values = verification_samples(p)[0][::40]
+    w = np.logspace(-1, 3, 25)
+    d = qs.Design(h.controller, None, name="G only")
+    r = qs.verify(p, d, omega=w, values=values, time_domain=False)
+    g = d.controller
+    mags = []
+    for row in r.parameters:
+        num, den = p.plant.polynomials(row[None, :])
+        loop = control.tf(num[0], den[0]) * g
+        mags.append(np.abs(control.feedback(loop, 1).frequency_response(w).complex.ravel()))
+    mags = np.array(mags)
+    rows = r.spread["t_rows"]
+    assert np.allclose(mags[rows[0], np.arange(w.size)], mags.max(axis=0), rtol=1e-9)
+    assert np.allclose(mags[rows[1], np.arange(w.size)], mags.min(axis=0), rtol=1e-9)
+    assert np.allclose(r.spread["t_max"], mags.max(axis=0), rtol=1e-9)
+
+
 def test_certified_requires_family_stability():
     """A loop that meets the magnitude specs but has an unstable closed loop is not certified."""
     plant = qs.ExpressionPlant(["1"], ["1", "-1"], [])  # 1/(s-1)
