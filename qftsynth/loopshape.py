@@ -611,7 +611,7 @@ def _build_solver(data: _NLPData):
     opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
             "ipopt.max_iter": data.max_iter, "ipopt.tol": 1e-7,
             "ipopt.acceptable_tol": 1e-5,
-            "ipopt.mu_strategy": "adaptive",
+            "ipopt.mu_strategy": "adaptive", "ipopt.mu_max": 1e-2,
             # quasi-Newton: building casadi's exact Hessian of the B-spline fields
             # was most of the solver's build (the solve itself is fast); the
             # examples reached the same optima (one-off runs, docs/synthesis.md)

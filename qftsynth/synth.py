@@ -1066,20 +1066,44 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
                 "frequencies")
             break
         say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
-        if opts.polish and not handed_over and not g_report.n_unstable and \
-                max(f[1] for f in failures) <= opts.polish_handover_db:
+        start = (best, g_report) if _small_excess(g_report, failures, opts) else None
+        if start is None and opts.polish and not handed_over:
+            # the best start is no optimum of the problem (its loop breaks far between
+            # the design frequencies, or destabilizes plants of the family): the next
+            # distinct feasible start may be a near one (toolbox_1 with a capped
+            # barrier: 108.47 dB with 1,311 unstable loops, then 110.41 dB at +4.7 dB)
+            nxt = next((c for c in feas[1:] if best.log10_khf + _DISTINCT < c.log10_khf
+                        <= best.log10_khf + _NEXT_DB / 20.0), None)
+            if nxt is not None:
+                t0 = time.perf_counter()
+                rep2 = verify(problem, Design(nxt.zpk, None, problem=problem.name,
+                                              name="synth"),
+                              time_domain=False, n_jobs=opts.n_jobs, box_search=False)
+                timings["verification"] += time.perf_counter() - t0
+                fail2 = _failures(problem, rep2)
+                say(f"  the next start, {20 * nxt.log10_khf:.2f} dB: " +
+                    ("certified" if not fail2 else
+                     "fails: " + "; ".join(_describe_failure(*f) for f in fail2)))
+                if _rank(fail2, nxt) < _rank(ranked[2], ranked[0]):
+                    ranked = (nxt, rep2, fail2)
+                if not fail2:
+                    break
+                if _small_excess(rep2, fail2, opts):
+                    start = (nxt, rep2)
+        if start is not None and opts.polish and not handed_over:
             # close enough: the polish on the sampled loops refines from here (its
             # own rounds add the failing frequencies) faster than more bound rounds
             handed_over = True
             say("  small excess only: polishing from this G")
             t0 = time.perf_counter()
-            out.early = _polish_on_samples(problem, structure, best,
-                                           Design(best.zpk, None, problem=problem.name),
+            cand, cand_report = start
+            out.early = _polish_on_samples(problem, structure, cand,
+                                           Design(cand.zpk, None, problem=problem.name),
                                            False, tpl, unstable_rows, opts, budget, say,
-                                           report=g_report)
+                                           report=cand_report)
             timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - t0
             if out.early is not None:
-                ranked = (best, out.early[1], [])
+                ranked = (cand, out.early[1], [])
                 break
             say("  the polish did not certify: back to the bounds stage")
         # refine: frequencies, plants, stability constraints
@@ -1149,11 +1173,22 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
 
 # fresh global stages when the refined bounds cut off every warm start
 _RESCREENS = 2
+# a round whose best start fails by more than the polish takes checks its next
+# distinct start (more than _DISTINCT [log10] above it, within _NEXT_DB [dB])
+_DISTINCT = 0.0005
+_NEXT_DB = 3.0
 # when no start meets the bounds, they are computed again on this many times the phases
 _FINER_PHASES = 4
 _FINER_MARGIN_DB = 0.005
 # a global-stage seed this much cheaper than every NLP result [dB] joins the candidates
 _SEED_LEAD_DB = 1.0
+
+
+def _small_excess(report: Report, failures: list, opts: SynthOptions) -> bool:
+    """A dense check that fails by little enough for the polish to take over: no
+    unstable closed loop, every excess within ``opts.polish_handover_db``."""
+    return opts.polish and not report.n_unstable and \
+        max(f[1] for f in failures) <= opts.polish_handover_db
 
 
 def _hand_starts(problem: Problem, structure: ControllerStructure, signs: list[int]

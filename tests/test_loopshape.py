@@ -814,3 +814,34 @@ def test_polish_screen_failure_is_real_and_a_pass_goes_on_to_the_dense_check():
     # the held design again: the screen holds, so the dense check is run
     again, screened = _polish_check(p, good, state, opts, False)
     assert not screened and again.n_plants == full.n_plants
+
+
+def test_the_nlp_from_the_global_seeds_stays_in_their_basins():
+    """Each global-stage seed meets the bounds with a stabilizing gain: the NLP from
+    it must end feasible, within 1 dB of where it started (reference: the seed's own
+    khf from the global stage's exact cost; the NLP's smoothed fields are a little
+    more conservative than the exact bounds). With IPOPT's adaptive barrier uncapped,
+    toolbox_2's three best seeds (97.30 dB) left for 155-195 dB and ended
+    infeasible: the barrier pushed the loop far above its bounds, into more gain."""
+    from qftsynth.loopshape import LoopShapeOptions, shape_loop
+    from qftsynth.synth import _global, _prepare, _roll_off
+
+    prob = qs.load_spec(EXAMPLES / "toolbox_2.toml")
+    opts = SynthOptions(n_jobs=1)
+    prep = _prepare(prob, opts, {}, lambda s: None)
+    structure = prep.structures[0]
+    bnd = _roll_off(prep.bounds, prob, structure, prep.signs)
+    seeds = _global(prob, structure, prep.signs, bnd, opts, lambda s: None).seeds[:3]
+    assert len(seeds) == 3
+    fields = bound_fields(bnd, phase_step_deg=opts.field_phase_step_deg, dilation_deg=0.0)
+    stab = [_stability_poly(prob, prob.plant.nominal_values(), structure)]
+    out = shape_loop(structure, prep.signs, fields, bnd.nominal_response, stab,
+                     LoopShapeOptions(margin_db=opts.margin_db, n_starts=0, seed=opts.seed,
+                                      n_jobs=1, hops=0),
+                     warm=[(s.sign, s.x) for s in seeds],
+                     w_range=(prob.design_omega.min(), prob.design_omega.max()),
+                     root_range=prob.root_range)
+    assert len(out) == 3
+    for seed, c in zip(seeds, sorted(out, key=lambda c: c.start), strict=True):
+        assert c.feasible, (c.status, 20 * c.log10_khf)
+        assert c.log10_khf <= seed.log10_khf + 0.05, (20 * c.log10_khf, 20 * seed.log10_khf)
