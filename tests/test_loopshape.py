@@ -845,3 +845,20 @@ def test_the_nlp_from_the_global_seeds_stays_in_their_basins():
     for seed, c in zip(seeds, sorted(out, key=lambda c: c.start), strict=True):
         assert c.feasible, (c.status, 20 * c.log10_khf)
         assert c.log10_khf <= seed.log10_khf + 0.05, (20 * c.log10_khf, 20 * seed.log10_khf)
+
+
+def test_a_best_start_that_destabilizes_the_family_hands_the_next_one_to_the_polish():
+    """toolbox_1's best NLP start (108.47 dB) leaves 1,311 loops of the verification
+    set unstable; the next distinct start (110.41 dB, +4.7 dB at 213.6 rad/s) is
+    near enough for the polish, which certifies in the first bound round at 111.23
+    dB as before the rule (the synthesizer's khf for toolbox_1 since the global
+    stage, docs/synthesis.md; the QFT Toolbox manual's own design: 114.82 dB)."""
+    lines: list[str] = []
+    res = run_synthesis(qs.load_spec(EXAMPLES / "toolbox_1.toml"),
+                        options=SynthOptions(n_jobs=1), progress=lines.append)
+    text = "\n".join(lines)
+    assert res.certified, text
+    assert 20 * np.log10(abs(res.design.controller_zpk.gain)) < 111.24, text
+    assert "closed loops of the verification set are unstable" in text, text
+    assert "the next start" in text and "small excess only" in text, text
+    assert not any(line.startswith("round 1:") for line in lines), text
