@@ -506,12 +506,15 @@ def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: fl
     return routh
 
 
-# MUMPS (IPOPT's linear solver) settings for the polish. Its KKT systems have a few
-# dense columns (G's parameters touch every sampled point), which QAMD ordering (6)
-# handles; IPOPT's default workspace of 10x MUMPS's own estimate (1000 %) is
-# allocated at every factorization (MUMPS enlarges a short one itself).
-# python benchmarks/bench_polish.py: toolbox_1, 16,787 points, 4.76 s -> 2.03 s.
-_MUMPS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 50}
+# MUMPS (IPOPT's linear solver) settings for the polish. IPOPT's default workspace
+# of 10x MUMPS's own estimate (1000 %) is allocated at every factorization (MUMPS
+# enlarges a short one itself): python benchmarks/bench_polish.py, toolbox_1,
+# 16,787 points, 4.76 s -> 2.03 s. Ordering: AMD (0). QAMD (6) was chosen when G's
+# parameters were dense columns across every row; with G's response lifted to
+# per-frequency variables a row touches a few columns, and AMD factorizes the
+# same systems in half the time on some rounds (toolbox_2's last two, 0.57 ->
+# 0.29 s, the same iterates; docs/synthesis.md, Speed).
+_MUMPS = {"ipopt.mumps_pivot_order": 0, "ipopt.mumps_mem_percent": 50}
 
 
 # A start whose objective (log10 khf plus the slacks' penalty) is still more than

@@ -60,7 +60,7 @@ from .steptargets import derive_tracking_models
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
 from .tf import ZPK
-from .verify import Report, verify, with_step_responses
+from .verify import Report, verify, with_prefilter, with_step_responses
 from .worstcase import box_notes, search_box
 
 __all__ = ["SynthOptions", "Synthesis", "synthesize", "run_synthesis", "design_frequencies"]
@@ -1435,8 +1435,9 @@ def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOpt
     timings["prefilter"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     design = Design(g, f, problem=problem.name, name="synth")
-    report = verify(problem, design, time_domain=False, n_jobs=opts.n_jobs,
-                    box_search=False)
+    # (G's own check, F = 1, gives G with F at once: F enters tracking alone)
+    report = (best_overall is not None and with_prefilter(problem, design, best_overall[1])) \
+        or verify(problem, design, time_domain=False, n_jobs=opts.n_jobs, box_search=False)
     if f_fit is not None:
         design, report, f_fit = _refit_between_fit_points(problem, design, report, f_fit,
                                                           best_overall[1], opts, say)
@@ -1461,8 +1462,8 @@ def _refit_between_fit_points(problem: Problem, design: Design, report: Report,
                         g_report.spread["t_min"], f_fit.structure, n_points=10_000,
                         seed=opts.seed)
     again = Design(design.controller_zpk, fit.zpk, problem=problem.name, name="synth")
-    rep = verify(problem, again, time_domain=False, n_jobs=opts.n_jobs,
-                 box_search=False)
+    rep = with_prefilter(problem, again, g_report) or \
+        verify(problem, again, time_domain=False, n_jobs=opts.n_jobs, box_search=False)
     if (rep.certified, -rep.check(problem.tracking_spec.name).worst_excess_db) > \
             (report.certified, -check.worst_excess_db):
         return again, rep, replace(fit, tried=f_fit.tried)
@@ -1519,8 +1520,8 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         f = f_fit.zpk
     cand = Design(pol.zpk, f, problem=problem.name, name="synth")
     # (without a prefilter the design is the polished G, which g_rep checked)
-    rep = g_rep if f is None else verify(problem, cand, time_domain=False,
-                                         n_jobs=opts.n_jobs, box_search=False)
+    rep = g_rep if f is None else with_prefilter(problem, cand, g_rep) or \
+        verify(problem, cand, time_domain=False, n_jobs=opts.n_jobs, box_search=False)
     if f_fit is not None and not rep.n_unstable:
         cand, rep, f_fit = _refit_between_fit_points(problem, cand, rep, f_fit, g_rep, opts,
                                                      say)

@@ -179,6 +179,10 @@ class Report:
     """One row per step target of a tracking spec (overshoot, settling time,
     rise time) over the family's step responses; part of ``certified``."""
     nyquist: NyquistVerdict | None = None
+    grid_slowest: float | None = None
+    """On the default check grid: the slowest closed-loop pole or root of G, F or a
+    spec bound [rad/s], which sets how far below the grid a band reaching towards
+    DC is checked (None off the default grid, or with nothing slower)."""
 
     @property
     def certified_on_samples(self) -> bool:
@@ -398,7 +402,7 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     notes: list[str] = []
     if problem.has_tracking and f is None:
         f = ZPK.constant(1.0)
-        notes.append("no prefilter given: tracking checked with F = 1")
+        notes.append(NO_PREFILTER)
     if not g.is_proper:
         notes.append(f"controller is improper ({-g.relative_degree} more zeros than poles): "
                      "its control effort for a step is not bounded (an impulse at t = 0)")
@@ -418,8 +422,9 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
             omega = np.union1d(omega, extra)
             notes.append(f"{extra.size} frequencies above the check grid added at lightly "
                          "damped closed-loop poles (their resonance peaks)")
+    slowest = _slowest(problem, g, f, cl_poles) if default_grid else None
     if default_grid:
-        low = _slow_frequencies(problem, g, f, cl_poles, omega.min())
+        low = _slow_frequencies(problem, slowest, omega.min())
         if low.size:
             omega = np.union1d(omega, low)
             notes.append(f"{low.size} frequencies below the check grid added, down to "
@@ -540,7 +545,8 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
                     n_unstable=int(unstable.size), unstable_indices=unstable,
                     max_pole_real=max_real, spread=spread, envelopes=envelopes,
                     curves={"indices": np.asarray(curve_rows), **curves}, step=step,
-                    notes=tuple(notes), step_checks=step_checks, nyquist=verdict)
+                    notes=tuple(notes), step_checks=step_checks, nyquist=verdict,
+                    grid_slowest=slowest)
     if box_search and measured:
         return replace(report, notes=report.notes + (
             "box search skipped: a measured family has no parameter box (its plants are "
@@ -679,43 +685,99 @@ def with_step_responses(problem: Problem, design: Design, report: Report, *,
                    certified=report.certified and all(c.passed for c in checks))
 
 
+def with_prefilter(problem: Problem, design: Design, report: Report) -> Report | None:
+    """``verify(problem, design, time_domain=False, box_search=False)`` on ``report``'s
+    plants, from ``report``: that check of ``design``'s controller alone (no
+    prefilter, so tracking with F = 1, on the default grid; its box search, if it
+    ran one, is left out), without evaluating the plants again.
+
+    F enters only the tracking spec, as |F(jω)|·|T_i(jω)|: at each frequency the
+    worst plant is the one of the largest |T| (against the upper bound) or of the
+    smallest (the lower), both in ``report.spread``, and every other check, the
+    closed-loop poles and the spread are F's alone. The figures are those
+    :func:`verify` computes, to the last bit (the same products of the same
+    numbers; tested against it). None, for :func:`verify` to do instead, when F
+    would change the check grid (a root of F slower than every closed-loop pole and
+    root of G and the bounds), when |F(jω)| is 0 or not finite at a check
+    frequency, or when ``report`` is not such a check."""
+    f = design.prefilter_zpk
+    tracking = problem.tracking_spec
+    if f is None or tracking is None or report.spread is None or report.step is not None \
+            or NO_PREFILTER not in report.notes or report.grid_slowest is None \
+            or report.nyquist is not None or problem.digital is not None \
+            or design.sampling_period is not None:
+        return None
+    slowest = _slowest(problem, design.controller_zpk, f, None)
+    if slowest is not None and slowest < report.grid_slowest:
+        return None
+    omega = report.omega
+    af = np.abs(f.freqresp(omega))
+    if not np.all(np.isfinite(af) & (af > 0)):
+        return None
+    t_max, t_min, t_rows = (report.spread[k] for k in ("t_max", "t_min", "t_rows"))
+    active = tracking.active(omega)
+    tol = problem.verification.tolerance_db
+    checks = []
+    for c in report.checks:
+        if c.kind != "tracking":
+            checks.append(c)
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hi = (t_max * af) / tracking.upper_mag(omega)
+            lo = tracking.lower_mag(omega) / (t_min * af)
+            ratio = np.where(np.isnan(np.fmax(hi, lo)), np.inf, np.fmax(hi, lo))
+            val = 20.0 * np.log10(ratio)
+        # where a plant's |T| is undefined or infinite the check is +inf whatever F
+        # is, at that plant (verify's first such plant, kept from report)
+        undefined = np.isinf(c.excess_by_frequency) & (c.excess_by_frequency > 0)
+        exc = np.where(active, np.where(undefined, np.inf, val), -np.inf)
+        idx = np.where(undefined, c.worst_plant_by_frequency,
+                       np.where(hi >= lo, t_rows[0], t_rows[1]))
+        idx = np.where(active, idx, 0)  # (verify's row outside the band)
+        j = int(np.argmax(exc))
+        w_db = float(exc[j])
+        params = {k: float(v) for k, v in zip(problem.plant.names, report.parameters[idx[j]],
+                                               strict=True)}
+        checks.append(replace(c, passed=bool(w_db <= tol) and not math.isnan(w_db),
+                              worst_excess_db=w_db, at_frequency=float(omega[j]),
+                              at_parameters=params,
+                              excess_by_frequency=exc, worst_plant_by_frequency=idx))
+    envelopes = dict(report.envelopes)
+    curves = dict(report.curves)
+    for sp in problem.specs:
+        if sp.kind == "tracking":
+            envelopes[sp.name] = {**envelopes[sp.name], "max": t_max * af, "min": t_min * af}
+            curves[sp.name] = report.curves[sp.name] * af[None, :]
+    certified = all(c.passed for c in checks) and report.n_unstable == 0
+    notes = report.notes
+    if report.box is not None:  # (verify appends the box search's notes last)
+        notes = notes[:len(notes) - len(box_notes(report.box))]
+    return replace(report, design=design.name, checks=tuple(checks), envelopes=envelopes,
+                   curves=curves, certified=certified, box=None,
+                   notes=tuple(n for n in notes if n != NO_PREFILTER))
+
+
 def _resonance_frequencies(poles: list, omega_max: float, zeta_max: float = 0.7,
                            limit: int = 200) -> np.ndarray:
     """Frequencies above ``omega_max`` where a closed loop may peak: |p| and Im p of
     every stable pole with damping below ``zeta_max`` (at most ``limit``, log-spread),
     each with neighbours ±2 %. The check grid ends a decade beyond the design
     frequencies; a loop crossing over beyond it would otherwise hide its peak."""
-    found = []
-    for r in poles:
-        r = r[(r.imag > 0) & (r.real < 0)]
-        if r.size:
-            zeta = -r.real / np.abs(r)
-            r = r[zeta < zeta_max]
-            found.append(np.concatenate([np.abs(r), r.imag]))
-    if not found:
+    if not len(poles):
         return np.zeros(0)
-    w = np.unique(np.concatenate(found))
+    r = np.concatenate([np.asarray(p, complex).ravel() for p in poles])
+    r = r[(r.imag > 0) & (r.real < 0)]
+    r = r[-r.real / np.abs(r) < zeta_max]
+    w = np.unique(np.concatenate([np.abs(r), r.imag]))
     w = w[w > omega_max]
     if w.size > limit:
         w = w[np.round(np.linspace(0, w.size - 1, limit)).astype(int)]
     return np.unique(np.concatenate([w * 0.98, w, w * 1.02])) if w.size else w
 
 
-def _slow_frequencies(problem: Problem, g: ZPK, f: ZPK | None, poles: list | None,
-                      omega_min: float, per_decade: int = 40, decades: float = 2.0,
-                      reach: float = 1e-6) -> np.ndarray:
-    """Frequencies below ``omega_min`` for the specs whose band starts below it.
-
-    The check grid starts a decade below the design frequencies, but a band such as
-    [0, 1000] also covers everything beneath. Below the slowest dynamics of the
-    closed loops, of G and F and of the spec bounds every response is flat, so
-    checking down to ``decades`` below the slowest of them covers DC. A controller
-    dipole near s = 0 (a slow closed-loop pole) would otherwise hide a steady-state
-    error there. The extension never reaches below ``reach``·``omega_min``.
-    """
-    band_lo = min((sp.band[0] for sp in problem.specs), default=omega_min)
-    if band_lo >= omega_min:
-        return np.zeros(0)
+def _slowest(problem: Problem, g: ZPK, f: ZPK | None, poles: list | None) -> float | None:
+    """The smallest nonzero magnitude among the closed-loop poles, the roots of G and
+    F and of the spec bounds [rad/s] (None when there is none)."""
     roots = [g.zeros, g.poles]
     if f is not None:
         roots += [f.zeros, f.poles]
@@ -727,7 +789,27 @@ def _slow_frequencies(problem: Problem, g: ZPK, f: ZPK | None, poles: list | Non
         roots += list(poles)
     mags = np.abs(np.concatenate([np.asarray(r, dtype=complex).ravel() for r in roots]))
     mags = mags[mags > 0]
-    slowest = float(mags.min()) if mags.size else omega_min
+    return float(mags.min()) if mags.size else None
+
+
+def _slow_frequencies(problem: Problem, slowest: float | None, omega_min: float,
+                      per_decade: int = 40, decades: float = 2.0, reach: float = 1e-6
+                      ) -> np.ndarray:
+    """Frequencies below ``omega_min`` for the specs whose band starts below it.
+
+    The check grid starts a decade below the design frequencies, but a band such as
+    [0, 1000] also covers everything beneath. Below the slowest dynamics of the
+    closed loops, of G and F and of the spec bounds (``slowest``, :func:`_slowest`)
+    every response is flat, so checking down to ``decades`` below the slowest of
+    them covers DC. A controller dipole near s = 0 (a slow closed-loop pole) would
+    otherwise hide a steady-state error there. The extension never reaches below
+    ``reach``·``omega_min``.
+    """
+    band_lo = min((sp.band[0] for sp in problem.specs), default=omega_min)
+    if band_lo >= omega_min:
+        return np.zeros(0)
+    if slowest is None:
+        slowest = omega_min
     end = max(slowest * 10.0 ** -decades, omega_min * reach, band_lo)
     if end >= omega_min / 1.0001:
         return np.zeros(0)
@@ -735,6 +817,7 @@ def _slow_frequencies(problem: Problem, g: ZPK, f: ZPK | None, poles: list | Non
     return np.logspace(np.log10(end), np.log10(omega_min), n, endpoint=False)
 
 
+NO_PREFILTER = "no prefilter given: tracking checked with F = 1"
 STEP_TARGETS_SKIPPED = ("step targets not checked (verified without time-domain responses): "
                         "'certified' covers the frequency-domain specs only")
 

@@ -258,3 +258,54 @@ def test_step_responses_added_later_equal_the_full_check():
         a, b = getattr(full.step, f.name), getattr(later.step, f.name)
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f.name)
     assert later.certified == full.certified
+
+
+def _assert_same(a, b, path="report"):
+    """Field by field, arrays bit for bit."""
+    import dataclasses
+
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _assert_same(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, np.ndarray):
+        assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), path
+    elif isinstance(a, tuple) and a and dataclasses.is_dataclass(a[0]):
+        assert len(a) == len(b), path
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same(x, y, f"{path}[{k}]")
+    elif dataclasses.is_dataclass(a):
+        for f in dataclasses.fields(a):
+            _assert_same(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+    else:
+        assert a == b or (a != a and b != b), (path, a, b)
+
+
+def test_a_prefilter_added_to_g_s_report_equals_the_full_check():
+    """with_prefilter: G's check with F = 1 (its box search included) and then F is
+    the report verify computes for G with F, field by field and bit for bit; an F
+    that would move the check grid's low end is left to verify."""
+    from qftsynth.verify import with_prefilter
+
+    problem = qs.load_spec(EXAMPLES / "toolbox_2.toml")
+    design = _hand(problem, "manual")
+    g_only = qs.Design(design.controller_zpk, None, problem=problem.name, name="manual")
+    g_rep = qs.verify(problem, g_only, time_domain=False)
+    assert g_rep.box is not None
+    full = qs.verify(problem, design, time_domain=False, box_search=False)
+    derived = with_prefilter(problem, design, g_rep)
+    assert derived is not None
+    _assert_same(derived, full)
+    # this F fails tracking by more than 0.5 dB with F = 1 and holds with the manual's F
+    assert g_rep.check("tracking").worst_excess_db > 0.5
+    assert derived.check("tracking").worst_excess_db < 1e-3
+    # a prefilter pole slower than every closed-loop pole and root of G and the bounds
+    slow = qs.Design(design.controller_zpk, qs.ZPK(1e-4, [], [-1e-4]), name="slow")
+    assert with_prefilter(problem, slow, g_rep) is None
+    assert qs.verify(problem, slow, time_domain=False, box_search=False).omega.min() < \
+        g_rep.omega.min()
+    notch = qs.Design(design.controller_zpk, qs.ZPK(1.0 / 25.0, [5j, -5j], [-5.0, -5.0]),
+                      name="notch")
+    _assert_same(with_prefilter(problem, notch, g_rep),
+                 qs.verify(problem, notch, time_domain=False, box_search=False))
+    assert with_prefilter(problem, design, full) is None  # (full has F already)
