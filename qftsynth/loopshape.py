@@ -1042,21 +1042,36 @@ def _general_db(ca, terms: tuple[np.ndarray, ...], rows: np.ndarray, cols: np.nd
     return 10.0 * ca.log10(abs2(a_, b_)) - 10.0 * ca.log10(abs2(c_, d_))
 
 
-def _boundary(resp: np.ndarray) -> np.ndarray:
-    """:func:`bounds.template_boundary` of one frequency's responses, remembered by
-    their digest: the polish's rounds sample the same frequencies again (15 ms
-    each, a second of a round's setup on toolbox-1's 74 frequencies)."""
+def _boundaries(columns: list[np.ndarray], n_jobs: int = 1) -> list[np.ndarray]:
+    """:func:`bounds.template_boundary` of each frequency's responses, remembered by
+    their digest: the polish's rounds sample the same frequencies again (6 ms each
+    on toolbox-1's 1,000-plant templates, 110 frequencies in its first round). The
+    ones not remembered are computed on ``n_jobs`` joblib workers when there are
+    more than _PARALLEL_BOUNDARIES of them."""
     import hashlib
+
+    from joblib import Parallel, delayed
 
     from .bounds import template_boundary
 
-    key = hashlib.blake2b(np.ascontiguousarray(resp).tobytes(), digest_size=16).digest()
-    got = _BOUNDARY_CACHE.get(key)
-    if got is None:
-        if len(_BOUNDARY_CACHE) > 20000:
-            _BOUNDARY_CACHE.clear()
-        got = _BOUNDARY_CACHE[key] = template_boundary(resp)
-    return got
+    keys = [hashlib.blake2b(np.ascontiguousarray(c).tobytes(), digest_size=16).digest()
+            for c in columns]
+    missing = [k for k, key in enumerate(keys) if key not in _BOUNDARY_CACHE]
+    if len(_BOUNDARY_CACHE) + len(missing) > 20000:
+        _BOUNDARY_CACHE.clear()
+        missing = list(range(len(columns)))
+    if n_jobs != 1 and len(missing) > _PARALLEL_BOUNDARIES:
+        found = Parallel(n_jobs=n_jobs)(delayed(template_boundary)(columns[k])
+                                        for k in missing)
+    else:
+        found = [template_boundary(columns[k]) for k in missing]
+    for k, b in zip(missing, found, strict=True):
+        _BOUNDARY_CACHE[keys[k]] = b
+    return [_BOUNDARY_CACHE[key] for key in keys]
+
+
+# more boundaries to compute than this go to the joblib workers
+_PARALLEL_BOUNDARIES = 16
 
 
 def _rank_in_group(values: np.ndarray, group: np.ndarray) -> np.ndarray:
@@ -1085,8 +1100,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       max_iter: int = 300, max_seconds: float = 600.0,
                       shape_prefilter: tuple | None = None,
                       always: np.ndarray | None = None, prune_db: float = 3.0,
-                      prune_far_db: float = 6.0, boundary_rows: int | None = None
-                      ) -> Polished:
+                      prune_far_db: float = 6.0, boundary_rows: int | None = None,
+                      n_jobs: int = 1) -> Polished:
     """Minimize khf with every spec imposed on the sampled closed loops themselves.
 
     The bounds are an image of the specs on the Nichols chart, discretized in
@@ -1138,6 +1153,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         frequency: the boundary of the grid is then the same from round to round,
         and remembered (a row added to the template changed every frequency's
         boundary, 15 ms each, a second of toolbox-1's polish rounds).
+    n_jobs : int
+        joblib workers for the template boundaries not computed before.
 
     Returns
     -------
@@ -1161,10 +1178,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
     n_rows = templates.response.shape[0]
     later = np.zeros(0, int) if boundary_rows is None else \
         np.arange(min(boundary_rows, n_rows), n_rows)
+    edge = _boundaries([templates.response[:, j] if boundary_rows is None
+                        else templates.response[:boundary_rows, j] for j in range(n_w)], n_jobs)
     for j in range(n_w):
         resp = templates.response[:, j]
-        base = resp if boundary_rows is None else resp[:boundary_rows]
-        idx = np.union1d(np.union1d(_boundary(base), later), [templates.nominal_index])
+        idx = np.union1d(np.union1d(edge[j], later), [templates.nominal_index])
         if always is not None and len(always):
             idx = np.union1d(idx, np.asarray(always, int))
         cols.append(np.full(idx.size, j))

@@ -1643,7 +1643,7 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                                  shape_prefilter=prefilter, always=state.get("always"),
                                  prune_db=opts.polish_prune_db,
                                  prune_far_db=opts.polish_prune_far_db,
-                                 boundary_rows=state.get("n_grid"),
+                                 boundary_rows=state.get("n_grid"), n_jobs=opts.n_jobs,
                                  max_seconds=state["deadline"] - time.perf_counter())
 
     local = False  # re-solve within _LOCAL_STEP of the last solution
