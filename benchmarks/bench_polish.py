@@ -1,17 +1,22 @@
 """One polish solve (``loopshape.polish_on_samples``): IPOPT's default MUMPS settings
-against the polish's (``loopshape._MUMPS``: QAMD ordering, a 50 % workspace), and
+against the polish's (``loopshape._MUMPS``: AMD ordering, a 50 % workspace), and
 every sampled point against only those that can bind (the polish's ``prune_db``
 and ``prune_far_db``), in the same run.
 
     python benchmarks/bench_polish.py [--example toolbox_1] [--plants 10] [--repeat 2]
     python benchmarks/bench_polish.py --synthesis [--example toolbox_1]
+    python benchmarks/bench_polish.py --synthesis --orderings 0 6 [--example SPEC.toml]
 
 ``--synthesis`` instead records every polish program of a synthesis of the
 example (``run_synthesis``, one job) and solves each again twice: by constraint
 generation (the polish's working set, ``loopshape._WORKING_PER_GROUP``) and with
 every kept point in the program at once (``loopshape._WORKING_SHARE = 0``). Both
 must reach the same khf (or the working set a lower one: a solution that holds
-on every point is a local optimum of the whole program too).
+on every point is a local optimum of the whole program too). With ``--orderings``,
+each program is solved again under each MUMPS ordering named (ICNTL(7): 0 AMD,
+2 AMF, 3 SCOTCH, 4 PORD, 5 METIS, 6 QAMD, 7 automatic) instead: the same
+program and start, only the linear solver's elimination order differs.
+``--example`` is an example's name or a spec file's path (a corpus problem).
 
 The program: the example's controller structure, started from its hand design
 (same structure), with every spec imposed on the template-boundary plants of a
@@ -41,9 +46,9 @@ from qftsynth.synth import SynthOptions, _stability_poly, design_frequencies
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def synthesis_programs(problem) -> int:
+def synthesis_programs(problem, orderings: list[int] | None = None) -> int:
     """The polish programs of one synthesis, by constraint generation and on every
-    point."""
+    point, or under each MUMPS ordering of ``orderings``."""
     import qftsynth.synth as synth
 
     calls = []
@@ -61,13 +66,17 @@ def synthesis_programs(problem) -> int:
     print(f"{problem.name}: {len(calls)} polish programs in its synthesis")
     print(f"{'call':>4} {'points':>7} {'setting':22} {'working':>8} {'status':>18} "
           f"{'iter':>5} {'khf dB':>10} {'s':>7}")
-    share = ls._WORKING_SHARE
-    totals = [0.0, 0.0]
+    share, mumps = ls._WORKING_SHARE, dict(ls._MUMPS)
+    if orderings:
+        settings = [(f"MUMPS ordering {o}", share, {**mumps, "ipopt.mumps_pivot_order": o})
+                    for o in orderings]
+    else:
+        settings = [("constraint generation", share, mumps), ("every point", 0.0, mumps)]
+    totals = [0.0] * len(settings)
     for k, (a, kw) in enumerate(calls):
         kw["max_seconds"] = 600.0
-        for j, (label, value) in enumerate((("constraint generation", share),
-                                            ("every point", 0.0))):
-            ls._WORKING_SHARE = value
+        for j, (label, value, solver) in enumerate(settings):
+            ls._WORKING_SHARE, ls._MUMPS = value, solver
             t0 = time.perf_counter()
             pol = ls.polish_on_samples(*a, **kw)
             dt = time.perf_counter() - t0
@@ -75,9 +84,10 @@ def synthesis_programs(problem) -> int:
             print(f"{k:4d} {pol.n_points:7d} {label:22} {pol.n_working:8d} "
                   f"{pol.status[:18]:>18} {pol.iterations:5d} {20 * pol.log10_khf:10.4f} "
                   f"{dt:7.2f}", flush=True)
-    ls._WORKING_SHARE = share
-    print(f"total: constraint generation {totals[0]:.1f} s, every point {totals[1]:.1f} s, "
-          f"ratio {totals[1] / max(totals[0], 1e-9):.1f}")
+    ls._WORKING_SHARE, ls._MUMPS = share, mumps
+    print("total: " + ", ".join(f"{label} {t:.1f} s" for (label, _, _), t in
+                                zip(settings, totals, strict=True))
+          + f"; ratio {totals[1] / max(totals[0], 1e-9):.2f} (second / first)")
     return 0
 
 
@@ -89,11 +99,15 @@ def main() -> int:
     ap.add_argument("--synthesis", action="store_true",
                     help="the polish programs of a synthesis, with and without "
                          "constraint generation")
+    ap.add_argument("--orderings", nargs="*", type=int, default=None,
+                    help="with --synthesis: MUMPS orderings (ICNTL(7)) to compare instead")
     args = ap.parse_args()
     print("command: python benchmarks/bench_polish.py " + " ".join(sys.argv[1:]))
-    problem = qs.load_spec(ROOT / "examples" / f"{args.example}.toml")
+    spec = Path(args.example) if args.example.endswith(".toml") else \
+        ROOT / "examples" / f"{args.example}.toml"
+    problem = qs.load_spec(spec)
     if args.synthesis:
-        return synthesis_programs(problem)
+        return synthesis_programs(problem, args.orderings)
     hand = next(h for h in problem.hand_designs)
     structure = problem.controller
     sign = 1 if hand.controller.gain > 0 else -1
@@ -115,7 +129,7 @@ def main() -> int:
     tuned = dict(ls._MUMPS)
     prune = (SynthOptions().polish_prune_db, SynthOptions().polish_prune_far_db)
     settings = (("IPOPT's MUMPS defaults, every point", {}, (np.inf, np.inf)),
-                ("polish MUMPS (QAMD, 50 % workspace), every point", tuned, (np.inf, np.inf)),
+                ("polish MUMPS (AMD, 50 % workspace), every point", tuned, (np.inf, np.inf)),
                 ("polish MUMPS, points that can bind", tuned, prune))
     best = []
     for label, mumps, (near, far) in settings:
