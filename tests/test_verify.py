@@ -309,3 +309,36 @@ def test_a_prefilter_added_to_g_s_report_equals_the_full_check():
     _assert_same(with_prefilter(problem, notch, g_rep),
                  qs.verify(problem, notch, time_domain=False, box_search=False))
     assert with_prefilter(problem, design, full) is None  # (full has F already)
+
+
+def test_resonance_frequencies_equal_a_plain_loop_over_the_plants():
+    """The lightly damped closed-loop poles above the grid, one array operation
+    over every plant's poles, against the obvious loop (plant by plant, pole by
+    pole) on random pole sets with stable, unstable, real and complex poles."""
+    from qftsynth.verify import _resonance_frequencies
+
+    def plain(poles, omega_max, zeta_max=0.7, limit=200):
+        found = set()
+        for row in poles:
+            for p in row:
+                if p.imag > 0 and p.real < 0 and -p.real / abs(p) < zeta_max:
+                    found.update(w for w in (abs(p), p.imag) if w > omega_max)
+        w = np.array(sorted(found))
+        if w.size > limit:
+            w = w[np.round(np.linspace(0, w.size - 1, limit)).astype(int)]
+        return np.unique(np.concatenate([w * 0.98, w, w * 1.02])) if w.size else w
+
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        poles = []
+        for _ in range(int(rng.integers(0, 40))):
+            k = int(rng.integers(0, 4))
+            r = rng.normal(size=k) * 10 ** rng.uniform(0, 3, k) + \
+                1j * np.abs(rng.normal(size=k)) * 10 ** rng.uniform(0, 3, k)
+            poles.append(np.concatenate([r, r.conj(), -rng.uniform(0, 5, int(rng.integers(0, 2)))
+                                         + 0j]))
+        limit = 200 if trial % 2 else 5
+        got = _resonance_frequencies(poles, 10.0, limit=limit)
+        want = plain(poles, 10.0, limit=limit)
+        assert got.shape == want.shape  # (|p| in numpy and in Python differ by an ulp)
+        np.testing.assert_allclose(got, want, rtol=1e-14)
