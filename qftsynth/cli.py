@@ -189,6 +189,7 @@ def _synth(args: argparse.Namespace) -> int:
         print(f"time limit ({args.time_limit:g} s) reached; cut short: "
               + ", ".join(result.design.extra["cut_short"]))
     print("CERTIFIED" if report.certified else "NOT CERTIFIED")
+    _progress(f"writing design.json, report.md and the figures to {out}/ …")
     paths = write_synthesis_report(out, problem, result)
     _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
     return 0 if report.certified else 1

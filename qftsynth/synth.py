@@ -636,6 +636,8 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
     structure = result.structure
     signs, _ = controller_signs(problem, structure)
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
+    say("closest controller: screening the root box on the bounds relaxed by 1, 2, 4 … dB "
+        "(bisected to 0.05 dB) for the least relaxation that admits one …")
     got = least_relaxation(structure, signs, result.bounds, plant, problem.root_range,
                            GlobalOptions(n_points=opts.global_points, n_seeds=1,
                                          seed=opts.seed),
@@ -666,6 +668,8 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
                                                   timings, say)
     report = _certify(problem, design, report, opts, timings, say)
     if opts.step_responses:
+        if problem.tracking_spec is not None:
+            say(f"step responses of the {report.n_plants} verified closed loops …")
         report = with_step_responses(problem, design, report)
     misses = [f"{c.spec} by {c.worst_excess_db:+.3f} dB at ω = {c.at_frequency:.4g} rad/s"
               for c in report.checks if not c.passed]
@@ -925,6 +929,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
     handed_over = False
     fresh = True  # this round starts from the global stage (round 0, or a restart)
     extended_low = False  # bounds were added below the lowest design frequency
+    low_note = None  # (lowest design frequency, lowest added, what failed below it)
     n_phase = bnd.phase_deg.size
     hand = _hand_starts(problem, structure, prep.signs)
     for rnd in range(opts.max_rounds):
@@ -1047,6 +1052,16 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         if not feas:
             info["result"] = "no start met the bounds at the design frequencies"
             say(f"round {rnd}: no feasible start ({len(cands)} starts)")
+            if low_note is not None and ranked is not None:
+                w_design, w_added, what = low_note
+                out.diagnosis.append(
+                    f"below the lowest design frequency ({w_design:.3g} rad/s) the best "
+                    f"controller of the structure failed ({what}); with bounds added down "
+                    f"to {w_added:.3g} rad/s no controller of the structure met them (a fresh "
+                    f"global stage and {len(cands)} NLP starts): the specs ask more there "
+                    "than the structure gives in its root box (a tracking band that "
+                    "closes towards DC, a disturbance bound at low frequency); the design "
+                    "returned is the best one found before, and fails as listed")
             break  # (after round 0: the previous best is kept)
         best = feas[0]
         info["khf"] = float(10 ** best.log10_khf)
@@ -1120,6 +1135,8 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             if not extended_low:  # the landscape changed: look at the whole box again
                 extended_low = fresh = True
                 msg += " and a fresh global stage"
+                low_note = (float(bnd.omega.min()), float(below.min()),
+                            _failures_below(problem, g_report, float(bnd.omega.min())))
             say(msg)
         runaway = _runaway(rounds)
         if runaway:
@@ -1182,6 +1199,24 @@ _FINER_PHASES = 4
 _FINER_MARGIN_DB = 0.005
 # a global-stage seed this much cheaper than every NLP result [dB] joins the candidates
 _SEED_LEAD_DB = 1.0
+
+
+def _failures_below(problem: Problem, report: Report, w_low: float) -> str:
+    """Each check's (and the spread's) worst excess below ``w_low`` [rad/s] where it
+    exceeds, described (G's check: tracking by its spread, F = 1 says nothing)."""
+    curves = [(c.spec, c.excess_by_frequency) for c in report.checks if c.kind != "tracking"]
+    if report.spread is not None and problem.tracking_spec is not None:
+        sp = report.spread
+        curves.append(("tracking spread", np.where(problem.tracking_spec.active(report.omega),
+                                                   sp["family_db"] - sp["allowed_db"],
+                                                   -np.inf)))
+    parts = []
+    for name, exc in curves:
+        e = np.where((report.omega < w_low) & np.isfinite(exc), exc, -np.inf)
+        j = int(np.argmax(e))
+        if e[j] > problem.verification.tolerance_db:
+            parts.append(f"{name} by {e[j]:+.4f} dB at ω = {report.omega[j]:.3g} rad/s")
+    return "; ".join(parts) or "by less than the tolerance"
 
 
 def _small_excess(report: Report, failures: list, opts: SynthOptions) -> bool:
@@ -1274,6 +1309,8 @@ def _run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], No
     design, report, f_fit, pol = _finish(problem, prep, stage, opts, budget, timings, say)
     if opts.step_responses:
         t0 = time.perf_counter()  # the returned design's step responses, simulated once
+        if problem.tracking_spec is not None:
+            say(f"step responses of the {report.n_plants} verified closed loops …")
         report = with_step_responses(problem, design, report)
         timings["verification"] += time.perf_counter() - t0
     if pol is not None:

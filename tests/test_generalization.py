@@ -44,3 +44,26 @@ def test_uncertain_delay_is_certified():
     # the synthesizer aims below every bound, not only within tolerance_db
     assert max(c.worst_excess_db for c in report.checks) <= 0.0
     assert any("Padé" in n for n in report.notes)
+
+
+def test_failures_below_the_design_range_are_named_by_spread_not_by_f_equal_one():
+    """The diagnosis of a dead end below the design frequencies names what G fails
+    there. P = k/(s + 1), k in [1, 2], G = 1: below the plant's pole
+    T(0) = k/(1 + k) spans 1/2 … 2/3, a spread of 20·log10(4/3) = 2.499 dB against the
+    band's 20·log10(1.05/0.99) = 0.511 dB (by hand: 1.988 dB). The tracking check
+    itself (F = 1 in G's check) is left out: G alone does not answer for it."""
+    import numpy as np
+
+    from qftsynth.synth import _failures_below
+
+    plant = qs.ExpressionPlant(["k"], ["1", "1"], [qs.Parameter("k", 1.0, 2.0)])
+    prob = qs.Problem(name="spread", plant=plant,
+                      specs=[qs.Spec.tracking(1.05, 0.99, band=(0.0, 10.0))],
+                      design_omega=[1.0, 10.0])
+    rep = qs.verify(prob, qs.Design(qs.ZPK(1.0)), time_domain=False, box_search=False)
+    text = _failures_below(prob, rep, 0.1)
+    assert text.startswith("tracking spread by +")
+    value = float(text.split("by ")[1].split(" dB")[0])
+    assert abs(value - (20 * np.log10(4 / 3) - 20 * np.log10(1.05 / 0.99))) < 0.01
+    assert "tracking by" not in text
+    assert _failures_below(prob, rep, rep.omega.min()) == "by less than the tolerance"
