@@ -1,11 +1,13 @@
 """Synthesis on every corpus problem, against the best known khf of its structure.
 
     nice -n 10 python benchmarks/bench_corpus.py [--only NAME ...] [--jobs 1]
-                                                [--time-limit 300] [--seed 0]
+                                                [--time-limit 300] [--seed 0] [--dir DIR]
 
 Runs :func:`qftsynth.synth.run_synthesis` on each spec file of
 ``benchmarks/corpus/`` (``--only``: file stems), one problem at a time, each in
-a child process: ``--time-limit`` is passed to the synthesizer
+a child process (``--dir``: the spec files of another folder, with its own
+``reference.json`` if it has one, e.g. ``benchmarks/unseen/``): ``--time-limit``
+is passed to the synthesizer
 (``SynthOptions.time_limit``) and the child is stopped when it overruns that by
 half plus two minutes. ``--jobs`` is the synthesizer's ``n_jobs``.
 
@@ -239,13 +241,13 @@ def best_known(stem: str, problem, reference: dict, run: dict | None = None
 # one problem, in a child process
 # ---------------------------------------------------------------------------
 
-def child(stem: str, jobs: int, time_limit: float, seed: int) -> dict:
+def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = CORPUS) -> dict:
     import dataclasses
 
     import qftsynth as qs
     from qftsynth.synth import SynthOptions, run_synthesis
 
-    problem = qs.load_spec(CORPUS / f"{stem}.toml")
+    problem = qs.load_spec(folder / f"{stem}.toml")
     fields = {f.name for f in dataclasses.fields(SynthOptions)}
     kwargs = {"seed": seed, "n_jobs": jobs}
     if "time_limit" in fields:
@@ -274,7 +276,7 @@ def run_child(stem: str, args) -> dict:
     overruns the time limit by half plus two minutes."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", stem,
            "--jobs", str(args.jobs), "--time-limit", str(args.time_limit),
-           "--seed", str(args.seed)]
+           "--seed", str(args.seed), "--dir", str(args.dir)]
     cap = 1.5 * args.time_limit + 120.0 if args.time_limit > 0 else None
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -325,21 +327,26 @@ def main() -> int:
     ap.add_argument("--time-limit", type=float, default=300.0,
                     help="seconds per problem (SynthOptions.time_limit)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dir", type=Path, default=CORPUS,
+                    help="the folder of spec files (default benchmarks/corpus)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    args.dir = args.dir.resolve()
     if args.child:
-        print(json.dumps(child(args.child, args.jobs, args.time_limit, args.seed)), flush=True)
+        print(json.dumps(child(args.child, args.jobs, args.time_limit, args.seed, args.dir)),
+              flush=True)
         return 0
 
     import qftsynth as qs
 
-    stems = sorted(f.stem for f in CORPUS.glob("*.toml"))
+    stems = sorted(f.stem for f in args.dir.glob("*.toml"))
     if args.only:
         unknown = set(args.only) - set(stems)
         if unknown:
             raise SystemExit(f"--only: no corpus file {', '.join(sorted(unknown))}")
         stems = [s for s in stems if s in args.only]
-    reference = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
+    ref_file = args.dir / REFERENCE.name
+    reference = json.loads(ref_file.read_text()) if ref_file.exists() else {}
     print("command: python benchmarks/bench_corpus.py " + " ".join(sys.argv[1:]))
     print(f"{'problem':36} {'structure':58} {'certified':>9} {'khf dB':>8} "
           f"{'root box rad/s':>20} {'roots on box edge':24} {'wall s':>7} "
@@ -348,7 +355,7 @@ def main() -> int:
     notes = []
     stages: dict[str, dict] = {}
     for stem in stems:
-        problem = qs.load_spec(CORPUS / f"{stem}.toml")
+        problem = qs.load_spec(args.dir / f"{stem}.toml")
         r = run_child(stem, args)
         best, source = best_known(stem, problem, reference, r)
         print(row_text(stem, problem, r, best, source), flush=True)

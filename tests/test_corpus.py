@@ -186,3 +186,21 @@ def test_best_known_counts_only_designs_that_hold_strictly(monkeypatch):
     assert best(entry(3.3e-6, strict=repair(93.0, holds=False))) == (None, "")
     assert best(entry(3.3e-6, strict=repair(93.0, worst=2e-7))) == (None, "")
     assert best(entry(3.3e-6, strict=repair(93.0, gain=4.0))) == (None, "")
+
+
+UNSEEN = CORPUS.parent / "unseen"
+
+
+@pytest.mark.parametrize("path", sorted(UNSEEN.glob("*.toml")), ids=lambda p: p.stem)
+def test_unseen_file_loads_says_its_class_and_has_a_reference(path):
+    """benchmarks/unseen/: each file loads, states its class and a structure, and
+    reference.json holds its reference search, made on the same structure and box."""
+    import json
+
+    problem = qs.load_spec(path)
+    text = path.read_text()
+    assert text.startswith("# Class:")
+    assert "controller" in tomllib.loads(text)
+    ref = json.loads((UNSEEN / "reference.json").read_text())["problems"][path.stem]
+    assert ref["structure"] == problem.controller.describe()
+    assert ref["root_box"] == pytest.approx(list(problem.root_range))
