@@ -1440,6 +1440,7 @@ def _diagnosis(prep: Prepared, stage: BoundStage, report: Report, budget: _Budge
             if not c.passed:
                 out.append(f"{c.spec} exceeds its bound by {c.worst_excess_db:+.3f} dB "
                            f"at ω = {c.at_frequency:.4g} rad/s")
+        out += _prefilter_misfit(prep.shaping, report)
         if report.n_unstable:
             out.append(f"{report.n_unstable} of {report.n_plants} closed loops unstable")
         for c in report.step_checks:
@@ -1453,6 +1454,24 @@ def _diagnosis(prep: Prepared, stage: BoundStage, report: Report, budget: _Budge
     if budget.cut:
         out.append(f"the time limit ({budget.seconds:g} s) cut short: " + ", ".join(budget.cut))
     return out
+
+
+def _prefilter_misfit(problem: Problem, report: Report) -> list[str]:
+    """When tracking fails although G's spread holds (a prefilter magnitude fits
+    the band at every frequency) the prefilter's structure is what fails: say so,
+    and whether it was grown."""
+    tracking = problem.tracking_spec
+    if tracking is None or report.spread is None or problem.prefilter is None:
+        return []
+    check = report.check(tracking.name)
+    if check.passed or report.spread["worst_db"] > problem.verification.tolerance_db:
+        return []
+    f = problem.prefilter
+    how = ("stated in [prefilter], so not grown: one with more roots may fit" if f.given
+           else "the default, grown as far as it goes: a [prefilter] with more roots may fit")
+    return [f"the band G leaves for a prefilter holds at every frequency (its spread "
+            f"{report.spread['worst_db']:+.3g} dB), but F of the structure {f.describe()} "
+            f"does not follow it ({how})"]
 
 
 def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOptions,

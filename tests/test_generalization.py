@@ -67,3 +67,23 @@ def test_failures_below_the_design_range_are_named_by_spread_not_by_f_equal_one(
     assert abs(value - (20 * np.log10(4 / 3) - 20 * np.log10(1.05 / 0.99))) < 0.01
     assert "tracking by" not in text
     assert _failures_below(prob, rep, rep.omega.min()) == "by less than the tolerance"
+
+
+def test_a_prefilter_that_misses_a_band_g_leaves_room_for_is_named():
+    """P = k/(s + 1), k in [1, 2], G = 1000/s: |T| is within 0.01 dB of 1 over the
+    band for every plant (the spread holds), so F = 1 meets the band [0.99, 1.05]
+    and F = 0.5 cannot (|F·T| ≈ 0.5): the diagnosis names the prefilter, not G."""
+    from qftsynth.synth import _prefilter_misfit
+
+    plant = qs.ExpressionPlant(["k"], ["1", "1"], [qs.Parameter("k", 1.0, 2.0)])
+    prob = qs.Problem(name="misfit", plant=plant,
+                      specs=[qs.Spec.tracking(1.05, 0.99, band=(0.0, 1.0))],
+                      design_omega=[0.1, 1.0])
+    g = qs.ZPK(1000.0, [], [0.0])
+    held = qs.verify(prob, qs.Design(g, qs.ZPK(1.0)), time_domain=False, box_search=False)
+    missed = qs.verify(prob, qs.Design(g, qs.ZPK(0.5)), time_domain=False, box_search=False)
+    assert held.certified and not missed.certified
+    assert missed.spread["worst_db"] <= 0.0
+    assert _prefilter_misfit(prob, held) == []
+    (line,) = _prefilter_misfit(prob, missed)
+    assert "does not follow it" in line and "grown" in line
