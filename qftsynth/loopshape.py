@@ -511,9 +511,10 @@ def _routh_sx(param: Parametrization, xs, sign, stability_polys: list, shift: fl
 # enlarges a short one itself): python benchmarks/bench_polish.py, toolbox_1,
 # 16,787 points, 4.76 s -> 2.03 s. Ordering: AMD (0). QAMD (6) was chosen when G's
 # parameters were dense columns across every row; with G's response lifted to
-# per-frequency variables a row touches a few columns, and AMD factorizes the
-# same systems in half the time on some rounds (toolbox_2's last two, 0.57 ->
-# 0.29 s, the same iterates; docs/synthesis.md, Speed).
+# per-frequency variables a row touches a few columns, and AMD solves the same
+# programs to the same optima faster (python benchmarks/bench_polish.py
+# --synthesis --orderings 0 6 --example toolbox_2: 6.5 against 8.1 s;
+# docs/synthesis.md, Speed).
 _MUMPS = {"ipopt.mumps_pivot_order": 0, "ipopt.mumps_mem_percent": 50}
 
 

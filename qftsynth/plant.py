@@ -497,8 +497,8 @@ def _horner(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Evaluate rows of coefficients (n, d) at s (1, n_freq) -> (n, n_freq).
 
     In place, one array and no temporaries: the same operations in the same order
-    as ``out = out * s + c`` (the same bits), a third of the time on the dense
-    check's 200-plant × 2,000-frequency chunks."""
+    as ``out = out * s + c`` (the same bits), 1.6 times faster on the dense check's
+    chunks (``python benchmarks/bench_horner.py``)."""
     out = np.zeros(np.broadcast_shapes((coeffs.shape[0], 1), np.shape(s)), dtype=complex)
     for j in range(coeffs.shape[1]):
         out *= s
