@@ -80,7 +80,8 @@ class SynthOptions:
     n_starts, max_rounds : random NLP starts per controller sign besides the global
         stage's seeds (used when the screen found fewer than two basins, and when
         no start is feasible); dense-refinement rounds.
-    hops : basin-hopping rounds after the first NLP starts (same condition).
+    hops : basin-hopping rounds after the first NLP starts (same condition), per
+        two root coordinates of the structure (:func:`_hop_budget`).
     global_points, global_seeds : root sets the global stage screens per sign (a
         scrambled Sobol sequence over the log-root box), and the distinct seeds
         it hands the NLP (:mod:`qftsynth.globalstage`).
@@ -971,7 +972,8 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             # the best seed meets these bounds: a start far above it late is given up
             ref = min((s.log10_khf for s in g.seeds), default=None)
             cands = search(replace(ls_round, n_starts=opts.n_starts if few else 0,
-                                   hops=opts.hops if few else 0, seed=opts.seed + rnd),
+                                   hops=_hop_budget(opts.hops, structure) if few else 0,
+                                   seed=opts.seed + rnd),
                            warm=seeds, reference_log10=ref)
             fresh = False
         else:
@@ -984,7 +986,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             n_more = 4 * max(opts.n_starts, 3) if rnd == 0 else max(opts.n_starts, 6)
             say(f"  no feasible start: searching again from {n_more} fresh starts")
             cands += search(replace(ls_round, n_starts=n_more, seed=opts.seed + 1000 + rnd,
-                                    hops=2 * opts.hops))
+                                    hops=2 * _hop_budget(opts.hops, structure)))
         timings["loop shaping"] = timings.get("loop shaping", 0.0) + time.perf_counter() - t0
         solver_stats["starts"] += len(cands)
         solver_stats["iterations"] += sum(c.iterations for c in cands)
@@ -1199,6 +1201,18 @@ _FINER_PHASES = 4
 _FINER_MARGIN_DB = 0.005
 # a global-stage seed this much cheaper than every NLP result [dB] joins the candidates
 _SEED_LEAD_DB = 1.0
+
+
+def _hop_budget(hops: int, structure: ControllerStructure) -> int:
+    """Basin-hopping rounds where the screen found fewer than two basins: ``hops``
+    per two root coordinates (at least ``hops``). There the NLP's hops are the
+    search, and the basins grow in number with the dimension: toolbox example 10
+    (9 root coordinates, an open-loop unstable plant whose stabilizing root sets
+    are too thin a sliver of the box for any of the screen's 8,192 to meet the
+    bounds) reaches its best basin from 4 hops for 3 seeds of 4, from 16 for all
+    of seeds 0 to 5 (``python benchmarks/bench_hops.py``)."""
+    dim = Parametrization(structure, 1).n - 1
+    return hops * max(1, dim // 2)
 
 
 def _failures_below(problem: Problem, report: Report, w_low: float) -> str:
