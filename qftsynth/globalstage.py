@@ -127,6 +127,11 @@ class GlobalResult:
     feasible: int
     evaluations: int
     seconds: float
+    # where a sign's screen found no feasible root set: its distinct stabilizable
+    # ones nearest to meeting the bounds (:meth:`_Problem.violations`), least
+    # depth first, each at the gain where it is least (infeasible: NLP starts only)
+    near: tuple[Seed, ...] = ()
+    near_depth_db: tuple[float, ...] = ()
 
     @property
     def best_db(self) -> float:
@@ -444,6 +449,18 @@ class _Problem:
     def lower_costs(self, roots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Allowed gain gaps (log10) for each root set, ignoring stability:
         (start, end), each (n_sets, m)."""
+        lo, hi, bad = self._forbidden(roots)
+        start, end = _allowed_gaps(lo, hi)
+        start = np.maximum(start, _LOG10_GAIN_RANGE[0])
+        end = np.minimum(end, _LOG10_GAIN_RANGE[1])
+        if bad.any():
+            start[bad], end[bad] = np.inf, -np.inf
+        return start, end
+
+    def _forbidden(self, roots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The forbidden gain intervals (log10, widened by the margin) of each root
+        set: (lo, hi), each (n_sets, n_freq·2k), NaN = no interval; and the rows
+        whose loop has a zero or a pole on a design frequency (n_sets,) bool."""
         self.evaluations += roots.shape[0]
         l1 = self.p0[None, :] * _unit_responses(self.param, roots, self.bnd.omega)
         with np.errstate(divide="ignore"):
@@ -459,16 +476,62 @@ class _Problem:
             iv[gone] = np.nan
         lo = (iv[..., 0] - m - mag1[:, :, None]) / 20.0
         hi = (iv[..., 1] + m - mag1[:, :, None]) / 20.0
-        bad = ~np.isfinite(mag1)  # a loop with a zero or a pole on a design frequency
-        lo = lo.reshape(roots.shape[0], -1)
-        hi = hi.reshape(roots.shape[0], -1)
-        start, end = _allowed_gaps(lo, hi)
-        start = np.maximum(start, _LOG10_GAIN_RANGE[0])
-        end = np.minimum(end, _LOG10_GAIN_RANGE[1])
-        if bad.any():
-            rows = bad.any(axis=1)
-            start[rows], end[rows] = np.inf, -np.inf
-        return start, end
+        bad = ~np.isfinite(mag1).all(axis=1)
+        return lo.reshape(roots.shape[0], -1), hi.reshape(roots.shape[0], -1), bad
+
+    def violations(self, roots: np.ndarray, per_piece: int = 64, zooms: int = 2,
+                   chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+        """For root sets with no feasible stabilizing gain: how near they come.
+        Per set, the least over stabilizing gains of its worst depth inside a
+        forbidden interval [dB] (the deepest over the design frequencies, each
+        frequency's depth the deepest into one of its intervals: overlapping
+        intervals count one at a time, so the depth is a lower estimate), and
+        the gain (log10) where it is least. The gains searched: ``per_piece``
+        log-even points inside each stable gain piece of the nominal loop
+        (:func:`stable_gain_pieces`), then ``zooms`` times as many points again
+        across the best one's two neighbouring steps. inf and NaN where no gain
+        stabilizes (and for a measured nominal plant, which has no polynomial)."""
+        n = roots.shape[0]
+        depth = np.full(n, np.inf)
+        gain = np.full(n, np.nan)
+        if n == 0 or self.plant is None or isinstance(self.plant, NyquistPlant):
+            return depth, gain
+        lo, hi, bad = self._forbidden(roots)
+        nl, dl = self._loops(roots)
+        edges, stable = stable_gain_pieces(nl, dl, self.shift)
+        with np.errstate(divide="ignore"):
+            ke = np.clip(np.log10(edges), *_LOG10_GAIN_RANGE)
+        a, b = ke[:, :-1], ke[:, 1:]
+        usable = stable & (b > a)
+        usable[bad] = False
+        t = (np.arange(per_piece) + 0.5) / per_piece
+        n_freq = self.bnd.omega.size
+        for c in range(0, n, chunk):
+            rows = np.arange(c, min(n, c + chunk))
+            rows = rows[usable[rows].any(axis=1)]
+            if rows.size == 0:
+                continue
+            r = np.arange(rows.size)
+            k = a[rows, :, None] + (b - a)[rows, :, None] * t  # (r, q, per_piece)
+            k = np.where(usable[rows, :, None], k, np.nan).reshape(rows.size, -1)
+            worst = _worst_depth(k, lo[rows], hi[rows], n_freq)
+            j = np.argmin(worst, axis=1)
+            best_k, best_d = k[r, j], worst[r, j]
+            piece = j // per_piece
+            pa, pb = a[rows, piece], b[rows, piece]
+            step = (pb - pa) / per_piece
+            for _ in range(zooms):
+                k = best_k[:, None] + step[:, None] * np.linspace(-1.0, 1.0, per_piece + 1)
+                k = np.where((k > pa[:, None]) & (k < pb[:, None]), k, np.nan)
+                worst = _worst_depth(k, lo[rows], hi[rows], n_freq)
+                j = np.argmin(worst, axis=1)
+                better = worst[r, j] < best_d
+                best_k = np.where(better, k[r, j], best_k)
+                best_d = np.where(better, worst[r, j], best_d)
+                step = 2.0 * step / per_piece
+            depth[rows] = 20.0 * best_d
+            gain[rows] = best_k
+        return depth, gain
 
     def _loops(self, roots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(num, den) rows of the nominal loop at unit gain, each (n_sets, w),
@@ -672,6 +735,18 @@ class _Problem:
         return out
 
 
+def _worst_depth(k: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_freq: int) -> np.ndarray:
+    """Per row and candidate gain k (log10, NaN: none), the deepest over the design
+    frequencies of the depth inside one of the frequency's forbidden intervals
+    (lo, hi), each (rows, n_freq·2k), NaN = no interval; 0 where k is allowed
+    everywhere, inf for a NaN candidate. In log10 gain."""
+    with np.errstate(invalid="ignore"):
+        d = np.minimum(k[:, :, None] - lo[:, None, :], hi[:, None, :] - k[:, :, None])
+        d = np.where(np.isnan(d), -np.inf, d).reshape(k.shape[0], k.shape[1], n_freq, -1)
+        worst = np.maximum(d.max(axis=3), 0.0).max(axis=2)
+    return np.where(np.isnan(k), np.inf, worst)
+
+
 def _shift_matrix(width: int, sigma: float) -> np.ndarray:
     """M with (p @ M) = coefficients of p(s − σ), for descending rows of ``width``."""
     n = width - 1
@@ -849,6 +924,8 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
     lbx, ubx = base.bounds(root_range[0], root_range[1], zeta)
     lo, hi = lbx[1:], ubx[1:]
     seeds: list[Seed] = []
+    near: list[tuple[float, Seed]] = []
+    empty = []  # (sign, its problem, its screened sets) of the signs without a seed
     screened = feasible = evaluations = 0
     for sign in signs:
         prob = _Problem(Parametrization(structure, sign), bnd, bnd.nominal_response, plant,
@@ -881,14 +958,33 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
             cs = np.array([r[1] for r in refined])
             for i in _distinct(xs, cs, opts.n_seeds, opts.distinct):
                 seeds.append(Seed(sign, np.concatenate([[cs[i]], xs[i]]), float(cs[i])))
+        else:
+            empty.append((sign, prob, pts))
         evaluations += prob.evaluations
+    if not seeds:
+        # no root set of any sign met the bounds with a stabilizing gain (an open-loop
+        # unstable plant whose feasible root sets are a thin sliver of the box): the
+        # stabilizable sets nearest to the bounds are the NLP's starts
+        for sign, prob, pts in empty:
+            before = prob.evaluations
+            depth, gain = prob.violations(pts)
+            for i in _distinct(pts, depth, opts.n_refine, opts.distinct):
+                near.append((float(depth[i]), Seed(sign, np.concatenate([[gain[i]], pts[i]]),
+                                                   float(gain[i]))))
+            evaluations += prob.evaluations - before
     seeds.sort(key=lambda s: s.log10_khf)
+    near.sort(key=lambda t: t[0])
     result = GlobalResult(tuple(seeds), screened, feasible, evaluations,
-                          time.perf_counter() - t0)
+                          time.perf_counter() - t0, tuple(s for _, s in near),
+                          tuple(d for d, _ in near))
     if progress:
         progress(f"global stage: {screened} root sets screened ({feasible} with a feasible "
                  f"stabilizing gain), {len(seeds)} seeds, best {result.best_db:.2f} dB "
                  f"({result.seconds:.1f} s)")
+        if near:
+            progress(f"  no root set met the bounds with a stabilizing gain; the "
+                     f"{len(near)} stabilizable ones nearest to them (depth into the "
+                     f"bounds {near[0][0]:.2f} dB and more) are NLP starts")
     return result
 
 

@@ -964,7 +964,8 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
                             seconds=g.seconds + time.perf_counter() - t0)
             out.globals.append(g)
             timings["global stage"] = timings.get("global stage", 0.0) + g.seconds
-            seeds = [(s.sign, s.x) for s in g.seeds] + warm + hand
+            seeds = [(s.sign, s.x) for s in g.seeds] + warm + hand + \
+                [(s.sign, s.x) for s in g.near]
             # random starts and basin hopping only where the screen found few basins:
             # from elsewhere the NLP tends to exploit the gaps between the design
             # frequencies (a resonance there) and the dense check sends it back

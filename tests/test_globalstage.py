@@ -322,3 +322,106 @@ def test_least_relaxation_against_a_brute_force_over_gain_and_pole():
     worst = max(-float(bnd.margin_db(j, 20 * np.log10(abs(l0[j])), np.rad2deg(np.angle(l0[j])),
                                      by_index=True)) for j in range(bnd.omega.size))
     assert worst <= relax + 1e-6
+
+
+def _union_depth_scan(structure, sign, x_roots, bnd, plant, points=20001):
+    """The least, over stabilizing gains, of the deepest depth inside the forbidden
+    region over the bound frequencies (Bounds.margin_db, which reads the union of
+    the intervals): each stable interval of the single-row function scanned on
+    ``points`` log-even gains. (depth [dB], log10 gain), (inf, nan) if none."""
+    param = Parametrization(structure, sign)
+    g1 = param.to_zpk(np.concatenate([[0.0], x_roots]))
+    l1 = bnd.nominal_response * g1.freqresp(bnd.omega)
+    pn, pd, cancel = plant
+    gn, gd = g1.num_den()
+    nl, dl = np.polymul(pn, gn), np.polymul(pd, gd)
+    w = max(nl.size, dl.size)
+    nl, dl = np.pad(nl, (w - nl.size, 0)), np.pad(dl, (w - dl.size, 0))
+    if cancel:
+        nl, dl = nl[:-cancel], dl[:-cancel]
+    best = (np.inf, np.nan)
+    for a, b in stable_gain_intervals(nl, dl):
+        la = max(-12.0, np.log10(a) if a > 0 else -12.0)
+        lb = min(20.0, np.log10(b) if np.isfinite(b) else 20.0)
+        if la >= lb:
+            continue
+        gains = np.linspace(la, lb, points)[1:-1]
+        worst = np.zeros(gains.size)
+        for j in range(bnd.omega.size):
+            m = bnd.margin_db(j, 20 * np.log10(abs(l1[j])) + 20 * gains,
+                              np.rad2deg(np.angle(l1[j])), by_index=True)
+            worst = np.maximum(worst, -np.minimum(m, 0.0))
+        i = int(np.argmin(worst))
+        if worst[i] < best[0]:
+            best = (float(worst[i]), float(gains[i]))
+    return best
+
+
+def test_violations_of_unstabilizable_sets_against_a_scan():
+    """_Problem.violations (how near a root set with no feasible stabilizing gain
+    comes to the bounds) against a scan of every stabilizing gain on an open-loop
+    unstable plant whose screen finds no feasible set (the magnetic levitation
+    problem): the gain it returns stabilizes the nominal loop, the depth there is a
+    lower estimate of the union's, and it is no deeper than the scan's least (up to
+    the scan's step); no stabilizing gain <-> inf."""
+    from qftsynth.globalstage import _Problem
+
+    problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
+    omega = problem.design_omega
+    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=180)
+    st = problem.controller
+    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    param = Parametrization(st, 1)
+    lo, hi = param.bounds(*problem.root_range, (0.1, 1.5))
+    roots = np.random.default_rng(11).uniform(lo[1:], hi[1:], size=(40, param.n - 1))
+    prob = _Problem(param, bnd, bnd.nominal_response, plant, 0.0, 0.0)
+    depth, gain = prob.violations(roots)
+    assert np.isfinite(depth).sum() >= 5  # the test must see stabilizable sets
+    for x, d, k in zip(roots, depth, gain, strict=True):
+        scan_d, _ = _union_depth_scan(st, 1, x, bnd, plant)
+        assert np.isfinite(d) == np.isfinite(scan_d), x
+        if not np.isfinite(d):
+            continue
+        g = param.to_zpk(np.concatenate([[k], x]))
+        gn, gd = g.num_den()
+        pn, pd, cancel = plant
+        char = np.polyadd(np.polymul(pd, gd), np.polymul(pn, gn))
+        assert _stable(char[:char.size - cancel] if cancel else char), (x, k)
+        l1 = bnd.nominal_response * param.to_zpk(np.concatenate([[0.0], x])).freqresp(omega)
+        union = max(-min(bnd.margin_db(j, 20 * np.log10(abs(l1[j])) + 20 * k,
+                                       np.rad2deg(np.angle(l1[j])), by_index=True), 0.0)
+                    for j in range(omega.size))
+        assert d <= union + 1e-6, (x, d, union)
+        # the scan's step is under 0.0016 decades: its least is within 0.02 dB
+        assert d <= scan_d + 0.02, (x, d, scan_d)
+
+
+def test_a_screen_without_feasible_sets_hands_on_its_nearest_stabilizable_ones():
+    """Where no root set of the box meets the bounds with a stabilizing gain (the
+    magnetic levitation problem), the global stage returns no seeds but its
+    nearest stabilizable sets, least depth first, each at a stabilizing gain; where
+    it finds seeds (toolbox example 1) it returns none of those."""
+    from qftsynth.synth import SynthOptions, _prepare, _roll_off
+
+    problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
+    prep = _prepare(problem, SynthOptions(n_jobs=1), {}, lambda s: None)
+    st = problem.controller
+    bnd = _roll_off(prep.bounds, problem, st, prep.signs)  # synth's round-0 bounds
+    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    got = global_stage(st, [1, -1], bnd, plant, problem.root_range,
+                       GlobalOptions(n_points=1024))
+    assert not got.seeds and got.near
+    assert list(got.near_depth_db) == sorted(got.near_depth_db)
+    assert all(d > 0 for d in got.near_depth_db)
+    pn, pd, cancel = plant
+    for s in got.near:
+        gn, gd = Parametrization(st, s.sign).to_zpk(s.x).num_den()
+        char = np.polyadd(np.polymul(pd, gd), np.polymul(pn, gn))
+        assert _stable(char[:char.size - cancel] if cancel else char), s
+    easy = qs.load_spec(ROOT / "examples" / "toolbox_1.toml")
+    bnd1 = qs.bounds(easy, qs.templates(easy, easy.design_omega), n_phase=180)
+    plant1 = _stability_poly(easy, easy.plant.nominal_values(), easy.controller)
+    got1 = global_stage(easy.controller, [1], bnd1, plant1,
+                        (easy.design_omega.min() / 100, easy.design_omega.max() * 100),
+                        GlobalOptions(n_points=1024))
+    assert got1.seeds and not got1.near
