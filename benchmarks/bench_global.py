@@ -55,15 +55,21 @@ def load(name: str) -> qs.Problem:
     return qs.load_spec(path if path.is_absolute() else ROOT / path)
 
 
-def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]:
-    """(best feasible khf on the bounds [dB], CPU s) of one first stage."""
-    opts = SynthOptions(seed=seed, n_jobs=1)
+def round0(problem: qs.Problem, opts: SynthOptions):
+    """The synthesizer's round-0 NLP data: (prepared stage, structure, bounds,
+    bound fields, nominal stability polynomials, design band)."""
     prep = _prepare(problem, opts, {}, lambda s: None)
     st = prep.structures[0]
     bnd = _roll_off(prep.bounds, problem, st, prep.signs)
     fields = bound_fields(bnd, phase_step_deg=opts.field_phase_step_deg, dilation_deg=0.0)
     stab = [_stability_poly(problem, problem.plant.nominal_values(), st)]
-    w_range = (problem.design_omega.min(), problem.design_omega.max())
+    return prep, st, bnd, fields, stab, (problem.design_omega.min(), problem.design_omega.max())
+
+
+def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]:
+    """(best feasible khf on the bounds [dB], CPU s) of one first stage."""
+    opts = SynthOptions(seed=seed, n_jobs=1)
+    prep, st, bnd, fields, stab, w_range = round0(problem, opts)
     c0 = time.process_time()
     if method == "global":
         g = _global(problem, st, prep.signs, bnd, opts, lambda s: None)

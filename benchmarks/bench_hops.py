@@ -5,9 +5,11 @@ round-0 khf on the bounds against the number of hops, seed by seed.
         [--hops 4 16] [--seeds 0 1 2 3 4 5] [--no-hand]
 
 For each problem the bound-stage NLP of the synthesizer's round 0 (its bounds at
-its design frequencies, nominal stability, the root box, its random starts per
-sign and the spec's hand designs of the structure as starts, as synth gives
-them) is solved with each hop count and seed, one process, ``n_jobs=1``. Printed
+its design frequencies, nominal stability, the root box; as starts the global
+stage's seeds, the spec's hand designs of the structure, the global stage's
+nearest stabilizable root sets when it found no seed, and random starts per
+sign, as synth gives them) is solved with each hop count and seed, one
+process, ``n_jobs=1``. Printed
 per problem and hop count: the best feasible khf of each seed [dB] (``-``: none
 feasible), the spread over the seeds [dB] and the mean CPU seconds. The default
 problem is toolbox example 10, whose global stage finds no feasible root set
@@ -19,21 +21,18 @@ as a new user brings it).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.loopshape import LoopShapeOptions, bound_fields, shape_loop
-from qftsynth.synth import (
-    SynthOptions,
-    _hand_starts,
-    _hop_budget,
-    _prepare,
-    _roll_off,
-    _stability_poly,
-)
+from qftsynth.loopshape import LoopShapeOptions, shape_loop
+from qftsynth.synth import SynthOptions, _global, _hand_starts, _hop_budget
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_global import round0  # noqa: E402  (the same round-0 data)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,18 +40,15 @@ ROOT = Path(__file__).resolve().parents[1]
 def best_round0(problem: qs.Problem, hops: int, seed: int, hand: bool) -> tuple[float, float]:
     """(best feasible round-0 khf on the bounds [dB], CPU s)."""
     opts = SynthOptions(seed=seed, n_jobs=1)
-    prep = _prepare(problem, opts, {}, lambda s: None)
-    st = prep.structures[0]
-    bnd = _roll_off(prep.bounds, problem, st, prep.signs)
-    fields = bound_fields(bnd, phase_step_deg=opts.field_phase_step_deg, dilation_deg=0.0)
-    stab = [_stability_poly(problem, problem.plant.nominal_values(), st)]
-    warm = _hand_starts(problem, st, prep.signs) if hand else []
+    prep, st, bnd, fields, stab, w_range = round0(problem, opts)
+    g = _global(problem, st, prep.signs, bnd, opts, lambda s: None)
+    warm = [(d.sign, d.x) for d in g.seeds] + \
+        (_hand_starts(problem, st, prep.signs) if hand else []) + [(d.sign, d.x) for d in g.near]
     ls = LoopShapeOptions(n_starts=opts.n_starts, hops=hops, seed=seed, n_jobs=1,
                           margin_db=opts.margin_db)
     c0 = time.process_time()
     cands = shape_loop(st, prep.signs, fields, bnd.nominal_response, stab, ls, warm=warm,
-                       w_range=(problem.design_omega.min(), problem.design_omega.max()),
-                       root_range=problem.root_range)
+                       w_range=w_range, root_range=problem.root_range)
     cpu = time.process_time() - c0
     feas = [c.log10_khf for c in cands if c.feasible]
     return (20 * min(feas) if feas else np.inf), cpu

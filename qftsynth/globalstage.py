@@ -84,6 +84,11 @@ class GlobalOptions:
         (and ζ) count as one basin.
     margin_db : clearance from every bound interval [dB].
     seed : scrambling of the Sobol sequence.
+    n_near : where no root set of any sign has a feasible stabilizing gain, the
+        first this many screened sets of each sign are measured for how near
+        they come (:meth:`_Problem.violations`) and the nearest distinct ones
+        returned as NLP starts (``GlobalResult.near``, at most ``near_starts``
+        per sign); 0: none.
     batched : the refinements advance together, one cost call per step for all
         (:func:`qftsynth.neldermead.nelder_mead_batch`); False: one start at a time
         by scipy's Nelder–Mead (the same method; the reference the batched one is
@@ -98,6 +103,8 @@ class GlobalOptions:
     margin_db: float = 0.05
     seed: int = 0
     batched: bool = True
+    n_near: int = 4096
+    near_starts: int = 24
 
 
 @dataclass(frozen=True)
@@ -479,14 +486,14 @@ class _Problem:
         bad = ~np.isfinite(mag1).all(axis=1)
         return lo.reshape(roots.shape[0], -1), hi.reshape(roots.shape[0], -1), bad
 
-    def violations(self, roots: np.ndarray, per_piece: int = 64, zooms: int = 2,
+    def violations(self, roots: np.ndarray, per_piece: int = 16, zooms: int = 3,
                    chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """For root sets with no feasible stabilizing gain: how near they come.
-        Per set, the least over stabilizing gains of its worst depth inside a
-        forbidden interval [dB] (the deepest over the design frequencies, each
-        frequency's depth the deepest into one of its intervals: overlapping
-        intervals count one at a time, so the depth is a lower estimate), and
-        the gain (log10) where it is least. The gains searched: ``per_piece``
+        Per set, the least over stabilizing gains of its worst depth inside the
+        forbidden region [dB] (the deepest over the design frequencies of the
+        depth into the union of the frequency's intervals, as
+        :meth:`Bounds.margin_db` reads it, widened by the margin), and the gain
+        (log10) where it is least. The gains searched: ``per_piece``
         log-even points inside each stable gain piece of the nominal loop
         (:func:`stable_gain_pieces`), then ``zooms`` times as many points again
         across the best one's two neighbouring steps. inf and NaN where no gain
@@ -497,6 +504,13 @@ class _Problem:
         if n == 0 or self.plant is None or isinstance(self.plant, NyquistPlant):
             return depth, gain
         lo, hi, bad = self._forbidden(roots)
+        n_freq = self.bnd.omega.size
+        # each frequency's intervals merged: the depth is then into their union
+        k2 = lo.shape[1] // n_freq
+        merged = _union_nan(lo.reshape(-1, k2).copy(), hi.reshape(-1, k2).copy(), k2)
+        width = max(1, int((~np.isnan(merged[..., 0])).sum(axis=1).max()))
+        lo = merged[:, :width, 0].reshape(n, -1)
+        hi = merged[:, :width, 1].reshape(n, -1)
         nl, dl = self._loops(roots)
         edges, stable = stable_gain_pieces(nl, dl, self.shift)
         with np.errstate(divide="ignore"):
@@ -505,7 +519,6 @@ class _Problem:
         usable = stable & (b > a)
         usable[bad] = False
         t = (np.arange(per_piece) + 0.5) / per_piece
-        n_freq = self.bnd.omega.size
         for c in range(0, n, chunk):
             rows = np.arange(c, min(n, c + chunk))
             rows = rows[usable[rows].any(axis=1)]
@@ -737,9 +750,9 @@ class _Problem:
 
 def _worst_depth(k: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_freq: int) -> np.ndarray:
     """Per row and candidate gain k (log10, NaN: none), the deepest over the design
-    frequencies of the depth inside one of the frequency's forbidden intervals
-    (lo, hi), each (rows, n_freq·2k), NaN = no interval; 0 where k is allowed
-    everywhere, inf for a NaN candidate. In log10 gain."""
+    frequencies of the depth inside one of the frequency's disjoint forbidden
+    intervals (lo, hi), each (rows, n_freq·w), NaN = no interval; 0 where k is
+    allowed everywhere, inf for a NaN candidate. In log10 gain."""
     with np.errstate(invalid="ignore"):
         d = np.minimum(k[:, :, None] - lo[:, None, :], hi[:, None, :] - k[:, :, None])
         d = np.where(np.isnan(d), -np.inf, d).reshape(k.shape[0], k.shape[1], n_freq, -1)
@@ -961,14 +974,15 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
         else:
             empty.append((sign, prob, pts))
         evaluations += prob.evaluations
-    if not seeds:
+    if not seeds and opts.n_near > 0:
         # no root set of any sign met the bounds with a stabilizing gain (an open-loop
         # unstable plant whose feasible root sets are a thin sliver of the box): the
         # stabilizable sets nearest to the bounds are the NLP's starts
         for sign, prob, pts in empty:
             before = prob.evaluations
+            pts = pts[:opts.n_near]  # (a Sobol prefix of 2^k points is as even)
             depth, gain = prob.violations(pts)
-            for i in _distinct(pts, depth, opts.n_refine, opts.distinct):
+            for i in _distinct(pts, depth, opts.near_starts, opts.distinct):
                 near.append((float(depth[i]), Seed(sign, np.concatenate([[gain[i]], pts[i]]),
                                                    float(gain[i]))))
             evaluations += prob.evaluations - before
@@ -1011,7 +1025,7 @@ def least_relaxation(structure: ControllerStructure, signs: list[int], bnd: Boun
 
     def screen(db: float) -> GlobalResult:
         return global_stage(structure, signs, bnd, plant, root_range,
-                            replace(opts, margin_db=-db), zeta=zeta, shift=shift,
+                            replace(opts, margin_db=-db, n_near=0), zeta=zeta, shift=shift,
                             nominal=None if nominal is None else nominal.relaxed(db))
 
     lo, hi = 0.0, 1.0

@@ -53,6 +53,18 @@ def test_stable_gains_conditionally_stable_against_scan():
                                          shift), (shift, k)
 
 
+def _loop_of(g, plant):
+    """(num, den) of the nominal loop P·G, equal lengths, common s factors cancelled."""
+    pn, pd, cancel = plant
+    gn, gd = g.num_den()
+    nl, dl = np.polymul(pn, gn), np.polymul(pd, gd)
+    w = max(nl.size, dl.size)
+    nl, dl = np.pad(nl, (w - nl.size, 0)), np.pad(dl, (w - dl.size, 0))
+    if cancel:
+        nl, dl = nl[:-cancel], dl[:-cancel]
+    return nl, dl
+
+
 def _brute_lowest(structure, sign, x_roots, bnd, plant, margin_db):
     """Scan log10 gain on a 0.0005 grid: the first gain allowed at every bound
     frequency (Bounds.margin_db >= margin) whose nominal closed loop is stable."""
@@ -64,13 +76,7 @@ def _brute_lowest(structure, sign, x_roots, bnd, plant, margin_db):
     for j in range(bnd.omega.size):
         mag = 20 * np.log10(abs(l1[j])) + 20 * gains
         ok &= bnd.margin_db(j, mag, np.rad2deg(np.angle(l1[j])), by_index=True) >= margin_db
-    pn, pd, cancel = plant
-    gn, gd = g1.num_den()
-    nl, dl = np.polymul(pn, gn), np.polymul(pd, gd)
-    w = max(nl.size, dl.size)
-    nl, dl = np.pad(nl, (w - nl.size, 0)), np.pad(dl, (w - dl.size, 0))
-    if cancel:
-        nl, dl = nl[:-cancel], dl[:-cancel]
+    nl, dl = _loop_of(g1, plant)
     # the first allowed gain whose closed loop is stable: every allowed gain's
     # characteristic roots, in order, a block at a time (np.linalg.eigvals of the
     # companion matrices; the same roots np.roots finds one polynomial at a time)
@@ -332,13 +338,7 @@ def _union_depth_scan(structure, sign, x_roots, bnd, plant, points=20001):
     param = Parametrization(structure, sign)
     g1 = param.to_zpk(np.concatenate([[0.0], x_roots]))
     l1 = bnd.nominal_response * g1.freqresp(bnd.omega)
-    pn, pd, cancel = plant
-    gn, gd = g1.num_den()
-    nl, dl = np.polymul(pn, gn), np.polymul(pd, gd)
-    w = max(nl.size, dl.size)
-    nl, dl = np.pad(nl, (w - nl.size, 0)), np.pad(dl, (w - dl.size, 0))
-    if cancel:
-        nl, dl = nl[:-cancel], dl[:-cancel]
+    nl, dl = _loop_of(g1, plant)
     best = (np.inf, np.nan)
     for a, b in stable_gain_intervals(nl, dl):
         la = max(-12.0, np.log10(a) if a > 0 else -12.0)
@@ -361,8 +361,8 @@ def test_violations_of_unstabilizable_sets_against_a_scan():
     """_Problem.violations (how near a root set with no feasible stabilizing gain
     comes to the bounds) against a scan of every stabilizing gain on an open-loop
     unstable plant whose screen finds no feasible set (the magnetic levitation
-    problem): the gain it returns stabilizes the nominal loop, the depth there is a
-    lower estimate of the union's, and it is no deeper than the scan's least (up to
+    problem): the gain it returns stabilizes the nominal loop, the depth is
+    Bounds.margin_db's there, and it is no deeper than the scan's least (up to
     the scan's step); no stabilizing gain <-> inf."""
     from qftsynth.globalstage import _Problem
 
@@ -382,16 +382,13 @@ def test_violations_of_unstabilizable_sets_against_a_scan():
         assert np.isfinite(d) == np.isfinite(scan_d), x
         if not np.isfinite(d):
             continue
-        g = param.to_zpk(np.concatenate([[k], x]))
-        gn, gd = g.num_den()
-        pn, pd, cancel = plant
-        char = np.polyadd(np.polymul(pd, gd), np.polymul(pn, gn))
-        assert _stable(char[:char.size - cancel] if cancel else char), (x, k)
+        nl, dl = _loop_of(param.to_zpk(np.concatenate([[k], x])), plant)
+        assert _stable(nl + dl), (x, k)
         l1 = bnd.nominal_response * param.to_zpk(np.concatenate([[0.0], x])).freqresp(omega)
         union = max(-min(bnd.margin_db(j, 20 * np.log10(abs(l1[j])) + 20 * k,
                                        np.rad2deg(np.angle(l1[j])), by_index=True), 0.0)
                     for j in range(omega.size))
-        assert d <= union + 1e-6, (x, d, union)
+        assert d == pytest.approx(union, abs=1e-6), (x, d, union)
         # the scan's step is under 0.0016 decades: its least is within 0.02 dB
         assert d <= scan_d + 0.02, (x, d, scan_d)
 
@@ -413,11 +410,9 @@ def test_a_screen_without_feasible_sets_hands_on_its_nearest_stabilizable_ones()
     assert not got.seeds and got.near
     assert list(got.near_depth_db) == sorted(got.near_depth_db)
     assert all(d > 0 for d in got.near_depth_db)
-    pn, pd, cancel = plant
     for s in got.near:
-        gn, gd = Parametrization(st, s.sign).to_zpk(s.x).num_den()
-        char = np.polyadd(np.polymul(pd, gd), np.polymul(pn, gn))
-        assert _stable(char[:char.size - cancel] if cancel else char), s
+        nl, dl = _loop_of(Parametrization(st, s.sign).to_zpk(s.x), plant)
+        assert _stable(nl + dl), s
     easy = qs.load_spec(ROOT / "examples" / "toolbox_1.toml")
     bnd1 = qs.bounds(easy, qs.templates(easy, easy.design_omega), n_phase=180)
     plant1 = _stability_poly(easy, easy.plant.nominal_values(), easy.controller)
