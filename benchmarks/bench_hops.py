@@ -6,16 +6,17 @@ round-0 khf on the bounds against the number of hops, seed by seed.
 
 For each problem the bound-stage NLP of the synthesizer's round 0 (its bounds at
 its design frequencies, nominal stability, the root box; as starts the global
-stage's seeds, the spec's hand designs of the structure, the global stage's
-nearest stabilizable root sets when it found no seed, and random starts per
-sign, as synth gives them) is solved with each hop count and seed, one
+stage's seeds, the spec's hand designs of the structure, or where there are
+none the global stage's nearest stabilizable root sets when it found no seed,
+and random starts per sign, as synth gives them) is solved with each hop count and seed, one
 process, ``n_jobs=1``. Printed
 per problem and hop count: the best feasible khf of each seed [dB] (``-``: none
 feasible), the spread over the seeds [dB] and the mean CPU seconds. The default
 problem is toolbox example 10, whose global stage finds no feasible root set
 for any seed; synth's hop budget there is ``_hop_budget`` (4 per two root
 coordinates: 16 for its 9). ``--no-hand`` leaves the hand designs out (a problem
-as a new user brings it).
+as a new user brings it); ``--near-too`` adds the nearest sets beside them (what
+synth does not do).
 """
 
 from __future__ import annotations
@@ -37,13 +38,15 @@ from bench_global import round0  # noqa: E402  (the same round-0 data)
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def best_round0(problem: qs.Problem, hops: int, seed: int, hand: bool) -> tuple[float, float]:
+def best_round0(problem: qs.Problem, hops: int, seed: int, hand: bool,
+                near_too: bool = False) -> tuple[float, float]:
     """(best feasible round-0 khf on the bounds [dB], CPU s)."""
     opts = SynthOptions(seed=seed, n_jobs=1)
     prep, st, bnd, fields, stab, w_range = round0(problem, opts)
     g = _global(problem, st, prep.signs, bnd, opts, lambda s: None)
-    warm = [(d.sign, d.x) for d in g.seeds] + \
-        (_hand_starts(problem, st, prep.signs) if hand else []) + [(d.sign, d.x) for d in g.near]
+    own = _hand_starts(problem, st, prep.signs) if hand else []
+    near = [] if own and not near_too else [(d.sign, d.x) for d in g.near]
+    warm = [(d.sign, d.x) for d in g.seeds] + own + near
     ls = LoopShapeOptions(n_starts=opts.n_starts, hops=hops, seed=seed, n_jobs=1,
                           margin_db=opts.margin_db)
     c0 = time.process_time()
@@ -62,17 +65,21 @@ def main() -> None:
                     help="hop counts (default: synth's base 4 and its budget)")
     ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2, 3, 4, 5])
     ap.add_argument("--no-hand", action="store_true", help="no hand designs as starts")
+    ap.add_argument("--near-too", action="store_true",
+                    help="the global stage's nearest sets as starts beside the hand designs")
     args = ap.parse_args()
     for name in args.only:
         problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / f"{name}.toml")
         base = SynthOptions().hops
         hop_list = args.hops or sorted({base, _hop_budget(base, problem.controller)})
         print(f"{name} ({problem.controller.describe()}; hand designs as starts: "
-              f"{'no' if args.no_hand else 'yes'})")
+              f"{'no' if args.no_hand else 'yes'}" +
+              ("; the nearest sets too" if args.near_too else "") + ")")
         print(f"{'hops':>5}  " + "  ".join(f"seed {s:>2}" for s in args.seeds) +
               "  spread dB  CPU s")
         for hops in hop_list:
-            got = [best_round0(problem, hops, s, not args.no_hand) for s in args.seeds]
+            got = [best_round0(problem, hops, s, not args.no_hand, args.near_too)
+                   for s in args.seeds]
             khf = np.array([g[0] for g in got])
             fin = khf[np.isfinite(khf)]
             spread = f"{fin.max() - fin.min():9.2f}" if fin.size == khf.size else "        -"

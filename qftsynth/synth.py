@@ -964,8 +964,12 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
                             seconds=g.seconds + time.perf_counter() - t0)
             out.globals.append(g)
             timings["global stage"] = timings.get("global stage", 0.0) + g.seconds
+            # the screen's nearest stabilizable sets (when it found no seed) only where
+            # the spec brings no design of the structure: with the hand design's
+            # basin among the starts, hops from theirs lose it (toolbox example 10,
+            # 16 hops: 2 of 6 seeds end in a basin 23 dB higher; bench_hops.py)
             seeds = [(s.sign, s.x) for s in g.seeds] + warm + hand + \
-                [(s.sign, s.x) for s in g.near]
+                ([] if hand else [(s.sign, s.x) for s in g.near])
             # random starts and basin hopping only where the screen found few basins:
             # from elsewhere the NLP tends to exploit the gaps between the design
             # frequencies (a resonance there) and the dense check sends it back
