@@ -87,8 +87,8 @@ class GlobalOptions:
     n_near : where no root set of any sign has a feasible stabilizing gain, the
         first this many screened sets of each sign are measured for how near
         they come (:meth:`_Problem.violations`) and the nearest distinct ones
-        returned as NLP starts (``GlobalResult.near``, at most ``near_starts``
-        per sign); 0: none.
+        returned as NLP starts (``GlobalResult.near``, per sign at most
+        ``near_starts`` and 3 per root coordinate, at least 4); 0: none.
     batched : the refinements advance together, one cost call per step for all
         (:func:`qftsynth.neldermead.nelder_mead_batch`); False: one start at a time
         by scipy's Nelder–Mead (the same method; the reference the batched one is
@@ -982,7 +982,9 @@ def global_stage(structure: ControllerStructure, signs: list[int], bnd: Bounds,
             before = prob.evaluations
             pts = pts[:opts.n_near]  # (a Sobol prefix of 2^k points is as even)
             depth, gain = prob.violations(pts)
-            for i in _distinct(pts, depth, opts.near_starts, opts.distinct):
+            # a box of few coordinates holds few basins: 3 starts per coordinate
+            for i in _distinct(pts, depth, min(opts.near_starts, max(4, 3 * lo.size)),
+                               opts.distinct):
                 near.append((float(depth[i]), Seed(sign, np.concatenate([[gain[i]], pts[i]]),
                                                    float(gain[i]))))
             evaluations += prob.evaluations - before
