@@ -1214,8 +1214,8 @@ def _hop_budget(hops: int, structure: ControllerStructure) -> int:
     search, and the basins grow in number with the dimension: toolbox example 10
     (9 root coordinates, an open-loop unstable plant whose stabilizing root sets
     are too thin a sliver of the box for any of the screen's 8,192 to meet the
-    bounds) reaches its best basin from 4 hops for 3 seeds of 4, from 16 for all
-    of seeds 0 to 5 (``python benchmarks/bench_hops.py``)."""
+    bounds) reaches its best basin from 4 hops for 3 of seeds 0 to 5, from 16 for
+    all 6 (``python benchmarks/bench_hops.py``)."""
     dim = Parametrization(structure, 1).n - 1
     return hops * max(1, dim // 2)
 
