@@ -396,8 +396,9 @@ def test_violations_of_unstabilizable_sets_against_a_scan():
 def test_a_screen_without_feasible_sets_hands_on_its_nearest_stabilizable_ones():
     """Where no root set of the box meets the bounds with a stabilizing gain (the
     magnetic levitation problem), the global stage returns no seeds but its
-    nearest stabilizable sets, least depth first, each at a stabilizing gain; where
-    it finds seeds (toolbox example 1) it returns none of those."""
+    nearest stabilizable sets, least depth first, each at a stabilizing gain, and
+    none when the nearest is deeper than near_max_db; where it finds seeds (toolbox
+    example 1) it returns none of those."""
     from qftsynth.synth import SynthOptions, _prepare, _roll_off
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
@@ -405,11 +406,16 @@ def test_a_screen_without_feasible_sets_hands_on_its_nearest_stabilizable_ones()
     st = problem.controller
     bnd = _roll_off(prep.bounds, problem, st, prep.signs)  # synth's round-0 bounds
     plant = _stability_poly(problem, problem.plant.nominal_values(), st)
-    got = global_stage(st, [1, -1], bnd, plant, problem.root_range,
-                       GlobalOptions(n_points=1024))
+    opts = GlobalOptions(n_points=1024, near_max_db=np.inf)
+    got = global_stage(st, [1, -1], bnd, plant, problem.root_range, opts)
     assert not got.seeds and got.near
+    assert len(got.near) <= 2 * 3 * (Parametrization(st, 1).n - 1)  # 3 per coordinate
     assert list(got.near_depth_db) == sorted(got.near_depth_db)
     assert all(d > 0 for d in got.near_depth_db)
+    # none when even the nearest lies deeper than near_max_db
+    far = global_stage(st, [1, -1], bnd, plant, problem.root_range,
+                       replace(opts, near_max_db=0.5 * got.near_depth_db[0]))
+    assert not far.seeds and not far.near
     for s in got.near:
         nl, dl = _loop_of(Parametrization(st, s.sign).to_zpk(s.x), plant)
         assert _stable(nl + dl), s
