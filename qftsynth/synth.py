@@ -639,12 +639,13 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
     plant = _stability_poly(problem, problem.plant.nominal_values(), structure)
     say("closest controller: screening the root box on the bounds relaxed by 1, 2, 4 … dB "
         "(bisected to 0.05 dB) for the least relaxation that admits one …")
+    g_opts = GlobalOptions(n_points=opts.global_points, n_seeds=_CLOSEST_STARTS,
+                           seed=opts.seed)
+    shift = opts.stability_shift * float(problem.design_omega.min())
+    nominal = nominal_check(problem)
     got = least_relaxation(structure, signs, result.bounds, plant, problem.root_range,
-                           GlobalOptions(n_points=opts.global_points, n_seeds=1,
-                                         seed=opts.seed),
-                           zeta=LoopShapeOptions().zeta,
-                           shift=opts.stability_shift * float(problem.design_omega.min()),
-                           nominal=nominal_check(problem))
+                           g_opts, zeta=LoopShapeOptions().zeta, shift=shift,
+                           nominal=nominal)
     timings = dict(result.timings)
     diagnosis = list(result.diagnosis)
     if got is None:
@@ -657,10 +658,25 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
     relax_db, found = got
     seed = found.seeds[0]
     g0 = Parametrization(structure, seed.sign).to_zpk(np.asarray(seed.x, float))
+    starts = list(found.seeds[:_CLOSEST_STARTS])
+    if len(starts) < _CLOSEST_STARTS:
+        # at the least relaxation the screen admits a sliver, often one root set:
+        # the distinct sets of a screen relaxed _CLOSEST_MORE_DB more are starts too
+        wider = global_stage(structure, signs, result.bounds, plant, problem.root_range,
+                             replace(g_opts, margin_db=-(relax_db + _CLOSEST_MORE_DB),
+                                     n_near=0),
+                             zeta=LoopShapeOptions().zeta, shift=shift,
+                             nominal=None if nominal is None else
+                             nominal.relaxed(relax_db + _CLOSEST_MORE_DB))
+        starts += list(wider.seeds[:_CLOSEST_STARTS - len(starts)])
     say(f"closest controller: the bounds relaxed by {relax_db:.2f} dB admit "
-        f"{g0.describe()} ({20 * seed.log10_khf:.2f} dB); reshaping it for the least "
-        "excess over the specs")
-    g, worst = _least_excess(problem, structure, result.templates, seed, opts)
+        f"{g0.describe()} ({20 * seed.log10_khf:.2f} dB); reshaping it"
+        + (f" and the next {len(starts) - 1} distinct root sets" if len(starts) > 1 else "")
+        + " for the least excess over the specs")
+    # one local descent from each (the least excess of one depends on which of the
+    # relaxed screen's sets came first, i.e. on the seed)
+    g, worst = min((_least_excess(problem, structure, result.templates, s, opts)
+                    for s in starts), key=lambda t: t[1])
     say(f"  least worst excess on the design templates {worst:+.3f} dB: {g.describe()}; "
         "verifying it")
     g_rep = verify(problem, Design(g, None, problem=problem.name, name="closest"),
@@ -691,6 +707,12 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
     design = Design(g, design.prefilter_zpk, problem=problem.name, name="synth", extra=extra)
     return replace(result, design=design, report=report, diagnosis=diagnosis,
                    timings=timings, prefilter_fit=f_fit)
+
+
+# the closest controller is reshaped from this many of the relaxed screen's best
+# distinct root sets, and the least worst excess kept
+_CLOSEST_STARTS = 4
+_CLOSEST_MORE_DB = 1.0
 
 
 def _passes(problem: Problem, opts: SynthOptions, say, budget: _Budget) -> Synthesis:
