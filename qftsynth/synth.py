@@ -671,7 +671,7 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
         starts += list(wider.seeds[:_CLOSEST_STARTS - len(starts)])
     say(f"closest controller: the bounds relaxed by {relax_db:.2f} dB admit "
         f"{g0.describe()} ({20 * seed.log10_khf:.2f} dB); reshaping it"
-        + (f" and the next {len(starts) - 1} distinct root sets" if len(starts) > 1 else "")
+        + (" and the next distinct root set" if len(starts) > 1 else "")
         + " for the least excess over the specs")
     # one local descent from each (the least excess of one depends on which of the
     # relaxed screen's sets came first, i.e. on the seed)
@@ -711,7 +711,7 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
 
 # the closest controller is reshaped from this many of the relaxed screen's best
 # distinct root sets, and the least worst excess kept
-_CLOSEST_STARTS = 4
+_CLOSEST_STARTS = 2
 _CLOSEST_MORE_DB = 1.0
 
 
