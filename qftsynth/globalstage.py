@@ -137,9 +137,10 @@ class GlobalResult:
     feasible: int
     evaluations: int
     seconds: float
-    # where a sign's screen found no feasible root set: its distinct stabilizable
+    # where no sign's screen found a feasible root set: the distinct stabilizable
     # ones nearest to meeting the bounds (:meth:`_Problem.violations`), least
-    # depth first, each at the gain where it is least (infeasible: NLP starts only)
+    # depth first, each at the gain where it is least (infeasible: NLP starts only),
+    # and their depths [dB]
     near: tuple[Seed, ...] = ()
     near_depth_db: tuple[float, ...] = ()
 

@@ -117,17 +117,25 @@ def test_the_block_stability_oracle_agrees_with_np_roots():
     assert (_stable_rows(chars) == np.array([_stable(c) for c in chars])).all()
 
 
+def _random_root_sets(problem, n_phase, box, n, rng_seed):
+    """(bounds at the design frequencies, structure, nominal stability polynomial,
+    parametrization of sign +1, n uniform random root sets in the log box)."""
+    omega = problem.design_omega
+    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=n_phase)
+    st = problem.controller
+    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    param = Parametrization(st, 1)
+    lo, hi = param.bounds(*box, (0.1, 1.5))
+    roots = np.random.default_rng(rng_seed).uniform(lo[1:], hi[1:], size=(n, param.n - 1))
+    return bnd, st, plant, param, roots
+
+
 @pytest.mark.parametrize("example", ["toolbox_1", "toolbox_2"])
 def test_lowest_gain_against_scan(example):
     problem = qs.load_spec(ROOT / "examples" / f"{example}.toml")
     omega = problem.design_omega
-    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=180)
-    st = problem.controller
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
-    rng = np.random.default_rng(3)
-    param = Parametrization(st, 1)
-    lo, hi = param.bounds(omega.min() / 100, omega.max() * 100, (0.1, 1.5))
-    roots = rng.uniform(lo[1:], hi[1:], size=(60, param.n - 1))
+    bnd, st, plant, _, roots = _random_root_sets(
+        problem, 180, (omega.min() / 100, omega.max() * 100), 60, 3)
     fast = lowest_gain(st, 1, roots, bnd, plant, margin_db=0.0)
     assert np.isfinite(fast).sum() >= 3  # the test must see feasible sets
     for x, f in zip(roots, fast, strict=True):
@@ -169,12 +177,8 @@ def test_nominal_check_rejects_peaks_between_design_frequencies():
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "toolbox_ex4_classical.toml")
     omega = problem.design_omega
-    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=360)
-    st = problem.controller
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
-    param = Parametrization(st, 1)
-    lo, hi = param.bounds(omega.min() / 100, omega.max() * 100, (0.1, 1.5))
-    roots = np.random.default_rng(5).uniform(lo[1:], hi[1:], size=(400, param.n - 1))
+    bnd, st, plant, param, roots = _random_root_sets(
+        problem, 360, (omega.min() / 100, omega.max() * 100), 400, 5)
     check = nominal_check(problem)
     plain = lowest_gain(st, 1, roots, bnd, plant)
     checked = lowest_gain(st, 1, roots, bnd, plant, nominal=check)
@@ -368,12 +372,7 @@ def test_violations_of_unstabilizable_sets_against_a_scan():
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
     omega = problem.design_omega
-    bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=180)
-    st = problem.controller
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
-    param = Parametrization(st, 1)
-    lo, hi = param.bounds(*problem.root_range, (0.1, 1.5))
-    roots = np.random.default_rng(11).uniform(lo[1:], hi[1:], size=(40, param.n - 1))
+    bnd, st, plant, param, roots = _random_root_sets(problem, 180, problem.root_range, 40, 11)
     prob = _Problem(param, bnd, bnd.nominal_response, plant, 0.0, 0.0)
     depth, gain = prob.violations(roots)
     assert np.isfinite(depth).sum() >= 5  # the test must see stabilizable sets
