@@ -1098,7 +1098,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
                       templates, stability_polys: list[tuple[np.ndarray, np.ndarray, int]],
                       lbx: np.ndarray, ubx: np.ndarray, *, margin_db: float = 0.01,
                       tracking_margin_db: float = 0.05, stability_shift: float = 0.0,
-                      max_iter: int = 300, max_seconds: float = 600.0,
+                      max_iter: int = 300, max_iter_total: int | None = None,
+                      max_seconds: float = math.inf,
                       shape_prefilter: tuple | None = None,
                       always: np.ndarray | None = None, prune_db: float = 3.0,
                       prune_far_db: float = 6.0, boundary_rows: int | None = None,
@@ -1156,6 +1157,12 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         boundary, 15 ms each, a second of toolbox-1's polish rounds).
     n_jobs : int
         joblib workers for the template boundaries not computed before.
+    max_iter, max_iter_total : int
+        IPOPT iterations per solve, and over all the solves of the constraint
+        generation (None: no total); the work budget, the same on any machine.
+    max_seconds : float
+        Wall-time cap [s] (the user's time limit only: a result that depends on
+        it depends on the machine's load).
 
     Returns
     -------
@@ -1414,8 +1421,11 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         nlp = {"x": ca.vertcat(x, gdb_w, gdeg_w, f, slack),
                "f": x[0] + _POLISH_PENALTY * ca.sum1(slack), "g": g_all}
         left = max_seconds - (time.perf_counter() - t_start)
+        iter_left = max_iter if max_iter_total is None else \
+            max(1, min(max_iter, max_iter_total - iterations))
         solver = ca.nlpsol("polish", "ipopt", nlp, {
-            **opts, "ipopt.max_wall_time": max(1.0, float(left))})
+            **opts, "ipopt.max_iter": iter_left,
+            **({"ipopt.max_wall_time": max(1.0, float(left))} if math.isfinite(left) else {})})
         # slacks start at each group's violation (a feasible start for IPOPT)
         s0 = group_max(excess(x_try, f_try) / scale) + 1e-4
         y0 = np.concatenate([np.asarray(v).reshape(-1) for v in g_fun(x_try)])
@@ -1435,7 +1445,8 @@ def polish_on_samples(problem, structure: ControllerStructure, sign: int, x0: np
         # (a solution that holds on every point is optimal on them all: the points
         # left out do not bind)
         if not np.any(out & (e > _HELD_DB * scale)) or \
-                time.perf_counter() - t_start > max_seconds:
+                time.perf_counter() - t_start > max_seconds or \
+                (max_iter_total is not None and iterations >= max_iter_total):
             break
         generation += 1
         if status not in _SOLVED or generation >= _GENERATIONS:

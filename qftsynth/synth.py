@@ -108,8 +108,10 @@ class SynthOptions:
         design meets the frequency-domain specs but misses step targets.
     polish_margin_db, polish_tracking_margin_db : margins in the polish [dB] (the
         second is the room the G-alone polish leaves F).
-    polish_rounds, polish_seconds : refinement rounds and the time budget of each
-        polish (IPOPT's wall time is capped by it).
+    polish_rounds, polish_iterations : refinement rounds, and the work budget of each
+        polish: IPOPT iterations summed over its rounds (counted in work, never in
+        wall time, so that a loaded machine gets the same result; the user's
+        ``time_limit`` alone caps the wall time).
     polish_prune_db, polish_prune_far_db : the polish drops a sampled point more
         than this far below its (spec, frequency) group's worst point, or below
         its limit, at the start [dB] (``inf``: every point).
@@ -145,9 +147,9 @@ class SynthOptions:
     polish_margin_db: float = 0.001
     polish_tracking_margin_db: float = 0.0002  # room left for the prefilter [dB]
     polish_rounds: int = 8
-    # time budget of the polish stage (IPOPT wall-time capped); on a loaded machine
-    # 120 s cut fip_paper's polish short (187.49 dB kept instead of 186.80 dB)
-    polish_seconds: float = 240.0
+    # work budget of one polish stage, IPOPT iterations over all its rounds (a round
+    # takes at most 150 iterations for G alone, 300 for G and F together)
+    polish_iterations: int = 2400
     polish_prune_db: float = 3.0
     polish_prune_far_db: float = 6.0
     # a bound-stage G failing by less goes to the polish (whose sampled loops see
@@ -1593,7 +1595,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         [_stability_poly(problem, row, structure) for row in unstable_rows]
     state = {"omega": tpl.omega, "values": tpl.parameters, "stab": stab, "tpl": tpl,
              "n_grid": int(tpl.parameters.shape[0]),
-             "deadline": time.perf_counter() + min(opts.polish_seconds, budget.left())}
+             "iterations": opts.polish_iterations, "budget": budget}
     if report is not None:
         _sample_failures(problem, structure, report, state, opts, False, -_NEAR_PEAK_DB)
         state["screen"] = _screen_rows(report)  # (the start's own dense check)
@@ -1685,17 +1687,16 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
             break
         # the second start is a fallback from farther away: a quarter of the budget
         share = 1.0 if label == starts[0][0] else 0.25
-        state["deadline"] = time.perf_counter() + min(share * opts.polish_seconds,
-                                                      budget.left())
+        state["iterations"] = int(share * opts.polish_iterations)
         found = attempt(xg, xf, lbf, ubf, khf0)
-        if found is not None and state["deadline"] - time.perf_counter() > 45.0:
-            # the refinement kept F fixed; with the time left (same budget), free F
-            # once more on every sample the refinement has gathered
-            say("  polish: time left: G and F again, F free, from the certified design")
+        if found is not None and state["iterations"] > _FREE_F_AGAIN * opts.polish_iterations:
+            # the refinement kept F fixed; with work left (same budget), free F once
+            # more on every sample the refinement has gathered
+            say("  polish: work budget left: G and F again, F free, from the certified "
+                "design")
             # at most a quarter of the budget: an improvement is small when it comes
-            # (fip_step's ran 189 s to the wall-time limit and ended 11 dB worse)
-            state["deadline"] = min(state["deadline"],
-                                    time.perf_counter() + 0.25 * opts.polish_seconds)
+            # (fip_step's ran 189 s and ended 11 dB worse)
+            state["iterations"] = min(state["iterations"], opts.polish_iterations // 4)
             pj = found[2]
             again = attempt(pj.x, np.clip(pj.x_prefilter, lbf, ubf), lbf, ubf, pj.log10_khf)
             found = again or found
@@ -1741,13 +1742,17 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                                  prune_db=opts.polish_prune_db,
                                  prune_far_db=opts.polish_prune_far_db,
                                  boundary_rows=state.get("n_grid"), n_jobs=opts.n_jobs,
-                                 max_seconds=state["deadline"] - time.perf_counter())
+                                 max_iter_total=state["iterations"],
+                                 max_seconds=state["budget"].left())
 
     local = False  # re-solve within _LOCAL_STEP of the last solution
     kept = None  # a certified result IPOPT left at its iteration limit, gone on from
     for rnd in range(opts.polish_rounds):
-        if time.perf_counter() > state["deadline"]:
-            say(f"  polish: time budget ({opts.polish_seconds:g} s) spent")
+        if state["iterations"] <= 0:
+            say(f"  polish: work budget ({opts.polish_iterations} IPOPT iterations) spent")
+            return kept
+        if state["budget"].spent("polish"):
+            say("  polish: time limit reached")
             return kept
         if local:
             pol = solve(x0, np.maximum(lbx, x0 - _LOCAL_STEP), np.minimum(ubx, x0 + _LOCAL_STEP),
@@ -1757,11 +1762,14 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                 pol = solve(x0, lbx, ubx, prefilter)
         else:
             pol = solve(x0, lbx, ubx, prefilter)
+        state["iterations"] -= pol.iterations
+        if pol.status == "Maximum_WallTime_Exceeded":
+            state["budget"].spent("polish")  # (IPOPT stopped at the user's limit)
         what = "" if prefilter is None else " (G and F)" if np.any(prefilter[2] < prefilter[3]) \
             else " (G, F fixed)"
         say(f"polish {rnd}{what}: {pol.n_points} sampled "
             f"points, khf {10 ** pol.log10_khf:.6g} ({20 * pol.log10_khf:.2f} dB), "
-            f"{pol.status}, {pol.seconds:.1f} s")
+            f"{pol.status}, {pol.iterations} iterations, {pol.seconds:.1f} s")
         if not pol.feasible:
             say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
                 + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
@@ -1901,6 +1909,10 @@ def _screen_rows(rep: Report) -> np.ndarray | None:
         return None
     return rep.parameters[rows]
 
+
+# after a joint G and F polish certified with more than this share of its work budget
+# left, F is freed once more
+_FREE_F_AGAIN = 0.1875
 
 # a certified polish left at IPOPT's iteration limit goes on while khf falls by more
 # than this [log10] (0.01 dB)
