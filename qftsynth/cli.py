@@ -2,18 +2,57 @@
 
 Exit status: 0 success (all specs hold), 1 a check fails, 2 bad input (one
 message naming the file, table and key; no traceback; nothing written).
+Every option's help states its default; each command's help ends with its
+exit statuses and where the documentation is (docs/cli.md, docs/spec.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import time
 from pathlib import Path
 
 from .errors import QFTError, SpecError
 
 __all__ = ["main"]
+
+_DOCS = "docs: docs/cli.md, docs/spec.md"
+_EXIT = {
+    "synth": ("0  a certified design was found (design.json, report.md, figures)",
+              "1  none certified: the best-effort design is written, \"certified\": false, "
+              "with a diagnosis",
+              "2  bad input (one message naming the file, table and key; nothing written)"),
+    "check": ("0  every spec holds and every closed loop is stable",
+              "1  any spec fails or any closed loop is unstable",
+              "2  bad input (one message naming the file, table and key; nothing written)"),
+    "bounds": ("0  the templates and bounds were written",
+               "2  bad input (one message naming the file, table and key; nothing written)"),
+}
+
+
+def _epilog(*commands: str) -> str:
+    """Exit statuses of ``commands`` and the docs' pointer, for a help's epilog."""
+    lines = ["exit status:"]
+    for command in commands:
+        if len(commands) > 1:
+            lines.append(f"  {command}:")
+        pad = "    " if len(commands) > 1 else "  "
+        lines += [pad + row for row in _EXIT[command]]
+    if len(commands) > 1:
+        lines.append("  any command: 3 an internal error (a bug), 130 interrupted")
+    lines += ["", _DOCS]
+    return "\n".join(lines)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("qftsynth")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -23,36 +62,71 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and epilogs as written (an epilog's lines are a table; a
+    description is wrapped by :func:`_wrap`)."""
+
+
+def _wrap(text: str) -> str:
+    return textwrap.fill(text, 78)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="qftsynth", description="Robust controller design by Quantitative "
-                "Feedback Theory (QFT).")
+                "Feedback Theory (QFT).", epilog=_epilog("synth", "check", "bounds"),
+                formatter_class=_Help)
+    p.add_argument("--version", action="version", version=f"qftsynth {_version()}",
+                   help="print the installed version and exit")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     s = sub.add_parser("synth", help="synthesize G (and F), verify, write design.json and a "
-                       "report")
+                       "report", description=_wrap("Synthesize G (and F), verify the result on "
+                       "the dense grid and over the parameter box, write design.json, "
+                       "report.md and figures."),
+                       epilog=_epilog("synth"), formatter_class=_Help)
     s.add_argument("spec", help="spec file (TOML)")
-    s.add_argument("--out", help="output folder (default ./qftsynth-out/<name>/)")
-    s.add_argument("--seed", type=int, default=0, help="random seed of the multistart")
-    s.add_argument("--jobs", type=int, default=2,
-                   help="parallel workers (joblib; default 2, -1 = every core)")
-    s.add_argument("--starts", type=int, default=None,
+    s.add_argument("--out", metavar="DIR",
+                   help="output folder (default: ./qftsynth-out/<name>/, <name> the spec's "
+                        "name)")
+    s.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="random seed of the global stage and the multistart (default: "
+                        "%(default)s)")
+    s.add_argument("--jobs", type=int, default=2, metavar="N",
+                   help="parallel workers (joblib), -1 = every core (default: %(default)s)")
+    s.add_argument("--starts", type=int, default=None, metavar="N",
                    help="random NLP starts per controller sign besides the global stage's "
-                        "seeds (default 2)")
+                        "seeds (default: 2)")
     s.add_argument("--time-limit", type=float, default=300.0, metavar="S",
-                   help="wall-time limit in seconds (default 300; 0 = none): synth then "
-                        "stops with its best design and says which stage was cut short")
-    c = sub.add_parser("check", help="verify a given design on the dense grid")
+                   help="wall-time limit in seconds, 0 = none: synth then stops with its "
+                        "best design and says which stage was cut short (default: 300)")
+    c = sub.add_parser("check", help="verify a given design on the dense grid",
+                       description=_wrap("Verify a given design on the dense grid and over the "
+                       "parameter box; print a table of every spec, its worst excess (dB) "
+                       "and where, and how many closed loops are unstable."),
+                       epilog=_epilog("check"), formatter_class=_Help)
     c.add_argument("spec", help="spec file (TOML)")
     g = c.add_mutually_exclusive_group(required=True)
-    g.add_argument("--design", help="design.json to check")
-    g.add_argument("--hand", help="name of a [[hand_designs]] entry of the spec")
-    c.add_argument("--out", help="write report.md and figures to this folder")
-    c.add_argument("--jobs", type=int, default=1, help="parallel workers (callable plants)")
-    b = sub.add_parser("bounds", help="compute templates and bounds, write JSON/NPZ and plots")
+    g.add_argument("--design", metavar="FILE",
+                   help="design.json to check (default: none; give --design or --hand)")
+    g.add_argument("--hand", metavar="NAME",
+                   help="name of a [[hand_designs]] entry of the spec (default: none; give "
+                        "--design or --hand)")
+    c.add_argument("--out", metavar="DIR",
+                   help="write report.md, check.json and figures to this folder "
+                        "(default: none, print only)")
+    c.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="parallel workers for callable plants (default: %(default)s)")
+    b = sub.add_parser("bounds", help="compute templates and bounds, write JSON/NPZ and plots",
+                       description=_wrap("Compute templates and QFT bounds, write them (JSON, NPZ) "
+                       "and Nichols charts."), epilog=_epilog("bounds"), formatter_class=_Help)
     b.add_argument("spec", help="spec file (TOML)")
-    b.add_argument("--out", help="output folder (default ./qftsynth-out/<name>/)")
-    b.add_argument("--phase-step", type=float, default=1.0,
-                   help="phase grid step in degrees (default 1)")
-    b.add_argument("--jobs", type=int, default=1, help="parallel workers")
+    b.add_argument("--out", metavar="DIR",
+                   help="output folder (default: ./qftsynth-out/<name>/, <name> the spec's "
+                        "name)")
+    b.add_argument("--phase-step", type=float, default=1.0, metavar="DEG",
+                   help="phase grid step in degrees; must divide 360 and lie in [0.05, 10] "
+                        "(default: %(default)g)")
+    b.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="parallel workers (default: %(default)s)")
     return p
 
 
@@ -61,7 +135,10 @@ def _progress(msg: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # --help and --version (0), a usage error (2)
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         if args.command == "synth":
             return _synth(args)

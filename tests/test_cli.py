@@ -140,3 +140,65 @@ def test_synth_time_limit_bad_values(tmp_path, capsys, value):
     spec.write_text(SMALL)
     assert main(["synth", str(spec), "--time-limit", value]) == 2
     assert "--time-limit" in capsys.readouterr().err
+
+
+# -- version and help (issue 26 item 7) -------------------------------------------
+
+def test_version_prints_the_installed_version(capsys):
+    from importlib.metadata import version
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"qftsynth {version('qftsynth')}"
+
+
+def test_version_from_the_console_entry_point():
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "qftsynth", "--version"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.startswith("qftsynth ")
+
+
+_EXIT_ROWS = {"synth": ("0  a certified", "1  none certified", "2  bad input"),
+              "check": ("0  every spec holds", "1  any spec fails", "2  bad input"),
+              "bounds": ("0  the templates", "2  bad input")}
+
+
+def _help(argv: list[str], capsys) -> str:
+    assert main([*argv, "--help"]) == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", ["synth", "check", "bounds"])
+def test_help_lists_exit_statuses_defaults_and_docs(command, capsys):
+    from qftsynth.cli import _parser
+
+    text = _help([command], capsys)
+    tail = text[text.index("exit status:"):]
+    for row in _EXIT_ROWS[command]:
+        assert row in tail, row
+    if command == "bounds":  # bounds has no status 1
+        assert "\n  1  " not in tail
+    assert "docs: docs/cli.md, docs/spec.md" in tail
+    for path in ("docs/cli.md", "docs/spec.md"):
+        assert (EXAMPLES.parent / path).exists()
+    sub = next(a for a in _parser()._actions if a.dest == "command").choices[command]
+    options = [a for a in sub._actions if a.option_strings and a.dest != "help"]
+    assert len(options) >= 3
+    for action in options:
+        assert "(default: " in action.help, action.option_strings
+        if action.default is not None:  # the stated default is the real one
+            assert f"(default: {action.default:g})" in action.help % {"default":
+                                                                       action.default}
+
+
+def test_top_level_help_lists_every_command_and_the_docs(capsys):
+    text = _help([], capsys)
+    tail = text[text.index("exit status:"):]
+    for command, rows in _EXIT_ROWS.items():
+        assert f"{command}:" in tail
+        for row in rows:
+            assert row in tail
+    assert "docs: docs/cli.md, docs/spec.md" in tail
+    assert "--version" in text
