@@ -199,9 +199,7 @@ def _check(args: argparse.Namespace) -> int:
         st = report.step
         import numpy as np
 
-        print(f"step responses: overshoot up to {np.nanmax(st.overshoot_pct):.2f} %, "
-              f"{100 * st.settling_band:g} % settling up to {np.nanmax(st.settling_time):.4g} s, "
-              f"peak |u| up to {np.nanmax(st.peak_u):.4g}")
+        print(_step_line(st))
         if st.overshoot_samples_pct is not None:
             print(f"  (sampled loop, continuous output: at the sampling instants alone the "
                   f"overshoot is up to {np.nanmax(st.overshoot_samples_pct):.2f} %)")
@@ -216,6 +214,41 @@ def _check(args: argparse.Namespace) -> int:
         paths = write_check_report(out, problem, design, report, bnd, tpl)
         _progress(f"wrote {len(paths)} files to {out}/")
     return 0 if report.certified else 1
+
+
+def _step_line(st) -> str:
+    """The family's step-response summary; where a figure is infinite (a response that
+    has not settled, an effort not computed) it says so with the simulated window
+    0 … t_end instead of printing "inf"."""
+    import numpy as np
+
+    window = f"the 0 … {float(st.t[-1]):.4g} s window" if st.t.size else "the window"
+    n = int(st.settling_time.size)
+    settle = np.asarray(st.settling_time, float)
+    label = f"{100 * st.settling_band:g} % settling"
+    if n == 0:
+        settling = f"{label}: no stable closed loop to simulate"
+    elif np.all(np.isfinite(settle)):
+        settling = f"{label} up to {np.max(settle):.4g} s"
+    else:
+        late = int(np.sum(~np.isfinite(settle)))
+        settling = (f"{label}: {late} of {n} responses not settled within {window}"
+                    + (f" (the others by {np.max(settle[np.isfinite(settle)]):.4g} s)"
+                       if late < n else ""))
+    peak = np.asarray(st.peak_u, float)
+    if peak.size and np.all(np.isfinite(peak)):
+        effort = f"peak |u| up to {np.max(peak):.4g}" + ("" if st.u_bounded else
+                                                          f" within {window}")
+    elif peak.size and not st.u_bounded:
+        effort = "peak |u| unbounded (an improper controller: more zeros than poles)"
+    elif peak.size:
+        effort = f"peak |u| not finite within {window}"
+    else:
+        effort = "peak |u|: none simulated"
+    over = np.asarray(st.overshoot_pct, float)
+    overshoot = (f"overshoot up to {np.nanmax(over):.2f} %" if np.any(np.isfinite(over))
+                 else "overshoot: none simulated")
+    return f"step responses: {overshoot}, {settling}, {effort}"
 
 
 def _synth(args: argparse.Namespace) -> int:

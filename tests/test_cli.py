@@ -202,3 +202,67 @@ def test_top_level_help_lists_every_command_and_the_docs(capsys):
             assert row in tail
     assert "docs: docs/cli.md, docs/spec.md" in tail
     assert "--version" in text
+
+
+# -- check's step line states the window where a figure is infinite -----------------
+
+SLOW = """
+name = "slow-loop"
+[plant]
+num = ["k"]
+den = ["1", "a"]
+[plant.parameters]
+k = { min = 1.0, max = 2.0 }
+a = { min = 1.0, max = 2.0 }
+[templates]
+points = 3
+[frequencies]
+design = [0.1, 1.0, 10.0]
+[verification]
+points = 3
+random = 0
+[[specs]]
+type = "stability"
+bound = 1.3
+[[specs]]
+type = "tracking"
+step = { overshoot = 0.1, settling_time = 3.0 }
+[controller]
+integrators = 1
+[[hand_designs]]
+name = "sluggish"
+controller = { gain = 0.001, zeros = [], poles = [0] }
+prefilter = 1
+"""
+
+
+def test_check_says_not_settled_within_the_window(tmp_path, capsys):
+    """G = 0.001/s: closed-loop poles near −0.001 k, no response settles in the
+    simulated window; check prints the window, never "inf s"."""
+    spec = tmp_path / "slow.toml"
+    spec.write_text(SLOW)
+    assert main(["check", str(spec), "--hand", "sluggish"]) == 1
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("step responses:"))
+    assert "inf" not in line
+    assert "2 % settling: 10 of 10 responses not settled within the 0 … " in line
+    assert line.split("the 0 … ")[1].split(" s window")[0]  # the window's end, in s
+
+
+def test_step_line_mixed_and_unbounded():
+    import numpy as np
+
+    from qftsynth.cli import _step_line
+    from qftsynth.verify import StepSummary
+
+    t = np.linspace(0.0, 12.0, 5)
+    st = StepSummary(t=t, overshoot_pct=np.array([1.0, 2.0]),
+                     settling_time=np.array([3.5, np.inf]), peak_u=np.array([np.inf] * 2),
+                     u_end=np.full(2, np.nan), final=np.ones(2), curves_y=np.zeros((0, 5)),
+                     curves_u=np.zeros((0, 5)), nominal_overshoot_pct=1.0,
+                     nominal_settling_time=3.5, nominal_peak_u=np.inf, u_bounded=False,
+                     settling_band=0.02)
+    line = _step_line(st)
+    assert "1 of 2 responses not settled within the 0 … 12 s window (the others by 3.5 s)" \
+        in line
+    assert "peak |u| unbounded" in line and "inf" not in line
