@@ -23,7 +23,10 @@ class SpecError(QFTError, ValueError):
     file : str, optional
         The input file.
     table : str, optional
-        TOML table path, e.g. ``"plant.parameters.k"`` or ``"specs[2]"``.
+        TOML table path, e.g. ``"plant.parameters.k"``, shown as
+        ``[plant.parameters.k]``; an entry of an array of tables is counted as the
+        user counts it, from 1, and shown as written: ``"[[specs]] #3"``
+        (:func:`qftsynth.spec.entry_table`).
     key : str, optional
         The offending key inside ``table``.
     """
@@ -40,8 +43,8 @@ class SpecError(QFTError, ValueError):
         where = []
         if self.file:
             where.append(str(self.file))
-        if self.table:
-            where.append(f"[{self.table}]")
+        if self.table:  # an array-of-tables entry ("[[specs]] #3 ...") shows as it is
+            where.append(self.table if self.table.startswith("[[") else f"[{self.table}]")
         if self.key:
             where.append(f"key '{self.key}'")
         prefix = ": ".join([" ".join(where)]) if where else ""

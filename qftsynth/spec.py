@@ -47,7 +47,7 @@ from .statespace import StateSpacePlant
 from .steptargets import StepTargets, TrackingModels, derive_tracking_models
 from .tf import ZPK
 
-__all__ = ["load_spec", "loads_spec", "parse_tf"]
+__all__ = ["load_spec", "loads_spec", "parse_tf", "entry_table"]
 
 _TOP_KEYS = {"name", "description", "plant", "templates", "frequencies", "specs",
              "controller", "prefilter", "hand_designs", "verification", "sampling"}
@@ -169,9 +169,16 @@ def _check_integers(value: Any, table: str | None, key: str | None) -> None:
     elif isinstance(value, list):
         for i, v in enumerate(value):
             if isinstance(v, Mapping):
-                _check_integers(v, f"{key if table is None else f'{table}.{key}'}[{i}]", None)
+                _check_integers(v, entry_table(key if table is None else f"{table}.{key}", i),
+                                None)
             else:
                 _check_integers(v, table, key)
+
+
+def entry_table(array: str, index: int) -> str:
+    """The location of entry ``index`` (zero-based) of an array of tables as the user
+    counts it: ``[[specs]] #3`` for the third ``[[specs]]`` table of the file."""
+    return f"[[{array}]] #{index + 1}"
 
 
 def _nearest(word: str, options: set[str] | list[str]) -> str | None:
@@ -265,7 +272,7 @@ class _Loader:
                     raise self.err("an improper controller (more zeros than poles) cannot "
                                    "be checked with a state-space plant: the loop is closed "
                                    "in state space; add a filter pole per extra zero",
-                                   f"hand_designs[{i}]", "controller")
+                                   entry_table("hand_designs", i), "controller")
         try:
             problem = Problem(name=name, plant=plant, specs=tuple(specs), design_omega=design,
                               check_omega=check, sampling=sampling, verification=verification,
@@ -561,7 +568,7 @@ class _Loader:
             raise self.err("expected at least one [[specs]] table", None, "specs")
         out = []
         for i, item in enumerate(value):
-            where = f"specs[{i}]"
+            where = entry_table("specs", i)
             if not isinstance(item, Mapping):
                 raise self.err(f"must be a table, got {_kind(item)}", where)
             if "type" not in item:
@@ -572,7 +579,7 @@ class _Loader:
                 extra = f"; did you mean '{hint}'?" if hint else ""
                 raise self.err(f"unknown spec type {kind!r}{extra} (use "
                                f"{', '.join(SPEC_TYPES)})", where, "type")
-            where = f"specs[{i}] ({kind})"
+            where = f"{entry_table('specs', i)} ({kind})"
             self.table(item, where, _SPEC_KEYS[kind], _SPEC_REQUIRED[kind])
             band = (0.0, math.inf)
             if "band" in item:
@@ -826,7 +833,7 @@ class _Loader:
             raise self.err("expected [[hand_designs]] tables", None, "hand_designs")
         out: list[HandDesign] = []
         for i, item in enumerate(value):
-            where = f"hand_designs[{i}]"
+            where = entry_table("hand_designs", i)
             self.table(item, where, _HAND_KEYS, ("name", "controller"))
             name = self.string(item["name"], where, "name")
             if any(h.name == name for h in out):
@@ -893,7 +900,7 @@ class _Loader:
         for i, sp in enumerate(problem.specs):
             if sp.kind != "general":
                 continue
-            where = f"specs[{i}] (general)"
+            where = f"{entry_table('specs', i)} (general)"
             resp = np.ones((values.shape[0], w.size), complex)
             vals = sp.terms.at(problem.plant, values, w, resp)
             for key, v, tf in zip(TERM_KEYS, vals, sp.terms.terms(), strict=True):

@@ -496,24 +496,24 @@ LOADER_ERRORS = [
      "verification", "points"),
     ("[templates]", "[verification]\ntolerance_db = 1.0\n[templates]", "too loose",
      "verification", "tolerance_db"),
-    ('type = "stability"', "type = 3", "unknown spec type", "specs[0]", "type"),
-    ("bound = 1.2", 'bound = 1.2\nname = 3', "expected a string", "specs[0] (stability)",
+    ('type = "stability"', "type = 3", "unknown spec type", "[[specs]] #1", "type"),
+    ("bound = 1.2", 'bound = 1.2\nname = 3', "expected a string", "[[specs]] #1 (stability)",
      "name"),
     ("bound = 1.2", "bound = { num = [1, 0], den = [1] }", "improper",
-     "specs[0] (stability)", "bound"),
-    ("band = [0.0, 10.0]", "band = [0.0]", "[lo, hi]", "specs[1] (output_disturbance)",
+     "[[specs]] #1 (stability)", "bound"),
+    ("band = [0.0, 10.0]", "band = [0.0]", "[lo, hi]", "[[specs]] #2 (output_disturbance)",
      "band"),
     ("band = [0.0, 10.0]", 'band = [0.0, "10"]', "must be numbers",
-     "specs[1] (output_disturbance)", "band"),
+     "[[specs]] #2 (output_disturbance)", "band"),
     ("band = [0.0, 10.0]", "band = [0.0, nan]", "must be numbers",
-     "specs[1] (output_disturbance)", "band"),
+     "[[specs]] #2 (output_disturbance)", "band"),
     ("real_zeros = 1\n", "real_zeros = 1\nmax_order = 1\n", "max_order", "controller",
      "max_order"),
     ("real_zeros = 1\n", "real_zeros = true\n", "boolean", "controller", "real_zeros"),
     ("real_zeros = 1\n", "real_zeros = 1\nsign = true\n", "auto", "controller", "sign"),
-    ('name = "manual"', "name = 1", "expected a string", "hand_designs[0]", "name"),
+    ('name = "manual"', "name = 1", "expected a string", "[[hand_designs]] #1", "name"),
     ('controller = { num = ["379/42"', 'prefilter = { num = [1, 0, 0], den = [1, 1] }\n'
-     'controller = { num = ["379/42"', "improper", "hand_designs[0]", "prefilter"),
+     'controller = { num = ["379/42"', "improper", "[[hand_designs]] #1", "prefilter"),
     ('name = "toolbox-1"', 'name = "../x"', "path separators", None, "name"),
     ('name = "toolbox-1"', "name = 1", "expected a string", None, "name"),
     ("[[hand_designs]]", "[hand_designs]", "expected [[hand_designs]] tables", None,
@@ -531,6 +531,24 @@ def test_loader_errors(old, new, fragment, table, key):
     err = info.value
     assert fragment in err.message
     assert (err.file, err.table, err.key) == ("t.toml", table, key)
+
+
+def test_array_of_tables_entries_are_counted_as_the_user_counts():
+    """The third [[specs]] table is '[[specs]] #3', the first hand design
+    '[[hand_designs]] #1' (issue 26 item 7: never a zero-based 'specs[2]')."""
+    text = example_text("toolbox_1")
+    third = 'type = "input_disturbance"         # |P/(1+L)| <= 0.01\nbound = 0.01'
+    assert text.count(third) == 1
+    with pytest.raises(qs.SpecError) as info:
+        qs.loads_spec(text.replace(third, 'type = "input_disturbance"\nbound = "x"'),
+                      file="t.toml")
+    assert info.value.table == "[[specs]] #3 (input_disturbance)"
+    assert str(info.value).startswith("t.toml [[specs]] #3 (input_disturbance) key 'bound': ")
+    with pytest.raises(qs.SpecError) as info:
+        qs.loads_spec(text.replace('name = "manual"', 'name = "manual"\nseed = 2e0\nx = '
+                                   "99999999999999999999"), file="t.toml")
+    assert (info.value.table, info.value.key) == ("[[hand_designs]] #1", "x")
+    assert "specs[" not in str(info.value) and "#0" not in str(info.value)
 
 
 def test_description_must_be_text():
@@ -553,8 +571,8 @@ def test_too_many_uncertain_parameters():
 
 @pytest.mark.parametrize(("snippet", "table", "key"), [
     ("seed = 99999999999999999999", "templates", "seed"),
-    ("bound = { gain = 1, poles = [-1, -18446744073709551616] }", "specs[0].bound", "poles"),
-    ("bound = -9223372036854775809", "specs[0]", "bound"),
+    ("bound = { gain = 1, poles = [-1, -18446744073709551616] }", "[[specs]] #1.bound", "poles"),
+    ("bound = -9223372036854775809", "[[specs]] #1", "bound"),
 ])
 def test_integers_beyond_64_bits(snippet, table, key):
     text = example_text("toolbox_1")
