@@ -7,6 +7,7 @@ loop shaping → prefilter → verification → design.json, report, figures.
 from .bounds import Bounds, Infeasibility, bounds
 from .design import Design, load_design
 from .errors import InfeasibleError, QFTError, SpecError
+from .export import matlab_script, write_matlab
 from .general import FamilyTF, GeneralTerms
 from .plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
 from .problem import (
@@ -67,10 +68,12 @@ __all__ = [
     "load_design",
     "load_spec",
     "loads_spec",
+    "matlab_script",
     "simulate",
     "run_synthesis",
     "search_box",
     "synthesize",
     "templates",
     "verify",
+    "write_matlab",
 ]

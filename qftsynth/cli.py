@@ -81,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("synth", help="synthesize G (and F), verify, write design.json and a "
                        "report", description=_wrap("Synthesize G (and F), verify the result on "
                        "the dense grid and over the parameter box, write design.json, "
-                       "report.md and figures."),
+                       "design.m (G and F for MATLAB), report.md and figures."),
                        epilog=_epilog("synth"), formatter_class=_Help)
     s.add_argument("spec", help="spec file (TOML)")
     s.add_argument("--out", metavar="DIR",
@@ -111,7 +111,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="name of a [[hand_designs]] entry of the spec (default: none; give "
                         "--design or --hand)")
     c.add_argument("--out", metavar="DIR",
-                   help="write report.md, check.json and figures to this folder "
+                   help="write report.md, check.json, design.m and figures to this folder "
                         "(default: none, print only)")
     c.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="parallel workers for callable plants (default: %(default)s)")
@@ -172,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
 def _check(args: argparse.Namespace) -> int:
     from .bounds import bounds as compute_bounds
     from .design import hand_design, load_design
+    from .export import write_matlab
     from .report import write_check_report
     from .spec import load_spec
     from .templates import templates as compute_templates
@@ -212,6 +213,8 @@ def _check(args: argparse.Namespace) -> int:
         tpl = compute_templates(problem, n_jobs=args.jobs)
         bnd = compute_bounds(problem, tpl, n_jobs=1)
         paths = write_check_report(out, problem, design, report, bnd, tpl)
+        paths = [*paths, write_matlab(design, out / "design.m", problem_name=problem.name,
+                                      report=report)]
         _progress(f"wrote {len(paths)} files to {out}/")
     return 0 if report.certified else 1
 
@@ -252,6 +255,7 @@ def _step_line(st) -> str:
 
 
 def _synth(args: argparse.Namespace) -> int:
+    from .export import write_matlab
     from .report import write_synthesis_report
     from .spec import load_spec
     from .synth import SynthOptions, run_synthesis
@@ -299,8 +303,10 @@ def _synth(args: argparse.Namespace) -> int:
         print(f"time limit ({args.time_limit:g} s) reached; cut short: "
               + ", ".join(result.design.extra["cut_short"]))
     print("CERTIFIED" if report.certified else "NOT CERTIFIED")
-    _progress(f"writing design.json, report.md and the figures to {out}/ …")
+    _progress(f"writing design.json, design.m, report.md and the figures to {out}/ …")
     paths = write_synthesis_report(out, problem, result)
+    paths = [*paths, write_matlab(design, out / "design.m", problem_name=problem.name,
+                                  report=report)]
     _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
     return 0 if report.certified else 1
 

@@ -107,9 +107,15 @@ def test_synth_writes_certified_design_and_check_agrees(tmp_path, capsys):
     spec = tmp_path / "small.toml"
     spec.write_text(SMALL)
     out = tmp_path / "out"
-    code = main(["synth", str(spec), "--out", str(out), "--seed", "1", "--starts", "4"])
-    text = capsys.readouterr().out
+    code = main(["synth", str(spec), "--out", str(out), "--seed", "1", "--starts", "4",
+                 "--jobs", "1"])
+    captured = capsys.readouterr()
+    text = captured.out
     assert code == 0, text
+    # G and F for MATLAB beside design.json, counted among the files written
+    script = (out / "design.m").read_text()
+    assert "G_zpk = zpk(" in script and "certified: true" in script
+    assert f"wrote {len([f for f in out.iterdir() if f.is_file()])} files" in captured.err
     data = json.loads((out / "design.json").read_text())
     assert data["format"] == "qftsynth.design/1" and data["certified"] is True
     assert data["high_frequency_gain"] == pytest.approx(data["controller"]["gain"])
