@@ -26,8 +26,8 @@ from .tf import polymul_rows
 from .verify import Report, step_figure_text
 
 __all__ = ["write_check_report", "write_bounds", "write_synthesis_report", "markdown_report",
-           "save_figures", "box_section", "disturbance_responses", "tracking_model_steps",
-           "design_frequency_lines"]
+           "markdown_table", "save_figures", "box_section", "disturbance_responses",
+           "tracking_model_steps", "design_frequency_lines"]
 
 
 def save_figures(out: Path, problem: Problem, design: Design | None, report: Report | None,
@@ -305,18 +305,24 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                     "check grid added" in n for n in report.notes) else "")),
               f"- a spec is held when its worst excess is ≤ "
               f"{problem.verification.tolerance_db:g} dB", "",
-              "## Specs", "", "| spec | meaning | worst excess (dB) | at ω (rad/s) | at "
-              "parameters | held |", "|---|---|---|---|---|---|"]
+              "## Specs", ""]
+    rows = []
     for c, spec in zip(report.checks, problem.specs, strict=True):
-        params = _where(problem, c.at_parameters)
-        lines.append(f"| {c.spec} | {spec.meaning} | {c.worst_excess_db:+.4f} | "
-                     f"{c.at_frequency:.4g} | {params} | {'yes' if c.passed else '**no**'} |")
+        rows.append((c.spec, spec.meaning, f"{c.worst_excess_db:+.4f}", f"{c.at_frequency:.4g}",
+                     _where(problem, c.at_parameters), _held(c)))
     for c in report.step_checks:
-        params = ", ".join(f"{k}={v:.4g}" for k, v in c.at_parameters.items()
-                           if _uncertain(problem, k))
-        lines.append(f"| {c.spec} | family step responses: {_target_cell(c)} | "
-                     f"{c.worst_excess_db:+.4f} | | {params} | "
-                     f"{'yes' if c.passed else '**no**'} |")
+        rows.append((c.spec, f"family step responses: {_target_cell(report, c)}",
+                     f"{c.worst_excess_db:+.4f}", "", _where(problem, c.at_parameters),
+                     _held(c)))
+    lines += markdown_table(("spec", "meaning", "worst excess (dB)", "at ω (rad/s)",
+                             "at parameters", "held"), rows)
+    informational = [c for c in report.checks if getattr(c, "informational", False)]
+    if informational:
+        names = ", ".join(f"'{c.spec}'" for c in informational)
+        lines += ["", f"The step targets are the spec: their rows decide the verdict. The "
+                  f"tracking band of {names} is derived from them, the tool's means to meet "
+                  "them (a guide for the synthesis), shown for information only and not part "
+                  "of the certificate."]
     tracking = problem.tracking_spec
     if tracking is not None and tracking.step is not None:
         lines += ["", "Tracking bounds derived from the step targets "
@@ -425,29 +431,38 @@ def box_section(problem: Problem, report: Report) -> list[str]:
               f"{report.omega.max():.4g} rad/s within each spec's band; {box.method}; "
               f"{box.evaluations} evaluations in {box.seconds:.2f} s. Every value below was "
               "evaluated at a point of the box: an excess above "
-              f"{box.tolerance_db:g} dB is a counterexample.", "",
-              "| spec | worst found (dB) | at ω (rad/s) | at parameters | samples' worst (dB) "
-              "| beyond the samples (dB) | held |" + (" proof |" if rigorous else ""),
-              "|---|---|---|---|---|---|---|" + ("---|" if rigorous else "")]
-    rows = list(box.specs) + ([box.spread] if box.spread is not None else [])
-    for c in rows:
+              f"{box.tolerance_db:g} dB is a counterexample.", ""]
+    header = ("spec", "worst found (dB)", "at ω (rad/s)", "at parameters",
+              "samples' worst (dB)", "beyond the samples (dB)", "held") + \
+        (("proof",) if rigorous else ())
+    rows = []
+    for c in list(box.specs) + ([box.spread] if box.spread is not None else []):
         where = _params_text(problem, c.parameters)
         if c.parameters_min is not None:
-            where = f"max \\|T\\|: {where}; min \\|T\\|: {_params_text(problem, c.parameters_min)}"
+            where = f"max |T|: {where}; min |T|: {_params_text(problem, c.parameters_min)}"
         name = c.spec if c.kind != "tracking_spread" else "(spread, F-independent)"
-        held = "yes" if c.held else "**no**"
-        lines.append(f"| {name} | {_db(c.excess_db)} | {c.omega:.4g} | {where} | "
-                     f"{_db(c.sampled_excess_db)} | {c.beyond_samples_db:+.2e} | {held} |"
-                     + (f" {_proof_cell(c.proof, c.upper_bound_db, c.boxes)} |" if rigorous
-                        else ""))
+        rows.append((name, _db(c.excess_db), f"{c.omega:.4g}", where,
+                     _db(c.sampled_excess_db), f"{c.beyond_samples_db:+.2e}", _held(c))
+                    + ((_proof_cell(c.proof, c.upper_bound_db, c.boxes),) if rigorous else ()))
+    for c in getattr(box, "steps", ()):  # step targets over the box (no frequency)
+        value = getattr(c, "value", None)
+        sampled = getattr(c, "sampled_value", None)
+        found = _db(c.excess_db) + (f" ({_step_value(report, c.kind, value, box=True)})"
+                                    if value is not None else "")
+        rows.append((c.spec, found, "", _params_text(problem, c.parameters),
+                     _db(c.sampled_excess_db) + (f" ({_step_value(report, c.kind, sampled)})"
+                                                 if sampled is not None else ""),
+                     f"{c.beyond_samples_db:+.2e}" if math.isfinite(c.beyond_samples_db)
+                     else "", _held(c)) + (("",) if rigorous else ()))
     if box.poles is not None:
         p = box.poles
-        lines.append(f"| closed-loop poles | largest real part {p.max_real:.4g} 1/s "
-                     f"(pole {p.pole.real:.4g}{p.pole.imag:+.4g}j) | | "
-                     f"{_params_text(problem, p.parameters)} | {p.sampled_max_real:.4g} 1/s | "
-                     f"{p.max_real - p.sampled_max_real:+.2e} 1/s | "
-                     f"{'yes' if p.stable else '**no**'} |"
-                     + (f" {_proof_cell(p.proof, None, p.boxes)} |" if rigorous else ""))
+        rows.append(("closed-loop poles", f"largest real part {p.max_real:.4g} 1/s "
+                     f"(pole {p.pole.real:.4g}{p.pole.imag:+.4g}j)", "",
+                     _params_text(problem, p.parameters), f"{p.sampled_max_real:.4g} 1/s",
+                     f"{p.max_real - p.sampled_max_real:+.2e} 1/s",
+                     "yes" if p.stable else "**no**")
+                    + ((_proof_cell(p.proof, None, p.boxes),) if rigorous else ()))
+    lines += markdown_table(header, rows)
     worse = [c for c in box.specs if not c.held and c.sampled_excess_db <= box.tolerance_db]
     lines.append("")
     if worse or (box.poles is not None and not box.poles.stable
@@ -472,6 +487,35 @@ def box_section(problem: Problem, report: Report) -> list[str]:
     return lines
 
 
+def markdown_table(header: tuple[str, ...], rows: list[tuple]) -> list[str]:
+    """The lines of a markdown table: every cell's ``|`` escaped (a spec's formula
+    such as ``|L/(1+L)| <= W`` stays in its cell), every row as many cells as
+    the header (a row of another length is a bug: ValueError)."""
+    n = len(header)
+    bad = [r for r in rows if len(r) != n]
+    if bad:
+        raise ValueError(f"table row of {len(bad[0])} cells under a header of {n}: {bad[0]}")
+    return [_table_row(header), "|" + "---|" * n] + [_table_row(r) for r in rows]
+
+
+def _table_row(cells) -> str:
+    return "| " + " | ".join(_cell(c) for c in cells) + " |"
+
+
+def _cell(x) -> str:
+    """One table cell's text: on one line, each ``|`` escaped (once)."""
+    text = " ".join(str(x).splitlines()).replace("\\|", "|")
+    return text.replace("|", "\\|").strip()
+
+
+def _held(c) -> str:
+    """A check row's held column: yes, **no**, or "for information" for a row that
+    is not part of the certificate (the band derived from step targets)."""
+    if getattr(c, "informational", False):
+        return "for information"
+    return "yes" if (c.passed if hasattr(c, "passed") else c.held) else "**no**"
+
+
 def _proof_cell(proof: str | None, upper_db: float | None, boxes: int) -> str:
     if proof is None:
         return ""
@@ -479,14 +523,37 @@ def _proof_cell(proof: str | None, upper_db: float | None, boxes: int) -> str:
     return f"{proof}{bound}, {boxes} sub-boxes"
 
 
-def _target_cell(c) -> str:
-    def text(x: float | None) -> str:
-        out = step_figure_text(c.kind, x)
-        return out + " (an unstable or unsettled loop)" if out == "∞" else out
-
+def _target_cell(report: Report, c) -> str:
     what = {"step_overshoot": "overshoot", "step_settling_time": "settling time",
             "step_rise_time": "10–90 % rise time"}[c.kind]
-    return f"worst {what} {text(c.value)}, target ≤ {text(c.target)}"
+    return (f"worst {what} {_step_value(report, c.kind, c.value)}, target ≤ "
+            f"{step_figure_text(c.kind, c.target)}")
+
+
+def _step_value(report: Report, kind: str, x: float | None, *, box: bool = False) -> str:
+    """A step-target figure (overshoot in %, a time in ms or s); an infinite one
+    says why: unstable closed loops, or the window it did not settle (or rise) in.
+    ``box``: a figure the box search found at a point of its own."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    if math.isfinite(x):
+        return step_figure_text(kind, x)
+    window = (f"the 0 … {float(report.step.t[-1]):.4g} s window" if report.step is not None
+              else "the window")
+    if box:
+        return ("∞: unbounded, or an unstable closed loop there" if kind == "step_overshoot"
+                else f"∞: not {'settled' if kind == 'step_settling_time' else 'risen to 90 %'}"
+                f" within {window}, or an unstable closed loop there")
+    if report.n_unstable:
+        return (f"∞: {report.n_unstable} of {report.n_plants} verified closed loops unstable"
+                + ("" if report.step is not None else ", no step responses"))
+    if report.step is None:
+        return "∞: no step responses"
+    if kind == "step_overshoot":
+        return "∞: unbounded"
+    if kind == "step_rise_time":
+        return f"not risen to 90 % within {window}"
+    return f"not settled within {window}"
 
 
 def _db(x: float) -> str:
@@ -637,32 +704,33 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
         m = 20 * np.log10(np.abs(design.prefilter_response(w)))
         sections.append("- prefilter clearance inside the admissible band: "
                         f"{float(np.min(np.minimum(m - lo, hi - m))):+.4f} dB")
-    sections += ["", "| round | design frequencies | template plants | plants with stability "
-                 "conditions | starts | feasible | best khf | still failing |",
-                 "|---|---|---|---|---|---|---|---|"]
+    rows = []
     for r in result.rounds:
         khf = r.get("khf")
-        sections.append(f"| {r['round']} | {r['frequencies']} | {r['plants']} | "
-                        f"{r['stability_plants']} | {r['starts']} | {r['feasible']} | "
-                        + (f"{khf:.4g} ({20 * math.log10(abs(khf)):.2f} dB)" if khf else "–")
-                        + f" | {', '.join(r.get('failures', [])) or r.get('result', 'none')} |")
-    sections += ["", "Wall time per stage:", "", "| stage | seconds |", "|---|---|"]
-    for k, v in result.timings.items():
-        sections.append(f"| {k} | {v:.1f} |")
+        rows.append((r["round"], r["frequencies"], r["plants"], r["stability_plants"],
+                     r["starts"], r["feasible"],
+                     f"{khf:.4g} ({20 * math.log10(abs(khf)):.2f} dB)" if khf else "–",
+                     ", ".join(r.get("failures", [])) or r.get("result", "none")))
+    sections += ["", *markdown_table(("round", "design frequencies", "template plants",
+                                      "plants with stability conditions", "starts",
+                                      "feasible", "best khf", "still failing"), rows)]
+    sections += ["", "Wall time per stage:", "",
+                 *markdown_table(("stage", "seconds"),
+                                 [(k, f"{v:.1f}") for k, v in result.timings.items()])]
     if result.diagnosis:
         sections += ["", "## Diagnosis", ""] + [f"- {d}" for d in result.diagnosis]
     if problem.hand_designs:
-        sections += ["", "## Comparison with the hand designs", "",
-                     "| design | khf | khf (dB) | certified | unstable closed loops |",
-                     "|---|---|---|---|---|",
-                     f"| synthesized | {design.high_frequency_gain:.4g} | {design.khf_db:.2f} | "
-                     f"{'yes' if report.certified else 'no'} | {report.n_unstable} |"]
+        rows = [("synthesized", f"{design.high_frequency_gain:.4g}", f"{design.khf_db:.2f}",
+                 "yes" if report.certified else "no",
+                 f"{report.n_unstable} of {report.n_plants}")]
         for h in problem.hand_designs:
             hd = hand_design(problem, h)
             hr = verify(problem, hd, time_domain=False)
-            sections.append(f"| {h.name} | {hd.high_frequency_gain:.4g} | {hd.khf_db:.2f} | "
-                            f"{'yes' if hr.certified else 'no'} | {hr.n_unstable} of "
-                            f"{hr.n_plants} |")
+            rows.append((h.name, f"{hd.high_frequency_gain:.4g}", f"{hd.khf_db:.2f}",
+                         "yes" if hr.certified else "no", f"{hr.n_unstable} of {hr.n_plants}"))
+        sections += ["", "## Comparison with the hand designs", "",
+                     *markdown_table(("design", "khf", "khf (dB)", "certified",
+                                      "unstable closed loops"), rows)]
     md = markdown_report(problem, design, report, figures=figures,
                          title=f"qftsynth synth: {problem.name}", extra_sections=sections)
     (out / "report.md").write_text(md)

@@ -1,0 +1,206 @@
+"""report.md as a reader sees it (qftsynth.report).
+
+Its tables must render: a small parser of GitHub-flavoured markdown tables reads
+every table of the report.md that ``qftsynth check`` writes and of the synthesis
+report, for shipped examples (continuous, step targets, digital), and requires a
+header, a delimiter row and rows of as many cells as the header, no cell holding
+an unescaped ``|``. Small plant sets (3 points per parameter) keep it fast.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import qftsynth as qs  # noqa: E402
+from qftsynth.design import hand_design  # noqa: E402
+from qftsynth.plant import sample_parameters  # noqa: E402
+from qftsynth.report import (  # noqa: E402
+    markdown_table,
+    write_check_report,
+    write_synthesis_report,
+)
+from qftsynth.synth import Synthesis  # noqa: E402
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+# -- a markdown table parser (GFM: a header row, a delimiter row, body rows) -------------
+
+_DELIMITER = re.compile(r"^\|(\s*:?-{3,}:?\s*\|)+$")
+
+
+def split_cells(line: str) -> list[str]:
+    """The cells of one table row: split at every ``|`` not escaped by a backslash."""
+    if not (line.startswith("|") and line.endswith("|")) or line.endswith("\\|"):
+        raise AssertionError(f"a table row must start and end with an unescaped '|': {line!r}")
+    parts = re.split(r"(?<!\\)\|", line)
+    return [p.strip() for p in parts[1:-1]]
+
+
+def parse_tables(md: str) -> list[dict]:
+    """Every table of ``md``: {"line", "header", "rows"}; a block of lines starting
+    with ``|`` that is not a well-formed table raises AssertionError, saying why."""
+    lines = md.split("\n")
+    tables = []
+    i = 0
+    while i < len(lines):
+        if not lines[i].startswith("|"):
+            i += 1
+            continue
+        j = i
+        while j < len(lines) and lines[j].startswith("|"):
+            j += 1
+        block = lines[i:j]
+        where = f"table at line {i + 1}"
+        assert i == 0 or lines[i - 1].strip() == "", f"{where}: no blank line before it"
+        assert j == len(lines) or lines[j].strip() == "", f"{where}: no blank line after it"
+        assert len(block) >= 2, f"{where}: a header without a delimiter row"
+        header = split_cells(block[0])
+        assert _DELIMITER.match(block[1]), f"{where}: bad delimiter row {block[1]!r}"
+        n_delim = block[1].count("|") - 1
+        assert n_delim == len(header), f"{where}: {n_delim} delimiters, {len(header)} headers"
+        rows = []
+        for k, line in enumerate(block[2:], start=i + 3):
+            cells = split_cells(line)
+            assert len(cells) == len(header), (
+                f"{where}, line {k}: {len(cells)} cells under {len(header)} headers: {line!r}")
+            rows.append(cells)
+        tables.append({"line": i + 1, "header": header, "rows": rows})
+        i = j
+    return tables
+
+
+def test_parser_catches_an_unescaped_pipe_and_a_short_row():
+    good = "text\n\n| a | b |\n|---|---|\n| \\|x\\| | 2 |\n"
+    (t,) = parse_tables(good)
+    assert t["header"] == ["a", "b"] and t["rows"] == [["\\|x\\|", "2"]]
+    with pytest.raises(AssertionError, match="4 cells under 2"):
+        parse_tables("| a | b |\n|---|---|\n| |x| | 2 |\n")
+    with pytest.raises(AssertionError, match="1 cells under 2"):
+        parse_tables("| a | b |\n|---|---|\n| 1 |\n")
+    with pytest.raises(AssertionError, match="delimiter"):
+        parse_tables("| a | b |\n| 1 | 2 |\n")
+
+
+def test_markdown_table_escapes_and_counts():
+    lines = markdown_table(("spec", "meaning"), [("s", "|L/(1+L)| <= W"), ("t", "a \\| b")])
+    (t,) = parse_tables("\n".join(lines))
+    assert t["rows"][0][1] == "\\|L/(1+L)\\| <= W"
+    assert t["rows"][1][1] == "a \\| b"  # an escaped pipe is not escaped twice
+    with pytest.raises(ValueError, match="3 cells under a header of 2"):
+        markdown_table(("a", "b"), [(1, 2, 3)])
+
+
+# -- the reports of shipped examples -------------------------------------------------------
+
+def _case(spec: str, hand: str, rename: dict[str, str] | None = None):
+    problem = qs.load_spec(EXAMPLES / spec)
+    if rename:  # spec names as a user may write them
+        from dataclasses import replace
+
+        specs = tuple(replace(s, name=rename.get(s.name, s.name)) for s in problem.specs)
+        problem = replace(problem, specs=specs)
+    tpl = qs.templates(problem, sampling=qs.Sampling("grid", 3))
+    bnd = qs.bounds(problem, tpl, n_phase=180)
+    design = hand_design(problem, hand)
+    report = qs.verify(problem, design, values=tpl.parameters, box_search=True)
+    return problem, design, report, bnd, tpl
+
+
+CASES = {
+    "toolbox_1": ("toolbox_1.toml", "manual"),
+    "fip_step": ("fip_step.toml", "paper_qft"),  # step targets; the family unstable
+    "toolbox_2_digital": ("toolbox_2_digital.toml", "manual_tustin"),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def case(request):
+    return (request.param, *_case(*CASES[request.param]))
+
+
+@pytest.fixture
+def quick(monkeypatch):
+    """The tables without the figures (tests/test_plots.py draws those) and with the
+    hand designs of the synthesis report's comparison verified on a few plants."""
+    import sys
+
+    report_module = sys.modules["qftsynth.report"]
+    verify_module = sys.modules["qftsynth.verify"]  # (qftsynth.verify is the function)
+
+    def no_figures(out, *args, **kwargs):
+        return [out / "nichols.png", out / "step_responses.png"]
+
+    real = verify_module.verify
+
+    def few_plants(problem, design, **kwargs):
+        if kwargs.get("values") is None:
+            kwargs["values"] = sample_parameters(problem.plant.parameters, "vertices")
+        return real(problem, design, **kwargs)
+
+    monkeypatch.setattr(report_module, "save_figures", no_figures)
+    monkeypatch.setattr(verify_module, "verify", few_plants)
+
+
+def _synthesis(problem, design, report, bnd, tpl) -> Synthesis:
+    """A synthesis result as run_synthesis returns it, with rounds of each kind."""
+    names = [s.name for s in problem.specs]
+    rounds = [{"round": 0, "frequencies": bnd.omega.size, "plants": tpl.n_plants,
+               "stability_plants": 3, "starts": 8, "feasible": 0,
+               "result": "no start met the bounds at the design frequencies"},
+              {"round": 1, "frequencies": bnd.omega.size + 2, "plants": tpl.n_plants,
+               "stability_plants": 3, "starts": 8, "feasible": 5, "khf": 1.5e4,
+               "failures": [names[0], "tracking spread"]},
+              {"round": 2, "frequencies": bnd.omega.size + 3, "plants": tpl.n_plants,
+               "stability_plants": 3, "starts": 4, "feasible": 4, "khf": 1.2e4,
+               "failures": []}]
+    return Synthesis(design=design, report=report, structure=problem.controller,
+                     rounds=rounds, timings={"templates": 0.4, "bounds": 1.2, "NLP": 3.3},
+                     solver={"starts": 20, "feasible": 9, "iterations": 812},
+                     diagnosis=[f"{names[0]} fails at |L| near 0 dB"],
+                     bounds=bnd, templates=tpl)
+
+
+def test_check_report_tables_parse(case, tmp_path, quick):
+    name, problem, design, report, bnd, tpl = case
+    write_check_report(tmp_path, problem, design, report, bnd, tpl)
+    md = (tmp_path / "report.md").read_text()
+    tables = parse_tables(md)
+    specs = tables[0]
+    assert specs["header"][:2] == ["spec", "meaning"]
+    assert len(specs["rows"]) == len(report.checks) + len(report.step_checks)
+    # the formulas keep their bars, escaped
+    assert any("\\|" in row[1] for row in specs["rows"])
+    assert any(t["header"][:2] == ["spec", "worst found (dB)"] for t in tables), name
+
+
+def test_synthesis_report_tables_parse(case, tmp_path, quick):
+    name, problem, design, report, bnd, tpl = case
+    write_synthesis_report(tmp_path, problem, _synthesis(problem, design, report, bnd, tpl))
+    md = (tmp_path / "report.md").read_text()
+    tables = parse_tables(md)
+    headers = [t["header"][0] for t in tables]
+    assert headers.count("round") == 1 and headers.count("stage") == 1, headers
+    rounds = next(t for t in tables if t["header"][0] == "round")
+    assert len(rounds["rows"]) == 3
+    if problem.hand_designs:
+        assert "design" in headers
+
+
+def test_spec_names_with_bars_stay_in_their_cells(tmp_path, quick):
+    """A [[specs]] name may hold any character, '|' too."""
+    problem, design, report, bnd, tpl = _case(
+        "toolbox_1.toml", "manual", rename={"output_disturbance": "|S| <= W_s"})
+    write_check_report(tmp_path, problem, design, report, bnd, tpl)
+    md = (tmp_path / "report.md").read_text()
+    for t in parse_tables(md):
+        assert not any("|S|" in c for row in t["rows"] for c in row)
+    assert "\\|S\\| <= W_s" in md
+    assert np.all([len(r) == 6 for r in parse_tables(md)[0]["rows"]])
