@@ -98,6 +98,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--time-limit", type=float, default=300.0, metavar="S",
                    help="wall-time limit in seconds, 0 = none: synth then stops with its "
                         "best design and says which stage was cut short (default: 300)")
+    s.add_argument("--start", metavar="FILE",
+                   help="a design.json to start from (an earlier design of this problem, "
+                        "of the same kind: continuous or at the spec's sampling period) "
+                        "(default: none, the search starts afresh)")
     c = sub.add_parser("check", help="verify a given design on the dense grid",
                        description=_wrap("Verify a given design on the dense grid and over the "
                        "parameter box; print a table of every spec, its worst excess (dB) "
@@ -219,6 +223,30 @@ def _check(args: argparse.Namespace) -> int:
     return 0 if report.certified else 1
 
 
+def _start_design(problem, path: str):
+    """``synth --start FILE``: the design.json to start from, of the spec's kind (a
+    continuous design for a continuous problem, a design in z at the spec's period
+    for a sampled one); bad input (exit 2) naming the file otherwise."""
+    from .design import load_design
+
+    design = load_design(path)  # an unreadable or malformed file names itself
+    period = problem.digital.period if problem.digital is not None else None
+    have = design.sampling_period
+    if (have is None) != (period is None):
+        made = "a continuous design" if have is None else f"a digital design (T = {have:g} s)"
+        needs = (f"a digital design at the spec's period T = {period:g} s" if period is not None
+                 else "a continuous design (the spec has no [sampling] table)")
+        raise SpecError(f"--start: {made}, but {problem.name} needs {needs}", file=path,
+                        key="sampling_period")
+    if period is not None and abs(have - period) > 1e-12 * period:
+        raise SpecError(f"--start: the design was made at sampling_period = {have:g} s, the "
+                        f"spec samples at T = {period:g} s", file=path, key="sampling_period")
+    if design.problem and design.problem != problem.name:
+        _progress(f"note: the start design was made for problem '{design.problem}', starting "
+                  f"{problem.name} from it")
+    return design
+
+
 def _step_line(st) -> str:
     """The family's step-response summary; where a figure is infinite (a response that
     has not settled, an effort not computed) it says so with the simulated window
@@ -271,9 +299,11 @@ def _synth(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("qftsynth-out") / problem.name
     if out.exists() and not out.is_dir():
         raise SpecError(f"--out {out} exists and is not a folder")
+    start = None if args.start is None else _start_design(problem, args.start)
     opts = SynthOptions(seed=args.seed, n_jobs=args.jobs,
                         time_limit=args.time_limit or None,
-                        **({"n_starts": args.starts} if args.starts is not None else {}))
+                        **({"n_starts": args.starts} if args.starts is not None else {}),
+                        **({"start": start} if start is not None else {}))
     t0 = time.perf_counter()
     _progress(f"synthesizing {problem.name}: controller {problem.controller.describe()}"
               + (f", prefilter {problem.prefilter.describe()}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from qftsynth.cli import main
@@ -272,3 +273,36 @@ def test_step_line_mixed_and_unbounded():
     assert "1 of 2 responses not settled within the 0 … 12 s window (the others by 3.5 s)" \
         in line
     assert "peak |u| unbounded" in line and "inf" not in line
+
+
+def test_synth_start_passes_the_design_to_the_synthesizer(tmp_path, monkeypatch, capsys):
+    """``--start FILE`` hands the loaded design to SynthOptions.start (the run itself is
+    stopped at once: what the synthesizer does with it is tested in its own module)."""
+    import qftsynth.synth as synth_module
+    from qftsynth.design import load_design
+
+    spec = tmp_path / "small.toml"
+    spec.write_text(SMALL)
+    start = tmp_path / "earlier.json"
+    start.write_text(json.dumps({
+        "format": "qftsynth.design/1", "problem": "another", "name": "earlier",
+        "controller": {"gain": 12.0, "zeros": [[-0.5, 0.0]], "poles": [[-8.0, 0.0],
+                                                                      [-30.0, 0.0]]},
+        "prefilter": None}))
+    seen = {}
+
+    def fake(problem, *, options=None, progress=None):
+        seen["options"] = options
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(synth_module, "run_synthesis", fake)
+    out = tmp_path / "out"
+    assert main(["synth", str(spec), "--start", str(start), "--out", str(out),
+                 "--jobs", "1"]) == 130
+    err = capsys.readouterr().err
+    assert "made for problem 'another'" in err
+    given = seen["options"].start
+    want = load_design(start)
+    assert given.name == "earlier" and given.controller_zpk.gain == 12.0
+    assert np.array_equal(given.controller_zpk.poles, want.controller_zpk.poles)
+    assert not out.exists()

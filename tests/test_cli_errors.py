@@ -569,3 +569,62 @@ def test_cli_unknown_hand_design(tmp_path: Path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "'manul'" in err and "manual, lead" in err and str(spec) in err
     assert not (tmp_path / "out").exists()
+
+
+# -- synth --start FILE: a design.json of the spec's kind, or bad input naming it --------
+
+_DESIGN = {"format": "qftsynth.design/1", "problem": "malformed-base",
+           "controller": {"gain": 50.0, "zeros": [[-1.0, 0.0]], "poles": [[-20.0, 0.0]]},
+           "prefilter": None}
+
+
+def _base_spec(tmp_path: Path, sampled: bool = False) -> Path:
+    text = CASES[0].path.read_text().replace(CASES[0].broken, CASES[0].valid)
+    if sampled:
+        text = text.replace("[controller]", "[sampling]\nperiod = 0.001\n\n[controller]", 1)
+        text = text.split("[[hand_designs]]")[0]  # the continuous hand designs do not fit
+    spec = tmp_path / ("sampled.toml" if sampled else "base.toml")
+    spec.write_text(text)
+    qftsynth.load_spec(spec)  # valid
+    return spec
+
+
+@pytest.mark.parametrize(("what", "content", "sampled", "fragments"), [
+    ("missing", None, False, ("cannot read design file",)),
+    ("not_json", "{ not json", False, ("invalid JSON",)),
+    ("wrong_format", {**_DESIGN, "format": "other/1"}, False, ("key 'format'",
+                                                                 "unknown design format")),
+    ("bad_roots", {**_DESIGN, "controller": {"gain": 1.0, "zeros": [[1.0]], "poles": []}},
+     False, ("key 'controller'", "[re, im] pairs")),
+    ("digital_for_continuous", {**_DESIGN, "sampling_period": 0.001}, False,
+     ("key 'sampling_period'", "a digital design (T = 0.001 s)", "continuous design")),
+    ("continuous_for_digital", _DESIGN, True,
+     ("key 'sampling_period'", "a continuous design", "T = 0.001 s")),
+    ("other_period", {**_DESIGN, "sampling_period": 0.002,
+                      "controller": {"gain": 0.5, "zeros": [[0.9, 0.0]],
+                                     "poles": [[0.5, 0.0]]}}, True,
+     ("key 'sampling_period'", "0.002 s", "T = 0.001 s")),
+])
+def test_synth_start_bad_input(what, content, sampled, fragments, tmp_path, monkeypatch,
+                               capsys):
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    spec = _base_spec(tmp_path, sampled)
+    start = tmp_path / f"{what}.json"
+    if content is not None:
+        start.write_text(content if isinstance(content, str) else json.dumps(content))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    out = tmp_path / "out"
+    status = main(["synth", str(spec), "--start", str(start), "--out", str(out),
+                   "--jobs", "1"])
+    captured = capsys.readouterr()
+    assert status == 2 and captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qftsynth: error: ") and \
+        "Traceback" not in captured.err
+    assert str(start) in lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
