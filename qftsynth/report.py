@@ -337,52 +337,47 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                   + ("a prefilter can place the family inside the band."
                      if sp["worst_db"] <= problem.verification.tolerance_db else
                      "**no prefilter can fix it** (the loop must change).")]
-    stab = report.stability_dict()
     lines += ["", "## Closed-loop stability of the family", ""]
     if report.nyquist is not None:
         lines += nyquist_lines(problem, report)
     else:
-        lines += [f"- {report.n_unstable} of {report.n_plants} verified plants have an "
-                  "unstable closed loop "
-                  + ("(eigenvalues of the closed-loop state matrix: nothing cancelled)"
-                     if problem.plant.state_space(report.parameters[:1]) is not None else
-                     "(after cancelling exact common factors of L = PG at s = 0)"),
-                  f"- nominal closed loop stable: "
-                  f"{'yes' if stab['nominal_stable'] else '**no**'}",
-                  f"- largest closed-loop pole real part: {stab['max_pole_real_part']}"]
-    if report.n_unstable and report.nyquist is None:
-        i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
-        params = ", ".join(f"{k}={v:.4g}" for k, v in report.parameters_at(i).items()
-                           if _uncertain(problem, k))
-        lines.append(f"- most unstable plant: {params or 'nominal'}")
+        lines += stability_lines(problem, report)
     lines += box_section(problem, report)
     if report.step is not None:
-        st = report.step
-        band = f"{100 * st.settling_band:g} %"
-        lines += ["", "## Step responses of the family", "",
-                  f"- {st.note}",
-                  f"- nominal: overshoot {st.nominal_overshoot_pct:.2f} %, {band} settling time "
-                  f"{_t(st.nominal_settling_time)}, peak |u| {_u(st.nominal_peak_u)}",
-                  f"- family ({st.overshoot_pct.size} stable plants): overshoot up to "
-                  f"{np.nanmax(st.overshoot_pct):.2f} %, settling time up to "
-                  f"{_t(float(np.nanmax(st.settling_time)))}, peak |u| up to "
-                  f"{_u(float(np.nanmax(st.peak_u)))}"]
-        if st.overshoot_samples_pct is not None:
-            lines.append(f"- at the sampling instants alone: overshoot up to "
-                         f"{np.nanmax(st.overshoot_samples_pct):.2f} % (the rest is between "
-                         "the samples)")
-        if st.u_bounded and np.any(np.abs(st.final) > 0):
-            grow = np.abs(st.u_end) >= 0.999 * st.peak_u
-            if np.mean(grow) > 0.5:
-                lines.append("- |u| is still growing at the end of the window for most plants "
-                             "(a plant zero at s = 0 makes a constant output need a ramping "
-                             "input)")
+        lines += step_lines(problem, report)
     if report.notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in report.notes]
     lines += list(extra_sections)
     if figures:
         lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     return "\n".join(lines) + "\n"
+
+
+def stability_lines(problem: Problem, report: Report) -> list[str]:
+    """The closed-loop poles of the family: how they were found, the nominal loop,
+    the largest pole (in z for a sampled loop) and the most unstable plant."""
+    stab = report.stability_dict()
+    sigma = float(np.max(report.max_pole_real))
+    if problem.digital is not None:
+        t = problem.digital.period
+        how = "(eigenvalues of the sampled loop in z: stable when every |z| < 1)"
+        largest = (f"- largest closed-loop pole magnitude |z| = {math.exp(sigma * t):.6g} "
+                   f"(as an s-plane pole's real part, ln|z|/T = {sigma:.4g} 1/s)")
+    else:
+        how = ("(eigenvalues of the closed-loop state matrix: nothing cancelled)"
+               if problem.plant.state_space(report.parameters[:1]) is not None else
+               "(roots of the characteristic polynomial, a factor s common to P and G "
+               "cancelled first)")
+        largest = f"- largest closed-loop pole real part: {sigma:.4g} 1/s"
+    lines = [f"- {report.n_unstable} of {report.n_plants} verified plants have an unstable "
+             f"closed loop {how}",
+             f"- nominal closed loop stable: {'yes' if stab['nominal_stable'] else '**no**'}",
+             largest]
+    if report.n_unstable:
+        i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
+        params = _where(problem, report.parameters_at(i))
+        lines.append(f"- most unstable plant: {params or 'the plant (no uncertain parameter)'}")
+    return lines
 
 
 def _margins_lines(report: Report) -> list[str]:
@@ -526,8 +521,10 @@ def _proof_cell(proof: str | None, upper_db: float | None, boxes: int) -> str:
 def _target_cell(report: Report, c) -> str:
     what = {"step_overshoot": "overshoot", "step_settling_time": "settling time",
             "step_rise_time": "10–90 % rise time"}[c.kind]
-    return (f"worst {what} {_step_value(report, c.kind, c.value)}, target ≤ "
-            f"{step_figure_text(c.kind, c.target)}")
+    target = step_figure_text(c.kind, c.target)
+    if c.value is not None and math.isfinite(c.value):
+        return f"worst {what} {_step_value(report, c.kind, c.value)}, target ≤ {target}"
+    return f"worst {what}: {_step_value(report, c.kind, c.value)}; target ≤ {target}"
 
 
 def _step_value(report: Report, kind: str, x: float | None, *, box: bool = False) -> str:
@@ -541,16 +538,16 @@ def _step_value(report: Report, kind: str, x: float | None, *, box: bool = False
     window = (f"the 0 … {float(report.step.t[-1]):.4g} s window" if report.step is not None
               else "the window")
     if box:
-        return ("∞: unbounded, or an unstable closed loop there" if kind == "step_overshoot"
-                else f"∞: not {'settled' if kind == 'step_settling_time' else 'risen to 90 %'}"
-                f" within {window}, or an unstable closed loop there")
+        return ("∞ (unbounded, or an unstable closed loop there)" if kind == "step_overshoot"
+                else f"∞ (not {'settled' if kind == 'step_settling_time' else 'risen to 90 %'}"
+                f" within {window}, or an unstable closed loop there)")
     if report.n_unstable:
-        return (f"∞: {report.n_unstable} of {report.n_plants} verified closed loops unstable"
-                + ("" if report.step is not None else ", no step responses"))
+        return (f"∞ ({report.n_unstable} of {report.n_plants} verified closed loops unstable"
+                + (")" if report.step is not None else ": no step responses)"))
     if report.step is None:
-        return "∞: no step responses"
+        return "∞ (no step responses)"
     if kind == "step_overshoot":
-        return "∞: unbounded"
+        return "∞ (unbounded)"
     if kind == "step_rise_time":
         return f"not risen to 90 % within {window}"
     return f"not settled within {window}"
@@ -600,12 +597,97 @@ def _uncertain(problem: Problem, name: str) -> bool:
     return any(p.name == name and p.uncertain for p in problem.plant.parameters)
 
 
-def _t(x: float) -> str:
-    return "not settled in the window" if not math.isfinite(x) else f"{x:.4g} s"
+def _t(report: Report, x: float) -> str:
+    """A settling time [s], or the window it did not settle in."""
+    if math.isfinite(x):
+        return f"{x:.4g} s"
+    if math.isnan(x):
+        return "n/a"
+    return f"not settled within the 0 … {float(report.step.t[-1]):.4g} s window"
 
 
 def _u(x: float) -> str:
     return "unbounded" if not math.isfinite(x) else f"{x:.4g}"
+
+
+def step_lines(problem: Problem, report: Report) -> list[str]:
+    """The section "Step responses of the family": the window, the nominal plant's
+    and the family's worst figures, and what the control effort does at the end."""
+    st = report.step
+    band = f"{100 * st.settling_band:g} %"
+    n = st.overshoot_pct.size
+    lines = ["", "## Step responses of the family", "", f"- {st.note}"]
+    if math.isfinite(st.nominal_overshoot_pct):
+        lines.append(f"- nominal: overshoot {st.nominal_overshoot_pct:.2f} %, {band} settling "
+                     f"time {_t(report, st.nominal_settling_time)}, peak |u| "
+                     f"{_u(st.nominal_peak_u)}")
+    else:
+        lines.append("- nominal: its closed loop is unstable, no step response")
+    rise = ""
+    if st.rise_time is not None and st.rise_time.size:
+        r = np.where(np.isnan(st.rise_time), np.inf, st.rise_time)
+        worst = float(np.max(r))
+        rise = (", 10–90 % rise time up to " + (f"{worst:.4g} s" if math.isfinite(worst) else
+                f"not risen to 90 % within the 0 … {float(st.t[-1]):.4g} s window"))
+    settle = np.where(np.isnan(st.settling_time), np.inf, st.settling_time)
+    who = (f"all {n} verified plants" if n == report.n_plants else
+           f"the {n} of {report.n_plants} verified plants with a stable closed loop")
+    lines.append(f"- family ({who}): overshoot up to {np.nanmax(st.overshoot_pct):.2f} %, {band} "
+                 f"settling time up to {_t(report, float(np.max(settle)))}{rise}, peak |u| "
+                 f"up to {_u(float(np.nanmax(st.peak_u)))}")
+    if st.overshoot_samples_pct is not None:
+        lines.append(f"- at the sampling instants alone: overshoot up to "
+                     f"{np.nanmax(st.overshoot_samples_pct):.2f} % (the rest is between "
+                     "the samples)")
+    effort = _effort_line(problem, report)
+    if effort:
+        lines.append(f"- {effort}")
+    return lines
+
+
+def _effort_line(problem: Problem, report: Report) -> str:
+    """What the control effort of the drawn plants does at the end of the window,
+    when most of them share it: still changing (and why, where a plant zero at
+    s = 0 is the reason), or settled at its largest value; "" otherwise."""
+    st = report.step
+    u = st.curves_u
+    if not st.u_bounded or u.size == 0 or not np.any(np.abs(st.final) > 0):
+        return ""
+    peak = np.max(np.abs(u), axis=1)
+    tail = u[:, st.t >= 0.9 * st.t[-1]]
+    moving = np.ptp(tail, axis=1) > 0.01 * np.maximum(peak, 1e-300)
+    window = f"the 0 … {float(st.t[-1]):.4g} s window"
+    m = u.shape[0]
+    if np.mean(moving) > 0.5:
+        growing = moving & (np.abs(u[:, -1]) >= 0.999 * peak)
+        zero = _plant_zero_at_dc(problem, report, np.flatnonzero(moving))
+        k = int(moving.sum())
+        if zero is not None and np.all(zero) and np.mean(growing[moving]) > 0.5:
+            return (f"|u| is still growing at the end of {window} for {k} of the {m} drawn "
+                    "plants: each of them has a plant zero at s = 0, so a constant output "
+                    "needs a ramping input")
+        return (f"|u| is still changing at the end of {window} for {k} of the {m} drawn "
+                "plants (by more than 1 % of its peak over the last tenth of the window): "
+                "its final value is not shown")
+    at_peak = np.abs(u[:, -1]) >= 0.999 * peak
+    if np.mean(at_peak) > 0.5:
+        return (f"for {int(at_peak.sum())} of the {m} drawn plants the largest |u| is its "
+                "final, steady value (u does not overshoot it)")
+    return ""
+
+
+def _plant_zero_at_dc(problem: Problem, report: Report, kept: np.ndarray
+                      ) -> np.ndarray | None:
+    """Per drawn plant (positions in ``report.step.curves_u``), whether the plant has
+    a zero at s = 0; None when its polynomials are not known."""
+    rows = report.step.plant_rows
+    if rows is None:
+        return None
+    polys = problem.plant.polynomials(report.parameters[np.asarray(rows)[kept]])
+    if polys is None:
+        return None
+    num = np.atleast_2d(polys[0])
+    return np.abs(num[:, -1]) <= 1e-12 * np.max(np.abs(num), axis=1)
 
 
 def write_check_report(out: Path, problem: Problem, design: Design, report: Report,

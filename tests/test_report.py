@@ -204,3 +204,87 @@ def test_spec_names_with_bars_stay_in_their_cells(tmp_path, quick):
         assert not any("|S|" in c for row in t["rows"] for c in row)
     assert "\\|S\\| <= W_s" in md
     assert np.all([len(r) == 6 for r in parse_tables(md)[0]["rows"]])
+
+
+# -- notes only where their premise holds; windows where a time is infinite ------------------
+
+def _step_problem(tmp_path, settling: float = 1.9):
+    """toolbox-2 with step targets instead of its tracking models (the manual design's
+    family: overshoot 4.9 %, 2 % settling 1.97 s, 10–90 % rise 0.62 s)."""
+    text = (EXAMPLES / "toolbox_2.toml").read_text().replace(
+        "upper = { num = [0.6584, 19.752], den = [1, 4, 19.752] }\n"
+        "lower = { num = [120], den = [1, 17, 82, 120] }",
+        f"step = {{ overshoot = 0.05, settling_time = {settling}, rise_time = 0.6 }}")
+    assert "step = " in text
+    spec = tmp_path / "toolbox_2_step.toml"
+    spec.write_text(text)
+    return qs.load_spec(spec)
+
+
+@pytest.fixture(scope="module")
+def step_case(tmp_path_factory):
+    problem = _step_problem(tmp_path_factory.mktemp("step"))
+    values = sample_parameters(problem.plant.parameters, "grid", 3)
+    design = hand_design(problem, "manual")
+    return problem, design, qs.verify(problem, design, values=values)
+
+
+def _section(md: str, title: str) -> str:
+    return md.split(f"## {title}")[1].split("\n## ")[0]
+
+
+def test_a_time_that_is_infinite_names_its_window(step_case):
+    from dataclasses import replace
+
+    from qftsynth.report import markdown_report
+
+    problem, design, report = step_case
+    st = report.step
+    settling = st.settling_time.copy()
+    settling[1] = np.inf
+    checks = tuple(replace(c, value=np.inf, worst_excess_db=np.inf, passed=False)
+                   if c.kind == "step_settling_time" else c for c in report.step_checks)
+    late = replace(report, step=replace(st, settling_time=settling), step_checks=checks)
+    md = markdown_report(problem, design, late)
+    window = f"not settled within the 0 … {st.t[-1]:.4g} s window"
+    assert window in _section(md, "Step responses of the family")
+    row = next(r for r in parse_tables(md)[0]["rows"] if r[0].endswith("settling time"))
+    assert window in row[1] and "unstable" not in row[1]
+    assert "inf s" not in md and "∞ (an unstable or unsettled loop)" not in md
+
+
+def test_effort_note_only_where_its_premise_holds(step_case, tmp_path):
+    """'|u| still growing … a plant zero at s = 0' for a plant with that zero only;
+    for one without it the report says what is true: |u| is still changing."""
+    from dataclasses import replace
+
+    from qftsynth.report import markdown_report
+
+    problem, design, report = step_case  # P = k·a/(s(s + a)): no zero at s = 0
+    st = report.step
+    ramp = st.curves_u + 5.0 * (st.t / st.t[-1])[None, :]  # still rising at the end
+    md = markdown_report(problem, design, replace(report, step=replace(st, curves_u=ramp)))
+    text = _section(md, "Step responses of the family")
+    assert "|u| is still changing at the end of the 0 …" in text
+    assert "zero at s = 0" not in md
+    # the unmodified responses settle: no note about |u| at the end
+    md = markdown_report(problem, design, report)
+    assert "|u| is still" not in md
+
+    # a plant with a zero at s = 0: P = k·s/(s² + a·s + 1), G = 1
+    spec = tmp_path / "zero.toml"
+    spec.write_text(
+        'name = "zero-at-dc"\n[plant]\nnum = ["k", "0"]\nden = ["1", "a", "1"]\n'
+        '[plant.parameters]\nk = { min = 1.0, max = 2.0 }\na = { min = 1.0, max = 2.0 }\n'
+        '[frequencies]\ndesign = [0.1, 1, 10]\n[[specs]]\ntype = "tracking"\n'
+        'step = { overshoot = 0.2, settling_time = 10.0 }\nband = [0, 10]\n'
+        '[[hand_designs]]\nname = "unity"\ncontroller = { num = [1], den = [1] }\n')
+    zp = qs.load_spec(spec)
+    zd = hand_design(zp, "unity")
+    zr = qs.verify(zp, zd, values=sample_parameters(zp.plant.parameters, "vertices"))
+    zs = zr.step
+    grow = np.tile(zs.t / zs.t[-1], (zs.curves_u.shape[0], 1))  # |u| largest at the end
+    zr = replace(zr, step=replace(zs, curves_u=grow, final=np.ones_like(zs.final),
+                                  u_bounded=True))
+    text = _section(markdown_report(zp, zd, zr), "Step responses of the family")
+    assert "|u| is still growing" in text and "plant zero at s = 0" in text
