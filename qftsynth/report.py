@@ -63,18 +63,17 @@ def save_figures(out: Path, problem: Problem, design: Design | None, report: Rep
             plots.plot_closed_loop(report, c.spec, ax=ax, excess_ax=ax_exc)
             paths.append(_save(fig, out / f"{prefix}closed_loop_{_file_part(c.spec)}.png"))
         if report.step is not None:
-            fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
             title = None
             if problem.digital is not None:
                 st = report.step
                 title = (f"Family step responses of the sampled loop at T = "
-                         f"{problem.digital.period:g} s, the continuous output "
+                         f"{problem.digital.period:g} s, the continuous output\n"
                          f"({st.overshoot_pct.size} stable plants; max overshoot "
                          f"{np.nanmax(st.overshoot_pct):.1f} %, at the samples "
                          f"{np.nanmax(st.overshoot_samples_pct):.1f} %)")
-            plots.plot_steps(report, axes=axes, title=title,
-                             targets=tracking_model_steps(problem, report))
-            paths.append(_save(fig, out / f"{prefix}step_responses.png"))
+            axes = plots.plot_steps(report, title=title,
+                                    targets=tracking_model_steps(problem, report))
+            paths.append(_save(axes[0].figure, out / f"{prefix}step_responses.png"))
         if design is not None:
             responses = disturbance_responses(problem, design, report)
             if responses:

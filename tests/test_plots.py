@@ -249,3 +249,87 @@ def test_search_lines_count_what_ran():
     assert "time limit 300 s: cut short: polish" in text
     result.rounds = []
     assert "no search" in _search_lines(problem, result)[0]
+
+
+@pytest.fixture(scope="module")
+def step_targets(tmp_path_factory):
+    """toolbox-2 with step targets (overshoot 5 %, settling 1.9 s, rise 0.6 s) instead
+    of its tracking models; the manual design's family settles in 1.97 s at worst."""
+    text = (EXAMPLES / "toolbox_2.toml").read_text().replace(
+        "upper = { num = [0.6584, 19.752], den = [1, 4, 19.752] }\n"
+        "lower = { num = [120], den = [1, 17, 82, 120] }",
+        "step = { overshoot = 0.05, settling_time = 1.9, rise_time = 0.6 }")
+    spec = tmp_path_factory.mktemp("steps") / "toolbox_2_step.toml"
+    spec.write_text(text)
+    problem = qs.load_spec(spec)
+    from qftsynth.design import hand_design
+    from qftsynth.plant import sample_parameters
+
+    design = hand_design(problem, "manual")
+    values = sample_parameters(problem.plant.parameters, "grid", 4)
+    return problem, qs.verify(problem, design, values=values)
+
+
+def _line_colors(ax) -> set:
+    return {matplotlib.colors.to_hex(line.get_color()) for line in ax.get_lines()}
+
+
+@pytest.mark.parametrize("kept", [True, False], ids=["worst_curves", "drawn_curves"])
+def test_step_figure_marks_the_worst_plant_of_each_target(step_targets, kept):
+    """Each target's worst plant in a colour and legend entry of its own; the band from
+    the deadline on; a zoom where a miss of a few per cent of the deadline shows."""
+    from dataclasses import replace
+
+    problem, report = step_targets
+    if not kept:  # as a Report without StepSummary.worst_curves: the worst drawn curve
+        report = replace(report, step=replace(report.step, worst_curves=None))
+    axes = plots.plot_steps(report, targets=tracking_model_steps(problem, report))
+    assert len(axes) == 3
+    ax_y, ax_u, zoom = axes
+    labels = [t.get_text() for t in ax_y.get_legend().get_texts()]
+    worst = {k: next(s for s in labels if s.startswith(f"worst {k}"))
+             for k in ("overshoot", "settling time", "10–90 % rise time")}
+    assert "(target 1.9 s)" in worst["settling time"] and "k=" in worst["settling time"]
+    assert any("required from the settling deadline 1.9 s on" in s for s in labels)
+    assert any("overshoot limit 5 %: forbidden" in s for s in labels)
+    colors = {matplotlib.colors.to_hex(plots._WORST_STYLE[k][0]) for k in plots._WORST_STYLE}
+    assert colors <= _line_colors(ax_y) and len(colors) == 3
+    # the zoom: around the deadline and the worst settling time, y/y(∞) near the band
+    check = next(c for c in report.step_checks if c.kind == "step_settling_time")
+    t0, t1 = zoom.get_xlim()
+    assert t0 < check.target < check.value < t1
+    assert (check.value - check.target) / (t1 - t0) > 0.03  # a 4 % miss: visible
+    lo, hi = zoom.get_ylim()
+    band = report.step.settling_band
+    assert lo < 1 - band and hi > 1 + band and hi - lo <= 16 * band + 1e-12
+    assert "after the deadline (a miss)" in zoom.get_title()
+    assert colors <= _line_colors(zoom)
+    plt.close(ax_y.figure)
+
+
+def test_step_figure_with_given_axes_gets_its_zoom(step_targets):
+    problem, report = step_targets
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    out = plots.plot_steps(report, axes=axes)
+    assert len(out) == 3 and out[2].figure is fig
+    assert fig.get_size_inches()[1] == pytest.approx(9.0)
+    fig.tight_layout()
+    plt.close(fig)
+
+
+def test_step_figure_of_an_unsettled_worst_plant_names_the_window(step_targets):
+    from dataclasses import replace
+
+    problem, report = step_targets
+    st = report.step
+    settling = st.settling_time.copy()
+    settling[2] = np.inf
+    worst = dict(st.worst_curves or {})
+    worst.pop("step_settling_time", None)
+    late = replace(report, step=replace(st, settling_time=settling, worst_curves=worst))
+    axes = plots.plot_steps(late)
+    labels = [t.get_text() for t in axes[0].get_legend().get_texts()]
+    text = next(s for s in labels if s.startswith("worst settling time"))
+    assert f"not settled within the 0 … {st.t[-1]:.4g} s window" in text
+    assert "inf" not in text
+    plt.close(axes[0].figure)
