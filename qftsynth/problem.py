@@ -332,7 +332,13 @@ ROOT_DECADES = 2.0
 
 @dataclass(frozen=True)
 class ControllerStructure:
-    """Pole-zero structure the synthesizer searches (``[controller]``)."""
+    """Pole-zero structure the synthesizer searches (``[controller]``).
+
+    ``fixed``: controller elements kept as given (a notch, an actuator filter), a
+    proper :class:`ZPK` or None; the synthesizer then shapes G_shaped of the counts
+    above and returns G = fixed·G_shaped (:mod:`qftsynth.fixed`). The counts,
+    ``sign``, ``max_order`` and ``root_range`` are those of G_shaped.
+    """
 
     integrators: int = 0
     real_zeros: int = 0
@@ -344,8 +350,22 @@ class ControllerStructure:
     # (ω_lo, ω_hi) [rad/s]: the box of every root magnitude; None: the default,
     # the design frequencies widened by ROOT_DECADES on each side
     root_range: tuple[float, float] | None = None
+    # the fixed elements, G = fixed·G_shaped (not compared: a ZPK holds arrays)
+    fixed: ZPK | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
+        if self.fixed is not None:
+            fixed = as_zpk(self.fixed, "controller fixed part")
+            if fixed.gain == 0.0:
+                raise SpecError("the fixed part is identically zero (gain 0)",
+                                table="controller", key="fixed")
+            if not fixed.is_proper:
+                nz, npo = fixed.zeros.size, fixed.poles.size
+                raise SpecError(f"the fixed part is improper ({nz} zero{'s' * (nz != 1)} > "
+                                f"{npo} pole{'s' * (npo != 1)}): fixed controller elements "
+                                "must be proper; add a roll-off pole to them",
+                                table="controller", key="fixed")
+            object.__setattr__(self, "fixed", fixed)
         if self.root_range is not None:
             rr = self.root_range
             ok = isinstance(rr, (tuple, list)) and len(rr) == 2 and all(
@@ -388,7 +408,10 @@ class ControllerStructure:
                          (self.complex_poles, "complex pole pair")):
             if n:
                 parts.append(f"{n} {label}{'s' if n > 1 else ''}")
-        return ", ".join(parts) or "static gain"
+        text = ", ".join(parts) or "static gain"
+        if self.fixed is not None:
+            text += f", times the fixed part {self.fixed.describe()}"
+        return text
 
 
 @dataclass(frozen=True)

@@ -88,7 +88,7 @@ _SPEC_REQUIRED = {
 }
 _STEP_KEYS = {"overshoot", "settling_time", "rise_time", "settling_band"}
 _CONTROLLER_KEYS = {"integrators", "real_zeros", "real_poles", "complex_zeros",
-                    "complex_poles", "sign", "max_order", "root_range"}
+                    "complex_poles", "sign", "max_order", "root_range", "fixed"}
 _PREFILTER_KEYS = {"real_zeros", "real_poles", "complex_zeros", "complex_poles"}
 _HAND_KEYS = {"name", "controller", "prefilter", "discretize"}
 _TF_COEFF_KEYS = {"num", "den"}
@@ -265,6 +265,10 @@ class _Loader:
                                "problem needs the plant as num/den (its exact ZOH "
                                "equivalent is formed from the coefficients); drop [sampling] "
                                "or give num and den", "plant", "A")
+        if digital is not None and controller.fixed is not None:
+            raise self.err("fixed controller elements are not supported for sampled-data "
+                           "problems ([sampling]) yet: leave 'fixed' out, or design the loop "
+                           "in continuous time (without [sampling])", "controller", "fixed")
         hands = self.hand_designs(data.get("hand_designs", []), digital)
         if isinstance(plant, StateSpacePlant):
             for i, hand in enumerate(hands):
@@ -283,6 +287,13 @@ class _Loader:
         except SpecError as exc:
             raise exc.located(file=self.file) from None
         self.validate_plant(problem)
+        if controller.fixed is not None and measured is not None:
+            from .fixed import absorbed_plant
+
+            try:  # the measured responses times the fixed part must be data too
+                absorbed_plant(problem.plant, controller.fixed)
+            except SpecError as exc:
+                raise exc.located(file=self.file, table="controller", key="fixed") from None
         return problem
 
     def parameters(self, plant: Any) -> list[Parameter]:
@@ -793,10 +804,39 @@ class _Loader:
                 raise self.err(f"root_range [{lo:g}, {hi:g}] needs lo < hi", "controller",
                                "root_range")
             kwargs["root_range"] = (float(lo), float(hi))
+        if "fixed" in t:
+            kwargs["fixed"] = self.fixed_part(t["fixed"])
         try:
             return ControllerStructure(**kwargs)
         except SpecError as exc:
             raise exc.located(file=self.file) from None
+
+    def fixed_part(self, value: Any) -> ZPK:
+        """``[controller] fixed``: a transfer function (CONTRACT §1 forms) or a list of
+        them, multiplied; proper and not zero (checked by ControllerStructure)."""
+        items = value if isinstance(value, list) else [value]
+        if not items:
+            raise self.err("an empty list: give a transfer function ({num, den} or {gain, "
+                           "zeros, poles}) or a list of them, or leave 'fixed' out",
+                           "controller", "fixed")
+        out = ZPK.constant(1.0)
+        for i, item in enumerate(items):
+            if isinstance(item, list):
+                raise self.err("expected a transfer function ({num, den} or {gain, zeros, "
+                               "poles}) or a list of them, got a list inside the list"
+                               + (f" (entry #{i + 1})" if len(items) > 1 else ""),
+                               "controller", "fixed")
+            try:
+                part = parse_tf(item)
+            except SpecError as exc:
+                where = f"fixed #{i + 1} of {len(items)}: " if isinstance(value, list) else ""
+                raise self.err(where + exc.message, "controller", "fixed") from None
+            out = ZPK(out.gain * part.gain, np.concatenate([out.zeros, part.zeros]),
+                      np.concatenate([out.poles, part.poles]))
+        if out.zeros.size + out.poles.size > 24:
+            raise self.err(f"{out.zeros.size} zeros and {out.poles.size} poles: more than the "
+                           "24 roots a fixed part may have", "controller", "fixed")
+        return out
 
     def prefilter(self, value: Any) -> PrefilterStructure:
         t = self.table(value, "prefilter", _PREFILTER_KEYS)

@@ -274,6 +274,18 @@ CASES = [
     Case("root_range_single", "controller root_range with one entry",
          'sign = "auto"', 'sign = "auto"\nroot_range = [100.0]',
          ("[controller]", "key 'root_range'", "[lo, hi]", "1 entry")),
+    # -- fixed controller elements ([controller] fixed) ------------------------
+    Case("fixed_improper", "a fixed controller part with more zeros than poles",
+         'sign = "auto"', 'sign = "auto"\nfixed = { num = [1, 0, 400], den = [1, 40] }',
+         ("[controller]", "key 'fixed'", "improper (2 zeros > 1 pole)")),
+    Case("fixed_bad_entry", "a misspelt key in the second fixed controller element",
+         'sign = "auto"', 'sign = "auto"\nfixed = [{ num = [1, 2, 400], den = [1, 28, 400] '
+         '}, { num = [1], dne = [0.01, 1] }]',
+         ("[controller]", "key 'fixed'", "fixed #2 of 2", "did you mean 'den'")),
+    Case("fixed_with_sampling", "fixed controller elements in a sampled-data problem",
+         'sign = "auto"', 'sign = "auto"\nfixed = { num = [1, 2, 400], den = [1, 28, 400] }'
+         '\n\n[sampling]\nperiod = 0.001',
+         ("[controller]", "key 'fixed'", "not supported for sampled-data problems")),
     # -- sampled-data problems (CONTRACT §5) ----------------------------------
     Case("root_range_digital", "controller root_range in a sampled-data problem",
          'sign = "auto"\n', 'sign = "auto"\nroot_range = [0.1, 100.0]\n\n[sampling]\n'

@@ -983,3 +983,91 @@ def test_fuzz_expression_trees(tree, ks, as_):
             assert math.isnan(out[i]), (text, ks[i], as_[i])
         else:
             assert out[i] == expected, (text, ks[i], as_[i], out[i], expected)
+
+
+# ---------------------------------------------------------------------------
+# [controller] fixed: controller elements kept as given
+# ---------------------------------------------------------------------------
+_NOTCH = "{ num = [1, 2, 400], den = [1, 28, 400] }"
+
+
+def _with_fixed(value: str, stem: str = "toolbox_1") -> str:
+    """An example with ``fixed = value`` as the first key of its [controller]."""
+    text, n = re.subn(r"(?m)^\[controller\][^\n]*\n", lambda m: f"{m.group(0)}fixed = {value}\n",
+                      example_text(stem), count=1)
+    assert n == 1
+    return text
+
+
+def test_fixed_forms_and_their_product():
+    notch = qs.loads_spec(_with_fixed(_NOTCH)).controller.fixed
+    assert np.allclose(np.sort_complex(notch.zeros), np.sort_complex(np.roots([1, 2, 400])))
+    assert np.allclose(np.sort_complex(notch.poles), np.sort_complex(np.roots([1, 28, 400])))
+    assert notch.gain == 1.0
+    zpk = qs.loads_spec(_with_fixed('{ gain = 2.0, zeros = [], poles = [-50] }')).controller
+    assert zpk.fixed.gain == 2.0 and np.array_equal(zpk.fixed.poles, [-50.0])
+    both = qs.loads_spec(_with_fixed(f'[{_NOTCH}, {{ gain = 2.0, zeros = [], poles = [-50] }}]'
+                                     )).controller.fixed
+    w = np.array([0.3, 19.0, 20.0, 400.0])
+    assert np.allclose(both.freqresp(w), notch.freqresp(w) * zpk.fixed.freqresp(w),
+                       rtol=1e-12)
+    # the structure searched stays the [controller] counts
+    problem = qs.loads_spec(_with_fixed(_NOTCH))
+    assert (problem.controller.n_zeros, problem.controller.n_poles) == (1, 2)
+    assert "times the fixed part" in problem.controller.describe()
+    assert qs.load_spec(EXAMPLES / "toolbox_1.toml").controller.fixed is None
+
+
+@pytest.mark.parametrize(("value", "fragment"), [
+    ("[]", "an empty list"),
+    ("0", "identically zero"),
+    ("{ gain = 0, zeros = [], poles = [-1] }", "identically zero"),
+    ("{ num = [1, 0, 400], den = [1, 40] }", "improper (2 zeros > 1 pole)"),
+    (f"[{_NOTCH}, {{ num = [1, 1], den = [1] }}]", "improper (3 zeros > 2 poles)"),
+    (f"[{_NOTCH}, [1, 2]]", "a list inside the list (entry #2)"),
+    (f"[{_NOTCH}, {{ num = [1], dne = [1, 1] }}]", "fixed #2 of 2: unknown transfer "
+                                                    "function key 'dne'"),
+    ("{ num = [1], den = [1, 1], gain = 2 }", "mixes {num, den} and {gain, zeros, poles}"),
+    ('{ gain = 1, zeros = [], poles = ["-1+2j"] }', "conjugate"),
+    ("true", "boolean"),
+    ("{ gain = 1, zeros = [], poles = [" + ", ".join(["-1"] * 25) + "] }",
+     "more than the 24 roots"),
+])
+def test_fixed_errors_name_the_key(value, fragment):
+    with pytest.raises(qs.SpecError) as info:
+        qs.loads_spec(_with_fixed(value), file="t.toml")
+    err = info.value
+    assert (err.file, err.table, err.key) == ("t.toml", "controller", "fixed")
+    assert fragment in err.message, err.message
+
+
+def test_fixed_is_refused_for_a_sampled_problem():
+    text = _with_fixed(_NOTCH, "toolbox_2_digital")
+    with pytest.raises(qs.SpecError, match="not supported for sampled-data problems") as info:
+        qs.loads_spec(text, file="t.toml")
+    assert (info.value.table, info.value.key) == ("controller", "fixed")
+
+
+def test_fixed_with_a_data_plant(tmp_path):
+    """The measured responses times G_f(jω); a fixed pole on the jω axis off s = 0
+    is refused, an unstable fixed pole counted."""
+    text = _with_fixed("{ gain = 1, zeros = [-2], poles = [1, -30] }", "toolbox_2_rig")
+    spec = tmp_path / "rig.toml"
+    spec.write_text(text)
+    (tmp_path / "toolbox_2_rig.csv").symlink_to(EXAMPLES / "toolbox_2_rig.csv")
+    problem = qs.load_spec(spec)
+    from qftsynth.fixed import absorb_fixed
+
+    shaped = absorb_fixed(problem)
+    assert shaped.plant.unstable_poles == problem.plant.unstable_poles + 1
+    assert shaped.plant.integrators == problem.plant.integrators
+    w = problem.plant.omega
+    rows = problem.plant.cases()
+    assert np.allclose(shaped.plant.response(rows, w).value,
+                       problem.plant.response(rows, w).value
+                       * problem.controller.fixed.freqresp(w)[None, :], rtol=1e-12)
+    spec.write_text(_with_fixed('{ gain = 1, zeros = [], poles = ["5j", "-5j"] }',
+                                "toolbox_2_rig"))
+    with pytest.raises(qs.SpecError, match="imaginary axis") as info:
+        qs.load_spec(spec)
+    assert (info.value.table, info.value.key) == ("controller", "fixed")
