@@ -382,8 +382,8 @@ def test_start_holding_the_fixed_roots_is_divided(monkeypatch):
     import qftsynth.synth as synth_module
 
     problem = qs.loads_spec(SPEC)
-    if "start" not in {f.name for f in synth_module.SynthOptions.__dataclass_fields__.values()}:
-        pytest.skip("SynthOptions has no start field")
+    if "start" not in synth_module.SynthOptions.__dataclass_fields__:
+        pytest.skip("SynthOptions has no start field yet")
     earlier = qs.Design(zpk_product(ZPK(3000.0, [-8.0], [-40.0, -40.0]), NOTCH), None,
                         problem="notched", name="earlier")
     seen = {}
