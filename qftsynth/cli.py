@@ -144,12 +144,15 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:  # --help and --version (0), a usage error (2)
         return exc.code if isinstance(exc.code, int) else 2
     try:
-        if args.command == "synth":
-            return _synth(args)
-        if args.command == "check":
-            return _check(args)
-        if args.command == "bounds":
-            return _bounds(args)
+        from .threads import single_blas_thread
+
+        with single_blas_thread():  # (the figures and reports too)
+            if args.command == "synth":
+                return _synth(args)
+            if args.command == "check":
+                return _check(args)
+            if args.command == "bounds":
+                return _bounds(args)
     except SpecError as exc:
         print(f"qftsynth: error: {exc}", file=sys.stderr)
         return 2

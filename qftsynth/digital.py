@@ -180,14 +180,62 @@ def verify_digital(problem: Problem, design: Design, **kwargs):
     box = rep.box
     if box is not None:
         box = _box_in_omega(box, to_omega, t, float(np.max(sigma)))
-    certified = all(c.passed for c in checks) and unstable.size == 0 and \
+    certified = all(c.passed for c in checks if c.counts) and unstable.size == 0 and \
         (box is None or box.held)
     out = replace(rep, omega=to_omega(rep.omega), checks=checks, spread=spread, box=box,
                   max_pole_real=sigma, n_unstable=int(unstable.size),
                   unstable_indices=unstable, certified=certified, notes=tuple(notes))
     if time_domain:
         out = with_hybrid_steps(problem, design, out, keep_curves=keep)
+        if out.box is not None and out.step_checks:
+            from .worstcase import search_step_targets
+
+            steps = search_step_targets(problem, out, hybrid_step_figures(problem, design))
+            box = replace(out.box, steps=steps)
+            out = replace(out, box=box, certified=out.certified and box.held)
     return out
+
+
+def hybrid_step_figures(problem: Problem, design: Design):
+    """``figures(rows)`` of :func:`qftsynth.worstcase.search_step_targets` for a sampled
+    loop: each step target's excess [dB] and figure from the hybrid simulation (the
+    continuous output between the samples), as :func:`with_hybrid_steps` computes it."""
+    from .simulate import hybrid_steps
+    from .steptargets import TARGET_KINDS, target_excess
+    from .verify import _step_horizon
+
+    g, f = design.controller_zpk, design.prefilter_zpk
+    targets = problem.tracking_spec.step
+    kinds = [k for k in TARGET_KINDS if k != "step_rise_time" or targets.rise_time is not None]
+    t_end = _step_horizon(problem)
+    period = problem.digital.period
+    n_k = max(2, int(math.ceil(t_end / period - 1e-9)))
+    substeps = int(np.clip(math.ceil(2000 / n_k), 4, 20))
+
+    def figures(rows: np.ndarray) -> dict:
+        rows = np.atleast_2d(rows)
+        m = rows.shape[0]
+        out = {k: (np.full(m, np.inf), np.full(m, np.inf)) for k in kinds}
+        stable = z_poles_max_ss(problem, rows, g) < 1.0 - 1e-12
+        if not np.any(stable):
+            return out
+        sel = np.flatnonzero(stable)
+        final = closed_loop_dc(problem, rows[sel], g, f)
+        hs = hybrid_steps(problem, rows[sel], g, f, t_end, final, substeps=substeps,
+                          keep=sel.size, band=targets.settling_band)
+        excess = target_excess(hs.t, hs.curves_y, final, targets)
+        values = {"step_overshoot": hs.overshoot_pct / 100.0,
+                  "step_settling_time": hs.settling_time}
+        if "step_rise_time" in kinds:
+            from .lti import rise_times
+
+            values["step_rise_time"] = rise_times(hs.t, hs.curves_y, final)
+        for k in kinds:
+            out[k][0][sel] = excess[k]
+            out[k][1][sel] = np.where(np.isnan(values[k]), np.inf, values[k])
+        return out
+
+    return figures
 
 
 def closed_loop_dc(problem: Problem, values: np.ndarray, g: ZPK, f: ZPK | None) -> np.ndarray:

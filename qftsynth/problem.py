@@ -189,6 +189,12 @@ class Spec:
         omega = np.asarray(omega, dtype=float)
         return (omega >= self.band[0]) & (omega <= self.band[1])
 
+    @property
+    def derived_band(self) -> bool:
+        """A tracking band the tool derived from step targets (CONTRACT §6): the
+        synthesis's means, reported for information; the targets are the spec."""
+        return self.kind == "tracking" and self.step is not None
+
     def upper_mag(self, omega: np.ndarray) -> np.ndarray:
         return np.abs(self.bound.freqresp(omega))
 

@@ -58,7 +58,8 @@ from .lti import step_batch
 from .tf import ZPK
 
 __all__ = ["StepTargets", "StepMetrics", "TrackingModels", "step_metrics",
-           "derive_tracking_models", "UPPER_ZERO_RATIO", "LOWER_POLE_RATIO"]
+           "derive_tracking_models", "target_excess", "TARGET_KINDS", "UPPER_ZERO_RATIO",
+           "LOWER_POLE_RATIO", "MODEL_ROOM"]
 
 #: the upper model's zero, in multiples of its pair's real part ζω_n
 UPPER_ZERO_RATIO = 15.0
@@ -66,6 +67,12 @@ UPPER_ZERO_RATIO = 15.0
 LOWER_POLE_RATIO = 3.0
 #: samples of the models' own step responses
 _MODEL_SAMPLES = 10_001
+#: the derived models settle (and rise) within this share of the targets' times: a
+#: family inside the band then has room to settle by the target itself (a model
+#: settling exactly at the target puts the family's slowest plants right on it)
+MODEL_ROOM = 0.85
+#: the check kinds of the targets, in the order of the report's rows
+TARGET_KINDS = ("step_overshoot", "step_settling_time", "step_rise_time")
 
 
 @dataclass(frozen=True)
@@ -198,6 +205,57 @@ def step_metrics(model: ZPK, band: float, t_end: float | None = None,
     return StepMetrics(overshoot, settling, rise, final)
 
 
+def target_excess(t: np.ndarray, y: np.ndarray, final: np.ndarray, targets: StepTargets,
+                  room: float = 1.0) -> dict[str, np.ndarray]:
+    """Each target's excess [dB] for a batch of step responses, continuous in them.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n_t,) [s]
+    y : ndarray, shape (n, n_t)
+        Step responses on ``t``.
+    final : ndarray, shape (n,)
+        Their final values.
+    targets : StepTargets
+    room : float
+        The targets scaled by this (0.9: each met with 10 % to spare).
+
+    Returns
+    -------
+    dict of kind to ndarray, shape (n,)
+        ``step_overshoot``: 20·log10(overshoot/target); ``step_settling_time``:
+        20·log10(largest |y − final|/|final| from the settling time on, over the
+        band): ≤ 0 exactly when the response has settled by then, and continuous
+        in the response where the settling time itself jumps as a peak crosses
+        the band; ``step_rise_time`` (when targeted): 20·log10(rise/target). NaN
+        or infinite responses give +inf.
+    """
+    y = np.atleast_2d(np.asarray(y, dtype=float))
+    final = np.asarray(final, dtype=float).reshape(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = y / final[:, None]
+        overshoot = np.max(rel, axis=1) - 1.0
+        t_s = room * targets.settling_time
+        k = int(np.searchsorted(t, t_s))
+        tail = rel[:, k:] if k < t.size else rel[:, -1:]
+        if 0 < k < t.size:  # the value at t_s itself, between its two samples
+            a = (t_s - t[k - 1]) / (t[k] - t[k - 1])
+            at = (1 - a) * rel[:, k - 1] + a * rel[:, k]
+            tail = np.concatenate([at[:, None], tail], axis=1)
+        dev = np.max(np.abs(tail - 1.0), axis=1)
+        out = {"step_overshoot": 20 * np.log10(np.maximum(overshoot, 1e-12)
+                                               / (room * targets.overshoot)),
+               "step_settling_time": 20 * np.log10(np.maximum(dev, 1e-12)
+                                                   / targets.settling_band)}
+        if targets.rise_time is not None:
+            rise = np.array([_crossing(t, r, 0.9) - _crossing(t, r, 0.1) for r in rel])
+            out["step_rise_time"] = 20 * np.log10(rise / (room * targets.rise_time))
+    bad = ~np.all(np.isfinite(rel), axis=1) | ~np.isfinite(final) | (final == 0)
+    for v in out.values():
+        v[bad | np.isnan(v)] = np.inf
+    return out
+
+
 def _crossing(t: np.ndarray, y: np.ndarray, level: float) -> float:
     above = np.flatnonzero(y >= level) if level > 0 else np.flatnonzero(y <= level)
     if above.size == 0:
@@ -247,7 +305,9 @@ def derive_tracking_models(targets: StepTargets) -> TrackingModels:
     zeta = float(brentq(overshoot_gap, z_lo, z_hi, xtol=1e-7))
     # for a fixed ζ the response scales in time: settling = τ(ζ)/ω_n
     tau = step_metrics(_upper(zeta, 1.0, 1.0), band).settling_time
-    omega_n = tau / targets.settling_time
+    settle = MODEL_ROOM * targets.settling_time
+    rise = None if targets.rise_time is None else MODEL_ROOM * targets.rise_time
+    omega_n = tau / settle
     upper = _upper(zeta, omega_n, dc_up)
     pole = LOWER_POLE_RATIO * zeta * omega_n
 
@@ -255,11 +315,9 @@ def derive_tracking_models(targets: StepTargets) -> TrackingModels:
         m = step_metrics(_lower(omega_b, pole, 1.0), band)
         return getattr(m, what) - goal
 
-    omega_b = _solve_rate(lambda w: lower_gap(w, "settling_time", targets.settling_time),
-                          omega_n)
-    if targets.rise_time is not None and lower_gap(omega_b, "rise_time",
-                                                   targets.rise_time) > 0.0:
-        omega_b = _solve_rate(lambda w: lower_gap(w, "rise_time", targets.rise_time), omega_b)
+    omega_b = _solve_rate(lambda w: lower_gap(w, "settling_time", settle), omega_n)
+    if rise is not None and lower_gap(omega_b, "rise_time", rise) > 0.0:
+        omega_b = _solve_rate(lambda w: lower_gap(w, "rise_time", rise), omega_b)
     lower = _lower(omega_b, pole, dc_lo)
     # a rise-time target can ask the lower model to rise faster than the upper one:
     # the upper, the fastest acceptable response, is then sped up (ζ and so its

@@ -33,6 +33,7 @@ from .closedloop import (
     with_general,
 )
 from .design import Design
+from .errors import SpecError
 from .globalstage import (
     GlobalOptions,
     GlobalResult,
@@ -60,7 +61,15 @@ from .steptargets import derive_tracking_models
 from .templates import Templates, plant_samples
 from .templates import templates as compute_templates
 from .tf import ZPK
-from .verify import Report, verify, with_prefilter, with_step_responses
+from .threads import single_blas_thread
+from .verify import (
+    Report,
+    family_step_curves,
+    step_figure_text,
+    verify,
+    with_prefilter,
+    with_step_responses,
+)
 from .worstcase import box_notes, search_box
 
 __all__ = ["SynthOptions", "Synthesis", "synthesize", "run_synthesis", "design_frequencies"]
@@ -121,6 +130,12 @@ class SynthOptions:
     widen_root_decades : when no controller of the structure meets the bounds with
         its roots in the default root box, the search runs again in a box this many
         decades wider at each end (0: never; a ``[controller] root_range`` is kept).
+    shape_f_with_g : where F of the given structure does not fit the tracking band the
+        polished G leaves, shape G and F together (False: keep the polished G with the
+        best-fitting F; the step-target stage then shapes F against the targets).
+    start : a design to start from (an earlier design.json, ``qftsynth.load_design``):
+        its controller is a start of the search like a hand design (when it has the
+        spec's structure), its prefilter a start of F.
     """
 
     seed: int = 0
@@ -158,6 +173,8 @@ class SynthOptions:
     polish_handover_db: float = 6.0
     stability_shift: float = 0.01  # closed-loop poles left of −shift·min design ω
     widen_root_decades: float = 1.0
+    shape_f_with_g: bool = True
+    start: Design | None = None
 
 
 @dataclass(frozen=True)
@@ -373,18 +390,70 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     ``widen_root_decades`` wider at each end; design.json then records both boxes
     (``root_range``, ``root_range_default``).
     """
+    with single_blas_thread():
+        return _run_synthesis(problem, options, progress)
+
+
+def _run_synthesis(problem: Problem, options: SynthOptions | None,
+                   progress: Callable[[str], None] | None) -> Synthesis:
+    if problem.controller.fixed is not None:  # G = G_fixed·G_shaped: shape the rest
+        from .fixed import synthesize_with_fixed
+
+        return synthesize_with_fixed(problem, options, progress)
+    opts = options or SynthOptions()
+    say = progress or (lambda s: None)
+    if opts.start is not None:
+        problem = _with_start(problem, opts.start, say)
+        opts = replace(opts, start=None)
     if problem.digital is not None:  # G(z) on the w-plane equivalent, checked again in z
         from .digital import synthesize_digital
 
-        return synthesize_digital(problem, options, progress)
-    opts = options or SynthOptions()
+        return synthesize_digital(problem, opts, progress)
     budget = _Budget(opts.time_limit)
-    say = progress or (lambda s: None)
     _start_workers(opts.n_jobs)
-    result = _search(problem, opts, say, budget)
-    if not (_has_step_targets(problem) and opts.step_responses):
-        return result
-    return _meet_step_targets(problem, result, opts, say, budget)
+    if _has_step_targets(problem) and opts.step_responses:
+        result = _meet_step_targets(problem, opts, say, budget)
+    else:
+        result = _search(problem, opts, say, budget)
+    return _with_budget(result, budget, say)
+
+
+def _with_start(problem: Problem, start: Design, say) -> Problem:
+    """The problem with ``start`` (an earlier design) as its first hand design: the
+    search starts from it as from any hand design of the structure."""
+    from .problem import HandDesign
+
+    if (start.sampling_period is None) != (problem.digital is None):
+        raise SpecError("the start design is " + ("digital" if start.sampling_period
+                                                   else "continuous") + " but the problem is "
+                        + ("sampled" if problem.digital else "continuous"),
+                        key="start")
+    if problem.digital is not None and \
+            abs(start.sampling_period - problem.digital.period) > 1e-12 * problem.digital.period:
+        raise SpecError(f"the start design was made at sampling_period = "
+                        f"{start.sampling_period:g} s, the problem samples at "
+                        f"{problem.digital.period:g} s", key="start")
+    st = problem.controller
+    got = Parametrization.vector_of(st, start.controller_zpk)
+    say(f"start: the controller of '{start.name or 'the start design'}' ({start.khf_db:.2f} dB)"
+        + ("" if got is not None else f", which has not the structure {st.describe()}: "
+           "it is verified as a candidate only"))
+    hand = HandDesign(f"start:{start.name or 'design'}", start.controller_zpk,
+                      start.prefilter_zpk)
+    return replace(problem, hand_designs=(hand, *problem.hand_designs))
+
+
+def _with_budget(result: Synthesis, budget: _Budget, say) -> Synthesis:
+    """The time limit in the result: every stage it cut short (design.json
+    ``cut_short``), whether it was reached, and the log's last word on it."""
+    extra = dict(result.design.extra)
+    extra["time_limit_s"] = budget.seconds
+    extra["cut_short"] = list(budget.cut)
+    extra["time_limit_reached"] = bool(budget.cut)
+    if budget.cut:
+        say(f"time limit ({budget.seconds:g} s) reached: cut short: " + ", ".join(budget.cut)
+            + "; the best design so far is the result (a longer --time-limit may do better)")
+    return replace(result, design=replace(result.design, extra=extra))
 
 
 def _warm_worker() -> int:
@@ -424,109 +493,321 @@ def _start_workers(n_jobs: int) -> None:
         name="qftsynth-warm-workers").start()
 
 
-def _meet_step_targets(problem: Problem, result: Synthesis, opts: SynthOptions, say,
-                       budget: _Budget) -> Synthesis:
-    """Step targets the frequency-domain design misses: narrow the tracking band where
-    the missed target says it matters (:class:`_StepNarrowed`: the low-frequency band
-    for a late settling, the upper side for overshoot, the lower side for a slow
-    rise), each missed target halving its side's share, for up to
-    ``opts.step_rounds`` rounds. Each round first fits F again in the narrowed band
-    with G kept (the step responses are F·T's, and a refit takes seconds); only when
-    the band G leaves is too thin for that are G and F shaped again on it. Every
-    result is verified against the spec's own band and targets; the best is returned."""
+def _means_problem(problem: Problem, spec: Spec | None = None) -> Problem:
+    """The problem the synthesizer shapes G on when the tracking spec has step
+    targets: the band derived from them (or ``spec``, a band narrowed for them) as a
+    plain tracking spec, the targets left out. It is the synthesis's means; the
+    targets are checked on the problem itself (CONTRACT §6)."""
+    tracking = problem.tracking_spec
+    band = spec if spec is not None else tracking
+    band = replace(band, step=None, name=f"{tracking.name} (derived band)")
+    return replace(problem, specs=tuple(band if sp is tracking else sp for sp in problem.specs))
+
+
+def _meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: _Budget
+                       ) -> Synthesis:
+    """Step targets are the spec (CONTRACT §6). G is shaped on the tracking band derived
+    from them (its means: the band's spread is what a prefilter cannot change), F on
+    the band first; then the family's step responses decide: where they miss a
+    target, F is shaped against the targets themselves with G kept
+    (:func:`qftsynth.stepshape.shape_step_prefilter`, the time responses batched).
+    Only when no prefilter of the structure meets them with this G is G shaped again:
+    on tracking bands narrowed where the missed target says it matters
+    (:class:`_StepNarrowed`: the low-frequency band for a late settling, the upper
+    side for overshoot, the lower side for a slow rise), each missed target halving
+    its side's share, for up to ``opts.step_rounds`` rounds, each again followed by F
+    against the targets; and last, where F never fitted the band, G and F shaped
+    together on it. Every result is verified on the
+    problem itself (the targets over the verified plants and over the parameter box,
+    every other spec; the derived band only reported); the best is returned."""
     tracking = problem.tracking_spec
     models = derive_tracking_models(tracking.step)
+    inner = replace(opts, step_responses=False)
+    say("step targets: G is shaped on the tracking band derived from them (the tool's "
+        "means; report.md prints its models), then F against the targets themselves")
+    t_start = time.perf_counter()
+    history: list[dict] = []
+    tried: list[str] = []
+    first = _search(_means_problem(problem), replace(inner, shape_f_with_g=False), say,
+                    budget)
+    best = _on_targets(problem, first, opts, say, budget, tried)
+    history.append(_step_history("G on the derived band, F against the targets", None, best))
     shares = {"q_settle": 1.0, "q_upper": 1.0, "q_lower": 1.0}
     side = {"step_overshoot": "q_upper", "step_settling_time": "q_settle",
             "step_rise_time": "q_lower"}
-    history: list[dict] = []
-    best = result
-    g_spread: tuple[ZPK, Report] | None = None
-    t_start = time.perf_counter()
-    spent = {"before the step rounds": float(result.timings.get("total", 0.0))}
-    for k in range(opts.step_rounds):
-        t_round = time.perf_counter()
+    for _ in range(opts.step_rounds):
         rep = best.report
         missed = [c for c in rep.step_checks if not c.passed]
-        if rep.certified or not missed or not _frequency_certified(rep) or \
+        if rep.certified or not missed or _others_fail(rep) is not False or \
                 budget.spent("step targets"):
             break
         for c in missed:
             # halved once per doubling of the miss (fip_step misses settling 2.3-fold:
             # a quarter of the low-frequency band certifies where half did not)
-            ratio = c.value / c.target if math.isfinite(c.value) else 16.0
+            # (not settled within the window: as if twice late, the next round sees more)
+            ratio = c.value / c.target if math.isfinite(c.value) else 4.0
             shares[side[c.kind]] *= 0.5 ** min(4, max(1, math.ceil(math.log2(ratio))))
         narrowed = _StepNarrowed(tracking.kind, tracking.bound, tracking.lower, tracking.band,
-                                 tracking.name, tracking.step, omega_n=models.omega_n,
-                                 **shares)
-        refined = replace(problem, specs=tuple(narrowed if sp is tracking else sp
-                                               for sp in problem.specs))
-        say("step targets missed (" + "; ".join(
-            f"{c.spec} {c.worst_excess_db:+.2f} dB" for c in missed) + "): the tracking band "
-            "narrowed to the shares " + ", ".join(
-                f"{k[2:]} {v:g}" for k, v in shares.items() if v < 1.0) + "; F fitted again")
-        timings = dict(best.timings)
-        g = best.design.controller_zpk
-        if g_spread is None or g_spread[0] is not g:
-            g_spread = (g, verify(problem, Design(g, None, problem=problem.name, name="synth"),
-                                  time_domain=False, n_jobs=opts.n_jobs, box_search=False))
-        g_rep = g_spread[1]
-        t0 = time.perf_counter()
-        fit = fit_prefilter_grown(refined, g_rep.omega, g_rep.spread["t_max"],
-                                  g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
-        timings["prefilter"] = timings.get("prefilter", 0.0) + time.perf_counter() - t0
-        design = Design(g, fit.zpk, problem=problem.name, name="synth",
-                        extra=dict(best.design.extra))
-        got = replace(best, design=design, prefilter_fit=fit,
-                      report=_step_check(problem, design, opts, timings, say), timings=timings)
-        how = "F fitted again"
-        if not got.report.certified and fit.clearance_db < 0 and \
-                not budget.spent("step targets: G and F again"):
-            say("  F does not fit the narrowed band G leaves: shaping G and F again on it")
-            again = _search(refined, opts, say, budget)
-            timings = dict(again.timings)
-            again = replace(again, report=_step_check(problem, again.design, opts, timings,
-                                                      say), timings=timings)
-            if _step_rank(again) < _step_rank(got):
-                got, how = again, "G and F shaped again"
-        history.append({"shares": {k[2:]: v for k, v in shares.items()},
-                        "missed": [c.spec for c in missed], "how": how,
-                        "certified": bool(got.report.certified),
-                        "khf_db": 20 * math.log10(abs(got.design.high_frequency_gain))})
-        spent[f"step round {k + 1} ({how})"] = time.perf_counter() - t_round
-        say(f"  {how}: " + ("certified" if got.report.certified else "not certified: " + "; ".join(
-            f"{c.spec} {c.worst_excess_db:+.2f} dB" for c in got.report.all_checks
-            if not c.passed)))
+                                 tracking.name, omega_n=models.omega_n, **shares)
+        what = ", ".join(_SHARE_WORDS[k] + f" to {100 * v:g} % of its width"
+                         for k, v in shares.items() if v < 1.0)
+        say("step targets missed (" + "; ".join(_miss_text(c) for c in missed) + "): G "
+            f"shaped again on the derived band narrowed ({what})")
+        again = _search(_means_problem(problem, narrowed), replace(inner, shape_f_with_g=False),
+                        say, budget)
+        got = _on_targets(problem, again, opts, say, budget, tried)
+        history.append(_step_history("G on a narrowed band, F against the targets",
+                                     {k[2:]: v for k, v in shares.items()}, got))
+        if _step_rank(got) < _step_rank(best):
+            best = got
+    band_missed = first.report.check(f"{tracking.name} (derived band)").worst_excess_db > 0.0
+    if not best.certified and _others_fail(best.report) is False and band_missed and \
+            not budget.spent("step targets"):
+        say("step targets: still missed; G and F shaped together on the derived band (its "
+            "prefilter never fitted it)")
+        again = _search(_means_problem(problem), inner, say, budget)
+        got = _on_targets(problem, again, opts, say, budget, tried)
+        history.append(_step_history("G and F together on the derived band", None, got))
         if _step_rank(got) < _step_rank(best):
             best = got
     timings = dict(best.timings)
-    if history:
-        # the returned design's own stages, then what the whole synthesis spent
-        timings.update(spent)
-        timings["total"] = spent["before the step rounds"] + time.perf_counter() - t_start
+    timings["total"] = time.perf_counter() - t_start
     extra = dict(best.design.extra)
     extra["certified"] = bool(best.report.certified)
     extra["timings_s"] = timings
+    extra["step_refinement"] = history
     diagnosis = [] if best.report.certified else list(best.diagnosis)
-    if history:
-        extra["step_refinement"] = history
-    missed = [c for c in best.report.step_checks if not c.passed]
-    if missed and _frequency_certified(best.report):
-        diagnosis.append(
-            "the frequency-domain specs hold but not every step target"
-            + (f", after {len(history)} rounds on tracking bands narrowed for them"
-               if history else " (no time was left to narrow the band for them)")
-            + ": a larger [prefilter] or [controller] structure, or looser targets, may "
-            "meet them")
+    if _others_fail(best.report) is False:
+        diagnosis += _step_diagnosis(problem, best.design, best.report, tried)
     extra["diagnosis"] = diagnosis
     return replace(best, design=replace(best.design, extra=extra), diagnosis=diagnosis,
                    timings=timings)
 
 
+_SHARE_WORDS = {"q_settle": "below its edge frequency on both sides",
+                "q_upper": "on its upper side", "q_lower": "on its lower side"}
+
+
+def _miss_text(c) -> str:
+    """'settling time 3.19 s against 3 s' in the user's terms."""
+    what = c.spec.split(": ", 1)[-1]
+    return (f"{what} {step_figure_text(c.kind, c.value)} against "
+            f"{step_figure_text(c.kind, c.target)}")
+
+
+def _step_history(how: str, shares: dict | None, got: Synthesis) -> dict:
+    rep = got.report
+    return {"how": how, "shares": shares, "certified": bool(rep.certified),
+            "missed": [c.spec for c in rep.step_checks if not c.passed],
+            "khf_db": 20 * math.log10(abs(got.design.high_frequency_gain))
+            if got.design.high_frequency_gain else None}
+
+
+def _step_diagnosis(problem: Problem, design: Design, report: Report, tried: list[str]
+                    ) -> list[str]:
+    """Why a step target is missed, in the user's terms: for the worst plant of each
+    missed target, the closed-loop mode that holds the response back (pole, its
+    share of the final value, its decay rate, a plant zero it sits next to), and
+    what was tried, with the outcome."""
+    from scipy.signal import residue
+
+    from .closedloop import loop_polynomials
+    from .tf import polymul_rows
+
+    targets = problem.tracking_spec.step
+    out = []
+    g, f = design.controller_zpk, design.prefilter_zpk or ZPK.constant(1.0)
+    for c in report.step_checks:
+        if c.passed or not c.at_parameters:
+            continue
+        row = np.array([[c.at_parameters[k] for k in problem.plant.names]])
+        where = ", ".join(f"{k} = {c.at_parameters[k]:.4g}"
+                          for k in problem.plant.names
+                          if problem.plant.parameters[problem.plant.names.index(k)].uncertain)
+        text = f"{_miss_text(c)} for the plant {where or 'of the family'}"
+        loops = loop_polynomials(problem, row, g)
+        if loops is not None:
+            num_l, den_l, _ = loops
+            fn, fd = f.num_den()
+            b = polymul_rows(num_l, fn[None, :])[0]
+            a = np.append(polymul_rows(den_l + num_l, fd[None, :])[0], 0.0)
+            r, p, _ = residue(np.trim_zeros(b, "f"), np.trim_zeros(a, "f"))
+            final = float(np.real(np.sum(r[np.abs(p) < 1e-12])))
+            live = (np.abs(p) >= 1e-12) & (p.real < 0)
+            t_s = targets.settling_time
+            if final != 0 and np.any(live):
+                size = np.abs(r[live]) * (1 + (np.abs(p[live].imag) > 0)) / abs(final)
+                at_ts = size * np.exp(p[live].real * t_s)
+                k = int(np.argmax(at_ts if c.kind != "step_rise_time" else size))
+                pole = p[live][k]
+                num_p = problem.plant.polynomials(row)
+                zero_text = ""
+                if num_p is not None:
+                    zeros = np.roots(np.trim_zeros(num_p[0][0], "f")) \
+                        if np.count_nonzero(num_p[0][0]) > 1 else np.zeros(0)
+                    near = zeros[np.abs(zeros - pole) < 0.5 * np.abs(pole)] if zeros.size \
+                        else zeros
+                    if near.size:
+                        zero_text = (f", next to the plant zero at s = "
+                                     f"{_root_text(near[np.argmin(np.abs(near - pole))])}")
+                pole_text = _root_text(pole)
+                text += (f": its slowest closed-loop mode (a pole at s = {pole_text}"
+                         f"{zero_text}) carries {100 * size[k]:.2g} % of the final value, "
+                         f"decaying at {-pole.real:.3g} 1/s, so {100 * at_ts[k]:.2g} % is "
+                         f"still left at {_seconds_text(t_s)} against the ±"
+                         f"{100 * targets.settling_band:g} % band")
+                if c.kind == "step_settling_time" and zero_text:
+                    text += ("; no prefilter removes it for every plant (the zero moves "
+                             "with the parameters): settling in time needs the loop to "
+                             "pull that pole onto its zero (more loop gain around "
+                             f"{abs(pole):.3g} rad/s) or the mode faster")
+        out.append(text)
+    if tried:
+        out.append("tried: " + "; ".join(tried))
+    out.append("not tried: a larger [controller] structure, or looser targets")
+    return out
+
+
+def _root_text(r: complex) -> str:
+    if abs(r.imag) < 1e-9 * max(1.0, abs(r)):
+        return f"{r.real:.4g}"
+    return f"{r.real:.4g} ± {abs(r.imag):.4g}j"
+
+
+def _seconds_text(t: float) -> str:
+    return f"{1e3 * t:.4g} ms" if t < 1 else f"{t:.4g} s"
+
+
+def _others_fail(report: Report) -> bool | None:
+    """None: certified; False: only step targets fail (every other spec holds on the
+    samples and the box, every loop stable); True: something else fails too."""
+    if report.certified:
+        return None
+    others = [c for c in report.checks if c.counts and not c.passed]
+    box_others = report.box is not None and not all(
+        c.held for c in report.box.specs if not c.informational)
+    poles = report.box is not None and report.box.poles is not None and \
+        not report.box.poles.stable
+    return bool(others or report.n_unstable or box_others or poles)
+
+
+def _on_targets(problem: Problem, res: Synthesis, opts: SynthOptions, say, budget: _Budget,
+                tried: list[str]) -> Synthesis:
+    """``res`` (shaped on the means problem) verified on the problem itself; where only
+    step targets fail, F shaped against them with G kept, and the better result."""
+    timings = dict(res.timings)
+    design = replace(res.design, extra=dict(res.design.extra))
+    say("checking the step targets on the family's step responses (and over the "
+        "parameter box) …")
+    t0 = time.perf_counter()
+    rep = _step_check(problem, design, opts, timings, say)
+    budget.checked(time.perf_counter() - t0)
+    out = replace(res, report=rep, timings=timings)
+    if rep.certified or _others_fail(rep) is not False or res.design.prefilter_zpk is None:
+        return out
+    say("  missed: " + "; ".join(_miss_text(c) for c in rep.step_checks if not c.passed)
+        + ": F shaped against the targets themselves, G kept")
+    if budget.spent("prefilter against the step targets"):
+        return out
+    got = _shape_f_on_targets(problem, design, rep, res.prefilter_fit, opts, say, timings,
+                              tried, budget)
+    if got is None:
+        return out
+    cand, cand_rep = got
+    better = replace(out, design=cand, report=cand_rep, timings=timings)
+    return better if _step_rank(better) < _step_rank(out) else out
+
+
+def _prefilter_structures(problem: Problem, fit: PrefilterFit | None):
+    """F's structure for the targets, then (where F was not given) one real zero and
+    one real pole more, for a faster start than the poles alone allow."""
+    base = fit.structure if fit is not None else problem.prefilter
+    out = [(base, True)]
+    grown = replace(base, real_zeros=base.real_zeros + 1, real_poles=base.real_poles + 1)
+    out.append((grown, not problem.prefilter.given))
+    return out
+
+
+def _shape_f_on_targets(problem: Problem, design: Design, rep: Report,
+                        fit: PrefilterFit | None, opts: SynthOptions, say, timings: dict,
+                        tried: list[str], budget: _Budget) -> tuple[Design, Report] | None:
+    """F against the step targets with G kept (:mod:`qftsynth.stepshape`), on the
+    verified plants and then on those the box search adds; (design, report) of the
+    best F found, verified, or None when the family cannot be simulated."""
+    from .stepshape import StepCurves, shape_step_prefilter
+
+    t0 = time.perf_counter()
+    g = design.controller_zpk
+    values = rep.parameters
+    if rep.box is not None:  # the worst plants the box search found between the samples
+        extra = [np.array([c.parameters[k] for k in problem.plant.names])
+                 for c in rep.box.steps if c.parameters and not c.held]
+        if extra:
+            values = np.vstack([values] + [e[None, :] for e in extra])
+    st = family_step_curves(problem, g, values)
+    if st is None or st.plant_rows is None:
+        return None
+    curves = StepCurves(st.t, st.curves_y, st.final, np.asarray(st.plant_rows, int))
+    best = None
+    for structure, usable in _prefilter_structures(problem, fit):
+        if best is not None and budget.spent("prefilter against the step targets"):
+            break
+        try:
+            start = design.prefilter_zpk if structure == (fit.structure if fit else
+                                                          problem.prefilter) else \
+                _grown_start(design.prefilter_zpk, structure)
+            sp = shape_step_prefilter(curves, problem.tracking_spec.step,
+                                      structure.as_controller(), start,
+                                      prefilter_root_range(problem))
+        except ValueError:
+            continue
+        verdict = "met with room" if sp.worst <= 0 else f"worst excess {sp.worst:+.2f} dB"
+        say(f"  F of {structure.describe()} against the targets (each with "
+            f"{100 * (1 - sp.room):g} % to spare, {sp.screened} plants screened, "
+            f"{sp.evaluations} trials): {verdict}: F = {sp.zpk.describe()}")
+        cand = Design(g, sp.zpk, problem=problem.name, name="synth",
+                      extra=dict(design.extra))
+        t1 = time.perf_counter()
+        cand_rep = _step_check(problem, cand, opts, timings, say)
+        budget.checked(time.perf_counter() - t1)
+        label = (f"F of {structure.describe()} shaped against the targets: "
+                 + ("certified" if cand_rep.certified else "; ".join(
+                     _miss_text(c) for c in cand_rep.step_checks if not c.passed) or
+                    "the targets hold, another spec fails"))
+        if not usable:
+            tried.append(label + " (not used: [prefilter] gives F's structure; "
+                         "allowing it there would)")
+            continue
+        tried.append(label)
+        if best is None or _rank_report(cand_rep, cand) < _rank_report(best[1], best[0]):
+            best = (cand, cand_rep)
+        if cand_rep.certified:
+            break
+    timings["prefilter against the step targets"] = \
+        timings.get("prefilter against the step targets", 0.0) + time.perf_counter() - t0
+    return best
+
+
+def _grown_start(f: ZPK, structure) -> ZPK:
+    """A start of the grown structure from ``f``: the extra zero and pole at ten times
+    F's fastest root (the extra pair is then nearly a unit dipole)."""
+    w = 10.0 * float(np.max(np.abs(np.concatenate([f.zeros, f.poles, [1.0]]))))
+    z = np.concatenate([f.zeros, [-w]])
+    p = np.concatenate([f.poles, [-1.2 * w]])
+    return ZPK(f.gain * 1.2, z, p)
+
+
+def _rank_report(rep: Report, design: Design) -> tuple:
+    failing = [c for c in rep.all_checks if c.counts and not c.passed]
+    return (not rep.certified, len(failing) + rep.n_unstable,
+            sum(max(0.0, min(c.worst_excess_db, 1e3)) for c in failing),
+            math.log10(abs(design.high_frequency_gain)))
+
+
 def _step_check(problem: Problem, design: Design, opts: SynthOptions, timings: dict, say
                 ) -> Report:
-    """The whole certificate of ``design`` against the spec's own band and targets:
-    dense check, box search, family step responses."""
+    """The whole certificate of ``design`` on the problem itself: dense check, box
+    search, family step responses and the targets over the box."""
     t0 = time.perf_counter()
     rep = verify(problem, design, time_domain=False, n_jobs=opts.n_jobs, box_search=False)
     rep = with_step_responses(problem, design, _certify(problem, design, rep, opts, timings,
@@ -536,11 +817,7 @@ def _step_check(problem: Problem, design: Design, opts: SynthOptions, timings: d
 
 
 def _step_rank(result: Synthesis) -> tuple:
-    rep = result.report
-    failing = [c for c in rep.all_checks if not c.passed]
-    return (not rep.certified, len(failing) + rep.n_unstable,
-            sum(max(0.0, min(c.worst_excess_db, 1e3)) for c in failing),
-            math.log10(abs(result.design.high_frequency_gain)))
+    return _rank_report(result.report, result.design)
 
 
 def _has_step_targets(problem: Problem) -> bool:
@@ -711,6 +988,10 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
                    timings=timings, prefilter_fit=f_fit)
 
 
+# room kept within the time limit for writing the report and figures [share, s]
+_WRITE_SHARE = 0.15
+_WRITE_S = 12.0
+
 # the closest controller is reshaped from this many of the relaxed screen's best
 # distinct root sets, and the least worst excess kept
 _CLOSEST_STARTS = 2
@@ -725,7 +1006,7 @@ def _passes(problem: Problem, opts: SynthOptions, say, budget: _Budget) -> Synth
     retry = opts.retry_tracking_margin_db
     # (step targets are not this pass's business: _meet_step_targets narrows for them)
     if _frequency_certified(first.report) or not problem.has_tracking or \
-            retry <= opts.tracking_margin_db or \
+            retry <= opts.tracking_margin_db or not opts.shape_f_with_g or \
             not first.rounds or first.rounds[-1].get("failures") != [] or \
             budget.spent("retry"):
         return first
@@ -744,16 +1025,29 @@ def _frequency_certified(report: Report) -> bool:
 
 
 class _Budget:
-    """The wall-time limit of one synthesis and the stages it cut short."""
+    """The user's wall-time limit of one synthesis and the stages it cut short.
+
+    The search stops early enough for what must follow it within the limit: the
+    certificate of the best design (as long as the longest one measured in this
+    run) and the report and figures the command line writes (``_WRITE_SHARE`` of
+    the limit, at most ``_WRITE_S``)."""
 
     def __init__(self, seconds: float | None):
         self.t0 = time.perf_counter()
-        self.deadline = math.inf if seconds is None or seconds <= 0 else self.t0 + seconds
+        self.limited = seconds is not None and seconds > 0
+        self.deadline = self.t0 + seconds if self.limited else math.inf
         self.seconds = seconds
         self.cut: list[str] = []
+        self.write = min(_WRITE_S, _WRITE_SHARE * seconds) if self.limited else 0.0
+        self.check = 0.0
 
     def left(self) -> float:
-        return self.deadline - time.perf_counter()
+        """Seconds the search may still spend (inf without a limit)."""
+        return self.deadline - time.perf_counter() - self.write - self.check
+
+    def checked(self, seconds: float) -> None:
+        """A certificate took ``seconds``: the last one is kept that much room."""
+        self.check = max(self.check, float(seconds))
 
     def spent(self, stage: str) -> bool:
         """True (and the stage is recorded as cut short) once the limit is reached."""
@@ -1417,9 +1711,12 @@ def _certify(problem: Problem, design: Design, report: Report, opts: SynthOption
     t0 = time.perf_counter()
     box = search_box(problem, design, report)
     timings["certificate"] = timings.get("certificate", 0.0) + time.perf_counter() - t0
-    say(f"certificate: worst case over the parameter box "
-        f"{'held' if box.held else 'FAILS'} ({box.evaluations} evaluations, "
-        f"{box.seconds:.1f} s)")
+    failing = [c.spec for c in (*box.specs, *box.steps) if not c.held and not c.informational]
+    if box.poles is not None and not box.poles.stable:
+        failing.append("closed-loop stability")
+    say("certificate: worst case over the parameter box: "
+        + ("every spec held" if box.held else "exceeded by " + ", ".join(failing))
+        + f" ({box.evaluations} evaluations, {box.seconds:.1f} s)")
     return replace(report, box=box, certified=report.certified and box.held,
                    notes=report.notes + tuple(box_notes(box)))
 
@@ -1635,6 +1932,11 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         return cand, rep, pol
     if f_fit is None or rep.n_unstable:
         return None
+    if not opts.shape_f_with_g:
+        # (the step targets decide F: the polished G with the band's best F, uncertified
+        # on the band, goes on to the prefilter shaped against the targets)
+        say("  polish: F does not fit the derived band; kept for the step targets")
+        return cand, rep, pol
     # F of this structure does not fit the polished G's band: shape both together
     # (G's start has the band its spread leaves; F's start, the best fit in it)
     f_param = DCParametrization(f_fit.structure.as_controller())

@@ -37,11 +37,14 @@ from .measured import MeasuredPlant, measured_notes
 from .nyquist import NyquistVerdict
 from .plant import sample_parameters
 from .problem import Problem
+from .steptargets import TARGET_KINDS, target_excess
 from .tf import ZPK, polymul_rows
-from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box
+from .threads import single_blas_thread
+from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box, search_step_targets
 
 __all__ = ["Report", "SpecCheck", "StepSummary", "verify", "verification_samples",
-           "with_step_responses", "step_target_checks", "step_figure_text"]
+           "with_step_responses", "with_step_search", "step_figures", "family_step_curves",
+           "step_target_checks", "step_figure_text"]
 
 
 
@@ -71,12 +74,25 @@ class SpecCheck:
     target: float | None = None
     margins: dict | None = None
     """``margins`` specs: the family's worst margins (:func:`_margins_check`)."""
+    informational: bool = False
+    """True for the tracking band a tool derived from step targets (CONTRACT §6):
+    the targets are the spec, their rows decide; this row is reported for
+    information only and is not part of ``certified``."""
+
+    @property
+    def counts(self) -> bool:
+        """Part of the certificate (every row but an informational one)."""
+        return not self.informational
 
     def to_dict(self) -> dict:
         out = {"spec": self.spec, "type": self.kind, "passed": self.passed,
                "worst_excess_db": _finite_or_none(self.worst_excess_db),
                "at_frequency": _finite_or_none(self.at_frequency),
                "at_parameters": self.at_parameters}
+        if self.informational:
+            out["informational"] = True
+            out["note"] = ("the tracking band derived from the step targets: the tool's "
+                           "means, for information only; the step-target rows decide")
         if self.target is not None:
             out["value"] = _finite_or_none(self.value)
             out["target"] = self.target
@@ -116,6 +132,10 @@ class StepSummary:
     the tracking spec has them, else 5 %)."""
     plant_rows: np.ndarray | None = None
     """The row of ``Report.parameters`` of each entry."""
+    worst_curves: dict | None = None
+    """Per figure, the worst plant's response: ``{kind: (row of Report.parameters,
+    y(t) on t)}`` with kind "step_overshoot", "step_settling_time" and (a rise-time
+    target) "step_rise_time" (for the figures; None where not simulated)."""
 
 
 @dataclass(frozen=True)
@@ -189,7 +209,8 @@ class Report:
         """Every spec held on the dense grid, every step target on the family's
         responses, and every verified closed loop stable (the sampled
         certificate, without the box search)."""
-        return all(c.passed for c in self.checks + self.step_checks) and self.n_unstable == 0
+        return all(c.passed for c in self.checks + self.step_checks if c.counts) and \
+            self.n_unstable == 0
 
     @property
     def all_checks(self) -> tuple[SpecCheck, ...]:
@@ -233,8 +254,10 @@ class Report:
         """Plain-text table: spec, worst excess, where, plants unstable."""
         rows = [("spec", "type", "worst excess dB", "at ω rad/s, or value (target)", "held")]
         for c in self.checks:
-            rows.append((c.spec, c.kind, _fmt_db(c.worst_excess_db), _fmt(c.at_frequency),
-                         "yes" if c.passed else "NO"))
+            held = "yes" if c.passed else "NO"
+            rows.append((c.spec + (" (derived band)" if c.informational else ""), c.kind,
+                         _fmt_db(c.worst_excess_db), _fmt(c.at_frequency),
+                         f"{held.lower()}, for information" if c.informational else held))
             rows.extend(_margin_rows(c))
         for c in self.step_checks:
             rows.append((c.spec, c.kind, _fmt_db(c.worst_excess_db),
@@ -261,7 +284,8 @@ def step_figure_text(kind: str, x: float | None) -> str:
     """A step-target row's figure: overshoot in %, times in ms or s, ∞ for an
     unstable or unsettled loop."""
     if x is None or not math.isfinite(x):
-        return "∞" if x is not None else ""
+        return ("not settled in the window" if kind != "step_overshoot" else "∞") \
+            if x is not None else ""
     if kind == "step_overshoot":
         return f"{100 * x:.3g} %"
     return f"{1e3 * x:.4g} ms" if x < 1.0 else f"{x:.4g} s"
@@ -368,6 +392,14 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     -------
     Report
     """
+    with single_blas_thread():
+        return _verify(problem, design, omega=omega, values=values, time_domain=time_domain,
+                       n_jobs=n_jobs, keep_curves=keep_curves, box_search=box_search,
+                       box_options=box_options)
+
+
+def _verify(problem: Problem, design: Design, *, omega, values, time_domain, n_jobs,
+            keep_curves, box_search, box_options) -> Report:
     if problem.digital is not None or design.sampling_period is not None:
         _same_period(problem, design)
         from .digital import verify_digital
@@ -502,7 +534,8 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
             w_db, at, params = -math.inf, math.nan, {}
             notes.append(f"spec '{sp.name}' has no check frequency inside its band")
         passed = bool(w_db <= problem.verification.tolerance_db) and not math.isnan(w_db)
-        check = SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc, worst_idx[sp.name])
+        check = SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc, worst_idx[sp.name],
+                          informational=sp.derived_band)
         if sp.kind == "margins":
             check = _margins_check(problem, sp, check, _join(margin_parts[sp.name]), values,
                                    omega)
@@ -538,7 +571,8 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
                                          problem.verification.tolerance_db)
     elif tracking is not None and tracking.step is not None:
         notes.append(STEP_TARGETS_SKIPPED)
-    certified = all(c.passed for c in (*checks, *step_checks)) and unstable.size == 0
+    certified = all(c.passed for c in (*checks, *step_checks) if c.counts) and \
+        unstable.size == 0
     report = Report(problem=problem.name, design=design.name, certified=certified,
                     checks=tuple(checks), omega=omega, parameters=values,
                     names=problem.plant.names, nominal_index=nominal_index, sampling=sampling,
@@ -554,8 +588,78 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
     if not box_search:
         return report
     box = search_box(problem, design, report, options=box_options)
+    box = with_step_search(problem, design, report, box, box_options)
     return replace(report, box=box, certified=certified and box.held,
                    notes=report.notes + tuple(box_notes(box)))
+
+
+def with_step_search(problem: Problem, design: Design, report: Report, box: BoxSearch,
+                     options: BoxSearchOptions | None = None) -> BoxSearch:
+    """``box`` with the step targets searched over the parameter box as well, from the
+    worst plants of ``report``'s step responses (a continuous loop; a sampled one's
+    reduction searches its own)."""
+    if not report.step_checks or box.steps or problem.digital is not None:
+        return box
+    steps = search_step_targets(problem, report, step_figures(problem, design),
+                                options=options)
+    return replace(box, steps=steps)
+
+
+def family_step_curves(problem: Problem, g: ZPK, values: np.ndarray
+                       ) -> StepSummary | None:
+    """Every plant's closed-loop step response with F = 1 (T_i = L_i/(1 + L_i)), all
+    curves kept, as the verification simulates them: the input of a prefilter
+    shaped against step targets (:mod:`qftsynth.stepshape`). None when they cannot
+    be simulated (measured plants, no polynomial form) or every loop is unstable;
+    otherwise ``plant_rows`` gives each curve's row of ``values``."""
+    values = np.atleast_2d(values)
+    loops = loop_polynomials(problem, values, g)
+    max_real, _, _ = _closed_loop_stability(problem, values, g, loops)
+    unstable = np.flatnonzero(~(max_real < 0.0))
+    nominal = int(np.argmin(np.sum((values - problem.plant.nominal_values()) ** 2, axis=1)))
+    return _family_steps(problem, values, nominal, g, ZPK.constant(1.0), unstable,
+                         values.shape[0], [], loops)
+
+
+def step_figures(problem: Problem, design: Design):
+    """``figures(rows)`` for :func:`qftsynth.worstcase.search_step_targets`: each step
+    target's excess [dB] (continuous in the parameters,
+    :func:`qftsynth.steptargets.target_excess`) and figure, for parameter rows (m,
+    n_parameters), simulated exactly as the verification simulates its plants."""
+    g = design.controller_zpk
+    f = design.prefilter_zpk if design.prefilter_zpk is not None else ZPK.constant(1.0)
+    targets = problem.tracking_spec.step
+    kinds = [k for k in TARGET_KINDS if k != "step_rise_time" or targets.rise_time is not None]
+
+    t_end = _step_horizon(problem)
+    fnum, fden = f.num_den()
+
+    def figures(rows: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        rows = np.atleast_2d(rows)
+        m = rows.shape[0]
+        out = {k: (np.full(m, np.inf), np.full(m, np.inf)) for k in kinds}
+        loops = loop_polynomials(problem, rows, g)
+        max_real, _, _ = _closed_loop_stability(problem, rows, g, loops)
+        pos = np.flatnonzero(max_real < 0.0)
+        if pos.size == 0:
+            return out
+        if loops is None:  # a state-space family: from its closed-loop matrices
+            y = _state_space_steps(problem, rows[pos], g, f, t_end, pos.size,
+                                   targets.settling_band)[0]
+        else:  # y alone (the verification also simulates u), as _family_steps does
+            num_l, den_l, _ = loops
+            y = step_batch(polymul_rows(num_l[pos], fnum),
+                           polymul_rows(den_l[pos] + num_l[pos], fden), t_end,
+                           keep=pos.size, tol=targets.settling_band)
+        excess = target_excess(y.t, y.curves, y.final, targets)
+        values = {"step_overshoot": y.overshoot_pct / 100.0,
+                  "step_settling_time": y.settling_time, "step_rise_time": y.rise_time}
+        for k in kinds:
+            out[k][0][pos] = excess[k]
+            out[k][1][pos] = np.where(np.isnan(values[k]), np.inf, values[k])
+        return out
+
+    return figures
 
 
 def _chunk_margins(problem: Problem, spec, g: ZPK, values: np.ndarray, omega: np.ndarray,
@@ -681,8 +785,12 @@ def with_step_responses(problem: Problem, design: Design, report: Report, *,
     checks = step_target_checks(problem, values, step, unstable,
                                 problem.verification.tolerance_db)
     kept = tuple(n for n in report.notes if n != STEP_TARGETS_SKIPPED)
-    return replace(report, step=step, notes=kept + tuple(notes), step_checks=checks,
-                   certified=report.certified and all(c.passed for c in checks))
+    out = replace(report, step=step, notes=kept + tuple(notes), step_checks=checks,
+                  certified=report.certified and all(c.passed for c in checks))
+    if report.box is not None and checks:
+        box = with_step_search(problem, design, out, report.box)
+        out = replace(out, box=box, certified=out.certified and box.held)
+    return out
 
 
 def with_prefilter(problem: Problem, design: Design, report: Report) -> Report | None:
@@ -748,7 +856,7 @@ def with_prefilter(problem: Problem, design: Design, report: Report) -> Report |
         if sp.kind == "tracking":
             envelopes[sp.name] = {**envelopes[sp.name], "max": t_max * af, "min": t_min * af}
             curves[sp.name] = report.curves[sp.name] * af[None, :]
-    certified = all(c.passed for c in checks) and report.n_unstable == 0
+    certified = all(c.passed for c in checks if c.counts) and report.n_unstable == 0
     notes = report.notes
     if report.box is not None:  # (verify appends the box search's notes last)
         notes = notes[:len(notes) - len(box_notes(report.box))]
@@ -865,8 +973,14 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
     if state_space:
         y, (peak_u, u_end, curves_u, u_bounded) = _state_space_steps(
             problem, values[order], g, f, t_end, min(keep, order.size), band)
-        return _step_summary(y, peak_u, u_end, curves_u, u_bounded,
-                             order.size > 0 and order[0] == nominal_index, t_end, band, order)
+
+        def again(pos: np.ndarray) -> np.ndarray:
+            return _state_space_steps(problem, values[order[pos]], g, f, t_end, pos.size,
+                                      band)[0].curves
+
+        return _with_worst_curves(_step_summary(
+            y, peak_u, u_end, curves_u, u_bounded, order.size > 0 and order[0] == nominal_index,
+            t_end, band, order), again)
     num_l, den_l, common = loops
     fz = f if f is not None else ZPK.constant(1.0)
     fnum, fden = fz.num_den()
@@ -908,8 +1022,30 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
         peak_u = np.full(order.size, np.inf)
         u_end = np.full(order.size, np.nan)
         curves_u = np.zeros((0, y.t.size))
-    return _step_summary(y, peak_u, u_end, curves_u, u_bounded,
-                         bool(order.size and order[0] == nominal_index), t_end, band, order)
+    def again(pos: np.ndarray) -> np.ndarray:
+        return step_batch(polymul_rows(num_l[order[pos]], fnum),
+                          polymul_rows(char[pos], fden), t_end, keep=pos.size, tol=band).curves
+
+    return _with_worst_curves(_step_summary(
+        y, peak_u, u_end, curves_u, u_bounded, bool(order.size and order[0] == nominal_index),
+        t_end, band, order), again)
+
+
+def _with_worst_curves(step: StepSummary, simulate) -> StepSummary:
+    """``step`` with the response of the worst plant of each figure (overshoot,
+    settling time, rise time), simulated again by ``simulate(positions)`` -> curves
+    (the kept curves are a sample; a figure's worst plant is seldom among them)."""
+    figures = {"step_overshoot": step.overshoot_pct, "step_settling_time": step.settling_time,
+               "step_rise_time": step.rise_time}
+    pos = {k: int(np.argmax(np.where(np.isnan(v), np.inf, v)))
+           for k, v in figures.items() if v is not None and v.size}
+    if not pos:
+        return step
+    unique = np.array(sorted(set(pos.values())), dtype=int)
+    curves = simulate(unique)
+    worst = {k: (int(step.plant_rows[p]), curves[int(np.searchsorted(unique, p))])
+             for k, p in pos.items()}
+    return replace(step, worst_curves=worst)
 
 
 def _step_summary(y, peak_u, u_end, curves_u, u_bounded: bool, nominal_first: bool,

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -63,7 +63,7 @@ if TYPE_CHECKING:  # the sampled Report is only read here; verify imports this m
     from .verify import Report
 
 __all__ = ["BoxSearchOptions", "LocalMaximum", "BoxWorstCase", "PoleWorstCase", "BoxSearch",
-           "search_box", "box_notes"]
+           "search_box", "search_step_targets", "box_notes"]
 
 # Values handed to the optimizer are clipped to this many dB (or 1/s): an
 # infinite excess (a closed-loop pole on the jω axis) is recorded as it is,
@@ -213,6 +213,13 @@ class BoxWorstCase:
     proof: str | None = None
     upper_bound_db: float | None = None
     boxes: int = 0
+    informational: bool = False
+    """The tracking band derived from step targets: searched and reported, not part
+    of :attr:`BoxSearch.held` (the targets are, :attr:`BoxSearch.steps`)."""
+    value: float | None = None
+    """Step targets: the worst figure found (overshoot fraction, times in s)."""
+    target: float | None = None
+    sampled_value: float | None = None
 
     @property
     def beyond_samples_db(self) -> float:
@@ -233,6 +240,11 @@ class BoxWorstCase:
                "local_maxima": [m.to_dict() for m in self.local_maxima]}
         if self.parameters_min is not None:
             out["parameters_min"] = self.parameters_min
+        if self.informational:
+            out["informational"] = True
+        if self.target is not None:
+            out.update(value=_finite_or_none(self.value), target=self.target,
+                       sampled_value=_finite_or_none(self.sampled_value))
         if self.proof is not None:
             out.update(proof=self.proof, upper_bound_db=_finite_or_none(self.upper_bound_db)
                        if self.upper_bound_db is not None else None, boxes=self.boxes)
@@ -316,11 +328,16 @@ class BoxSearch:
     tolerance_db: float
     seconds: float
     method: str
+    steps: tuple[BoxWorstCase, ...] = ()
+    """Step targets (CONTRACT §6): each target's worst case over the box, from the
+    worst verified plants (:func:`search_step_targets`); part of :attr:`held`."""
 
     @property
     def held(self) -> bool:
-        """Every spec held over the box and no closed-loop pole found in the closed RHP."""
-        return all(c.held for c in self.specs) and (self.poles is None or self.poles.stable)
+        """Every spec (but an informational one) and every step target held over the box,
+        and no closed-loop pole found in the closed RHP."""
+        return all(c.held for c in (*self.specs, *self.steps) if not c.informational) and \
+            (self.poles is None or self.poles.stable)
 
     @property
     def proven(self) -> bool:
@@ -330,7 +347,7 @@ class BoxSearch:
 
     @property
     def evaluations(self) -> int:
-        parts = [c.evaluations for c in self.specs]
+        parts = [c.evaluations for c in (*self.specs, *self.steps)]
         parts += [self.spread.evaluations] if self.spread is not None else []
         parts += [self.poles.evaluations] if self.poles is not None else []
         return int(sum(parts))
@@ -341,7 +358,7 @@ class BoxSearch:
         for unstable closed loops (``omega`` NaN). A synthesizer adds these plants
         (``parameters``, every parameter named) and frequencies to its samples."""
         out = [(c.spec, m) for c in self.specs for m in c.local_maxima
-               if not m.value <= self.tolerance_db]
+               if not m.value <= self.tolerance_db and not c.informational]
         if self.poles is not None:
             out += [("closed_loop_poles", m) for m in self.poles.local_maxima
                     if not m.value < 0.0]
@@ -359,6 +376,7 @@ class BoxSearch:
                 "tolerance_db": self.tolerance_db, "seconds": self.seconds,
                 "evaluations": self.evaluations,
                 "tracking_spread": None if self.spread is None else self.spread.to_dict(),
+                "step_targets": [c.to_dict() for c in self.steps],
                 "closed_loop_poles": None if self.poles is None else self.poles.to_dict()}
 
     def lines(self) -> list[str]:
@@ -373,10 +391,18 @@ class BoxSearch:
             verdict = "held" if c.excess_db <= self.tolerance_db else "EXCEEDS"
             if c.kind == "tracking_spread":
                 verdict += " (F-independent, not part of the certificate)"
+            if c.informational:
+                verdict += " (the band derived from the step targets: for information)"
             out.append(f"box {c.spec}: {_fmt_db(c.excess_db)} dB at ω = {_fmt(c.omega)} rad/s"
                        + (f" ({where})" if where else "")
                        + f"; samples {_fmt_db(c.sampled_excess_db)} dB"
                        + f"; {verdict}" + _proof_text(c.proof, c.upper_bound_db, c.boxes))
+        for c in self.steps:
+            where = _fmt_params(c.parameters, self.searched)
+            out.append(f"box {c.spec}: {_step_text(c.kind, c.value)} (target "
+                       f"{_step_text(c.kind, c.target)})" + (f" at {where}" if where else "")
+                       + f"; samples {_step_text(c.kind, c.sampled_value)}; "
+                       + ("held" if c.held else "EXCEEDS"))
         if self.poles is not None:
             p = self.poles
             where = _fmt_params(p.parameters, self.searched)
@@ -427,7 +453,8 @@ def search_box(problem: Problem, design: Design, report: Report, *,
         f = ZPK.constant(1.0)
     loop = _PointLoop(problem, g, f)
     tol = problem.verification.tolerance_db
-    specs = tuple(_search_spec(sp, check, box, loop, report, opts, tol)
+    specs = tuple(replace(_search_spec(sp, check, box, loop, report, opts, tol),
+                          informational=sp.derived_band)
                   for sp, check in zip(problem.specs, report.checks, strict=True))
     spread = None
     tracking = problem.tracking_spec
@@ -437,6 +464,90 @@ def search_box(problem: Problem, design: Design, report: Report, *,
     return BoxSearch(specs=specs, spread=spread, poles=poles, searched=box.names,
                      tolerance_db=tol, seconds=time.perf_counter() - t0,
                      method=_method_text(opts))
+
+
+def search_step_targets(problem: Problem, report: Report,
+                        figures: Callable[[np.ndarray], dict[str, tuple[np.ndarray, np.ndarray]]],
+                        *, options: BoxSearchOptions | None = None) -> tuple[BoxWorstCase, ...]:
+    """Search the parameter box for the worst case of each step target (CONTRACT §6).
+
+    Parameters
+    ----------
+    problem : Problem
+    report : Report
+        The sampled check with the family's step responses (``report.step``) and its
+        step-target rows (``report.step_checks``): the worst verified plants of each
+        target are the starts.
+    figures : callable
+        ``figures(rows)`` for parameter rows (m, n_parameters) returns, per target
+        kind, (excess [dB] continuous in the parameters, as
+        :func:`qftsynth.steptargets.target_excess`: ≤ 0 exactly when the target is
+        met; the figure itself: overshoot fraction, settling or rise time [s]), each
+        shape (m,); +inf for a closed loop that is not stable.
+    options : BoxSearchOptions, optional
+
+    Returns
+    -------
+    tuple of BoxWorstCase
+        One per step-target row of ``report``: the largest figure found (its
+        ``excess_db`` 20·log10(figure/target), as the rows), where, and whether it held.
+    """
+    # each evaluation is a simulation: fewer starts and iterations than a spec's
+    opts = options or BoxSearchOptions(starts=3, max_iterations=30)
+    step = report.step
+    if not report.step_checks or step is None or step.plant_rows is None or \
+            problem.plant.cases() is not None:
+        return ()
+    box = _Box(problem, report)
+    space = _Space(box)
+    tol = problem.verification.tolerance_db
+    per_kind = {"step_overshoot": step.overshoot_pct / 100.0,
+                "step_settling_time": step.settling_time, "step_rise_time": step.rise_time}
+    out = []
+    for check in report.step_checks:
+        sampled = per_kind.get(check.kind)
+        sampled_value = float(check.value) if check.value is not None else math.nan
+        base = dict(sampled_excess_db=float(check.worst_excess_db), sampled_omega=math.nan,
+                    sampled_parameters=dict(check.at_parameters), value=sampled_value,
+                    target=check.target, sampled_value=sampled_value)
+        if sampled is None or box.k == 0 or not check.passed:
+            # nothing to search (no uncertain parameter), or failed on the samples already
+            # (the samples' worst is the counterexample)
+            out.append(BoxWorstCase(check.spec, check.kind, float(check.worst_excess_db),
+                                    math.nan, dict(check.at_parameters), evaluations=0,
+                                    held=bool(check.passed), **base))
+            continue
+        order = np.argsort(-np.where(np.isnan(sampled), np.inf, sampled), kind="stable")
+        starts = [box.unit(report.parameters[int(step.plant_rows[j])])
+                  for j in order[:opts.starts]]
+        def excess(x: np.ndarray, kind: str = check.kind) -> np.ndarray:
+            return np.asarray(figures(space.rows(x))[kind][0], dtype=float)
+
+        maxima, evaluations = _search(excess, space, starts, opts)
+        # the figure of the worst point found, as the row counts it
+        rows = box.rows(np.array([box.unit(box.base_row(m.parameters)) for m in maxima]))
+        values = figures(rows)[check.kind][1]
+        k = int(np.argmax(np.where(np.isnan(values), np.inf, values)))
+        value = float(values[k]) if np.isfinite(values[k]) else math.inf
+        if not value >= sampled_value:  # (the samples' worst stays the floor)
+            value, at = sampled_value, dict(check.at_parameters)
+        else:
+            at = maxima[k].parameters
+        with np.errstate(divide="ignore"):
+            ex = 20.0 * math.log10(value / check.target) if value > 0 else -math.inf
+        out.append(BoxWorstCase(check.spec, check.kind, ex, math.nan, at,
+                                evaluations=evaluations, held=bool(ex <= tol),
+                                local_maxima=tuple(maxima),
+                                **{**base, "value": value}))
+    return tuple(out)
+
+
+def _step_text(kind: str, x: float | None) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    if not math.isfinite(x):
+        return "not settled in the window" if kind != "step_overshoot" else "unbounded"
+    return f"{100 * x:.2f} %" if kind == "step_overshoot" else f"{x:.4g} s"
 
 
 def _method_text(opts: BoxSearchOptions) -> str:

@@ -17,7 +17,13 @@ import scipy.signal
 
 import qftsynth as qs
 from qftsynth.lti import step_batch
-from qftsynth.steptargets import StepTargets, derive_tracking_models, step_metrics
+from qftsynth.steptargets import (
+    MODEL_ROOM,
+    StepTargets,
+    derive_tracking_models,
+    step_metrics,
+    target_excess,
+)
 from qftsynth.tf import ZPK
 
 
@@ -45,20 +51,22 @@ def test_derived_models_meet_their_own_targets(targets: StepTargets):
     t_end = 4.0 * targets.settling_time
     os_u, ts_u, _, dc_u = _scipy_metrics(models.upper, band, t_end)
     os_l, ts_l, tr_l, dc_l = _scipy_metrics(models.lower, band, t_end)
-    # the upper model is the fastest acceptable response: its overshoot and settling ARE
-    # the targets (to scipy's sampling, t_end/4e4); a rise-time target that makes the
-    # lower model faster speeds it up (ζ kept), so it settles sooner
+    # the upper model is the fastest acceptable response: its overshoot IS the target,
+    # its settling the target's MODEL_ROOM share, room for the family (to scipy's
+    # sampling, t_end/4e4); a rise-time target that makes the lower model faster
+    # speeds it up (ζ kept), so it settles sooner
+    settle = MODEL_ROOM * targets.settling_time
     assert os_u == pytest.approx(targets.overshoot, abs=2e-4)
     if targets.rise_time is None:
-        assert ts_u == pytest.approx(targets.settling_time, rel=2e-3)
+        assert ts_u == pytest.approx(settle, rel=2e-3)
     else:
-        assert ts_u < targets.settling_time
-    # the lower model the slowest: no overshoot, settling at the target, rise within it
+        assert ts_u < settle
+    # the lower model the slowest: no overshoot, settling at the share, rise within it
     assert os_l < 1e-6
-    assert ts_l == pytest.approx(targets.settling_time, rel=2e-3) or (
-        targets.rise_time is not None and ts_l < targets.settling_time)
+    assert ts_l == pytest.approx(settle, rel=2e-3) or (
+        targets.rise_time is not None and ts_l < settle)
     if targets.rise_time is not None:
-        assert tr_l <= targets.rise_time * (1 + 2e-3)
+        assert tr_l <= MODEL_ROOM * targets.rise_time * (1 + 2e-3)
     # DC gains 1 ± band/2: a steady state inside the band, a band of finite width at DC
     assert dc_u == pytest.approx(1 + band / 2) and dc_l == pytest.approx(1 - band / 2)
     w = np.logspace(-2, 2, 200) / targets.settling_time
@@ -74,9 +82,10 @@ def test_paper_targets_give_bounds_close_to_its_alpha_and_beta():
     w = np.logspace(-1, np.log10(1000.0), 300)  # the paper's tracking band
     d_up = 20 * np.log10(np.abs(models.upper.freqresp(w)) / np.abs(alpha.freqresp(w)))
     d_lo = 20 * np.log10(np.abs(models.lower.freqresp(w)) / np.abs(beta.freqresp(w)))
-    assert np.max(np.abs(d_up)) < 1.5
+    # the paper's α settles in 37.3 ms (93 % of its target), ours in MODEL_ROOM·40 = 34 ms
+    assert np.max(np.abs(d_up)) < 2.0
     # the paper's β settles in 31.5 ms, faster than its target: ours is slower (it
-    # settles at 40 ms), so lower at high frequency: a wider band, never a narrower one
+    # settles at 34 ms), so lower at high frequency: a wider band, never a narrower one
     assert np.all(d_lo <= 0.01)
     assert _scipy_metrics(beta, 0.02, 0.2)[1] == pytest.approx(0.0315, abs=5e-4)
     # the same zero ratio and pole ratio as the paper's: 1500 = 15·100 and 300 = 3·100
@@ -215,3 +224,31 @@ def test_narrowed_band_stays_inside_the_derived_band():
         far = w > 100 * models.omega_n
         assert np.allclose(nu[far], up[far], rtol=1e-3) and np.allclose(nl[far], lo[far],
                                                                         rtol=1e-3)
+
+
+def test_target_excess_against_the_metrics_of_step_metrics():
+    """The settling excess is <= 0 exactly when the response has settled by the target
+    (step_metrics' settling time, an independent crossing search), and overshoot and
+    rise are the metrics' own, in dB of the targets."""
+    targets = StepTargets(0.10, 0.8, rise_time=0.5)
+    t = np.linspace(0.0, 4.0, 4001)
+    models = [ZPK(w * w, [], [complex(-z * w, w * np.sqrt(1 - z * z)),
+                              complex(-z * w, -w * np.sqrt(1 - z * z))])
+              for z, w in ((0.5, 6.0), (0.7, 5.0), (0.9, 8.0), (0.6, 12.0))]
+    ys, finals, metrics = [], [], []
+    for m in models:
+        num, den = m.num_den()
+        _, y = scipy.signal.step((num, den), T=t)
+        ys.append(y)
+        finals.append(1.0)
+        metrics.append(step_metrics(m, targets.settling_band, t_end=4.0, n_t=4001))
+    ex = target_excess(t, np.array(ys), np.array(finals), targets)
+    for k, m in enumerate(metrics):
+        assert (ex["step_settling_time"][k] <= 0) == (m.settling_time <= targets.settling_time)
+        assert ex["step_overshoot"][k] == pytest.approx(
+            20 * np.log10(m.overshoot / targets.overshoot), abs=0.05)
+        assert ex["step_rise_time"][k] == pytest.approx(
+            20 * np.log10(m.rise_time / targets.rise_time), abs=0.05)
+    # with room 0.9 every target is scaled: the same responses need to do better
+    tight = target_excess(t, np.array(ys), np.array(finals), targets, room=0.9)
+    assert np.all(tight["step_overshoot"] > ex["step_overshoot"])
