@@ -57,14 +57,24 @@ def _interactive() -> bool:
     return hasattr(sys, "ps1") or "ipykernel" in sys.modules
 
 
-def _palette(omega: np.ndarray) -> dict[float, tuple]:
-    """One distinct colour per drawn frequency, in the order of ω (viridis without
-    its palest yellow, which is unreadable on white)."""
-    import matplotlib
+# distinct hues for the drawn frequencies, in ω order (tab10 without its grey and
+# olive, too pale where templates or bounds overlap)
+_HUES = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
+         "tab:pink", "tab:cyan")
 
-    base = matplotlib.colormaps["viridis"]
+
+def _palette(omega: np.ndarray) -> dict[float, tuple]:
+    """One distinct colour per drawn frequency, in the order of ω: distinct hues
+    (neighbouring frequencies differ at a glance, where templates or bounds
+    overlap) up to their number, viridis beyond."""
+    import matplotlib
+    from matplotlib.colors import to_rgba
+
     omega = sorted(float(w) for w in omega)
-    xs = np.linspace(0.0, 0.85, max(len(omega), 2))[:len(omega)] if len(omega) > 1 else [0.0]
+    if len(omega) <= len(_HUES):
+        return {w: to_rgba(c) for w, c in zip(omega, _HUES, strict=False)}
+    base = matplotlib.colormaps["viridis"]
+    xs = np.linspace(0.0, 0.85, len(omega))
     return {w: base(x) for w, x in zip(omega, xs, strict=True)}
 
 
@@ -322,6 +332,7 @@ def plot_nichols(bounds: Bounds, *, loop: tuple[np.ndarray, np.ndarray, np.ndarr
         Add the ω colour bar.
     """
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     plt = _plt()
     if ax is None:
@@ -386,6 +397,8 @@ def plot_nichols(bounds: Bounds, *, loop: tuple[np.ndarray, np.ndarray, np.ndarr
                            int(min(1500, max(300, (hi_plot - lo_plot + 20.0) / 0.15))))
     slots = np.linspace(ph_min, ph_max, 2 * shown.size + 1)[1::2]
     edges = {}
+    # the forbidden side of each bound: hatched in a strip this deep [dB] along it
+    strip_db = 0.035 * (hi_plot - lo_plot)
     for r, j in enumerate(shown):
         color = palette[float(bounds.omega[j])]
         d = bound_distance_grid(table_all[j], mag_axis)[node]  # (n_ph, n_mag)
@@ -393,6 +406,10 @@ def plot_nichols(bounds: Bounds, *, loop: tuple[np.ndarray, np.ndarray, np.ndarr
             continue
         ax.contourf(ph_axis, mag_axis, d.T, levels=[-_FIELD_CAP_DB - 1.0, 0.0],
                     colors=[color], alpha=0.04, zorder=2)
+        hatch = ax.contourf(ph_axis, mag_axis, d.T, levels=[-strip_db, 0.0], colors="none",
+                            hatches=["////"], zorder=2.5)
+        hatch.set_edgecolor(color)
+        hatch.set_linewidth(0.0)
         ax.contour(ph_axis, mag_axis, d.T, levels=[0.0], colors=[color], linewidths=1.5,
                    zorder=3)
         edges[r] = _top_edge(table_all[j], lo_plot, hi_plot)[node]
@@ -409,14 +426,15 @@ def plot_nichols(bounds: Bounds, *, loop: tuple[np.ndarray, np.ndarray, np.ndarr
                 color=palette[float(bounds.omega[j])], ha="center", va="bottom", zorder=7,
                 fontweight="bold", bbox={"boxstyle": "round,pad=0.1", "fc": "white",
                                          "ec": "none", "alpha": 0.75})
-    handles = [Line2D([], [], color="0.3", lw=1.5,
-                      label="QFT bound at the labelled ω (shaded side forbidden for L0)"),
+    handles = [Line2D([], [], color="0.3", lw=1.5, label="QFT bound at the labelled ω"),
+               Patch(facecolor="none", edgecolor="0.3", hatch="////", lw=0.0,
+                     label="hatched: forbidden (the side of the bound L0 must not enter)"),
                Line2D([], [], color="0.55", ls=":", lw=0.9,
                       label="M-circles: |L/(1+L)| in dB")]
     if loop is not None:
         w_loop, mag, ph = loop
-        ax.plot(ph, mag, color="crimson", lw=1.6, zorder=4)
-        handles.insert(0, Line2D([], [], color="crimson", lw=1.6, label=loop_label))
+        ax.plot(ph, mag, color="k", lw=1.7, zorder=4)
+        handles.insert(0, Line2D([], [], color="k", lw=1.7, label=loop_label))
         others = np.setdiff1d(np.arange(bounds.omega.size), shown)
         ok = others[np.isfinite(loop_mag[others])]
         if ok.size:
@@ -475,10 +493,18 @@ def _top_edge(table: np.ndarray, lo: float, hi: float) -> np.ndarray:
 def plot_templates(templates: Templates, *, ax=None, title: str | None = None,
                    given_omega: Sequence[float] | None = None, max_shown: int = 8,
                    colorbar: bool = True):
-    """Plant templates on the Nichols plane: one colour per frequency (colour bar),
-    at most ``max_shown`` frequencies (``given_omega`` first), nominal marked and
-    labelled with its ω."""
+    """Plant templates on the Nichols plane, each outlined so that overlapping ones
+    stay apart: per drawn frequency its points, the region they cover (the
+    alpha hull of the points: the union of the Delaunay triangles no wider than
+    a fraction of the template) lightly filled and its boundary drawn in the
+    frequency's colour, the nominal plant starred and labelled with ω.
+
+    At most ``max_shown`` frequencies (``given_omega`` first); a colour bar maps
+    colour to ω.
+    """
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, PathPatch
+    from matplotlib.path import Path
 
     plt = _plt()
     if ax is None:
@@ -487,20 +513,62 @@ def plot_templates(templates: Templates, *, ax=None, title: str | None = None,
     palette = _palette(templates.omega[shown])
     mag = templates.mag_db()
     ph = templates.phase_deg()
+    k = templates.nominal_index
+    finite = np.isfinite(mag[:, shown]) & np.isfinite(ph[:, shown])
+    x_all, y_all = ph[:, shown][finite], mag[:, shown][finite]
+    span_x = max(float(np.ptp(x_all)), 1.0) if x_all.size else 1.0
+    span_y = max(float(np.ptp(y_all)), 1.0) if y_all.size else 1.0
+    nominal_pts = []
     for j in shown:
-        w = templates.omega[j]
-        color = palette[float(w)]
-        ax.plot(ph[:, j], mag[:, j], ".", ms=2, color=color)
-        k = templates.nominal_index
-        ax.plot(ph[k, j], mag[k, j], "k*", ms=9)
-        top = int(np.argmax(mag[:, j]))  # the label sits above the template
-        ax.annotate(f"ω={w:.4g}", (ph[top, j], mag[top, j]), xytext=(0, 5),
-                    textcoords="offset points", fontsize=7, color=color, fontweight="bold",
-                    ha="center", zorder=6, bbox={"boxstyle": "round,pad=0.1", "fc": "white",
-                                                 "ec": "none", "alpha": 0.8})
-    handles = [Line2D([], [], ls="", marker=".", ms=6, color="0.4",
-                      label=f"plant samples ({templates.n_plants} per ω), colour = ω"),
-               Line2D([], [], ls="", marker="*", ms=9, color="k", label="nominal plant")]
+        color = palette[float(templates.omega[j])]
+        ok = np.isfinite(mag[:, j]) & np.isfinite(ph[:, j])
+        x, y = ph[ok, j], mag[ok, j]
+        loops = _alpha_hull(x / span_x, y / span_y)
+        if loops:
+            loops = [loop * np.array([span_x, span_y]) for loop in loops]
+            codes = np.concatenate([[Path.MOVETO] + [Path.LINETO] * (len(loop) - 1)
+                                    + [Path.CLOSEPOLY] for loop in loops])
+            verts = np.concatenate([np.vstack([loop, loop[:1]]) for loop in loops])
+            ax.add_patch(PathPatch(Path(verts, codes), facecolor=color, edgecolor="none",
+                                   alpha=0.16, zorder=2))
+            ax.add_patch(PathPatch(Path(verts, codes), facecolor="none", edgecolor=color,
+                                   lw=1.3, zorder=3))
+        elif x.size > 1:  # collinear points: the segment they lie on
+            order = np.argsort(x + y * (span_x / span_y))
+            ax.plot(x[order], y[order], color=color, lw=3.0, alpha=0.35,
+                    solid_capstyle="round", zorder=2)
+        ax.plot(x, y, ".", ms=1.6, color=color, alpha=0.55, zorder=3)
+        ax.plot(ph[k, j], mag[k, j], "*", color="k", mfc=color, mew=0.8, ms=10, zorder=6)
+        nominal_pts.append((float(ph[k, j]), float(mag[k, j])))
+    ax.autoscale_view()
+    xlim, ylim = ax.get_xlim(), ax.get_ylim()
+    labels = _Labels(ax, xlim, ylim, nominal_pts)
+    angles = np.deg2rad(np.arange(0, 360, 45) + 22.5)
+    for j, (x0, y0) in zip(shown, nominal_pts, strict=True):
+        color = palette[float(templates.omega[j])]
+        dx, dy = 0.22 * np.cos(angles), 0.22 * np.sin(angles)
+        xs, ys = x0 + dx / labels.sx, y0 + dy / labels.sy
+        # inside the chart, with room for the label's width on its side
+        room = 0.6 / labels.sx
+        keep = np.where(dx > 0, xs + room < xlim[1], xs - room > xlim[0]) & \
+            (ys > ylim[0]) & (ys < ylim[1])
+        if not keep.any():
+            keep[:] = True
+        cand = np.flatnonzero(keep)
+        i = int(cand[labels.choose(xs[cand], ys[cand], x0 + 0.5 / labels.sx,
+                                   enough_in=0.35)])
+        ax.annotate(f"ω={templates.omega[j]:.4g}", (x0, y0), xytext=(xs[i], ys[i]),
+                    fontsize=7.5, color=color, fontweight="bold", zorder=7,
+                    ha="left" if dx[i] > 0 else "right", va="center",
+                    arrowprops={"arrowstyle": "-", "color": color, "lw": 0.7},
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": color,
+                          "lw": 0.6, "alpha": 0.9})
+    handles = [Patch(facecolor="0.85", edgecolor="0.3", lw=1.3,
+                     label="template: the region its plants cover, outlined; colour = ω"),
+               Line2D([], [], ls="", marker=".", ms=5, color="0.4",
+                      label=f"plant samples ({templates.n_plants} per ω)"),
+               Line2D([], [], ls="", marker="*", ms=10, color="k", mfc="0.7",
+                      label="nominal plant, labelled with its ω")]
     ax.set_xlabel("phase [deg]")
     ax.set_ylabel("magnitude [dB]")
     head = title or f"Plant templates ({templates.n_plants} plants; {templates.sampling})"
@@ -511,6 +579,91 @@ def plot_templates(templates: Templates, *, ax=None, title: str | None = None,
     if colorbar:
         _omega_colorbar(ax, palette, "ω [rad/s]")
     return ax
+
+
+def _alpha_hull(x: np.ndarray, y: np.ndarray, *, fraction: float = 0.2
+                ) -> list[np.ndarray]:
+    """The outline of the region a cloud of points covers (an alpha hull), as
+    closed loops: outer ones counter-clockwise, holes clockwise (a path of all of
+    them fills the region). Empty for fewer than 3 distinct points or collinear
+    ones.
+
+    The region is the union of the Delaunay triangles of the points (scaled to
+    their own extent in x and y) whose circumradius is at most a limit: first
+    ``fraction`` of the diameter (at least three times the typical spacing of
+    the points), widened until the region holds every point and is one piece, as
+    a template is (the image of the parameter box is connected); at the widest,
+    the convex hull.
+
+    Returns
+    -------
+    list of ndarray, each shape (n_vertices, 2), in the coordinates given
+    """
+    from scipy.spatial import Delaunay, QhullError, cKDTree
+
+    pts = np.unique(np.column_stack([x, y]), axis=0)
+    if pts.shape[0] < 3:
+        return []
+    lo, span = pts.min(axis=0), np.ptp(pts, axis=0)
+    if np.any(span <= 0):
+        return []
+    unit = (pts - lo) / span
+    try:
+        tri = Delaunay(unit)
+    except QhullError:
+        return []
+    simp = tri.simplices
+    a, b, c = (unit[simp[:, i]] for i in range(3))
+    cross = (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
+    la, lb, lc = (np.linalg.norm(u - v, axis=1) for u, v in ((b, c), (c, a), (a, b)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        radius = np.where(cross != 0, la * lb * lc / (2.0 * np.abs(cross)), np.inf)
+    simp = np.where((cross < 0)[:, None], simp[:, [0, 2, 1]], simp)  # all counter-clockwise
+    spacing = cKDTree(unit).query(unit, k=2)[0][:, 1]
+    limit = max(fraction * math.sqrt(2.0), 3.0 * float(np.percentile(spacing, 90)))
+    widest = float(np.max(radius[np.isfinite(radius)])) if np.isfinite(radius).any() else 0.0
+    while True:
+        keep = np.isfinite(radius) & (radius <= limit)
+        loops = _boundary_loops(simp[keep]) if keep.any() else []
+        covered = keep.any() and np.unique(simp[keep]).size == pts.shape[0]
+        outer = sum(_signed_area(pts[loop]) > 0 for loop in loops)
+        if (covered and outer == 1) or limit >= widest:
+            break
+        limit = min(1.4 * limit, widest)
+    return [pts[loop] for loop in loops]
+
+
+def _boundary_loops(simplices: np.ndarray) -> list[list[int]]:
+    """The boundary of a union of counter-clockwise triangles as closed loops of
+    vertex indices, each in the direction of its triangles' edges."""
+    directed = np.concatenate([simplices[:, [0, 1]], simplices[:, [1, 2]],
+                               simplices[:, [2, 0]]])
+    inner = {(int(i), int(j)) for i, j in directed}
+    nxt: dict[int, list[int]] = {}
+    for i, j in inner:  # a boundary edge: its reverse belongs to no triangle
+        if (j, i) not in inner:
+            nxt.setdefault(i, []).append(j)
+    loops = []
+    while nxt:
+        start = next(iter(nxt))
+        loop, v = [start], start
+        while v in nxt:
+            w = nxt[v].pop()
+            if not nxt[v]:
+                del nxt[v]
+            if w == start:
+                break
+            loop.append(w)
+            v = w
+        if len(loop) >= 3:
+            loops.append(loop)
+    return loops
+
+
+def _signed_area(loop: np.ndarray) -> float:
+    """Shoelace area of a closed loop (n, 2): > 0 counter-clockwise."""
+    x, y = loop[:, 0], loop[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def _db(x: np.ndarray) -> np.ndarray:

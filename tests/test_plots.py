@@ -119,6 +119,35 @@ def test_nichols_many_frequencies_is_readable(toolbox_1):
     plt.close(fig)
 
 
+def test_nichols_hatches_the_forbidden_side(toolbox_1):
+    """Along every drawn bound a hatched strip on its forbidden side (inside the
+    forbidden set, in the bound's colour), and the legend says so."""
+    _, _, bnd, _, _ = toolbox_1
+    fig, ax = plt.subplots(figsize=(10, 7))
+    plots.plot_nichols(bnd, ax=ax)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any(s.startswith("hatched: forbidden") for s in labels)
+    hatched = [c for c in ax.collections if list(getattr(c, "hatches", [None])) == ["////"]]
+    hex_ = matplotlib.colors.to_hex
+    drawn = {hex_(t.get_color()): float(t.get_text()[2:]) for t in ax.texts
+             if t.get_text().startswith("ω=")}
+    assert len(hatched) == len(drawn) >= 4
+    assert {hex_(c.get_edgecolor()[0]) for c in hatched} == set(drawn)  # the bound's colour
+    lo, hi = ax.get_ylim()
+    for cs in hatched:
+        j = int(np.argmin(np.abs(bnd.omega - drawn[hex_(cs.get_edgecolor()[0])])))
+        verts = np.concatenate([p.vertices for p in cs.get_paths()])
+        verts = verts[(verts[:, 1] > lo + 1) & (verts[:, 1] < hi - 1)]
+        assert verts.size
+        node = np.argmin(np.abs(((verts[:, :1] - bnd.phase_deg[None, :]) + 180) % 360 - 180),
+                         axis=1)
+        d = np.array([plots.bound_distance_grid(bnd.forbidden[j][[k]], np.array([m]))[0, 0]
+                      for k, m in zip(node, verts[:, 1], strict=True)])
+        # on the bound or inside the forbidden set (the phase grid's resolution aside)
+        assert np.mean(d <= 0.5) > 0.95
+    plt.close(fig)
+
+
 def test_nichols_without_loop_and_per_spec(toolbox_1):
     _, _, bnd, _, _ = toolbox_1
     for spec in (None, *bnd.spec_names):
@@ -129,13 +158,61 @@ def test_nichols_without_loop_and_per_spec(toolbox_1):
 
 
 def test_templates_figure(toolbox_1):
+    """Each template outlined in a colour of its own around all of its points, its
+    ω labelled at its nominal point: overlapping templates stay apart."""
+    from matplotlib.patches import PathPatch
+
     problem, tpl, _, _, _ = toolbox_1
     fig, ax = plt.subplots()
     plots.plot_templates(tpl, ax=ax, given_omega=problem.design_omega)
     shown = [t.get_text() for t in ax.texts]
     assert sorted(shown) == sorted(f"ω={w:.4g}" for w in problem.design_omega)
-    assert len(ax.get_legend().get_texts()) == 2
+    assert len(ax.get_legend().get_texts()) == 3
+    outlines = [p for p in ax.patches if isinstance(p, PathPatch)
+                and p.get_facecolor()[3] == 0.0]
+    assert len(outlines) == len(problem.design_omega)
+    edge = [matplotlib.colors.to_hex(p.get_edgecolor()) for p in outlines]
+    assert len(set(edge)) == len(edge)  # one colour per frequency
+    mag, ph = tpl.mag_db(), tpl.phase_deg()
+    fig.canvas.draw()
+    for p, w in zip(outlines, sorted(problem.design_omega), strict=True):
+        j = int(np.argmin(np.abs(tpl.omega - w)))
+        path = p.get_path()
+        pts = np.column_stack([ph[:, j], mag[:, j]])
+        # every sample inside its template's outline, or on it
+        inside = path.contains_points(pts) | (_distance_to_path(pts, path) < 1e-6)
+        assert inside.all(), w
+        label = next(t for t in ax.texts if t.get_text() == f"ω={w:.4g}")
+        assert label.xy == pytest.approx((ph[tpl.nominal_index, j], mag[tpl.nominal_index, j]))
     plt.close(fig)
+
+
+def _distance_to_path(pts: np.ndarray, path) -> np.ndarray:
+    """Distance of each point to the nearest segment of a path's polygons."""
+    out = np.full(len(pts), np.inf)
+    for poly in path.to_polygons(closed_only=True):
+        a, b = poly[:-1], poly[1:]
+        ab = b - a
+        t = np.clip(np.einsum("pki,ki->pk", pts[:, None, :] - a[None], ab) /
+                    np.maximum(np.einsum("ki,ki->k", ab, ab), 1e-300), 0.0, 1.0)
+        near = a[None] + t[..., None] * ab[None]
+        out = np.minimum(out, np.linalg.norm(pts[:, None, :] - near, axis=2).min(axis=1))
+    return out
+
+
+def test_alpha_hull_keeps_a_notch_and_joins_a_gap():
+    # an L of grid points: the notch stays out
+    g = np.array([(x, y) for x in range(11) for y in range(11) if x <= 3 or y <= 3], float)
+    (loop,) = plots._alpha_hull(g[:, 0] / 10, g[:, 1] / 10)
+    area = 0.5 * abs(np.dot(loop[:, 0], np.roll(loop[:, 1], 1)) -
+                     np.dot(loop[:, 1], np.roll(loop[:, 0], 1)))
+    # the L's area 0.51, a corner triangle or two more; not the convex hull's 0.755
+    assert 0.51 - 1e-9 <= area < 0.6
+    # two columns of points far apart (a grid in a parameter whose phase is
+    # nonlinear): one region, as the image of a parameter box is
+    cols = np.array([(x, y) for x in (0.0, 0.4, 0.45, 0.5) for y in np.linspace(0, 1, 21)])
+    assert len(plots._alpha_hull(cols[:, 0], cols[:, 1])) == 1
+    assert plots._alpha_hull(np.arange(5.0), 2 * np.arange(5.0)) == []  # collinear
 
 
 def test_closed_loop_range_from_the_data(toolbox_1):
