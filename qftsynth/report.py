@@ -271,10 +271,13 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     if measured:
         box_claim = (" (by the Nyquist criterion), for every measured case at the measured "
                      "frequencies, nothing known between them")
-    lines += ["## Verdict", "",
-              f"**{'CERTIFIED' if report.certified else 'NOT CERTIFIED'}**: every spec on the "
-              f"dense grid for every verified plant, and every closed loop stable{box_claim}"
-              + ("." if report.certified else " — does not hold."), ""]
+    claim = (f"every spec on the dense grid for every verified plant, and every closed "
+             f"loop stable{box_claim}")
+    if report.certified:
+        lines += ["## Verdict", "", f"**CERTIFIED**: {claim}.", ""]
+    else:
+        lines += ["## Verdict", "", f"**NOT CERTIFIED**: {claim} — does not hold. What fails:",
+                  ""] + [f"- {x}" for x in failure_lines(problem, report)] + [""]
     if design.sampling_period is not None:
         t = design.sampling_period
         lines += ["## Design", "",
@@ -330,8 +333,9 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     lines += _margins_lines(report)
     if report.spread is not None:
         sp = report.spread
-        lines += ["", "Tracking spread (independent of F: can any prefilter fix it?): worst "
-                  f"max|T|/min|T| excess over upper/lower = {sp['worst_db']:+.3f} dB at "
+        lines += ["", "Tracking spread, which no prefilter changes: the family's "
+                  "max|T|/min|T| (T = L/(1+L), over the plants at each ω) against the band's "
+                  f"width upper/lower: worst excess {sp['worst_db']:+.3f} dB at "
                   f"ω = {sp['at_frequency']:.4g} rad/s — "
                   + ("a prefilter can place the family inside the band."
                      if sp["worst_db"] <= problem.verification.tolerance_db else
@@ -350,6 +354,43 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     if figures:
         lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     return "\n".join(lines) + "\n"
+
+
+def failure_lines(problem: Problem, report: Report) -> list[str]:
+    """What keeps a design from being certified, each named in the user's terms: the
+    spec (its name and what it bounds) and by how much, the step targets against
+    their values, the unstable closed loops, what the box search found beyond."""
+    tol = problem.verification.tolerance_db
+    out = []
+    for c, spec in zip(report.checks, problem.specs, strict=True):
+        if c.passed or getattr(c, "informational", False):
+            continue
+        where = _where(problem, c.at_parameters)
+        out.append(f"spec '{c.spec}' ({spec.meaning}): exceeded by {_db(c.worst_excess_db)} dB "
+                   f"at ω = {c.at_frequency:.4g} rad/s" + (f" for {where}" if where else ""))
+    for c in report.step_checks:
+        if c.passed:
+            continue
+        where = _where(problem, c.at_parameters)
+        out.append(f"step target '{c.spec}': {_target_cell(report, c)}"
+                   + (f", for {where}" if where else ""))
+    if report.n_unstable:
+        out.append(f"closed-loop stability: {report.n_unstable} of {report.n_plants} verified "
+                   "plants have an unstable closed loop")
+    box = report.box
+    if box is not None:
+        for c in list(box.specs) + list(getattr(box, "steps", ())):
+            if c.held or getattr(c, "informational", False) or c.sampled_excess_db > tol:
+                continue  # (a failure of the samples is listed above)
+            out.append(f"over the parameter box, spec '{c.spec}': {_db(c.excess_db)} dB at "
+                       f"{_params_text(problem, c.parameters) or 'the fixed plant'}, where every "
+                       "verified plant held")
+        p = box.poles
+        if p is not None and not p.stable and p.sampled_max_real < 0:
+            out.append(f"over the parameter box, an unstable closed loop (pole real part "
+                       f"{p.max_real:.4g} 1/s) at {_params_text(problem, p.parameters)}, where "
+                       "every verified closed loop is stable")
+    return out or ["(no single check fails: see the tables below)"]
 
 
 def stability_lines(problem: Problem, report: Report) -> list[str]:
@@ -415,7 +456,8 @@ def box_section(problem: Problem, report: Report) -> list[str]:
                         "only; nothing is known between them."]
     box = report.box
     if box is None:
-        return lines + ["Not searched (verified with `box_search=False`): the certificate "
+        return lines + ["Not searched: this check ran without the search over the parameter "
+                        "box (`verify(..., box_search=False)` in Python); the certificate "
                         "covers the verified plants and check frequencies only."]
     rigorous = any(c.proof is not None for c in box.specs)
     ranges = ", ".join(f"{p.name} ∈ [{p.min:.4g}, {p.max:.4g}]"
@@ -434,7 +476,8 @@ def box_section(problem: Problem, report: Report) -> list[str]:
         where = _params_text(problem, c.parameters)
         if c.parameters_min is not None:
             where = f"max |T|: {where}; min |T|: {_params_text(problem, c.parameters_min)}"
-        name = c.spec if c.kind != "tracking_spread" else "(spread, F-independent)"
+        name = c.spec if c.kind != "tracking_spread" else \
+            "tracking spread max|T|/min|T| against upper/lower (no prefilter changes it)"
         rows.append((name, _db(c.excess_db), f"{c.omega:.4g}", where,
                      _db(c.sampled_excess_db), f"{c.beyond_samples_db:+.2e}", _held(c))
                     + ((_proof_cell(c.proof, c.upper_bound_db, c.boxes),) if rigorous else ()))
@@ -783,8 +826,10 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
         w, lo, hi = admissible_band(problem, rep.omega, rep.spread["t_max"],
                                     rep.spread["t_min"])
         m = 20 * np.log10(np.abs(design.prefilter_response(w)))
-        sections.append("- prefilter clearance inside the admissible band: "
-                        f"{float(np.min(np.minimum(m - lo, hi - m))):+.4f} dB")
+        sections.append("- prefilter F inside the band the controller leaves for it (the "
+                        "tracking bounds less the family's spread): least distance from the "
+                        f"band's edges {float(np.min(np.minimum(m - lo, hi - m))):+.4f} dB "
+                        "(negative: outside)")
     rows = []
     for r in result.rounds:
         khf = r.get("khf")
@@ -794,7 +839,8 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
                      ", ".join(r.get("failures", [])) or r.get("result", "none")))
     sections += ["", *markdown_table(("round", "design frequencies", "template plants",
                                       "plants with stability conditions", "starts",
-                                      "feasible", "best khf", "still failing"), rows)]
+                                      "starts that met the bounds", "best khf",
+                                      "still failing on the dense check"), rows)]
     sections += ["", "Wall time per stage:", "",
                  *markdown_table(("stage", "seconds"),
                                  [(k, f"{v:.1f}") for k, v in result.timings.items()])]
@@ -881,8 +927,9 @@ def _search_lines(problem: Problem, result) -> list[str]:
                      f"({reason})")
     for g in extra.get("global_stage", []):
         best = g.get("best_db")
-        lines.append(f"- global stage: {g['screened']} root sets screened, {g['feasible']} "
-                     "with a feasible stabilizing gain"
+        lines.append(f"- global stage (a screen over the controller's roots): {g['screened']} "
+                     f"root sets screened, {g['feasible']} with a stabilizing gain that meets "
+                     "the bounds"
                      + (f", best {best:.2f} dB" if best is not None and
                         math.isfinite(best) else ""))
     box, default = extra.get("root_range"), extra.get("root_range_default")
@@ -896,12 +943,13 @@ def _search_lines(problem: Problem, result) -> list[str]:
             how = f"the design frequencies widened {10 ** ROOT_DECADES:g}× on either side"
         lines.append(f"- controller root box: [{box[0]:.4g}, {box[1]:.4g}] rad/s ({how})")
     per_round = [r.get("starts", 0) for r in result.rounds]
-    lines.append(f"- NLP starts: {result.solver.get('starts', 0)} in {len(per_round)} bound "
+    lines.append(f"- local optimizations of the controller (NLP starts): "
+                 f"{result.solver.get('starts', 0)} in {len(per_round)} bound "
                  f"round{'s' if len(per_round) != 1 else ''}"
                  + (f" ({', '.join(str(n) for n in per_round)}; see the table)"
                     if len(per_round) > 1 else "")
-                 + f", feasible: {result.solver.get('feasible', 0)}, IPOPT iterations: "
-                 f"{result.solver.get('iterations', 0)}")
+                 + f", of which {result.solver.get('feasible', 0)} met the bounds; IPOPT "
+                 f"iterations: {result.solver.get('iterations', 0)}")
     limit = extra.get("time_limit_s")
     cut = extra.get("cut_short") or []
     if limit:

@@ -319,10 +319,11 @@ def test_search_lines_count_what_ran():
                              rounds=[{"starts": 3}, {"starts": 7}, {"starts": 7}],
                              solver={"starts": 17, "feasible": 13, "iterations": 1382})
     text = "\n".join(_search_lines(problem, result))
-    assert "NLP starts: 17 in 3 bound rounds (3, 7, 7; see the table), feasible: 13" in text
+    assert ("(NLP starts): 17 in 3 bound rounds (3, 7, 7; see the table), of which 13 met "
+            "the bounds") in text
     # toolbox_1 asks |S(0)| < 1 with a finite L(0): one sign only, and why
     assert "controller sign searched: sign +1" in text
-    assert "4096 root sets screened, 46 with a feasible stabilizing gain" in text
+    assert "4096 root sets screened, 46 with a stabilizing gain that meets the bounds" in text
     assert "time limit 300 s: cut short: polish" in text
     result.rounds = []
     assert "no search" in _search_lines(problem, result)[0]

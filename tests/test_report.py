@@ -288,3 +288,51 @@ def test_effort_note_only_where_its_premise_holds(step_case, tmp_path):
                                   u_bounded=True))
     text = _section(markdown_report(zp, zd, zr), "Step responses of the family")
     assert "|u| is still growing" in text and "plant zero at s = 0" in text
+
+
+# -- in the user's terms -------------------------------------------------------------------
+
+CODE_WORDS = ("clearance", "shares", "FAILS", "F-independent", "informational", "step_overshoot",
+              "step_settling_time", "worst_excess_db", "max_pole_real", "inf s")
+
+
+def test_reports_speak_the_users_terms(case, tmp_path, quick):
+    """No code-language phrase in report.md; a failing verdict names every spec that
+    fails, in the spec's own name and formula, and the unstable loops."""
+    name, problem, design, report, bnd, tpl = case
+    write_synthesis_report(tmp_path, problem, _synthesis(problem, design, report, bnd, tpl))
+    md = (tmp_path / "report.md").read_text()
+    for word in CODE_WORDS:
+        assert word not in md, (name, word)
+    assert not re.search(r"\bnan\b", md), name
+    verdict = _section(md, "Verdict")
+    assert ("**CERTIFIED**" in verdict) == report.certified
+    if not report.certified:
+        assert "What fails:" in verdict
+        for c in report.checks:
+            if not c.passed and not c.informational:
+                assert f"spec '{c.spec}'" in verdict
+        for c in report.step_checks:
+            assert (f"step target '{c.spec}'" in verdict) == (not c.passed)
+        if report.n_unstable:
+            assert f"{report.n_unstable} of {report.n_plants} verified plants" in verdict
+
+
+def test_derived_band_shown_for_information(step_case):
+    """The tracking band derived from step targets: its row 'for information', a
+    sentence under the table that the targets are the spec; its excess not in
+    the verdict's failures."""
+    from dataclasses import replace
+
+    from qftsynth.report import markdown_report
+
+    problem, design, report = step_case
+    band = next(c for c in report.checks if c.kind == "tracking")
+    assert band.informational  # (verify marks it: CONTRACT §6)
+    failing = replace(band, passed=False, worst_excess_db=7.5)
+    report = replace(report, checks=tuple(failing if c is band else c for c in report.checks))
+    md = markdown_report(problem, design, report)
+    row = next(r for r in parse_tables(md)[0]["rows"] if r[0] == band.spec)
+    assert row[-1] == "for information"
+    assert "The step targets are the spec" in md and "not part of the certificate" in md
+    assert f"spec '{band.spec}'" not in _section(md, "Verdict")
