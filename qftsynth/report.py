@@ -500,27 +500,45 @@ def box_section(problem: Problem, report: Report) -> list[str]:
                      "yes" if p.stable else "**no**")
                     + ((_proof_cell(p.proof, None, p.boxes),) if rigorous else ()))
     lines += markdown_table(header, rows)
-    worse = [c for c in box.specs if not c.held and c.sampled_excess_db <= box.tolerance_db]
+    tol = box.tolerance_db
+    counted = [c for c in (*box.specs, *getattr(box, "steps", ()))
+               if not getattr(c, "informational", False)]
+    worse = [c for c in counted if not c.held and c.sampled_excess_db <= tol]
+    poles_worse = box.poles is not None and not box.poles.stable and \
+        box.poles.sampled_max_real < 0
     lines.append("")
-    if worse or (box.poles is not None and not box.poles.stable
-                 and box.poles.sampled_max_real < 0):
-        parts = [f"{c.spec} {_db(c.excess_db)} dB at ω = {c.omega:.4g} rad/s "
-                 f"({_params_text(problem, c.parameters) or 'the fixed plant'}) where every "
+    if worse or poles_worse:
+        parts = [f"{c.spec} {_db(c.excess_db)} dB "
+                 + (f"at ω = {c.omega:.4g} rad/s " if math.isfinite(c.omega) else
+                    f"({_step_value(report, c.kind, c.value, box=True)}) "
+                    if getattr(c, "value", None) is not None else "")
+                 + f"({_params_text(problem, c.parameters) or 'the fixed plant'}) where every "
                  f"sample held ({c.sampled_excess_db:+.2e} dB)" for c in worse]
-        if box.poles is not None and not box.poles.stable and box.poles.sampled_max_real < 0:
+        if poles_worse:
             parts.append(f"an unstable closed loop ({box.poles.max_real:.4g} 1/s) at "
                          f"{_params_text(problem, box.poles.parameters)} where every verified "
                          "closed loop is stable")
         lines.append("**The box search found what the samples did not show**: "
                      + "; ".join(parts) + ".")
     elif box.held:
-        lines.append("Nothing found over the box exceeds a bound: the worst cases found are "
-                     "those of the samples, or within the tolerance of them."
+        beyond = [c.beyond_samples_db for c in counted if math.isfinite(c.beyond_samples_db)]
+        closer = max(beyond, default=0.0)
+        lines.append("Nothing found over the box exceeds a bound"
+                     + (": the worst cases found are those of the samples, or within the "
+                        "tolerance of them." if closer <= tol else
+                        f", though the box search found cases up to {closer:.3g} dB closer to "
+                        "a bound than any sample.")
                      + (" Every spec and the closed-loop stability are PROVEN over the box "
                         "by interval bounds (rigorous mode)." if box.proven else ""))
     else:
         lines.append("The samples already fail; the box search shows how far the worst case "
                      "goes (column 'beyond the samples').")
+    info = [c for c in box.specs if getattr(c, "informational", False) and not c.held]
+    if info:
+        lines += ["", "The tracking band derived from the step targets ("
+                     + ", ".join(f"'{c.spec}' {_db(c.excess_db)} dB" for c in info)
+                  + ") is exceeded; it is shown for information, the step-target rows "
+                  "decide."]
     return lines
 
 

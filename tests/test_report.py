@@ -336,3 +336,20 @@ def test_derived_band_shown_for_information(step_case):
     assert row[-1] == "for information"
     assert "The step targets are the spec" in md and "not part of the certificate" in md
     assert f"spec '{band.spec}'" not in _section(md, "Verdict")
+
+
+def test_box_conclusion_counts_what_the_certificate_counts(step_case):
+    """The box section's conclusion: the derived band (for information) neither
+    makes a failure nor hides one; a sentence says it is exceeded."""
+    from qftsynth.report import box_section
+
+    problem, design, _ = step_case
+    values = sample_parameters(problem.plant.parameters, "grid", 3)
+    report = qs.verify(problem, design, values=values, box_search=True)
+    text = "\n".join(box_section(problem, report))
+    band = next(c for c in report.box.specs if c.informational)
+    failing = [c for c in (*report.box.specs, *report.box.steps) if not c.informational
+               and not c.held]
+    assert ("The samples already fail" in text) == bool(failing) and failing
+    assert ("is exceeded; it is shown for information" in text) == (not band.held)
+    assert "found what the samples did not show" not in text  # (they failed already)
