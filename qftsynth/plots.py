@@ -875,10 +875,19 @@ def plot_steps(report, *, axes=None, title: str | None = None,
         fig = axes[0].figure
         w_in, h_in = fig.get_size_inches()
         fig.set_size_inches(w_in, h_in * 1.5)
-        cell = axes[0].get_subplotspec().subgridspec(2, 1, height_ratios=[1.5, 1.0],
-                                                     hspace=0.35)
-        axes[0].set_subplotspec(cell[0])
-        zoom_ax = fig.add_subplot(cell[1])
+        grid = axes[0].get_subplotspec().get_gridspec()
+        if grid.get_geometry() == (2, 1) and axes[1].get_subplotspec() is not None and \
+                axes[1].get_subplotspec().get_gridspec() is grid:
+            # y, u one above the other (plt.subplots(2, 1)): y, the zoom, u
+            rows = fig.add_gridspec(3, 1, height_ratios=[2.3, 1.6, 1.2])
+            axes[0].set_subplotspec(rows[0])
+            axes[1].set_subplotspec(rows[2])
+            zoom_ax = fig.add_subplot(rows[1])
+        else:
+            cell = axes[0].get_subplotspec().subgridspec(2, 1, height_ratios=[1.5, 1.0],
+                                                         hspace=0.35)
+            axes[0].set_subplotspec(cell[0])
+            zoom_ax = fig.add_subplot(cell[1])
     ax = axes[0]
     t = step.t
     n_shown = step.curves_y.shape[0]
