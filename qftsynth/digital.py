@@ -329,6 +329,51 @@ def with_hybrid_steps(problem: Problem, design: Design, report, *, keep_curves: 
                    certified=report.certified and all(c.passed for c in checks))
 
 
+def _prefilter_on_targets(problem: Problem, design: Design, report, res, wp: Problem,
+                          progress) -> tuple[Design, object] | None:
+    """F(z) shaped against the step targets with G(z) kept
+    (:func:`qftsynth.stepshape.shape_step_prefilter` on the hybrid simulation's
+    responses with F = 1, F searched in w and mapped to z), verified in z; None when
+    no responses can be simulated."""
+    from .prefilter import prefilter_root_range
+    from .simulate import hybrid_steps
+    from .stepshape import StepCurves, shape_step_prefilter
+    from .verify import _step_horizon
+    from .wplane import zpk_w_to_z
+
+    t = problem.digital.period
+    g = design.controller_zpk
+    values = report.parameters
+    stable = np.flatnonzero(z_poles_max_ss(problem, values, g) < 1.0 - 1e-12)
+    f_w = res.design.prefilter_zpk
+    if stable.size == 0 or f_w is None or res.prefilter_fit is None:
+        return None
+    t_end = _step_horizon(problem)
+    n_k = max(2, int(math.ceil(t_end / t - 1e-9)))
+    substeps = int(np.clip(math.ceil(2000 / n_k), 4, 20))
+    final = closed_loop_dc(problem, values[stable], g, None)
+    hs = hybrid_steps(problem, values[stable], g, None, t_end, final, substeps=substeps,
+                      keep=stable.size, band=problem.tracking_spec.step.settling_band)
+    curves = StepCurves(hs.t, hs.curves_y, final, stable, t, substeps)
+    structure = res.prefilter_fit.structure
+    sp = shape_step_prefilter(curves, problem.tracking_spec.step, structure.as_controller(),
+                              f_w, prefilter_root_range(wp),
+                              to_filter=lambda fw: zpk_w_to_z(fw, t))
+    if progress:
+        verdict = "met with room" if sp.worst <= 0 else f"worst excess {sp.worst:+.2f} dB"
+        progress(f"F(z) of {structure.describe()} against the step targets (G(z) kept, "
+                 f"{sp.screened} plants screened, {sp.evaluations} trials): {verdict}; "
+                 "verifying in z")
+    cand = Design(g, sp.zpk, problem=problem.name, name="synth",
+                  extra={**design.extra, "prefilter_against_step_targets": True},
+                  sampling_period=t)
+    rep = verify_digital(problem, cand)
+    if progress:
+        progress("sampled-data check in z: " + ("certified" if rep.certified else
+                                                "NOT certified"))
+    return cand, rep
+
+
 def _omega_mapper(period: float):
     def to_omega(nu):
         nu = np.asarray(nu, float)
@@ -402,8 +447,12 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
         progress(f"digital controller at T = {t:g} s: synthesized on the w-plane equivalent "
                  "(until the check in z below, frequencies are ν = (2/T)·tan(ωT/2) and khf "
                  f"is K_w, |G(-1)| = K_w·(T/2)^{fold})")
-    res = run_synthesis(wp, options=replace(options or SynthOptions(), step_responses=False),
-                        progress=progress)
+    # step targets: G and F are shaped on the band derived from them, a spec of the
+    # w-problem (their responses are simulated in z below, where the targets decide)
+    means = replace(wp, specs=tuple(replace(sp, step=None, name=f"{sp.name} (derived band)")
+                                    if sp.derived_band else sp for sp in wp.specs))
+    res = run_synthesis(means, options=replace(options or SynthOptions(),
+                                               step_responses=False), progress=progress)
     g = zpk_w_to_z(res.design.controller_zpk, t, fold)
     f = None if res.design.prefilter_zpk is None else zpk_w_to_z(res.design.prefilter_zpk, t)
     to_omega = _omega_mapper(t)
@@ -423,6 +472,13 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
     design = Design(g, f, problem=problem.name, name="synth", extra=extra,
                     sampling_period=t)
     report = verify_digital(problem, design)
+    if report.step_checks and f is not None and report.only_step_targets_fail:
+        got = _prefilter_on_targets(problem, design, report, res, wp, progress)
+        if got is not None and (got[1].certified or not report.certified and
+                                sum(not c.passed for c in got[1].step_checks) <
+                                sum(not c.passed for c in report.step_checks)):
+            design, report = got
+            extra = design.extra
     if progress:
         db = "-inf" if extra["khf_db"] is None else f"{extra['khf_db']:.2f}"
         verdict = "certified" if report.certified else "NOT certified"

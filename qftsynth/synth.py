@@ -651,12 +651,15 @@ def _step_diagnosis(problem: Problem, design: Design, report: Report, tried: lis
                         zero_text = (f", next to the plant zero at s = "
                                      f"{_root_text(near[np.argmin(np.abs(near - pole))])}")
                 pole_text = _root_text(pole)
-                text += (f": its slowest closed-loop mode (a pole at s = {pole_text}"
+                own = f.poles.size and np.min(np.abs(f.poles - pole)) < 1e-6 * abs(pole)
+                if own:
+                    zero_text = ", the prefilter's own pole"
+                text += (f": its slowest mode (a pole at s = {pole_text}"
                          f"{zero_text}) carries {100 * size[k]:.2g} % of the final value, "
                          f"decaying at {-pole.real:.3g} 1/s, so {100 * at_ts[k]:.2g} % is "
                          f"still left at {_seconds_text(t_s)} against the ±"
                          f"{100 * targets.settling_band:g} % band")
-                if c.kind == "step_settling_time" and zero_text:
+                if c.kind == "step_settling_time" and zero_text and not own:
                     text += ("; no prefilter removes it for every plant (the zero moves "
                              "with the parameters): settling in time needs the loop to "
                              "pull that pole onto its zero (more loop gain around "
@@ -679,16 +682,10 @@ def _seconds_text(t: float) -> str:
 
 
 def _others_fail(report: Report) -> bool | None:
-    """None: certified; False: only step targets fail (every other spec holds on the
-    samples and the box, every loop stable); True: something else fails too."""
+    """None: certified; False: only step targets fail; True: something else fails."""
     if report.certified:
         return None
-    others = [c for c in report.checks if c.counts and not c.passed]
-    box_others = report.box is not None and not all(
-        c.held for c in report.box.specs if not c.informational)
-    poles = report.box is not None and report.box.poles is not None and \
-        not report.box.poles.stable
-    return bool(others or report.n_unstable or box_others or poles)
+    return not report.only_step_targets_fail
 
 
 def _on_targets(problem: Problem, res: Synthesis, opts: SynthOptions, say, budget: _Budget,

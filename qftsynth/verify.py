@@ -213,6 +213,21 @@ class Report:
             self.n_unstable == 0
 
     @property
+    def only_step_targets_fail(self) -> bool:
+        """Not certified, and only step targets fail: every other spec holds on the
+        samples and over the box, every closed loop is stable (a prefilter shaped
+        against the targets may then certify the design)."""
+        if self.certified:
+            return False
+        others = any(c.counts and not c.passed for c in self.checks) or self.n_unstable > 0
+        box = self.box
+        if box is not None:
+            others = others or not all(c.held for c in box.specs if not c.informational) \
+                or (box.poles is not None and not box.poles.stable)
+        return not others and any(not c.passed for c in self.step_checks) or (
+            not others and box is not None and any(not c.held for c in box.steps))
+
+    @property
     def all_checks(self) -> tuple[SpecCheck, ...]:
         """Frequency-domain rows, then step-target rows."""
         return self.checks + self.step_checks

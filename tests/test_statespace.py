@@ -312,5 +312,5 @@ def test_state_space_plant_with_sampling_is_bad_input():
 def test_improper_hand_design_with_state_space_plant_is_bad_input():
     text = TOOLBOX_2.read_text(encoding="utf-8").replace(_TB2_TF, _TB2_SS)
     text += '\n[[hand_designs]]\nname = "pid"\ncontroller = { num = [1, 2, 1], den = [1, 0] }\n'
-    with pytest.raises(qs.SpecError, match=r"\[hand_designs\[1\]\] key 'controller'.*improper"):
+    with pytest.raises(qs.SpecError, match=r"\[\[hand_designs\]\] #2 key 'controller'.*improper"):
         qs.loads_spec(text, file="pid.toml")

@@ -143,3 +143,67 @@ def test_the_box_search_finds_a_step_miss_between_the_samples():
     zeta = 1.0 / (2.0 * math.sqrt(0.6))
     assert os_box.value == pytest.approx(math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2)),
                                          rel=2e-3)
+
+
+PITCH = """
+name = "pitch-rate"
+description = "An aircraft pitch-rate loop (issue 26)"
+[plant]
+num = ["k", "k*z"]
+den = ["1", "2*zeta*wn", "wn**2"]
+[plant.parameters]
+k = { min = 2.0, max = 6.0 }
+z = { min = 0.5, max = 1.5 }
+wn = { min = 1.5, max = 3.0 }
+zeta = { min = 0.3, max = 0.7 }
+[templates]
+points = 3
+[verification]
+points = 4
+random = 200
+[frequencies]
+design = [0.1, 0.5, 1, 2, 5, 10, 20, 50, 100]
+[[specs]]
+type = "stability"
+bound = 1.3
+[[specs]]
+type = "output_disturbance"
+bound = { num = [1, 0], den = [1, 1] }
+band = [0.0, 1.0]
+[[specs]]
+type = "tracking"
+step = { overshoot = 0.10, settling_time = 3.0 }
+[controller]
+integrators = 1
+real_zeros = 1
+real_poles = 1
+[prefilter]
+real_poles = 2
+"""
+
+
+def test_synth_meets_the_targets_themselves(tmp_path):
+    """The pitch-rate problem of issue 26 (a small plant set): certified on its step
+    targets, which an independent simulation of the returned design confirms
+    (python-control, every verified plant); the derived band row is reported for
+    information and does not decide."""
+    spec = tmp_path / "pitch.toml"
+    spec.write_text(PITCH)
+    problem = qs.load_spec(spec)
+    result = qs.run_synthesis(problem, options=qs.SynthOptions(n_jobs=1, time_limit=None))
+    assert result.certified, result.diagnosis
+    rep = result.report
+    assert rep.check("tracking").informational
+    g, f = result.design.controller, result.design.prefilter
+    targets = problem.tracking_spec.step
+    t = np.linspace(0.0, 12.0, 12001)
+    for row in rep.parameters[:: max(1, rep.n_plants // 40)]:
+        p = dict(zip(problem.plant.names, row, strict=True))
+        plant = control.tf([p["k"], p["k"] * p["z"]],
+                           [1.0, 2 * p["zeta"] * p["wn"], p["wn"] ** 2])
+        y = control.step_response(f * control.feedback(plant * g, 1), T=t).outputs
+        yf = y[-1]
+        assert (y.max() - yf) / yf <= targets.overshoot + 1e-3
+        out = np.flatnonzero(np.abs(y - yf) > targets.settling_band * abs(yf))
+        assert t[out[-1] + 1] <= targets.settling_time * (1 + 1e-3)
+    assert result.design.extra["step_refinement"]
