@@ -271,7 +271,8 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
     if measured:
         box_claim = (" (by the Nyquist criterion), for every measured case at the measured "
                      "frequencies, nothing known between them")
-    claim = (f"every spec on the dense grid for every verified plant, and every closed "
+    steps = " and every step target on the step responses" if report.step_checks else ""
+    claim = (f"every spec on the dense grid{steps} for every verified plant, and every closed "
              f"loop stable{box_claim}")
     if report.certified:
         lines += ["## Verdict", "", f"**CERTIFIED**: {claim}.", ""]
@@ -339,6 +340,9 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                   f"ω = {sp['at_frequency']:.4g} rad/s — "
                   + ("a prefilter can place the family inside the band."
                      if sp["worst_db"] <= problem.verification.tolerance_db else
+                     "no prefilter places the family inside the derived band (for "
+                     "information: the step targets decide)."
+                     if any(getattr(c, "informational", False) for c in report.checks) else
                      "**no prefilter can fix it** (the loop must change).")]
     lines += ["", "## Closed-loop stability of the family", ""]
     if report.nyquist is not None:
