@@ -877,8 +877,9 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
             hr = verify(problem, hd, time_domain=False)
             rows.append((h.name, f"{hd.high_frequency_gain:.4g}", f"{hd.khf_db:.2f}",
                          "yes" if hr.certified else "no", f"{hr.n_unstable} of {hr.n_plants}"))
+        gain = "|G(−1)|" if problem.digital is not None else "khf"
         sections += ["", "## Comparison with the hand designs", "",
-                     *markdown_table(("design", "khf", "khf (dB)", "certified",
+                     *markdown_table(("design", gain, f"{gain} (dB)", "certified",
                                       "unstable closed loops"), rows)]
     md = markdown_report(problem, design, report, figures=figures,
                          title=f"qftsynth synth: {problem.name}", extra_sections=sections)
@@ -891,6 +892,8 @@ def _template_text(problem: Problem, templates: Templates) -> tuple[str, str]:
     the plants the refinement added counted apart from the spec's sampling."""
     base, _, how = plant_samples(problem)
     added = templates.n_plants - base.shape[0]
+    if added < 0:  # (templates of another sampling than the spec's)
+        how, added = templates.sampling, 0
     more = f", plus {added} plants added by refinement rounds" if added > 0 else ""
     return (f"{templates.n_plants} plants ({how}{more})",
             f"Plant templates ({templates.n_plants} plants: {how}{more})")
