@@ -79,7 +79,10 @@ def w_problem(problem: Problem, fold: int = 0, fold_prefilter: int = 0,
         band = (float(_to_nu(lo, t, nyquist_share)) if lo > 0 else 0.0,
                 math.inf if hi >= d.nyquist * nyquist_share
                 else float(_to_nu(hi, t, nyquist_share)))
-        specs.append(Spec(sp.kind, _warp(sp.bound, t, k), _warp(sp.lower, t, k), band, sp.name))
+        # (step targets stay with their band: the derived band is reported for
+        # information, the targets decide, checked in z)
+        specs.append(Spec(sp.kind, _warp(sp.bound, t, k), _warp(sp.lower, t, k), band, sp.name,
+                          step=sp.step))
     return Problem(
         name=problem.name, plant=WPlant(sampled_plant(problem), fold), specs=tuple(specs),
         design_omega=_to_nu(problem.design_omega, t, nyquist_share),

@@ -450,10 +450,18 @@ def _with_budget(result: Synthesis, budget: _Budget, say) -> Synthesis:
     extra["time_limit_s"] = budget.seconds
     extra["cut_short"] = list(budget.cut)
     extra["time_limit_reached"] = bool(budget.cut)
+    diagnosis = list(result.diagnosis)
     if budget.cut:
         say(f"time limit ({budget.seconds:g} s) reached: cut short: " + ", ".join(budget.cut)
             + "; the best design so far is the result (a longer --time-limit may do better)")
-    return replace(result, design=replace(result.design, extra=extra))
+        if not result.report.certified:
+            diagnosis.append(
+                f"the time limit ({budget.seconds:g} s) decided this result: it cut short "
+                + ", ".join(budget.cut) + "; with a longer --time-limit (0: none) the "
+                "synthesizer goes on with them (every other budget is counted in work, so "
+                "an unlimited run gives the same result on any machine)")
+            extra["diagnosis"] = diagnosis
+    return replace(result, design=replace(result.design, extra=extra), diagnosis=diagnosis)
 
 
 def _warm_worker() -> int:
@@ -986,8 +994,8 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
 
 
 # room kept within the time limit for writing the report and figures [share, s]
-_WRITE_SHARE = 0.15
-_WRITE_S = 12.0
+_WRITE_SHARE = 0.2
+_WRITE_S = 20.0
 
 # the closest controller is reshaped from this many of the relaxed screen's best
 # distinct root sets, and the least worst excess kept

@@ -256,6 +256,12 @@ def test_step_responses_added_later_equal_the_full_check():
     later = with_step_responses(problem, design, quick)
     for f in dataclasses.fields(full.step):
         a, b = getattr(full.step, f.name), getattr(later.step, f.name)
+        if isinstance(a, dict):  # worst_curves: {kind: (row, curve)}
+            assert a.keys() == b.keys()
+            for k in a:
+                assert a[k][0] == b[k][0]
+                np.testing.assert_array_equal(a[k][1], b[k][1], err_msg=f"{f.name} {k}")
+            continue
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f.name)
     assert later.certified == full.certified
 
