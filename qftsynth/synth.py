@@ -1832,7 +1832,7 @@ def _prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOpt
                                     rep.spread["t_min"], problem.prefilter, seed=opts.seed)
         _say_grown(f_fit, say)
         f = f_fit.zpk
-        say(f"  F clearance {f_fit.clearance_db:+.3f} dB ({f_fit.status})")
+        say(f"  {_clearance_text(f_fit.clearance_db)} ({f_fit.status})")
     timings["prefilter"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     design = Design(g, f, problem=problem.name, name="synth")
@@ -1917,7 +1917,7 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         f_fit = fit_prefilter_grown(problem, g_rep.omega, g_rep.spread["t_max"],
                                     g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
         _say_grown(f_fit, say)
-        say(f"  polish: F clearance {f_fit.clearance_db:+.3f} dB")
+        say(f"  polish: {_clearance_text(f_fit.clearance_db)}")
         f = f_fit.zpk
     cand = Design(pol.zpk, f, problem=problem.name, name="synth")
     # (without a prefilter the design is the polished G, which g_rep checked)
@@ -2008,6 +2008,14 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
             again = attempt(pj.x, np.clip(pj.x_prefilter, lbf, ubf), lbf, ubf, pj.log10_khf)
             found = again or found
     return found
+
+
+def _clearance_text(db: float) -> str:
+    """The fitted prefilter's room in the tracking band G leaves, in words."""
+    if db >= 0:
+        return f"the prefilter F fits the tracking band the controller leaves ({db:.3f} dB inside)"
+    return (f"the prefilter F of this structure does not fit the tracking band the controller "
+            f"leaves ({-db:.3f} dB outside it at worst)")
 
 
 def _say_grown(fit: PrefilterFit, say) -> None:

@@ -451,8 +451,13 @@ def _verify(problem: Problem, design: Design, *, omega, values, time_domain, n_j
         f = ZPK.constant(1.0)
         notes.append(NO_PREFILTER)
     if not g.is_proper:
-        notes.append(f"controller is improper ({-g.relative_degree} more zeros than poles): "
-                     "its control effort for a step is not bounded (an impulse at t = 0)")
+        # F·G/(1 + PG) is what a reference step drives u through: F's own roll-off may
+        # make it proper
+        rel = g.relative_degree + (f.relative_degree if f is not None else 0)
+        notes.append(f"controller is improper ({-g.relative_degree} more zeros than poles)"
+                     + (": its control effort for a step is not bounded (an impulse at t = 0)"
+                        if rel < 0 else "; the prefilter's roll-off keeps the control effort "
+                        "of a reference step bounded"))
 
     loops = loop_polynomials(problem, values, g)
     verdict = nyquist_stability(problem, values, g)
@@ -617,7 +622,7 @@ def with_step_search(problem: Problem, design: Design, report: Report, box: BoxS
         return box
     steps = search_step_targets(problem, report, step_figures(problem, design),
                                 options=options)
-    return replace(box, steps=steps)
+    return replace(box, steps=steps, step_window_s=float(report.step.t[-1]))
 
 
 def family_step_curves(problem: Problem, g: ZPK, values: np.ndarray
@@ -1004,7 +1009,7 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
                    keep=min(keep, order.size), tol=band)
     # u/r = F·G/(1+PG): its own numerator G_num·P_den over the UNcancelled characteristic
     # polynomial, so that a plant zero at s = 0 shows up as the unbounded effort it causes.
-    u_bounded = g.is_proper
+    u_bounded = g.relative_degree + fz.relative_degree >= 0
     if u_bounded:
         rows = order
         c = common[rows]

@@ -331,6 +331,9 @@ class BoxSearch:
     steps: tuple[BoxWorstCase, ...] = ()
     """Step targets (CONTRACT §6): each target's worst case over the box, from the
     worst verified plants (:func:`search_step_targets`); part of :attr:`held`."""
+    step_window_s: float | None = None
+    """The end of the step responses' window [s] (a time not reached within it is
+    reported against it)."""
 
     @property
     def held(self) -> bool:
@@ -399,9 +402,10 @@ class BoxSearch:
                        + f"; {verdict}" + _proof_text(c.proof, c.upper_bound_db, c.boxes))
         for c in self.steps:
             where = _fmt_params(c.parameters, self.searched)
-            out.append(f"box {c.spec}: {_step_text(c.kind, c.value)} (target "
-                       f"{_step_text(c.kind, c.target)})" + (f" at {where}" if where else "")
-                       + f"; samples {_step_text(c.kind, c.sampled_value)}; "
+            w = self.step_window_s
+            out.append(f"box {c.spec}: {_step_text(c.kind, c.value, w)} (target "
+                       f"{_step_text(c.kind, c.target, w)})" + (f" at {where}" if where else "")
+                       + f"; samples {_step_text(c.kind, c.sampled_value, w)}; "
                        + ("held" if c.held else "EXCEEDS"))
         if self.poles is not None:
             p = self.poles
@@ -542,11 +546,15 @@ def search_step_targets(problem: Problem, report: Report,
     return tuple(out)
 
 
-def _step_text(kind: str, x: float | None) -> str:
+def _step_text(kind: str, x: float | None, window: float | None = None) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "n/a"
     if not math.isfinite(x):
-        return "not settled in the window" if kind != "step_overshoot" else "unbounded"
+        if kind == "step_overshoot":
+            return "unbounded"
+        what = "not risen to 90 %" if kind == "step_rise_time" else "not settled"
+        return f"{what} within the 0 … {window:.4g} s window" if window else \
+            f"{what} within the window"
     return f"{100 * x:.2f} %" if kind == "step_overshoot" else f"{x:.4g} s"
 
 
