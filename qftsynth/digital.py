@@ -18,6 +18,7 @@ Returns: continuous w-problems, w-designs, and Reports in ω.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -340,7 +341,7 @@ def _prefilter_on_targets(problem: Problem, design: Design, report, res, wp: Pro
     no responses can be simulated."""
     from .prefilter import prefilter_root_range
     from .simulate import hybrid_steps
-    from .stepshape import StepCurves, shape_step_prefilter
+    from .stepshape import StepCurves, shape_step_prefilter, structure_of
     from .verify import _step_horizon
     from .wplane import zpk_w_to_z
 
@@ -349,7 +350,7 @@ def _prefilter_on_targets(problem: Problem, design: Design, report, res, wp: Pro
     values = report.parameters
     stable = np.flatnonzero(z_poles_max_ss(problem, values, g) < 1.0 - 1e-12)
     f_w = res.design.prefilter_zpk
-    if stable.size == 0 or f_w is None or res.prefilter_fit is None:
+    if stable.size == 0 or f_w is None:
         return None
     t_end = _step_horizon(problem)
     n_k = max(2, int(math.ceil(t_end / t - 1e-9)))
@@ -358,7 +359,7 @@ def _prefilter_on_targets(problem: Problem, design: Design, report, res, wp: Pro
     hs = hybrid_steps(problem, values[stable], g, None, t_end, final, substeps=substeps,
                       keep=stable.size, band=problem.tracking_spec.step.settling_band)
     curves = StepCurves(hs.t, hs.curves_y, final, stable, t, substeps)
-    structure = res.prefilter_fit.structure
+    structure = structure_of(f_w)
     sp = shape_step_prefilter(curves, problem.tracking_spec.step, structure.as_controller(),
                               f_w, prefilter_root_range(wp),
                               to_filter=lambda fw: zpk_w_to_z(fw, t))
@@ -432,8 +433,7 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
     returned.
     """
     from .problem import HandDesign
-    from .synth import SynthOptions, run_synthesis
-    from .wplane import nyquist_gain, zpk_w_to_z
+    from .synth import SynthOptions, narrowed_for_targets
 
     t = problem.digital.period
     st = problem.controller
@@ -452,10 +452,72 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
                  f"is K_w, |G(-1)| = K_w·(T/2)^{fold})")
     # step targets: G and F are shaped on the band derived from them, a spec of the
     # w-problem (their responses are simulated in z below, where the targets decide)
+    steps = any(sp.derived_band for sp in wp.specs)
     means = replace(wp, specs=tuple(replace(sp, step=None, name=f"{sp.name} (derived band)")
                                     if sp.derived_band else sp for sp in wp.specs))
-    res = run_synthesis(means, options=replace(options or SynthOptions(),
-                                               step_responses=False), progress=progress)
+    opts = replace(options or SynthOptions(), step_responses=False)
+    # step targets: F is shaped against them in z where the band's F does not fit,
+    # before G and F are shaped together on the band (as for a continuous loop)
+    t0 = time.perf_counter()
+    out = _in_z(problem, wp, means, replace(opts, shape_f_with_g=not steps), fold, progress)
+
+    def left() -> float | None:
+        return None if not opts.time_limit else opts.time_limit - (time.perf_counter() - t0)
+
+    # G shaped again on the band narrowed where a missed target says it matters (as for
+    # a continuous loop: synth._meet_step_targets), each time F(z) against the targets
+    shares: dict[str, float] = {}
+    tracking_w = next((sp for sp in wp.specs if sp.derived_band), None)
+    for _ in range(opts.step_rounds if steps else 0):
+        rep = out.report
+        missed = [c for c in rep.step_checks if not c.passed]
+        budget_left = left()
+        if rep.certified or not missed or not rep.only_step_targets_fail or \
+                (budget_left is not None and budget_left < 0.25 * opts.time_limit):
+            break
+        band, shares = narrowed_for_targets(tracking_w, missed, shares)
+        band = replace(band, name=f"{tracking_w.name} (derived band)")
+        if progress:
+            progress("step targets missed: G(z) shaped again on the derived band narrowed "
+                     "(its shares " + ", ".join(f"{k[2:]} {v:g}" for k, v in shares.items()
+                                                if v < 1.0) + ")")
+        narrowed = replace(wp, specs=tuple(band if sp is tracking_w else sp for sp in wp.specs))
+        again = _in_z(problem, wp, narrowed, replace(opts, shape_f_with_g=False,
+                                                     time_limit=budget_left), fold, progress)
+        if again.report.certified or _misses(again.report) < _misses(out.report):
+            out = again
+    if steps and not out.report.certified and opts.shape_f_with_g:
+        budget_left = left()
+        if budget_left is not None and budget_left < 0.25 * opts.time_limit:
+            extra = dict(out.design.extra)
+            extra["cut_short"] = [*extra.get("cut_short", []), "step targets"]
+            extra["time_limit_reached"] = True
+            return replace(out, design=replace(out.design, extra=extra))
+        if progress:
+            progress("step targets still missed: G and F shaped together on the derived band")
+        again = _in_z(problem, wp, means, replace(opts, time_limit=budget_left), fold,
+                      progress)
+        if again.report.certified or (not out.report.certified and
+                                      _misses(again.report) < _misses(out.report)):
+            out = again
+    return out
+
+
+def _misses(report) -> tuple[int, float]:
+    """(failing rows and unstable loops, their summed excess [dB]): lower is closer."""
+    failing = [c for c in report.all_checks if c.counts and not c.passed]
+    return (len(failing) + report.n_unstable,
+            sum(max(0.0, min(c.worst_excess_db, 1e3)) for c in failing))
+
+
+def _in_z(problem: Problem, wp: Problem, means: Problem, opts, fold: int, progress):
+    """The w-plane synthesis of ``means``, its design mapped to z and verified there;
+    where only step targets fail, F(z) shaped against them."""
+    from .synth import run_synthesis
+    from .wplane import nyquist_gain, zpk_w_to_z
+
+    t = problem.digital.period
+    res = run_synthesis(means, options=opts, progress=progress)
     g = zpk_w_to_z(res.design.controller_zpk, t, fold)
     f = None if res.design.prefilter_zpk is None else zpk_w_to_z(res.design.prefilter_zpk, t)
     to_omega = _omega_mapper(t)

@@ -47,12 +47,12 @@ from scipy.optimize import minimize
 from scipy.signal import cont2discrete, lfilter, ss2tf, zpk2ss
 
 from .loopshape import DCParametrization
-from .problem import ControllerStructure
+from .problem import ControllerStructure, PrefilterStructure
 from .steptargets import StepTargets, target_excess
 from .tf import ZPK
 
 __all__ = ["StepCurves", "StepPrefilter", "shape_step_prefilter", "filtered_responses",
-           "STEP_ROOM"]
+           "structure_of", "STEP_ROOM"]
 
 #: the targets the prefilter is shaped on, as a share of the user's: room for the
 #: plants between the verified samples (the box search checks those)
@@ -125,6 +125,19 @@ class StepPrefilter:
     @property
     def worst(self) -> float:
         return max(self.worst_db.values(), default=-math.inf)
+
+
+def structure_of(f: ZPK, given: bool = True) -> PrefilterStructure:
+    """The prefilter structure of ``f``: its real and complex-pair zeros and poles."""
+    def count(roots: np.ndarray) -> tuple[int, int]:
+        roots = np.asarray(roots, complex)
+        pairs = int(np.sum(roots.imag > 1e-12 * np.maximum(1.0, np.abs(roots))))
+        return roots.size - 2 * pairs, pairs
+
+    rz, cz = count(f.zeros)
+    rp, cp = count(f.poles)
+    return PrefilterStructure(real_zeros=rz, real_poles=rp, complex_zeros=cz,
+                              complex_poles=cp, given=given)
 
 
 def filtered_responses(f: ZPK, curves: StepCurves, rows: np.ndarray | None = None

@@ -72,7 +72,8 @@ from .verify import (
 )
 from .worstcase import box_notes, search_box
 
-__all__ = ["SynthOptions", "Synthesis", "synthesize", "run_synthesis", "design_frequencies"]
+__all__ = ["SynthOptions", "Synthesis", "synthesize", "run_synthesis", "design_frequencies",
+           "narrowed_for_targets"]
 
 
 @dataclass(frozen=True)
@@ -529,7 +530,6 @@ def _meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: _Budge
     problem itself (the targets over the verified plants and over the parameter box,
     every other spec; the derived band only reported); the best is returned."""
     tracking = problem.tracking_spec
-    models = derive_tracking_models(tracking.step)
     inner = replace(opts, step_responses=False)
     say("step targets: G is shaped on the tracking band derived from them (the tool's "
         "means; report.md prints its models), then F against the targets themselves")
@@ -540,23 +540,14 @@ def _meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: _Budge
                     budget)
     best = _on_targets(problem, first, opts, say, budget, tried)
     history.append(_step_history("G on the derived band, F against the targets", None, best))
-    shares = {"q_settle": 1.0, "q_upper": 1.0, "q_lower": 1.0}
-    side = {"step_overshoot": "q_upper", "step_settling_time": "q_settle",
-            "step_rise_time": "q_lower"}
+    shares: dict[str, float] = {}
     for _ in range(opts.step_rounds):
         rep = best.report
         missed = [c for c in rep.step_checks if not c.passed]
         if rep.certified or not missed or _others_fail(rep) is not False or \
                 budget.spent("step targets"):
             break
-        for c in missed:
-            # halved once per doubling of the miss (fip_step misses settling 2.3-fold:
-            # a quarter of the low-frequency band certifies where half did not)
-            # (not settled within the window: as if twice late, the next round sees more)
-            ratio = c.value / c.target if math.isfinite(c.value) else 4.0
-            shares[side[c.kind]] *= 0.5 ** min(4, max(1, math.ceil(math.log2(ratio))))
-        narrowed = _StepNarrowed(tracking.kind, tracking.bound, tracking.lower, tracking.band,
-                                 tracking.name, omega_n=models.omega_n, **shares)
+        narrowed, shares = narrowed_for_targets(tracking, missed, shares)
         what = ", ".join(_SHARE_WORDS[k] + f" to {100 * v:g} % of its width"
                          for k, v in shares.items() if v < 1.0)
         say("step targets missed (" + "; ".join(_miss_text(c) for c in missed) + "): G "
@@ -591,6 +582,28 @@ def _meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: _Budge
     return replace(best, design=replace(best.design, extra=extra), diagnosis=diagnosis,
                    timings=timings)
 
+
+def narrowed_for_targets(tracking: Spec, missed, shares: dict[str, float] | None = None
+                         ) -> tuple[Spec, dict[str, float]]:
+    """The tracking band of a step-target spec narrowed for the targets ``missed`` (their
+    check rows), and the shares it keeps (:class:`_StepNarrowed`): each missed target
+    halves its side's share once per doubling of its miss, starting from ``shares``
+    (all 1 by default). The band is a plain tracking spec (its targets left out)."""
+    models = derive_tracking_models(tracking.step)
+    out = {"q_settle": 1.0, "q_upper": 1.0, "q_lower": 1.0, **(shares or {})}
+    for c in missed:
+        # halved once per doubling of the miss (fip_step misses settling 2.3-fold:
+        # a quarter of the low-frequency band certifies where half did not);
+        # not settled within the window: as if twice late, the next round sees more
+        ratio = c.value / c.target if math.isfinite(c.value) else 4.0
+        out[_SIDE[c.kind]] *= 0.5 ** min(4, max(1, math.ceil(math.log2(ratio))))
+    band = _StepNarrowed(tracking.kind, tracking.bound, tracking.lower, tracking.band,
+                         tracking.name, omega_n=models.omega_n, **out)
+    return band, out
+
+
+_SIDE = {"step_overshoot": "q_upper", "step_settling_time": "q_settle",
+         "step_rise_time": "q_lower"}
 
 _SHARE_WORDS = {"q_settle": "below its edge frequency on both sides",
                 "q_upper": "on its upper side", "q_lower": "on its lower side"}
@@ -723,10 +736,12 @@ def _on_targets(problem: Problem, res: Synthesis, opts: SynthOptions, say, budge
     return better if _step_rank(better) < _step_rank(out) else out
 
 
-def _prefilter_structures(problem: Problem, fit: PrefilterFit | None):
-    """F's structure for the targets, then (where F was not given) one real zero and
-    one real pole more, for a faster start than the poles alone allow."""
-    base = fit.structure if fit is not None else problem.prefilter
+def _prefilter_structures(problem: Problem, f: ZPK):
+    """F's structure for the targets (that of the design's F), then one real zero and
+    one real pole more (used where [prefilter] did not give F's structure)."""
+    from .stepshape import structure_of
+
+    base = structure_of(f)
     out = [(base, True)]
     grown = replace(base, real_zeros=base.real_zeros + 1, real_poles=base.real_poles + 1)
     out.append((grown, not problem.prefilter.given))
@@ -754,13 +769,12 @@ def _shape_f_on_targets(problem: Problem, design: Design, rep: Report,
         return None
     curves = StepCurves(st.t, st.curves_y, st.final, np.asarray(st.plant_rows, int))
     best = None
-    for structure, usable in _prefilter_structures(problem, fit):
+    base = design.prefilter_zpk
+    for k, (structure, usable) in enumerate(_prefilter_structures(problem, base)):
         if best is not None and budget.spent("prefilter against the step targets"):
             break
         try:
-            start = design.prefilter_zpk if structure == (fit.structure if fit else
-                                                          problem.prefilter) else \
-                _grown_start(design.prefilter_zpk, structure)
+            start = base if k == 0 else _grown_start(base, structure)
             sp = shape_step_prefilter(curves, problem.tracking_spec.step,
                                       structure.as_controller(), start,
                                       prefilter_root_range(problem))
