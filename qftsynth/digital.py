@@ -229,7 +229,8 @@ def hybrid_step_figures(problem: Problem, design: Design):
                           keep=sel.size, band=targets.settling_band)
         excess = target_excess(hs.t, hs.curves_y, final, targets)
         values = {"step_overshoot": hs.overshoot_pct / 100.0,
-                  "step_settling_time": hs.settling_time}
+                  "step_settling_time": hs.settling_time,
+                  "step_final_value": np.abs(final - 1.0)}
         if "step_rise_time" in kinds:
             from .lti import rise_times
 
@@ -549,7 +550,9 @@ def _in_z(problem: Problem, wp: Problem, means: Problem, opts, fold: int, progre
         verdict = "certified" if report.certified else "NOT certified"
         progress(f"sampled-data check in z: {verdict}, |G(-1)| = {khf:.6g} ({db} dB)")
     extra["certified"] = bool(report.certified)
-    diagnosis = list(res.diagnosis)
+    # (the w-plane synthesis's diagnosis is about its means problem: the z check decides)
+    diagnosis = [] if report.certified else list(res.diagnosis)
+    extra["diagnosis"] = diagnosis
     if not report.certified and not diagnosis:
         diagnosis.append("the design certified on the w-plane problem fails its check in z "
                          "(see the report)")

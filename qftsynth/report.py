@@ -584,7 +584,8 @@ def _proof_cell(proof: str | None, upper_db: float | None, boxes: int) -> str:
 
 def _target_cell(report: Report, c) -> str:
     what = {"step_overshoot": "overshoot", "step_settling_time": "settling time",
-            "step_rise_time": "10–90 % rise time"}[c.kind]
+            "step_rise_time": "10–90 % rise time",
+            "step_final_value": "final value"}[c.kind]
     target = step_figure_text(c.kind, c.target)
     if c.value is not None and math.isfinite(c.value):
         return f"worst {what} {_step_value(report, c.kind, c.value)}, target ≤ {target}"

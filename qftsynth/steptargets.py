@@ -72,7 +72,7 @@ _MODEL_SAMPLES = 10_001
 #: settling exactly at the target puts the family's slowest plants right on it)
 MODEL_ROOM = 0.85
 #: the check kinds of the targets, in the order of the report's rows
-TARGET_KINDS = ("step_overshoot", "step_settling_time", "step_rise_time")
+TARGET_KINDS = ("step_overshoot", "step_settling_time", "step_rise_time", "step_final_value")
 
 
 @dataclass(frozen=True)
@@ -250,6 +250,8 @@ def target_excess(t: np.ndarray, y: np.ndarray, final: np.ndarray, targets: Step
         if targets.rise_time is not None:
             rise = np.array([_crossing(t, r, 0.9) - _crossing(t, r, 0.1) for r in rel])
             out["step_rise_time"] = 20 * np.log10(rise / (room * targets.rise_time))
+        out["step_final_value"] = 20 * np.log10(np.maximum(np.abs(final - 1.0), 1e-12)
+                                                / (room * targets.settling_band))
     bad = ~np.all(np.isfinite(rel), axis=1) | ~np.isfinite(final) | (final == 0)
     for v in out.values():
         v[bad | np.isnan(v)] = np.inf

@@ -134,6 +134,9 @@ class SynthOptions:
     shape_f_with_g : where F of the given structure does not fit the tracking band the
         polished G leaves, shape G and F together (False: keep the polished G with the
         best-fitting F; the step-target stage then shapes F against the targets).
+    closest_controller : where no controller of the structure meets the specs, search
+        for the closest one (False: return the search's best as it is; the step-target
+        stage then shapes G on a looser band instead).
     start : a design to start from (an earlier design.json, ``qftsynth.load_design``):
         its controller is a start of the search like a hand design (when it has the
         spec's structure), its prefilter a start of F.
@@ -176,6 +179,7 @@ class SynthOptions:
     widen_root_decades: float = 1.0
     shape_f_with_g: bool = True
     start: Design | None = None
+    closest_controller: bool = True
 
 
 @dataclass(frozen=True)
@@ -502,6 +506,11 @@ def _start_workers(n_jobs: int) -> None:
         name="qftsynth-warm-workers").start()
 
 
+# where no controller of the structure meets the derived band, G is shaped on the band
+# of targets this many times looser (the targets themselves then decide F)
+_WIDER_TARGETS = (2.0, 4.0)
+
+
 def _means_problem(problem: Problem, spec: Spec | None = None) -> Problem:
     """The problem the synthesizer shapes G on when the tracking spec has step
     targets: the band derived from them (or ``spec``, a band narrowed for them) as a
@@ -536,10 +545,35 @@ def _meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: _Budge
     t_start = time.perf_counter()
     history: list[dict] = []
     tried: list[str] = []
-    first = _search(_means_problem(problem), replace(inner, shape_f_with_g=False), say,
-                    budget)
+    first = _search(_means_problem(problem), replace(inner, shape_f_with_g=False,
+                                                     closest_controller=False), say, budget)
     best = _on_targets(problem, first, opts, say, budget, tried)
     history.append(_step_history("G on the derived band, F against the targets", None, best))
+    for factor in _WIDER_TARGETS:
+        if best.certified or first.design.extra.get("controller_found", True) or \
+                budget.spent("step targets"):
+            break
+        # no controller of the structure meets the derived band: the band is a means,
+        # so G is shaped on the band of targets this many times looser, and F against
+        # the targets themselves decides
+        loose = replace(tracking.step, settling_time=factor * tracking.step.settling_time,
+                        overshoot=min(0.9, factor * tracking.step.overshoot),
+                        settling_band=min(0.2, factor * tracking.step.settling_band),
+                        rise_time=None if tracking.step.rise_time is None
+                        else factor * tracking.step.rise_time)
+        models_loose = derive_tracking_models(loose)
+        wide = replace(tracking, bound=models_loose.upper, lower=models_loose.lower)
+        say(f"step targets: no controller of the structure meets the derived band; G shaped "
+            f"on the band of targets {factor:g} times looser, F against the targets "
+            "themselves")
+        first = _search(_means_problem(problem, wide), replace(
+            inner, shape_f_with_g=False, closest_controller=factor < _WIDER_TARGETS[-1]),
+            say, budget)
+        got = _on_targets(problem, first, opts, say, budget, tried)
+        history.append(_step_history(f"G on the band of targets {factor:g} times looser, "
+                                     "F against the targets", None, got))
+        if _step_rank(got) < _step_rank(best):
+            best = got
     shares: dict[str, float] = {}
     for _ in range(opts.step_rounds):
         rep = best.report
@@ -603,7 +637,7 @@ def narrowed_for_targets(tracking: Spec, missed, shares: dict[str, float] | None
 
 
 _SIDE = {"step_overshoot": "q_upper", "step_settling_time": "q_settle",
-         "step_rise_time": "q_lower"}
+         "step_rise_time": "q_lower", "step_final_value": "q_settle"}
 
 _SHARE_WORDS = {"q_settle": "below its edge frequency on both sides",
                 "q_upper": "on its upper side", "q_lower": "on its lower side"}
@@ -647,6 +681,13 @@ def _step_diagnosis(problem: Problem, design: Design, report: Report, tried: lis
                           if problem.plant.parameters[problem.plant.names.index(k)].uncertain)
         text = f"{_miss_text(c)} for the plant {where or 'of the family'}"
         loops = loop_polynomials(problem, row, g)
+        if c.kind == "step_final_value":
+            text += (": the closed loops' DC gains differ from plant to plant more than the "
+                     "settling band allows (the prefilter scales them all alike)"
+                     + ("" if problem.controller.integrators else
+                        "; the controller has no integrator ([controller] integrators = 1 "
+                        "makes every final value 1; not tried)"))
+            loops = None
         if loops is not None:
             num_l, den_l, _ = loops
             fn, fd = f.num_den()
@@ -928,7 +969,7 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
     :func:`qftsynth.globalstage.least_relaxation`), verified, becomes the returned
     (uncertified) design, and the diagnosis says how far it is from the specs."""
     extra = dict(result.design.extra)
-    if budget.spent("closest controller"):
+    if not opts.closest_controller or budget.spent("closest controller"):
         extra["diagnosis"] = result.diagnosis
         return replace(result, design=replace(result.design, extra=extra))
     t0 = time.perf_counter()

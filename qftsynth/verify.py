@@ -303,6 +303,8 @@ def step_figure_text(kind: str, x: float | None) -> str:
             if x is not None else ""
     if kind == "step_overshoot":
         return f"{100 * x:.3g} %"
+    if kind == "step_final_value":
+        return f"{100 * x:.3g} % off the reference"
     return f"{1e3 * x:.4g} ms" if x < 1.0 else f"{x:.4g} s"
 
 
@@ -673,7 +675,8 @@ def step_figures(problem: Problem, design: Design):
                            keep=pos.size, tol=targets.settling_band)
         excess = target_excess(y.t, y.curves, y.final, targets)
         values = {"step_overshoot": y.overshoot_pct / 100.0,
-                  "step_settling_time": y.settling_time, "step_rise_time": y.rise_time}
+                  "step_settling_time": y.settling_time, "step_rise_time": y.rise_time,
+                  "step_final_value": np.abs(y.final - 1.0)}
         for k in kinds:
             out[k][0][pos] = excess[k]
             out[k][1][pos] = np.where(np.isnan(values[k]), np.inf, values[k])
@@ -1098,6 +1101,9 @@ def step_target_checks(problem: Problem, values: np.ndarray, step: StepSummary |
             ("settling time", "step_settling_time", targets.settling_time)]
     if targets.rise_time is not None:
         rows.append(("rise time", "step_rise_time", targets.rise_time))
+    # a response settles into the band about the reference, not about any value it
+    # happens to end at: the final value within the settling band of 1
+    rows.append(("final value", "step_final_value", targets.settling_band))
     out = []
     nan_curve = np.full(1, -np.inf)
     for label, kind, target in rows:
@@ -1106,7 +1112,8 @@ def step_target_checks(problem: Problem, values: np.ndarray, step: StepSummary |
         else:
             figures = {"step_overshoot": step.overshoot_pct / 100.0,
                        "step_settling_time": step.settling_time,
-                       "step_rise_time": step.rise_time}[kind]
+                       "step_rise_time": step.rise_time,
+                       "step_final_value": np.abs(step.final - 1.0)}[kind]
             figures = np.where(np.isnan(figures), np.inf, figures)
             k = int(np.argmax(figures))
             value = float(figures[k])

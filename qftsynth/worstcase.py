@@ -506,7 +506,8 @@ def search_step_targets(problem: Problem, report: Report,
     space = _Space(box)
     tol = problem.verification.tolerance_db
     per_kind = {"step_overshoot": step.overshoot_pct / 100.0,
-                "step_settling_time": step.settling_time, "step_rise_time": step.rise_time}
+                "step_settling_time": step.settling_time, "step_rise_time": step.rise_time,
+                "step_final_value": np.abs(step.final - 1.0)}
     out = []
     for check in report.step_checks:
         sampled = per_kind.get(check.kind)
@@ -555,6 +556,8 @@ def _step_text(kind: str, x: float | None, window: float | None = None) -> str:
         what = "not risen to 90 %" if kind == "step_rise_time" else "not settled"
         return f"{what} within the 0 … {window:.4g} s window" if window else \
             f"{what} within the window"
+    if kind == "step_final_value":
+        return f"{100 * x:.3g} % off the reference"
     return f"{100 * x:.2f} %" if kind == "step_overshoot" else f"{x:.4g} s"
 
 

@@ -207,3 +207,18 @@ def test_synth_meets_the_targets_themselves(tmp_path):
         out = np.flatnonzero(np.abs(y - yf) > targets.settling_band * abs(yf))
         assert t[out[-1] + 1] <= targets.settling_time * (1 + 1e-3)
     assert result.design.extra["step_refinement"]
+
+
+def test_a_loop_that_settles_off_the_reference_is_not_certified():
+    """G = 1 on P = k/(s + 1), k in [1, 2], F = 1: every response settles (into the band
+    about its own final value) well within 10 s without overshoot, but at k/(1 + k),
+    0.5 … 0.667 of the reference; the final-value row (|y(∞) − 1| within the settling
+    band, the DC gain in closed form) fails it."""
+    problem = _first_order_problem(StepTargets(0.20, 10.0))
+    d = qs.Design(ZPK(1.0, [], []), ZPK(1.0, [], []), problem="first-order", name="P")
+    rep = qs.verify(problem, d)
+    rows = {c.kind: c for c in rep.step_checks}
+    assert rows["step_settling_time"].passed and rows["step_overshoot"].passed
+    final = rows["step_final_value"]
+    assert not final.passed and final.value == pytest.approx(1.0 - 1.0 / 2.0, abs=1e-9)
+    assert not rep.certified

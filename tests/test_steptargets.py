@@ -160,7 +160,7 @@ def test_step_rows_against_python_control():
     design = qs.Design(g, f, problem=problem.name, name="hand")
     rep = qs.verify(problem, design, values=values)
     rows = {c.kind: c for c in rep.step_checks}
-    assert set(rows) == {"step_overshoot", "step_settling_time"}
+    assert set(rows) == {"step_overshoot", "step_settling_time", "step_final_value"}
     # python-control, plant by plant
     gs = control.tf(*g.num_den())
     fs = control.tf(*f.num_den())
@@ -179,7 +179,13 @@ def test_step_rows_against_python_control():
     target = problem.tracking_spec.step
     assert rows["step_overshoot"].worst_excess_db == pytest.approx(
         20 * math.log10(max(overs) / target.overshoot), abs=0.05)
-    assert rep.certified == (all(c.passed for c in rep.checks + rep.step_checks)
+    # a type-1 loop: every final value is the reference (python-control's DC gain)
+    finals = [float(control.dcgain(fs * control.feedback(control.tf([k], [1, a, 0]) * gs, 1)))
+              for k, a in rep.parameters]
+    assert rows["step_final_value"].value == pytest.approx(max(abs(v - 1) for v in finals),
+                                                           abs=1e-9)
+    assert rep.certified == (all(c.passed for c in rep.checks + rep.step_checks
+                                 if not c.informational)
                              and rep.n_unstable == 0 and rep.box.held)
     # design.json carries the rows with their values and targets
     d = design.to_dict(rep)
