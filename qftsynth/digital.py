@@ -195,7 +195,8 @@ def verify_digital(problem: Problem, design: Design, **kwargs):
             from .worstcase import search_step_targets
 
             steps = search_step_targets(problem, out, hybrid_step_figures(problem, design))
-            box = replace(out.box, steps=steps, step_window_s=float(out.step.t[-1]))
+            box = replace(out.box, steps=steps, step_window_s=float(out.step.t[-1])
+                          if out.step is not None else None)
             out = replace(out, box=box, certified=out.certified and box.held)
     return out
 

@@ -858,10 +858,12 @@ def _grown_start(f: ZPK, structure) -> ZPK:
 
 
 def _rank_report(rep: Report, design: Design) -> tuple:
+    """Certified first; then a controller the search found before the stand-in G = 1;
+    then the least summed excess [dB] of the failing rows, the fewest of them, khf."""
     failing = [c for c in rep.all_checks if c.counts and not c.passed]
-    return (not rep.certified, len(failing) + rep.n_unstable,
-            sum(max(0.0, min(c.worst_excess_db, 1e3)) for c in failing),
-            math.log10(abs(design.high_frequency_gain)))
+    return (not rep.certified, not design.extra.get("controller_found", True),
+            sum(max(0.0, min(c.worst_excess_db, 1e3)) for c in failing) + 1e3 * rep.n_unstable,
+            len(failing) + rep.n_unstable, math.log10(abs(design.high_frequency_gain)))
 
 
 def _step_check(problem: Problem, design: Design, opts: SynthOptions, timings: dict, say
@@ -1305,7 +1307,10 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
     warm: list[tuple[int, np.ndarray]] = []
     restarted = False
     rescreens = 0
-    handed_over = False
+    # polishes handed over from a bound round: a second one from a later round's G
+    # where the first did not certify (it may have ended on a rounding-level path;
+    # the refined bounds give another start, or another basin)
+    handovers = 0
     fresh = True  # this round starts from the global stage (round 0, or a restart)
     extended_low = False  # bounds were added below the lowest design frequency
     low_note = None  # (lowest design frequency, lowest added, what failed below it)
@@ -1354,9 +1359,14 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             few = len(g.seeds) < 2
             # the best seed meets these bounds: a start far above it late is given up
             ref = min((s.log10_khf for s in g.seeds), default=None)
+            # there the hops are the search: they go on while they find lower basins
+            # (a patience of the same count, in solved hops) and half of them swap a
+            # real root's slot with a complex pair's (LoopShapeOptions.hop_patience,
+            # hop_swap): a fixed count of hops decided the basin by itself
+            n_hops = _hop_budget(opts.hops, structure) if few else 0
             cands = search(replace(ls_round, n_starts=opts.n_starts if few else 0,
-                                   hops=_hop_budget(opts.hops, structure) if few else 0,
-                                   seed=opts.seed + rnd),
+                                   hops=n_hops, hop_patience=n_hops,
+                                   hop_swap=0.5 if few else 0.0, seed=opts.seed + rnd),
                            warm=seeds, reference_log10=ref)
             fresh = False
         else:
@@ -1467,7 +1477,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             break
         say("  fails: " + "; ".join(_describe_failure(*f) for f in failures))
         start = (best, g_report) if _small_excess(g_report, failures, opts) else None
-        if start is None and opts.polish and not handed_over:
+        if start is None and opts.polish and handovers < 2:
             # the best start is no optimum of the problem (its loop breaks far between
             # the design frequencies, or destabilizes plants of the family): the next
             # distinct feasible start may be a near one (toolbox_1 with a capped
@@ -1490,10 +1500,10 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
                     break
                 if _small_excess(rep2, fail2, opts):
                     start = (nxt, rep2)
-        if start is not None and opts.polish and not handed_over:
+        if start is not None and opts.polish and handovers < 2:
             # close enough: the polish on the sampled loops refines from here (its
             # own rounds add the failing frequencies) faster than more bound rounds
-            handed_over = True
+            handovers += 1
             say("  small excess only: polishing from this G")
             t0 = time.perf_counter()
             cand, cand_report = start
@@ -1593,7 +1603,10 @@ def _hop_budget(hops: int, structure: ControllerStructure) -> int:
     (9 root coordinates, an open-loop unstable plant whose stabilizing root sets
     are too thin a sliver of the box for any of the screen's 8,192 to meet the
     bounds) reaches its best basin from 4 hops for 3 of seeds 0 to 5, from 16 for
-    all 6 (``python benchmarks/bench_hops.py``)."""
+    all 6 (``python benchmarks/bench_hops.py``). The same count is the hops'
+    patience (``LoopShapeOptions.hop_patience``): which basin 16 hops reach also
+    depends on the start's last bits (11 of 18 seed and rounding variants;
+    ``bench_hops.py --perturb 3``)."""
     dim = Parametrization(structure, 1).n - 1
     return hops * max(1, dim // 2)
 
@@ -1964,8 +1977,19 @@ def _polish_on_samples(problem: Problem, structure: ControllerStructure, start: 
         return None
     pol, g_rep = got
     if pol.log10_khf >= khf0 - 1e-4:
-        say("  polish: no lower khf than the certified design")
-        return None
+        # the design was certified on the samples only; where the box search finds it
+        # failing between them, the polished one (box included) is the better even
+        # a little above it: the certificate, not the path, decides
+        held = search_box(problem, design, report).held \
+            if design.prefilter_zpk is None and report is not None else \
+            verify(problem, design, time_domain=False, n_jobs=opts.n_jobs).certified
+        if held:
+            say("  polish: no lower khf than the certified design")
+            return None
+        say(f"  polish: no lower khf ({20 * pol.log10_khf:.2f} dB) than the design "
+            "certified on the samples, but that one fails the box search between them: "
+            "the polished G goes on")
+        khf0 = math.inf
     f = None
     f_fit = None
     if problem.has_tracking:
@@ -2116,7 +2140,15 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                                  max_seconds=state["budget"].left())
 
     local = False  # re-solve within _LOCAL_STEP of the last solution
-    kept = None  # a certified result IPOPT left at its iteration limit, gone on from
+    near_only = False  # ... and not again over the whole range when that fails
+    kept = None  # a certified result IPOPT left short of an optimum, gone on from
+    # IPOPT stopping short of the samples' limits (its iteration limit, a failed
+    # restoration) says nothing of the problem: the polish goes on from there, or
+    # starts again near the round's start, this many times (each a round, its
+    # iterations from the budget), instead of ending on a rounding-level path
+    # (toolbox_ex5_acc: its round-0 polish from the same G, the start moved by 10⁻⁶
+    # relative, ends with an unstable nominal loop for 2 of 30 moves)
+    restarts_left = 2
     for rnd in range(opts.polish_rounds):
         if state["iterations"] <= 0:
             say(f"  polish: work budget ({opts.polish_iterations} IPOPT iterations) spent")
@@ -2124,14 +2156,18 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         if state["budget"].spent("polish"):
             say("  polish: time limit reached")
             return kept
+        near = None  # the step around x0 this round's solution was confined to
+        tried_near = local  # (this round solved within the step, whatever came after)
         if local:
-            pol = solve(x0, np.maximum(lbx, x0 - _LOCAL_STEP), np.minimum(ubx, x0 + _LOCAL_STEP),
-                        prefilter)
-            if not pol.feasible:
+            near = (np.maximum(lbx, x0 - _LOCAL_STEP), np.minimum(ubx, x0 + _LOCAL_STEP))
+            pol = solve(x0, *near, prefilter)
+            if not pol.feasible and not near_only:
                 say("  polish: not met near the last solution; again over the whole range")
-                pol = solve(x0, lbx, ubx, prefilter)
+                state["iterations"] -= pol.iterations  # (both solves are the round's work)
+                pol, near = solve(x0, lbx, ubx, prefilter), None
         else:
             pol = solve(x0, lbx, ubx, prefilter)
+        near_only = False
         state["iterations"] -= pol.iterations
         if pol.status == "Maximum_WallTime_Exceeded":
             state["budget"].spent("polish")  # (IPOPT stopped at the user's limit)
@@ -2143,7 +2179,23 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         if not pol.feasible:
             say(f"  polish: sampled constraints not met (slack {pol.max_violation_db:.3g} dB"
                 + ("" if pol.nominal_stable else ", nominal loop unstable") + ")")
-            return kept
+            if pol.converged or not restarts_left or rnd + 1 >= opts.polish_rounds:
+                return kept  # (converged with slack: the samples' limits are not met)
+            restarts_left -= 1
+            if pol.nominal_stable and pol.max_violation_db <= _LOCAL_DB:
+                say(f"  polish: IPOPT stopped short ({pol.status}); going on from there")
+                x0, local = pol.x, True
+                if prefilter is not None:
+                    prefilter = (prefilter[0], pol.x_prefilter) + tuple(prefilter[2:])
+            elif not tried_near:
+                # it wandered off (an unstable loop, or far outside the limits): from
+                # the round's start again, confined to the step around it
+                say(f"  polish: IPOPT stopped short ({pol.status}) far from the samples' "
+                    "limits; again from this round's start, within a step of it")
+                local = near_only = True
+            else:
+                return kept  # (confined to the step already)
+            continue
         with_f = prefilter is not None
         design = Design(pol.zpk, pol.prefilter, problem=problem.name, name="synth")
         rep, screened = _polish_check(problem, design, state, opts, with_f)
@@ -2178,16 +2230,24 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                     continue
                 if _box_additions(problem, box, with_f, problem.verification.tolerance_db)[0]:
                     say("  polish: the box search fails where it has sampled already")
-                    return _lower(kept, (pol, rep))
-                if pol.status == "Maximum_Iterations_Exceeded" and \
+                    # (a certified result gone on from beats one that fails)
+                    return kept or (pol, rep)
+                # (a solution on a side of the step that is not the root box's)
+                edge = near is not None and bool(np.any(
+                    ((pol.x <= near[0] + 1e-6) & (near[0] > lbx + 1e-6)) |
+                    ((pol.x >= near[1] - 1e-6) & (near[1] < ubx - 1e-6))))
+                if (pol.status == "Maximum_Iterations_Exceeded" or edge) and \
                         rnd + 1 < opts.polish_rounds and \
                         (kept is None or pol.log10_khf < kept[0].log10_khf - _GOING_ON):
-                    # certified where IPOPT stopped at its iteration limit, not at an
-                    # optimum: go on from there while khf still falls (toolbox_ex5_acc
-                    # stopped at -73.50 dB for one seed, -73.61 for another)
+                    # certified where IPOPT stopped at its iteration limit, or on the
+                    # edge of the step it was confined to, not at an optimum: go on from
+                    # there while khf still falls (toolbox_ex5_acc stopped at -73.50 dB
+                    # for one seed, -73.61 for another; from a start moved by 10⁻⁶ its
+                    # steps of 0.1 in log10 k, 2 dB, ended at -69.46 dB)
                     kept = (pol, rep)
                     say("  polish: certified where IPOPT reached its iteration limit; "
-                        "going on from there")
+                        "going on from there" if not edge else
+                        "  polish: certified on the edge of its step; going on from there")
                     x0, local = pol.x, True
                     continue
                 return _lower(kept, (pol, rep))

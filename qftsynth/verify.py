@@ -624,7 +624,8 @@ def with_step_search(problem: Problem, design: Design, report: Report, box: BoxS
         return box
     steps = search_step_targets(problem, report, step_figures(problem, design),
                                 options=options)
-    return replace(box, steps=steps, step_window_s=float(report.step.t[-1]))
+    return replace(box, steps=steps, step_window_s=float(report.step.t[-1])
+                   if report.step is not None else None)
 
 
 def family_step_curves(problem: Problem, g: ZPK, values: np.ndarray
