@@ -363,6 +363,12 @@ class Synthesis:
     def certified(self) -> bool:
         return self.report.certified
 
+    @property
+    def cut_short(self) -> list[str]:
+        """The stages the time limit cut short (design.json ``cut_short``; empty when the
+        limit was not reached, and then the result does not depend on the machine)."""
+        return list(self.design.extra.get("cut_short", []))
+
 
 def synthesize(problem: Problem, *, options: SynthOptions | None = None,
                progress: Callable[[str], None] | None = None) -> Design:
