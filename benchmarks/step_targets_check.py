@@ -82,7 +82,9 @@ def _continuous(problem, design, row: np.ndarray, t: np.ndarray, band: float) ->
     if delay > 0:
         p = p * control.tf(*control.pade(delay, 10))
     g, f = design.controller, design.prefilter
-    loop = control.feedback(p * g, 1)
+    # (exact common factors cancelled first: the pendulum's zero at s = 0 against G's
+    # integrators; without it python-control keeps a pole at s = 0 in the closed loop)
+    loop = control.feedback(control.minreal(p * g, verbose=False), 1)
     if not np.all(np.real(loop.poles()) < 0):
         return math.inf, math.inf, math.inf
     sys_ = f * loop if f is not None else loop
