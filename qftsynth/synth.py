@@ -1057,8 +1057,8 @@ def _closest(problem: Problem, result: Synthesis, opts: SynthOptions, say,
 
 
 # room kept within the time limit for writing the report and figures [share, s]
-_WRITE_SHARE = 0.2
-_WRITE_S = 20.0
+_WRITE_SHARE = 0.25
+_WRITE_S = 30.0
 
 # the closest controller is reshaped from this many of the relaxed screen's best
 # distinct root sets, and the least worst excess kept
@@ -1378,7 +1378,7 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
         else:
             cands = search(replace(ls_round, n_starts=0, seed=opts.seed + rnd, hops=4),
                            warm=warm)
-        if not any(c.feasible for c in cands):
+        if not any(c.feasible for c in cands) and not budget.spent("bound rounds"):
             # hard problems (open-loop unstable plants, tight tracking) leave most
             # starts without a stabilizing gain, or the refined bounds cut every warm
             # start off: widen the search once
@@ -1439,6 +1439,9 @@ def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructu
             # design is forbidden by 0.035 dB on the 0.5° grid, allowed by 0.014 dB
             # on 0.125°): the same frequencies on a finer grid, a margin of
             # _FINER_MARGIN_DB, and a fresh global stage
+            if budget.spent("bound rounds"):
+                info["result"] = "no start met the bounds; the time limit stopped the rounds"
+                break
             n_phase *= _FINER_PHASES
             margin = min(margin, _FINER_MARGIN_DB)
             info["result"] = f"no start met the bounds: bounds on {n_phase} phases"
