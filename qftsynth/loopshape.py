@@ -89,6 +89,21 @@ class LoopShapeOptions:
     stability_shift : closed-loop poles must lie left of −shift·ω_min (Routh on
         the shifted polynomial).
     hops : basin-hopping rounds after the starts (split over the workers).
+    hop_patience : 0, or the search goes on past ``hops`` rounds until this many
+        solved hops in a row (hops whose perturbed root set has a stabilizing gain,
+        each an NLP solve) have found no better basin, up to _HOP_CAP × ``hops``
+        rounds in all: where the hops are the search (no screened basin), a fixed
+        count decides by itself which basin is reached (toolbox example 10: from the
+        hand design's basin, its best one lies 9 to 30 solved hops away depending on
+        the last bits of the start, 16 rounds reached it on 11 of 18 seed and
+        rounding variants; ``benchmarks/bench_hops.py --perturb``). Counted in
+        solves, never in time.
+    hop_swap : probability that a hop first swaps a real root's magnitude with a
+        complex pair's ωn of the same kind (zeros or poles; structures with both):
+        the parametrization gives each root a slot, and two basins that hold the
+        same roots in other slots (a zero at the box top as a real zero, or as a
+        pair's ωn with ζ at its top) lie far apart in x, beyond the hop's random
+        step; the swapped hop's step is a third of the usual.
     """
 
     margin_db: float = 0.05
@@ -101,6 +116,8 @@ class LoopShapeOptions:
     n_jobs: int = 1
     stability_shift: float = 0.01
     hops: int = 16
+    hop_patience: int = 0
+    hop_swap: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -630,10 +647,13 @@ def _build_solver(data: _NLPData):
 
 
 def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops: int = 0,
-                 seed: int = 0) -> list[Candidate]:
+                 seed: int = 0, patience: int = 0, swap: float = 0.0) -> list[Candidate]:
     """Solve from each start, then ``hops`` rounds of monotonic basin hopping: perturb
     the incumbent's roots (±0.3 decade, ζ ±0.2), re-pick a stabilizing gain, re-solve,
-    keep it if it is feasible and lower."""
+    keep it if it is feasible and lower. With ``patience`` the hops go on until that
+    many solved hops in a row found nothing lower (at most _HOP_CAP × ``hops`` rounds);
+    ``swap``: the probability that a hop first swaps a real root's slot with a complex
+    pair's (``LoopShapeOptions.hop_swap``)."""
     solver, lbg, margins, n_field, (_callback, hopeless) = _build_solver(data)
     n = data.param.n
     lbx = np.concatenate([data.lbx, np.zeros(n_field)])
@@ -673,26 +693,69 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
             ref = hopeless.get("reference")
             hopeless["reference"] = out[-1].log10_khf if ref is None else \
                 min(ref, out[-1].log10_khf)
-    if hops and out:
-        rng = np.random.default_rng(seed)
-        sl = data.param.slices()
-        zeta_idx = np.concatenate([np.arange(sl[nm].start, sl[nm].stop)[1::2]
-                                   for nm in ("cz", "cp")]).astype(int)
-        for h in range(hops):
-            feas = [c for c in out if c.feasible]
-            inc = min(feas, key=lambda c: c.log10_khf) if feas else \
-                min(out, key=lambda c: -c.min_margin_db)
-            x = inc.x.copy()
-            x[1:] += rng.normal(0.0, 0.3, size=n - 1)
-            x[zeta_idx] = inc.x[zeta_idx] + rng.normal(0.0, 0.2, size=zeta_idx.size)
-            x = np.clip(x, data.lbx, data.ubx)
-            param = Parametrization(data.param.structure, inc.sign)
-            lk = _best_gain(param, x, data.fields, data.p0_db, data.p0_deg, data.margin_db,
-                            data.stability_polys[0] if data.stability_polys else None)
-            if lk is None:
-                continue
-            x[0] = lk
-            out.append(solve(10_000 + h, inc.sign, x))
+    if not (hops and out):
+        return out
+    rng = np.random.default_rng(seed)
+    # (the swaps draw from a stream of their own: without them the hops draw what
+    # they always drew)
+    swap_rng = np.random.default_rng([seed, 1])
+    slots = _swap_slots(data.param) if swap > 0 else []
+    sl = data.param.slices()
+    zeta_idx = np.concatenate([np.arange(sl[nm].start, sl[nm].stop)[1::2]
+                               for nm in ("cz", "cp")]).astype(int)
+    best = min((c.log10_khf for c in out if c.feasible), default=math.inf)
+    cap = _HOP_CAP * hops if patience else hops
+    h = since = 0  # hop rounds drawn; solved hops since the last lower basin
+    while h < cap and (h < hops or since < patience):
+        feas = [c for c in out if c.feasible]
+        inc = min(feas, key=lambda c: c.log10_khf) if feas else \
+            min(out, key=lambda c: -c.min_margin_db)
+        x = inc.x.copy()
+        step = 1.0
+        if slots and swap_rng.random() < swap:
+            real, wn = slots[swap_rng.integers(len(slots))]
+            i, j = real[swap_rng.integers(real.size)], wn[swap_rng.integers(wn.size)]
+            x[i], x[j] = inc.x[j], inc.x[i]
+            step = _SWAP_STEP
+        x[1:] += step * rng.normal(0.0, 0.3, size=n - 1)
+        x[zeta_idx] = inc.x[zeta_idx] + step * rng.normal(0.0, 0.2, size=zeta_idx.size)
+        x = np.clip(x, data.lbx, data.ubx)
+        param = Parametrization(data.param.structure, inc.sign)
+        lk = _best_gain(param, x, data.fields, data.p0_db, data.p0_deg, data.margin_db,
+                        data.stability_polys[0] if data.stability_polys else None)
+        h += 1
+        if lk is None:
+            continue  # (no NLP solve: a gain scan only)
+        x[0] = lk
+        out.append(solve(10_000 + h - 1, inc.sign, x))
+        since += 1
+        if out[-1].feasible and out[-1].log10_khf < best - _HOP_LOWER:
+            best, since = out[-1].log10_khf, 0
+    return out
+
+
+# with a hop patience, at most this many times ``hops`` hop rounds are drawn
+_HOP_CAP = 4
+# a hop's solution counts as a lower basin when it is this much lower [log10] (0.01 dB)
+_HOP_LOWER = 0.0005
+# a hop that swaps slots perturbs the swapped root set by this share of the usual
+# step: the swap is the move, and a root set near the incumbent's roots keeps a
+# stabilizing gain more often (toolbox example 10, 18 seed and rounding variants:
+# its best basin or a lower one from every variant with a patience of 16, against
+# 17 of 18 with the patience alone and 11 with 16 rounds; bench_hops.py --perturb)
+_SWAP_STEP = 1.0 / 3.0
+
+
+def _swap_slots(param: Parametrization) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(indices of the real roots' log-magnitudes, of the complex pairs' log ωn) in x,
+    for zeros and for poles where the structure has both."""
+    sl = param.slices()
+    out = []
+    for real, pair in (("rz", "cz"), ("rp", "cp")):
+        r = np.arange(sl[real].start, sl[real].stop)
+        w = np.arange(sl[pair].start, sl[pair].stop)[0::2]
+        if r.size and w.size:
+            out.append((r, w))
     return out
 
 
@@ -804,7 +867,8 @@ def shape_loop(structure: ControllerStructure, signs: list[int], fields: list[Bo
     # a worker builds its own solver and (the first time) starts a process: below
     # three starts a worker that costs more than its starts take
     workers = max(1, min(workers, (len(starts) + options.hops) // 3))
-    out = _solve_parallel(data, starts, workers, options.hops, options.seed)
+    out = _solve_parallel(data, starts, workers, options.hops, options.seed,
+                          options.hop_patience, options.hop_swap)
     unfinished = [i for i, c in enumerate(out) if c.status in _UNFINISHED]
     if first < options.max_iter and unfinished and not any(c.feasible for c in out):
         if progress:
@@ -830,18 +894,20 @@ _UNFINISHED = ("Maximum_Iterations_Exceeded", "User_Requested_Stop")
 
 
 def _solve_parallel(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], workers: int,
-                    hops: int, seed: int) -> list[Candidate]:
+                    hops: int, seed: int, patience: int = 0, swap: float = 0.0
+                    ) -> list[Candidate]:
     """Every start solved, split into one chunk per worker (joblib), then ``hops``
-    basin-hopping rounds in all, split over the chunks."""
+    basin-hopping rounds in all (and the ``patience``), split over the chunks."""
     n_chunks = max(1, min(len(starts), workers))
     chunks = [starts[c::n_chunks] for c in range(n_chunks)]
     if n_chunks == 1:
-        return _solve_batch(data, chunks[0], hops, seed)
+        return _solve_batch(data, chunks[0], hops, seed, patience, swap)
     from joblib import Parallel, delayed
 
     per_chunk = max(0, hops // n_chunks) if hops else 0
+    patience_chunk = max(1, patience // n_chunks) if patience else 0
     results = Parallel(n_jobs=n_chunks)(
-        delayed(_solve_batch)(data, c, per_chunk, seed + 7919 * i)
+        delayed(_solve_batch)(data, c, per_chunk, seed + 7919 * i, patience_chunk, swap)
         for i, c in enumerate(chunks))
     return [c for r in results for c in r]
 
@@ -1021,6 +1087,12 @@ class Polished:
     @property
     def feasible(self) -> bool:
         return self.nominal_stable and self.max_violation_scaled <= 1e-6
+
+    @property
+    def converged(self) -> bool:
+        """IPOPT ended at a (possibly acceptable) local solution, not stopped short
+        (its iteration limit, a failed restoration, the time limit)."""
+        return self.status in _SOLVED
 
 
 _BOUNDARY_CACHE: dict[bytes, np.ndarray] = {}
