@@ -3,13 +3,17 @@
     nice -n 10 python benchmarks/bench_corpus.py [--only NAME ...] [--jobs 1]
                                                 [--time-limit 300] [--seed 0] [--dir DIR]
 
+The first lines state the environment: Python and the versions of the packages
+that change results (those pinned in ``benchmarks/constraints.txt``, the ones
+the README's figures are measured with), each that differs from its pin marked.
+
 Runs :func:`qftsynth.synth.run_synthesis` on each spec file of
 ``benchmarks/corpus/`` (``--only``: file stems), one problem at a time, each in
 a child process (``--dir``: the spec files of another folder, with its own
 ``reference.json`` if it has one, e.g. ``benchmarks/unseen/``): ``--time-limit``
 is passed to the synthesizer
-(``SynthOptions.time_limit``) and the child is stopped when it overruns that by
-half plus two minutes. ``--jobs`` is the synthesizer's ``n_jobs``.
+(``SynthOptions.time_limit``; 0: none) and the child is stopped when it overruns
+that by half plus two minutes. ``--jobs`` is the synthesizer's ``n_jobs``.
 
 One row per problem: the controller structure, whether the result is
 certified, khf (dB), the root box [ω_min/100, 100·ω_max] of the design
@@ -40,10 +44,12 @@ import argparse
 import json
 import math
 import os
+import platform
 import signal
 import subprocess
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -51,8 +57,56 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "benchmarks" / "corpus"
 REFERENCE = CORPUS / "reference.json"
+CONSTRAINTS = ROOT / "benchmarks" / "constraints.txt"
+# packages that change results beside the pinned ones (stated when installed)
+ALSO_STATED = ("ecos",)
 EDGE_DECADES = 0.01     # a root this close to an end of the box "sits on the edge"
 WITHIN_DB = 0.5
+
+
+# ---------------------------------------------------------------------------
+# the environment
+# ---------------------------------------------------------------------------
+
+def pinned_versions(path: Path = CONSTRAINTS) -> dict[str, str]:
+    """``benchmarks/constraints.txt`` as {package: version} (its ``name==version``
+    lines; comments and blank lines skipped)."""
+    out = {}
+    for line in path.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        name, sep, version = line.partition("==")
+        if not sep:
+            raise ValueError(f"{path}: {line!r} is not a 'name==version' pin")
+        out[name.strip().lower()] = version.strip()
+    return out
+
+
+def environment_lines() -> list[str]:
+    """The environment a benchmark runs in: Python, the platform, and the version of
+    every package pinned in constraints.txt (and ALSO_STATED), each that differs
+    from its pin said so."""
+    pins = pinned_versions()
+    parts, off = [], []
+    for name in [*pins, *ALSO_STATED]:
+        try:
+            have = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            have = None
+        if have is None:
+            if name in pins:
+                off.append(f"{name} not installed (pinned {pins[name]})")
+            continue
+        parts.append(f"{name} {have}")
+        if name in pins and have != pins[name]:
+            off.append(f"{name} {have} (pinned {pins[name]})")
+    lines = [f"environment: Python {platform.python_version()} ({platform.system()} "
+             f"{platform.machine()}, {os.cpu_count()} CPUs); " + ", ".join(parts)]
+    lines.append("  as pinned in benchmarks/constraints.txt" if not off else
+                 "  differs from benchmarks/constraints.txt (the figures' versions): "
+                 + "; ".join(off))
+    return lines
 
 
 # ---------------------------------------------------------------------------
@@ -241,7 +295,10 @@ def best_known(stem: str, problem, reference: dict, run: dict | None = None
 # one problem, in a child process
 # ---------------------------------------------------------------------------
 
-def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = CORPUS) -> dict:
+def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = CORPUS,
+          design_out: Path | None = None) -> dict:
+    """One synthesis (``time_limit`` <= 0: none) and its row's figures;
+    ``design_out``: write its design.json there too."""
     import dataclasses
 
     import qftsynth as qs
@@ -251,10 +308,13 @@ def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = COR
     fields = {f.name for f in dataclasses.fields(SynthOptions)}
     kwargs = {"seed": seed, "n_jobs": jobs}
     if "time_limit" in fields:
-        kwargs["time_limit"] = time_limit
+        kwargs["time_limit"] = time_limit if time_limit > 0 else None
     t0 = time.perf_counter()
     res = run_synthesis(problem, options=SynthOptions(**kwargs))
     wall = time.perf_counter() - t0
+    if design_out is not None:
+        design_out.mkdir(parents=True, exist_ok=True)
+        res.design.save(design_out / "design.json", res.report)
     g = res.design.controller_zpk
     extra = res.design.extra
     # the box searched last (a decade wider at each end when the default held no
@@ -271,12 +331,15 @@ def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = COR
                                                           res.timings.items()}}
 
 
-def run_child(stem: str, args) -> dict:
+def run_child(stem: str, args, design_out: Path | None = None) -> dict:
     """Run one problem in a child process (its own process group), stopped when it
-    overruns the time limit by half plus two minutes."""
+    overruns the time limit by half plus two minutes (``args``: ``jobs``,
+    ``time_limit``, ``seed``, ``dir``); ``design_out``: the child writes its
+    design.json there."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", stem,
            "--jobs", str(args.jobs), "--time-limit", str(args.time_limit),
-           "--seed", str(args.seed), "--dir", str(args.dir)]
+           "--seed", str(args.seed), "--dir", str(args.dir)] + \
+        (["--design-out", str(design_out)] if design_out is not None else [])
     cap = 1.5 * args.time_limit + 120.0 if args.time_limit > 0 else None
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -320,34 +383,43 @@ def row_text(stem: str, problem, r: dict, best: float | None, source: str) -> st
             f"{r['wall_s']:7.1f} {best_txt:>22} {gap}")
 
 
+def problem_stems(folder: Path, only: list[str] | None) -> list[str]:
+    """The spec files' stems in ``folder`` (sorted), or those of ``only`` among them."""
+    stems = sorted(f.stem for f in folder.glob("*.toml"))
+    if only:
+        unknown = set(only) - set(stems)
+        if unknown:
+            raise SystemExit(f"--only: no spec file {', '.join(sorted(unknown))} in {folder}")
+        stems = [s for s in stems if s in only]
+    return stems
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", default=None, help="corpus file stems")
     ap.add_argument("--jobs", type=int, default=1, help="the synthesizer's n_jobs")
     ap.add_argument("--time-limit", type=float, default=300.0,
-                    help="seconds per problem (SynthOptions.time_limit)")
+                    help="seconds per problem (SynthOptions.time_limit; 0: none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dir", type=Path, default=CORPUS,
                     help="the folder of spec files (default benchmarks/corpus)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--design-out", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     args.dir = args.dir.resolve()
     if args.child:
-        print(json.dumps(child(args.child, args.jobs, args.time_limit, args.seed, args.dir)),
-              flush=True)
+        print(json.dumps(child(args.child, args.jobs, args.time_limit, args.seed, args.dir,
+                               args.design_out)), flush=True)
         return 0
 
     import qftsynth as qs
 
-    stems = sorted(f.stem for f in args.dir.glob("*.toml"))
-    if args.only:
-        unknown = set(args.only) - set(stems)
-        if unknown:
-            raise SystemExit(f"--only: no corpus file {', '.join(sorted(unknown))}")
-        stems = [s for s in stems if s in args.only]
+    stems = problem_stems(args.dir, args.only)
     ref_file = args.dir / REFERENCE.name
     reference = json.loads(ref_file.read_text()) if ref_file.exists() else {}
     print("command: python benchmarks/bench_corpus.py " + " ".join(sys.argv[1:]))
+    for line in environment_lines():
+        print(line)
     print(f"{'problem':36} {'structure':58} {'certified':>9} {'khf dB':>8} "
           f"{'root box rad/s':>20} {'roots on box edge':24} {'wall s':>7} "
           f"{'best known dB':>22} {'gap dB':>7}")

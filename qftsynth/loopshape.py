@@ -90,20 +90,26 @@ class LoopShapeOptions:
         the shifted polynomial).
     hops : basin-hopping rounds after the starts (split over the workers).
     hop_patience : 0, or the search goes on past ``hops`` rounds until this many
-        solved hops in a row (hops whose perturbed root set has a stabilizing gain,
-        each an NLP solve) have found no better basin, up to _HOP_CAP × ``hops``
-        rounds in all: where the hops are the search (no screened basin), a fixed
-        count decides by itself which basin is reached (toolbox example 10: from the
-        hand design's basin, its best one lies 9 to 30 solved hops away depending on
-        the last bits of the start, 16 rounds reached it on 11 of 18 seed and
-        rounding variants; ``benchmarks/bench_hops.py --perturb``). Counted in
-        solves, never in time.
-    hop_swap : probability that a hop first swaps a real root's magnitude with a
-        complex pair's ωn of the same kind (zeros or poles; structures with both):
-        the parametrization gives each root a slot, and two basins that hold the
-        same roots in other slots (a zero at the box top as a real zero, or as a
-        pair's ωn with ζ at its top) lie far apart in x, beyond the hop's random
-        step; the swapped hop's step is a third of the usual.
+        solved hops in a row (hops whose root set has a stabilizing gain, each an
+        NLP solve) have found no lower basin, up to _HOP_CAP × ``hops`` rounds in
+        all. Where the hops are the search (no screened basin) a fixed count
+        decides by itself which basin is reached: on toolbox example 10 the basin
+        16 rounds reach from the hand design's depends on the seed and on the last
+        bits of the start (within 0.5 dB of the best for 11 of 18 seed and rounding
+        variants, 17 of 18 with a patience of 16; ``python
+        benchmarks/bench_hops.py --perturb 3``). Counted in solves, never in time.
+    hop_swap : slot swaps, for structures with real and complex roots of one kind
+        (zeros or poles). The parametrization gives each root a slot, and two
+        basins that hold much the same roots in other slots lie far apart in x,
+        beyond the hop's random step (example 10's 10.22 dB basin has a real zero
+        at the box top and a zero pair at 63 rad/s; its −13.30 dB one, the pair's
+        ωn at the top and real zeros at 4.7 and 23 rad/s). With ``hop_swap`` > 0
+        every new incumbent's swaps (a real root's log-magnitude exchanged with a
+        complex pair's log ωn) are hop starts first, each once, the newest
+        incumbent's before those left of earlier ones; then each random hop swaps
+        with this probability, and moves a third as far (example 10: 18 of 18
+        variants within 0.5 dB with the patience, and 6 of 6 seeds without the
+        hand design instead of 3, ``bench_hops.py --perturb 3``, ``--no-hand``).
     """
 
     margin_db: float = 0.05
@@ -652,8 +658,8 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
     the incumbent's roots (±0.3 decade, ζ ±0.2), re-pick a stabilizing gain, re-solve,
     keep it if it is feasible and lower. With ``patience`` the hops go on until that
     many solved hops in a row found nothing lower (at most _HOP_CAP × ``hops`` rounds);
-    ``swap``: the probability that a hop first swaps a real root's slot with a complex
-    pair's (``LoopShapeOptions.hop_swap``)."""
+    with ``swap`` > 0 each incumbent's slot swaps come first, then random hops swap
+    with that probability (``LoopShapeOptions.hop_swap``)."""
     solver, lbg, margins, n_field, (_callback, hopeless) = _build_solver(data)
     n = data.param.n
     lbx = np.concatenate([data.lbx, np.zeros(n_field)])
@@ -706,19 +712,32 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
     best = min((c.log10_khf for c in out if c.feasible), default=math.inf)
     cap = _HOP_CAP * hops if patience else hops
     h = since = 0  # hop rounds drawn; solved hops since the last lower basin
+    swapped: set[int] = set()  # the incumbents (by start number) whose swaps are queued
+    queue: list[tuple[Candidate, int, int]] = []  # slot swaps not tried yet
     while h < cap and (h < hops or since < patience):
         feas = [c for c in out if c.feasible]
         inc = min(feas, key=lambda c: c.log10_khf) if feas else \
             min(out, key=lambda c: -c.min_margin_db)
-        x = inc.x.copy()
-        step = 1.0
-        if slots and swap_rng.random() < swap:
-            real, wn = slots[swap_rng.integers(len(slots))]
-            i, j = real[swap_rng.integers(real.size)], wn[swap_rng.integers(wn.size)]
+        if slots and inc.start not in swapped:
+            # a new incumbent: its every slot swap first, each once, before those
+            # left of the incumbents before it
+            swapped.add(inc.start)
+            queue[:0] = [(inc, int(i), int(j)) for real, wn in slots for i in real
+                         for j in wn]
+        if queue:
+            inc, i, j = queue.pop(0)
+            x = inc.x.copy()
             x[i], x[j] = inc.x[j], inc.x[i]
-            step = _SWAP_STEP
-        x[1:] += step * rng.normal(0.0, 0.3, size=n - 1)
-        x[zeta_idx] = inc.x[zeta_idx] + step * rng.normal(0.0, 0.2, size=zeta_idx.size)
+        else:
+            x = inc.x.copy()
+            step = 1.0
+            if slots and swap_rng.random() < swap:
+                real, wn = slots[swap_rng.integers(len(slots))]
+                i, j = real[swap_rng.integers(real.size)], wn[swap_rng.integers(wn.size)]
+                x[i], x[j] = inc.x[j], inc.x[i]
+                step = _SWAP_STEP
+            x[1:] += step * rng.normal(0.0, 0.3, size=n - 1)
+            x[zeta_idx] = inc.x[zeta_idx] + step * rng.normal(0.0, 0.2, size=zeta_idx.size)
         x = np.clip(x, data.lbx, data.ubx)
         param = Parametrization(data.param.structure, inc.sign)
         lk = _best_gain(param, x, data.fields, data.p0_db, data.p0_deg, data.margin_db,
@@ -738,11 +757,9 @@ def _solve_batch(data: _NLPData, starts: list[tuple[int, int, np.ndarray]], hops
 _HOP_CAP = 4
 # a hop's solution counts as a lower basin when it is this much lower [log10] (0.01 dB)
 _HOP_LOWER = 0.0005
-# a hop that swaps slots perturbs the swapped root set by this share of the usual
+# a random hop that swaps slots moves the swapped root set by this share of the usual
 # step: the swap is the move, and a root set near the incumbent's roots keeps a
-# stabilizing gain more often (toolbox example 10, 18 seed and rounding variants:
-# its best basin or a lower one from every variant with a patience of 16, against
-# 17 of 18 with the patience alone and 11 with 16 rounds; bench_hops.py --perturb)
+# stabilizing gain more often
 _SWAP_STEP = 1.0 / 3.0
 
 

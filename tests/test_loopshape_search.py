@@ -88,12 +88,15 @@ def test_hops_go_on_while_they_find_lower_basins_up_to_the_cap(patience):
     assert stops[-1] or rounds[-1] == ls._HOP_CAP * hops - 1 or len(hopped) < patience
 
 
-def test_hops_without_swaps_draw_what_they_drew_before_and_swaps_move_slots(monkeypatch):
-    """With ``hop_swap`` 0 the hops' random stream is the one they always drew (the
-    swaps draw from a stream of their own); with swaps, some hop starts hold an
-    incumbent's real-root magnitude in a complex pair's ωn slot."""
+def test_hops_without_swaps_draw_as_before_and_with_swaps_start_from_each_swap(
+        monkeypatch):
+    """Without swaps a hop starts from the incumbent moved by N(0, 0.3) in every root
+    coordinate and N(0, 0.2) in ζ, drawn from ``default_rng(seed)`` (the rule before
+    swaps, written out here); with swaps the first hop starts from the incumbent
+    with its real zero's log-magnitude and its zero pair's log ωn exchanged."""
     prob, prep, st, bnd, fields, stab = _round0(qs.ControllerStructure(
         real_zeros=1, complex_zeros=1, real_poles=1, complex_poles=1))
+    # x = [log k, rz, rp, cz ωn, cz ζ, cp ωn, cp ζ]
     tried: list[np.ndarray] = []
     real_gain = ls._best_gain
 
@@ -102,24 +105,30 @@ def test_hops_without_swaps_draw_what_they_drew_before_and_swaps_move_slots(monk
         return real_gain(param, x, *args, **kwargs)
 
     monkeypatch.setattr(ls, "_best_gain", record)
+    hops, seed = 4, 3
 
-    def starts(swap):
+    def search(swap):
         tried.clear()
-        shape_loop(st, prep.signs, fields, bnd.nominal_response, stab,
-                   LoopShapeOptions(n_starts=1, seed=3, hops=6, hop_swap=swap, n_jobs=1),
-                   w_range=(0.1, 10.0), root_range=prob.root_range)
-        return [t.copy() for t in tried]
+        cands = shape_loop(st, prep.signs, fields, bnd.nominal_response, stab,
+                           LoopShapeOptions(n_starts=1, seed=seed, hops=hops, hop_swap=swap,
+                                            n_jobs=1),
+                           w_range=(0.1, 10.0), root_range=prob.root_range)
+        inc = min((c for c in cands if c.start < 10_000 and c.feasible),
+                  key=lambda c: c.log10_khf)
+        return inc, tried[-hops]  # (the hops' gain scans are the last ones)
 
-    plain = starts(0.0)
-    again = starts(0.0)
-    assert len(plain) == len(again) and all(np.array_equal(a, b) for a, b in
-                                            zip(plain, again, strict=True))
-    swapped = starts(1.0)
-    # every hop swapped a real root's slot with its kind's pair's ωn before a third of
-    # the usual step: the hop starts differ from the plain ones
-    n_hops = 6
-    assert not all(np.allclose(a, b) for a, b in zip(plain[-n_hops:], swapped[-n_hops:],
-                                                     strict=True))
+    par = Parametrization(st, 1)
+    lbx, ubx = par.bounds(*prob.root_range, LoopShapeOptions().zeta)
+    inc, first = search(0.0)
+    rng = np.random.default_rng(seed)
+    want = inc.x.copy()
+    want[1:] += rng.normal(0.0, 0.3, size=want.size - 1)
+    want[[4, 6]] = inc.x[[4, 6]] + rng.normal(0.0, 0.2, size=2)
+    assert np.allclose(first, np.clip(want, lbx, ubx), rtol=0, atol=1e-12)
+    inc, first = search(0.5)
+    want = inc.x.copy()
+    want[1], want[3] = inc.x[3], inc.x[1]
+    assert np.allclose(first, np.clip(want, lbx, ubx), rtol=0, atol=1e-12)
 
 
 def test_a_polish_that_stops_short_unstable_starts_again_within_a_step(monkeypatch):
