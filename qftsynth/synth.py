@@ -2245,16 +2245,17 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
                 edge = near is not None and bool(np.any(
                     ((pol.x <= near[0] + 1e-6) & (near[0] > lbx + 1e-6)) |
                     ((pol.x >= near[1] - 1e-6) & (near[1] < ubx - 1e-6))))
-                if (pol.status == "Maximum_Iterations_Exceeded" or edge) and \
-                        rnd + 1 < opts.polish_rounds and \
+                if (not pol.converged or edge) and rnd + 1 < opts.polish_rounds and \
                         (kept is None or pol.log10_khf < kept[0].log10_khf - _GOING_ON):
-                    # certified where IPOPT stopped at its iteration limit, or on the
-                    # edge of the step it was confined to, not at an optimum: go on from
-                    # there while khf still falls (toolbox_ex5_acc stopped at -73.50 dB
-                    # for one seed, -73.61 for another; from a start moved by 10⁻⁶ its
-                    # steps of 0.1 in log10 k, 2 dB, ended at -69.46 dB)
+                    # certified where IPOPT stopped short (its iteration limit, a failed
+                    # restoration), or on the edge of the step it was confined to, not at
+                    # an optimum: go on from there while khf still falls
+                    # (toolbox_ex5_acc stopped at -73.50 dB for one seed, -73.61 for
+                    # another; from starts moved by 10⁻⁶ relative, at -69.46 dB on the
+                    # edge of its steps of 0.1 in log10 k, 2 dB, and at -68.87 dB where
+                    # IPOPT's restoration failed)
                     kept = (pol, rep)
-                    say("  polish: certified where IPOPT reached its iteration limit; "
+                    say(f"  polish: certified where IPOPT stopped short ({pol.status}); "
                         "going on from there" if not edge else
                         "  polish: certified on the edge of its step; going on from there")
                     x0, local = pol.x, True
