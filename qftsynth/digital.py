@@ -207,12 +207,12 @@ def hybrid_step_figures(problem: Problem, design: Design):
     continuous output between the samples), as :func:`with_hybrid_steps` computes it."""
     from .simulate import hybrid_steps
     from .steptargets import TARGET_KINDS, target_excess
-    from .verify import _step_horizon
+    from .verify import step_horizon
 
     g, f = design.controller_zpk, design.prefilter_zpk
     targets = problem.tracking_spec.step
     kinds = [k for k in TARGET_KINDS if k != "step_rise_time" or targets.rise_time is not None]
-    t_end = _step_horizon(problem)
+    t_end = step_horizon(problem)
     period = problem.digital.period
     n_k = max(2, int(math.ceil(t_end / period - 1e-9)))
     substeps = int(np.clip(math.ceil(2000 / n_k), 4, 20))
@@ -281,7 +281,7 @@ def with_hybrid_steps(problem: Problem, design: Design, report, *, keep_curves: 
     the continuous output, and the overshoot the samples alone show."""
     from .lti import rise_times
     from .simulate import hybrid_steps
-    from .verify import StepSummary, _step_horizon, step_target_checks
+    from .verify import StepSummary, step_horizon, step_target_checks
 
     if report.step is not None or problem.tracking_spec is None:
         return report
@@ -294,7 +294,7 @@ def with_hybrid_steps(problem: Problem, design: Design, report, *, keep_curves: 
     nominal_index = report.nominal_index
     order = np.concatenate([[nominal_index] if nominal_index in stable else [],
                             stable[stable != nominal_index]]).astype(int)
-    t_end = _step_horizon(problem)
+    t_end = step_horizon(problem)
     period = problem.digital.period
     n_k = max(2, int(math.ceil(t_end / period - 1e-9)))
     substeps = int(np.clip(math.ceil(2000 / n_k), 4, 20))
@@ -344,7 +344,7 @@ def _prefilter_on_targets(problem: Problem, design: Design, report, res, wp: Pro
     from .prefilter import prefilter_root_range
     from .simulate import hybrid_steps
     from .stepshape import StepCurves, shape_step_prefilter, structure_of
-    from .verify import _step_horizon
+    from .verify import step_horizon
     from .wplane import zpk_w_to_z
 
     t = problem.digital.period
@@ -354,7 +354,7 @@ def _prefilter_on_targets(problem: Problem, design: Design, report, res, wp: Pro
     f_w = res.design.prefilter_zpk
     if stable.size == 0 or f_w is None:
         return None
-    t_end = _step_horizon(problem)
+    t_end = step_horizon(problem)
     n_k = max(2, int(math.ceil(t_end / t - 1e-9)))
     substeps = int(np.clip(math.ceil(2000 / n_k), 4, 20))
     final = closed_loop_dc(problem, values[stable], g, None)

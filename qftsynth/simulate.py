@@ -749,10 +749,10 @@ def _parameter_row(problem, parameters) -> np.ndarray:
 
 
 def _horizon(problem) -> float:
-    from .verify import _step_horizon
+    from .verify import step_horizon
 
     if problem.tracking_spec is not None:
-        return _step_horizon(problem)
+        return step_horizon(problem)
     return 10.0 / float(problem.design_omega.min())
 
 

@@ -774,8 +774,7 @@ def _on_targets(problem: Problem, res: Synthesis, opts: SynthOptions, say, budge
         + ": F shaped against the targets themselves, G kept")
     if budget.spent("prefilter against the step targets"):
         return out
-    got = _shape_f_on_targets(problem, design, rep, res.prefilter_fit, opts, say, timings,
-                              tried, budget)
+    got = _shape_f_on_targets(problem, design, rep, opts, say, timings, tried, budget)
     if got is None:
         return out
     cand, cand_rep = got
@@ -795,9 +794,9 @@ def _prefilter_structures(problem: Problem, f: ZPK):
     return out
 
 
-def _shape_f_on_targets(problem: Problem, design: Design, rep: Report,
-                        fit: PrefilterFit | None, opts: SynthOptions, say, timings: dict,
-                        tried: list[str], budget: _Budget) -> tuple[Design, Report] | None:
+def _shape_f_on_targets(problem: Problem, design: Design, rep: Report, opts: SynthOptions,
+                        say, timings: dict, tried: list[str], budget: _Budget
+                        ) -> tuple[Design, Report] | None:
     """F against the step targets with G kept (:mod:`qftsynth.stepshape`), on the
     verified plants and then on those the box search adds; (design, report) of the
     best F found, verified, or None when the family cannot be simulated."""

@@ -44,7 +44,7 @@ from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box, searc
 
 __all__ = ["Report", "SpecCheck", "StepSummary", "verify", "verification_samples",
            "with_step_responses", "with_step_search", "step_figures", "family_step_curves",
-           "step_target_checks", "step_figure_text"]
+           "step_target_checks", "step_figure_text", "step_horizon"]
 
 
 
@@ -219,13 +219,14 @@ class Report:
         against the targets may then certify the design)."""
         if self.certified:
             return False
-        others = any(c.counts and not c.passed for c in self.checks) or self.n_unstable > 0
         box = self.box
-        if box is not None:
-            others = others or not all(c.held for c in box.specs if not c.informational) \
-                or (box.poles is not None and not box.poles.stable)
-        return not others and any(not c.passed for c in self.step_checks) or (
-            not others and box is not None and any(not c.held for c in box.steps))
+        if any(c.counts and not c.passed for c in self.checks) or self.n_unstable:
+            return False
+        if box is not None and (any(not c.held for c in box.specs if not c.informational)
+                                or (box.poles is not None and not box.poles.stable)):
+            return False
+        return any(not c.passed for c in self.step_checks) or (
+            box is not None and any(not c.held for c in box.steps))
 
     @property
     def all_checks(self) -> tuple[SpecCheck, ...]:
@@ -654,7 +655,7 @@ def step_figures(problem: Problem, design: Design):
     targets = problem.tracking_spec.step
     kinds = [k for k in TARGET_KINDS if k != "step_rise_time" or targets.rise_time is not None]
 
-    t_end = _step_horizon(problem)
+    t_end = step_horizon(problem)
     fnum, fden = f.num_den()
 
     def figures(rows: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -991,7 +992,7 @@ def _family_steps(problem: Problem, values: np.ndarray, nominal_index: int, g: Z
         return None
     order = np.concatenate([[nominal_index] if nominal_index in stable else [],
                             stable[stable != nominal_index]]).astype(int)
-    t_end = _step_horizon(problem)
+    t_end = step_horizon(problem)
     targets = problem.tracking_spec.step
     band = targets.settling_band if targets is not None else 0.05
     if state_space:
@@ -1164,7 +1165,7 @@ def _merge_rows(parts: list, rows: list, n: int, keep: int):
                       merged["end"], merged["settling_time"], curves, merged["rise_time"])
 
 
-def _step_horizon(problem: Problem) -> float:
+def step_horizon(problem: Problem) -> float:
     """Three times the slower 5 % settling time of the tracking models."""
     spec = problem.tracking_spec
     times = []
