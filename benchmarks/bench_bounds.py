@@ -7,7 +7,7 @@ box (2,000 plants + the nominal), 20 log-spaced frequencies 0.1…100 rad/s,
 before numpy is imported, CPU affinity pinned to one core where the OS allows):
 
 * stability bound |L/(1+L)| <= 1.2: plant·phase evaluations per second of
-  ``qftsynth.bounds.spec_bound`` on the full size, per-plant quadratic kernel
+  ``qftsynth.qft.bounds.spec_bound`` on the full size, per-plant quadratic kernel
   (``method="quadratic"``), and the default nearest-point search for comparison;
 * tracking pair bound (toolbox-2 weights, every ordered pair, i.e.
   ``pairs="all"``): pair·phase evaluations per second. The full size would be
@@ -31,8 +31,8 @@ Two more sections (``--sections``):
   (the default) and the pair method (``method="quadratic"``, only up to
   ``--pair-max`` plants: it is O(n²)); the fitted log-log slope of each, and
   the largest edge difference between them where both ran.
-* ``fip``: ``qftsynth.bounds`` on examples/fip_paper.toml with the design
-  frequencies ``qftsynth.synth.design_frequencies(problem, 8.0)`` gives, all
+* ``fip``: ``qftsynth.qft.bounds`` on examples/fip_paper.toml with the design
+  frequencies ``qftsynth.synthesis.driver.design_frequencies(problem, 8.0)`` gives, all
   specs, 360 and 720 phases (the synthesizer's grid), for the file's own
   ``[templates]`` (4 per parameter, 1,024 plants) and for the default grid
   (``Sampling()``: 5 per parameter, 3,125 plants), per spec and in all.
@@ -295,7 +295,7 @@ def _memory_child(n_plants: int, n_phase: int) -> None:
     import resource
     import tracemalloc
 
-    from qftsynth.bounds import spec_bound
+    from qftsynth.qft.bounds import spec_bound
 
     rng = np.random.default_rng(1)
     rel = 10 ** rng.uniform(-1, 1, n_plants) * np.exp(1j * rng.uniform(-1.5, 1.5, n_plants))
@@ -366,7 +366,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"command (from {ROOT}): " + shlex.join(
         [sys.executable, str(Path(__file__).resolve().relative_to(ROOT)), *sys.argv[1:]]))
     print(f"numpy {np.__version__}, threads=1, {pinned}")
-    mod = importlib.import_module("qftsynth.bounds")
+    mod = importlib.import_module("qftsynth.qft.bounds")
     base = load_baseline(args.baseline) if args.baseline else None
     if "kernels" in args.sections:
         run_kernels(args, mod, base)
@@ -579,7 +579,7 @@ def run_scaling(args: argparse.Namespace, mod) -> None:
 
 
 def run_fip(args: argparse.Namespace, mod, base) -> None:
-    from qftsynth.synth import design_frequencies
+    from qftsynth.synthesis.driver import design_frequencies
 
     problem = qs.load_spec(ROOT / "examples" / "fip_paper.toml")
     omega = design_frequencies(problem, 8.0)

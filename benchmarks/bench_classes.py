@@ -19,7 +19,8 @@ import sys
 import time
 
 import qftsynth as qs
-from qftsynth.synth import SynthOptions, run_synthesis
+from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.run import run_synthesis
 
 COMMON = """
 [[specs]]

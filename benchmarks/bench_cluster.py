@@ -11,8 +11,8 @@ work, which the wall time shows only on an otherwise idle machine.
 
 * templates of the 40-state flexible chain of ``bench_templates.py``
   (a module-level ``control.StateSpace`` factory, 8^3 grid + nominal);
-* ``qftsynth.loopshape.shape_loop`` on examples/toolbox_1.toml at the design
-  frequencies and phase grid ``qftsynth.synth`` uses (``--starts`` starts, no
+* ``qftsynth.synthesis.loopshape.shape_loop`` on examples/toolbox_1.toml at the design
+  frequencies and phase grid ``qftsynth.synthesis.driver`` uses (``--starts`` starts, no
   basin hopping, so that every split gives the same candidates).
 
 Two more clusters: one whose workers do not get distributed's default
@@ -46,21 +46,17 @@ import psutil
 from bench_templates import problem
 
 import qftsynth as qs
-from qftsynth.loopshape import LoopShapeOptions, bound_fields, shape_loop
-from qftsynth.synth import (
-    SynthOptions,
-    _stability_poly,
-    controller_signs,
-    design_frequencies,
-)
-from qftsynth.templates import plant_samples
+from qftsynth.qft.templates import plant_samples
+from qftsynth.synthesis.driver import _stability_poly, controller_signs, design_frequencies
+from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
+from qftsynth.synthesis.options import SynthOptions
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def toolbox1_search(n_starts: int):
     """(search(n_jobs), bytes of bound fields each chunk is sent): shape_loop as
-    the bounds stage of qftsynth.synth calls it in its first round."""
+    the bounds stage of qftsynth.synthesis.driver calls it in its first round."""
     prob = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     opts = SynthOptions()
     values, _, _ = plant_samples(prob)

@@ -7,7 +7,7 @@ The first lines state the environment: Python and the versions of the packages
 that change results (those pinned in ``benchmarks/constraints.txt``, the ones
 the README's figures are measured with), each that differs from its pin marked.
 
-Runs :func:`qftsynth.synth.run_synthesis` on each spec file of
+Runs :func:`qftsynth.run_synthesis` on each spec file of
 ``benchmarks/corpus/`` (``--only``: file stems), one problem at a time, each in
 a child process (``--dir``: the spec files of another folder, with its own
 ``reference.json`` if it has one, e.g. ``benchmarks/unseen/``): ``--time-limit``
@@ -118,8 +118,8 @@ def root_box(problem) -> tuple[float, float]:
     problem in ν = (2/T)·tan(ωT/2), where its roots are searched (the w-plane)."""
     if problem.digital is None:
         return problem.root_range
-    from qftsynth.problem import ROOT_DECADES
-    from qftsynth.wplane import nu_of
+    from qftsynth.model.problem import ROOT_DECADES
+    from qftsynth.model.wplane import nu_of
 
     w = nu_of(np.minimum(problem.design_omega, problem.digital.nyquist * (1 - 1e-4)),
               problem.digital.period)
@@ -131,7 +131,7 @@ def as_searched(zpk, problem):
     at z = −1 dropped: they are the fold, w = ∞)."""
     if problem.digital is None:
         return zpk
-    from qftsynth.wplane import zpk_z_to_w
+    from qftsynth.model.wplane import zpk_z_to_w
 
     return zpk_z_to_w(zpk, problem.digital.period)
 
@@ -140,7 +140,7 @@ def khf_db_of(zpk, problem) -> float:
     """khf in dB: |G(−1)| for a z-plane design."""
     if problem.digital is None:
         return 20 * math.log10(abs(zpk.gain))
-    from qftsynth.wplane import nyquist_gain
+    from qftsynth.model.wplane import nyquist_gain
 
     return 20 * math.log10(nyquist_gain(zpk))
 
@@ -214,7 +214,7 @@ def holds_strictly(problem, g, f, name: str) -> bool:
 
 
 def _zpk_of(d: dict):
-    from qftsynth.tf import ZPK
+    from qftsynth.lti.tf import ZPK
 
     return ZPK(d["gain"], np.array([complex(*z) for z in d["zeros"]], complex),
                np.array([complex(*p) for p in d["poles"]], complex))
@@ -302,7 +302,8 @@ def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = COR
     import dataclasses
 
     import qftsynth as qs
-    from qftsynth.synth import SynthOptions, run_synthesis
+    from qftsynth.synthesis.options import SynthOptions
+    from qftsynth.synthesis.run import run_synthesis
 
     problem = qs.load_spec(folder / f"{stem}.toml")
     fields = {f.name for f in dataclasses.fields(SynthOptions)}

@@ -9,7 +9,7 @@ design frequencies, nominal stability, the same root box) is solved from
 
 - ``global``: the global stage's seeds (a scrambled Sobol screen of the
   log-root box with the exact lowest feasible stabilizing gain of each root
-  set, refined by Nelder–Mead; :mod:`qftsynth.globalstage`), and
+  set, refined by Nelder–Mead; :mod:`qftsynth.synthesis.globalstage`), and
 - ``multistart``: the synthesizer's former first stage, 12 screened random
   starts per sign plus 16 basin-hopping rounds,
 
@@ -40,8 +40,9 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.loopshape import LoopShapeOptions, bound_fields, shape_loop
-from qftsynth.synth import SynthOptions, _global, _prepare, _roll_off, _stability_poly
+from qftsynth.synthesis.driver import _global, _prepare, _roll_off, _stability_poly
+from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
+from qftsynth.synthesis.options import SynthOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ["toolbox_1", "toolbox_2",
@@ -88,9 +89,9 @@ def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]
 def refine(names: list[str]) -> None:
     from dataclasses import replace
 
-    from qftsynth.globalstage import GlobalOptions, _Problem, global_stage
-    from qftsynth.loopshape import Parametrization
-    from qftsynth.synth import nominal_check
+    from qftsynth.synthesis.driver import nominal_check
+    from qftsynth.synthesis.globalstage import GlobalOptions, _Problem, global_stage
+    from qftsynth.synthesis.loopshape import Parametrization
 
     print(f"{'problem':34} {'scipy s':>15} {'batched s':>15} {'ratio':>6} "
           f"{'best dB':>17} {'evals':>13} {'ms/set alone':>12} {'in a batch':>10}")

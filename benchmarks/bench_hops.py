@@ -37,8 +37,9 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.loopshape import LoopShapeOptions, shape_loop
-from qftsynth.synth import SynthOptions, _global, _hand_starts, _hop_budget
+from qftsynth.synthesis.driver import _global, _hand_starts, _hop_budget
+from qftsynth.synthesis.loopshape import LoopShapeOptions, shape_loop
+from qftsynth.synthesis.options import SynthOptions
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_global import round0  # noqa: E402  (the same round-0 data)

@@ -1,4 +1,4 @@
-"""The plant responses of the dense check: ``plant._horner`` in place against the
+"""The plant responses of the dense check: ``plant.horner`` in place against the
 plain ``out = out * s + c``, in the same run.
 
     python benchmarks/bench_horner.py [--example toolbox_2] [--repeat 5]
@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-import qftsynth.plant as plant_module
-from qftsynth.verify import verification_samples
+import qftsynth.model.plant as plant_module
+from qftsynth.analysis.check import verification_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,7 +51,7 @@ def main() -> int:
     chunks = [(num[i:i + rows], den[i:i + rows]) for i in range(0, values.shape[0], rows)]
     same = True
     best = {}
-    for name, f in (("plain", plain_horner), ("in place", plant_module._horner)):
+    for name, f in (("plain", plain_horner), ("in place", plant_module.horner)):
         times = []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
@@ -70,17 +70,17 @@ def main() -> int:
           f"{best['plain'] / best['in place']:.2f}; bit for bit the same: {same}")
     hand = problem.hand_designs[0]
     design = qs.Design(hand.controller, hand.prefilter, problem=problem.name, name=hand.name)
-    fast = plant_module._horner
+    fast = plant_module.horner
     walls = {"plain": [], "in place": []}
     try:
         for _ in range(args.repeat):
             for name, f in (("plain", plain_horner), ("in place", fast)):
-                plant_module._horner = f
+                plant_module.horner = f
                 t0 = time.perf_counter()
                 qs.verify(problem, design, time_domain=False, box_search=False)
                 walls[name].append(time.perf_counter() - t0)
     finally:
-        plant_module._horner = fast
+        plant_module.horner = fast
     print(f"  a dense check of '{hand.name}': plain best {min(walls['plain']):.3f} s, "
           f"in place best {min(walls['in place']):.3f} s (alternated, {args.repeat} each)")
     return 0 if same else 1

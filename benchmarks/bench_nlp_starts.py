@@ -39,8 +39,9 @@ class _FirstRound(Exception):
 def first_round(path: Path):
     """(NLP data, starts) of the synthesis's first NLP round."""
     import qftsynth as qs
-    import qftsynth.loopshape as ls
-    from qftsynth.synth import SynthOptions, run_synthesis
+    import qftsynth.synthesis.loopshape as ls
+    from qftsynth.synthesis.options import SynthOptions
+    from qftsynth.synthesis.run import run_synthesis
 
     got = []
     real = ls._solve_parallel
@@ -63,7 +64,7 @@ def solve(data, starts, variant: dict):
     """Every start under ``variant``: (candidates, CPU seconds)."""
     import casadi as ca
 
-    import qftsynth.loopshape as ls
+    import qftsynth.synthesis.loopshape as ls
 
     real = ca.nlpsol
 

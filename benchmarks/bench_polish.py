@@ -38,10 +38,11 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-import qftsynth.loopshape as ls
-from qftsynth.loopshape import LoopShapeOptions, Parametrization, parameters_of
-from qftsynth.plant import sample_parameters
-from qftsynth.synth import SynthOptions, _stability_poly, design_frequencies
+import qftsynth.synthesis.loopshape as ls
+from qftsynth.model.plant import sample_parameters
+from qftsynth.synthesis.driver import _stability_poly, design_frequencies
+from qftsynth.synthesis.loopshape import LoopShapeOptions, Parametrization, parameters_of
+from qftsynth.synthesis.options import SynthOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def synthesis_programs(problem, orderings: list[int] | None = None) -> int:
     """The polish programs of one synthesis, by constraint generation and on every
     point, or under each MUMPS ordering of ``orderings``."""
-    import qftsynth.synth as synth
+    import qftsynth.synthesis.driver as synth
 
     calls = []
     solve = synth.polish_on_samples
@@ -60,7 +61,7 @@ def synthesis_programs(problem, orderings: list[int] | None = None) -> int:
 
     synth.polish_on_samples = record
     try:
-        synth.run_synthesis(problem, options=SynthOptions(time_limit=None, n_jobs=1))
+        qs.run_synthesis(problem, options=SynthOptions(time_limit=None, n_jobs=1))
     finally:
         synth.polish_on_samples = solve
     print(f"{problem.name}: {len(calls)} polish programs in its synthesis")

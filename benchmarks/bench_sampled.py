@@ -3,8 +3,8 @@
     python benchmarks/bench_sampled.py [--sizes 100 1000 10000]
 
 For n random third-order plants with a fractional delay (the augmented
-exponentials of qftsynth.sampled, two per plant), prints per n: the seconds of
-``qftsynth.sampled.expm_batch`` on the stack of augmented matrices against
+exponentials of qftsynth.model.sampled, two per plant), prints per n: the seconds of
+``qftsynth.model.sampled.expm_batch`` on the stack of augmented matrices against
 ``scipy.linalg.expm`` on the same stack (measured in the same run), their
 ratio, the largest relative difference between the two, and the seconds of
 ``zoh_rows`` for the whole family; then the growth exponent of each cost
@@ -20,7 +20,7 @@ import time
 import numpy as np
 import scipy.linalg
 
-from qftsynth.sampled import expm_batch, zoh_rows
+from qftsynth.model.sampled import expm_batch, zoh_rows
 
 
 def _family(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

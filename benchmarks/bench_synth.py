@@ -22,7 +22,8 @@ import time
 from pathlib import Path
 
 import qftsynth as qs
-from qftsynth.synth import SynthOptions, run_synthesis
+from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.run import run_synthesis
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_S = {"toolbox_1": 10.0, "toolbox_2": 10.0, "fip_paper": 30.0}

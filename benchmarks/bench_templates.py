@@ -4,7 +4,7 @@ The plant is a flexible structure: a chain of 20 masses joined by springs,
 with 20 lightly damped modes (modal damping ζ), force in and position out at
 the first mass: a 40-state ``control.StateSpace`` built by a module-level
 factory for each parameter sample (stiffness k, mass m, damping ratio ζ
-uncertain). Its templates are computed with ``qftsynth.templates`` at
+uncertain). Its templates are computed with ``qftsynth.qft.templates`` at
 ``n_jobs=1`` and ``n_jobs=2`` (joblib's default loky backend) in the same run,
 for both ways :class:`qftsynth.CallablePlant` can evaluate P(jω):
 
@@ -39,7 +39,7 @@ import joblib
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.plant import CallablePlant, Parameter
+from qftsynth.model.plant import CallablePlant, Parameter
 
 N_MASSES = 20
 

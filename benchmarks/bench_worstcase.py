@@ -1,4 +1,4 @@
-"""Cost and findings of the box search (qftsynth.worstcase) on the shipped examples.
+"""Cost and findings of the box search (qftsynth.analysis.worstcase) on the shipped examples.
 
 For every hand design of examples/*.toml (and any design.json given as
 SPEC=DESIGN arguments), verify once without and once with the box search and

@@ -7,11 +7,11 @@
 For every spec file in ``benchmarks/corpus/`` (``--only``: file stems) and the
 controller sign the spec allows ("auto": both, screened), differential evolution
 (scipy) minimizes log10 khf plus a penalty over the same log-scaled parameters
-the synthesizer uses (:class:`qftsynth.loopshape.Parametrization`), inside the
+the synthesizer uses (:class:`qftsynth.synthesis.loopshape.Parametrization`), inside the
 synthesizer's root box ``Problem.root_range`` ([ω_min/100, 100·ω_max] of the
 spec's design frequencies; ζ of complex pairs in [0.1, 1.5]). ``--widen-decades
 D`` searches that box D decades wider at each end instead, the box
-:func:`qftsynth.synth.run_synthesis` searches when no controller of the
+:func:`qftsynth.run_synthesis` searches when no controller of the
 structure meets the bounds in the default one (``SynthOptions.widen_root_decades``;
 not for a ``[controller] root_range``, which the synthesizer never widens, nor a
 sampled-data problem, whose box the synthesizer takes in the w-plane). The
@@ -27,7 +27,7 @@ synthesizer grows an unspecified one) is then fitted into the band
 [lower/min|T|, upper/max|T|] over the verification plant set on the dense grid:
 by the project's prefilter fit (F costs no feedback: khf is G's alone), and
 where that leaves the band, by a second evolution of our own
-(:class:`qftsynth.loopshape.DCParametrization`).
+(:class:`qftsynth.synthesis.loopshape.DCParametrization`).
 :func:`qftsynth.verify` (box search included) judges the result; while it fails
 and time is left, the failing frequencies, plants and unstable loops join the
 penalty and the evolution restarts from the best point; when only tracking
@@ -68,14 +68,14 @@ import numpy as np
 from scipy.optimize import differential_evolution, minimize
 
 import qftsynth as qs
-from qftsynth.loopshape import DCParametrization, Parametrization
-from qftsynth.lti import pade_coefficients, trailing_zeros
-from qftsynth.prefilter import fit_prefilter_grown, prefilter_root_range
-from qftsynth.problem import ControllerStructure, PrefilterStructure, Problem
-from qftsynth.synth import design_frequencies
-from qftsynth.templates import plant_samples
-from qftsynth.tf import ZPK, polymul_rows
-from qftsynth.verify import verification_samples
+from qftsynth.analysis.check import verification_samples
+from qftsynth.lti.poly import pade_coefficients, trailing_zeros
+from qftsynth.lti.tf import ZPK, polymul_rows
+from qftsynth.model.problem import ControllerStructure, PrefilterStructure, Problem
+from qftsynth.qft.templates import plant_samples
+from qftsynth.synthesis.driver import design_frequencies
+from qftsynth.synthesis.loopshape import DCParametrization, Parametrization
+from qftsynth.synthesis.prefilter import fit_prefilter_grown, prefilter_root_range
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "benchmarks" / "corpus"
@@ -100,7 +100,7 @@ class RootBox:
     @classmethod
     def of(cls, problem: Problem, widen_decades: float = 0.0) -> RootBox:
         """The synthesizer's default box (``Problem.root_range``), ``widen_decades``
-        wider at each end as ``qftsynth.synth._search`` widens it."""
+        wider at each end as ``qftsynth.synthesis.driver._search`` widens it."""
         lo, hi = problem.root_range
         return cls(lo / 10 ** widen_decades, hi * 10 ** widen_decades)
 
@@ -317,7 +317,7 @@ def fit_prefilter(problem: Problem, g: ZPK, seed: int, seconds: float
                   ) -> tuple[ZPK | None, str, float]:
     """F inside the admissible band, structure as given (or grown as the
     synthesizer grows a default one): the project's prefilter fit
-    (:func:`qftsynth.prefilter.fit_prefilter_grown`; F costs no feedback, khf is
+    (:func:`qftsynth.synthesis.prefilter.fit_prefilter_grown`; F costs no feedback, khf is
     G's alone) and, where that leaves the band, an evolution of our own.
     Returns (F, structure and method, worst violation dB)."""
     w, lo, hi, t_max, t_min = admissible_band(problem, g)
@@ -330,7 +330,8 @@ def fit_prefilter(problem: Problem, g: ZPK, seed: int, seconds: float
     try:
         fit = fit_prefilter_grown(problem, w, t_max, t_min, seed=seed)
         f = fit.zpk
-        best = (f, f"{PrefilterStructure.of(f).describe()} (qftsynth.prefilter)", violation(f))
+        best = (f, f"{PrefilterStructure.of(f).describe()} (qftsynth.synthesis.prefilter)",
+                violation(f))
     except (ValueError, RuntimeError) as exc:   # an ill-posed band: evolve below
         print(f"      prefilter fit: {exc}", flush=True)
     if best[2] <= 0.5 * problem.verification.tolerance_db:

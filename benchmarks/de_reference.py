@@ -28,9 +28,11 @@ import numpy as np
 from scipy.optimize import differential_evolution
 
 import qftsynth as qs
-from qftsynth.loopshape import DCParametrization, Parametrization
-from qftsynth.synth import SynthOptions, design_frequencies, run_synthesis
-from qftsynth.templates import plant_samples
+from qftsynth.qft.templates import plant_samples
+from qftsynth.synthesis.driver import design_frequencies
+from qftsynth.synthesis.loopshape import DCParametrization, Parametrization
+from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.run import run_synthesis
 
 ROOT = Path(__file__).resolve().parents[1]
 

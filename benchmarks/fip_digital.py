@@ -50,12 +50,13 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.design import Design
-from qftsynth.simulate import NonlinearPlant, simulate
-from qftsynth.spec import discretize
-from qftsynth.synth import SynthOptions, run_synthesis
-from qftsynth.tf import ZPK
-from qftsynth.wplane import nyquist_gain
+from qftsynth.analysis.simulate import NonlinearPlant, simulate
+from qftsynth.io.spec import discretize
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.design import Design
+from qftsynth.model.wplane import nyquist_gain
+from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.run import run_synthesis
 
 ROOT = Path(__file__).resolve().parents[1]
 V_MAX = 30.0                     # V, maxon RE 35 (30 V winding) nominal voltage

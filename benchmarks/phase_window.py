@@ -14,7 +14,7 @@ nominal-loop magnitude the bounds allow anywhere in ±2° of the nominal plant's
 phase and the phases where they allow it, and the lowest they allow at the
 nominal plant's phase −0.05° (a loop whose controller lags by 0.05° there).
 Each grid is uniform (``fine=False``); the last row, "360+f", is the first grid
-with the finer grids that ``qftsynth.bounds`` adds where the template is
+with the finer grids that ``qftsynth.qft.bounds`` adds where the template is
 narrow (``Bounds.fine``), as synth computes them.
 """
 
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.bounds import bounds
+from qftsynth.qft.bounds import bounds
 
 ROOT = Path(__file__).resolve().parents[1]
 

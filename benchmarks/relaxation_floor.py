@@ -32,8 +32,11 @@ from queue import Empty
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.bounds import bounds as compute_bounds
-from qftsynth.loopshape import (
+from qftsynth.analysis.check import verification_samples
+from qftsynth.qft.bounds import bounds as compute_bounds
+from qftsynth.qft.templates import plant_samples
+from qftsynth.synthesis.driver import _stability_poly, _structures, design_frequencies
+from qftsynth.synthesis.loopshape import (
     LoopShapeOptions,
     Parametrization,
     bound_fields,
@@ -41,9 +44,7 @@ from qftsynth.loopshape import (
     polish_on_samples,
     shape_loop,
 )
-from qftsynth.synth import SynthOptions, _stability_poly, _structures, design_frequencies
-from qftsynth.templates import plant_samples
-from qftsynth.verify import verification_samples
+from qftsynth.synthesis.options import SynthOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -37,12 +37,10 @@ import numpy as np
 
 import qftsynth
 from qftsynth import ZPK, Design
-from qftsynth.lti import batched_roots, step_batch, trailing_zeros
-from qftsynth.tf import polymul_rows
-
-# `qftsynth.verify` is the function (it shadows the module), so import the module's
-# helper by its full path.
-from qftsynth.verify import verification_samples
+from qftsynth.analysis.check import verification_samples
+from qftsynth.lti.poly import batched_roots, trailing_zeros
+from qftsynth.lti.steps import step_batch
+from qftsynth.lti.tf import polymul_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC_PHYSICAL = ROOT / "examples" / "fip_paper.toml"
@@ -176,7 +174,7 @@ def closed_loop_poles(num_p: np.ndarray, den_p: np.ndarray, g: ZPK) -> list[np.n
 
 
 def output_steps(num_p, den_p, g: ZPK, f: ZPK, t_end: float, n_t: int = 2000, keep: int = 0):
-    """Unit-step responses of y/r = F·L/(1+L), batched (qftsynth.lti.step_batch)."""
+    """Unit-step responses of y/r = F·L/(1+L), batched (qftsynth.lti.steps.step_batch)."""
     num_l, den_l = loop_polynomials(num_p, den_p, g)
     fnum, fden = f.num_den()
     return step_batch(polymul_rows(num_l, fnum), polymul_rows(den_l + num_l, fden), t_end, n_t,
@@ -702,7 +700,7 @@ def write_figures(info: dict, out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from qftsynth import plots
+    from qftsynth.io import plots
 
     paths = []
 

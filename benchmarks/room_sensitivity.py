@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 
 import qftsynth as qs
-from qftsynth.synth import SynthOptions, run_synthesis
+from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.run import run_synthesis
 
 ROOT = Path(__file__).resolve().parents[1]
 

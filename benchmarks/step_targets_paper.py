@@ -4,7 +4,7 @@ The paper (shared/paper, §III) asks for 20 % overshoot and 40 ms settling and
 prints the bounds it made from them by hand:
 α(s) = 32.39 (s + 1500)/(s² + 200 s + 48100) (its upper bound) and
 β(s) = 1.429e7/((s + 300)(s + 219.3)²) (its lower bound). This prints what
-qftsynth derives from the same targets (qftsynth.steptargets), the step
+qftsynth derives from the same targets (qftsynth.model.steptargets), the step
 figures of both pairs (computed with scipy.signal, independently of the
 derivation's own simulation), and how far apart the magnitudes are over the
 paper's tracking band, 0.1 … 1000 rad/s.
@@ -19,8 +19,8 @@ import argparse
 import numpy as np
 import scipy.signal
 
-from qftsynth.steptargets import StepTargets, _zpk_text, derive_tracking_models
-from qftsynth.tf import ZPK
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.steptargets import StepTargets, _zpk_text, derive_tracking_models
 
 ALPHA = ZPK(32.39, [-1500.0], np.roots([1.0, 200.0, 48100.0]))  # paper §III, upper
 BETA = ZPK(1.429e7, [], [-300.0, -219.3, -219.3])                 # paper §III, lower

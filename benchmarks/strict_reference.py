@@ -15,7 +15,7 @@ search included) on the problem with ``tolerance_db`` = 0 must certify it.
 
 Brute force and independent of the synthesizer's NLP and polish. Every
 candidate G gets F refitted by the project's prefilter fit
-(:func:`qftsynth.prefilter.fit_prefilter`, structure of the entry's F) into the
+(:func:`qftsynth.synthesis.prefilter.fit_prefilter`, structure of the entry's F) into the
 band [lower/min|T|, upper/max|T|] over the verification plant set on the dense
 grid, as the reference search fits it; verify then judges G and F together.
 
@@ -24,7 +24,7 @@ grid, as the reference search fits it; verify then judges G and F together.
    next), then bisected between the last rise that failed and the first that
    held (to 0.005 dB).
 2. Nelder-Mead over the log-scaled parameters the search uses
-   (:class:`qftsynth.loopshape.Parametrization`, inside the entry's root box)
+   (:class:`qftsynth.synthesis.loopshape.Parametrization`, inside the entry's root box)
    on log10 khf where the design holds, and 100 + log10(worst excess [dB] +
    ``--margin-db``) where it fails (above any that holds, whatever its khf),
    from the best
@@ -51,10 +51,10 @@ import numpy as np
 from scipy.optimize import minimize
 
 import qftsynth as qs
-from qftsynth.loopshape import Parametrization
-from qftsynth.prefilter import fit_prefilter
-from qftsynth.problem import PrefilterStructure, Problem
-from qftsynth.tf import ZPK
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.problem import PrefilterStructure, Problem
+from qftsynth.synthesis.loopshape import Parametrization
+from qftsynth.synthesis.prefilter import fit_prefilter
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import corpus_reference as cr  # noqa: E402

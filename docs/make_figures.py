@@ -17,8 +17,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import qftsynth as qs  # noqa: E402
-from qftsynth import plots  # noqa: E402
-from qftsynth.report import disturbance_responses, tracking_model_steps  # noqa: E402
+from qftsynth.io import plots  # noqa: E402
+from qftsynth.io.report import (
+    disturbance_responses,  # noqa: E402
+    tracking_model_steps,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "figures"

@@ -4,13 +4,18 @@ Pipeline, one module a stage: spec (TOML) → Problem → templates → bounds �
 loop shaping → prefilter → verification → design.json, report, figures.
 """
 
-from .bounds import Bounds, Infeasibility, bounds
-from .design import Design, load_design
+from .analysis.certificate import Report, SpecCheck
+from .analysis.simulate import NonlinearPlant, Simulation, simulate
+from .analysis.verify import verify
+from .analysis.worstcase import BoxSearch, BoxSearchOptions, BoxWorstCase, PoleWorstCase, search_box
 from .errors import InfeasibleError, QFTError, SpecError
-from .export import matlab_script, write_matlab
-from .general import FamilyTF, GeneralTerms
-from .plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
-from .problem import (
+from .io.export import matlab_script, write_matlab
+from .io.spec import discretize, load_spec, loads_spec
+from .lti.tf import ZPK
+from .model.design import Design, load_design
+from .model.general import FamilyTF, GeneralTerms
+from .model.plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
+from .model.problem import (
     ControllerStructure,
     DigitalLoop,
     HandDesign,
@@ -20,14 +25,11 @@ from .problem import (
     Spec,
     VerificationSampling,
 )
-from .simulate import NonlinearPlant, Simulation, simulate
-from .spec import discretize, load_spec, loads_spec
-from .statespace import StateSpacePlant
-from .synth import Synthesis, SynthOptions, run_synthesis, synthesize
-from .templates import Templates, templates
-from .tf import ZPK
-from .verify import Report, SpecCheck, verify
-from .worstcase import BoxSearch, BoxSearchOptions, BoxWorstCase, PoleWorstCase, search_box
+from .model.statespace import StateSpacePlant
+from .qft.bounds import Bounds, Infeasibility, bounds
+from .qft.templates import Templates, templates
+from .synthesis.options import Synthesis, SynthOptions
+from .synthesis.run import run_synthesis, synthesize
 
 __all__ = [
     "Bounds",

@@ -177,13 +177,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from .bounds import bounds as compute_bounds
-    from .design import hand_design, load_design
-    from .export import write_matlab
-    from .report import write_check_report
-    from .spec import load_spec
-    from .templates import templates as compute_templates
-    from .verify import verify
+    from .analysis.verify import verify
+    from .io.export import write_matlab
+    from .io.report import write_check_report
+    from .io.spec import load_spec
+    from .model.design import hand_design, load_design
+    from .qft.bounds import bounds as compute_bounds
+    from .qft.templates import templates as compute_templates
 
     problem = load_spec(args.spec)
     if args.hand is not None:
@@ -230,7 +230,7 @@ def _start_design(problem, path: str):
     """``synth --start FILE``: the design.json to start from, of the spec's kind (a
     continuous design for a continuous problem, a design in z at the spec's period
     for a sampled one); bad input (exit 2) naming the file otherwise."""
-    from .design import load_design
+    from .model.design import load_design
 
     design = load_design(path)  # an unreadable or malformed file names itself
     period = problem.digital.period if problem.digital is not None else None
@@ -286,10 +286,11 @@ def _step_line(st) -> str:
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from .export import write_matlab
-    from .report import write_synthesis_report
-    from .spec import load_spec
-    from .synth import SynthOptions, run_synthesis
+    from .io.export import write_matlab
+    from .io.report import write_synthesis_report
+    from .io.spec import load_spec
+    from .synthesis.options import SynthOptions
+    from .synthesis.run import run_synthesis
 
     if args.jobs == 0 or args.jobs < -1:
         raise SpecError(f"--jobs {args.jobs}: use a positive count or -1 (all cores)")
@@ -345,10 +346,10 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _bounds(args: argparse.Namespace) -> int:
-    from .bounds import bounds as compute_bounds
-    from .report import write_bounds
-    from .spec import load_spec
-    from .templates import templates as compute_templates
+    from .io.report import write_bounds
+    from .io.spec import load_spec
+    from .qft.bounds import bounds as compute_bounds
+    from .qft.templates import templates as compute_templates
 
     if not (0.05 <= args.phase_step <= 10.0) or 360.0 / args.phase_step % 1 > 1e-9:
         raise SpecError(f"--phase-step {args.phase_step:g} must divide 360 and lie in "

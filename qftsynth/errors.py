@@ -26,7 +26,7 @@ class SpecError(QFTError, ValueError):
         TOML table path, e.g. ``"plant.parameters.k"``, shown as
         ``[plant.parameters.k]``; an entry of an array of tables is counted as the
         user counts it, from 1, and shown as written: ``"[[specs]] #3"``
-        (:func:`qftsynth.spec.entry_table`).
+        (:func:`qftsynth.io.spec.entry_table`).
     key : str, optional
         The offending key inside ``table``.
     """

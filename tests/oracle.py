@@ -1,4 +1,4 @@
-"""Brute-force oracle for QFT bounds (slow, obvious, independent of qftsynth.bounds).
+"""Brute-force oracle for QFT bounds (slow, obvious, independent of qftsynth.qft.bounds).
 
 At one frequency ω and one nominal-loop phase ψ, sweep the nominal loop
 magnitude |L0| over a fine dB grid, form the loop of EVERY template point,
@@ -14,7 +14,7 @@ tracking               max_i |T_i| / min_i |T_i| > |upper|/|lower|
 =====================  ==============================================
 
 No quadratic, no roots, no interval unions, nothing imported from
-``qftsynth.bounds``; the spec weights are evaluated here from their gain,
+``qftsynth.qft.bounds``; the spec weights are evaluated here from their gain,
 zeros and poles.
 
 How wide the sweep must be follows from the triangle inequality

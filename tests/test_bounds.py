@@ -1,4 +1,4 @@
-"""Tests of qftsynth.bounds.
+"""Tests of qftsynth.qft.bounds.
 
 Reference values come from the brute-force oracle in tests/oracle.py (direct
 closed-loop evaluation of every template point on a 0.01 dB grid of |L0|),
@@ -21,10 +21,10 @@ from hypothesis import strategies as st
 from oracle import mask_intervals, spec_levels, sweep, sweep_template
 
 import qftsynth as qs
-from qftsynth.bounds import quadratic_forbidden, spec_bound, template_boundary, union_intervals
+from qftsynth.qft.bounds import quadratic_forbidden, spec_bound, template_boundary, union_intervals
 
 # the package re-exports the function bounds(), which shadows the module attribute
-bmod = importlib.import_module("qftsynth.bounds")
+bmod = importlib.import_module("qftsynth.qft.bounds")
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TOL_DB = 0.05  # agreement tolerance with the oracle [dB]
 K_WIDE = 16  # enough intervals that the examples' bounds never need gap filling
@@ -1129,7 +1129,7 @@ real_poles = 1
 def test_fine_grid_only_where_the_template_is_narrow_and_equal_to_a_fine_uniform_grid():
     """Oracle: the same bounds computed directly on the uniform grid of n_phase·r
     nodes (fine=False). The coarse tables are every r-th fine node."""
-    from qftsynth.bounds import bounds, fine_factors
+    from qftsynth.qft.bounds import bounds, fine_factors
 
     problem = qs.loads_spec(_NARROW)
     tpl = qs.templates(problem)
@@ -1151,7 +1151,7 @@ def test_margin_db_reads_the_fine_grid_and_finds_the_narrow_window():
     hundredths of a degree near −90°: the 1° grid forbids every magnitude below
     86 dB there, the fine grid allows 61.5 dB, as the 36,000-phase grid of
     ``python benchmarks/phase_window.py`` finds on the same 100-plant template."""
-    from qftsynth.bounds import bounds
+    from qftsynth.qft.bounds import bounds
 
     problem = qs.loads_spec(_NARROW.replace("points = 4", "points = 10"))
     tpl = qs.templates(problem)
@@ -1180,7 +1180,7 @@ def test_margin_db_reads_the_fine_grid_and_finds_the_narrow_window():
 
 
 def test_fine_factors_respect_the_budget(monkeypatch):
-    qb = importlib.import_module("qftsynth.bounds")
+    qb = importlib.import_module("qftsynth.qft.bounds")
 
     # a template 0.05° wide: ⌈6 nodes across · 1° / 0.05°⌉ = 120; 0.01° wide: 600,
     # capped

@@ -259,8 +259,8 @@ def test_check_says_not_settled_within_the_window(tmp_path, capsys):
 def test_step_line_mixed_and_unbounded():
     import numpy as np
 
+    from qftsynth.analysis.certificate import StepSummary
     from qftsynth.cli import _step_line
-    from qftsynth.verify import StepSummary
 
     t = np.linspace(0.0, 12.0, 5)
     st = StepSummary(t=t, overshoot_pct=np.array([1.0, 2.0]),
@@ -278,8 +278,8 @@ def test_step_line_mixed_and_unbounded():
 def test_synth_start_passes_the_design_to_the_synthesizer(tmp_path, monkeypatch, capsys):
     """``--start FILE`` hands the loaded design to SynthOptions.start (the run itself is
     stopped at once: what the synthesizer does with it is tested in its own module)."""
-    import qftsynth.synth as synth_module
-    from qftsynth.design import load_design
+    import qftsynth.synthesis.run as synth_module
+    from qftsynth.model.design import load_design
 
     if "start" not in synth_module.SynthOptions.__dataclass_fields__:
         pytest.skip("SynthOptions has no start field yet")

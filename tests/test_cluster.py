@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.loopshape import LoopShapeOptions, bound_fields, shape_loop
-from qftsynth.plant import CallablePlant, Parameter, sample_parameters
-from qftsynth.synth import _stability_poly, controller_signs
+from qftsynth.model.plant import CallablePlant, Parameter, sample_parameters
+from qftsynth.synthesis.driver import _stability_poly, controller_signs
+from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
 
 distributed = pytest.importorskip("distributed")
 
@@ -145,7 +145,7 @@ def test_bounds_over_frequencies_on_the_cluster_equal_the_serial_ones(client):
 
 
 def _toolbox1_search():
-    """shape_loop as qftsynth.synth calls it, on toolbox_1 at its four design
+    """shape_loop as qftsynth.synthesis.driver calls it, on toolbox_1 at its four design
     frequencies with a coarse phase grid (each start takes a fraction of a second)."""
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     n_phase = 72

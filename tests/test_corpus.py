@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.plant import sample_parameters
+from qftsynth.model.plant import sample_parameters
 
 CORPUS = Path(__file__).resolve().parents[1] / "benchmarks" / "corpus"
 FILES = sorted(CORPUS.glob("*.toml"))

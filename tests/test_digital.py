@@ -1,7 +1,7 @@
 """Sampled-data problems (CONTRACT §5): spec, check and design.json.
 
 References: the sampled loop evaluated directly in z (ZOH equivalents from
-qftsynth.sampled, themselves tested against python-control; G(z) by numpy
+qftsynth.model.sampled, themselves tested against python-control; G(z) by numpy
 products over its roots) at z = e^{jωT} on the report's own grid; closed-loop
 poles by numpy.roots of the z-domain characteristic polynomial; python-control's
 sample_system for the ``discretize`` methods.
@@ -19,7 +19,7 @@ import pytest
 
 import qftsynth as qs
 from qftsynth.cli import main
-from qftsynth.design import Design, load_design
+from qftsynth.model.design import Design, load_design
 
 SPEC = """
 name = "digital-dc-motor"
@@ -203,8 +203,8 @@ def test_synth_writes_a_certified_z_design_that_check_agrees_with(tmp_path, monk
 def test_discretize_methods_equal_python_control(method):
     """spec.discretize against python-control's sample_system, on the toolbox_2
     manual controller (coefficients over eight decades)."""
-    from qftsynth.spec import discretize
-    from qftsynth.tf import ZPK
+    from qftsynth.io.spec import discretize
+    from qftsynth.lti.tf import ZPK
 
     g = ZPK.from_coeffs([3.0787e6, 3.5365e8, 3.8529e8], [1, 1528.8, 1.0636e6, 4.281e7])
     ref = control.sample_system(g.to_control(), 1e-3, method=method)
@@ -271,8 +271,8 @@ def test_state_space_poles_against_high_precision_roots():
     G(z), and its roots by mpmath at 60 digits."""
     import mpmath as mp
 
-    from qftsynth.digital import z_poles_max_ss
-    from qftsynth.problem import DigitalLoop
+    from qftsynth.analysis.digital import z_poles_max_ss
+    from qftsynth.model.problem import DigitalLoop
 
     mp.mp.dps = 60
     t = 2e-5

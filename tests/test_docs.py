@@ -21,8 +21,8 @@ matplotlib.use("Agg")
 import pytest  # noqa: E402
 
 import qftsynth as qs  # noqa: E402
-from qftsynth import spec as spec_module  # noqa: E402
-from qftsynth.problem import SPEC_TYPES  # noqa: E402
+from qftsynth.io import spec as spec_module  # noqa: E402
+from qftsynth.model.problem import SPEC_TYPES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"

@@ -1,4 +1,4 @@
-"""The MATLAB script of a design (qftsynth.export): its numbers read back are the
+"""The MATLAB script of a design (qftsynth.io.export): its numbers read back are the
 design's roots and gains, bit for bit; sampled designs carry their period; the
 command line writes it beside design.json.
 
@@ -20,8 +20,8 @@ import pytest
 
 import qftsynth as qs
 from qftsynth.cli import main
-from qftsynth.design import hand_design
-from qftsynth.tf import ZPK
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.design import hand_design
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

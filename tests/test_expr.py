@@ -1,4 +1,4 @@
-"""The spec-file expression language (CONTRACT §1, qftsynth.expr).
+"""The spec-file expression language (CONTRACT §1, qftsynth.model.expr).
 
 Expressions allow numbers, names, ``+ - * / **``, parentheses and
 ``sqrt exp log sin cos tan abs`` — nothing else. References are plain Python
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from qftsynth import SpecError
-from qftsynth.expr import FUNCTIONS, parse_expression
+from qftsynth.model.expr import FUNCTIONS, parse_expression
 
 NAMES = ("k", "a", "Kb", "Kt", "Ra", "b2")
 ENV = {"k": 2.5, "a": -1.25, "Kb": 52.5e-3, "Kt": 52.5e-3, "Ra": 2.07, "b2": 6.2e-6}

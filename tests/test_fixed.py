@@ -1,8 +1,8 @@
-"""Fixed controller elements (qftsynth.fixed): G = G_fixed·G_shaped.
+"""Fixed controller elements (qftsynth.synthesis.fixed): G = G_fixed·G_shaped.
 
 - The absorbed problem means the same: for a given G_shaped, every spec's
   constrained magnitude over its bound (closed-loop magnitudes evaluated
-  directly, qftsynth.closedloop) and every closed-loop pole are those of the
+  directly, qftsynth.analysis.closedloop) and every closed-loop pole are those of the
   original problem under G_fixed·G_shaped (brute force at a few frequencies and
   plants, every spec kind), and the sampled check agrees spec by spec.
 - The plant in series (FixedSeriesPlant) is the same transfer function by each
@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 from dataclasses import replace
@@ -23,22 +22,22 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.closedloop import (
+from qftsynth.analysis.closedloop import (
     closed_loop_magnitudes,
     closed_loop_poles,
     spec_keys,
     spec_ratio,
     with_general,
 )
-from qftsynth.fixed import (
+from qftsynth.lti.tf import ZPK
+from qftsynth.synthesis.fixed import (
     FixedSeriesPlant,
     absorb_fixed,
+    absorb_for_synthesis,
     compose_fixed,
     divide_fixed,
-    synthesize_with_fixed,
     zpk_product,
 )
-from qftsynth.tf import ZPK
 
 # a notch at 20 rad/s (zeros damped 0.05, poles 0.7) and an actuator lag at 100 rad/s
 NOTCH = ZPK.from_coeffs([1, 2, 400], [1, 28, 400])
@@ -352,8 +351,8 @@ def test_structure_fixed_is_checked():
 def synthesized():
     problem = qs.loads_spec(SPEC)
     lines: list[str] = []
-    result = synthesize_with_fixed(problem, qs.SynthOptions(n_jobs=1, seed=1, time_limit=200),
-                                   lines.append)
+    result = qs.run_synthesis(problem, options=qs.SynthOptions(n_jobs=1, seed=1, time_limit=200),
+                              progress=lines.append)
     return problem, result, lines
 
 
@@ -376,40 +375,22 @@ def test_synthesized_design_holds_the_notch_exactly_and_is_certified(synthesized
     assert result.design.extra["controller_shaped"]["gain"] == pytest.approx(shaped.gain)
 
 
-def test_start_holding_the_fixed_roots_is_divided(monkeypatch):
-    """A start design (an earlier G with the notch) reaches the synthesizer as its
-    shaped part."""
-    import qftsynth.synth as synth_module
-
+def test_start_holding_the_fixed_roots_is_divided():
+    """A start design (an earlier G with the notch) reaches the synthesis of the shaped
+    part divided by the fixed elements."""
     problem = qs.loads_spec(SPEC)
-    if "start" not in synth_module.SynthOptions.__dataclass_fields__:
-        pytest.skip("SynthOptions has no start field yet")
     earlier = qs.Design(zpk_product(ZPK(3000.0, [-8.0], [-40.0, -40.0]), NOTCH), None,
                         problem="notched", name="earlier")
-    seen = {}
-
-    def fake(p, *, options=None, progress=None):
-        seen["start"] = options.start
-        seen["problem"] = p
-        design = qs.Design(ZPK(3000.0, [-8.0], [-40.0, -40.0]), None, problem=p.name)
-        report = qs.verify(p, design, box_search=False, time_domain=False)
-        return synth_module.Synthesis(design=design, report=report, structure=p.controller)
-
-    monkeypatch.setattr(synth_module, "run_synthesis", fake)
-    result = synthesize_with_fixed(problem, qs.SynthOptions(n_jobs=1, start=earlier))
-    start = seen["start"]
+    said: list[str] = []
+    shaped, opts = absorb_for_synthesis(problem, qs.SynthOptions(n_jobs=1, start=earlier),
+                                        said.append)
+    start = opts.start
     assert start.name == "earlier" and start.controller_zpk.zeros.size == 1
     assert start.controller_zpk.gain == pytest.approx(3000.0)
-    assert seen["problem"].controller.fixed is None
-    assert result.design.controller_zpk.zeros.size == 3
+    assert shaped.controller.fixed is None
+    assert any("fixed controller elements" in x for x in said)
 
 
-def _hooked() -> bool:
-    return "synthesize_with_fixed" in inspect.getsource(qs.run_synthesis)
-
-
-@pytest.mark.skipif(not _hooked(), reason="run_synthesis does not yet call "
-                    "synthesize_with_fixed for a problem with fixed elements")
 def test_cli_synth_keeps_the_fixed_part(tmp_path, capsys):
     from qftsynth.cli import main
 

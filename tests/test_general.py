@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.design import hand_design
-from qftsynth.general import FamilyTF
-from qftsynth.margins import loop_margins, m_circle_equivalent, margin_disc
-from qftsynth.plant import ExpressionPlant, Parameter
+from qftsynth.model.design import hand_design
+from qftsynth.model.general import FamilyTF
+from qftsynth.model.margins import loop_margins, m_circle_equivalent, margin_disc
+from qftsynth.model.plant import ExpressionPlant, Parameter
 
 BASE = """
 name = "general-test"

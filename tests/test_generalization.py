@@ -54,7 +54,7 @@ def test_failures_below_the_design_range_are_named_by_spread_not_by_f_equal_one(
     itself (F = 1 in G's check) is left out: G alone does not answer for it."""
     import numpy as np
 
-    from qftsynth.synth import _failures_below
+    from qftsynth.synthesis.driver import _failures_below
 
     plant = qs.ExpressionPlant(["k"], ["1", "1"], [qs.Parameter("k", 1.0, 2.0)])
     prob = qs.Problem(name="spread", plant=plant,
@@ -73,7 +73,7 @@ def test_a_prefilter_that_misses_a_band_g_leaves_room_for_is_named():
     """P = k/(s + 1), k in [1, 2], G = 1000/s: |T| is within 0.01 dB of 1 over the
     band for every plant (the spread holds), so F = 1 meets the band [0.99, 1.05]
     and F = 0.5 cannot (|F·T| ≈ 0.5): the diagnosis names the prefilter, not G."""
-    from qftsynth.synth import _prefilter_misfit
+    from qftsynth.synthesis.driver import _prefilter_misfit
 
     plant = qs.ExpressionPlant(["k"], ["1", "1"], [qs.Parameter("k", 1.0, 2.0)])
     prob = qs.Problem(name="misfit", plant=plant,

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.globalstage import (
+from qftsynth.synthesis.driver import _stability_poly
+from qftsynth.synthesis.globalstage import (
     GlobalOptions,
     global_stage,
     least_relaxation,
@@ -17,8 +18,7 @@ from qftsynth.globalstage import (
     stable_gain_intervals,
     stable_gain_pieces,
 )
-from qftsynth.loopshape import Parametrization
-from qftsynth.synth import _stability_poly
+from qftsynth.synthesis.loopshape import Parametrization
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -173,7 +173,7 @@ def test_nominal_check_rejects_peaks_between_design_frequencies():
     nominal |T| far over 1.2 between them. With the nominal check every finite
     cost is a gain whose nominal |T|, evaluated directly (ZPK.freqresp, numpy)
     on the check grid, holds both specs; and the check only removes sets."""
-    from qftsynth.synth import nominal_check
+    from qftsynth.synthesis.driver import nominal_check
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "toolbox_ex4_classical.toml")
     omega = problem.design_omega
@@ -204,7 +204,7 @@ def test_refine_seeds_descends_from_given_root_sets_and_meets_the_bounds():
     """refine_seeds from the global stage's seeds themselves: each result costs no
     more than its start's exact lowest gain (lowest_gain, the same cost), and meets
     every bound by the margin at every design frequency (Bounds.margin_db)."""
-    from qftsynth.globalstage import refine_seeds
+    from qftsynth.synthesis.globalstage import refine_seeds
 
     problem = qs.load_spec(ROOT / "examples" / "toolbox_1.toml")
     omega = problem.design_omega
@@ -264,7 +264,7 @@ def test_stable_gain_pieces_agree_with_the_single_row_function():
 def test_batched_cost_of_unstable_picks_equals_the_row_by_row_path(example):
     """_costs_unstable_pick (every row at once) against _cost_slow (one row at a
     time through stable_gain_intervals) on random root sets, both signs."""
-    from qftsynth.globalstage import _Problem
+    from qftsynth.synthesis.globalstage import _Problem
 
     problem = qs.load_spec(ROOT / "examples" / f"{example}.toml")
     omega = problem.design_omega
@@ -368,7 +368,7 @@ def test_violations_of_unstabilizable_sets_against_a_scan():
     problem): the gain it returns stabilizes the nominal loop, the depth is
     Bounds.margin_db's there, and it is no deeper than the scan's least (up to
     the scan's step); no stabilizing gain <-> inf."""
-    from qftsynth.globalstage import _Problem
+    from qftsynth.synthesis.globalstage import _Problem
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
     omega = problem.design_omega
@@ -398,7 +398,8 @@ def test_a_screen_without_feasible_sets_hands_on_its_nearest_stabilizable_ones()
     nearest stabilizable sets, least depth first, each at a stabilizing gain, and
     none when the nearest is deeper than near_max_db; where it finds seeds (toolbox
     example 1) it returns none of those."""
-    from qftsynth.synth import SynthOptions, _prepare, _roll_off
+    from qftsynth.synthesis.driver import _prepare, _roll_off
+    from qftsynth.synthesis.options import SynthOptions
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
     prep = _prepare(problem, SynthOptions(n_jobs=1), {}, lambda s: None)

@@ -17,7 +17,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import qftsynth as qs
-from qftsynth.loopshape import (
+from qftsynth.synthesis.driver import _stability_poly
+from qftsynth.synthesis.loopshape import (
     DCParametrization,
     Parametrization,
     _periodic_bspline,
@@ -27,8 +28,9 @@ from qftsynth.loopshape import (
     parameters_of,
     polish_on_samples,
 )
-from qftsynth.prefilter import fit_prefilter
-from qftsynth.synth import SynthOptions, _stability_poly, run_synthesis
+from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prefilter import fit_prefilter
+from qftsynth.synthesis.run import run_synthesis
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -197,8 +199,8 @@ def test_max_order_grows_the_structure_until_certified():
 
 
 def test_report_notes_roots_at_the_search_range_limits():
-    from qftsynth.report import root_range_notes
-    from qftsynth.tf import ZPK
+    from qftsynth.io.report import root_range_notes
+    from qftsynth.lti.tf import ZPK
 
     p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_2.toml")
     top = p.design_omega.max() * 100.0
@@ -260,7 +262,7 @@ def test_dc_gain_box_is_the_tracking_band_at_dc():
     T(0) = 1 and tracking at DC pins F(0) inside [lower(0), upper(0)].
     Reference by hand from the spec: lower(0) = 1.429e7/(300·219.3²),
     upper(0) = 32.39·1500/48100."""
-    from qftsynth.synth import _dc_gain_box
+    from qftsynth.synthesis.driver import _dc_gain_box
 
     p = qs.load_spec(qs.__path__[0] + "/../examples/fip_paper.toml")
     values = p.plant.nominal_values()[None, :]
@@ -280,8 +282,8 @@ def test_default_prefilter_grows_until_it_fits_and_a_given_one_does_not():
     where two poles can only fall. That F (1 zero, 2 poles) lies inside with
     20·log10(1.02) = 0.172 dB of clearance, so the best fit of that structure
     has at least as much."""
-    from qftsynth.prefilter import fit_prefilter_grown
-    from qftsynth.problem import PrefilterStructure
+    from qftsynth.model.problem import PrefilterStructure
+    from qftsynth.synthesis.prefilter import fit_prefilter_grown
 
     shape = qs.ZPK(100.0, [-2.0], [-10.0, -20.0])  # DC gain 100·2/200 = 1
     upper = qs.ZPK(1.02 * 100.0, [-2.0], [-10.0, -20.0])
@@ -306,7 +308,7 @@ def test_default_prefilter_grows_until_it_fits_and_a_given_one_does_not():
 
 
 def test_report_names_the_prefilter_structure_searched_and_found():
-    from qftsynth.report import _prefilter_structure_lines
+    from qftsynth.io.report import _prefilter_structure_lines
 
     plant = qs.ExpressionPlant(["1"], ["1", "1"], [])
     prob = qs.Problem(name="p", plant=plant, design_omega=[1.0],
@@ -348,7 +350,7 @@ def test_auto_sign_is_settled_only_when_the_other_sign_cannot_work(num, den, int
     """Oracle: closed-loop roots (numpy) of random left-half-plane G of the rejected
     sign: each has a root with positive real part, or (with a DC sensitivity spec)
     misses |S(0)| <= s_dc."""
-    from qftsynth.synth import controller_signs
+    from qftsynth.synthesis.driver import controller_signs
 
     structure = qs.ControllerStructure(integrators=integrators, real_zeros=1, real_poles=1,
                                        complex_poles=1)
@@ -413,7 +415,7 @@ def test_polish_by_constraint_generation_matches_the_program_on_every_point(monk
     the generated one no higher (here it lands in a lower basin, 105.8 dB
     against 109.1 dB); from the oracle's optimum the generated program stays
     there, with a working set that is a small part of the points."""
-    import qftsynth.loopshape as ls
+    import qftsynth.synthesis.loopshape as ls
 
     p, _, x0, tpl, stab, lbx, ubx = _toolbox1_polish_from_the_manual_design()
     generated = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
@@ -441,7 +443,7 @@ def test_refinement_samples_a_failing_peak_next_to_a_sample_but_not_on_one():
     excess curves are written by hand."""
     from types import SimpleNamespace
 
-    from qftsynth.synth import _new_frequencies
+    from qftsynth.synthesis.driver import _new_frequencies
 
     p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
     omega = np.array([99.0, 99.8, 100.0, 100.1, 101.0, 500.0, 600.0, 700.0])
@@ -467,7 +469,7 @@ def test_convex_numerator_fits_a_band_around_a_known_prefilter(zeros, poles, gai
     ~0.45 dB of room (its room is a ratio: t = 1 - 10^-0.05 = 0.109 at least,
     i.e. ≥ 10·log10(1.109) = 0.45 dB from the lower edge), checked on a grid 20×
     denser than the fit's, with every zero in the left half-plane."""
-    from qftsynth.prefilter import convex_numerator
+    from qftsynth.synthesis.prefilter import convex_numerator
 
     f_true = qs.ZPK(gain, np.array(zeros, complex), np.array(poles, complex))
     w_fit = np.logspace(-2, 3, 60)
@@ -486,7 +488,7 @@ def test_convex_numerator_reports_a_band_it_cannot_meet():
     """A band whose lower edge rises as ω³ cannot be met by one zero over two fixed
     poles (|F| falls as 1/ω at high frequency): the room is negative, i.e. the
     numerator found leaves the band (reference: the asymptote)."""
-    from qftsynth.prefilter import convex_numerator
+    from qftsynth.synthesis.prefilter import convex_numerator
 
     w = np.logspace(-1, 2, 40)
     lo = 60 * np.log10(w)  # +60 dB/decade
@@ -505,7 +507,7 @@ def test_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off
     Without the fallback it would end with none ("no feasible start")."""
     import dataclasses
 
-    import qftsynth.synth as synth
+    import qftsynth.synthesis.driver as synth
 
     real = synth.shape_loop
     calls = []
@@ -573,7 +575,7 @@ def test_a_round_whose_nlp_loses_every_seed_goes_on_from_the_seeds(monkeypatch):
     round takes the global stage's seeds themselves (each meets the exact bounds
     with a stabilizing gain): the synthesis still returns a searched controller,
     the global stage's best, checked densely like any bound-round result."""
-    import qftsynth.synth as synth
+    import qftsynth.synthesis.driver as synth
 
     monkeypatch.setattr(synth, "shape_loop", lambda *a, **k: [])  # the NLP finds nothing
     p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
@@ -592,7 +594,7 @@ def test_a_round_whose_nlp_loses_every_seed_goes_on_from_the_seeds(monkeypatch):
 def test_vector_of_inverts_to_zpk(n_int, rz, rp, cz, cp, seed):
     """Parametrization.vector_of(structure, to_zpk(x)) gives x back (real roots of
     one kind sorted, ζ < 1), and None for a controller of another structure."""
-    from qftsynth.loopshape import Parametrization
+    from qftsynth.synthesis.loopshape import Parametrization
 
     assume(rz + 2 * cz <= n_int + rp + 2 * cp)  # proper
     structure = qs.ControllerStructure(integrators=n_int, real_zeros=rz, real_poles=rp,
@@ -620,7 +622,7 @@ def test_roll_off_with_both_signs_on_one_contour():
     the flywheel pendulum at T = 5 ms, benchmarks/fip_digital.py). Reference: the
     rule itself, written out — every phase node of a closed contour above the box
     ends with one interval, its lower end kept and open upwards."""
-    from qftsynth.synth import _roll_off
+    from qftsynth.synthesis.driver import _roll_off
 
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     top = problem.root_range[1]
@@ -694,7 +696,7 @@ def test_failures_below_the_design_frequencies_bound_that_whole_range():
     """_below_design: one failure below the lowest design frequency brings bounds on
     the whole range down to a fifth of a decade below it, at the design grid's
     spacing; none when every failure is above the lowest design frequency."""
-    from qftsynth.synth import _below_design
+    from qftsynth.synthesis.driver import _below_design
 
     have = np.array([0.01, 0.1, 1.0])
     got = _below_design(np.array([0.003, 0.5]), have, 8.0)
@@ -731,9 +733,9 @@ def test_a_start_far_above_the_reference_is_given_up_and_goes_on_when_none_is_fe
     optimum of the same search without a reference (the reference result)."""
     import dataclasses
 
-    import qftsynth.loopshape as ls
-    from qftsynth.loopshape import LoopShapeOptions, shape_loop
-    from qftsynth.synth import _prepare, _roll_off
+    import qftsynth.synthesis.loopshape as ls
+    from qftsynth.synthesis.driver import _prepare, _roll_off
+    from qftsynth.synthesis.loopshape import LoopShapeOptions, shape_loop
 
     prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=1))
     prep = _prepare(prob, SynthOptions(frequencies_per_decade=1, n_jobs=1), {},
@@ -782,8 +784,8 @@ def test_polish_screen_failure_is_real_and_a_pass_goes_on_to_the_dense_check():
     included."""
     import control
 
-    from qftsynth.synth import _failures, _polish_check, _screen_rows
-    from qftsynth.verify import verification_samples
+    from qftsynth.analysis.check import verification_samples
+    from qftsynth.synthesis.driver import _failures, _polish_check, _screen_rows
 
     p = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     h = p.hand_design("manual")
@@ -823,8 +825,8 @@ def test_the_nlp_from_the_global_seeds_stays_in_their_basins():
     more conservative than the exact bounds). With IPOPT's adaptive barrier uncapped,
     toolbox_2's three best seeds (97.30 dB) left for 155-195 dB and ended
     infeasible: the barrier pushed the loop far above its bounds, into more gain."""
-    from qftsynth.loopshape import LoopShapeOptions, shape_loop
-    from qftsynth.synth import _global, _prepare, _roll_off
+    from qftsynth.synthesis.driver import _global, _prepare, _roll_off
+    from qftsynth.synthesis.loopshape import LoopShapeOptions, shape_loop
 
     prob = qs.load_spec(EXAMPLES / "toolbox_2.toml")
     opts = SynthOptions(n_jobs=1)

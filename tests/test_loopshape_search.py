@@ -4,7 +4,7 @@ swaps) and the polish where IPOPT stops short of the samples' limits.
 
 References: the hop rule's own definition (LoopShapeOptions.hop_patience) checked
 on the candidates a real search returns; the polish's result checked by the dense
-verification and box search (qftsynth.verify).
+verification and box search (qftsynth.analysis.check).
 """
 
 from __future__ import annotations
@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-import qftsynth.loopshape as ls
-import qftsynth.synth as synth
-from qftsynth.loopshape import LoopShapeOptions, Parametrization, bound_fields, shape_loop
-from qftsynth.synth import SynthOptions, _prepare, _roll_off, _stability_poly
+import qftsynth.synthesis.driver as synth
+import qftsynth.synthesis.loopshape as ls
+from qftsynth.synthesis.driver import _prepare, _roll_off, _stability_poly
+from qftsynth.synthesis.loopshape import LoopShapeOptions, Parametrization, bound_fields, shape_loop
+from qftsynth.synthesis.options import SynthOptions
 
 
 def _first_order_problem(controller: qs.ControllerStructure) -> qs.Problem:
@@ -137,7 +138,7 @@ def test_a_polish_that_stops_short_unstable_starts_again_within_a_step(monkeypat
     30 moves) does not end the polish: it starts again from the round's start,
     confined to the step _LOCAL_STEP around it, and certifies (verify agrees)."""
     prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=1))
-    res = synth.run_synthesis(prob, options=SynthOptions(n_starts=2, seed=1, polish=False,
+    res = qs.run_synthesis(prob, options=SynthOptions(n_starts=2, seed=1, polish=False,
                                                          n_jobs=1, time_limit=None))
     assert res.certified, res.diagnosis
     structure = res.structure

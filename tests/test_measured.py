@@ -18,15 +18,15 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
+from qftsynth.analysis.check import verification_samples
+from qftsynth.analysis.closedloop import closed_loop_poles, nyquist_stability
+from qftsynth.analysis.worstcase import search_box
 from qftsynth.cli import main
-from qftsynth.closedloop import closed_loop_poles, nyquist_stability
 from qftsynth.errors import QFTError, SpecError
-from qftsynth.measured import FrequencyData, MeasuredPlant, read_frd_csv
-from qftsynth.nyquist import gain_pieces, measured_verdict, nyquist_verdict
-from qftsynth.templates import plant_samples
-from qftsynth.tf import ZPK
-from qftsynth.verify import verification_samples
-from qftsynth.worstcase import search_box
+from qftsynth.lti.nyquist import gain_pieces, measured_verdict, nyquist_verdict
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.measured import FrequencyData, MeasuredPlant, read_frd_csv
+from qftsynth.qft.templates import plant_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
-from qftsynth.neldermead import nelder_mead_batch
+from qftsynth.synthesis.neldermead import nelder_mead_batch
 
 
 def _rosenbrock(x: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import qftsynth
-from qftsynth.lti import batched_roots
+from qftsynth.lti.poly import batched_roots
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -1,4 +1,4 @@
-"""Plant families and parameter sampling (qftsynth.plant).
+"""Plant families and parameter sampling (qftsynth.model.plant).
 
 Reference values are closed forms (box corners, tensor grids, P(jω) written
 out by hand) or python-control's own evaluation of ``control.tf``/``control.ss``.
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.plant import CallablePlant, ExpressionPlant, Parameter, sample_parameters
+from qftsynth.model.plant import CallablePlant, ExpressionPlant, Parameter, sample_parameters
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -330,7 +330,7 @@ def test_fast_state_space_path_equals_control_evaluation():
 
 
 def test_fast_state_space_path_blocks_frequencies(monkeypatch):
-    import qftsynth.plant as plant_module
+    import qftsynth.model.plant as plant_module
 
     params = [Parameter("seed", 0.0, 5.0)]
     w = np.logspace(-1, 1, 37)

@@ -1,4 +1,4 @@
-"""Figures (qftsynth.plots) and the figure-writing parts of qftsynth.report.
+"""Figures (qftsynth.io.plots) and the figure-writing parts of qftsynth.io.report.
 
 Small problems (3 points per parameter, a coarse phase grid, a few verified
 plants) keep this fast; what is checked is what a reader of the figures
@@ -20,8 +20,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import qftsynth as qs  # noqa: E402
-from qftsynth import plots  # noqa: E402
-from qftsynth.report import (  # noqa: E402
+from qftsynth.io import plots  # noqa: E402
+from qftsynth.io.report import (
     _template_text,
     design_frequency_lines,
     disturbance_responses,
@@ -309,7 +309,7 @@ def test_template_text_names_the_spec_sampling(toolbox_1):
 def test_search_lines_count_what_ran():
     from types import SimpleNamespace
 
-    from qftsynth.report import _search_lines
+    from qftsynth.io.report import _search_lines
 
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     extra = {"global_stage": [{"screened": 4096, "feasible": 46, "best_db": 110.29,
@@ -340,8 +340,8 @@ def step_targets(tmp_path_factory):
     spec = tmp_path_factory.mktemp("steps") / "toolbox_2_step.toml"
     spec.write_text(text)
     problem = qs.load_spec(spec)
-    from qftsynth.design import hand_design
-    from qftsynth.plant import sample_parameters
+    from qftsynth.model.design import hand_design
+    from qftsynth.model.plant import sample_parameters
 
     design = hand_design(problem, "manual")
     values = sample_parameters(problem.plant.parameters, "grid", 4)

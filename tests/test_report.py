@@ -1,4 +1,4 @@
-"""report.md as a reader sees it (qftsynth.report).
+"""report.md as a reader sees it (qftsynth.io.report).
 
 Its tables must render: a small parser of GitHub-flavoured markdown tables reads
 every table of the report.md that ``qftsynth check`` writes and of the synthesis
@@ -20,14 +20,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import qftsynth as qs  # noqa: E402
-from qftsynth.design import hand_design  # noqa: E402
-from qftsynth.plant import sample_parameters  # noqa: E402
-from qftsynth.report import (  # noqa: E402
-    markdown_table,
-    write_check_report,
-    write_synthesis_report,
-)
-from qftsynth.synth import Synthesis  # noqa: E402
+from qftsynth.io.report import markdown_table, write_check_report, write_synthesis_report
+from qftsynth.model.design import hand_design  # noqa: E402
+from qftsynth.model.plant import sample_parameters  # noqa: E402
+from qftsynth.synthesis.options import Synthesis  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -132,8 +128,8 @@ def quick(monkeypatch):
     hand designs of the synthesis report's comparison verified on a few plants."""
     import sys
 
-    report_module = sys.modules["qftsynth.report"]
-    verify_module = sys.modules["qftsynth.verify"]  # (qftsynth.verify is the function)
+    report_module = sys.modules["qftsynth.io.report"]
+    verify_module = sys.modules["qftsynth.analysis.verify"]
 
     def no_figures(out, *args, **kwargs):
         return [out / "nichols.png", out / "step_responses.png"]
@@ -236,7 +232,7 @@ def _section(md: str, title: str) -> str:
 def test_a_time_that_is_infinite_names_its_window(step_case):
     from dataclasses import replace
 
-    from qftsynth.report import markdown_report
+    from qftsynth.io.report import markdown_report
 
     problem, design, report = step_case
     st = report.step
@@ -258,7 +254,7 @@ def test_effort_note_only_where_its_premise_holds(step_case, tmp_path):
     for one without it the report says what is true: |u| is still changing."""
     from dataclasses import replace
 
-    from qftsynth.report import markdown_report
+    from qftsynth.io.report import markdown_report
 
     problem, design, report = step_case  # P = k·a/(s(s + a)): no zero at s = 0
     st = report.step
@@ -324,7 +320,7 @@ def test_derived_band_shown_for_information(step_case):
     the verdict's failures."""
     from dataclasses import replace
 
-    from qftsynth.report import markdown_report
+    from qftsynth.io.report import markdown_report
 
     problem, design, report = step_case
     band = next(c for c in report.checks if c.kind == "tracking")
@@ -341,7 +337,7 @@ def test_derived_band_shown_for_information(step_case):
 def test_box_conclusion_counts_what_the_certificate_counts(step_case):
     """The box section's conclusion: the derived band (for information) neither
     makes a failure nor hides one; a sentence says it is exceeded."""
-    from qftsynth.report import box_section
+    from qftsynth.io.report import box_section
 
     problem, design, _ = step_case
     values = sample_parameters(problem.plant.parameters, "grid", 3)

@@ -1,4 +1,4 @@
-"""Exact ZOH equivalents (qftsynth.sampled) against independent references.
+"""Exact ZOH equivalents (qftsynth.model.sampled) against independent references.
 
 References:
 - python-control's ``sample_system(sys, T, method="zoh")`` (delay-free plants);
@@ -16,7 +16,7 @@ import pytest
 import scipy.linalg
 from scipy.signal import lfilter
 
-from qftsynth.sampled import poly_rows, zoh_rows
+from qftsynth.model.sampled import poly_rows, zoh_rows
 
 T = 0.01
 NUM = np.array([[0.0, 0.0, 2.0, 3.0], [0.0, 0.0, 0.0, 5.0], [1.0, 0.5, 2.0, 1.0],
@@ -103,9 +103,9 @@ def test_sampled_plant_family_against_python_control():
     """SampledPlant of an expression family with an anti-aliasing filter and one
     period of computation delay: P_d(e^{jωT})·e^{−jωT} against python-control's
     sample_system of P·A for every sample."""
-    from qftsynth.plant import ExpressionPlant, Parameter, sample_parameters
-    from qftsynth.sampled import SampledPlant
-    from qftsynth.tf import ZPK
+    from qftsynth.lti.tf import ZPK
+    from qftsynth.model.plant import ExpressionPlant, Parameter, sample_parameters
+    from qftsynth.model.sampled import SampledPlant
 
     fam = ExpressionPlant(["k"], ["1", "a", "0"], [Parameter("k", 1.0, 10.0),
                                                    Parameter("a", 1.0, 10.0)])

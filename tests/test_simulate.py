@@ -1,4 +1,4 @@
-"""The sampled-data loop in time (qftsynth.simulate) and the sampled family's step
+"""The sampled-data loop in time (qftsynth.analysis.simulate) and the sampled family's step
 responses in verify.
 
 References: python-control's discrete-time simulation (sample_system with
@@ -19,19 +19,19 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import qftsynth as qs
-from qftsynth.design import Design
-from qftsynth.digital import closed_loop_dc
-from qftsynth.simulate import (
+from qftsynth.analysis.digital import closed_loop_dc
+from qftsynth.analysis.simulate import (
     NonlinearPlant,
-    _lift,
-    _linear_rows,
     _run_lifted,
     _run_substeps,
-    discrete_ss,
     hybrid_steps,
+    lift,
+    linear_rows,
     simulate,
 )
-from qftsynth.tf import ZPK
+from qftsynth.lti.ss import discrete_ss
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.design import Design
 
 SPEC = """
 name = "sim-motor"
@@ -148,13 +148,13 @@ def test_lifted_equals_substeps_with_delay_and_filter(tmp_path):
     num, den = problem.plant.polynomials(values)
     for sub in (1, 5):
         h = t / sub
-        rows = _linear_rows(num, den, problem.plant.delays(values), h,
+        rows = linear_rows(num, den, problem.plant.delays(values), h,
                             problem.digital.anti_aliasing)
         g_ss = discrete_ss(design.controller_zpk)
         rf = np.linspace(0.2, 1.0, 150)
         for sat, q in ((None, None), ((-0.6, 0.8), 0.003)):
             ref = _run_substeps(rows, g_ss, rf, sub, h, 0, sat, q, 0.1)
-            got = _run_lifted(_lift(rows, sub), g_ss, rf, 0, sat, q, 0.1, keep=3)
+            got = _run_lifted(lift(rows, sub), g_ss, rf, 0, sat, q, 0.1, keep=3)
             for name, r in zip(("y", "u", "y_k", "m_k", "u_k", "v_k"), ref, strict=True):
                 assert np.allclose(got[name], r, rtol=1e-10, atol=1e-12), (name, sub, sat)
 

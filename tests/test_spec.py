@@ -1,4 +1,4 @@
-"""Spec files → Problem (CONTRACT §1, qftsynth.spec).
+"""Spec files → Problem (CONTRACT §1, qftsynth.io.spec).
 
 Positive tests on the examples (reference values computed here by hand from
 the sources the examples cite), the three transfer-function forms, the
@@ -26,8 +26,8 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import qftsynth as qs
-from qftsynth.expr import parse_expression
-from qftsynth.spec import parse_tf
+from qftsynth.io.spec import parse_tf
+from qftsynth.model.expr import parse_expression
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 EXAMPLE_FILES = sorted(EXAMPLES.glob("*.toml"))
@@ -299,7 +299,7 @@ def test_bad_transfer_functions(value, fragment):
 
 
 # ---------------------------------------------------------------------------
-# Defaults (CONTRACT §1 rules, documented in qftsynth.problem)
+# Defaults (CONTRACT §1 rules, documented in qftsynth.model.problem)
 # ---------------------------------------------------------------------------
 def _without(text: str, *snippets: str) -> str:
     for snippet in snippets:
@@ -1056,7 +1056,7 @@ def test_fixed_with_a_data_plant(tmp_path):
     spec.write_text(text)
     (tmp_path / "toolbox_2_rig.csv").symlink_to(EXAMPLES / "toolbox_2_rig.csv")
     problem = qs.load_spec(spec)
-    from qftsynth.fixed import absorb_fixed
+    from qftsynth.synthesis.fixed import absorb_fixed
 
     shaped = absorb_fixed(problem)
     assert shaped.plant.unstable_poles == problem.plant.unstable_poles + 1

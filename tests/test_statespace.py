@@ -1,4 +1,4 @@
-"""State-space plant families (qftsynth.statespace, CONTRACT §7).
+"""State-space plant families (qftsynth.model.statespace, CONTRACT §7).
 
 References, each independent of the code under test: python-control's own
 evaluation of ``control.ss(A, B, C, D)`` at s = jω and its ``feedback`` /
@@ -18,12 +18,12 @@ import pytest
 import scipy.signal
 
 import qftsynth as qs
-from qftsynth.closedloop import closed_loop_poles
-from qftsynth.design import hand_design
-from qftsynth.lti import step_batch_ss
-from qftsynth.plant import Parameter, sample_parameters
-from qftsynth.statespace import StateSpacePlant, ss_response, transfer_polynomials
-from qftsynth.tf import ZPK
+from qftsynth.analysis.closedloop import closed_loop_poles
+from qftsynth.lti.steps import step_batch_ss
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.design import hand_design
+from qftsynth.model.plant import Parameter, sample_parameters
+from qftsynth.model.statespace import StateSpacePlant, ss_response, transfer_polynomials
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 BEAM = EXAMPLES / "beam_modal.toml"

@@ -1,4 +1,4 @@
-"""The prefilter shaped against step targets (qftsynth.stepshape) and the step targets
+"""The prefilter shaped against step targets (qftsynth.synthesis.stepshape) and the step targets
 as the spec (CONTRACT §6): the derived band reported for information only, the
 targets checked on every plant and over the parameter box.
 
@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.problem import Problem, Spec
-from qftsynth.stepshape import StepCurves, filtered_responses, shape_step_prefilter
-from qftsynth.steptargets import StepTargets, derive_tracking_models
-from qftsynth.tf import ZPK
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.problem import Problem, Spec
+from qftsynth.model.steptargets import StepTargets, derive_tracking_models
+from qftsynth.synthesis.stepshape import StepCurves, filtered_responses, shape_step_prefilter
 
 
 def _pairs(zetas, omegas):

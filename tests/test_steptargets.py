@@ -1,7 +1,7 @@
 """Tracking bounds from step targets (CONTRACT §6), and the step-target check rows.
 
 Independent references: scipy.signal's continuous step response (its own
-matrix-exponential solver, not qftsynth.lti) for the models' overshoot,
+matrix-exponential solver, not qftsynth.lti.poly) for the models' overshoot,
 settling and rise time; python-control's step_response of F·PG/(1+PG) for
 the family's rows; the flywheel-pendulum paper's printed α and β (§III).
 """
@@ -16,15 +16,15 @@ import pytest
 import scipy.signal
 
 import qftsynth as qs
-from qftsynth.lti import step_batch
-from qftsynth.steptargets import (
+from qftsynth.lti.steps import step_batch
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.steptargets import (
     MODEL_ROOM,
     StepTargets,
     derive_tracking_models,
     step_metrics,
     target_excess,
 )
-from qftsynth.tf import ZPK
 
 
 def _scipy_metrics(model: ZPK, band: float, t_end: float, n: int = 40_001):
@@ -207,7 +207,7 @@ def test_without_time_domain_the_targets_are_not_claimed():
 def test_narrowed_band_stays_inside_the_derived_band():
     """The refinement's band (synth._StepNarrowed) is nested in the spec's, keeps the
     share asked for at low frequency and fades back to the full band above ω_n."""
-    from qftsynth.synth import _StepNarrowed
+    from qftsynth.synthesis.driver import _StepNarrowed
 
     spec = qs.Spec.tracking_step(0.2, 0.04, band=(0.0, 1000.0))
     models = derive_tracking_models(spec.step)

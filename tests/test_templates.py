@@ -1,4 +1,4 @@
-"""Plant templates (qftsynth.templates): sampling, nominal, parallel evaluation, errors.
+"""Plant templates (qftsynth.qft.templates): sampling, nominal, parallel evaluation, errors.
 
 Reference values are closed forms or python-control's evaluation of the same
 plant; the parallel results are compared with the serial ones bit for bit.
@@ -16,8 +16,8 @@ import pytest
 from joblib._parallel_backends import ThreadingBackend
 
 import qftsynth as qs
-import qftsynth.plant as plant_module
-from qftsynth.plant import CallablePlant, ExpressionPlant, Parameter
+import qftsynth.model.plant as plant_module
+from qftsynth.model.plant import CallablePlant, ExpressionPlant, Parameter
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.lti import batched_roots, step_batch
-from qftsynth.verify import verification_samples
+from qftsynth.analysis.check import verification_samples
+from qftsynth.lti.poly import batched_roots
+from qftsynth.lti.steps import step_batch
 
 EXAMPLES = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples"
 
@@ -246,7 +247,7 @@ def test_step_responses_added_later_equal_the_full_check():
     summary that verify(time_domain=True) computes for the same design."""
     import dataclasses
 
-    from qftsynth.verify import with_step_responses
+    from qftsynth.analysis.check import with_step_responses
 
     problem = qs.load_spec(EXAMPLES / "toolbox_2.toml")
     design = _hand(problem, problem.hand_designs[0].name)
@@ -291,7 +292,7 @@ def test_a_prefilter_added_to_g_s_report_equals_the_full_check():
     """with_prefilter: G's check with F = 1 (its box search included) and then F is
     the report verify computes for G with F, field by field and bit for bit; an F
     that would move the check grid's low end is left to verify."""
-    from qftsynth.verify import with_prefilter
+    from qftsynth.analysis.check import with_prefilter
 
     problem = qs.load_spec(EXAMPLES / "toolbox_2.toml")
     design = _hand(problem, "manual")
@@ -321,7 +322,7 @@ def test_resonance_frequencies_equal_a_plain_loop_over_the_plants():
     """The lightly damped closed-loop poles above the grid, one array operation
     over every plant's poles, against the obvious loop (plant by plant, pole by
     pole) on random pole sets with stable, unstable, real and complex poles."""
-    from qftsynth.verify import _resonance_frequencies
+    from qftsynth.analysis.check import _resonance_frequencies
 
     def plain(poles, omega_max, zeta_max=0.7, limit=200):
         found = set()

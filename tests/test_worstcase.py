@@ -1,4 +1,4 @@
-"""The worst case over the parameter box (qftsynth.worstcase) against brute force.
+"""The worst case over the parameter box (qftsynth.analysis.worstcase) against brute force.
 
 Constructed cases where the verification samples are coarse on purpose
 (``VerificationSampling(points=4, random=0)``: 4 values per parameter), so
@@ -30,8 +30,8 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.report import markdown_report
-from qftsynth.worstcase import BoxSearchOptions, search_box
+from qftsynth.analysis.worstcase import BoxSearchOptions, search_box
+from qftsynth.io.report import markdown_report
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 W0 = math.sqrt(2.0) * 1.5          # notch of the bound, where ωn = 1.5 resonates
@@ -276,7 +276,7 @@ def test_report_says_where_the_box_exceeds(notch_report):
 def test_interval_enclosures_hold_at_every_sample():
     """Interval extensions (the FIP plant: five parameters and five let names) enclose
     the exact values at random points of random sub-boxes and frequency intervals."""
-    from qftsynth.interval import (
+    from qftsynth.analysis.interval import (
         Interval,
         plant_coefficient_intervals,
         polyval_box,
@@ -362,8 +362,8 @@ def test_rigorous_mode_proves_or_refutes_the_notch(scale, proof):
 
 def test_kharitonov_interval_polynomials():
     """s³ + a s² + b s + c is Hurwitz iff a, b, c > 0 and a·b > c (Routh)."""
-    from qftsynth.interval import Interval
-    from qftsynth.rigorous import kharitonov_stable
+    from qftsynth.analysis.interval import Interval
+    from qftsynth.analysis.rigorous import kharitonov_stable
 
     def cubic(c_hi):
         one = Interval.point(np.ones(2))

@@ -1,7 +1,7 @@
-"""The w-plane equivalence (qftsynth.wplane) against direct z-domain evaluation.
+"""The w-plane equivalence (qftsynth.model.wplane) against direct z-domain evaluation.
 
 References: the z-domain values themselves (G(z) at z = e^{jωT} by numpy
-products over the roots; P_d from qftsynth.sampled, itself tested against
+products over the roots; P_d from qftsynth.model.sampled, itself tested against
 python-control); stability by numpy.roots: |z| < 1 against Re w < 0.
 """
 
@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qftsynth.plant import ExpressionPlant, Parameter, sample_parameters
-from qftsynth.sampled import SampledPlant
-from qftsynth.tf import ZPK
-from qftsynth.wplane import (
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.plant import ExpressionPlant, Parameter, sample_parameters
+from qftsynth.model.sampled import SampledPlant
+from qftsynth.model.wplane import (
     WarpedWeight,
     WPlant,
     nu_of,

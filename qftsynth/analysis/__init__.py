@@ -1,0 +1,1 @@
+"""Closed loops, the certificate (dense check, box search), simulation."""

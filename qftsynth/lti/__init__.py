@@ -1,0 +1,1 @@
+"""Batched numerics of LTI systems: ZPK, polynomials, step responses, Nyquist."""

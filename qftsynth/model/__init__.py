@@ -1,0 +1,1 @@
+"""The problem: plant families, specs, step targets, the design."""

@@ -1,0 +1,1 @@
+"""QFT templates and bounds on the Nichols chart."""

@@ -1,0 +1,1 @@
+"""The synthesizer: global stage, loop-shaping NLP, polish, prefilter."""
