@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import qftsynth as qs  # noqa: E402
-from qftsynth.io import plots  # noqa: E402
+from qftsynth.io import plots, timeplots  # noqa: E402
 from qftsynth.io.report import (
     disturbance_responses,  # noqa: E402
     tracking_model_steps,
@@ -80,7 +80,7 @@ def toolbox_2() -> None:
     save(fig, "closed_loop_tracking.png")
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
-    plots.plot_steps(report, axes=axes, targets=tracking_model_steps(problem, report))
+    timeplots.plot_steps(report, axes=axes, targets=tracking_model_steps(problem, report))
     save(fig, "step_responses.png")
 
 
@@ -90,8 +90,8 @@ def toolbox_1() -> None:
     report = qs.verify(problem, design, box_search=False)
     responses = disturbance_responses(problem, design, report)
     fig, axes = plt.subplots(len(responses), 1, figsize=(9, 6), squeeze=False)
-    plots.plot_disturbance_steps(responses, axes=list(axes[:, 0]),
-                                 title="toolbox-1, manual design: a unit step disturbance")
+    timeplots.plot_disturbance_steps(responses, axes=list(axes[:, 0]),
+                                     title="toolbox-1, manual design: a unit step disturbance")
     save(fig, "disturbance_responses.png")
 
 
