@@ -21,7 +21,10 @@ from hypothesis import strategies as st
 from oracle import mask_intervals, spec_levels, sweep, sweep_template
 
 import qftsynth as qs
-from qftsynth.qft.bounds import quadratic_forbidden, spec_bound, template_boundary, union_intervals
+from qftsynth.qft import intervals, raysearch  # monkeypatched (block size, search tolerances)
+from qftsynth.qft.boundary import template_boundary
+from qftsynth.qft.bounds import spec_bound
+from qftsynth.qft.intervals import quadratic_forbidden, union_intervals
 
 # the package re-exports the function bounds(), which shadows the module attribute
 bmod = importlib.import_module("qftsynth.qft.bounds")
@@ -611,7 +614,7 @@ def test_tracking_spread_finds_pieces_narrower_than_the_scan(monkeypatch):
     at_2 = pieces[(pieces[:, 0] < 20 * math.log10(2.0)) & (pieces[:, 1] > 20 * math.log10(2.0))]
     assert at_2.shape[0] == 1 and at_2[0, 1] - at_2[0, 0] < 0.005
     for scan_db in (0.5, 3.0, 200.0):
-        monkeypatch.setattr(bmod, "_SEARCH_SCAN_DB", scan_db)
+        monkeypatch.setattr(raysearch, "_SEARCH_SCAN_DB", scan_db)
         _assert_same_pieces(_track(rel, delta, phase), ref[None], 1e-6)
 
 
@@ -621,7 +624,7 @@ def test_search_settles_undecided_cells_exactly(monkeypatch):
     hull vertices beyond D − 2|S|): the bounds are still the reference's, tracking
     and stability, on random 30-point templates."""
     rng = np.random.default_rng(11)
-    monkeypatch.setattr(bmod, "_SEARCH_TOL_DB", 30.0)
+    monkeypatch.setattr(raysearch, "_SEARCH_TOL_DB", 30.0)
     for _ in range(3):
         rel = 10 ** rng.uniform(-1.0, 1.0, 30) * np.exp(1j * rng.uniform(-1.2, 1.2, 30))
         for spec in (qs.Spec.tracking(1.5, 1.0), qs.Spec.tracking(4.0, 1.0),
@@ -898,7 +901,7 @@ def test_chunking_invariance(example, monkeypatch):
         return out
 
     ref_specs = per_spec()
-    monkeypatch.setattr(bmod, "_BLOCK_ELEMENTS", 40)
+    monkeypatch.setattr(intervals, "BLOCK_ELEMENTS", 40)
     small = qs.bounds(problem, tpl, n_phase=12, k_max=K_WIDE, pairs="all")
     np.testing.assert_array_equal(small.spec_forbidden, ref.spec_forbidden)
     np.testing.assert_array_equal(small.forbidden, ref.forbidden)
