@@ -18,6 +18,7 @@ import qftsynth as qs
 from qftsynth.analysis.check import verification_samples
 from qftsynth.lti.poly import batched_roots
 from qftsynth.lti.steps import step_batch
+from qftsynth.model.plant import sample_parameters
 
 EXAMPLES = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples"
 
@@ -65,7 +66,7 @@ def test_vectorized_excess_equals_plant_by_plant_control_oracle():
     p = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     d = _hand(p, "manual")
     rng = np.random.default_rng(3)
-    values = qs.plant.sample_parameters(p.plant.parameters, "random", 12, 5)
+    values = sample_parameters(p.plant.parameters, "random", 12, 5)
     w = np.logspace(-2, 3, 150)
     r = qs.verify(p, d, omega=w, values=values, time_domain=False)
     g = d.controller
@@ -90,7 +91,7 @@ def test_vectorized_excess_equals_plant_by_plant_control_oracle():
 def test_closed_loop_poles_match_python_control():
     p = qs.load_spec(EXAMPLES / "toolbox_2.toml")
     d = _hand(p, "manual")
-    values = qs.plant.sample_parameters(p.plant.parameters, "vertices")
+    values = sample_parameters(p.plant.parameters, "vertices")
     r = qs.verify(p, d, values=values, time_domain=False, omega=np.logspace(-1, 2, 50))
     for row, max_re in zip(r.parameters, r.max_pole_real, strict=True):
         k, a = row

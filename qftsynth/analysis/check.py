@@ -13,7 +13,7 @@ Takes: Problem and Design.  Returns: :class:`Report`.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -81,31 +81,82 @@ def verify_continuous(problem: Problem, design: Design, *, omega: np.ndarray | N
                       box_options: BoxSearchOptions | None = None) -> Report:
     """:func:`qftsynth.verify` of a continuous design on a continuous problem (the
     parameters are :func:`qftsynth.verify`'s; a sampled problem is reduced to one of
-    these by :func:`qftsynth.analysis.digital.verify_digital`)."""
+    these by :func:`qftsynth.analysis.digital.verify_digital`).
+
+    The stages: the plants and the check grid; the closed loops' stability (which
+    may add frequencies to a default grid); every spec on the sampled plants; the
+    tracking spread; the step responses and their targets; the search over the
+    parameter box."""
     measured = isinstance(problem.plant, MeasuredPlant)
     if box_search is None:
         box_search = values is None
     default_grid = omega is None and not measured
-    if omega is None and measured:  # the measured frequencies only (CONTRACT §7)
+    omega = _check_grid(problem, omega, measured)
+    values, nominal_index, sampling = _check_plants(problem, values)
+    g = design.controller_zpk
+    f, notes = _prefilter_of(problem, g, design.prefilter_zpk)
+
+    loops = loop_polynomials(problem, values, g)
+    verdict = nyquist_stability(problem, values, g)
+    max_real, cl_poles, more = _family_stability(problem, values, g, loops, verdict)
+    notes += more
+    slowest = None
+    if default_grid:
+        omega, slowest, more = _extended_grid(problem, omega, g, f, cl_poles)
+        notes += more
+
+    sweep = _sweep_plants(problem, values, nominal_index, omega, g, f, keep_curves, n_jobs)
+    checks, envelopes, more = _spec_checks(problem, values, omega, sweep)
+    notes += more
+    spread = _tracking_spread(problem, omega, sweep)
+
+    unstable = np.flatnonzero(~(max_real < 0.0))
+    step, step_checks, more = _time_domain(problem, values, nominal_index, g, f, unstable,
+                                           keep_curves, loops, time_domain)
+    notes += more
+    certified = all(c.passed for c in (*checks, *step_checks) if c.counts) and \
+        unstable.size == 0
+    report = Report(problem=problem.name, design=design.name, certified=certified,
+                    checks=checks, omega=omega, parameters=values,
+                    names=problem.plant.names, nominal_index=nominal_index, sampling=sampling,
+                    n_unstable=int(unstable.size), unstable_indices=unstable,
+                    max_pole_real=max_real, spread=spread, envelopes=envelopes,
+                    curves={"indices": np.asarray(sweep.curve_rows), **sweep.curves},
+                    step=step, notes=tuple(notes), step_checks=step_checks, nyquist=verdict,
+                    grid_slowest=slowest)
+    return _with_box_search(problem, design, report, box_search, measured, box_options)
+
+
+def _check_grid(problem: Problem, omega: np.ndarray | None, measured: bool) -> np.ndarray:
+    """The check frequencies [rad/s]: those given, else the spec's check and design
+    frequencies (a measured family: its measured frequencies only, CONTRACT §7)."""
+    if omega is None and measured:
         omega = problem.check_omega
     elif omega is None:
         omega = np.union1d(problem.check_omega, problem.design_omega)
-    omega = np.asarray(omega, dtype=float)
+    return np.asarray(omega, dtype=float)
+
+
+def _check_plants(problem: Problem, values: np.ndarray | None
+                  ) -> tuple[np.ndarray, int, str]:
+    """(parameter rows, the nominal plant's row, how they were chosen): the
+    verification samples, or the rows given with the nominal plant added if absent."""
     if values is None:
-        values, nominal_index, sampling = verification_samples(problem)
+        return verification_samples(problem)
+    values = np.atleast_2d(np.asarray(values, dtype=float))
+    nominal = problem.plant.nominal_values()
+    match = np.flatnonzero(np.all(values == nominal[None, :], axis=1))
+    if match.size:
+        nominal_index = int(match[0])
     else:
-        values = np.atleast_2d(np.asarray(values, dtype=float))
-        nominal = problem.plant.nominal_values()
-        match = np.flatnonzero(np.all(values == nominal[None, :], axis=1))
-        if match.size:
-            nominal_index = int(match[0])
-        else:
-            values = np.vstack([values, nominal[None, :]])
-            nominal_index = values.shape[0] - 1
-        sampling = f"{values.shape[0]} given plants"
-    n = values.shape[0]
-    g = design.controller_zpk
-    f = design.prefilter_zpk
+        values = np.vstack([values, nominal[None, :]])
+        nominal_index = values.shape[0] - 1
+    return values, nominal_index, f"{values.shape[0]} given plants"
+
+
+def _prefilter_of(problem: Problem, g: ZPK, f: ZPK | None) -> tuple[ZPK | None, list[str]]:
+    """The prefilter checked (F = 1 for tracking without one) and the notes on it and on
+    an improper controller."""
     notes: list[str] = []
     if problem.has_tracking and f is None:
         f = ZPK.constant(1.0)
@@ -118,32 +169,68 @@ def verify_continuous(problem: Problem, design: Design, *, omega: np.ndarray | N
                      + (": its control effort for a step is not bounded (an impulse at t = 0)"
                         if rel < 0 else "; the prefilter's roll-off keeps the control effort "
                         "of a reference step bounded"))
+    return f, notes
 
-    loops = loop_polynomials(problem, values, g)
-    verdict = nyquist_stability(problem, values, g)
+
+def _family_stability(problem: Problem, values: np.ndarray, g: ZPK, loops: tuple | None,
+                      verdict) -> tuple[np.ndarray, list | None, list[str]]:
+    """(largest pole real part per plant, the closed-loop poles per plant or None, notes):
+    from the Nyquist ``verdict`` of a measured family, else from the poles."""
     if verdict is not None:
-        max_real, cl_poles = verdict.sigma(), None
-        notes += measured_notes(problem.plant, verdict)
-    else:
-        max_real, stability_note, cl_poles = _closed_loop_stability(problem, values, g, loops)
-        if stability_note:
-            notes.append(stability_note)
-    if default_grid and cl_poles is not None:
+        return verdict.sigma(), None, list(measured_notes(problem.plant, verdict))
+    max_real, note, cl_poles = _closed_loop_stability(problem, values, g, loops)
+    return max_real, cl_poles, [note] if note else []
+
+
+def _extended_grid(problem: Problem, omega: np.ndarray, g: ZPK, f: ZPK | None,
+                   cl_poles: list | None) -> tuple[np.ndarray, float | None, list[str]]:
+    """The default check grid with the resonance frequencies of lightly damped
+    closed-loop poles above it and the slow frequencies below it (a band reaching
+    towards DC), the slowest dynamics (:func:`_slowest`), and notes on what was added."""
+    notes = []
+    if cl_poles is not None:
         extra = _resonance_frequencies(cl_poles, omega.max())
         if extra.size:
             omega = np.union1d(omega, extra)
             notes.append(f"{extra.size} frequencies above the check grid added at lightly "
                          "damped closed-loop poles (their resonance peaks)")
-    slowest = _slowest(problem, g, f, cl_poles) if default_grid else None
-    if default_grid:
-        low = _slow_frequencies(problem, slowest, omega.min())
-        if low.size:
-            omega = np.union1d(omega, low)
-            notes.append(f"{low.size} frequencies below the check grid added, down to "
-                         f"{low[0]:.3g} rad/s: a spec's band starts below the grid, and "
-                         "responses are flat only two decades below the slowest closed-loop "
-                         "pole or root of G, F or a bound")
+    slowest = _slowest(problem, g, f, cl_poles)
+    low = _slow_frequencies(problem, slowest, omega.min())
+    if low.size:
+        omega = np.union1d(omega, low)
+        notes.append(f"{low.size} frequencies below the check grid added, down to "
+                     f"{low[0]:.3g} rad/s: a spec's band starts below the grid, and "
+                     "responses are flat only two decades below the slowest closed-loop "
+                     "pole or root of G, F or a bound")
+    return omega, slowest, notes
 
+
+@dataclass(frozen=True)
+class _Sweep:
+    """What one pass over the plants keeps, per spec (by name) and check frequency:
+    the worst excess [dB] and its plant's row, the envelope of the constrained
+    magnitude, the curves of the kept plants (their rows in ``curve_rows``), the
+    margins' parts; and |T|'s largest and smallest over the plants with their rows
+    (the tracking spread)."""
+
+    worst: dict[str, np.ndarray]
+    worst_idx: dict[str, np.ndarray]
+    env_max: dict[str, np.ndarray]
+    env_min: dict[str, np.ndarray]
+    curves: dict[str, np.ndarray]
+    curve_rows: list
+    margin_parts: dict[str, list[LoopMargins]]
+    t_max: np.ndarray
+    t_min: np.ndarray
+    t_rows: np.ndarray
+
+
+def _sweep_plants(problem: Problem, values: np.ndarray, nominal_index: int,
+                  omega: np.ndarray, g: ZPK, f: ZPK | None, keep_curves: int,
+                  n_jobs: int) -> _Sweep:
+    """Every spec's closed-loop magnitude for every plant on ``omega``, in chunks of
+    plants (about 400,000 plant-frequency pairs each)."""
+    n = values.shape[0]
     rng = np.random.default_rng(0)
     keep = np.unique(np.concatenate([[nominal_index],
                                      rng.choice(n, size=min(n, keep_curves), replace=False)]))
@@ -198,50 +285,73 @@ def verify_continuous(problem: Problem, design: Design, *, omega: np.ndarray | N
             env_max[sp.name] = np.fmax(env_max[sp.name], mag.max(axis=0))
             env_min[sp.name] = np.fmin(env_min[sp.name], mag.min(axis=0))
             curves[sp.name].append(mag[local_keep])
+    curves = {k: np.concatenate(v, axis=0) if v else np.zeros((0, omega.size))
+              for k, v in curves.items()}
+    return _Sweep(worst, worst_idx, env_max, env_min, curves, curve_rows, margin_parts,
+                  t_max, t_min, t_rows)
 
+
+def _spec_checks(problem: Problem, values: np.ndarray, omega: np.ndarray, sweep: _Sweep
+                 ) -> tuple[tuple[SpecCheck, ...], dict, list[str]]:
+    """One SpecCheck per spec from the sweep (margins specs: their worst margins), the
+    envelopes for the figures, and a note for each spec with no frequency in its band."""
     checks = []
     envelopes = {}
-    for sp in specs:
+    notes = []
+    for sp in problem.specs:
         active = sp.active(omega)
-        exc = np.where(active, worst[sp.name], -np.inf)
+        exc = np.where(active, sweep.worst[sp.name], -np.inf)
         if np.any(active):
             j = int(np.argmax(exc))
             w_db = float(exc[j])
             at = float(omega[j])
             params = {k: float(v) for k, v in zip(problem.plant.names,
-                                                   values[worst_idx[sp.name][j]], strict=True)}
+                                                   values[sweep.worst_idx[sp.name][j]],
+                                                   strict=True)}
         else:
             w_db, at, params = -math.inf, math.nan, {}
             notes.append(f"spec '{sp.name}' has no check frequency inside its band")
         passed = bool(w_db <= problem.verification.tolerance_db) and not math.isnan(w_db)
-        check = SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc, worst_idx[sp.name],
-                          informational=sp.derived_band)
+        check = SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc,
+                          sweep.worst_idx[sp.name], informational=sp.derived_band)
         if sp.kind == "margins":
-            check = _margins_check(problem, sp, check, _join(margin_parts[sp.name]), values,
-                                   omega)
+            check = _margins_check(problem, sp, check, _join(sweep.margin_parts[sp.name]),
+                                   values, omega)
         checks.append(check)
-        envelopes[sp.name] = {"max": env_max[sp.name], "min": env_min[sp.name],
+        envelopes[sp.name] = {"max": sweep.env_max[sp.name], "min": sweep.env_min[sp.name],
                               "bound": np.abs(sp.bound.freqresp(omega)),
                               "lower": None if sp.lower is None
                               else np.abs(sp.lower.freqresp(omega)),
                               "active": active}
-        curves[sp.name] = np.concatenate(curves[sp.name], axis=0) if curves[sp.name] else \
-            np.zeros((0, omega.size))
+    return tuple(checks), envelopes, notes
 
-    spread = None
+
+def _tracking_spread(problem: Problem, omega: np.ndarray, sweep: _Sweep) -> dict | None:
+    """The family's spread max|T|/min|T| against the tracking band's upper/lower,
+    which no prefilter changes (None without a tracking spec)."""
     tracking = problem.tracking_spec
-    if tracking is not None:
-        active = tracking.active(omega)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            fam = 20 * np.log10(t_max / t_min)
-        allowed = 20 * np.log10(tracking.upper_mag(omega) / tracking.lower_mag(omega))
-        exc = np.where(active, fam - allowed, -np.inf)
-        j = int(np.argmax(exc))
-        spread = {"family_db": fam, "allowed_db": allowed, "worst_db": float(exc[j]),
-                  "at_frequency": float(omega[j]) if np.any(active) else math.nan,
-                  "t_max": t_max, "t_min": t_min, "t_rows": t_rows}
+    if tracking is None:
+        return None
+    t_max, t_min = sweep.t_max, sweep.t_min
+    active = tracking.active(omega)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fam = 20 * np.log10(t_max / t_min)
+    allowed = 20 * np.log10(tracking.upper_mag(omega) / tracking.lower_mag(omega))
+    exc = np.where(active, fam - allowed, -np.inf)
+    j = int(np.argmax(exc))
+    return {"family_db": fam, "allowed_db": allowed, "worst_db": float(exc[j]),
+            "at_frequency": float(omega[j]) if np.any(active) else math.nan,
+            "t_max": t_max, "t_min": t_min, "t_rows": sweep.t_rows}
 
-    unstable = np.flatnonzero(~(max_real < 0.0))
+
+def _time_domain(problem: Problem, values: np.ndarray, nominal_index: int, g: ZPK,
+                 f: ZPK | None, unstable: np.ndarray, keep_curves: int, loops: tuple | None,
+                 time_domain: bool
+                 ) -> tuple[StepSummary | None, tuple[SpecCheck, ...], list[str]]:
+    """A tracking problem's step responses and the rows of its step targets (none
+    without ``time_domain``: then a note that the targets went unchecked)."""
+    tracking = problem.tracking_spec
+    notes: list[str] = []
     step = None
     step_checks: tuple[SpecCheck, ...] = ()
     if time_domain and tracking is not None:
@@ -251,16 +361,13 @@ def verify_continuous(problem: Problem, design: Design, *, omega: np.ndarray | N
                                          problem.verification.tolerance_db)
     elif tracking is not None and tracking.step is not None:
         notes.append(STEP_TARGETS_SKIPPED)
-    certified = all(c.passed for c in (*checks, *step_checks) if c.counts) and \
-        unstable.size == 0
-    report = Report(problem=problem.name, design=design.name, certified=certified,
-                    checks=tuple(checks), omega=omega, parameters=values,
-                    names=problem.plant.names, nominal_index=nominal_index, sampling=sampling,
-                    n_unstable=int(unstable.size), unstable_indices=unstable,
-                    max_pole_real=max_real, spread=spread, envelopes=envelopes,
-                    curves={"indices": np.asarray(curve_rows), **curves}, step=step,
-                    notes=tuple(notes), step_checks=step_checks, nyquist=verdict,
-                    grid_slowest=slowest)
+    return step, step_checks, notes
+
+
+def _with_box_search(problem: Problem, design: Design, report: Report, box_search: bool,
+                     measured: bool, box_options: BoxSearchOptions | None) -> Report:
+    """``report`` with the search over the parameter box (its step targets too) and
+    its notes; ``certified`` then needs the box to hold as well."""
     if box_search and measured:
         return replace(report, notes=report.notes + (
             "box search skipped: a measured family has no parameter box (its plants are "
@@ -269,7 +376,7 @@ def verify_continuous(problem: Problem, design: Design, *, omega: np.ndarray | N
         return report
     box = search_box(problem, design, report, options=box_options)
     box = with_step_search(problem, design, report, box, box_options)
-    return replace(report, box=box, certified=certified and box.held,
+    return replace(report, box=box, certified=report.certified and box.held,
                    notes=report.notes + tuple(box_notes(box)))
 
 
