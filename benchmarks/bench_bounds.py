@@ -32,7 +32,7 @@ Two more sections (``--sections``):
   ``--pair-max`` plants: it is O(n²)); the fitted log-log slope of each, and
   the largest edge difference between them where both ran.
 * ``fip``: ``qftsynth.qft.bounds`` on examples/fip_paper.toml with the design
-  frequencies ``qftsynth.synthesis.driver.design_frequencies(problem, 8.0)`` gives, all
+  frequencies ``qftsynth.synthesis.prepare.design_frequencies(problem, 8.0)`` gives, all
   specs, 360 and 720 phases (the synthesizer's grid), for the file's own
   ``[templates]`` (4 per parameter, 1,024 plants) and for the default grid
   (``Sampling()``: 5 per parameter, 3,125 plants), per spec and in all.
@@ -579,7 +579,7 @@ def run_scaling(args: argparse.Namespace, mod) -> None:
 
 
 def run_fip(args: argparse.Namespace, mod, base) -> None:
-    from qftsynth.synthesis.driver import design_frequencies
+    from qftsynth.synthesis.prepare import design_frequencies
 
     problem = qs.load_spec(ROOT / "examples" / "fip_paper.toml")
     omega = design_frequencies(problem, 8.0)

@@ -12,7 +12,7 @@ work, which the wall time shows only on an otherwise idle machine.
 * templates of the 40-state flexible chain of ``bench_templates.py``
   (a module-level ``control.StateSpace`` factory, 8^3 grid + nominal);
 * ``qftsynth.synthesis.loopshape.shape_loop`` on examples/toolbox_1.toml at the design
-  frequencies and phase grid ``qftsynth.synthesis.driver`` uses (``--starts`` starts, no
+  frequencies and phase grid the bound rounds use (``--starts`` starts, no
   basin hopping, so that every split gives the same candidates).
 
 Two more clusters: one whose workers do not get distributed's default
@@ -47,16 +47,17 @@ from bench_templates import problem
 
 import qftsynth as qs
 from qftsynth.qft.templates import plant_samples
-from qftsynth.synthesis.driver import _stability_poly, controller_signs, design_frequencies
 from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prepare import design_frequencies
+from qftsynth.synthesis.structure import controller_signs, stability_poly
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def toolbox1_search(n_starts: int):
     """(search(n_jobs), bytes of bound fields each chunk is sent): shape_loop as
-    the bounds stage of qftsynth.synthesis.driver calls it in its first round."""
+    the bound rounds call it in its first round."""
     prob = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     opts = SynthOptions()
     values, _, _ = plant_samples(prob)
@@ -65,7 +66,7 @@ def toolbox1_search(n_starts: int):
     bnd = qs.bounds(prob, tpl, n_phase=opts.n_phase)
     structure = prob.controller
     signs, _ = controller_signs(prob, structure)
-    stab = [_stability_poly(prob, prob.plant.nominal_values(), structure)]
+    stab = [stability_poly(prob, prob.plant.nominal_values(), structure)]
     fields = bound_fields(bnd, phase_step_deg=opts.field_phase_step_deg, dilation_deg=0.0)
     w_range = (prob.design_omega.min(), prob.design_omega.max())
 

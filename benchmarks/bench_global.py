@@ -40,9 +40,10 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.synthesis.driver import _global, _prepare, _roll_off, _stability_poly
 from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prepare import global_start, prepare, roll_off
+from qftsynth.synthesis.structure import stability_poly
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ["toolbox_1", "toolbox_2",
@@ -59,11 +60,11 @@ def load(name: str) -> qs.Problem:
 def round0(problem: qs.Problem, opts: SynthOptions):
     """The synthesizer's round-0 NLP data: (prepared stage, structure, bounds,
     bound fields, nominal stability polynomials, design band)."""
-    prep = _prepare(problem, opts, {}, lambda s: None)
+    prep = prepare(problem, opts, {}, lambda s: None)
     st = prep.structures[0]
-    bnd = _roll_off(prep.bounds, problem, st, prep.signs)
+    bnd = roll_off(prep.bounds, problem, st, prep.signs)
     fields = bound_fields(bnd, phase_step_deg=opts.field_phase_step_deg, dilation_deg=0.0)
-    stab = [_stability_poly(problem, problem.plant.nominal_values(), st)]
+    stab = [stability_poly(problem, problem.plant.nominal_values(), st)]
     return prep, st, bnd, fields, stab, (problem.design_omega.min(), problem.design_omega.max())
 
 
@@ -73,7 +74,7 @@ def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]
     prep, st, bnd, fields, stab, w_range = round0(problem, opts)
     c0 = time.process_time()
     if method == "global":
-        g = _global(problem, st, prep.signs, bnd, opts, lambda s: None)
+        g = global_start(problem, st, prep.signs, bnd, opts, lambda s: None)
         ls = LoopShapeOptions(n_starts=0, hops=0, seed=seed, n_jobs=1)
         cands = shape_loop(st, prep.signs, fields, bnd.nominal_response, stab, ls,
                            warm=[(s.sign, s.x) for s in g.seeds], w_range=w_range)
@@ -89,19 +90,19 @@ def best_khf(problem: qs.Problem, method: str, seed: int) -> tuple[float, float]
 def refine(names: list[str]) -> None:
     from dataclasses import replace
 
-    from qftsynth.synthesis.driver import nominal_check
     from qftsynth.synthesis.globalstage import GlobalOptions, _Problem, global_stage
     from qftsynth.synthesis.loopshape import Parametrization
+    from qftsynth.synthesis.prepare import nominal_check
 
     print(f"{'problem':34} {'scipy s':>15} {'batched s':>15} {'ratio':>6} "
           f"{'best dB':>17} {'evals':>13} {'ms/set alone':>12} {'in a batch':>10}")
     for name in names:
         problem = load(name)
         opts = SynthOptions()
-        prep = _prepare(problem, opts, {}, lambda s: None)
+        prep = prepare(problem, opts, {}, lambda s: None)
         st = prep.structures[0]
-        bnd = _roll_off(prep.bounds, problem, st, prep.signs)
-        plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+        bnd = roll_off(prep.bounds, problem, st, prep.signs)
+        plant = stability_poly(problem, problem.plant.nominal_values(), st)
         base = GlobalOptions(n_points=opts.global_points, n_seeds=opts.global_seeds,
                              margin_db=opts.margin_db, seed=opts.seed)
         args = (st, prep.signs, bnd, plant, problem.root_range)

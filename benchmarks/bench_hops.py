@@ -12,7 +12,7 @@ none the global stage's nearest stabilizable root sets when it found no seed,
 and random starts per sign, as synth gives them) is solved with each hop rule and
 seed, one process, ``n_jobs=1``. A hop rule is (hops, patience, swap):
 ``LoopShapeOptions.hops``, ``hop_patience`` and ``hop_swap``; by default synth's
-base count alone, its budget alone (``_hop_budget``: 4 per two root coordinates,
+base count alone, its budget alone (``hop_budget``: 4 per two root coordinates,
 16 for toolbox example 10's 9), the budget with the same patience, and that with
 synth's swap (what synth runs); ``--hops``, ``--patience`` and ``--swap`` give
 one rule per entry (a list of one applies to every rule). ``--perturb K``: each
@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 
 import qftsynth as qs
-from qftsynth.synthesis.driver import _global, _hand_starts, _hop_budget
 from qftsynth.synthesis.loopshape import LoopShapeOptions, shape_loop
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prepare import global_start, hand_starts, hop_budget
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_global import round0  # noqa: E402  (the same round-0 data)
@@ -57,8 +57,8 @@ def best_round0(problem: qs.Problem, rule: tuple[int, int, float], seed: int, ha
     (hops, patience, swap); ``variant`` > 0 perturbs the starts at the rounding level."""
     opts = SynthOptions(seed=seed, n_jobs=1)
     prep, st, bnd, fields, stab, w_range = round0(problem, opts)
-    g = _global(problem, st, prep.signs, bnd, opts, lambda s: None)
-    own = _hand_starts(problem, st, prep.signs) if hand else []
+    g = global_start(problem, st, prep.signs, bnd, opts, lambda s: None)
+    own = hand_starts(problem, st, prep.signs) if hand else []
     near = [] if own and not near_too else [(d.sign, d.x) for d in g.near]
     warm = [(d.sign, d.x) for d in g.seeds] + own + near
     if variant:
@@ -112,7 +112,7 @@ def main() -> None:
     for name in args.only:
         problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / f"{name}.toml")
         base = SynthOptions().hops
-        budget = _hop_budget(base, problem.controller)
+        budget = hop_budget(base, problem.controller)
         print(f"{name} ({problem.controller.describe()}; hand designs as starts: "
               f"{'no' if args.no_hand else 'yes'}" +
               ("; the nearest sets too" if args.near_too else "") + ")")

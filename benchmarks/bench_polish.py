@@ -40,9 +40,10 @@ import numpy as np
 import qftsynth as qs
 import qftsynth.synthesis.loopshape as ls
 from qftsynth.model.plant import sample_parameters
-from qftsynth.synthesis.driver import _stability_poly, design_frequencies
 from qftsynth.synthesis.loopshape import LoopShapeOptions, Parametrization, parameters_of
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prepare import design_frequencies
+from qftsynth.synthesis.structure import stability_poly
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,7 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def synthesis_programs(problem, orderings: list[int] | None = None) -> int:
     """The polish programs of one synthesis, by constraint generation and on every
     point, or under each MUMPS ordering of ``orderings``."""
-    import qftsynth.synthesis.driver as synth
+    import qftsynth.synthesis.polishing as synth
 
     calls = []
     solve = synth.polish_on_samples
@@ -121,7 +122,7 @@ def main() -> int:
     omega = design_frequencies(problem, SynthOptions().frequencies_per_decade)
     values = sample_parameters(problem.plant.parameters, "grid", args.plants)
     tpl = qs.templates(problem, omega, values=values)
-    stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)]
+    stab = [stability_poly(problem, problem.plant.nominal_values(), structure)]
     shift = SynthOptions().stability_shift * float(problem.design_omega.min())
     print(f"{problem.name}: {structure.describe()}, start = hand design "
           f"'{hand.name}', {values.shape[0]} plants x {omega.size} frequencies")

@@ -73,9 +73,9 @@ from qftsynth.lti.poly import pade_coefficients, trailing_zeros
 from qftsynth.lti.tf import ZPK, polymul_rows
 from qftsynth.model.problem import ControllerStructure, PrefilterStructure, Problem
 from qftsynth.qft.templates import plant_samples
-from qftsynth.synthesis.driver import design_frequencies
 from qftsynth.synthesis.loopshape import DCParametrization, Parametrization
 from qftsynth.synthesis.prefilter import fit_prefilter_grown, prefilter_root_range
+from qftsynth.synthesis.prepare import design_frequencies
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "benchmarks" / "corpus"
@@ -100,7 +100,7 @@ class RootBox:
     @classmethod
     def of(cls, problem: Problem, widen_decades: float = 0.0) -> RootBox:
         """The synthesizer's default box (``Problem.root_range``), ``widen_decades``
-        wider at each end as ``qftsynth.synthesis.driver._search`` widens it."""
+        wider at each end as ``qftsynth.synthesis.search.search_structures`` widens it."""
         lo, hi = problem.root_range
         return cls(lo / 10 ** widen_decades, hi * 10 ** widen_decades)
 

@@ -29,9 +29,9 @@ from scipy.optimize import differential_evolution
 
 import qftsynth as qs
 from qftsynth.qft.templates import plant_samples
-from qftsynth.synthesis.driver import design_frequencies
 from qftsynth.synthesis.loopshape import DCParametrization, Parametrization
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prepare import design_frequencies
 from qftsynth.synthesis.run import run_synthesis
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -35,7 +35,6 @@ import qftsynth as qs
 from qftsynth.analysis.check import verification_samples
 from qftsynth.qft.bounds import bounds as compute_bounds
 from qftsynth.qft.templates import plant_samples
-from qftsynth.synthesis.driver import _stability_poly, _structures, design_frequencies
 from qftsynth.synthesis.loopshape import (
     LoopShapeOptions,
     Parametrization,
@@ -45,6 +44,8 @@ from qftsynth.synthesis.loopshape import (
     shape_loop,
 )
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prepare import design_frequencies
+from qftsynth.synthesis.structure import larger_structures, stability_poly
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -96,7 +97,7 @@ def main() -> int:
     print("command: python benchmarks/relaxation_floor.py " + " ".join(sys.argv[1:]))
     problem = _problem(args.example)
     opts = SynthOptions(seed=args.seed, n_starts=args.starts)
-    structure = _structures(problem.controller)[0]
+    structure = larger_structures(problem.controller)[0]
     signs = [1, -1] if problem.controller.sign == "auto" else [int(problem.controller.sign)]
     omega = design_frequencies(problem, opts.frequencies_per_decade)
 
@@ -105,7 +106,7 @@ def main() -> int:
     tpl = qs.templates(problem, omega, values=values)
     bnd = compute_bounds(problem, tpl, n_phase=opts.n_phase, n_jobs=1)
     fields = bound_fields(bnd, phase_step_deg=360.0 / opts.n_phase, dilation_deg=0.0)
-    stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)]
+    stab = [stability_poly(problem, problem.plant.nominal_values(), structure)]
     ls = LoopShapeOptions(margin_db=opts.margin_db, n_starts=args.starts, seed=args.seed)
     cands = shape_loop(structure, signs, fields, bnd.nominal_response, stab, ls,
                        w_range=(problem.design_omega.min(), problem.design_omega.max()))

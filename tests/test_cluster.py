@@ -21,8 +21,8 @@ import pytest
 
 import qftsynth as qs
 from qftsynth.model.plant import CallablePlant, Parameter, sample_parameters
-from qftsynth.synthesis.driver import _stability_poly, controller_signs
 from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
+from qftsynth.synthesis.structure import controller_signs, stability_poly
 
 distributed = pytest.importorskip("distributed")
 
@@ -145,14 +145,14 @@ def test_bounds_over_frequencies_on_the_cluster_equal_the_serial_ones(client):
 
 
 def _toolbox1_search():
-    """shape_loop as qftsynth.synthesis.driver calls it, on toolbox_1 at its four design
+    """shape_loop as the bound rounds call it, on toolbox_1 at its four design
     frequencies with a coarse phase grid (each start takes a fraction of a second)."""
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     n_phase = 72
     bnd = qs.bounds(problem, qs.templates(problem), n_phase=n_phase)
     structure = problem.controller
     signs, _ = controller_signs(problem, structure)
-    stab = [_stability_poly(problem, problem.plant.nominal_values(), structure)]
+    stab = [stability_poly(problem, problem.plant.nominal_values(), structure)]
     fields = bound_fields(bnd, phase_step_deg=360.0 / n_phase, dilation_deg=0.0)
 
     def search(**options):

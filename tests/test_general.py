@@ -271,7 +271,9 @@ def test_synthesized_margins_design_holds_by_python_control():
     problem = _load('[[specs]]\ntype = "margins"\ngain_margin_db = 8.0\n'
                     "phase_margin_deg = 45.0\n\n[[specs]]\ntype = \"output_disturbance\"\n"
                     "bound = 0.2\nband = [0.0, 0.2]\n")
-    result = qs.run_synthesis(problem, options=qs.SynthOptions(n_jobs=1, time_limit=60),
+    # (no time limit: on a busy machine 60 s cut the polish short; the result is the
+    # same on any machine only without one)
+    result = qs.run_synthesis(problem, options=qs.SynthOptions(n_jobs=1, time_limit=None),
                               progress=print)
     rep = result.report
     assert rep.certified, rep.table()

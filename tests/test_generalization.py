@@ -54,26 +54,26 @@ def test_failures_below_the_design_range_are_named_by_spread_not_by_f_equal_one(
     itself (F = 1 in G's check) is left out: G alone does not answer for it."""
     import numpy as np
 
-    from qftsynth.synthesis.driver import _failures_below
+    from qftsynth.synthesis.failures import failures_below
 
     plant = qs.ExpressionPlant(["k"], ["1", "1"], [qs.Parameter("k", 1.0, 2.0)])
     prob = qs.Problem(name="spread", plant=plant,
                       specs=[qs.Spec.tracking(1.05, 0.99, band=(0.0, 10.0))],
                       design_omega=[1.0, 10.0])
     rep = qs.verify(prob, qs.Design(qs.ZPK(1.0)), time_domain=False, box_search=False)
-    text = _failures_below(prob, rep, 0.1)
+    text = failures_below(prob, rep, 0.1)
     assert text.startswith("tracking spread by +")
     value = float(text.split("by ")[1].split(" dB")[0])
     assert abs(value - (20 * np.log10(4 / 3) - 20 * np.log10(1.05 / 0.99))) < 0.01
     assert "tracking by" not in text
-    assert _failures_below(prob, rep, rep.omega.min()) == "by less than the tolerance"
+    assert failures_below(prob, rep, rep.omega.min()) == "by less than the tolerance"
 
 
 def test_a_prefilter_that_misses_a_band_g_leaves_room_for_is_named():
     """P = k/(s + 1), k in [1, 2], G = 1000/s: |T| is within 0.01 dB of 1 over the
     band for every plant (the spread holds), so F = 1 meets the band [0.99, 1.05]
     and F = 0.5 cannot (|F·T| ≈ 0.5): the diagnosis names the prefilter, not G."""
-    from qftsynth.synthesis.driver import _prefilter_misfit
+    from qftsynth.synthesis.prefiltering import prefilter_misfit
 
     plant = qs.ExpressionPlant(["k"], ["1", "1"], [qs.Parameter("k", 1.0, 2.0)])
     prob = qs.Problem(name="misfit", plant=plant,
@@ -84,6 +84,6 @@ def test_a_prefilter_that_misses_a_band_g_leaves_room_for_is_named():
     missed = qs.verify(prob, qs.Design(g, qs.ZPK(0.5)), time_domain=False, box_search=False)
     assert held.certified and not missed.certified
     assert missed.spread["worst_db"] <= 0.0
-    assert _prefilter_misfit(prob, held) == []
-    (line,) = _prefilter_misfit(prob, missed)
+    assert prefilter_misfit(prob, held) == []
+    (line,) = prefilter_misfit(prob, missed)
     assert "does not follow it" in line and "grown" in line

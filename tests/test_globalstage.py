@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-from qftsynth.synthesis.driver import _stability_poly
 from qftsynth.synthesis.globalstage import (
     GlobalOptions,
     global_stage,
@@ -19,6 +18,7 @@ from qftsynth.synthesis.globalstage import (
     stable_gain_pieces,
 )
 from qftsynth.synthesis.loopshape import Parametrization
+from qftsynth.synthesis.structure import stability_poly
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -123,7 +123,7 @@ def _random_root_sets(problem, n_phase, box, n, rng_seed):
     omega = problem.design_omega
     bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=n_phase)
     st = problem.controller
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    plant = stability_poly(problem, problem.plant.nominal_values(), st)
     param = Parametrization(st, 1)
     lo, hi = param.bounds(*box, (0.1, 1.5))
     roots = np.random.default_rng(rng_seed).uniform(lo[1:], hi[1:], size=(n, param.n - 1))
@@ -150,7 +150,7 @@ def test_global_stage_seeds_meet_the_bounds_and_do_not_depend_on_the_seed():
     omega = problem.design_omega
     bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=360)
     st = problem.controller
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    plant = stability_poly(problem, problem.plant.nominal_values(), st)
     best = []
     for seed in (0, 1, 2):
         res = global_stage(st, [1], bnd, plant, (omega.min() / 100, omega.max() * 100),
@@ -173,7 +173,7 @@ def test_nominal_check_rejects_peaks_between_design_frequencies():
     nominal |T| far over 1.2 between them. With the nominal check every finite
     cost is a gain whose nominal |T|, evaluated directly (ZPK.freqresp, numpy)
     on the check grid, holds both specs; and the check only removes sets."""
-    from qftsynth.synthesis.driver import nominal_check
+    from qftsynth.synthesis.prepare import nominal_check
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "toolbox_ex4_classical.toml")
     omega = problem.design_omega
@@ -210,7 +210,7 @@ def test_refine_seeds_descends_from_given_root_sets_and_meets_the_bounds():
     omega = problem.design_omega
     bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=360)
     st = problem.controller
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    plant = stability_poly(problem, problem.plant.nominal_values(), st)
     box = (omega.min() / 100, omega.max() * 100)
     res = global_stage(st, [1], bnd, plant, box, GlobalOptions(n_points=256, refine_evals=0))
     assert res.seeds
@@ -270,7 +270,7 @@ def test_batched_cost_of_unstable_picks_equals_the_row_by_row_path(example):
     omega = problem.design_omega
     bnd = qs.bounds(problem, qs.templates(problem, omega), n_phase=180)
     st = problem.controller
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    plant = stability_poly(problem, problem.plant.nominal_values(), st)
     for sign in (1, -1):
         param = Parametrization(st, sign)
         lo, hi = param.bounds(omega.min() / 100, omega.max() * 100, (0.1, 1.5))
@@ -298,7 +298,7 @@ def test_least_relaxation_against_a_brute_force_over_gain_and_pole():
     st = qs.ControllerStructure(real_poles=1, root_range=(0.5, 5.0))
     p = replace(p, controller=st)
     bnd = qs.bounds(p, qs.templates(p), n_phase=360)
-    plant = _stability_poly(p, p.plant.nominal_values(), st)
+    plant = stability_poly(p, p.plant.nominal_values(), st)
     got = least_relaxation(st, [1, -1], bnd, plant, p.root_range,
                            GlobalOptions(n_points=4096, n_seeds=1), tol_db=0.05)
     assert got is not None
@@ -398,14 +398,14 @@ def test_a_screen_without_feasible_sets_hands_on_its_nearest_stabilizable_ones()
     nearest stabilizable sets, least depth first, each at a stabilizing gain, and
     none when the nearest is deeper than near_max_db; where it finds seeds (toolbox
     example 1) it returns none of those."""
-    from qftsynth.synthesis.driver import _prepare, _roll_off
     from qftsynth.synthesis.options import SynthOptions
+    from qftsynth.synthesis.prepare import prepare, roll_off
 
     problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / "purohit_maglev_unstable.toml")
-    prep = _prepare(problem, SynthOptions(n_jobs=1), {}, lambda s: None)
+    prep = prepare(problem, SynthOptions(n_jobs=1), {}, lambda s: None)
     st = problem.controller
-    bnd = _roll_off(prep.bounds, problem, st, prep.signs)  # synth's round-0 bounds
-    plant = _stability_poly(problem, problem.plant.nominal_values(), st)
+    bnd = roll_off(prep.bounds, problem, st, prep.signs)  # synth's round-0 bounds
+    plant = stability_poly(problem, problem.plant.nominal_values(), st)
     opts = GlobalOptions(n_points=1024, near_max_db=np.inf)
     got = global_stage(st, [1, -1], bnd, plant, problem.root_range, opts)
     assert not got.seeds and got.near
@@ -421,7 +421,7 @@ def test_a_screen_without_feasible_sets_hands_on_its_nearest_stabilizable_ones()
         assert _stable(nl + dl), s
     easy = qs.load_spec(ROOT / "examples" / "toolbox_1.toml")
     bnd1 = qs.bounds(easy, qs.templates(easy, easy.design_omega), n_phase=180)
-    plant1 = _stability_poly(easy, easy.plant.nominal_values(), easy.controller)
+    plant1 = stability_poly(easy, easy.plant.nominal_values(), easy.controller)
     got1 = global_stage(easy.controller, [1], bnd1, plant1,
                         (easy.design_omega.min() / 100, easy.design_omega.max() * 100),
                         GlobalOptions(n_points=1024))

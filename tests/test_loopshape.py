@@ -17,7 +17,6 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import qftsynth as qs
-from qftsynth.synthesis.driver import _stability_poly
 from qftsynth.synthesis.loopshape import (
     DCParametrization,
     Parametrization,
@@ -31,6 +30,7 @@ from qftsynth.synthesis.loopshape import (
 from qftsynth.synthesis.options import SynthOptions
 from qftsynth.synthesis.prefilter import fit_prefilter
 from qftsynth.synthesis.run import run_synthesis
+from qftsynth.synthesis.structure import stability_poly
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -159,7 +159,7 @@ def _toolbox1_polish_from_the_manual_design():
     x0 = parameters_of(par, hand)
     w = np.union1d(p.design_omega, np.logspace(-1, 3, 25))
     tpl = qs.templates(p, w)
-    stab = [_stability_poly(p, p.plant.nominal_values(), structure)]
+    stab = [stability_poly(p, p.plant.nominal_values(), structure)]
     lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
     return p, hand, x0, tpl, stab, np.minimum(lbx, x0), np.maximum(ubx, x0)
 
@@ -237,7 +237,7 @@ def test_polish_with_the_prefilter_in_the_program_meets_tracking():
     x0 = parameters_of(par, hand.controller)
     w = np.union1d(p.design_omega, np.logspace(-1, 3, 13))
     tpl = qs.templates(p, w)
-    stab = [_stability_poly(p, p.plant.nominal_values(), structure)]
+    stab = [stability_poly(p, p.plant.nominal_values(), structure)]
     lbx, ubx = par.bounds(p.design_omega.min() / 100, p.design_omega.max() * 100, (0.1, 1.5))
     pre = p.prefilter or qs.PrefilterStructure()
     fpar = DCParametrization(pre.as_controller())
@@ -262,17 +262,17 @@ def test_dc_gain_box_is_the_tracking_band_at_dc():
     T(0) = 1 and tracking at DC pins F(0) inside [lower(0), upper(0)].
     Reference by hand from the spec: lower(0) = 1.429e7/(300·219.3²),
     upper(0) = 32.39·1500/48100."""
-    from qftsynth.synthesis.driver import _dc_gain_box
+    from qftsynth.synthesis.structure import dc_gain_box
 
     p = qs.load_spec(qs.__path__[0] + "/../examples/fip_paper.toml")
     values = p.plant.nominal_values()[None, :]
-    lo, hi = _dc_gain_box(p, p.controller, values, 0.0)
+    lo, hi = dc_gain_box(p, p.controller, values, 0.0)
     assert lo == pytest.approx(np.log10(1.429e7 / (300 * 219.3**2)), abs=1e-9)
     assert hi == pytest.approx(np.log10(32.39 * 1500 / 48100), abs=1e-9)
-    lo2, hi2 = _dc_gain_box(p, p.controller, values, 0.01)
+    lo2, hi2 = dc_gain_box(p, p.controller, values, 0.01)
     assert lo2 == pytest.approx(lo + 0.01 / 20) and hi2 == pytest.approx(hi - 0.01 / 20)
     # without G's integrators the plant's zero at s = 0 leaves T(0) = 0: no box
-    assert _dc_gain_box(p, replace(p.controller, integrators=0, real_poles=3), values,
+    assert dc_gain_box(p, replace(p.controller, integrators=0, real_poles=3), values,
                         0.0) is None
 
 
@@ -308,13 +308,13 @@ def test_default_prefilter_grows_until_it_fits_and_a_given_one_does_not():
 
 
 def test_report_names_the_prefilter_structure_searched_and_found():
-    from qftsynth.io.report import _prefilter_structure_lines
+    from qftsynth.io.report import prefilter_structure_lines
 
     plant = qs.ExpressionPlant(["1"], ["1", "1"], [])
     prob = qs.Problem(name="p", plant=plant, design_omega=[1.0],
                       specs=[qs.Spec.tracking(1.1, 0.9, band=(0.0, 1.0))])
     f = qs.ZPK(3.0, [-1.0], [-2.0, "-3+4j", "-3-4j"])
-    lines = _prefilter_structure_lines(prob, qs.Design(qs.ZPK(1.0), f))
+    lines = prefilter_structure_lines(prob, qs.Design(qs.ZPK(1.0), f))
     assert lines[0] == ("- prefilter structure searched: 2 real poles (the default; grown "
                         "when it cannot follow the admissible band)")
     assert lines[1] == ("- prefilter structure of the result: 1 real zero, 1 real pole, "
@@ -350,7 +350,7 @@ def test_auto_sign_is_settled_only_when_the_other_sign_cannot_work(num, den, int
     """Oracle: closed-loop roots (numpy) of random left-half-plane G of the rejected
     sign: each has a root with positive real part, or (with a DC sensitivity spec)
     misses |S(0)| <= s_dc."""
-    from qftsynth.synthesis.driver import controller_signs
+    from qftsynth.synthesis.structure import controller_signs
 
     structure = qs.ControllerStructure(integrators=integrators, real_zeros=1, real_poles=1,
                                        complex_poles=1)
@@ -443,7 +443,7 @@ def test_refinement_samples_a_failing_peak_next_to_a_sample_but_not_on_one():
     excess curves are written by hand."""
     from types import SimpleNamespace
 
-    from qftsynth.synthesis.driver import _new_frequencies
+    from qftsynth.synthesis.failures import new_frequencies
 
     p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
     omega = np.array([99.0, 99.8, 100.0, 100.1, 101.0, 500.0, 600.0, 700.0])
@@ -451,7 +451,7 @@ def test_refinement_samples_a_failing_peak_next_to_a_sample_but_not_on_one():
     report = SimpleNamespace(omega=omega, spread=None, checks=[
         SimpleNamespace(kind="stability", excess_by_frequency=excess)])
     have = np.array([100.0, 600.0])
-    new = _new_frequencies(p, report, have, limit=8, neighbours=2, tol=0.0)
+    new = new_frequencies(p, report, have, limit=8, neighbours=2, tol=0.0)
     assert np.any(np.isclose(new, 100.1, rtol=1e-12))        # 0.1 % from a sample
     assert not np.any(np.isclose(new, 600.0, rtol=1e-9))      # sampled already
     assert np.all(np.abs(np.log(new[:, None] / have[None, :])) > 1e-9)
@@ -507,7 +507,7 @@ def test_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off
     Without the fallback it would end with none ("no feasible start")."""
     import dataclasses
 
-    import qftsynth.synthesis.driver as synth
+    import qftsynth.synthesis.rounds as synth
 
     real = synth.shape_loop
     calls = []
@@ -575,7 +575,7 @@ def test_a_round_whose_nlp_loses_every_seed_goes_on_from_the_seeds(monkeypatch):
     round takes the global stage's seeds themselves (each meets the exact bounds
     with a stabilizing gain): the synthesis still returns a searched controller,
     the global stage's best, checked densely like any bound-round result."""
-    import qftsynth.synthesis.driver as synth
+    import qftsynth.synthesis.rounds as synth
 
     monkeypatch.setattr(synth, "shape_loop", lambda *a, **k: [])  # the NLP finds nothing
     p = qs.load_spec(qs.__path__[0] + "/../examples/toolbox_1.toml")
@@ -616,13 +616,13 @@ def test_vector_of_inverts_to_zpk(n_int, rz, rp, cz, cp, seed):
 
 
 def test_roll_off_with_both_signs_on_one_contour():
-    """_roll_off opens the closed bound contours above the root box upwards, once per
+    """roll_off opens the closed bound contours above the root box upwards, once per
     controller sign. With ``sign = auto`` both signs can land on the same contour:
     the second pass found its intervals already open and raised IndexError (seen on
     the flywheel pendulum at T = 5 ms, benchmarks/fip_digital.py). Reference: the
     rule itself, written out — every phase node of a closed contour above the box
     ends with one interval, its lower end kept and open upwards."""
-    from qftsynth.synthesis.driver import _roll_off
+    from qftsynth.synthesis.prepare import roll_off
 
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     top = problem.root_range[1]
@@ -636,7 +636,7 @@ def test_roll_off_with_both_signs_on_one_contour():
                     spec_forbidden=forb[None], spec_active=np.ones((1, 2), bool),
                     infeasible=(), nominal_response=np.array([1.0 + 0j, 1e-3 + 0j]),
                     sampling="test", fine=(None, None))
-    out = _roll_off(bnd, problem, problem.controller, [1, -1])
+    out = roll_off(bnd, problem, problem.controller, [1, -1])
     assert np.all(out.forbidden[1, :, 0, 0] == -5.0)
     assert np.all(np.isinf(out.forbidden[1, :, 0, 1]))
     assert np.all(np.isnan(out.forbidden[1, :, 1:]))
@@ -693,18 +693,18 @@ def test_a_given_root_range_is_kept_and_the_closest_controller_returned():
 
 
 def test_failures_below_the_design_frequencies_bound_that_whole_range():
-    """_below_design: one failure below the lowest design frequency brings bounds on
+    """below_design: one failure below the lowest design frequency brings bounds on
     the whole range down to a fifth of a decade below it, at the design grid's
     spacing; none when every failure is above the lowest design frequency."""
-    from qftsynth.synthesis.driver import _below_design
+    from qftsynth.synthesis.failures import below_design
 
     have = np.array([0.01, 0.1, 1.0])
-    got = _below_design(np.array([0.003, 0.5]), have, 8.0)
+    got = below_design(np.array([0.003, 0.5]), have, 8.0)
     assert got.max() < 0.01 and got.min() == pytest.approx(0.003 / 10 ** 0.2)
     steps = np.diff(np.log10(np.append(got, 0.01)))
     assert np.allclose(steps, steps[0]) and steps[0] <= 1 / 8 + 1e-12
-    assert _below_design(np.array([0.02, 0.5]), have, 8.0).size == 0
-    assert _below_design(np.zeros(0), have, 8.0).size == 0
+    assert below_design(np.array([0.02, 0.5]), have, 8.0).size == 0
+    assert below_design(np.zeros(0), have, 8.0).size == 0
 
 
 def test_toolbox_ex5_with_seed_2_reaches_the_basin_of_the_other_seeds():
@@ -734,16 +734,16 @@ def test_a_start_far_above_the_reference_is_given_up_and_goes_on_when_none_is_fe
     import dataclasses
 
     import qftsynth.synthesis.loopshape as ls
-    from qftsynth.synthesis.driver import _prepare, _roll_off
     from qftsynth.synthesis.loopshape import LoopShapeOptions, shape_loop
+    from qftsynth.synthesis.prepare import prepare, roll_off
 
     prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=1))
-    prep = _prepare(prob, SynthOptions(frequencies_per_decade=1, n_jobs=1), {},
+    prep = prepare(prob, SynthOptions(frequencies_per_decade=1, n_jobs=1), {},
                     lambda s: None)
     structure = prep.structures[0]
-    bnd = _roll_off(prep.bounds, prob, structure, prep.signs)
+    bnd = roll_off(prep.bounds, prob, structure, prep.signs)
     fields = bound_fields(bnd, phase_step_deg=1.0, dilation_deg=0.0)
-    stab = [_stability_poly(prob, prob.plant.nominal_values(), structure)]
+    stab = [stability_poly(prob, prob.plant.nominal_values(), structure)]
 
     def search(reference):
         return shape_loop(structure, prep.signs, fields, bnd.nominal_response, stab,
@@ -785,25 +785,27 @@ def test_polish_screen_failure_is_real_and_a_pass_goes_on_to_the_dense_check():
     import control
 
     from qftsynth.analysis.check import verification_samples
-    from qftsynth.synthesis.driver import _failures, _polish_check, _screen_rows
+    from qftsynth.synthesis.budget import Budget
+    from qftsynth.synthesis.failures import PolishState, spec_failures
+    from qftsynth.synthesis.polishing import polish_check, screen_rows
 
     p = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     h = p.hand_design("manual")
     good = qs.Design(h.controller, None, name="manual")
     opts = SynthOptions(n_jobs=1)
-    state: dict = {}
-    full, screened = _polish_check(p, good, state, opts, False)
+    state = PolishState.of(qs.templates(p), [], opts, Budget(None))
+    full, screened = polish_check(p, good, state, opts, False)
     assert not screened and full.box is not None
     assert full.n_plants == qs.verify(p, good, time_domain=False, box_search=False).n_plants
-    rows = state["screen"]
+    rows = state.screen
     assert rows is not None and 0 < rows.shape[0] <= 0.25 * full.n_plants
-    assert np.array_equal(rows, _screen_rows(full))
+    assert np.array_equal(rows, screen_rows(full))
     # the manual's stability peak is near 66 rad/s: 2 dB more gain breaks it
     loud = qs.ZPK(h.controller.gain * 10 ** (2 / 20), h.controller.zeros, h.controller.poles)
     bad = qs.Design(loud, None, name="louder")
-    quick, screened = _polish_check(p, bad, state, opts, False)
+    quick, screened = polish_check(p, bad, state, opts, False)
     assert screened and quick.n_plants <= rows.shape[0] + 1
-    fails = _failures(p, quick, tol=0.0)
+    fails = spec_failures(p, quick, tol=0.0)
     assert fails
     c = quick.check("stability")
     assert c.worst_excess_db > 0
@@ -814,7 +816,7 @@ def test_polish_screen_failure_is_real_and_a_pass_goes_on_to_the_dense_check():
     t = abs(control.feedback(loop, 1)(1j * c.at_frequency))
     assert 20 * np.log10(t / 1.2) == pytest.approx(c.worst_excess_db, abs=1e-6)
     # the held design again: the screen holds, so the dense check is run
-    again, screened = _polish_check(p, good, state, opts, False)
+    again, screened = polish_check(p, good, state, opts, False)
     assert not screened and again.n_plants == full.n_plants
 
 
@@ -825,18 +827,18 @@ def test_the_nlp_from_the_global_seeds_stays_in_their_basins():
     more conservative than the exact bounds). With IPOPT's adaptive barrier uncapped,
     toolbox_2's three best seeds (97.30 dB) left for 155-195 dB and ended
     infeasible: the barrier pushed the loop far above its bounds, into more gain."""
-    from qftsynth.synthesis.driver import _global, _prepare, _roll_off
     from qftsynth.synthesis.loopshape import LoopShapeOptions, shape_loop
+    from qftsynth.synthesis.prepare import global_start, prepare, roll_off
 
     prob = qs.load_spec(EXAMPLES / "toolbox_2.toml")
     opts = SynthOptions(n_jobs=1)
-    prep = _prepare(prob, opts, {}, lambda s: None)
+    prep = prepare(prob, opts, {}, lambda s: None)
     structure = prep.structures[0]
-    bnd = _roll_off(prep.bounds, prob, structure, prep.signs)
-    seeds = _global(prob, structure, prep.signs, bnd, opts, lambda s: None).seeds[:3]
+    bnd = roll_off(prep.bounds, prob, structure, prep.signs)
+    seeds = global_start(prob, structure, prep.signs, bnd, opts, lambda s: None).seeds[:3]
     assert len(seeds) == 3
     fields = bound_fields(bnd, phase_step_deg=opts.field_phase_step_deg, dilation_deg=0.0)
-    stab = [_stability_poly(prob, prob.plant.nominal_values(), structure)]
+    stab = [stability_poly(prob, prob.plant.nominal_values(), structure)]
     out = shape_loop(structure, prep.signs, fields, bnd.nominal_response, stab,
                      LoopShapeOptions(margin_db=opts.margin_db, n_starts=0, seed=opts.seed,
                                       n_jobs=1, hops=0),

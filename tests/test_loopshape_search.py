@@ -15,11 +15,14 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
-import qftsynth.synthesis.driver as synth
 import qftsynth.synthesis.loopshape as ls
-from qftsynth.synthesis.driver import _prepare, _roll_off, _stability_poly
+import qftsynth.synthesis.polishing as polishing
+from qftsynth.synthesis.budget import Budget
+from qftsynth.synthesis.failures import PolishState
 from qftsynth.synthesis.loopshape import LoopShapeOptions, Parametrization, bound_fields, shape_loop
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.prepare import prepare, roll_off
+from qftsynth.synthesis.structure import stability_poly
 
 
 def _first_order_problem(controller: qs.ControllerStructure) -> qs.Problem:
@@ -36,12 +39,12 @@ def _first_order_problem(controller: qs.ControllerStructure) -> qs.Problem:
 
 def _round0(structure: qs.ControllerStructure):
     prob = _first_order_problem(structure)
-    prep = _prepare(prob, SynthOptions(frequencies_per_decade=1, n_jobs=1), {},
+    prep = prepare(prob, SynthOptions(frequencies_per_decade=1, n_jobs=1), {},
                     lambda s: None)
     st = prep.structures[0]
-    bnd = _roll_off(prep.bounds, prob, st, prep.signs)
+    bnd = roll_off(prep.bounds, prob, st, prep.signs)
     fields = bound_fields(bnd, phase_step_deg=1.0, dilation_deg=0.0)
-    stab = [_stability_poly(prob, prob.plant.nominal_values(), st)]
+    stab = [stability_poly(prob, prob.plant.nominal_values(), st)]
     return prob, prep, st, bnd, fields, stab
 
 
@@ -147,12 +150,10 @@ def test_a_polish_that_stops_short_unstable_starts_again_within_a_step(monkeypat
     lbx, ubx = par.bounds(*prob.root_range, LoopShapeOptions().zeta)
     lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
     tpl = qs.templates(prob, np.logspace(-1, 1, 7))
-    state = {"omega": tpl.omega, "values": tpl.parameters, "tpl": tpl,
-             "stab": [_stability_poly(prob, prob.plant.nominal_values(), structure)],
-             "n_grid": int(tpl.parameters.shape[0]), "iterations": 2400,
-             "budget": synth._Budget(None)}
+    stab = [stability_poly(prob, prob.plant.nominal_values(), structure)]
+    state = PolishState.of(tpl, stab, SynthOptions(polish_iterations=2400), Budget(None))
     calls = []
-    real = synth.polish_on_samples
+    real = polishing.polish_on_samples
 
     def polish(problem, st_, sign, x_start, templates, stab, lo, hi, **kw):
         calls.append((np.array(x_start), np.array(lo), np.array(hi)))
@@ -161,17 +162,17 @@ def test_a_polish_that_stops_short_unstable_starts_again_within_a_step(monkeypat
             return replace(got, status="Maximum_Iterations_Exceeded", nominal_stable=False)
         return got
 
-    monkeypatch.setattr(synth, "polish_on_samples", polish)
+    monkeypatch.setattr(polishing, "polish_on_samples", polish)
     said: list[str] = []
-    got = synth._polish_rounds(prob, structure, 1, x0, lbx, ubx, 0.0, state,
-                               SynthOptions(n_jobs=1), said.append)
+    got = polishing._polish_rounds(prob, structure, 1, x0, lbx, ubx, 0.0, state,
+                                   SynthOptions(n_jobs=1), said.append)
     text = "\n".join(said)
     assert "again from this round's start, within a step of it" in text, text
     assert got is not None, text
     x_start, lo, hi = calls[1]
     assert np.array_equal(x_start, x0)
-    assert np.allclose(lo, np.maximum(lbx, x0 - synth._LOCAL_STEP))
-    assert np.allclose(hi, np.minimum(ubx, x0 + synth._LOCAL_STEP))
+    assert np.allclose(lo, np.maximum(lbx, x0 - polishing._LOCAL_STEP))
+    assert np.allclose(hi, np.minimum(ubx, x0 + polishing._LOCAL_STEP))
     pol, rep = got
     assert rep.certified
     assert qs.verify(prob, qs.Design(pol.zpk, None), time_domain=False).certified

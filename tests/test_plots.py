@@ -1,4 +1,5 @@
-"""Figures (qftsynth.io.plots) and the figure-writing parts of qftsynth.io.report.
+"""Figures (qftsynth.io.plots, qftsynth.io.timeplots) and the figure-writing parts of
+qftsynth.io.report.
 
 Small problems (3 points per parameter, a coarse phase grid, a few verified
 plants) keep this fast; what is checked is what a reader of the figures
@@ -20,12 +21,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import qftsynth as qs  # noqa: E402
-from qftsynth.io import plots  # noqa: E402
+from qftsynth.io import plots, timeplots  # noqa: E402
 from qftsynth.io.report import (
-    _template_text,
     design_frequency_lines,
     disturbance_responses,
     save_figures,
+    template_text,
     tracking_model_steps,
 )
 
@@ -232,12 +233,19 @@ def test_closed_loop_range_from_the_data(toolbox_1):
         plt.close(fig)
 
 
+def test_plots_names_the_time_response_figures_too():
+    """docs/api.md calls plot_steps and plot_disturbance_steps from qftsynth.io.plots."""
+    assert plots.plot_steps is timeplots.plot_steps
+    assert plots.plot_disturbance_steps is timeplots.plot_disturbance_steps
+    assert {"plot_steps", "plot_disturbance_steps"} <= set(plots.__all__)
+
+
 def test_step_figure_explains_every_line(toolbox_2):
     problem, _, _, _, report = toolbox_2
     targets = tracking_model_steps(problem, report)
     assert len(targets) == 2
     fig, axes = plt.subplots(2, 1)
-    plots.plot_steps(report, axes=axes, targets=targets)
+    timeplots.plot_steps(report, axes=axes, targets=targets)
     labels = [t.get_text() for t in axes[0].get_legend().get_texts()]
     assert labels[0] == "nominal plant"
     assert any("stable plants" in s for s in labels)
@@ -297,19 +305,19 @@ def test_template_text_names_the_spec_sampling(toolbox_1):
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     values = qs.templates(problem).parameters
     tpl = qs.templates(problem, problem.design_omega, values=values)
-    line, title = _template_text(problem, tpl)
+    line, title = template_text(problem, tpl)
     assert "given samples" not in line + title
     assert line == "1000 plants (grid, 10 points per uncertain parameter)"
     more = qs.templates(problem, problem.design_omega,
                         values=np.vstack([values, values[:2] * 1.01]))
-    line, _ = _template_text(problem, more)
+    line, _ = template_text(problem, more)
     assert line.endswith("plus 2 plants added by refinement rounds)")
 
 
 def test_search_lines_count_what_ran():
     from types import SimpleNamespace
 
-    from qftsynth.io.report import _search_lines
+    from qftsynth.io.report import search_lines
 
     problem = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     extra = {"global_stage": [{"screened": 4096, "feasible": 46, "best_db": 110.29,
@@ -318,7 +326,7 @@ def test_search_lines_count_what_ran():
     result = SimpleNamespace(design=SimpleNamespace(extra=extra),
                              rounds=[{"starts": 3}, {"starts": 7}, {"starts": 7}],
                              solver={"starts": 17, "feasible": 13, "iterations": 1382})
-    text = "\n".join(_search_lines(problem, result))
+    text = "\n".join(search_lines(problem, result))
     assert ("(NLP starts): 17 in 3 bound rounds (3, 7, 7; see the table), of which 13 met "
             "the bounds") in text
     # toolbox_1 asks |S(0)| < 1 with a finite L(0): one sign only, and why
@@ -326,7 +334,7 @@ def test_search_lines_count_what_ran():
     assert "4096 root sets screened, 46 with a stabilizing gain that meets the bounds" in text
     assert "time limit 300 s: cut short: polish" in text
     result.rounds = []
-    assert "no search" in _search_lines(problem, result)[0]
+    assert "no search" in search_lines(problem, result)[0]
 
 
 @pytest.fixture(scope="module")
@@ -361,7 +369,7 @@ def test_step_figure_marks_the_worst_plant_of_each_target(step_targets, kept):
     problem, report = step_targets
     if not kept:  # as a Report without StepSummary.worst_curves: the worst drawn curve
         report = replace(report, step=replace(report.step, worst_curves=None))
-    axes = plots.plot_steps(report, targets=tracking_model_steps(problem, report))
+    axes = timeplots.plot_steps(report, targets=tracking_model_steps(problem, report))
     assert len(axes) == 3
     ax_y, ax_u, zoom = axes
     labels = [t.get_text() for t in ax_y.get_legend().get_texts()]
@@ -370,7 +378,7 @@ def test_step_figure_marks_the_worst_plant_of_each_target(step_targets, kept):
     assert "(target 1.9 s)" in worst["settling time"] and "k=" in worst["settling time"]
     assert any("required from the settling deadline 1.9 s on" in s for s in labels)
     assert any("overshoot limit 5 %: forbidden" in s for s in labels)
-    colors = {matplotlib.colors.to_hex(plots._WORST_STYLE[k][0]) for k in plots._WORST_STYLE}
+    colors = {matplotlib.colors.to_hex(c) for c, _, _ in timeplots._WORST_STYLE.values()}
     assert colors <= _line_colors(ax_y) and len(colors) == 3
     # the zoom: around the deadline and the worst settling time, y/y(∞) near the band
     check = next(c for c in report.step_checks if c.kind == "step_settling_time")
@@ -388,7 +396,7 @@ def test_step_figure_marks_the_worst_plant_of_each_target(step_targets, kept):
 def test_step_figure_with_given_axes_gets_its_zoom(step_targets):
     problem, report = step_targets
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    out = plots.plot_steps(report, axes=axes)
+    out = timeplots.plot_steps(report, axes=axes)
     assert len(out) == 3 and out[2].figure is fig
     assert fig.get_size_inches()[1] == pytest.approx(9.0)
     fig.tight_layout()
@@ -405,7 +413,7 @@ def test_step_figure_of_an_unsettled_worst_plant_names_the_window(step_targets):
     worst = dict(st.worst_curves or {})
     worst.pop("step_settling_time", None)
     late = replace(report, step=replace(st, settling_time=settling, worst_curves=worst))
-    axes = plots.plot_steps(late)
+    axes = timeplots.plot_steps(late)
     labels = [t.get_text() for t in axes[0].get_legend().get_texts()]
     text = next(s for s in labels if s.startswith("worst settling time"))
     assert f"not settled within the 0 … {st.t[-1]:.4g} s window" in text

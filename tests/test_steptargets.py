@@ -207,7 +207,7 @@ def test_without_time_domain_the_targets_are_not_claimed():
 def test_narrowed_band_stays_inside_the_derived_band():
     """The refinement's band (synth._StepNarrowed) is nested in the spec's, keeps the
     share asked for at low frequency and fades back to the full band above ω_n."""
-    from qftsynth.synthesis.driver import _StepNarrowed
+    from qftsynth.synthesis.bands import StepNarrowed
 
     spec = qs.Spec.tracking_step(0.2, 0.04, band=(0.0, 1000.0))
     models = derive_tracking_models(spec.step)
@@ -215,7 +215,7 @@ def test_narrowed_band_stays_inside_the_derived_band():
     up, lo = np.abs(spec.bound.freqresp(w)), np.abs(spec.lower.freqresp(w))
     for shares in ({"q_settle": 0.25}, {"q_upper": 0.5}, {"q_lower": 0.5},
                    {"q_settle": 0.5, "q_upper": 0.5, "q_lower": 0.25}):
-        nar = _StepNarrowed(spec.kind, spec.bound, spec.lower, spec.band, spec.name,
+        nar = StepNarrowed(spec.kind, spec.bound, spec.lower, spec.band, spec.name,
                             spec.step, omega_n=models.omega_n, **shares)
         nu, nl = nar.upper_mag(w), nar.lower_mag(w)
         assert np.all(nu <= up * (1 + 1e-12)) and np.all(nl >= lo * (1 - 1e-12))

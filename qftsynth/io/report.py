@@ -827,7 +827,7 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
     design = result.design
     report = result.report
     design.save(out / "design.json", report)
-    tpl_line, tpl_title = _template_text(problem, result.templates)
+    tpl_line, tpl_title = template_text(problem, result.templates)
     figures = save_figures(out, problem, design, report, result.bounds, result.templates,
                            templates_title=tpl_title)
     sections = ["", "## Synthesis", "",
@@ -835,10 +835,10 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
                 + (f" (grown up to order {problem.controller.max_order})"
                    if problem.controller.max_order else ""),
                 f"- structure of the result: {result.structure.describe()}",
-                *_prefilter_structure_lines(problem, design),
+                *prefilter_structure_lines(problem, design),
                 f"- design templates: {tpl_line}",
                 *design_frequency_lines(problem, design.extra, result.bounds.omega),
-                *_search_lines(problem, result)]
+                *search_lines(problem, result)]
     if "polish_iterations" in result.solver:
         sections.append("- polished on the sampled closed loops: IPOPT iterations "
                         f"{result.solver['polish_iterations']}")
@@ -890,7 +890,7 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
     return [out / "design.json", out / "report.md", *figures]
 
 
-def _template_text(problem: Problem, templates: Templates) -> tuple[str, str]:
+def template_text(problem: Problem, templates: Templates) -> tuple[str, str]:
     """How the design templates were sampled: (report line, figure title), with
     the plants the refinement added counted apart from the spec's sampling."""
     base, _, how = plant_samples(problem)
@@ -931,10 +931,10 @@ def design_frequency_lines(problem: Problem, extra: dict, bound_omega: np.ndarra
     return lines
 
 
-def _search_lines(problem: Problem, result) -> list[str]:
+def search_lines(problem: Problem, result) -> list[str]:
     """Report lines: the controller signs searched, the global stage, and the NLP
     starts as they ran (round by round), the time limit."""
-    from ..synthesis.driver import controller_signs
+    from ..synthesis.structure import controller_signs
 
     extra = result.design.extra
     if not result.rounds:
@@ -986,7 +986,7 @@ def _search_lines(problem: Problem, result) -> list[str]:
     return lines
 
 
-def _prefilter_structure_lines(problem, design) -> list[str]:
+def prefilter_structure_lines(problem, design) -> list[str]:
     """The prefilter structure searched and found (the default may have grown)."""
     f = design.prefilter_zpk
     if problem.prefilter is None or f is None:

@@ -80,7 +80,7 @@ def synthesize_digital(problem: Problem, options=None, progress=None):
     returned.
     """
     from ..model.problem import HandDesign
-    from .driver import narrowed_for_targets
+    from .bands import narrowed_for_targets
     from .options import SynthOptions
 
     t = problem.digital.period
@@ -162,7 +162,7 @@ def _in_z(problem: Problem, wp: Problem, means: Problem, opts, fold: int, progre
     """The w-plane synthesis of ``means``, its design mapped to z and verified there;
     where only step targets fail, F(z) shaped against them."""
     from ..model.wplane import nyquist_gain, zpk_w_to_z
-    from .driver import run_continuous
+    from .continuous import run_continuous
 
     t = problem.digital.period
     res = run_continuous(means, opts, progress)

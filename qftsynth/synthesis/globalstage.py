@@ -809,7 +809,7 @@ def lowest_gain(structure: ControllerStructure, sign: int, roots: np.ndarray, bn
         Parametrization vectors without the gain (log10 root magnitudes, ζ).
     bnd : Bounds, with ``nominal_response``.
     plant : (num, den, cancel) of the nominal plant (see
-        :func:`qftsynth.synthesis.driver` ``_stability_poly``), or None to ignore stability.
+        :func:`qftsynth.synthesis.structure.stability_poly`), or None to ignore stability.
     """
     prob = _Problem(Parametrization(structure, sign), bnd, bnd.nominal_response, plant,
                     margin_db, shift, nominal=nominal)

@@ -27,7 +27,7 @@ class SynthOptions:
         stage's seeds (used when the screen found fewer than two basins, and when
         no start is feasible); dense-refinement rounds.
     hops : basin-hopping rounds after the first NLP starts (same condition), per
-        two root coordinates of the structure (:func:`_hop_budget`).
+        two root coordinates of the structure (:func:`hop_budget`).
     global_points, global_seeds : root sets the global stage screens per sign (a
         scrambled Sobol sequence over the log-root box), and the distinct seeds
         it hands the NLP (:mod:`qftsynth.globalstage`).

@@ -10,8 +10,8 @@ from ..errors import SpecError
 from ..model.design import Design
 from ..model.problem import Problem
 from ..threads import single_blas_thread
+from .continuous import run_continuous
 from .digital import synthesize_digital
-from .driver import run_continuous
 from .fixed import absorb_for_synthesis, with_fixed_part
 from .loopshape import Parametrization
 from .options import Synthesis, SynthOptions
