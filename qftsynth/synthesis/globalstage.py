@@ -61,7 +61,8 @@ from ..lti.nyquist import (
 from ..lti.poly import batched_roots
 from ..lti.tf import polymul_rows
 from ..model.problem import ControllerStructure
-from ..qft.bounds import Bounds, bracketing_nodes, union_nan
+from ..qft.bounds import Bounds, bracketing_nodes
+from ..qft.intervals import union_nan
 from .loopshape import Parametrization
 from .neldermead import initial_simplex, nelder_mead_batch
 
