@@ -70,6 +70,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import qftsynth as qs  # noqa: E402
+from qftsynth.qft.boundary import template_boundary  # noqa: E402
+from qftsynth.qft.raysearch import hull_vertices  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -456,9 +458,9 @@ def run_kernels(args: argparse.Namespace, mod, base) -> None:
     # tracking as bounds() runs it by default on a template this large: boundary pairs
     b_freqs = [int(i) for i in np.linspace(0, nf - 1, args.boundary_freqs).round()]
     t0 = time.perf_counter()
-    n_b = [mod.template_boundary(tpl.relative()[:, j]).size for j in b_freqs]
+    n_b = [template_boundary(tpl.relative()[:, j]).size for j in b_freqs]
     t_b = time.perf_counter() - t0
-    t = time_tracking(mod, tpl, b_freqs, phase, 1, pair_rows=mod.template_boundary)
+    t = time_tracking(mod, tpl, b_freqs, phase, 1, pair_rows=template_boundary)
     ev_b = sum(m * (m - 1) for m in n_b) * args.phases
     rows.append(("tracking   fast, pairs='boundary'", ev_b, t,
                  f"{len(b_freqs)} freq x {args.phases} phases, {min(n_b)}..{max(n_b)} boundary "
@@ -556,8 +558,8 @@ def run_scaling(args: argparse.Namespace, mod) -> None:
                     for j in range(tpl.omega.size)]
 
         t_s, fast = _best(lambda run=run: run("search"), args.repeat)
-        hull = [mod._hull_vertices(np.column_stack([(1 / rel[:, j]).real,
-                                                    (1 / rel[:, j]).imag])).size
+        hull = [hull_vertices(np.column_stack([(1 / rel[:, j]).real,
+                                                (1 / rel[:, j]).imag])).size
                 for j in range(tpl.omega.size)]
         sizes.append(tpl.n_plants)
         t_new.append(t_s)
