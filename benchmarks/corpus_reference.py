@@ -449,8 +449,8 @@ def _refine(points: PointSet, problem: Problem, report: qs.Report) -> bool:
                     plants = getattr(c, "worst_plant_by_frequency", None)
                     if plants is not None:
                         new_p.append(report.parameters[int(plants[i])])
-    if report.spread is not None and report.spread["worst_db"] > tol:
-        new_w.append(report.spread["at_frequency"])
+    if report.spread is not None and report.spread.worst_db > tol:
+        new_w.append(report.spread.at_frequency)
     if report.box is not None:
         for b in report.box.specs + ((report.box.spread,) if report.box.spread else ()):
             if b.excess_db > tol and np.isfinite(b.omega):

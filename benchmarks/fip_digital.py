@@ -408,7 +408,7 @@ def relax(base: qs.Problem, period: float, delay: int, opts: SynthOptions, quick
                                 time_domain=False, box_search=False)
                 print(f"  the stability-alone G against the tracking spec at κ = {k:g}: the "
                       f"family's spread (F-independent) exceeds the allowed one by "
-                      f"{rep.spread['worst_db']:+.2f} dB at {rep.spread['at_frequency']:.3g} "
+                      f"{rep.spread.worst_db:+.2f} dB at {rep.spread.at_frequency:.3g} "
                       "rad/s")
             out = {"T": period, "design": des, "kappa": None, "stability": m,
                    "problem": sampled_problem(base, period, delay, stability=m,

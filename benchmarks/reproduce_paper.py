@@ -425,7 +425,7 @@ def run() -> tuple[list[Row], dict]:
         "between the robust tracking bounds for all considered uncertainty\" (Fig. 8b), "
         "|T| < 1.2",
         freq_text("paper_qft") + ". Spread max|T|/min|T| vs allowed (F-independent): "
-        f"{rq[2].spread['worst_db']:+.2f} dB at ω = {rq[2].spread['at_frequency']:.4g}",
+        f"{rq[2].spread.worst_db:+.2f} dB at ω = {rq[2].spread.at_frequency:.4g}",
         "holds" if qft_ok else "does not hold (" + "; ".join(
             [f"tracking band left on the {w}" for w, r in zip(("printed P", "physical nominal",
                                                                 "family"), rq, strict=True)

@@ -83,7 +83,7 @@ def test_a_prefilter_that_misses_a_band_g_leaves_room_for_is_named():
     held = qs.verify(prob, qs.Design(g, qs.ZPK(1.0)), time_domain=False, box_search=False)
     missed = qs.verify(prob, qs.Design(g, qs.ZPK(0.5)), time_domain=False, box_search=False)
     assert held.certified and not missed.certified
-    assert missed.spread["worst_db"] <= 0.0
+    assert missed.spread.worst_db <= 0.0
     assert prefilter_misfit(prob, held) == []
     (line,) = prefilter_misfit(prob, missed)
     assert "does not follow it" in line and "grown" in line

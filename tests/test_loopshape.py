@@ -100,7 +100,7 @@ def test_prefilter_fits_inside_band():
     h = p.hand_design("manual")
     r = qs.verify(p, qs.Design(h.controller, None), time_domain=False)
     # the manual's own prefilter structure (a complex pole pair) fits the band
-    fit = fit_prefilter(p, r.omega, r.spread["t_max"], r.spread["t_min"],
+    fit = fit_prefilter(p, r.omega, r.spread.t_max, r.spread.t_min,
                         qs.PrefilterStructure(real_poles=0, complex_poles=1))
     assert fit.clearance_db >= -1e-6
     r2 = qs.verify(p, qs.Design(h.controller, fit.zpk), time_domain=False)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import qftsynth as qs
+from qftsynth.analysis.certificate import TrackingSpread
 from qftsynth.analysis.check import verification_samples
 from qftsynth.lti.poly import batched_roots
 from qftsynth.lti.steps import step_batch
@@ -129,8 +130,8 @@ def test_tracking_without_prefilter_uses_unit_prefilter_and_reports_spread():
     h = p.hand_design("manual")
     r = qs.verify(p, qs.Design(h.controller, None, name="G only"), time_domain=False)
     assert any("F = 1" in n for n in r.notes)
-    assert r.spread is not None
-    assert r.spread["worst_db"] <= 1e-3  # the manual's G leaves room for a prefilter
+    assert isinstance(r.spread, TrackingSpread)
+    assert r.spread.worst_db <= 1e-3  # the manual's G leaves room for a prefilter
     # F = 1 violates the upper tracking bound somewhere (the manual needs its F)
     assert r.check("tracking").worst_excess_db > 0.5
 
@@ -151,10 +152,19 @@ def test_spread_extreme_plants_are_the_rows_of_t_max_and_t_min():
         loop = control.tf(num[0], den[0]) * g
         mags.append(np.abs(control.feedback(loop, 1).frequency_response(w).complex.ravel()))
     mags = np.array(mags)
-    rows = r.spread["t_rows"]
+    rows = r.spread.t_rows
     assert np.allclose(mags[rows[0], np.arange(w.size)], mags.max(axis=0), rtol=1e-9)
     assert np.allclose(mags[rows[1], np.arange(w.size)], mags.min(axis=0), rtol=1e-9)
-    assert np.allclose(r.spread["t_max"], mags.max(axis=0), rtol=1e-9)
+    assert np.allclose(r.spread.t_max, mags.max(axis=0), rtol=1e-9)
+
+
+def test_tracking_spread_checks_its_shapes():
+    n = np.zeros(4)
+    TrackingSpread(n, n, 0.0, 1.0, n, n, np.zeros((2, 4), int))
+    with pytest.raises(ValueError, match="t_rows"):
+        TrackingSpread(n, n, 0.0, 1.0, n, n, np.zeros((4,), int))
+    with pytest.raises(ValueError, match="shape"):
+        TrackingSpread(n, n[:3], 0.0, 1.0, n, n, np.zeros((2, 4), int))
 
 
 def test_certified_requires_family_stability():

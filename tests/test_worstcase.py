@@ -165,7 +165,7 @@ def test_spread_of_a_plant_pair_between_samples():
                          specs=[qs.Spec.tracking(_notch_weight(), 0.25, band=(0.0, 10.0))],
                          design_omega=[0.5, 5.0], verification=COARSE)
     report = qs.verify(problem, qs.Design(qs.ZPK(1.0)), time_domain=False)
-    assert report.spread["worst_db"] < -3.0            # the samples' spread holds
+    assert report.spread.worst_db < -3.0            # the samples' spread holds
     spread = report.box.spread
     assert spread is not None and spread.excess_db > 2.0 and not spread.held
     assert spread.parameters_min is not None

@@ -1,5 +1,6 @@
 """The certificate's result types: one row per spec (SpecCheck),
-the family's step responses (StepSummary), the Report."""
+the family's step responses (StepSummary), the tracking spread (TrackingSpread),
+the Report."""
 
 from __future__ import annotations
 
@@ -102,6 +103,48 @@ class StepSummary:
 
 
 @dataclass(frozen=True)
+class TrackingSpread:
+    """The family's tracking spread, which no prefilter changes: at each check
+    frequency max|T_i|/min|T_i| over the plants (T = L/(1+L)) against the tracking
+    band's width upper/lower.
+
+    Attributes
+    ----------
+    family_db : ndarray, shape (n_freq,) [dB]
+        20·log10(max|T_i| / min|T_i|).
+    allowed_db : ndarray, shape (n_freq,) [dB]
+        20·log10(upper / lower) of the tracking spec.
+    worst_db : float [dB]
+        The largest excess ``family_db - allowed_db`` inside the band (≤ 0: a
+        prefilter can place the family inside the band).
+    at_frequency : float [rad/s]
+        Where (NaN when no check frequency lies in the band).
+    t_max, t_min : ndarray, shape (n_freq,)
+        max|T_i| and min|T_i| over the plants.
+    t_rows : ndarray of int, shape (2, n_freq)
+        The rows of ``Report.parameters`` where ``t_max`` and ``t_min`` occur.
+    """
+
+    family_db: np.ndarray = field(repr=False)
+    allowed_db: np.ndarray = field(repr=False)
+    worst_db: float
+    at_frequency: float
+    t_max: np.ndarray = field(repr=False)
+    t_min: np.ndarray = field(repr=False)
+    t_rows: np.ndarray = field(repr=False)
+
+    def __post_init__(self):
+        n = np.shape(self.family_db)
+        if len(n) != 1 or any(np.shape(a) != n for a in (self.allowed_db, self.t_max,
+                                                          self.t_min)) \
+                or np.shape(self.t_rows) != (2, *n):
+            raise ValueError("TrackingSpread: family_db, allowed_db, t_max and t_min must be "
+                             f"of shape (n_freq,) and t_rows (2, n_freq); got {n}, "
+                             f"{np.shape(self.allowed_db)}, {np.shape(self.t_max)}, "
+                             f"{np.shape(self.t_min)}, {np.shape(self.t_rows)}")
+
+
+@dataclass(frozen=True)
 class Report:
     """Verification of one design.
 
@@ -120,10 +163,9 @@ class Report:
     unstable_indices : ndarray of int
     max_pole_real : ndarray, shape (n_plants,)
         Largest real part of each closed loop's poles.
-    spread : dict or None
-        Tracking only: per-frequency ``family_db`` (max|T_i|/min|T_i|) and
-        ``allowed_db`` (upper/lower), and the worst excess; ``t_max``/``t_min``, and
-        ``t_rows`` (2, n_freq), the rows of ``parameters`` where they occur.
+    spread : TrackingSpread or None
+        Tracking only: the family's max|T_i|/min|T_i| against upper/lower per
+        frequency, its worst excess, and the plants of max and min |T|.
     envelopes : dict
         Per spec, per frequency: ``max``/``min`` of the constrained magnitude
         over plants and the ``bound`` (for plots).
@@ -152,7 +194,7 @@ class Report:
     n_unstable: int
     unstable_indices: np.ndarray
     max_pole_real: np.ndarray
-    spread: dict | None
+    spread: TrackingSpread | None
     envelopes: dict
     curves: dict
     step: StepSummary | None
@@ -244,9 +286,9 @@ class Report:
                          f"(≤ {step_figure_text(c.kind, c.target)})",
                          "yes" if c.passed else "NO"))
         if self.spread is not None:
-            rows.append(("(spread)", "tracking, F-independent", fmt_db(self.spread["worst_db"]),
-                         _fmt(self.spread["at_frequency"]),
-                         "yes" if self.spread["worst_db"] <= 0 else "NO"))
+            rows.append(("(spread)", "tracking, F-independent", fmt_db(self.spread.worst_db),
+                         _fmt(self.spread.at_frequency),
+                         "yes" if self.spread.worst_db <= 0 else "NO"))
         rows.append(("closed loop", "stability of every plant",
                      f"{self.n_unstable} of {self.n_plants} unstable", "",
                      "yes" if self.n_unstable == 0 else "NO"))

@@ -26,7 +26,14 @@ from ..model.measured import MeasuredPlant, measured_notes
 from ..model.plant import sample_parameters
 from ..model.problem import Problem
 from ..model.steptargets import TARGET_KINDS, target_excess
-from .certificate import Report, SpecCheck, StepSummary, finite_or_none, step_figure_text
+from .certificate import (
+    Report,
+    SpecCheck,
+    StepSummary,
+    TrackingSpread,
+    finite_or_none,
+    step_figure_text,
+)
 from .closedloop import (
     PADE_ORDER,
     closed_loop_magnitudes,
@@ -326,7 +333,8 @@ def _spec_checks(problem: Problem, values: np.ndarray, omega: np.ndarray, sweep:
     return tuple(checks), envelopes, notes
 
 
-def _tracking_spread(problem: Problem, omega: np.ndarray, sweep: _Sweep) -> dict | None:
+def _tracking_spread(problem: Problem, omega: np.ndarray, sweep: _Sweep
+                     ) -> TrackingSpread | None:
     """The family's spread max|T|/min|T| against the tracking band's upper/lower,
     which no prefilter changes (None without a tracking spec)."""
     tracking = problem.tracking_spec
@@ -339,9 +347,9 @@ def _tracking_spread(problem: Problem, omega: np.ndarray, sweep: _Sweep) -> dict
     allowed = 20 * np.log10(tracking.upper_mag(omega) / tracking.lower_mag(omega))
     exc = np.where(active, fam - allowed, -np.inf)
     j = int(np.argmax(exc))
-    return {"family_db": fam, "allowed_db": allowed, "worst_db": float(exc[j]),
-            "at_frequency": float(omega[j]) if np.any(active) else math.nan,
-            "t_max": t_max, "t_min": t_min, "t_rows": sweep.t_rows}
+    return TrackingSpread(family_db=fam, allowed_db=allowed, worst_db=float(exc[j]),
+                          at_frequency=float(omega[j]) if np.any(active) else math.nan,
+                          t_max=t_max, t_min=t_min, t_rows=sweep.t_rows)
 
 
 def _time_domain(problem: Problem, values: np.ndarray, nominal_index: int, g: ZPK,
@@ -595,7 +603,7 @@ def with_prefilter(problem: Problem, design: Design, report: Report) -> Report |
     af = np.abs(f.freqresp(omega))
     if not np.all(np.isfinite(af) & (af > 0)):
         return None
-    t_max, t_min, t_rows = (report.spread[k] for k in ("t_max", "t_min", "t_rows"))
+    t_max, t_min, t_rows = report.spread.t_max, report.spread.t_min, report.spread.t_rows
     active = tracking.active(omega)
     tol = problem.verification.tolerance_db
     checks = []

@@ -180,7 +180,7 @@ def verify_digital(problem: Problem, design: Design, **kwargs):
     checks = tuple(replace(c, at_frequency=float(to_omega(c.at_frequency))) for c in rep.checks)
     spread = rep.spread
     if spread is not None:
-        spread = {**spread, "at_frequency": float(to_omega(spread["at_frequency"]))}
+        spread = replace(spread, at_frequency=float(to_omega(spread.at_frequency)))
     box = rep.box
     if box is not None:
         box = _box_in_omega(box, to_omega, t, float(np.max(sigma)))

@@ -590,7 +590,7 @@ def _search_spread(spec: Spec, box: _Box, loop: _PointLoop, report: Report,
                    opts: BoxSearchOptions, tol: float) -> BoxWorstCase:
     """Maximize max|T|/min|T| over upper/lower [dB] over (plant pair, log ω)."""
     sp = report.spread
-    exc = np.where(spec.active(report.omega), sp["family_db"] - sp["allowed_db"], -np.inf)
+    exc = np.where(spec.active(report.omega), sp.family_db - sp.allowed_db, -np.inf)
     j_worst = int(np.argmax(exc))
     peaks = _peaks(exc, report.omega, opts.starts, opts.separation_decades)
     # the plants of max and min |T| at the peaks (the Report keeps only the envelopes):

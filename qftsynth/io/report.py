@@ -38,7 +38,7 @@ def save_figures(out: Path, problem: Problem, design: Design | None, report: Rep
     """Nichols chart (bounds + loop), templates, closed-loop magnitudes, and the
     family's step responses (tracking) and disturbance responses (disturbance
     specs; the output disturbance for a problem with neither)."""
-    from . import plots
+    from . import plots, timeplots
 
     plt = pyplot()
     paths = []
@@ -73,17 +73,17 @@ def save_figures(out: Path, problem: Problem, design: Design | None, report: Rep
                          f"({st.overshoot_pct.size} stable plants; max overshoot "
                          f"{np.nanmax(st.overshoot_pct):.1f} %, at the samples "
                          f"{np.nanmax(st.overshoot_samples_pct):.1f} %)")
-            axes = plots.plot_steps(report, title=title,
-                                    targets=tracking_model_steps(problem, report))
+            axes = timeplots.plot_steps(report, title=title,
+                                        targets=tracking_model_steps(problem, report))
             paths.append(_save(axes[0].figure, out / f"{prefix}step_responses.png"))
         if design is not None:
             responses = disturbance_responses(problem, design, report)
             if responses:
                 fig, axes = plt.subplots(len(responses), 1, squeeze=False,
                                          figsize=(9, 3.2 * len(responses) + 0.8))
-                plots.plot_disturbance_steps(responses, axes=list(axes[:, 0]),
-                                             title=f"{problem.name}: responses to a unit "
-                                             f"step disturbance ('{design.name}')")
+                timeplots.plot_disturbance_steps(responses, axes=list(axes[:, 0]),
+                                                 title=f"{problem.name}: responses to a "
+                                                 f"unit step disturbance ('{design.name}')")
                 paths.append(_save(fig, out / f"{prefix}disturbance_responses.png"))
     return paths
 
@@ -338,10 +338,10 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
         sp = report.spread
         lines += ["", "Tracking spread, which no prefilter changes: the family's "
                   "max|T|/min|T| (T = L/(1+L), over the plants at each ω) against the band's "
-                  f"width upper/lower: worst excess {sp['worst_db']:+.3f} dB at "
-                  f"ω = {sp['at_frequency']:.4g} rad/s — "
+                  f"width upper/lower: worst excess {sp.worst_db:+.3f} dB at "
+                  f"ω = {sp.at_frequency:.4g} rad/s — "
                   + ("a prefilter can place the family inside the band."
-                     if sp["worst_db"] <= problem.verification.tolerance_db else
+                     if sp.worst_db <= problem.verification.tolerance_db else
                      "no prefilter places the family inside the derived band (for "
                      "information: the step targets decide)."
                      if any(getattr(c, "informational", False) for c in report.checks) else
@@ -848,8 +848,8 @@ def write_synthesis_report(out: Path, problem: Problem, result) -> list[Path]:
     rep = result.report
     if design.prefilter_zpk is not None and rep.spread is not None:
         # of the final F in the band the final G leaves, on the check grid
-        w, lo, hi = admissible_band(problem, rep.omega, rep.spread["t_max"],
-                                    rep.spread["t_min"])
+        w, lo, hi = admissible_band(problem, rep.omega, rep.spread.t_max,
+                                    rep.spread.t_min)
         m = 20 * np.log10(np.abs(design.prefilter_response(w)))
         sections.append("- prefilter F inside the band the controller leaves for it (the "
                         "tracking bounds less the family's spread): least distance from the "

@@ -68,7 +68,7 @@ def failures_below(problem: Problem, report: Report, w_low: float) -> str:
     if report.spread is not None and problem.tracking_spec is not None:
         sp = report.spread
         curves.append(("tracking spread", np.where(problem.tracking_spec.active(report.omega),
-                                                   sp["family_db"] - sp["allowed_db"],
+                                                   sp.family_db - sp.allowed_db,
                                                    -np.inf)))
     parts = []
     for name, exc in curves:
@@ -142,8 +142,8 @@ def spec_failures(problem: Problem, report: Report, tracking: bool = False,
     tol = problem.verification.tolerance_db if tol is None else tol
     out = [(c.spec, c.worst_excess_db, c.at_frequency) for c in report.checks
            if (tracking or c.kind != "tracking") and c.worst_excess_db > tol]
-    if not tracking and report.spread is not None and report.spread["worst_db"] > tol:
-        out.append(("tracking spread", report.spread["worst_db"], report.spread["at_frequency"]))
+    if not tracking and report.spread is not None and report.spread.worst_db > tol:
+        out.append(("tracking spread", report.spread.worst_db, report.spread.at_frequency))
     if report.n_unstable:
         i = int(report.unstable_indices[np.argmax(report.max_pole_real[report.unstable_indices])])
         out.append((f"closed-loop stability ({report.n_unstable} unstable)",
@@ -176,7 +176,7 @@ def new_frequencies(problem: Problem, report: Report, have: np.ndarray, limit: i
     if report.spread is not None and not tracking:
         sp = report.spread
         active = problem.tracking_spec.active(report.omega)
-        curves.append(np.where(active, sp["family_db"] - sp["allowed_db"], -np.inf))
+        curves.append(np.where(active, sp.family_db - sp.allowed_db, -np.inf))
     for exc in curves:
         e = np.where(np.isfinite(exc), exc, -np.inf)
         peaks = np.flatnonzero((e > tol) & (e >= np.roll(e, 1)) & (e >= np.roll(e, -1)))

@@ -98,8 +98,8 @@ def polish_design(problem: Problem, structure: ControllerStructure, start: Candi
     f = None
     f_fit = None
     if problem.has_tracking:
-        f_fit = fit_prefilter_grown(problem, g_rep.omega, g_rep.spread["t_max"],
-                                    g_rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+        f_fit = fit_prefilter_grown(problem, g_rep.omega, g_rep.spread.t_max,
+                                    g_rep.spread.t_min, problem.prefilter, seed=opts.seed)
         say_grown(f_fit, say)
         say(f"  polish: {clearance_text(f_fit.clearance_db)}")
         f = f_fit.zpk
@@ -493,8 +493,8 @@ def screen_rows(rep: Report) -> np.ndarray | None:
     None when they are more than _SCREEN_SHARE of its plants."""
     idx = [c.worst_plant_by_frequency[np.isfinite(c.excess_by_frequency)]
            for c in rep.checks if c.worst_plant_by_frequency is not None]
-    if rep.spread is not None and "t_rows" in rep.spread:
-        idx.append(rep.spread["t_rows"].ravel())
+    if rep.spread is not None:
+        idx.append(rep.spread.t_rows.ravel())
     idx += [np.asarray(rep.unstable_indices, int), np.array([rep.nominal_index])]
     rows = np.unique(np.concatenate(idx).astype(int))
     if rows.size > _SCREEN_SHARE * rep.n_plants:

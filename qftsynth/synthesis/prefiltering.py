@@ -33,13 +33,13 @@ def prefilter_misfit(problem: Problem, report: Report) -> list[str]:
     if tracking is None or report.spread is None or problem.prefilter is None:
         return []
     check = report.check(tracking.name)
-    if check.passed or report.spread["worst_db"] > problem.verification.tolerance_db:
+    if check.passed or report.spread.worst_db > problem.verification.tolerance_db:
         return []
     f = problem.prefilter
     how = ("stated in [prefilter], so not grown: one with more roots may fit" if f.given
            else "the default, grown as far as it goes: a [prefilter] with more roots may fit")
     return [f"the band G leaves for a prefilter holds at every frequency (its spread "
-            f"{report.spread['worst_db']:+.3g} dB), but F of the structure {f.describe()} "
+            f"{report.spread.worst_db:+.3g} dB), but F of the structure {f.describe()} "
             f"does not follow it ({how})"]
 
 
@@ -52,8 +52,8 @@ def prefilter_and_verify(problem: Problem, g: ZPK, best_overall, opts: SynthOpti
     if problem.has_tracking and best_overall is not None:
         rep = best_overall[1]
         say("prefilter: fitting F inside the admissible band …")
-        f_fit = fit_prefilter_grown(problem, rep.omega, rep.spread["t_max"],
-                                    rep.spread["t_min"], problem.prefilter, seed=opts.seed)
+        f_fit = fit_prefilter_grown(problem, rep.omega, rep.spread.t_max,
+                                    rep.spread.t_min, problem.prefilter, seed=opts.seed)
         say_grown(f_fit, say)
         f = f_fit.zpk
         say(f"  {clearance_text(f_fit.clearance_db)} ({f_fit.status})")
@@ -84,8 +84,8 @@ def refit_between_fit_points(problem: Problem, design: Design, report: Report,
         return design, report, f_fit
     say(f"  tracking exceeds its bound by {check.worst_excess_db:+.2g} dB between fit "
         "points: refitting on every band frequency")
-    fit = fit_prefilter(problem, g_report.omega, g_report.spread["t_max"],
-                        g_report.spread["t_min"], f_fit.structure, n_points=10_000,
+    fit = fit_prefilter(problem, g_report.omega, g_report.spread.t_max,
+                        g_report.spread.t_min, f_fit.structure, n_points=10_000,
                         seed=opts.seed)
     again = Design(design.controller_zpk, fit.zpk, problem=problem.name, name="synth")
     rep = with_prefilter(problem, again, g_report) or \
