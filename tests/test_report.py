@@ -334,6 +334,27 @@ def test_derived_band_shown_for_information(step_case):
     assert f"spec '{band.spec}'" not in _section(md, "Verdict")
 
 
+def test_derived_band_spread_row_is_for_information(step_case):
+    """Report.table (what synth and check print): with step targets the spread of the
+    derived band is as informational as the band itself: never a bare NO beside a
+    CERTIFIED verdict; without step targets a spread beyond the band reads NO."""
+    from dataclasses import replace
+
+    from qftsynth.analysis.certificate import TrackingSpread
+
+    problem, design, report = step_case
+    spread = report.spread
+    if spread is None:
+        spread = TrackingSpread(np.zeros(1), np.zeros(1), 0.0, 1.0, np.ones(1), np.ones(1),
+                                np.zeros((2, 1), int))
+    wide = replace(report, spread=replace(spread, worst_db=7.8))
+    row = next(line for line in wide.table().splitlines() if line.startswith("(spread)"))
+    assert row.endswith("no, for information"), row
+    plain = replace(wide, checks=tuple(replace(c, informational=False) for c in wide.checks))
+    row = next(line for line in plain.table().splitlines() if line.startswith("(spread)"))
+    assert row.endswith("NO"), row
+
+
 def test_box_conclusion_counts_what_the_certificate_counts(step_case):
     """The box section's conclusion: the derived band (for information) neither
     makes a failure nor hides one; a sentence says it is exceeded."""

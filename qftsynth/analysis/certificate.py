@@ -286,9 +286,12 @@ class Report:
                          f"(≤ {step_figure_text(c.kind, c.target)})",
                          "yes" if c.passed else "NO"))
         if self.spread is not None:
+            # (the spread of a band derived from step targets is as informational as it)
+            derived = any(c.informational and c.kind == "tracking" for c in self.checks)
+            held = "yes" if self.spread.worst_db <= 0 else "NO"
             rows.append(("(spread)", "tracking, F-independent", fmt_db(self.spread.worst_db),
                          _fmt(self.spread.at_frequency),
-                         "yes" if self.spread.worst_db <= 0 else "NO"))
+                         f"{held.lower()}, for information" if derived else held))
         rows.append(("closed loop", "stability of every plant",
                      f"{self.n_unstable} of {self.n_plants} unstable", "",
                      "yes" if self.n_unstable == 0 else "NO"))

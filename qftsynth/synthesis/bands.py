@@ -100,13 +100,15 @@ def means_problem(problem: Problem, spec: Spec | None = None) -> Problem:
     return replace(problem, specs=tuple(band if sp is tracking else sp for sp in problem.specs))
 
 
-def narrowed_for_targets(tracking: Spec, missed, shares: dict[str, float] | None = None
-                         ) -> tuple[Spec, dict[str, float]]:
+def narrowed_for_targets(tracking: Spec, missed, shares: dict[str, float] | None = None,
+                         models=None) -> tuple[Spec, dict[str, float]]:
     """The tracking band of a step-target spec narrowed for the targets ``missed`` (their
     check rows), and the shares it keeps (:class:`StepNarrowed`): each missed target
     halves its side's share once per doubling of its miss, starting from ``shares``
-    (all 1 by default). The band is a plain tracking spec (its targets left out)."""
-    models = derive_tracking_models(tracking.step)
+    (all 1 by default). The band is a plain tracking spec (its targets left out).
+    ``models``: the tracking models the band (``tracking.bound``, ``tracking.lower``)
+    was derived from, when not from ``tracking.step`` itself (a looser band)."""
+    models = models or derive_tracking_models(tracking.step)
     out = {"q_settle": 1.0, "q_upper": 1.0, "q_lower": 1.0, **(shares or {})}
     for c in missed:
         # halved once per doubling of the miss (fip_step misses settling 2.3-fold:

@@ -60,10 +60,15 @@ def meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: Budget
     t_start = time.perf_counter()
     history: list[dict] = []
     tried: list[str] = []
-    first = search_structures(means_problem(problem), replace(inner, shape_f_with_g=False,
-                                                     closest_controller=False), say, budget)
+    # (the derived band is a means: where no controller of the structure meets it in
+    # the root box, the looser bands below come before a wider box)
+    first = search_structures(means_problem(problem), replace(
+        inner, shape_f_with_g=False, closest_controller=False, widen_root_decades=0.0),
+        say, budget)
     best = _on_targets(problem, first, opts, say, budget, tried)
     history.append(_step_history("G on the derived band, F against the targets", None, best))
+    # the band the best G was shaped on and its models (narrowed below if targets miss)
+    base, base_models = tracking, None
     for factor in _WIDER_TARGETS:
         if best.certified or first.design.extra.get("controller_found", True) or \
                 budget.spent("step targets"):
@@ -88,7 +93,7 @@ def meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: Budget
         history.append(_step_history(f"G on the band of targets {factor:g} times looser, "
                                      "F against the targets", None, got))
         if _step_rank(got) < _step_rank(best):
-            best = got
+            best, base, base_models = got, wide, models_loose
     shares: dict[str, float] = {}
     for _ in range(opts.step_rounds):
         rep = best.report
@@ -96,11 +101,12 @@ def meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: Budget
         if rep.certified or not missed or _others_fail(rep) is not False or \
                 budget.spent("step targets"):
             break
-        narrowed, shares = narrowed_for_targets(tracking, missed, shares)
+        narrowed, shares = narrowed_for_targets(base, missed, shares, base_models)
         what = ", ".join(_SHARE_WORDS[k] + f" to {100 * v:g} % of its width"
                          for k, v in shares.items() if v < 1.0)
         say("step targets missed (" + "; ".join(_miss_text(c) for c in missed) + "): G "
-            f"shaped again on the derived band narrowed ({what})")
+            f"shaped again on the {'derived' if base is tracking else 'looser'} band "
+            f"narrowed ({what})")
         again = search_structures(means_problem(problem, narrowed),
                                   replace(inner, shape_f_with_g=False), say, budget)
         got = _on_targets(problem, again, opts, say, budget, tried)
