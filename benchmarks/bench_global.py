@@ -91,7 +91,7 @@ def refine(names: list[str]) -> None:
     from dataclasses import replace
 
     from qftsynth.synthesis.globalstage import GlobalOptions, _Problem, global_stage
-    from qftsynth.synthesis.loopshape import Parametrization
+    from qftsynth.synthesis.parametrization import Parametrization
     from qftsynth.synthesis.prepare import nominal_check
 
     print(f"{'problem':34} {'scipy s':>15} {'batched s':>15} {'ratio':>6} "

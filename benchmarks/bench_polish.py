@@ -1,5 +1,5 @@
-"""One polish solve (``loopshape.polish_on_samples``): IPOPT's default MUMPS settings
-against the polish's (``loopshape._MUMPS``: AMD ordering, a 50 % workspace), and
+"""One polish solve (``polish.polish_on_samples``): IPOPT's default MUMPS settings
+against the polish's (``polish._MUMPS``: AMD ordering, a 50 % workspace), and
 every sampled point against only those that can bind (the polish's ``prune_db``
 and ``prune_far_db``), in the same run.
 
@@ -9,8 +9,8 @@ and ``prune_far_db``), in the same run.
 
 ``--synthesis`` instead records every polish program of a synthesis of the
 example (``run_synthesis``, one job) and solves each again twice: by constraint
-generation (the polish's working set, ``loopshape._WORKING_PER_GROUP``) and with
-every kept point in the program at once (``loopshape._WORKING_SHARE = 0``). Both
+generation (the polish's working set, ``polish._WORKING_PER_GROUP``) and with
+every kept point in the program at once (``polish._WORKING_SHARE = 0``). Both
 must reach the same khf (or the working set a lower one: a solution that holds
 on every point is a local optimum of the whole program too). With ``--orderings``,
 each program is solved again under each MUMPS ordering named (ICNTL(7): 0 AMD,
@@ -33,15 +33,17 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 import qftsynth as qs
-import qftsynth.synthesis.loopshape as ls
+import qftsynth.synthesis.polish as pl
 from qftsynth.model.plant import sample_parameters
-from qftsynth.synthesis.loopshape import LoopShapeOptions, Parametrization, parameters_of
+from qftsynth.synthesis.loopshape import LoopShapeOptions
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.parametrization import Parametrization, parameters_of
 from qftsynth.synthesis.prepare import design_frequencies
 from qftsynth.synthesis.structure import stability_poly
 
@@ -68,7 +70,7 @@ def synthesis_programs(problem, orderings: list[int] | None = None) -> int:
     print(f"{problem.name}: {len(calls)} polish programs in its synthesis")
     print(f"{'call':>4} {'points':>7} {'setting':22} {'working':>8} {'status':>18} "
           f"{'iter':>5} {'khf dB':>10} {'s':>7}")
-    share, mumps = ls._WORKING_SHARE, dict(ls._MUMPS)
+    share, mumps = pl._WORKING_SHARE, dict(pl._MUMPS)
     if orderings:
         settings = [(f"MUMPS ordering {o}", share, {**mumps, "ipopt.mumps_pivot_order": o})
                     for o in orderings]
@@ -76,17 +78,17 @@ def synthesis_programs(problem, orderings: list[int] | None = None) -> int:
         settings = [("constraint generation", share, mumps), ("every point", 0.0, mumps)]
     totals = [0.0] * len(settings)
     for k, (a, kw) in enumerate(calls):
-        kw["max_seconds"] = 600.0
+        kw["options"] = replace(kw["options"], max_seconds=600.0)
         for j, (label, value, solver) in enumerate(settings):
-            ls._WORKING_SHARE, ls._MUMPS = value, solver
+            pl._WORKING_SHARE, pl._MUMPS = value, solver
             t0 = time.perf_counter()
-            pol = ls.polish_on_samples(*a, **kw)
+            pol = pl.polish_on_samples(*a, **kw)
             dt = time.perf_counter() - t0
             totals[j] += dt
             print(f"{k:4d} {pol.n_points:7d} {label:22} {pol.n_working:8d} "
                   f"{pol.status[:18]:>18} {pol.iterations:5d} {20 * pol.log10_khf:10.4f} "
                   f"{dt:7.2f}", flush=True)
-    ls._WORKING_SHARE, ls._MUMPS = share, mumps
+    pl._WORKING_SHARE, pl._MUMPS = share, mumps
     print("total: " + ", ".join(f"{label} {t:.1f} s" for (label, _, _), t in
                                 zip(settings, totals, strict=True))
           + f"; ratio {totals[1] / max(totals[0], 1e-9):.2f} (second / first)")
@@ -128,27 +130,28 @@ def main() -> int:
           f"'{hand.name}', {values.shape[0]} plants x {omega.size} frequencies")
     print(f"{'setting':44} {'points':>7} {'status':>18} {'iter':>5} {'khf dB':>8} "
           f"{'best s':>7}")
-    tuned = dict(ls._MUMPS)
+    tuned = dict(pl._MUMPS)
     prune = (SynthOptions().polish_prune_db, SynthOptions().polish_prune_far_db)
     settings = (("IPOPT's MUMPS defaults, every point", {}, (np.inf, np.inf)),
                 ("polish MUMPS (AMD, 50 % workspace), every point", tuned, (np.inf, np.inf)),
                 ("polish MUMPS, points that can bind", tuned, prune))
     best = []
     for label, mumps, (near, far) in settings:
-        ls._MUMPS = mumps
+        pl._MUMPS = mumps
         times = []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
-            pol = ls.polish_on_samples(problem, structure, sign, x0, tpl, stab, lbx, ubx,
-                                       margin_db=SynthOptions().polish_margin_db,
-                                       tracking_margin_db=SynthOptions().polish_tracking_margin_db,
-                                       stability_shift=shift, max_iter=150,
-                                       prune_db=near, prune_far_db=far)
+            pol = pl.polish_on_samples(
+                problem, structure, sign, x0, tpl, stab, lbx, ubx,
+                pl.PolishOptions(margin_db=SynthOptions().polish_margin_db,
+                                 tracking_margin_db=SynthOptions().polish_tracking_margin_db,
+                                 stability_shift=shift, max_iter=150,
+                                 prune_db=near, prune_far_db=far))
             times.append(time.perf_counter() - t0)
         best.append(min(times))
         print(f"{label[:44]:44} {pol.n_points:7d} {pol.status[:18]:>18} {pol.iterations:5d} "
               f"{20 * pol.log10_khf:8.3f} {best[-1]:7.2f}", flush=True)
-    ls._MUMPS = tuned
+    pl._MUMPS = tuned
     print(f"ratio first row / second: {best[0] / best[1]:.2f}; first / third: "
           f"{best[0] / best[2]:.2f}")
     return 0

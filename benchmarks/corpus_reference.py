@@ -7,7 +7,7 @@
 For every spec file in ``benchmarks/corpus/`` (``--only``: file stems) and the
 controller sign the spec allows ("auto": both, screened), differential evolution
 (scipy) minimizes log10 khf plus a penalty over the same log-scaled parameters
-the synthesizer uses (:class:`qftsynth.synthesis.loopshape.Parametrization`), inside the
+the synthesizer uses (:class:`qftsynth.synthesis.parametrization.Parametrization`), inside the
 synthesizer's root box ``Problem.root_range`` ([ω_min/100, 100·ω_max] of the
 spec's design frequencies; ζ of complex pairs in [0.1, 1.5]). ``--widen-decades
 D`` searches that box D decades wider at each end instead, the box
@@ -27,7 +27,7 @@ synthesizer grows an unspecified one) is then fitted into the band
 [lower/min|T|, upper/max|T|] over the verification plant set on the dense grid:
 by the project's prefilter fit (F costs no feedback: khf is G's alone), and
 where that leaves the band, by a second evolution of our own
-(:class:`qftsynth.synthesis.loopshape.DCParametrization`).
+(:class:`qftsynth.synthesis.parametrization.DCParametrization`).
 :func:`qftsynth.verify` (box search included) judges the result; while it fails
 and time is left, the failing frequencies, plants and unstable loops join the
 penalty and the evolution restarts from the best point; when only tracking
@@ -73,7 +73,7 @@ from qftsynth.lti.poly import pade_coefficients, trailing_zeros
 from qftsynth.lti.tf import ZPK, polymul_rows
 from qftsynth.model.problem import ControllerStructure, PrefilterStructure, Problem
 from qftsynth.qft.templates import plant_samples
-from qftsynth.synthesis.loopshape import DCParametrization, Parametrization
+from qftsynth.synthesis.parametrization import DCParametrization, Parametrization
 from qftsynth.synthesis.prefilter import fit_prefilter_grown, prefilter_root_range
 from qftsynth.synthesis.prepare import design_frequencies
 

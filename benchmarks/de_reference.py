@@ -29,8 +29,8 @@ from scipy.optimize import differential_evolution
 
 import qftsynth as qs
 from qftsynth.qft.templates import plant_samples
-from qftsynth.synthesis.loopshape import DCParametrization, Parametrization
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.parametrization import DCParametrization, Parametrization
 from qftsynth.synthesis.prepare import design_frequencies
 from qftsynth.synthesis.run import run_synthesis
 

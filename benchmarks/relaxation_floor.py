@@ -8,7 +8,7 @@ frequency (the check grid contains them) and each plant of the verification
 set: every non-tracking spec, and the tracking spread condition
 lower ≤ f_j·|T_i| ≤ upper with one free magnitude f_j per frequency (F's own
 magnitude is one such choice). Nominal closed-loop stability holds too. This
-script solves that program (``loopshape.polish_on_samples`` with no margins,
+script solves that program (``polish.polish_on_samples`` with no margins,
 on templates of the verification plants, reduced to their boundaries) from
 every distinct feasible result of the synthesizer's own bounds stage and from
 random starts (``--hand``: the hand designs of the same structure too), and
@@ -35,15 +35,10 @@ import qftsynth as qs
 from qftsynth.analysis.check import verification_samples
 from qftsynth.qft.bounds import bounds as compute_bounds
 from qftsynth.qft.templates import plant_samples
-from qftsynth.synthesis.loopshape import (
-    LoopShapeOptions,
-    Parametrization,
-    bound_fields,
-    parameters_of,
-    polish_on_samples,
-    shape_loop,
-)
+from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.parametrization import Parametrization, parameters_of
+from qftsynth.synthesis.polish import PolishOptions, polish_on_samples
 from qftsynth.synthesis.prepare import design_frequencies
 from qftsynth.synthesis.structure import larger_structures, stability_poly
 
@@ -161,10 +156,12 @@ def main() -> int:
 
         def solve(sign=sign, x0=x0, lbx=lbx, ubx=ubx):
             return polish_on_samples(problem, structure, sign, x0, ver_tpl, stab, lbx, ubx,
-                                     margin_db=0.0, tracking_margin_db=0.0,
-                                     stability_shift=shift, max_iter=args.max_iter,
-                                     max_seconds=args.max_seconds,
-                                     prune_db=np.inf, prune_far_db=np.inf)  # every point
+                                     PolishOptions(margin_db=0.0, tracking_margin_db=0.0,
+                                                   stability_shift=shift,
+                                                   max_iter=args.max_iter,
+                                                   max_seconds=args.max_seconds,
+                                                   prune_db=np.inf,
+                                                   prune_far_db=np.inf))  # every point
 
         pol = _with_hard_limit(solve, args.max_seconds + 60.0)
         if pol is None:

@@ -24,7 +24,7 @@ grid, as the reference search fits it; verify then judges G and F together.
    next), then bisected between the last rise that failed and the first that
    held (to 0.005 dB).
 2. Nelder-Mead over the log-scaled parameters the search uses
-   (:class:`qftsynth.synthesis.loopshape.Parametrization`, inside the entry's root box)
+   (:class:`qftsynth.synthesis.parametrization.Parametrization`, inside the entry's root box)
    on log10 khf where the design holds, and 100 + log10(worst excess [dB] +
    ``--margin-db``) where it fails (above any that holds, whatever its khf),
    from the best
@@ -53,7 +53,7 @@ from scipy.optimize import minimize
 import qftsynth as qs
 from qftsynth.lti.tf import ZPK
 from qftsynth.model.problem import PrefilterStructure, Problem
-from qftsynth.synthesis.loopshape import Parametrization
+from qftsynth.synthesis.parametrization import Parametrization
 from qftsynth.synthesis.prefilter import fit_prefilter
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -17,7 +17,7 @@ from qftsynth.synthesis.globalstage import (
     stable_gain_intervals,
     stable_gain_pieces,
 )
-from qftsynth.synthesis.loopshape import Parametrization
+from qftsynth.synthesis.parametrization import Parametrization
 from qftsynth.synthesis.structure import stability_poly
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -17,19 +17,13 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import qftsynth as qs
-from qftsynth.synthesis.loopshape import (
-    DCParametrization,
-    Parametrization,
-    _periodic_bspline,
-    _routh_first_column,
-    _shift,
-    bound_fields,
-    parameters_of,
-    polish_on_samples,
-)
+from qftsynth.synthesis.loopshape import _periodic_bspline, bound_fields
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.parametrization import DCParametrization, Parametrization, parameters_of
+from qftsynth.synthesis.polish import PolishOptions, polish_on_samples
 from qftsynth.synthesis.prefilter import fit_prefilter
 from qftsynth.synthesis.run import run_synthesis
+from qftsynth.synthesis.stability import routh_first_column, shifted_poly
 from qftsynth.synthesis.structure import stability_poly
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -42,14 +36,14 @@ def test_routh_matches_roots(raw_roots):
     roots = np.array(raw_roots)
     roots = np.where(np.abs(roots) < 0.05, 0.5, roots)  # keep away from the jω axis
     coeffs = np.real(np.poly(roots))
-    col = _routh_first_column(list(coeffs))
+    col = routh_first_column(list(coeffs))
     routh_stable = all(c > 0 for c in col)
     assert routh_stable == bool(np.all(roots < 0))
 
 
 def test_shift_moves_roots():
     coeffs = np.real(np.poly([-1.0, -3.0, -0.5]))
-    shifted = np.array(_shift(list(coeffs), 0.2))
+    shifted = np.array(shifted_poly(list(coeffs), 0.2))
     assert np.allclose(np.sort(np.roots(shifted).real), np.sort([-0.8, -2.8, -0.3]))
 
 
@@ -169,7 +163,8 @@ def test_polish_meets_the_sampled_specs_and_lowers_khf():
     lower khf and meet every spec (with its margin) on the sampled plants and
     frequencies, as the independent closed-loop check (verify) computes them."""
     p, hand, x0, tpl, stab, lbx, ubx = _toolbox1_polish_from_the_manual_design()
-    pol = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    pol = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx,
+                            PolishOptions(margin_db=0.01))
     assert pol.feasible, pol
     assert pol.log10_khf < np.log10(hand.gain) - 0.05  # at least 1 dB below the manual's
     rep = qs.verify(p, qs.Design(pol.zpk, None), omega=tpl.omega, values=tpl.parameters,
@@ -244,7 +239,8 @@ def test_polish_with_the_prefilter_in_the_program_meets_tracking():
     xf0 = fpar.of(hand.prefilter)
     lbf, ubf = fpar.bounds(1e-3, 1e5)
     pol = polish_on_samples(p, structure, 1, x0, tpl, stab, np.minimum(lbx, x0),
-                            np.maximum(ubx, x0), margin_db=0.01, tracking_margin_db=0.001,
+                            np.maximum(ubx, x0),
+                            PolishOptions(margin_db=0.01, tracking_margin_db=0.001),
                             shape_prefilter=(fpar, xf0, np.minimum(lbf, xf0),
                                              np.maximum(ubf, xf0)))
     assert pol.feasible, pol
@@ -394,9 +390,11 @@ def test_pruned_polish_matches_the_polish_on_every_point():
     start both reach the same khf, and the pruned solution meets every spec on
     every sampled point, dropped ones included (verify on the samples)."""
     p, _, x0, tpl, stab, lbx, ubx = _toolbox1_polish_from_the_manual_design()
-    pruned = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
-    full = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01,
-                             prune_db=np.inf, prune_far_db=np.inf)
+    pruned = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx,
+                               PolishOptions(margin_db=0.01))
+    full = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx,
+                             PolishOptions(margin_db=0.01, prune_db=np.inf,
+                                           prune_far_db=np.inf))
     assert pruned.feasible and full.feasible
     assert pruned.n_points < 0.7 * full.n_points, (pruned.n_points, full.n_points)
     assert abs(pruned.log10_khf - full.log10_khf) < 1e-4  # 0.002 dB
@@ -415,13 +413,15 @@ def test_polish_by_constraint_generation_matches_the_program_on_every_point(monk
     the generated one no higher (here it lands in a lower basin, 105.8 dB
     against 109.1 dB); from the oracle's optimum the generated program stays
     there, with a working set that is a small part of the points."""
-    import qftsynth.synthesis.loopshape as ls
+    import qftsynth.synthesis.polish as polish
 
     p, _, x0, tpl, stab, lbx, ubx = _toolbox1_polish_from_the_manual_design()
-    generated = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+    generated = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx,
+                                  PolishOptions(margin_db=0.01))
     with monkeypatch.context() as m:
-        m.setattr(ls, "_WORKING_SHARE", 0.0)  # every point from the start
-        every = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx, margin_db=0.01)
+        m.setattr(polish, "_WORKING_SHARE", 0.0)  # every point from the start
+        every = polish_on_samples(p, p.controller, 1, x0, tpl, stab, lbx, ubx,
+                                  PolishOptions(margin_db=0.01))
     assert generated.feasible and every.feasible
     assert every.n_working == every.n_points
     assert generated.log10_khf <= every.log10_khf + 1e-4
@@ -430,7 +430,8 @@ def test_polish_by_constraint_generation_matches_the_program_on_every_point(monk
                         values=tpl.parameters, time_domain=False)
         for c in rep.checks:
             assert c.worst_excess_db <= -0.01 + 1e-6, (c.spec, c.worst_excess_db)
-    again = polish_on_samples(p, p.controller, 1, every.x, tpl, stab, lbx, ubx, margin_db=0.01)
+    again = polish_on_samples(p, p.controller, 1, every.x, tpl, stab, lbx, ubx,
+                              PolishOptions(margin_db=0.01))
     assert again.feasible
     assert again.n_working < 0.4 * again.n_points, (again.n_working, again.n_points)
     assert abs(again.log10_khf - every.log10_khf) < 1e-4  # 0.002 dB
@@ -594,8 +595,6 @@ def test_a_round_whose_nlp_loses_every_seed_goes_on_from_the_seeds(monkeypatch):
 def test_vector_of_inverts_to_zpk(n_int, rz, rp, cz, cp, seed):
     """Parametrization.vector_of(structure, to_zpk(x)) gives x back (real roots of
     one kind sorted, ζ < 1), and None for a controller of another structure."""
-    from qftsynth.synthesis.loopshape import Parametrization
-
     assume(rz + 2 * cz <= n_int + rp + 2 * cp)  # proper
     structure = qs.ControllerStructure(integrators=n_int, real_zeros=rz, real_poles=rp,
                                        complex_zeros=cz, complex_poles=cp)

@@ -19,8 +19,9 @@ import qftsynth.synthesis.loopshape as ls
 import qftsynth.synthesis.polishing as polishing
 from qftsynth.synthesis.budget import Budget
 from qftsynth.synthesis.failures import PolishState
-from qftsynth.synthesis.loopshape import LoopShapeOptions, Parametrization, bound_fields, shape_loop
+from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
 from qftsynth.synthesis.options import SynthOptions
+from qftsynth.synthesis.parametrization import Parametrization, parameters_of
 from qftsynth.synthesis.prepare import prepare, roll_off
 from qftsynth.synthesis.structure import stability_poly
 
@@ -146,7 +147,7 @@ def test_a_polish_that_stops_short_unstable_starts_again_within_a_step(monkeypat
     assert res.certified, res.diagnosis
     structure = res.structure
     par = Parametrization(structure, 1)
-    x0 = ls.parameters_of(par, res.design.controller_zpk)
+    x0 = parameters_of(par, res.design.controller_zpk)
     lbx, ubx = par.bounds(*prob.root_range, LoopShapeOptions().zeta)
     lbx, ubx = np.minimum(lbx, x0), np.maximum(ubx, x0)
     tpl = qs.templates(prob, np.logspace(-1, 1, 7))

@@ -16,9 +16,7 @@ from ..model.problem import ControllerStructure, Problem
 from ..qft.templates import Templates
 from ..qft.templates import templates as compute_templates
 from .budget import Budget
-from .loopshape import (
-    Candidate,
-)
+from .loopshape import Candidate
 from .options import SynthOptions
 from .structure import stability_poly
 

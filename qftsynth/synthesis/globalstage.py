@@ -63,8 +63,8 @@ from ..lti.tf import polymul_rows
 from ..model.problem import ControllerStructure
 from ..qft.bounds import Bounds, bracketing_nodes
 from ..qft.intervals import union_nan
-from .loopshape import Parametrization
 from .neldermead import initial_simplex, nelder_mead_batch
+from .parametrization import Parametrization
 
 __all__ = ["GlobalOptions", "Seed", "GlobalResult", "NominalCheck", "global_stage", "refine_seeds",
            "least_relaxation", "lowest_gain",
@@ -115,7 +115,7 @@ class GlobalOptions:
 class Seed:
     """A root set with its lowest feasible stabilizing gain.
 
-    x : the :class:`~qftsynth.synthesis.loopshape.Parametrization` vector (x[0] = log10 gain).
+    x : the :class:`~qftsynth.synthesis.parametrization.Parametrization` vector (x[0] = log10 gain).
     """
 
     sign: int
@@ -889,7 +889,7 @@ def refine_seeds(structure: ControllerStructure, starts: list[tuple[int, np.ndar
                  zeta: tuple[float, float] = (0.1, 1.5), shift: float = 0.0,
                  nominal: NominalCheck | None = None) -> list[Seed]:
     """The stage's refinement alone from given root sets (``(sign, x)``, x as the
-    :class:`~qftsynth.synthesis.loopshape.Parametrization` vector; its gain is ignored) on
+    :class:`~qftsynth.synthesis.parametrization.Parametrization` vector; its gain is ignored) on
     new bounds: each set's lowest feasible stabilizing gain, descended by
     Nelder–Mead. Sets with no feasible gain nearby are dropped; best first."""
     opts = options or GlobalOptions()

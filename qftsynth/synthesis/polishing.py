@@ -1,5 +1,5 @@
 """The polish stage: G (and F) solved again on the sampled closed loop
-(qftsynth.synthesis.loopshape.polish_on_samples), in rounds that add the
+(qftsynth.synthesis.polish.polish_on_samples), in rounds that add the
 failing plants and frequencies the check finds, until it certifies.
 
 Takes: Problem, structure, a start.  Returns: the polished Design and Report.
@@ -30,15 +30,10 @@ from .failures import (
     sample_failures,
     spec_failures,
 )
-from .loopshape import (
-    Candidate,
-    DCParametrization,
-    LoopShapeOptions,
-    Parametrization,
-    Polished,
-    polish_on_samples,
-)
+from .loopshape import Candidate, LoopShapeOptions
 from .options import SynthOptions
+from .parametrization import DCParametrization, Parametrization
+from .polish import Polished, PolishOptions, polish_on_samples
 from .prefilter import fit_prefilter_grown, prefilter_root_range
 from .prefiltering import clearance_text, refit_between_fit_points, say_grown
 from .structure import dc_gain_box, stability_poly
@@ -52,7 +47,7 @@ def polish_design(problem: Problem, structure: ControllerStructure, start: Candi
                        say, report: Report | None = None
                        ) -> tuple[Design, Report, Polished] | None:
     """Reshape G with every spec imposed on the sampled closed loops
-    (:func:`loopshape.polish_on_samples`), refined by the dense check like the
+    (:func:`~qftsynth.synthesis.polish.polish_on_samples`), refined by the dense check like the
     bound stage (each re-solve starts again from the same point, feasible for
     any sample), then fit F. Where F of the given structure does not fit, G and
     F are shaped together: from the polished G with the best-fitting F, else
@@ -243,16 +238,16 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
     shift = opts.stability_shift * float(problem.design_omega.min())
 
     def solve(x_start, lo, hi, prefilter):
-        return polish_on_samples(problem, structure, sign, x_start, state.tpl, state.stab,
-                                 lo, hi, margin_db=state.margin,
-                                 tracking_margin_db=room, stability_shift=shift,
-                                 max_iter=150 if prefilter is None else 300,
-                                 shape_prefilter=prefilter, always=state.always,
-                                 prune_db=opts.polish_prune_db,
-                                 prune_far_db=opts.polish_prune_far_db,
-                                 boundary_rows=state.n_grid, n_jobs=opts.n_jobs,
-                                 max_iter_total=state.iterations,
-                                 max_seconds=state.budget.left())
+        return polish_on_samples(
+            problem, structure, sign, x_start, state.tpl, state.stab, lo, hi,
+            options=PolishOptions(margin_db=state.margin, tracking_margin_db=room,
+                                  stability_shift=shift,
+                                  max_iter=150 if prefilter is None else 300,
+                                  max_iter_total=state.iterations,
+                                  max_seconds=state.budget.left(),
+                                  prune_db=opts.polish_prune_db,
+                                  prune_far_db=opts.polish_prune_far_db, n_jobs=opts.n_jobs),
+            shape_prefilter=prefilter, always=state.always, boundary_rows=state.n_grid)
 
     walk = _Walk(x0, prefilter)
     for rnd in range(opts.polish_rounds):

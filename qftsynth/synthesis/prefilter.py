@@ -23,7 +23,7 @@ import numpy as np
 
 from ..lti.tf import ZPK
 from ..model.problem import PrefilterStructure, Problem
-from .loopshape import Parametrization, parameters_of
+from .parametrization import Parametrization, parameters_of
 
 __all__ = ["PrefilterFit", "admissible_band", "convex_numerator", "fit_prefilter",
            "fit_prefilter_grown", "prefilter_root_range"]

@@ -29,12 +29,9 @@ from .globalstage import (
     global_stage,
     refine_seeds,
 )
-from .loopshape import (
-    Candidate,
-    LoopShapeOptions,
-    Parametrization,
-)
+from .loopshape import Candidate, LoopShapeOptions
 from .options import SynthOptions
+from .parametrization import Parametrization
 from .structure import controller_signs, larger_structures, stability_poly
 
 __all__ = ["design_frequencies", "Prepared", "BoundStage", "prepare", "roll_off", "nominal_check",

@@ -40,11 +40,11 @@ from .failures import (
 )
 from .loopshape import (
     LoopShapeOptions,
-    Polished,
     bound_fields,
     shape_loop,
 )
 from .options import Synthesis, SynthOptions
+from .polish import Polished
 from .polishing import polish_design
 from .prefilter import PrefilterFit
 from .prefiltering import prefilter_and_verify

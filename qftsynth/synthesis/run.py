@@ -13,8 +13,8 @@ from ..threads import single_blas_thread
 from .continuous import run_continuous
 from .digital import synthesize_digital
 from .fixed import absorb_for_synthesis, with_fixed_part
-from .loopshape import Parametrization
 from .options import Synthesis, SynthOptions
+from .parametrization import Parametrization
 
 
 def synthesize(problem: Problem, *, options: SynthOptions | None = None,

@@ -34,11 +34,9 @@ from .globalstage import (
     global_stage,
     least_relaxation,
 )
-from .loopshape import (
-    LoopShapeOptions,
-    Parametrization,
-)
+from .loopshape import LoopShapeOptions
 from .options import Synthesis, SynthOptions
+from .parametrization import Parametrization
 from .prefiltering import prefilter_and_verify
 from .prepare import nominal_check
 from .rounds import run_once

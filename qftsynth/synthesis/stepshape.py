@@ -16,7 +16,7 @@ a sampled-data F(z) filters each sub-step phase of the sampled loop's output
 sequence, which is exact). No figure depends on F's DC gain (each is relative
 to the response's own final value), so F keeps its DC gain and is searched over
 its root magnitudes (and ζ of its complex pairs), the vector of
-:class:`qftsynth.synthesis.loopshape.DCParametrization`: Nelder–Mead minimizes the worst
+:class:`qftsynth.synthesis.parametrization.DCParametrization`: Nelder–Mead minimizes the worst
 excess of any target over the plants (:func:`qftsynth.model.steptargets.target_excess`,
 continuous in F: the settling target as the largest deviation from the final
 value after the settling time), from the start and from the best of a scan of
@@ -49,7 +49,7 @@ from scipy.signal import cont2discrete, lfilter, ss2tf, zpk2ss
 from ..lti.tf import ZPK
 from ..model.problem import ControllerStructure, PrefilterStructure
 from ..model.steptargets import StepTargets, target_excess
-from .loopshape import DCParametrization
+from .parametrization import DCParametrization
 
 __all__ = ["StepCurves", "StepPrefilter", "shape_step_prefilter", "filtered_responses",
            "structure_of", "STEP_ROOM"]
