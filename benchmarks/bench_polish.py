@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def synthesis_programs(problem, orderings: list[int] | None = None) -> int:
     """The polish programs of one synthesis, by constraint generation and on every
     point, or under each MUMPS ordering of ``orderings``."""
-    import qftsynth.synthesis.polishing as synth
+    import qftsynth.synthesis.polishrounds as synth
 
     calls = []
     solve = synth.polish_on_samples

@@ -3,7 +3,9 @@
 Each subpackage is a layer that imports only from the layers below it
 (docs/architecture.md): an upward import, an import circle between modules,
 or a private name imported from another module fails here. Imports under
-``if TYPE_CHECKING:`` and inside functions count like any other.
+``if TYPE_CHECKING:`` and inside functions count like any other. So does a
+module over MAX_MODULE_LINES lines or a function over MAX_FUNCTION_LINES
+(its docstring and decorators included).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ LAYERS = ("base", "lti", "model", "qft", "analysis", "synthesis", "io", "top")
 # the package's top-level modules: the foundations, and the entry points above all
 BASE = {"errors", "threads", "mpl"}
 TOP = {"", "cli", "__main__"}  # "" is qftsynth/__init__.py
+MAX_MODULE_LINES = 1200
+MAX_FUNCTION_LINES = 150
 
 
 def module_name(path: Path, root: Path = PACKAGE) -> str:
@@ -168,6 +172,28 @@ def test_no_private_name_from_another_module():
     assert private_imports() == []
 
 
+def oversized(root: Path = PACKAGE) -> list[str]:
+    """Modules over MAX_MODULE_LINES lines and functions (methods and nested ones
+    too) over MAX_FUNCTION_LINES, decorators and docstring included."""
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        text = path.read_text()
+        where = path.relative_to(root.parent)
+        if len(text.splitlines()) > MAX_MODULE_LINES:
+            out.append(f"{where}: {len(text.splitlines())} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                first = min([node.lineno] + [d.lineno for d in node.decorator_list])
+                n = node.end_lineno - first + 1
+                if n > MAX_FUNCTION_LINES:
+                    out.append(f"{where}:{node.lineno}: {node.name}, {n} lines")
+    return out
+
+
+def test_no_module_or_function_too_long():
+    assert oversized() == []
+
+
 # the checks themselves, on a small package written here: each must catch its case
 
 def _write(root: Path, files: dict[str, str]) -> Path:
@@ -205,6 +231,15 @@ def test_the_checks_catch_what_they_are_for(toy):
         sorted(map(tuple, cyc)) == [("analysis.check", "synthesis.loop", "synthesis.run")]
     priv = private_imports(toy)
     assert len(priv) == 1 and "_helper from qftsynth.lti.tf" in priv[0]
+
+
+def test_the_size_check_catches_a_long_function(tmp_path):
+    body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    pkg = _write(tmp_path, {"__init__.py": "", "lti/__init__.py": "",
+                            "lti/tf.py": f"@staticmethod\ndef long():\n{body}\n\n"
+                                         f"def short():\n    pass\n"})
+    found = oversized(pkg)
+    assert len(found) == 1 and "long, 152 lines" in found[0]
 
 
 def test_a_clean_toy_passes(tmp_path):

@@ -786,7 +786,7 @@ def test_polish_screen_failure_is_real_and_a_pass_goes_on_to_the_dense_check():
     from qftsynth.analysis.check import verification_samples
     from qftsynth.synthesis.budget import Budget
     from qftsynth.synthesis.failures import PolishState, spec_failures
-    from qftsynth.synthesis.polishing import polish_check, screen_rows
+    from qftsynth.synthesis.polishrounds import polish_check, screen_rows
 
     p = qs.load_spec(EXAMPLES / "toolbox_1.toml")
     h = p.hand_design("manual")

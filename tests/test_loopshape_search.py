@@ -16,7 +16,7 @@ import pytest
 
 import qftsynth as qs
 import qftsynth.synthesis.loopshape as ls
-import qftsynth.synthesis.polishing as polishing
+import qftsynth.synthesis.polishrounds as polishrounds
 from qftsynth.synthesis.budget import Budget
 from qftsynth.synthesis.failures import PolishState
 from qftsynth.synthesis.loopshape import LoopShapeOptions, bound_fields, shape_loop
@@ -154,7 +154,7 @@ def test_a_polish_that_stops_short_unstable_starts_again_within_a_step(monkeypat
     stab = [stability_poly(prob, prob.plant.nominal_values(), structure)]
     state = PolishState.of(tpl, stab, SynthOptions(polish_iterations=2400), Budget(None))
     calls = []
-    real = polishing.polish_on_samples
+    real = polishrounds.polish_on_samples
 
     def polish(problem, st_, sign, x_start, templates, stab, lo, hi, **kw):
         calls.append((np.array(x_start), np.array(lo), np.array(hi)))
@@ -163,17 +163,17 @@ def test_a_polish_that_stops_short_unstable_starts_again_within_a_step(monkeypat
             return replace(got, status="Maximum_Iterations_Exceeded", nominal_stable=False)
         return got
 
-    monkeypatch.setattr(polishing, "polish_on_samples", polish)
+    monkeypatch.setattr(polishrounds, "polish_on_samples", polish)
     said: list[str] = []
-    got = polishing._polish_rounds(prob, structure, 1, x0, lbx, ubx, 0.0, state,
+    got = polishrounds._polish_rounds(prob, structure, 1, x0, lbx, ubx, 0.0, state,
                                    SynthOptions(n_jobs=1), said.append)
     text = "\n".join(said)
     assert "again from this round's start, within a step of it" in text, text
     assert got is not None, text
     x_start, lo, hi = calls[1]
     assert np.array_equal(x_start, x0)
-    assert np.allclose(lo, np.maximum(lbx, x0 - polishing._LOCAL_STEP))
-    assert np.allclose(hi, np.minimum(ubx, x0 + polishing._LOCAL_STEP))
+    assert np.allclose(lo, np.maximum(lbx, x0 - polishrounds._LOCAL_STEP))
+    assert np.allclose(hi, np.minimum(ubx, x0 + polishrounds._LOCAL_STEP))
     pol, rep = got
     assert rep.certified
     assert qs.verify(prob, qs.Design(pol.zpk, None), time_domain=False).certified

@@ -45,7 +45,7 @@ from .loopshape import (
 )
 from .options import Synthesis, SynthOptions
 from .polish import Polished
-from .polishing import polish_design
+from .polishrounds import polish_design
 from .prefilter import PrefilterFit
 from .prefiltering import prefilter_and_verify
 from .prepare import (
