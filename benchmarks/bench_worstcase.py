@@ -23,6 +23,8 @@ def _cases(argv: list[str]) -> list[tuple[qs.Problem, qs.Design]]:
     cases = []
     for spec in sorted(EXAMPLES.glob("*.toml")):
         problem = qs.load_spec(spec)
+        if not isinstance(problem, qs.Problem):  # a multi-loop example (CONTRACT §8)
+            continue
         for h in problem.hand_designs:
             cases.append((problem, qs.Design(h.controller, h.prefilter, problem=problem.name,
                                              name=h.name)))

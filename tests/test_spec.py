@@ -28,6 +28,7 @@ from hypothesis import strategies as st
 import qftsynth as qs
 from qftsynth.io.spec import parse_tf
 from qftsynth.model.expr import parse_expression
+from qftsynth.model.multiloop import MultiLoopProblem
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 EXAMPLE_FILES = sorted(EXAMPLES.glob("*.toml"))
@@ -96,6 +97,9 @@ def test_toml_writer_round_trips_examples(path):
 @pytest.mark.parametrize("path", EXAMPLE_FILES, ids=[p.stem for p in EXAMPLE_FILES])
 def test_every_example_loads(path):
     problem = qs.load_spec(path)
+    if isinstance(problem, MultiLoopProblem):  # CONTRACT §8 (tests/test_multiloop_spec.py)
+        assert problem.source == str(path) and problem.hand_designs
+        return
     assert isinstance(problem, qs.Problem)
     assert problem.source == str(path)
     assert problem.specs and problem.design_omega.size
@@ -777,7 +781,7 @@ def _load_or_spec_error(text: str) -> qs.Problem | None:
     assert [str(w.message) for w in caught] == []
     if problem is not None:
         event("loaded")
-        assert isinstance(problem, qs.Problem)
+        assert isinstance(problem, qs.Problem | MultiLoopProblem)
         assert np.all(np.isfinite(problem.design_omega)) and np.all(problem.design_omega > 0)
         assert np.all(np.isfinite(problem.check_omega)) and np.all(problem.check_omega > 0)
         assert all(0 <= s.band[0] < s.band[1] for s in problem.specs)
@@ -821,7 +825,7 @@ def test_fuzz_loader_text_mutations(path, data):
 def test_seeds_are_valid():
     """The fuzz starts from specs that load (else it would only test one error)."""
     for doc in SEEDS:
-        assert isinstance(qs.loads_spec(toml_dumps(doc)), qs.Problem)
+        assert isinstance(qs.loads_spec(toml_dumps(doc)), qs.Problem | MultiLoopProblem)
 
 
 # ---------------------------------------------------------------------------

@@ -73,7 +73,7 @@ if TYPE_CHECKING:  # the sampled Report is only read here; verify imports this m
     from .certificate import Report
 
 __all__ = ["BoxSearchOptions", "LocalMaximum", "BoxWorstCase", "PoleWorstCase", "BoxSearch",
-           "search_box", "search_step_targets", "box_notes"]
+           "search_box", "search_step_targets", "box_notes", "local_maxima", "excess_peaks"]
 
 # rows evaluated together at their distinct frequencies (see _PointLoop.magnitudes)
 # Values handed to the optimizer are clipped to this many dB (or 1/s): an
@@ -347,6 +347,24 @@ def _search(fun: Callable[[np.ndarray], np.ndarray], space: _Space, starts: list
     counter = _Counter()
     found = [_ascend(fun, x0, opts, counter) for x0 in starts]
     return [space.maximum(v, x) for v, x in _distinct(found, opts.keep)], counter.points
+
+
+def local_maxima(fun: Callable[[np.ndarray], np.ndarray], starts: list[np.ndarray],
+                 options: BoxSearchOptions) -> tuple[list[tuple[float, np.ndarray]], int]:
+    """The bounded local ascent of this module, for other searches over a box scaled to
+    [0, 1]^n (the multi-loop check's): ``fun`` maps points (m, n) to values (m,); from
+    every start, the best point evaluated. Returns the distinct maxima (value, point),
+    worst first, at most ``options.keep``, and the number of points evaluated."""
+    counter = _Counter()
+    found = [_ascend(fun, x0, options, counter) for x0 in starts]
+    return _distinct(found, options.keep), counter.points
+
+
+def excess_peaks(excess: np.ndarray, omega: np.ndarray, count: int, separation: float
+                 ) -> np.ndarray:
+    """Indices of the ``count`` highest local maxima of ``excess`` over frequency, at
+    least ``separation`` decades apart, worst first: where a search starts."""
+    return _peaks(excess, omega, count, separation)
 
 
 class _PointLoop:

@@ -32,6 +32,7 @@ from ..lti.tf import ZPK
 from ..model.expr import parse_expression
 from ..model.general import TERM_KEYS, FamilyTF, GeneralTerms, known_names
 from ..model.measured import MeasuredPlant, read_frd_csv
+from ..model.multiloop import MultiLoopProblem
 from ..model.plant import ExpressionPlant, Parameter, PlantFamily, sample_parameters
 from ..model.problem import (
     SPEC_TYPES,
@@ -46,6 +47,7 @@ from ..model.problem import (
 )
 from ..model.statespace import StateSpacePlant
 from ..model.steptargets import StepTargets, TrackingModels, derive_tracking_models
+from .multispec import is_multiloop, multiloop_problem
 
 __all__ = ["load_spec", "loads_spec", "parse_tf", "entry_table"]
 
@@ -104,17 +106,18 @@ _OMEGA_RANGE = (1e-12, 1e12)
 _MAX_SAMPLES = 250_000
 
 
-def load_spec(path: str | os.PathLike[str]) -> Problem:
+def load_spec(path: str | os.PathLike[str]) -> Problem | MultiLoopProblem:
     """Read and validate a spec file.
 
     Parameters
     ----------
     path : str or PathLike
-        A TOML file in the format of CONTRACT §1.
+        A TOML file in the format of CONTRACT §1 (or §8: a multi-loop problem,
+        read by :mod:`qftsynth.io.multispec`).
 
     Returns
     -------
-    Problem
+    Problem, or MultiLoopProblem for a plant matrix or a cascade
 
     Raises
     ------
@@ -134,7 +137,7 @@ def load_spec(path: str | os.PathLike[str]) -> Problem:
     return loads_spec(text, file=file)
 
 
-def loads_spec(text: str, *, file: str = "<string>") -> Problem:
+def loads_spec(text: str, *, file: str = "<string>") -> Problem | MultiLoopProblem:
     """Like :func:`load_spec` for TOML given as a string."""
     try:
         data = tomllib.loads(text)
@@ -147,7 +150,10 @@ def loads_spec(text: str, *, file: str = "<string>") -> Problem:
         # Every number is checked for finiteness explicitly; numpy's overflow
         # warnings would only add noise around the one error message.
         with np.errstate(all="ignore"):
-            return _Loader(file).problem(data)
+            loader = _Loader(file)
+            if is_multiloop(data):  # CONTRACT §8, read with this loader's checks
+                return multiloop_problem(loader, data)
+            return loader.problem(data)
     except SpecError as exc:
         raise exc.located(file=file) from None
     except RecursionError:
@@ -227,6 +233,19 @@ class _Loader:
         if not isinstance(value, str):
             raise self.err(f"expected a string, got {_kind(value)}", table, key)
         return value
+
+    # (the wording of this loader's messages, for the multi-loop loader it drives)
+    @staticmethod
+    def kind(value: Any) -> str:
+        return _kind(value)
+
+    @staticmethod
+    def nearest(word: str, options: set[str] | list[str]) -> str | None:
+        return _nearest(word, options)
+
+    @staticmethod
+    def entry(array: str, index: int) -> str:
+        return entry_table(array, index)
 
     # -- the file ---------------------------------------------------------
     def problem(self, data: Mapping[str, Any]) -> Problem:

@@ -1,7 +1,8 @@
 """Designs (controller G and prefilter F) and the design.json format.
 
-Takes: ZPK or python-control transfer functions.  Returns: :class:`Design`;
-reads and writes ``design.json`` (CONTRACT §2, format ``qftsynth.design/1``).
+Takes: ZPK or python-control transfer functions.  Returns: :class:`Design`, or
+for a multi-loop problem :class:`MultiDesign` (a controller per loop, CONTRACT
+§8); reads and writes ``design.json`` (CONTRACT §2, format ``qftsynth.design/1``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import numpy as np
 from ..errors import SpecError
 from ..lti.tf import ZPK
 
-__all__ = ["Design", "DESIGN_FORMAT", "load_design", "hand_design"]
+__all__ = ["Design", "MultiDesign", "DESIGN_FORMAT", "load_design", "hand_design",
+           "multiloop_hand_design", "jsonable", "zpk_from_json"]
 
 DESIGN_FORMAT = "qftsynth.design/1"
 # written from a Report's box search (qftsynth.analysis.worstcase), beside "checks"
@@ -192,12 +194,14 @@ def load_design(path: str | os.PathLike[str]) -> Design:
     if fmt != DESIGN_FORMAT:
         raise SpecError(f"unknown design format {fmt!r} (expected '{DESIGN_FORMAT}')",
                         file=file, key="format")
+    if "controllers" in data and "controller" not in data:
+        return _multi_from_json(data, file)
     if "controller" not in data:
         raise SpecError("missing required key", file=file, key="controller")
-    g = _zpk_from_json(data["controller"], file, "controller")
+    g = zpk_from_json(data["controller"], file, "controller")
     f = None
     if data.get("prefilter") is not None:
-        f = _zpk_from_json(data["prefilter"], file, "prefilter")
+        f = zpk_from_json(data["prefilter"], file, "prefilter")
     extra = {k: v for k, v in data.items()
              if k not in ("format", "problem", "name", "controller", "prefilter",
                           "high_frequency_gain", "sampling_period")}
@@ -210,6 +214,140 @@ def load_design(path: str | os.PathLike[str]) -> Design:
         return Design(g, f, problem=problem, name=name, extra=extra, sampling_period=period)
     except SpecError as exc:
         raise SpecError(exc.message, file=file, key="sampling_period") from None
+
+
+@dataclass(frozen=True)
+class MultiDesign:
+    """The controllers of a multi-loop problem (CONTRACT §8): G = diag(g_1 … g_n) and
+    F = diag(f_i) of the tracked loops, or a cascade's [g1 outer, g2 inner] and the
+    outer reference's prefilter.
+
+    Attributes
+    ----------
+    controllers : tuple of ZPK
+        One per loop, loop 1 first.
+    prefilters : tuple of ZPK or None
+        One per tracked loop (:attr:`MultiLoopProblem.tracking_loops`), or None.
+    loop_order : tuple of int or None
+        The order the loops were designed in (zero-based), if known.
+    problem, name, extra : as :class:`Design`
+    """
+
+    controllers: tuple[ZPK, ...]
+    prefilters: tuple[ZPK, ...] | None = None
+    loop_order: tuple[int, ...] | None = None
+    problem: str = ""
+    name: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "controllers", tuple(self.controllers))
+        if not self.controllers:
+            raise SpecError("a multi-loop design needs at least one controller",
+                            key="controllers")
+        if self.prefilters is not None:
+            object.__setattr__(self, "prefilters", tuple(self.prefilters))
+        if self.loop_order is not None:
+            object.__setattr__(self, "loop_order", tuple(int(i) for i in self.loop_order))
+
+    @classmethod
+    def from_tf(cls, controllers, prefilters=None, **kwargs: Any) -> MultiDesign:
+        """From python-control transfer functions (or anything :func:`as_zpk` takes)."""
+        from .problem import as_zpk
+
+        return cls(tuple(as_zpk(g, f"controller {i + 1}") for i, g in enumerate(controllers)),
+                   None if prefilters is None else
+                   tuple(as_zpk(f, f"prefilter {i + 1}") for i, f in enumerate(prefilters)),
+                   **kwargs)
+
+    @property
+    def sampling_period(self) -> None:
+        """Multi-loop designs are continuous."""
+        return None
+
+    @property
+    def high_frequency_gains(self) -> tuple[float, ...]:
+        """Each loop's khf, lim s^r g_i(s) (the zpk gain)."""
+        return tuple(g.gain for g in self.controllers)
+
+    @property
+    def khf_db(self) -> tuple[float, ...]:
+        """Each loop's khf [dB] (their sum is the synthesizer's objective)."""
+        return tuple(20.0 * math.log10(abs(k)) if k else -math.inf
+                     for k in self.high_frequency_gains)
+
+    def to_dict(self, report: Any | None = None) -> dict:
+        """design.json content (CONTRACT §8): ``controllers``, ``prefilters`` (or null),
+        ``loop_order`` (1-based, or null), ``high_frequency_gain`` the list of each
+        loop's; with a report, its certificate in the keys a SISO check writes."""
+        out: dict[str, Any] = {
+            "format": DESIGN_FORMAT,
+            "problem": self.problem,
+            "name": self.name,
+            "controllers": [g.to_dict() for g in self.controllers],
+            "prefilters": None if self.prefilters is None
+            else [f.to_dict() for f in self.prefilters],
+            "loop_order": None if self.loop_order is None
+            else [i + 1 for i in self.loop_order],
+            "high_frequency_gain": list(self.high_frequency_gains),
+            "khf_db": list(self.khf_db),
+            "sampling_period": None,
+        }
+        out.update({k: v for k, v in self.extra.items() if k not in out})
+        if report is not None:
+            out.update(report.to_dict())
+        return out
+
+    def save(self, path: str | os.PathLike[str], report: Any | None = None) -> None:
+        Path(path).write_text(json.dumps(jsonable(self.to_dict(report)), indent=2) + "\n")
+
+
+def multiloop_hand_design(problem: Any, hand: Any) -> MultiDesign:
+    """A multi-loop spec's ``[[hand_designs]]`` entry (or its name) as a MultiDesign."""
+    if isinstance(hand, str):
+        hand = problem.hand_design(hand)
+    return MultiDesign(hand.controllers, hand.prefilters, problem.loop_order,
+                       problem=problem.name, name=hand.name)
+
+
+def _multi_from_json(data: dict, file: str) -> MultiDesign:
+    """A multi-loop design.json (``controllers`` instead of ``controller``)."""
+    if data.get("controller") is not None or data.get("prefilter") is not None:
+        raise SpecError("a multi-loop design has 'controllers' and 'prefilters' (lists), "
+                        "not 'controller' or 'prefilter'", file=file, key="controller")
+    lists = {}
+    for key in ("controllers", "prefilters"):
+        raw = data.get(key)
+        if raw is None and key == "prefilters":
+            lists[key] = None
+            continue
+        if not isinstance(raw, list) or not raw:
+            raise SpecError("expected a non-empty list of {gain, zeros, poles} objects "
+                            + ("(one per loop)" if key == "controllers" else "or null"),
+                            file=file, key=key)
+        lists[key] = tuple(zpk_from_json(x, file, f"{key}[{i}]") for i, x in enumerate(raw))
+    order = data.get("loop_order")
+    if order is not None:
+        n = len(lists["controllers"])
+        if not (isinstance(order, list) and all(isinstance(i, int) and not isinstance(i, bool)
+                                                for i in order)
+                and sorted(order) == list(range(1, n + 1))):
+            raise SpecError(f"expected a list of every loop once (1 … {n}) or null, got "
+                            f"{order!r}", file=file, key="loop_order")
+        order = tuple(i - 1 for i in order)
+    problem = data.get("problem", "")
+    name = data.get("name", "") or Path(file).name
+    if not isinstance(problem, str) or not isinstance(name, str):
+        raise SpecError("'problem' and 'name' must be strings", file=file)
+    if data.get("sampling_period") is not None:
+        raise SpecError("multi-loop designs are continuous: sampling_period must be null",
+                        file=file, key="sampling_period")
+    extra = {k: v for k, v in data.items()
+             if k not in ("format", "problem", "name", "controllers", "prefilters",
+                          "loop_order", "high_frequency_gain", "khf_db", "sampling_period",
+                          "controller", "prefilter")}
+    return MultiDesign(lists["controllers"], lists["prefilters"], order, problem=problem,
+                       name=name, extra=extra)
 
 
 def _response(zpk: ZPK, omega: np.ndarray, period: float | None) -> np.ndarray:
@@ -228,7 +366,7 @@ def _to_control(zpk: ZPK, period: float | None):
     return control.tf(num, den, period)
 
 
-def _zpk_from_json(obj: Any, file: str, key: str) -> ZPK:
+def zpk_from_json(obj: Any, file: str, key: str) -> ZPK:
     if not isinstance(obj, dict):
         raise SpecError("expected an object {gain, zeros, poles}", file=file, key=key)
     unknown = set(obj) - {"gain", "zeros", "poles"}

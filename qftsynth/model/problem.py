@@ -32,6 +32,7 @@ __all__ = [
     "DigitalLoop",
     "Problem",
     "as_zpk",
+    "frequency_grid",
 ]
 
 SPEC_TYPES = ("stability", "tracking", "output_disturbance", "input_disturbance",
@@ -602,7 +603,7 @@ class Problem:
                 spec = replace(spec, terms=spec.terms.bind(known_names(self.plant)))
             renamed.append(spec)
         object.__setattr__(self, "specs", tuple(renamed))
-        design = _frequencies(self.design_omega, "design")
+        design = frequency_grid(self.design_omega, "design")
         object.__setattr__(self, "design_omega", design)
         digital = self.digital
         measured = self.plant.measured_omega() if isinstance(self.plant, PlantFamily) else None
@@ -627,7 +628,7 @@ class Problem:
                 top = np.log10(digital.nyquist)
             check = np.logspace(np.log10(design[0]) - 1, top, 2000)
         else:
-            check = _frequencies(self.check_omega, "check")
+            check = frequency_grid(self.check_omega, "check")
             if measured is not None:
                 _within_data(check, measured, "check")
             if digital is not None:
@@ -714,7 +715,9 @@ def _within_data(omega: np.ndarray, measured: np.ndarray, key: str) -> None:
                         table="frequencies", key=key)
 
 
-def _frequencies(values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
+def frequency_grid(values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
+    """``values`` [rad/s] as a sorted array without repeats; SpecError (table
+    ``frequencies``, key ``what``) when empty, not finite or not > 0."""
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.size == 0:
         raise SpecError(f"{what} frequency list is empty", table="frequencies", key=what)
