@@ -181,15 +181,21 @@ def _check(args: argparse.Namespace) -> int:
     from .io.export import write_matlab
     from .io.report import write_check_report
     from .io.spec import load_spec
-    from .model.design import hand_design, load_design
+    from .model.design import Design, hand_design, load_design
+    from .model.problem import Problem
     from .qft.bounds import bounds as compute_bounds
     from .qft.templates import templates as compute_templates
 
     problem = load_spec(args.spec)
+    if not isinstance(problem, Problem):  # CONTRACT §8
+        return _check_multiloop(args, problem)
     if args.hand is not None:
         design = hand_design(problem, args.hand)
     else:
         design = load_design(args.design)
+        if not isinstance(design, Design):
+            raise SpecError(f"a multi-loop design ('controllers'), and {problem.name} is a "
+                            "single-loop problem", file=args.design, key="controllers")
         if design.problem and design.problem != problem.name:
             _progress(f"note: design was made for problem '{design.problem}', checking it "
                       f"against '{problem.name}'")
@@ -224,6 +230,54 @@ def _check(args: argparse.Namespace) -> int:
                                       report=report)]
         _progress(f"wrote {len(paths)} files to {out}/")
     return 0 if report.certified else 1
+
+
+def _check_multiloop(args: argparse.Namespace, problem) -> int:
+    """``check`` of a multi-loop problem (CONTRACT §8): the design on the multi-loop
+    closed loop itself, one row per spec entry."""
+    from .analysis.multiloop import verify_multiloop
+    from .io.mlreport import write_multiloop_check
+    from .model.design import MultiDesign, load_design, multiloop_hand_design
+
+    if args.hand is not None:
+        design = multiloop_hand_design(problem, args.hand)
+    else:
+        design = load_design(args.design)
+        if not isinstance(design, MultiDesign):
+            raise SpecError(f"a single-loop design ('controller'); {problem.name} has "
+                            f"{problem.n_loops} loops and needs 'controllers'",
+                            file=args.design, key="controller")
+        if design.problem and design.problem != problem.name:
+            _progress(f"note: design was made for problem '{design.problem}', checking it "
+                      f"against '{problem.name}'")
+    t0 = time.perf_counter()
+    _progress(f"verifying '{design.name}' on {problem.name} ({problem.n_loops} loops) …")
+    report = verify_multiloop(problem, design)
+    _progress(f"  {report.sampling}; {report.omega.size} frequencies "
+              f"({time.perf_counter() - t0:.1f} s)")
+    khf = ", ".join(f"{label} {k:.2f} dB" for label, k in zip(problem.loop_labels,
+                                                              report.khf_db, strict=True))
+    print(f"{problem.name} / {design.name}: khf {khf} (sum {sum(report.khf_db):.2f} dB)")
+    print(report.table())
+    if report.box is not None:
+        print(report.box.table())
+    for n in report.notes:
+        print(f"note: {n}")
+    print("CERTIFIED" if report.certified else "NOT CERTIFIED")
+    if args.out:
+        paths = write_multiloop_check(Path(args.out), problem, design, report)
+        _progress(f"wrote {len(paths)} files to {args.out}/")
+    return 0 if report.certified else 1
+
+
+def _single_loop(problem, command: str) -> None:
+    """``synth`` and ``bounds`` are for single-loop problems yet."""
+    from .model.problem import Problem
+
+    if not isinstance(problem, Problem):
+        raise SpecError(f"{command} of a multi-loop problem is not available yet; check its "
+                        f"hand designs with: qftsynth check {problem.source} --hand NAME",
+                        file=problem.source)
 
 
 def _start_design(problem, path: str):
@@ -300,6 +354,7 @@ def _synth(args: argparse.Namespace) -> int:
         raise SpecError(f"--time-limit {args.time_limit:g}: use a number of seconds >= 0 "
                         "(0 = no limit)")
     problem = load_spec(args.spec)
+    _single_loop(problem, "synth")
     out = Path(args.out) if args.out else Path("qftsynth-out") / problem.name
     if out.exists() and not out.is_dir():
         raise SpecError(f"--out {out} exists and is not a folder")
@@ -355,6 +410,7 @@ def _bounds(args: argparse.Namespace) -> int:
         raise SpecError(f"--phase-step {args.phase_step:g} must divide 360 and lie in "
                         "[0.05, 10] degrees")
     problem = load_spec(args.spec)
+    _single_loop(problem, "bounds")
     out = Path(args.out) if args.out else Path("qftsynth-out") / problem.name
     t0 = time.perf_counter()
     tpl = compute_templates(problem, n_jobs=args.jobs)

@@ -51,7 +51,8 @@ from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box, searc
 
 __all__ = ["Report", "SpecCheck", "StepSummary", "verification_samples",
            "with_step_responses", "with_step_search", "step_figures", "family_step_curves",
-           "step_target_checks", "step_figure_text", "step_horizon", "verify_continuous"]
+           "step_target_checks", "step_figure_text", "step_horizon", "verify_continuous",
+           "resonance_frequencies"]
 
 
 def verification_samples(problem: Problem) -> tuple[np.ndarray, int, str]:
@@ -196,7 +197,7 @@ def _extended_grid(problem: Problem, omega: np.ndarray, g: ZPK, f: ZPK | None,
     towards DC), the slowest dynamics (:func:`_slowest`), and notes on what was added."""
     notes = []
     if cl_poles is not None:
-        extra = _resonance_frequencies(cl_poles, omega.max())
+        extra = resonance_frequencies(cl_poles, omega.max())
         if extra.size:
             omega = np.union1d(omega, extra)
             notes.append(f"{extra.size} frequencies above the check grid added at lightly "
@@ -646,7 +647,7 @@ def with_prefilter(problem: Problem, design: Design, report: Report) -> Report |
                    notes=tuple(n for n in notes if n != NO_PREFILTER))
 
 
-def _resonance_frequencies(poles: list, omega_max: float, zeta_max: float = 0.7,
+def resonance_frequencies(poles: list, omega_max: float, zeta_max: float = 0.7,
                            limit: int = 200) -> np.ndarray:
     """Frequencies above ``omega_max`` where a closed loop may peak: |p| and Im p of
     every stable pole with damping below ``zeta_max`` (at most ``limit``, log-spread),

@@ -32,10 +32,11 @@ from .mlcertificate import LoopStability
 __all__ = ["closed_loop_matrices", "loop_transfers", "controller_responses",
            "prefilter_responses", "controller_system", "prefilter_system", "feedback",
            "closed_loops", "CascadeMatrices", "signal_names", "with_prefilter", "entry_ratio",
-           "spec_matrices", "multiloop_stability"]
+           "spec_matrices", "multiloop_stability", "closed_loop_poles"]
 
 #: the keys of a cascade's closed-loop quantities (each shape (m, n_freq, 1, 1))
-CascadeMatrices = ("S", "SP", "GS", "TF", "T:outer", "T:inner")
+CascadeMatrices = ("S", "SP", "GS", "TF", "T:outer", "T:inner", "T:outer:open",
+                   "T:inner:open")
 
 
 def controller_responses(design: MultiDesign, omega: np.ndarray) -> np.ndarray:
@@ -116,7 +117,9 @@ def _cascade_matrices(problem: MultiLoopProblem, p: np.ndarray, g: np.ndarray,
         inv = 1.0 / (1.0 + g2 * pi + g1 * g2 * po)
         out = {"S": (1.0 + g2 * pi) * inv, "SP": po * inv, "GS": g1 * g2 * inv,
                "TF": f[0][None, :] * g1 * g2 * po * inv, "T:outer": g1 * g2 * po * inv,
-               "T:inner": g2 * pi * inv}
+               "T:inner": g2 * pi * inv,
+               "T:outer:open": g1 * g2 * po / (1.0 + g1 * g2 * po),
+               "T:inner:open": g2 * pi / (1.0 + g2 * pi)}
     return {k: v[..., None, None] for k, v in out.items()}
 
 
@@ -300,19 +303,20 @@ def closed_loops(problem: MultiLoopProblem, design: MultiDesign, values: np.ndar
     return out
 
 
-def signal_names(problem: MultiLoopProblem) -> tuple[list[str], list[str]]:
-    """(inputs, outputs) of :func:`closed_loops`' systems, for tables and figures."""
+def signal_names(problem: MultiLoopProblem) -> tuple[list[str], list[str], list[str]]:
+    """(inputs, outputs, the group of each input: "r", "d_out" or "d_in") of
+    :func:`closed_loops`' systems, for tables and figures."""
     if problem.cascade is None:
         n = problem.n_loops
         ins = [f"r{i + 1}" for i in range(n)] + [f"d_out{i + 1}" for i in range(n)] + \
             [f"d_in{i + 1}" for i in range(n)]
         outs = [f"y{i + 1}" for i in range(n)] + [f"u{i + 1}" for i in range(n)]
-        return ins, outs
+        return ins, outs, ["r"] * n + ["d_out"] * n + ["d_in"] * n
     rows = ["", ""]
     rows[problem.cascade.inner], rows[problem.cascade.outer] = "inner", "outer"
     ins = ["r"] + [f"d_{r}" for r in rows] + ["d_in"]
     outs = [f"y_{r}" for r in rows] + ["u"]
-    return ins, outs
+    return ins, outs, ["r", "d_out", "d_out", "d_in"]
 
 
 def with_prefilter(closed: BatchSS, prefilter: BatchSS | None, n_r: int) -> BatchSS:
@@ -332,18 +336,28 @@ def with_prefilter(closed: BatchSS, prefilter: BatchSS | None, n_r: int) -> Batc
     return series(BatchSS(a[None], b[None], c[None], d[None]), closed)
 
 
-def multiloop_stability(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray
-                        ) -> LoopStability:
-    """Every row's closed-loop eigenvalues (the multi-loop state matrix)."""
+def closed_loop_poles(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray
+                      ) -> tuple[list[np.ndarray], np.ndarray]:
+    """Every row's closed-loop eigenvalues (inf for an ill-posed loop) and state count."""
     n = values.shape[0]
-    max_real = np.full(n, np.inf)
+    poles: list[np.ndarray] = [np.zeros(0, complex)] * n
     states = np.zeros(n, dtype=int)
     for rows, closed, well in closed_loops(problem, design, values):
         ev = np.linalg.eigvals(np.where(well[:, None, None], closed.a, 0.0)) \
             if closed.n_states else np.zeros((rows.size, 0), complex)
-        mr = largest_real_part(list(ev))
-        max_real[rows] = np.where(well, mr, np.inf)
+        for k, r in enumerate(rows):
+            poles[r] = ev[k] if well[k] else np.full(1, np.inf + 0j)
         states[rows] = closed.n_states
+    return poles, states
+
+
+def multiloop_stability(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray,
+                        poles: tuple[list[np.ndarray], np.ndarray] | None = None
+                        ) -> LoopStability:
+    """Every row's stability from its closed-loop eigenvalues (the multi-loop state
+    matrix; ``poles`` of :func:`closed_loop_poles` when computed already)."""
+    ev, states = poles if poles is not None else closed_loop_poles(problem, design, values)
+    max_real = largest_real_part(ev)
     delayed = np.any(problem.plant.delays(values) > 0)
     note = ("eigenvalues of the multi-loop closed-loop state matrix (a minimal realization of "
             "each plant" + (", delays as Padé approximants of order "

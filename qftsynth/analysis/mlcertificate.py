@@ -77,6 +77,9 @@ class StepMatrix:
         The responses of the kept plants (the nominal first when it is stable).
     plant_rows : ndarray of int, shape (n_kept,)
         Their rows of ``MultiLoopReport.parameters``.
+    groups : tuple of str
+        The kind of each input: ``"r"`` (a reference), ``"d_out"`` (added to a plant
+        output) or ``"d_in"`` (added to a plant input).
     """
 
     t: np.ndarray = field(repr=False)
@@ -84,6 +87,7 @@ class StepMatrix:
     outputs: tuple[str, ...]
     curves: np.ndarray = field(repr=False)
     plant_rows: np.ndarray = field(repr=False)
+    groups: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         shape = (self.plant_rows.size, len(self.outputs), len(self.inputs), self.t.size)
@@ -137,6 +141,10 @@ class MultiLoopReport:
     loop_labels : tuple of str
     box : BoxSearch or None
     notes : tuple of str
+    matrix_envelopes : dict
+        Per closed-loop quantity the specs read (``S``, ``T``, …; a cascade's
+        ``S``, ``T:outer``, …): (max, min) of every entry's magnitude over the
+        plants, each shape (n_freq, rows, columns).
     """
 
     problem: str
@@ -159,6 +167,7 @@ class MultiLoopReport:
     loop_labels: tuple[str, ...]
     box: BoxSearch | None = None
     notes: tuple[str, ...] = ()
+    matrix_envelopes: dict = field(default_factory=dict, repr=False)
 
     # -- the SISO Report's face (design.json, the command line) -------------------
     @property

@@ -26,9 +26,10 @@ from ..lti.steps import step_batch_ss
 from ..model.design import MultiDesign
 from ..model.multiloop import LoopSpec, MultiLoopProblem
 from .certificate import BoxSearchOptions, SpecCheck
-from .check import verification_samples
+from .check import resonance_frequencies, verification_samples
 from .mimoloop import (
     closed_loop_matrices,
+    closed_loop_poles,
     closed_loops,
     controller_responses,
     entry_ratio,
@@ -85,19 +86,27 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
     check_design(problem, design)
     if box_search is None:
         box_search = values is None
-    omega = np.union1d(problem.check_omega, problem.design_omega) if omega is None \
-        else np.asarray(omega, dtype=float)
     values, nominal_index, sampling = _plants(problem, values)
     notes = []
     if design.prefilters is None and problem.has_tracking:
         notes.append("no prefilter given: tracking checked with F = 1")
-    stability = multiloop_stability(problem, design, values)
+    poles = closed_loop_poles(problem, design, values)
+    stability = multiloop_stability(problem, design, values, poles)
+    if omega is None:
+        omega = np.union1d(problem.check_omega, problem.design_omega)
+        extra = resonance_frequencies(poles[0], omega.max())
+        if extra.size:
+            omega = np.union1d(omega, extra)
+            notes.append(f"{extra.size} frequencies above the check grid added at lightly "
+                         "damped closed-loop poles (their resonance peaks)")
+    omega = np.asarray(omega, dtype=float)
     sweep = _Sweep(problem, design, values, nominal_index, omega, keep_curves)
     checks = tuple(_entry_check(problem, sweep, k, values, omega)
                    for k in range(len(sweep.refs)))
     steps = None
     if time_domain:
-        stable = np.setdiff1d(sweep.curve_rows, stability.unstable_indices)
+        unstable = set(stability.unstable_indices.tolist())
+        stable = np.array([r for r in sweep.curve_rows if r not in unstable], dtype=int)
         steps = multiloop_steps(problem, design, values, stable)
     certified = all(c.passed for c in checks) and stability.stable
     report = MultiLoopReport(
@@ -107,7 +116,7 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
         envelopes=sweep.envelopes(problem, omega), curves=sweep.curve_dict(),
         curve_rows=np.asarray(sweep.curve_rows), loops=sweep.loop_curves(),
         steps=steps, khf_db=tuple(design.khf_db), loop_labels=problem.loop_labels,
-        notes=tuple(notes))
+        notes=tuple(notes), matrix_envelopes=sweep.matrix_envelopes())
     if not box_search:
         return report
     box = search_multiloop_box(problem, design, report, options=box_options)
@@ -175,10 +184,17 @@ class _Sweep:
         n_out, n_in = problem.plant.shape
         step = max(1, _PAIRS // max(1, n_f * n_out * n_in))
         position = {r: k for k, r in enumerate(self.curve_rows)}
+        self.matrix_max: dict[str, np.ndarray] = {}
+        self.matrix_min: dict[str, np.ndarray] = {}
         for start in range(0, n, step):
             rows = np.arange(start, min(n, start + step))
             p = problem.plant.response(values[rows], omega)
             mats = closed_loop_matrices(problem, p, g, f, keys)
+            for key, x in mats.items():
+                mag = np.abs(x)
+                hi, lo = mag.max(axis=0), mag.min(axis=0)
+                self.matrix_max[key] = np.fmax(self.matrix_max.get(key, hi), hi)
+                self.matrix_min[key] = np.fmin(self.matrix_min.get(key, lo), lo)
             local = [k for k, r in enumerate(rows) if r in position]
             if local:
                 where = [position[int(rows[k])] for k in local]
@@ -199,6 +215,9 @@ class _Sweep:
                     curves[k, where] = mag[local]
         self._curves = curves
         self._loops = loops
+
+    def matrix_envelopes(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return {k: (self.matrix_max[k], self.matrix_min[k]) for k in self.matrix_max}
 
     def curve_dict(self) -> dict[str, np.ndarray]:
         return {_row_name(self.specs, r): self._curves[k] for k, r in enumerate(self.refs)}
@@ -244,10 +263,9 @@ def _entry_check(problem: MultiLoopProblem, sweep: _Sweep, k: int, values: np.nd
 # -- the closed loop in state space -----------------------------------------------------
 
 def step_window(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray) -> float:
-    """The step responses' window [s]: eight time constants of the slowest closed-loop
-    eigenvalue of the nominal plant that is faster than a hundredth of the slowest
-    loop's crossover (a slower one is a near-cancelled dipole), at least ten times
-    the slowest crossover's period."""
+    """The step responses' window [s]: 40/ω_c, ω_c the slowest loop's gain crossover
+    (the last 0 dB crossing of |L_i| with the other loops closed) for the first row of
+    ``values``: some six periods of the slowest loop."""
     omega = np.logspace(np.log10(problem.design_omega.min()) - 2,
                         np.log10(problem.design_omega.max()) + 2, 400)
     p = problem.plant.response(values[:1], omega)
@@ -256,13 +274,10 @@ def step_window(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarr
     for i in range(loops.shape[1]):
         above = np.abs(loops[:, i]) >= 1.0
         k = np.flatnonzero(above[:-1] & ~above[1:])
-        crossings.append(omega[k[-1]] if k.size else omega[0])
-    wc = max(min(crossings), 1e-12)
-    rows, closed, well = closed_loops(problem, design, values[:1])[0]
-    ev = np.linalg.eigvals(closed.a[0]) if well[0] and closed.n_states else np.zeros(0)
-    sigma = -ev.real[(ev.real < 0) & (-ev.real > wc / 100.0)]
-    t_end = 8.0 / sigma.min() if sigma.size else 10.0 * 2 * np.pi / wc
-    return float(np.clip(t_end, 2 * np.pi / wc, 200.0 * 2 * np.pi / wc))
+        if k.size:
+            crossings.append(omega[k[-1]])
+    wc = min(crossings) if crossings else float(problem.design_omega.min())
+    return 40.0 / wc
 
 
 def multiloop_steps(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray,
@@ -274,7 +289,7 @@ def multiloop_steps(problem: MultiLoopProblem, design: MultiDesign, values: np.n
     if rows.size == 0:
         return None
     t_end = step_window(problem, design, values[rows])
-    ins, outs = signal_names(problem)
+    ins, outs, groups = signal_names(problem)
     pre = prefilter_system(problem, design)
     n_r = 1 if problem.cascade is not None else problem.n_loops
     curves = np.zeros((rows.size, len(outs), len(ins), n_t))
@@ -287,4 +302,4 @@ def multiloop_steps(problem: MultiLoopProblem, design: MultiDesign, values: np.n
                 r = step_batch_ss(ch.a, ch.b, ch.c, ch.d, t_end, n_t, keep=group.size)
                 curves[group, o, i] = r.curves
                 t = r.t
-    return StepMatrix(t, tuple(ins), tuple(outs), curves, rows)
+    return StepMatrix(t, tuple(ins), tuple(outs), curves, rows, tuple(groups))

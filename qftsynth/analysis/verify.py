@@ -2,6 +2,9 @@
 w-plane reduction (:func:`qftsynth.analysis.digital.verify_digital`), a
 continuous one by the dense check (:func:`qftsynth.analysis.check.verify_continuous`).
 
+A multi-loop problem is checked on its multi-loop closed loop
+(:func:`qftsynth.analysis.multiloop.verify_multiloop`).
+
 Takes: Problem and Design.  Returns: :class:`~qftsynth.analysis.certificate.Report`.
 """
 
@@ -10,21 +13,25 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import SpecError
-from ..model.design import Design
+from ..model.design import Design, MultiDesign
+from ..model.multiloop import MultiLoopProblem
 from ..model.problem import Problem
 from ..threads import single_blas_thread
 from .certificate import Report
 from .check import verify_continuous
 from .digital import verify_digital
+from .mlcertificate import MultiLoopReport
+from .multiloop import verify_multiloop
 from .worstcase import BoxSearchOptions
 
 __all__ = ["verify"]
 
 
-def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
-           values: np.ndarray | None = None, time_domain: bool = True, n_jobs: int = 1,
-           keep_curves: int = 60, box_search: bool | None = None,
-           box_options: BoxSearchOptions | None = None) -> Report:
+def verify(problem: Problem | MultiLoopProblem, design: Design | MultiDesign, *,
+           omega: np.ndarray | None = None, values: np.ndarray | None = None,
+           time_domain: bool = True, n_jobs: int = 1, keep_curves: int = 60,
+           box_search: bool | None = None, box_options: BoxSearchOptions | None = None
+           ) -> Report | MultiLoopReport:
     """Verify a design on the dense grid and the dense plant set.
 
     Parameters
@@ -53,11 +60,15 @@ def verify(problem: Problem, design: Design, *, omega: np.ndarray | None = None,
 
     Returns
     -------
-    Report
+    Report, or for a multi-loop problem (CONTRACT §8) the MultiLoopReport of
+    :func:`qftsynth.analysis.multiloop.verify_multiloop` (``n_jobs`` unused)
     """
     kwargs = dict(omega=omega, values=values, time_domain=time_domain, n_jobs=n_jobs,
                   keep_curves=keep_curves, box_search=box_search, box_options=box_options)
     with single_blas_thread():
+        if isinstance(problem, MultiLoopProblem):
+            del kwargs["n_jobs"]
+            return verify_multiloop(problem, design, **kwargs)
         if problem.digital is not None or design.sampling_period is not None:
             _same_period(problem, design)
             return verify_digital(problem, design, **kwargs)

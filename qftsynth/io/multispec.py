@@ -24,6 +24,7 @@ from ..model.mimo import MAX_LOOPS, MatrixPlant, StateSpaceMatrixPlant, Transfer
 from ..model.multiloop import (
     CASCADE_LOOPS,
     MULTI_SPEC_TYPES,
+    OTHER_LOOP,
     Cascade,
     LoopSpec,
     MultiHandDesign,
@@ -39,7 +40,7 @@ MULTI_TOP_KEYS = {"name", "description", "plant", "templates", "frequencies", "s
                   "cascade"}
 _COMMON = {"type", "band", "name"}
 MULTI_SPEC_KEYS = {
-    "stability": _COMMON | {"bound", "entries", "loop"},
+    "stability": _COMMON | {"bound", "entries", "loop", "other_loop"},
     "tracking": _COMMON | {"upper", "lower", "step", "entries"},
     "output_disturbance": _COMMON | {"bound", "entries"},
     "input_disturbance": _COMMON | {"bound", "entries"},
@@ -243,6 +244,9 @@ class _MultiLoader:
         if n is not None and "loop" in item:
             raise self.err("'loop' names a cascade's loop (\"inner\" or \"outer\"); a MIMO "
                            "spec selects its entries with 'entries'", where, "loop")
+        if n is not None and "other_loop" in item:
+            raise self.err("'other_loop' is for a cascade's stability specs", where,
+                           "other_loop")
         if n is None and "entries" in item:
             raise self.err("a cascade has no matrix entries: its specs are about the outer "
                            "output (stability: the loop named by 'loop')", where, "entries")
@@ -267,9 +271,14 @@ class _MultiLoader:
         if loop is not None and loop not in CASCADE_LOOPS:
             raise self.err(f"expected \"inner\" or \"outer\", got {base.kind(loop)}", where,
                            "loop")
+        other = item.get("other_loop", "closed")
+        if other not in OTHER_LOOP:
+            raise self.err(f"expected \"closed\" (the default) or \"open\", got "
+                           f"{base.kind(other)}", where, "other_loop")
         try:
             spec = LoopSpec.make(kind, bound, lower=lower, band=band, name=name,
-                                 entries=item.get("entries"), loop=loop, n=n, step=step)
+                                 entries=item.get("entries"), loop=loop, n=n, step=step,
+                                 other=other)
         except SpecError as exc:
             key = exc.key or ("bound" if kind != "tracking" else None)
             if "band" in exc.message:

@@ -40,7 +40,7 @@ from .problem import (
 )
 
 __all__ = ["LoopSpec", "Cascade", "MultiHandDesign", "MultiLoopProblem",
-           "MULTI_SPEC_TYPES", "ENTRY_SELECTIONS", "CASCADE_LOOPS", "MATRIX_OF",
+           "MULTI_SPEC_TYPES", "ENTRY_SELECTIONS", "CASCADE_LOOPS", "OTHER_LOOP", "MATRIX_OF",
            "select_entries", "entry_label"]
 
 #: the spec types of a multi-loop problem
@@ -50,6 +50,9 @@ MULTI_SPEC_TYPES = ("stability", "tracking", "output_disturbance", "input_distur
 ENTRY_SELECTIONS = ("diagonal", "off_diagonal", "all")
 #: a cascade's loops, in the order of its controllers [g1, g2]
 CASCADE_LOOPS = ("outer", "inner")
+#: a cascade stability spec's other loop: closed (CONTRACT §8) or open (the QFT
+#: Toolbox's inner margin, T2 = P2·G2/(1 + P2·G2), examples 7 and 8)
+OTHER_LOOP = ("closed", "open")
 #: the closed-loop matrix each kind constrains (MIMO), by the letters of CONTRACT §8
 MATRIX_OF = {"stability": "T", "output_disturbance": "S", "input_disturbance": "SP",
              "control_effort": "GS", "tracking": "TF", "coupling": "TF"}
@@ -58,6 +61,8 @@ _MEANING = {"T": "T = P·G·(I + P·G)^-1", "S": "S = (I + P·G)^-1", "SP": "S·
 _CASCADE_MEANING = {
     "stability:outer": "|L1/(1 + L1)|, L1 = g1·g2·p_outer/(1 + g2·p_inner) (inner loop closed)",
     "stability:inner": "|L2/(1 + L2)|, L2 = g2·p_inner/(1 + g1·g2·p_outer) (outer loop closed)",
+    "stability:outer:open": "|L1/(1 + L1)|, L1 = g1·g2·p_outer (inner loop open)",
+    "stability:inner:open": "|L2/(1 + L2)|, L2 = g2·p_inner (outer loop open)",
     "output_disturbance": "|y_outer/d| = |(1 + g2·p_inner)/(1 + g2·p_inner + g1·g2·p_outer)|",
     "input_disturbance": "|y_outer/d_in| = |p_outer/(1 + g2·p_inner + g1·g2·p_outer)|",
     "control_effort": "|u/r| = |g1·g2/(1 + g2·p_inner + g1·g2·p_outer)|",
@@ -132,12 +137,16 @@ class LoopSpec:
         MIMO: the constrained entries, zero-based (i, j); empty for a cascade.
     loop : str or None
         Cascade ``stability``: ``"outer"`` or ``"inner"``.
+    other : str
+        Cascade ``stability``: the other loop ``"closed"`` (CONTRACT §8, default) or
+        ``"open"`` (the QFT Toolbox's margin of a loop designed first).
     """
 
     kind: str
     spec: Spec
     entries: tuple[tuple[int, int], ...] = ()
     loop: str | None = None
+    other: str = "closed"
 
     def __post_init__(self) -> None:
         if self.kind not in MULTI_SPEC_TYPES:
@@ -149,11 +158,18 @@ class LoopSpec:
             raise SpecError(f"loop must be \"outer\" or \"inner\", got {self.loop!r}",
                             key="loop")
         object.__setattr__(self, "entries", tuple((int(i), int(j)) for i, j in self.entries))
+        if self.other not in OTHER_LOOP:
+            raise SpecError(f"other_loop must be \"closed\" or \"open\", got {self.other!r}",
+                            key="other_loop")
+        if self.other == "open" and self.loop is None:
+            raise SpecError("other_loop is for a cascade's stability specs (the loop named "
+                            "by 'loop')", key="other_loop")
 
     @classmethod
     def make(cls, kind: str, bound: object = None, *, lower: object = None,
              band=(0.0, math.inf), name: str = "", entries: str | list | None = None,
-             loop: str | None = None, n: int | None = None, step=None) -> LoopSpec:
+             loop: str | None = None, n: int | None = None, step=None,
+             other: str = "closed") -> LoopSpec:
         """A spec from its parts: ``entries`` (a selection for an n × n plant, default
         diagonal; coupling: off-diagonal) for MIMO (``n`` given), ``loop`` for a
         cascade's stability spec (``n`` None)."""
@@ -187,7 +203,7 @@ class LoopSpec:
                         name=name or kind, step=step)
         else:
             spec = Spec(siso, as_zpk(bound), band=tuple(band), name=name or kind)
-        return cls(kind, spec, selected, loop)
+        return cls(kind, spec, selected, loop, other)
 
     @property
     def name(self) -> str:
@@ -203,20 +219,24 @@ class LoopSpec:
         """The closed-loop quantity: ``T``, ``S``, ``SP``, ``GS``, ``TF`` (MIMO), or a
         cascade's ``T:outer`` / ``T:inner`` for its stability specs."""
         if self.loop is not None:
-            return f"T:{self.loop}"
+            return f"T:{self.loop}" + (":open" if self.other == "open" else "")
         return MATRIX_OF[self.kind]
 
     @property
     def meaning(self) -> str:
         if not self.entries:
-            return _CASCADE_MEANING[f"stability:{self.loop}" if self.loop else self.kind]
+            return _CASCADE_MEANING[self.matrix.replace("T:", "stability:") if self.loop
+                                    else self.kind]
         bound = "lower <= |entry| <= upper" if self.kind == "tracking" else "|entry| <= |W|"
         return f"{bound}, entries of {_MEANING[MATRIX_OF[self.kind]]}"
 
     def rows(self) -> list[tuple[str, tuple[int, int] | None]]:
         """(label, entry) of each constrained entry (a cascade spec: one row)."""
         if not self.entries:
-            return [(entry_label(self.kind, None, self.loop), None)]
+            label = entry_label(self.kind, None, self.loop)
+            if self.other == "open":
+                label += f" ({CASCADE_LOOPS[self.loop == 'outer']} open)"
+            return [(label, None)]
         return [(entry_label(self.kind, e), e) for e in self.entries]
 
 
