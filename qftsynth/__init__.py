@@ -5,6 +5,8 @@ loop shaping → prefilter → verification → design.json, report, figures.
 """
 
 from .analysis.certificate import Report, SpecCheck
+from .analysis.mlcertificate import MultiLoopReport
+from .analysis.multiloop import verify_multiloop
 from .analysis.simulate import NonlinearPlant, Simulation, simulate
 from .analysis.verify import verify
 from .analysis.worstcase import BoxSearch, BoxSearchOptions, BoxWorstCase, PoleWorstCase, search_box
@@ -12,8 +14,10 @@ from .errors import InfeasibleError, QFTError, SpecError
 from .io.export import matlab_script, write_matlab
 from .io.spec import discretize, load_spec, loads_spec
 from .lti.tf import ZPK
-from .model.design import Design, load_design
+from .model.design import Design, MultiDesign, load_design
 from .model.general import FamilyTF, GeneralTerms
+from .model.mimo import MatrixPlant, StateSpaceMatrixPlant, TransferMatrixPlant
+from .model.multiloop import Cascade, LoopSpec, MultiHandDesign, MultiLoopProblem
 from .model.plant import CallablePlant, ExpressionPlant, Parameter, PlantFamily
 from .model.problem import (
     ControllerStructure,
@@ -36,6 +40,7 @@ __all__ = [
     "BoxSearch",
     "BoxSearchOptions",
     "BoxWorstCase",
+    "Cascade",
     "Design",
     "Report",
     "SpecCheck",
@@ -48,6 +53,12 @@ __all__ = [
     "HandDesign",
     "Infeasibility",
     "InfeasibleError",
+    "LoopSpec",
+    "MatrixPlant",
+    "MultiDesign",
+    "MultiHandDesign",
+    "MultiLoopProblem",
+    "MultiLoopReport",
     "Parameter",
     "PlantFamily",
     "PoleWorstCase",
@@ -59,10 +70,12 @@ __all__ = [
     "Simulation",
     "Spec",
     "SpecError",
+    "StateSpaceMatrixPlant",
     "StateSpacePlant",
     "SynthOptions",
     "Synthesis",
     "Templates",
+    "TransferMatrixPlant",
     "VerificationSampling",
     "ZPK",
     "bounds",
@@ -77,5 +90,6 @@ __all__ = [
     "synthesize",
     "templates",
     "verify",
+    "verify_multiloop",
     "write_matlab",
 ]
