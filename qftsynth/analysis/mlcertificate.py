@@ -172,7 +172,7 @@ class MultiLoopReport:
     # -- the SISO Report's face (design.json, the command line) -------------------
     @property
     def certified_on_samples(self) -> bool:
-        return all(c.passed for c in self.checks) and self.stability.stable
+        return all(c.passed for c in self.checks if c.counts) and self.stability.stable
 
     @property
     def n_plants(self) -> int:
@@ -233,8 +233,10 @@ class MultiLoopReport:
         rows = [("spec", "entry", "type", "worst excess dB", "at ω rad/s", "held")]
         for c, r in zip(self.checks, self.refs, strict=True):
             name = c.spec[:-len(r.label) - 1] if c.spec.endswith(" " + r.label) else c.spec
-            rows.append((name, r.label, c.kind, fmt_db(c.worst_excess_db),
-                         _fmt(c.at_frequency), "yes" if c.passed else "NO"))
+            held = "yes" if c.passed else "NO"
+            rows.append((name + (" (derived band)" if c.informational else ""), r.label,
+                         c.kind, fmt_db(c.worst_excess_db), _fmt(c.at_frequency),
+                         f"{held.lower()}, for information" if c.informational else held))
         st = self.stability
         rows.append(("closed loop", "", "multi-loop stability",
                      f"{st.n_unstable} of {self.n_plants} unstable",

@@ -108,7 +108,12 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
         unstable = set(stability.unstable_indices.tolist())
         stable = np.array([r for r in sweep.curve_rows if r not in unstable], dtype=int)
         steps = multiloop_steps(problem, design, values, stable)
-    certified = all(c.passed for c in checks) and stability.stable
+    if any(sp.spec.step is not None for sp in problem.specs):
+        notes.append("step targets of a multi-loop tracking spec are not checked on the "
+                     "multi-loop closed loop yet: its rows are the bands derived from them, "
+                     "for information, and the design is not certified")
+    certified = all(c.passed for c in checks if c.counts) and stability.stable and \
+        not any(sp.spec.step is not None for sp in problem.specs)
     report = MultiLoopReport(
         problem=problem.name, design=design.name, certified=certified, checks=checks,
         refs=tuple(sweep.refs), omega=omega, parameters=values, names=problem.plant.names,
@@ -257,7 +262,7 @@ def _entry_check(problem: MultiLoopProblem, sweep: _Sweep, k: int, values: np.nd
         w_db, at, params = -math.inf, math.nan, {}
     passed = bool(w_db <= problem.verification.tolerance_db) and not math.isnan(w_db)
     return SpecCheck(_row_name(problem.specs, ref), sp.kind, passed, w_db, at, params, exc,
-                     sweep.worst_idx[k])
+                     sweep.worst_idx[k], informational=sp.spec.derived_band)
 
 
 # -- the closed loop in state space -----------------------------------------------------
