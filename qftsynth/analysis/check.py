@@ -52,7 +52,7 @@ from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box, searc
 __all__ = ["Report", "SpecCheck", "StepSummary", "verification_samples",
            "with_step_responses", "with_step_search", "step_figures", "family_step_curves",
            "step_target_checks", "step_figure_text", "step_horizon", "verify_continuous",
-           "resonance_frequencies"]
+           "resonance_frequencies", "check_plants"]
 
 
 def verification_samples(problem: Problem) -> tuple[np.ndarray, int, str]:
@@ -100,7 +100,7 @@ def verify_continuous(problem: Problem, design: Design, *, omega: np.ndarray | N
         box_search = values is None
     default_grid = omega is None and not measured
     omega = _check_grid(problem, omega, measured)
-    values, nominal_index, sampling = _check_plants(problem, values)
+    values, nominal_index, sampling = check_plants(problem, values)
     g = design.controller_zpk
     f, notes = _prefilter_of(problem, g, design.prefilter_zpk)
 
@@ -145,7 +145,7 @@ def _check_grid(problem: Problem, omega: np.ndarray | None, measured: bool) -> n
     return np.asarray(omega, dtype=float)
 
 
-def _check_plants(problem: Problem, values: np.ndarray | None
+def check_plants(problem: Problem, values: np.ndarray | None
                   ) -> tuple[np.ndarray, int, str]:
     """(parameter rows, the nominal plant's row, how they were chosen): the
     verification samples, or the rows given with the nominal plant added if absent."""

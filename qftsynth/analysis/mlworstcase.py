@@ -36,7 +36,7 @@ from .mimoloop import (
     prefilter_responses,
     spec_matrices,
 )
-from .worstcase import excess_peaks, local_maxima
+from .worstcase import ParameterBox, excess_peaks, local_maxima
 
 if TYPE_CHECKING:  # the sampled report is only read here
     from .mlcertificate import MultiLoopReport
@@ -89,7 +89,7 @@ def search_multiloop_box(problem: MultiLoopProblem, design: MultiDesign,
     specs = []
     for k, check in enumerate(report.checks):
         sp = problem.specs[report.refs[k].spec].spec
-        band = box.band(sp.band)
+        band = box.band(sp)
         peaks = excess_peaks(check.excess_by_frequency, report.omega, opts.starts,
                              opts.separation_decades)
         sampled = dict(sampled_excess_db=float(check.worst_excess_db),
@@ -181,33 +181,10 @@ def _point_response(problem: MultiLoopProblem, rows: np.ndarray, w: np.ndarray
     return out[None]
 
 
-class _UnitBox:
-    """The uncertain parameters and log ω mapped to [0, 1]; the last coordinate of a
-    point is log ω (over a band given per call)."""
-
-    def __init__(self, problem: MultiLoopProblem, report: MultiLoopReport) -> None:
-        plant = problem.plant
-        self.all_names = plant.names
-        self.index = np.array([i for i, p in enumerate(plant.parameters) if p.uncertain],
-                              dtype=int)
-        self.names = tuple(plant.names[i] for i in self.index)
-        self.lo = np.array([plant.parameters[i].min for i in self.index])
-        self.hi = np.array([plant.parameters[i].max for i in self.index])
-        self.base = plant.nominal_values()
-        self.omega_lo, self.omega_hi = float(report.omega.min()), float(report.omega.max())
-
-    @property
-    def k(self) -> int:
-        return int(self.index.size)
-
-    def band(self, band: tuple[float, float]) -> tuple[float, float] | None:
-        lo, hi = max(band[0], self.omega_lo), min(band[1], self.omega_hi)
-        return None if hi < lo else (math.log10(lo), math.log10(hi))
-
-    def rows(self, x: np.ndarray) -> np.ndarray:
-        out = np.repeat(self.base[None, :], x.shape[0], axis=0)
-        out[:, self.index] = self.lo + np.clip(x[:, :self.k], 0, 1) * (self.hi - self.lo)
-        return out
+class _UnitBox(ParameterBox):
+    """The uncertain parameters (:class:`~qftsynth.analysis.worstcase.ParameterBox`)
+    and log ω mapped to [0, 1]; a point's last coordinate is log ω, over a band given
+    per call (absent when the band is one frequency)."""
 
     def omega(self, x: np.ndarray, band: tuple[float, float]) -> np.ndarray:
         t_lo, t_hi = band
@@ -216,8 +193,8 @@ class _UnitBox:
         w = 10.0 ** (t_lo + np.clip(x[:, self.k], 0, 1) * (t_hi - t_lo))
         return np.clip(w, 10.0 ** t_lo, 10.0 ** t_hi)
 
-    def unit(self, row: np.ndarray) -> np.ndarray:
-        return np.clip((row[self.index] - self.lo) / (self.hi - self.lo), 0.0, 1.0)
+    def rows(self, x: np.ndarray) -> np.ndarray:
+        return super().rows(x[:, :self.k])
 
     def point(self, row: np.ndarray, omega: float, band: tuple[float, float]) -> np.ndarray:
         t_lo, t_hi = band
@@ -225,6 +202,3 @@ class _UnitBox:
         if t_hi - t_lo > 1e-12:
             parts.append([np.clip((math.log10(omega) - t_lo) / (t_hi - t_lo), 0.0, 1.0)])
         return np.concatenate(parts)
-
-    def params(self, row: np.ndarray) -> dict[str, float]:
-        return {k: float(v) for k, v in zip(self.all_names, row, strict=True)}

@@ -26,7 +26,7 @@ from ..lti.steps import step_batch_ss
 from ..model.design import MultiDesign
 from ..model.multiloop import LoopSpec, MultiLoopProblem
 from .certificate import BoxSearchOptions, SpecCheck
-from .check import resonance_frequencies, verification_samples
+from .check import check_plants, resonance_frequencies
 from .mimoloop import (
     closed_loop_matrices,
     closed_loop_poles,
@@ -86,7 +86,7 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
     check_design(problem, design)
     if box_search is None:
         box_search = values is None
-    values, nominal_index, sampling = _plants(problem, values)
+    values, nominal_index, sampling = check_plants(problem, values)
     notes = []
     if design.prefilters is None and problem.has_tracking:
         notes.append("no prefilter given: tracking checked with F = 1")
@@ -147,19 +147,6 @@ def check_design(problem: MultiLoopProblem, design: MultiDesign) -> None:
     if design.prefilters is not None and len(design.prefilters) != len(tracked):
         raise SpecError(f"design '{design.name}' has {len(design.prefilters)} prefilters, the "
                         f"problem tracks {len(tracked)} reference(s)", key="prefilters")
-
-
-def _plants(problem: MultiLoopProblem, values: np.ndarray | None
-            ) -> tuple[np.ndarray, int, str]:
-    if values is None:
-        return verification_samples(problem)
-    values = np.atleast_2d(np.asarray(values, dtype=float))
-    nominal = problem.plant.nominal_values()
-    match = np.flatnonzero(np.all(values == nominal[None, :], axis=1))
-    if match.size:
-        return values, int(match[0]), f"{values.shape[0]} given plants"
-    values = np.vstack([values, nominal[None, :]])
-    return values, values.shape[0] - 1, f"{values.shape[0]} given plants (with the nominal)"
 
 
 class _Sweep:

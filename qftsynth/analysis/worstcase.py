@@ -73,7 +73,8 @@ if TYPE_CHECKING:  # the sampled Report is only read here; verify imports this m
     from .certificate import Report
 
 __all__ = ["BoxSearchOptions", "LocalMaximum", "BoxWorstCase", "PoleWorstCase", "BoxSearch",
-           "search_box", "search_step_targets", "box_notes", "local_maxima", "excess_peaks"]
+           "search_box", "search_step_targets", "box_notes", "local_maxima", "excess_peaks",
+           "ParameterBox"]
 
 # rows evaluated together at their distinct frequencies (see _PointLoop.magnitudes)
 # Values handed to the optimizer are clipped to this many dB (or 1/s): an
@@ -113,7 +114,7 @@ def search_box(problem: Problem, design: Design, report: Report, *,
                          tolerance_db=problem.verification.tolerance_db, seconds=0.0,
                          method="not searched: the family has no parameter box")
     t0 = time.perf_counter()
-    box = _Box(problem, report)
+    box = ParameterBox(problem, report)
     g = design.controller_zpk
     f = design.prefilter_zpk
     if problem.has_tracking and f is None:
@@ -165,7 +166,7 @@ def search_step_targets(problem: Problem, report: Report,
     if not report.step_checks or step is None or step.plant_rows is None or \
             problem.plant.cases() is not None:
         return ()
-    box = _Box(problem, report)
+    box = ParameterBox(problem, report)
     space = _Space(box)
     tol = problem.verification.tolerance_db
     per_kind = {"step_overshoot": step.overshoot_pct / 100.0,
@@ -238,8 +239,10 @@ def box_notes(box: BoxSearch) -> list[str]:
 
 # -- the box and its scaled coordinates ---------------------------------------------------
 
-class _Box:
-    """Uncertain parameters and log frequency mapped to [0, 1]."""
+class ParameterBox:
+    """Uncertain parameters and log frequency mapped to [0, 1] (of a problem whose
+    ``plant`` has ``parameters``, ``names`` and ``nominal_values()``, and a report
+    with ``omega``: the multi-loop box search uses it too)."""
 
     def __init__(self, problem: Problem, report: Report) -> None:
         plant = problem.plant
@@ -286,7 +289,7 @@ class _Space:
     ``n_plants`` plants, then log10 ω over ``band`` (absent for the poles, and when
     the band is a single frequency)."""
 
-    def __init__(self, box: _Box, n_plants: int = 1,
+    def __init__(self, box: ParameterBox, n_plants: int = 1,
                  band: tuple[float, float] | None = None) -> None:
         self.box = box
         self.n_plants = n_plants
@@ -487,7 +490,7 @@ def _peaks(excess: np.ndarray, omega: np.ndarray, count: int, separation: float
 
 # -- the searches -------------------------------------------------------------------------
 
-def _search_spec(spec: Spec, check, box: _Box, loop: _PointLoop, report: Report,
+def _search_spec(spec: Spec, check, box: ParameterBox, loop: _PointLoop, report: Report,
                  opts: BoxSearchOptions, tol: float) -> BoxWorstCase:
     """Maximize one spec's excess over (parameters, log ω)."""
     sampled = dict(sampled_excess_db=float(check.worst_excess_db),
@@ -535,7 +538,7 @@ def _attempt(problem: Problem, opts: BoxSearchOptions, violated: bool,
     return prove()
 
 
-def _search_margins(spec: Spec, check, box: _Box, loop: _PointLoop, report: Report,
+def _search_margins(spec: Spec, check, box: ParameterBox, loop: _PointLoop, report: Report,
                     opts: BoxSearchOptions, tol: float, sampled: dict) -> BoxWorstCase:
     """Maximize a margins spec's shortfall over the parameters alone: at each point
     the plant's margins from its loop on the sampled check's frequencies, every
@@ -604,7 +607,7 @@ def _proof_fields(proof: Proof | None) -> dict:
             "upper_bound_db": None if math.isnan(proof.upper_bound) else proof.upper_bound}
 
 
-def _search_spread(spec: Spec, box: _Box, loop: _PointLoop, report: Report,
+def _search_spread(spec: Spec, box: ParameterBox, loop: _PointLoop, report: Report,
                    opts: BoxSearchOptions, tol: float) -> BoxWorstCase:
     """Maximize max|T|/min|T| over upper/lower [dB] over (plant pair, log ω)."""
     sp = report.spread
@@ -651,7 +654,7 @@ def _search_spread(spec: Spec, box: _Box, loop: _PointLoop, report: Report,
                         parameters_min=worst.parameters_min, **sampled)
 
 
-def _search_poles(problem: Problem, g: ZPK, box: _Box, report: Report,
+def _search_poles(problem: Problem, g: ZPK, box: ParameterBox, report: Report,
                   opts: BoxSearchOptions) -> PoleWorstCase | None:
     """Maximize the closed-loop poles' largest real part over the parameter box."""
     max_real = np.where(np.isnan(report.max_pole_real), np.inf, report.max_pole_real)

@@ -30,7 +30,7 @@ from ..errors import SpecError
 from ..lti.minreal import minimal_batch
 from ..lti.poly import companion, pade_coefficients
 from ..lti.steps import balance
-from .plant import ExpressionPlant, Parameter, PlantFamily
+from .plant import ExpressionPlant, Parameter, ParameterFamily, PlantFamily
 from .statespace import BatchSS, StateSpacePlant, series
 
 __all__ = ["MatrixPlant", "TransferMatrixPlant", "StateSpaceMatrixPlant", "MAX_LOOPS"]
@@ -39,7 +39,7 @@ __all__ = ["MatrixPlant", "TransferMatrixPlant", "StateSpaceMatrixPlant", "MAX_L
 MAX_LOOPS = 4
 
 
-class MatrixPlant:
+class MatrixPlant(ParameterFamily):
     """Base class: an n_out × n_in plant family of SISO entries over one parameter set.
 
     Attributes
@@ -51,19 +51,6 @@ class MatrixPlant:
 
     parameters: tuple[Parameter, ...]
     entries: tuple[tuple[PlantFamily, ...], ...]
-
-    # -- parameters (as a SISO family has them) ------------------------------------
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(p.name for p in self.parameters)
-
-    @property
-    def uncertain(self) -> tuple[Parameter, ...]:
-        return tuple(p for p in self.parameters if p.uncertain)
-
-    def nominal_values(self) -> np.ndarray:
-        """shape (n_parameters,)"""
-        return np.array([p.nominal for p in self.parameters], dtype=float)
 
     def cases(self) -> None:
         """A plant matrix is a family over a parameter box (no measured cases)."""

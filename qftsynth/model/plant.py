@@ -30,6 +30,7 @@ from .expr import Expression, parse_expression
 
 __all__ = [
     "Parameter",
+    "ParameterFamily",
     "PlantFamily",
     "ExpressionPlant",
     "CallablePlant",
@@ -95,12 +96,12 @@ class PlantResponse:
             return self.num / self.den
 
 
-class PlantFamily:
-    """Base class: a parametrized SISO plant family."""
+class ParameterFamily:
+    """A family over a box of parameters: their names, the uncertain ones, the
+    nominal row (a SISO :class:`PlantFamily`, a plant matrix)."""
 
     parameters: tuple[Parameter, ...]
 
-    # -- parameters ---------------------------------------------------------
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.parameters)
@@ -112,6 +113,12 @@ class PlantFamily:
     def nominal_values(self) -> np.ndarray:
         """shape (n_parameters,)"""
         return np.array([p.nominal for p in self.parameters], dtype=float)
+
+
+class PlantFamily(ParameterFamily):
+    """Base class: a parametrized SISO plant family."""
+
+    parameters: tuple[Parameter, ...]
 
     # -- evaluation (overridden) -------------------------------------------
     def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
