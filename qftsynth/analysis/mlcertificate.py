@@ -145,6 +145,9 @@ class MultiLoopReport:
         Per closed-loop quantity the specs read (``S``, ``T``, …; a cascade's
         ``S``, ``T:outer``, …): (max, min) of every entry's magnitude over the
         plants, each shape (n_freq, rows, columns).
+    disturbance_steps : StepMatrix or None
+        The step responses over the longer window of the disturbances (their slow
+        rejection), when it differs from the references' window of ``steps``.
     """
 
     problem: str
@@ -168,6 +171,7 @@ class MultiLoopReport:
     box: BoxSearch | None = None
     notes: tuple[str, ...] = ()
     matrix_envelopes: dict = field(default_factory=dict, repr=False)
+    disturbance_steps: StepMatrix | None = None
 
     # -- the SISO Report's face (design.json, the command line) -------------------
     @property

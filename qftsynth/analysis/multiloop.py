@@ -103,11 +103,14 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
     sweep = _Sweep(problem, design, values, nominal_index, omega, keep_curves)
     checks = tuple(_entry_check(problem, sweep, k, values, omega)
                    for k in range(len(sweep.refs)))
-    steps = None
+    steps = slow = None
     if time_domain:
         unstable = set(stability.unstable_indices.tolist())
         stable = np.array([r for r in sweep.curve_rows if r not in unstable], dtype=int)
-        steps = multiloop_steps(problem, design, values, stable)
+        fast, long = step_window(problem, design, values[stable]) if stable.size else (0, 0)
+        steps = multiloop_steps(problem, design, values, stable, fast)
+        if long > fast * 1.5:
+            slow = multiloop_steps(problem, design, values, stable, long)
     if any(sp.spec.step is not None for sp in problem.specs):
         notes.append("step targets of a multi-loop tracking spec are not checked on the "
                      "multi-loop closed loop yet: its rows are the bands derived from them, "
@@ -121,7 +124,8 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
         envelopes=sweep.envelopes(problem, omega), curves=sweep.curve_dict(),
         curve_rows=np.asarray(sweep.curve_rows), loops=sweep.loop_curves(),
         steps=steps, khf_db=tuple(design.khf_db), loop_labels=problem.loop_labels,
-        notes=tuple(notes), matrix_envelopes=sweep.matrix_envelopes())
+        notes=tuple(notes), matrix_envelopes=sweep.matrix_envelopes(),
+        disturbance_steps=slow)
     if not box_search:
         return report
     box = search_multiloop_box(problem, design, report, options=box_options)
@@ -254,10 +258,13 @@ def _entry_check(problem: MultiLoopProblem, sweep: _Sweep, k: int, values: np.nd
 
 # -- the closed loop in state space -----------------------------------------------------
 
-def step_window(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray) -> float:
-    """The step responses' window [s]: 40/ω_c, ω_c the slowest loop's gain crossover
-    (the last 0 dB crossing of |L_i| with the other loops closed) for the first row of
-    ``values``: some six periods of the slowest loop."""
+def step_window(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray
+                ) -> tuple[float, float]:
+    """The step responses' windows [s] for the first row of ``values``: 40/ω_c, ω_c the
+    slowest loop's gain crossover (the last 0 dB crossing of |L_i| with the other loops
+    closed), some six periods of the slowest loop, for the references; and for the
+    disturbances, which integrators reject at the pace of the slowest closed-loop
+    eigenvalue σ, 6/|σ|, at least the first and at most 25 times it."""
     omega = np.logspace(np.log10(problem.design_omega.min()) - 2,
                         np.log10(problem.design_omega.max()) + 2, 400)
     p = problem.plant.response(values[:1], omega)
@@ -269,18 +276,21 @@ def step_window(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarr
         if k.size:
             crossings.append(omega[k[-1]])
     wc = min(crossings) if crossings else float(problem.design_omega.min())
-    return 40.0 / wc
+    fast = 40.0 / wc
+    poles = closed_loop_poles(problem, design, values[:1])[0][0]
+    sigma = -poles.real[np.isfinite(poles) & (poles.real < 0)]
+    slow = 6.0 / sigma.min() if sigma.size else fast
+    return fast, float(np.clip(slow, fast, 25.0 * fast))
 
 
 def multiloop_steps(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray,
-                    rows: np.ndarray, n_t: int = 1500) -> StepMatrix | None:
-    """Step responses of every output (plant outputs, controller outputs) to every
-    input (references through F, output and input disturbances) for the stable
-    plant rows ``rows`` (the first of them first); None without any."""
+                    rows: np.ndarray, t_end: float, n_t: int = 1500) -> StepMatrix | None:
+    """Step responses over 0 … ``t_end`` [s] of every output (plant outputs, controller
+    outputs) to every input (references through F, output and input disturbances)
+    for the stable plant rows ``rows`` (the first of them first); None without any."""
     rows = np.asarray(rows, dtype=int)
     if rows.size == 0:
         return None
-    t_end = step_window(problem, design, values[rows])
     ins, outs, groups = signal_names(problem)
     pre = prefilter_system(problem, design)
     n_r = 1 if problem.cascade is not None else problem.n_loops

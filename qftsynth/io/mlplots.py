@@ -231,6 +231,8 @@ def plot_step_matrix(report: MultiLoopReport, group: str, *, title: str = ""):
     nominal plant in black, the other kept plants in grey."""
     plt = pyplot()
     st = report.steps
+    if group != "r" and report.disturbance_steps is not None:
+        st = report.disturbance_steps
     ins = [k for k, g in enumerate(st.groups) if g == group]
     outs = list(range(len(st.outputs)))
     fig, axes = plt.subplots(len(outs), len(ins), squeeze=False, sharex=True,
