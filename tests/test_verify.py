@@ -333,7 +333,7 @@ def test_resonance_frequencies_equal_a_plain_loop_over_the_plants():
     """The lightly damped closed-loop poles above the grid, one array operation
     over every plant's poles, against the obvious loop (plant by plant, pole by
     pole) on random pole sets with stable, unstable, real and complex poles."""
-    from qftsynth.analysis.check import _resonance_frequencies
+    from qftsynth.analysis.check import resonance_frequencies
 
     def plain(poles, omega_max, zeta_max=0.7, limit=200):
         found = set()
@@ -356,7 +356,7 @@ def test_resonance_frequencies_equal_a_plain_loop_over_the_plants():
             poles.append(np.concatenate([r, r.conj(), -rng.uniform(0, 5, int(rng.integers(0, 2)))
                                          + 0j]))
         limit = 200 if trial % 2 else 5
-        got = _resonance_frequencies(poles, 10.0, limit=limit)
+        got = resonance_frequencies(poles, 10.0, limit=limit)
         want = plain(poles, 10.0, limit=limit)
         assert got.shape == want.shape  # (|p| in numpy and in Python differ by an ulp)
         np.testing.assert_allclose(got, want, rtol=1e-14)
