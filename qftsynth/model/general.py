@@ -30,7 +30,7 @@ from ..lti.tf import ZPK
 from .expr import parse_expression
 
 __all__ = ["FamilyTF", "GeneralTerms", "TERM_KEYS", "plant_env", "known_names",
-           "general_magnitude"]
+           "general_magnitude", "sampled_value"]
 
 #: the four transfer functions of a general spec, in the order of its formula
 TERM_KEYS = ("A", "B", "C", "D")
@@ -45,6 +45,11 @@ class FamilyTF:
     parameter and let names, and ``base`` a constant :class:`ZPK` (the roots of a
     ``{gain, zeros, poles}`` form). ``plant=True`` stands for the loop plant P
     itself (its sampled response is used; the other fields are ignored).
+    ``sampled="<name>"`` stands for a term the loop plant family evaluates itself,
+    per parameter row and frequency, by its method ``sampled_term(name, values,
+    omega, grid)`` (the other fields are ignored): how a multi-loop problem's
+    entries become bounds on one loop of its equivalent plant
+    (:mod:`qftsynth.synthesis.mlequivalent`).
 
     Expressions are parsed by :meth:`bind` against the names a plant knows;
     an unbound FamilyTF with expression coefficients cannot be evaluated.
@@ -56,6 +61,7 @@ class FamilyTF:
     base: ZPK = field(default_factory=lambda: ZPK.constant(1.0))
     plant: bool = False
     _exprs: tuple | None = field(default=None, repr=False, compare=False)
+    sampled: str | None = None
 
     # -- construction -------------------------------------------------------
     @classmethod
@@ -99,7 +105,7 @@ class FamilyTF:
             An expression names something that is neither a parameter nor a let,
             or is not a plain arithmetic expression (the message says which).
         """
-        if self.plant:
+        if self.plant or self.sampled is not None:
             return self
         gain = parse_expression(self.gain, names, what=f"{what} gain")
         num = tuple(parse_expression(c, names, what=f"{what} num[{i}]")
@@ -128,7 +134,7 @@ class FamilyTF:
     @property
     def is_zero(self) -> bool:
         """Identically zero by its constant coefficients (a zero gain or numerator)."""
-        if self.plant:
+        if self.plant or self.sampled is not None:
             return False
         if self.base.gain == 0.0:
             return True
@@ -140,6 +146,8 @@ class FamilyTF:
     def describe(self) -> str:
         if self.plant:
             return "P"
+        if self.sampled is not None:
+            return self.sampled
         parts = []
         if not (isinstance(self.gain, int | float) and self.gain == 1):
             parts.append(str(self.gain))
@@ -162,6 +170,9 @@ class FamilyTF:
             if plant_value is None:
                 raise ValueError("the plant term needs the plant's response")
             return np.asarray(plant_value, dtype=complex)
+        if self.sampled is not None:
+            raise ValueError(f"the sampled term {self.sampled!r} is evaluated by its plant "
+                             "family (GeneralTerms.at, general_magnitude)")
         if self._exprs is None:
             raise ValueError("FamilyTF.evaluate needs bind() first")
         gain, num, den = self._exprs
@@ -214,7 +225,8 @@ class GeneralTerms:
 
     @property
     def bound(self) -> bool:
-        return all(t.plant or t._exprs is not None for t in self.terms())
+        return all(t.plant or t.sampled is not None or t._exprs is not None
+                   for t in self.terms())
 
     def values(self, env: dict[str, np.ndarray], s: np.ndarray,
                plant_value: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
@@ -228,8 +240,21 @@ class GeneralTerms:
         """(A, B, C, D), each (n, n_freq), for parameter rows ``values`` (n, n_par) at
         ``omega`` (n_freq,), with ``response`` (n, n_freq) the loop plant P there."""
         env = plant_env(plant, values, grid=True)
-        vals = self.values(env, 1j * np.asarray(omega, float)[None, :], response)
+        s = 1j * np.asarray(omega, float)[None, :]
+        vals = [sampled_value(t, plant, values, omega, True) if t.sampled is not None
+                else t.evaluate(env, s, response) for t in self.terms()]
         return tuple(np.broadcast_to(v, np.shape(response)) for v in vals)
+
+
+def sampled_value(term: FamilyTF, plant, values: np.ndarray, omega: np.ndarray,
+                  grid: bool) -> np.ndarray:
+    """A sampled term's value from its plant family: shape (n, n_freq) on the grid
+    ``omega`` (``grid``), or (n,) with row i at ω_i."""
+    method = getattr(plant, "sampled_term", None)
+    if method is None:
+        raise SpecError(f"the general term {term.sampled!r} is evaluated by its plant "
+                        f"family, and {type(plant).__name__} has no sampled terms")
+    return np.asarray(method(term.sampled, values, np.asarray(omega, float), grid), complex)
 
 
 def known_names(plant) -> tuple[str, ...]:
@@ -292,7 +317,9 @@ def general_magnitude(terms: GeneralTerms, plant, values: np.ndarray, omega: np.
     pn = np.asarray(pn, complex)
     pd = np.asarray(pd, complex)
     with np.errstate(all="ignore"):
-        scaled = [pn if t.plant else t.evaluate(env, s) * pd for t in terms.terms()]
+        scaled = [pn if t.plant else
+                  (sampled_value(t, plant, values, omega, grid) if t.sampled is not None
+                   else t.evaluate(env, s)) * pd for t in terms.terms()]
         a, b, c, d = scaled
         out = np.abs(a * gd + b * gn) / np.abs(c * gd + d * gn)
     out = np.where(np.isnan(out), np.inf, out)
