@@ -271,7 +271,7 @@ def _check_multiloop(args: argparse.Namespace, problem) -> int:
 
 
 def _single_loop(problem, command: str) -> None:
-    """``synth`` and ``bounds`` are for single-loop problems yet."""
+    """``bounds`` is for single-loop problems yet."""
     from .model.problem import Problem
 
     if not isinstance(problem, Problem):
@@ -343,6 +343,7 @@ def _synth(args: argparse.Namespace) -> int:
     from .io.export import write_matlab
     from .io.report import write_synthesis_report
     from .io.spec import load_spec
+    from .model.problem import Problem
     from .synthesis.options import SynthOptions
     from .synthesis.run import run_synthesis
 
@@ -354,10 +355,11 @@ def _synth(args: argparse.Namespace) -> int:
         raise SpecError(f"--time-limit {args.time_limit:g}: use a number of seconds >= 0 "
                         "(0 = no limit)")
     problem = load_spec(args.spec)
-    _single_loop(problem, "synth")
     out = Path(args.out) if args.out else Path("qftsynth-out") / problem.name
     if out.exists() and not out.is_dir():
         raise SpecError(f"--out {out} exists and is not a folder")
+    if not isinstance(problem, Problem):  # CONTRACT §8
+        return _synth_multiloop(args, problem, out)
     start = None if args.start is None else _start_design(problem, args.start)
     opts = SynthOptions(seed=args.seed, n_jobs=args.jobs,
                         time_limit=args.time_limit or None,
@@ -396,6 +398,52 @@ def _synth(args: argparse.Namespace) -> int:
     paths = write_synthesis_report(out, problem, result)
     paths = [*paths, write_matlab(design, out / "design.m", problem_name=problem.name,
                                   report=report)]
+    _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
+    return 0 if report.certified else 1
+
+
+def _synth_multiloop(args: argparse.Namespace, problem, out: Path) -> int:
+    """``synth`` of a multi-loop problem (CONTRACT §8): loop by loop, certified on the
+    multi-loop closed loop; design.json with ``controllers``, report.md, figures."""
+    from .io.mlsynth import write_multiloop_synthesis
+    from .synthesis.options import SynthOptions
+    from .synthesis.run import run_synthesis
+
+    if args.start is not None:
+        raise SpecError("--start is for single-loop problems; a multi-loop synthesis "
+                        "starts from the spec's hand designs (each loop's controller is a "
+                        "start of that loop)", key="start")
+    opts = SynthOptions(seed=args.seed, n_jobs=args.jobs, time_limit=args.time_limit or None,
+                        **({"n_starts": args.starts} if args.starts is not None else {}))
+    t0 = time.perf_counter()
+    structures = "; ".join(f"{label}: {c.describe()}" for label, c in
+                           zip(problem.loop_labels, problem.controllers, strict=True))
+    _progress(f"synthesizing {problem.name}, {problem.n_loops} loops"
+              + (" (cascade)" if problem.cascade is not None else "") + f": {structures}")
+    result = run_synthesis(problem, options=opts,
+                           progress=lambda s: _progress(f"[{time.perf_counter() - t0:6.1f} s] "
+                                                        f"{s}"))
+    design, report = result.design, result.report
+    for label, g, khf in zip(problem.loop_labels, design.controllers, design.khf_db,
+                             strict=True):
+        print(f"{problem.name}: {label}: g(s) = {g.describe()}  (khf {khf:.2f} dB)")
+    if design.prefilters is not None:
+        for loop, f in zip(problem.tracking_loops, design.prefilters, strict=True):
+            print(f"{problem.name}: prefilter of reference {loop + 1}: f(s) = {f.describe()}")
+    print(f"loop order: {', '.join(problem.loop_labels[i] for i in result.loop_order)} "
+          f"({result.order_reason})")
+    print(f"khf per loop: {', '.join(f'{x:.2f}' for x in design.khf_db)} dB; sum "
+          f"{sum(design.khf_db):.2f} dB")
+    print(report.table())
+    if report.box is not None:
+        print(report.box.table())
+    for line in result.notes:
+        print(f"note: {line}")
+    for line in result.diagnosis:
+        print(f"diagnosis: {line}")
+    print("CERTIFIED" if report.certified else "NOT CERTIFIED")
+    _progress(f"writing design.json, report.md and the figures to {out}/ …")
+    paths = write_multiloop_synthesis(out, problem, result)
     _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
     return 0 if report.certified else 1
 

@@ -69,7 +69,7 @@ from ..model.plant import PlantFamily, PlantResponse
 from ..model.statespace import BatchSS, realize_zpk
 
 __all__ = ["LoopContext", "LoopTerms", "Chunk", "EquivalentPlant", "base_matrices",
-           "loop_terms", "inverse_terms", "MATRICES"]
+           "loop_terms", "inverse_terms", "padded_minimal", "MATRICES"]
 
 #: the closed-loop matrices whose entries have terms
 MATRICES = ("S", "T", "SP", "GS", "TF")
@@ -412,29 +412,40 @@ class EquivalentPlant(PlantFamily):
         found = []
         for rows, plant in self.matrix.realization(values, PADE_ORDER):
             closed, _ = feedback(plant, controller, n)
-            ch = closed.channel(k, 2 * n + k)
-            for sub, mats in minimal_batch(ch.a, ch.b, ch.c, ch.d):
-                found.append((rows[sub], mats))
-        size = max(m[0].shape[1] for _, m in found)
-        a = np.zeros((values.shape[0], size, size))
-        b = np.zeros((values.shape[0], size, 1))
-        c = np.zeros((values.shape[0], 1, size))
-        d = np.zeros((values.shape[0], 1, 1))
-        for rows, (ar, br, cr, dr) in found:
-            m = ar.shape[1]
-            a[rows, :m, :m], b[rows, :m], c[rows, :, :m], d[rows] = ar, br, cr, dr
-            if m < size:  # decoupled stable states: one state count for every row
-                scale = np.maximum(1.0, np.max(np.abs(np.linalg.eigvals(ar)), axis=1,
-                                               initial=0.0)) if m else np.ones(rows.size)
-                idx = np.arange(m, size)
-                a[rows[:, None], idx[None, :], idx[None, :]] = -scale[:, None]
-        return a, b, c, d
+            found.append((rows, closed.channel(k, 2 * n + k)))
+        return padded_minimal(found, values.shape[0])
 
     def lti(self, values: np.ndarray):
         import control
 
         a, b, c, d = self.state_space(np.atleast_2d(values)[:1])
         return control.ss(a[0], b[0], c[0], d[0])
+
+
+def padded_minimal(found: list[tuple[np.ndarray, BatchSS]], n: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of n SISO rows, each the minimal realization of its system in
+    ``found`` ((rows, stack) groups); rows of a smaller minimal order padded with
+    decoupled stable states (neither controllable nor observable, at −max(1, |λ|max))
+    so that every row has one state count."""
+    parts = []
+    for rows, sys in found:
+        for sub, mats in minimal_batch(sys.a, sys.b, sys.c, sys.d):
+            parts.append((rows[sub], mats))
+    size = max(m[0].shape[1] for _, m in parts)
+    a = np.zeros((n, size, size))
+    b = np.zeros((n, size, 1))
+    c = np.zeros((n, 1, size))
+    d = np.zeros((n, 1, 1))
+    for rows, (ar, br, cr, dr) in parts:
+        m = ar.shape[1]
+        a[rows, :m, :m], b[rows, :m], c[rows, :, :m], d[rows] = ar, br, cr, dr
+        if m < size:
+            scale = np.maximum(1.0, np.max(np.abs(np.linalg.eigvals(ar)), axis=1,
+                                           initial=0.0)) if m else np.ones(rows.size)
+            idx = np.arange(m, size)
+            a[rows[:, None], idx[None, :], idx[None, :]] = -scale[:, None]
+    return a, b, c, d
 
 
 def _controller(designed: Mapping[int, ZPK], n: int) -> BatchSS:

@@ -238,8 +238,8 @@ def loop_options(opts: SynthOptions, deadline: float | None, loops_left: int
 def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None,
                   progress: Callable[[str], None] | None = None) -> MultiSynthesis:
     """Synthesize a diagonal controller loop by loop and certify it on the multi-loop
-    closed loop (module docstring); a cascade goes to
-    :func:`qftsynth.synthesis.cascade.run_cascade`.
+    closed loop (module docstring). A cascade is
+    :func:`qftsynth.synthesis.cascade.run_cascade`'s.
 
     Parameters
     ----------
@@ -254,9 +254,7 @@ def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None
     MultiSynthesis
     """
     if problem.cascade is not None:
-        from .cascade import run_cascade
-
-        return run_cascade(problem, options, progress)
+        raise ValueError("a cascade is synthesized by qftsynth.synthesis.cascade.run_cascade")
     opts = options or SynthOptions()
     say = progress or (lambda s: None)
     t0 = time.perf_counter()

@@ -1,5 +1,7 @@
 """The synthesizer's entry points: fixed controller elements and sampled-
-data problems reduced to the continuous synthesis."""
+data problems reduced to the continuous synthesis; a multi-loop problem
+(CONTRACT §8) reduced loop by loop to SISO problems (synthesis.multiloop,
+synthesis.cascade)."""
 
 from __future__ import annotations
 
@@ -7,36 +9,41 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from ..errors import SpecError
-from ..model.design import Design
+from ..model.design import Design, MultiDesign
+from ..model.multiloop import MultiLoopProblem
 from ..model.problem import Problem
 from ..threads import single_blas_thread
+from .cascade import run_cascade
 from .continuous import run_continuous
 from .digital import synthesize_digital
 from .fixed import absorb_for_synthesis, with_fixed_part
+from .multiloop import MultiSynthesis, run_multiloop
 from .options import Synthesis, SynthOptions
 from .parametrization import Parametrization
 
 
-def synthesize(problem: Problem, *, options: SynthOptions | None = None,
-               progress: Callable[[str], None] | None = None) -> Design:
+def synthesize(problem: Problem | MultiLoopProblem, *, options: SynthOptions | None = None,
+               progress: Callable[[str], None] | None = None) -> Design | MultiDesign:
     """Synthesize G (and F) for ``problem``; see :func:`run_synthesis`."""
     return run_synthesis(problem, options=options, progress=progress).design
 
 
-def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
-                  progress: Callable[[str], None] | None = None) -> Synthesis:
+def run_synthesis(problem: Problem | MultiLoopProblem, *, options: SynthOptions | None = None,
+                  progress: Callable[[str], None] | None = None
+                  ) -> Synthesis | MultiSynthesis:
     """Synthesize and certify.
 
     Parameters
     ----------
-    problem : Problem
+    problem : Problem or MultiLoopProblem
     options : SynthOptions
     progress : callable(str), optional
         Receives one line per stage / round.
 
     Returns
     -------
-    Synthesis
+    Synthesis, or for a multi-loop problem MultiSynthesis (its ``design`` a
+    MultiDesign, its ``report`` the certificate on the multi-loop closed loop)
 
     Notes
     -----
@@ -49,6 +56,10 @@ def run_synthesis(problem: Problem, *, options: SynthOptions | None = None,
     (``root_range``, ``root_range_default``).
     """
     with single_blas_thread():
+        if isinstance(problem, MultiLoopProblem):  # loop by loop (CONTRACT §8)
+            if problem.cascade is not None:
+                return run_cascade(problem, options, progress)
+            return run_multiloop(problem, options, progress)
         return _run_synthesis(problem, options, progress)
 
 

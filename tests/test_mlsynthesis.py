@@ -1,0 +1,254 @@
+"""The multi-loop synthesizer (qftsynth.synthesis.multiloop, cascade, mlequivalent,
+mlspecs) against independent references:
+
+- the equivalent plant p22e = p22 − p12·p21·g1/(1 + p11·g1) and its closed loop
+  against a brute-force numpy solve of the 2×2 closed loop with g1 closed (QFT
+  Toolbox example 15's plant, Borghesani, Chait, Yaniv, QFT Toolbox User's Guide
+  §5), at a few plants and frequencies;
+- the general-form terms of every spec entry: for a given g, the SISO bound's
+  |(A + B·g)/(C + D·g)| equals the multi-loop entry computed directly (the
+  foundations' closed_loop_matrices, analysis.mimoloop), on a grid and at points;
+  the infinite-gain context against a large finite gain; Horowitz's identity
+  against the exact entries; the toolbox's loop-1 bound of s12
+  (|p12|(1 + |W22|)/|p22 + det P·g1|, multiloop-problems.md);
+- the state space of the equivalent plant against its frequency response;
+- small syntheses: a 2×2 plant and a cascade, each certified by the multi-loop
+  check on the closed loop itself (verify_multiloop), not on the equivalent plants.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qftsynth as qs
+from qftsynth.analysis.mimoloop import closed_loop_matrices
+from qftsynth.analysis.multiloop import verify_multiloop
+from qftsynth.lti.tf import ZPK
+from qftsynth.model.general import general_magnitude
+from qftsynth.synthesis.mlequivalent import (
+    EquivalentPlant,
+    LoopContext,
+    inverse_terms,
+    loop_terms,
+)
+from qftsynth.synthesis.multiloop import choose_order, stage_problem
+from qftsynth.synthesis.options import SynthOptions
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+G1 = ZPK(2000.0, np.array([-1.0, -3.0]), np.array([0.0, -40.0, -300.0]))
+G2 = ZPK(800.0, np.array([-2.0]), np.array([0.0, -150.0]))
+
+
+@pytest.fixture(scope="module")
+def ex15():
+    return qs.load_spec(EXAMPLES / "qftex15.toml")
+
+
+def _brute(p: np.ndarray, g1: np.ndarray, g2: np.ndarray) -> dict[str, np.ndarray]:
+    """S, T, S·P, G·S of the 2×2 loop by one numpy solve per plant and frequency."""
+    out = {k: np.empty(p.shape, complex) for k in ("S", "T", "SP", "GS")}
+    for idx in np.ndindex(*p.shape[:2]):
+        g = np.diag([g1[idx[1]], g2[idx[1]]])
+        s = np.linalg.solve(np.eye(2) + p[idx] @ g, np.eye(2))
+        out["S"][idx], out["T"][idx] = s, np.eye(2) - s
+        out["SP"][idx], out["GS"][idx] = s @ p[idx], g @ s
+    return out
+
+
+def test_equivalent_plant_against_brute_force(ex15):
+    values = np.array([[6.0], [6.7], [8.0]])
+    omega = np.array([0.05, 1.0, 3.3, 40.0])
+    p = ex15.plant.response(values, omega)
+    g1, g2 = G1.freqresp(omega), G2.freqresp(omega)
+    plant = EquivalentPlant(ex15.plant, 1, {0: G1})
+    q = plant.response(values, omega).value
+    p11, p12, p21, p22 = (p[..., i, j] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    np.testing.assert_allclose(q, p22 - p12 * p21 * g1 / (1 + p11 * g1), rtol=1e-12)
+    brute = _brute(p, g1, g2)
+    # loop 2's SISO closed loop on p22e is the multi-loop s22, t22, (SP)22, (GS)22
+    np.testing.assert_allclose(1 / (1 + q * g2), brute["S"][..., 1, 1], rtol=1e-10)
+    np.testing.assert_allclose(q * g2 / (1 + q * g2), brute["T"][..., 1, 1], rtol=1e-10)
+    np.testing.assert_allclose(q / (1 + q * g2), brute["SP"][..., 1, 1], rtol=1e-10)
+    np.testing.assert_allclose(g2 / (1 + q * g2), brute["GS"][..., 1, 1], rtol=1e-10)
+    # loop 1 open loop 2: p11; the state space has the response of the family
+    np.testing.assert_allclose(EquivalentPlant(ex15.plant, 0, {}).response(values, omega)
+                               .value, p11, rtol=1e-12)
+    a, b, c, d = plant.state_space(values)
+    for k, w in enumerate(omega):
+        h = (c @ np.linalg.solve(1j * w * np.eye(a.shape[1]) - a, b) + d)[:, 0, 0]
+        np.testing.assert_allclose(h, q[:, k], rtol=1e-8)
+
+
+def test_every_entry_and_matrix_in_the_general_form(ex15):
+    values = np.array([[6.0], [7.3], [8.0]])
+    omega = np.array([0.02, 0.7, 6.0, 90.0])
+    p = ex15.plant.response(values, omega)
+    g = {0: G1.freqresp(omega)[None, :], 1: G2.freqresp(omega)[None, :]}
+    brute = _brute(p, g[0][0], g[1][0])
+    for k in (0, 1):
+        terms = loop_terms(p, g, LoopContext(k, (1 - k,)))
+        for m in ("S", "T", "SP", "GS"):
+            for i in range(2):
+                for j in range(2):
+                    a, b = terms.entry(m, i, j)
+                    x = (a + b * g[k]) / (1 + terms.q * g[k])
+                    np.testing.assert_allclose(x, brute[m][..., i, j], rtol=1e-9,
+                                               atol=1e-14)
+    # a loop at infinite gain: the limit of a large finite one
+    big = _brute(p, g[0][0], 1e13 * np.ones(omega.size))
+    terms = loop_terms(p, g, LoopContext(0, (), (1,)))
+    for m in ("S", "SP", "GS"):
+        for i in range(2):
+            for j in range(2):
+                a, b = terms.entry(m, i, j)
+                x = (a + b * g[0]) / (1 + terms.q * g[0])
+                np.testing.assert_allclose(x, big[m][..., i, j], rtol=1e-6, atol=1e-9)
+    # Horowitz's identity: s_1j = q_inf (pi_1j − pi_12 s_2j)/(1 + q_inf g1), any g2
+    q_inf, pi = inverse_terms(p, g, 0, ())
+    s = brute["S"]
+    for j in range(2):
+        x = q_inf * (pi[j] - pi[1] * s[..., 1, j]) / (1 + q_inf * g[0])
+        np.testing.assert_allclose(x, s[..., 0, j], rtol=1e-9)
+
+
+def test_last_loop_specs_equal_the_multiloop_entries(ex15):
+    """The SISO problem of loop 2 (loop 1 designed): each spec's |(A + B·g)/(C + D·g)|
+    (or native closed loop) is the multi-loop entry, on a grid and at points."""
+    siso, stage = stage_problem(ex15, 1, {0: G1}, ())
+    assert len(siso.specs) == 6 and len(stage.lines) == 6
+    values = np.array([[6.0], [7.1], [8.0]])
+    omega = np.array([0.01, 0.5, 5.0, 12.0])
+    gn, gd = G2.num_den_at(1j * omega)
+    resp = siso.plant.response(values, omega)
+    f = np.ones((2, omega.size))
+    mats = closed_loop_matrices(ex15, ex15.plant.response(values, omega),
+                                np.stack([G1.freqresp(omega), G2.freqresp(omega)]), f)
+    s = mats["S"]
+    by_name = {sp.name: sp for sp in siso.specs}
+    for name, (i, j) in (("margin s22", (1, 1)), ("sensitivity s22", (1, 1)),
+                         ("margin s11", (0, 0)), ("sensitivity s11", (0, 0)),
+                         ("interaction s12", (0, 1)), ("interaction s21", (1, 0))):
+        sp = by_name[name]
+        if sp.is_general:
+            mag = general_magnitude(sp.terms, siso.plant, values, omega, gn[None, :],
+                                    gd[None, :], resp.num, resp.den)
+            ww = np.repeat(omega, values.shape[0])
+            rows = np.tile(values, (omega.size, 1))
+            gpn, gpd = G2.num_den_at(1j * ww)
+            pr = siso.plant.response(rows, np.unique(ww))
+            col = np.searchsorted(np.unique(ww), ww)
+            pn, pd = pr.num[np.arange(ww.size), col], pr.den[np.arange(ww.size), col]
+            points = general_magnitude(sp.terms, siso.plant, rows, ww, gpn, gpd, pn, pd,
+                                       grid=False)
+            np.testing.assert_allclose(points.reshape(omega.size, -1).T, mag, rtol=1e-10)
+        else:
+            assert sp.kind == "output_disturbance"
+            mag = np.abs(1 / (1 + resp.value * G2.freqresp(omega)[None, :]))
+        np.testing.assert_allclose(mag, np.abs(s[..., i, j]), rtol=1e-9)
+
+
+def test_first_loop_bounds_are_the_toolboxs(ex15):
+    """Loop 1 before loop 2: its row's entries by Horowitz's identity where loop 2's
+    row has specs (ω ≤ 10), bracketed with g2 = 0 and g2 = ∞ elsewhere; the s12
+    bound is the toolbox's |p12|(1 + |W22|)/|p22 + det P·g1| (multiloop-problems.md)."""
+    siso, stage = stage_problem(ex15, 0, {}, (1,))
+    names = [sp.name for sp in siso.specs]
+    assert names == ["margin s11 (identity) [0, 10]", "margin s11 (open) [10, ∞]",
+                     "margin s11 (at inf) [10, ∞]", "sensitivity s11 (identity)",
+                     "interaction s12 (identity)"]
+    assert any("left to loop 2" in x for x in stage.lines)
+    values = np.array([[6.0], [8.0]])
+    omega = np.array([0.1, 2.0, 9.0])
+    gn, gd = G1.num_den_at(1j * omega)
+    resp = siso.plant.response(values, omega)
+    sp = siso.specs[names.index("interaction s12 (identity)")]
+    mag = general_magnitude(sp.terms, siso.plant, values, omega, gn[None, :], gd[None, :],
+                            resp.num, resp.den)
+    p = ex15.plant.response(values, omega)
+    det = p[..., 0, 0] * p[..., 1, 1] - p[..., 0, 1] * p[..., 1, 0]
+    w22 = np.minimum(1.8, 0.01 * omega)  # margin 1.8 and sensitivity 0.01 ω below 10
+    toolbox = np.abs(p[..., 0, 1]) * (1 + w22) / np.abs(p[..., 1, 1] + det * G1.freqresp(omega))
+    np.testing.assert_allclose(mag, toolbox, rtol=1e-10)
+    # the bracket with g2 = ∞: |1/(1 + g1 det P/p22)|
+    sp = siso.specs[names.index("margin s11 (at inf) [10, ∞]")]
+    mag = general_magnitude(sp.terms, siso.plant, values, omega, gn[None, :], gd[None, :],
+                            resp.num, resp.den)
+    np.testing.assert_allclose(mag, np.abs(1 / (1 + det / p[..., 1, 1] * G1.freqresp(omega))),
+                               rtol=1e-10)
+
+
+def test_the_order(ex15, tmp_path):
+    order, reason = choose_order(ex15)
+    assert order == (0, 1) and "given" in reason
+    text = (EXAMPLES / "qftex15.toml").read_text().replace("order = [1, 2]", "")
+    (tmp_path / "x.toml").write_text(text)
+    order, reason = choose_order(qs.load_spec(tmp_path / "x.toml"))
+    assert order == (0, 1) and "fastest" in reason and "λ11" in reason
+
+
+_SMALL = """
+name = "small2x2"
+[plant]
+num = [[["a"], ["0.1"]], [["0.2"], ["2"]]]
+den = ["1", "1"]
+[plant.parameters]
+a = { min = 1.0, max = 2.0 }
+[templates]
+points = 3
+[verification]
+points = 5
+random = 20
+[frequencies]
+design = [0.1, 1, 10]
+[[specs]]
+type = "output_disturbance"
+name = "margin"
+bound = 2.0
+[[specs]]
+type = "output_disturbance"
+name = "interaction"
+entries = "off_diagonal"
+bound = { num = [1, 0], den = [1, 1] }
+band = [0.0, 1.0]
+[[controller]]
+integrators = 1
+[[controller]]
+integrators = 1
+"""
+
+_FAST = SynthOptions(time_limit=60, global_points=256, n_starts=1, hops=1, polish_rounds=2,
+                     max_rounds=4, n_jobs=1)
+
+
+def test_small_2x2_synthesis_certified_on_the_multiloop_loop(tmp_path):
+    (tmp_path / "s.toml").write_text(_SMALL)
+    problem = qs.load_spec(tmp_path / "s.toml")
+    result = qs.run_synthesis(problem, options=_FAST)
+    assert [lp.loop for lp in result.loops] == list(result.loop_order)
+    assert len(result.design.controllers) == 2
+    assert result.certified, result.diagnosis
+    again = verify_multiloop(problem, result.design, time_domain=False)
+    assert again.certified and again.stability.stable
+    khf = result.design.khf_db
+    assert sum(khf) == pytest.approx(result.design.extra["khf_db_sum"])
+    d = result.design.to_dict(result.report)
+    assert d["loop_order"] == [i + 1 for i in result.loop_order]
+    assert len(d["high_frequency_gain"]) == 2 and "controller" not in d
+
+
+_CASCADE = (EXAMPLES / "toolbox_cascade.toml").read_text().replace(
+    "points = 5", "points = 3").replace(
+    "[cascade]", "[verification]\npoints = 3\nrandom = 20\n\n[cascade]")
+
+
+def test_cascade_inner_first_certified(tmp_path):
+    (tmp_path / "c.toml").write_text(_CASCADE)
+    problem = qs.load_spec(tmp_path / "c.toml")
+    result = qs.run_synthesis(problem, options=_FAST)
+    assert result.method == "inner first"
+    assert [lp.label for lp in result.loops] == ["inner", "outer"]
+    assert result.certified, result.diagnosis
+    assert verify_multiloop(problem, result.design, time_domain=False).certified
