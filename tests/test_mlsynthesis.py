@@ -239,9 +239,13 @@ def test_small_2x2_synthesis_certified_on_the_multiloop_loop(tmp_path):
     assert len(d["high_frequency_gain"]) == 2 and "controller" not in d
 
 
+# the toolbox's examples 7 and 8 with fewer plants and a static inner controller (its
+# plant p_inner = k is static too: the published G2 = 5/((s/500 + 1)(s/22000 + 1)))
 _CASCADE = (EXAMPLES / "toolbox_cascade.toml").read_text().replace(
     "points = 5", "points = 3").replace(
-    "[cascade]", "[verification]\npoints = 3\nrandom = 20\n\n[cascade]")
+    "[cascade]", "[verification]\npoints = 3\nrandom = 20\n\n[cascade]").replace(
+    "[[controller]]                 # g2, the inner controller\nreal_poles = 2",
+    "[[controller]]                 # g2, the inner controller")
 
 
 def test_cascade_inner_first_certified(tmp_path):

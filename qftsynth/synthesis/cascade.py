@@ -43,6 +43,7 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 
 import numpy as np
 
@@ -62,37 +63,55 @@ from .multiloop import LoopDesign, MultiSynthesis, loop_options, siso_synthesis
 from .options import SynthOptions
 
 __all__ = ["CascadeLoopPlant", "run_cascade", "inner_problem", "outer_problem",
-           "INNER_RELAX_DB"]
+           "outer_at_inf_problem", "inner_with_outer_problem", "INNER_MARGINS", "OUTER_MARGINS_DB",
+           "MODES", "outer_band", "tighter_stability"]
 
-#: the relaxation [dB] of the inner loop's input-disturbance bound, attempt by attempt
-INNER_RELAX_DB = (0.0, 6.0, 20.0)
+#: inner first, attempt by attempt: the inner loop's input-disturbance bound tightened
+#: [dB], and its sensitivity bound up to the outer loop's band (None: none)
+INNER_MARGINS = ((0.0, None), (0.0, 0.5), (6.0, 0.25))
+#: outer first, attempt by attempt: the tightening [dB] of the outer loop's bounds with
+#: the inner loop at infinite gain (room for the finite inner loop designed after it)
+OUTER_MARGINS_DB = (1.0, 3.0)
 
 
 class _Chunk:
-    """p_inner, p_outer and g2 at some rows and frequencies (grid (m, n_freq), or
-    (m, 1) at points)."""
+    """p_inner, p_outer and the other loop's controller g at some rows and frequencies
+    (grid (m, n_freq), or (m, 1) at points); x = 1/(1 + g·p_inner)."""
 
-    def __init__(self, pi: np.ndarray, po: np.ndarray, g2: np.ndarray | None) -> None:
-        self.pi, self.po, self.g2 = pi, po, g2
+    def __init__(self, pi: np.ndarray, po: np.ndarray, g: np.ndarray | None,
+                 omega: np.ndarray) -> None:
+        self.pi, self.po, self.g, self.omega = pi, po, g, omega
         with np.errstate(all="ignore"):
-            self.x = None if g2 is None else 1.0 / (1.0 + g2 * pi)
+            self.x = None if g is None else 1.0 / (1.0 + g * pi)
+
+
+#: the SISO plants a cascade's loops are designed on (CascadeLoopPlant modes)
+MODES = {"inner": "p_inner", "outer": "g2·p_outer/(1 + g2·p_inner)",
+         "outer at inf": "p_outer/p_inner (the inner loop at infinite gain)",
+         "inner with outer": "p_inner + g1·p_outer"}
 
 
 class CascadeLoopPlant(PlantFamily):
-    """One loop of a cascade as a SISO family: the inner loop's plant p_inner
-    (``inner=None``), or the outer loop's q = g2·p_o/(1 + g2·p_i) with g2 = ``inner``.
+    """One loop of a cascade as a SISO family (``mode`` one of :data:`MODES`): the inner
+    loop's plant p_inner; the outer loop's q = g2·p_o/(1 + g2·p_i) with the inner loop
+    closed by ``other`` = g2; the outer loop's p_o/p_i with the inner loop at infinite
+    gain (the QFT Toolbox's example 8 designs its outer loop so); the inner loop's
+    p_i + g1·p_o with the outer controller ``other`` = g1 in place.
 
     Responses from the column's entries (exact delays); the state space from the
-    column's minimal realization (the inner loop closed by g2 for the outer loop),
-    reduced to the channel's minimal realization; sampled general-spec terms from
-    ``terms`` (name -> callable of the chunk's p_i, p_o, g2, x = 1/(1 + g2·p_i)).
+    column's minimal realization (closed by g2, or in parallel with g1), reduced to
+    the channel's minimal realization (p_o/p_i: polynomials); sampled general-spec
+    terms from ``terms`` (name -> callable of the chunk's p_i, p_o, g, x).
     """
 
-    def __init__(self, problem: MultiLoopProblem, inner: ZPK | None,
+    def __init__(self, problem: MultiLoopProblem, mode: str, other: ZPK | None = None,
                  terms: Mapping[str, Callable[[_Chunk], np.ndarray]] | None = None) -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown cascade loop plant {mode!r}")
         self.column = problem.plant
         self.rows = (problem.cascade.inner, problem.cascade.outer)
-        self.g2 = inner
+        self.mode = mode
+        self.other = other
         self.terms = dict(terms or {})
         self.parameters = self.column.parameters
         first = self.column.entries[0][0]
@@ -123,8 +142,9 @@ class CascadeLoopPlant(PlantFamily):
                 full = self.column.response(values[sl], u)[..., 0]
                 p[sl, 0] = full[np.arange(inv.size), inv.reshape(-1)]
             w = omega[:, None]
-        g2 = None if self.g2 is None else self.g2.freqresp(w.reshape(-1)).reshape(w.shape)
-        out = _Chunk(p[..., self.rows[0]], p[..., self.rows[1]], g2)
+        g = None if self.other is None else \
+            self.other.freqresp(w.reshape(-1)).reshape(w.shape)
+        out = _Chunk(p[..., self.rows[0]], p[..., self.rows[1]], g, w)
         self._cache[key] = out
         while len(self._cache) > 3:
             self._cache.popitem(last=False)
@@ -133,7 +153,10 @@ class CascadeLoopPlant(PlantFamily):
     def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
                  ) -> PlantResponse:
         c = self.chunk(values, omega)
-        q = c.pi if self.g2 is None else c.g2 * c.po * c.x
+        with np.errstate(all="ignore"):
+            q = {"inner": lambda: c.pi, "outer": lambda: c.g * c.po * c.x,
+                 "outer at inf": lambda: c.po / c.pi,
+                 "inner with outer": lambda: c.pi + c.g * c.po}[self.mode]()
         return PlantResponse(np.array(q, complex), np.ones(q.shape, complex))
 
     def sampled_term(self, name: str, values: np.ndarray, omega: np.ndarray,
@@ -142,34 +165,69 @@ class CascadeLoopPlant(PlantFamily):
         out = np.broadcast_to(self.terms[name](c), c.pi.shape)
         return out if grid else out[:, 0]
 
-    def polynomials(self, values: np.ndarray) -> None:
-        return None
+    def polynomials(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.mode != "outer at inf":
+            return None
+        from ..lti.tf import polymul_rows
+
+        inner, outer = (self.column.entry(r, 0) for r in self.rows)
+        ni, di = inner.polynomials(values)
+        no, do = outer.polynomials(values)
+        return polymul_rows(no, di), polymul_rows(do, ni)
 
     def delays(self, values: np.ndarray) -> np.ndarray:
+        if self.mode == "outer at inf":
+            inner, outer = (self.column.entry(r, 0) for r in self.rows)
+            return np.maximum(outer.delays(values) - inner.delays(values), 0.0)
         return np.zeros(np.atleast_2d(values).shape[0])
 
     def validate(self, values: np.ndarray) -> None:
         self.column.validate(values)
 
     def state_space(self, values: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        if self.mode == "outer at inf":
+            return None
         values = np.atleast_2d(np.asarray(values, dtype=float))
         inner, outer = self.rows
         found = []
         for rows, plant in self.column.realization(values, PADE_ORDER):
-            if self.g2 is None:  # u -> y_inner
+            if self.mode == "inner":  # u -> y_inner
                 ch = plant.channel(inner, 0)
-            else:  # the inner reference v -> y_outer, u = g2 (v − y_inner)
-                closed, _ = feedback(plant, _inner_controller(self.g2, inner), 1)
+            elif self.mode == "outer":  # the inner reference v -> y_outer, u = g2 (v − y_i)
+                closed, _ = feedback(plant, _inner_controller(self.other, inner), 1)
                 ch = closed.channel(outer, 0)
+            else:  # u -> y_inner + g1·y_outer
+                ch = _parallel(plant, self.other, inner, outer)
             found.append((rows, ch))
         return padded_minimal(found, values.shape[0])
 
     def lti(self, values: np.ndarray):
         import control
 
-        a, b, c, d = self.state_space(np.atleast_2d(values)[:1])
+        mats = self.state_space(np.atleast_2d(values)[:1])
+        if mats is None:
+            num, den = self.polynomials(np.atleast_2d(values)[:1])
+            return control.tf(num[0], den[0])
+        a, b, c, d = mats
         return control.ss(a[0], b[0], c[0], d[0])
+
+
+def _parallel(plant: BatchSS, g1: ZPK, inner: int, outer: int) -> BatchSS:
+    """u -> y_inner + g1·y_outer of a column's realization (g1's states after the
+    plant's)."""
+    s = realize_zpk(g1)
+    n, nx, m = plant.n, plant.n_states, s.n_states
+    co, do = plant.c[:, outer:outer + 1], plant.d[:, outer:outer + 1]
+    a = np.zeros((n, nx + m, nx + m))
+    a[:, :nx, :nx] = plant.a
+    a[:, nx:, :nx] = s.b[0] @ co
+    a[:, nx:, nx:] = s.a[0]
+    b = np.concatenate([plant.b, s.b[0] @ do], axis=1)
+    c = np.concatenate([plant.c[:, inner:inner + 1] + s.d[0, 0, 0] * co,
+                        np.broadcast_to(s.c[0], (n, 1, m))], axis=2)
+    d = plant.d[:, inner:inner + 1] + s.d[0, 0, 0] * do
+    return BatchSS(a, b, c, d)
 
 
 def _inner_controller(g2: ZPK, inner: int) -> BatchSS:
@@ -185,99 +243,208 @@ def _inner_controller(g2: ZPK, inner: int) -> BatchSS:
     return BatchSS(s.a, b, s.c, d)
 
 
-# -- the two stages ------------------------------------------------------------------
+# -- the stages ----------------------------------------------------------------------
 
-def inner_problem(problem: MultiLoopProblem, relax_db: float = 0.0
-                  ) -> tuple[Problem, list[str]]:
-    """The SISO problem of the inner loop g2 (module docstring's middle column)."""
-    terms: dict = {}
-    specs, lines = [], []
+_ONE, _ZERO, _PLANT = FamilyTF(gain=1.0), FamilyTF(gain=0.0), FamilyTF.the_plant()
+
+
+class _Stage:
+    """The specs, terms and lines of one cascade stage being built."""
+
+    def __init__(self) -> None:
+        self.specs: list[Spec] = []
+        self.terms: dict = {}
+        self.lines: list[str] = []
+
+    def term(self, name: str, fn) -> FamilyTF:
+        self.terms[name] = fn
+        return FamilyTF(sampled=name)
+
+    def native(self, sp: LoopSpec, label: str, kind: str, text: str, db: float = 0.0,
+               upper_only: bool = False) -> None:
+        if kind == "tracking":
+            self.specs.append(Spec("tracking", sp.spec.bound, sp.spec.lower, band=sp.band,
+                                   name=label, step=sp.spec.step))
+        else:
+            w = tighter_stability(sp.spec.bound, db) if kind == "stability" else \
+                scaled(sp.spec.bound, db)
+            self.specs.append(Spec(kind, w, band=sp.band, name=label))
+        self.lines.append(f"{label}: {text}" + (f", {db:g} dB tighter" if db else ""))
+
+    def general(self, sp: LoopSpec, label: str, a: FamilyTF, b: FamilyTF, d: FamilyTF,
+                text: str, db: float = 0.0) -> None:
+        w = tighter_stability(sp.spec.bound, db) if sp.kind == "stability" else \
+            scaled(sp.spec.bound, db)
+        self.specs.append(Spec("general", w, band=sp.band, name=label,
+                               terms=GeneralTerms(a, b, _ONE, d)))
+        self.lines.append(f"{label}: {text}" + (f", {db:g} dB tighter" if db else ""))
+
+    def skip(self, label: str, text: str) -> None:
+        self.lines.append(f"{label}: {text}")
+
+
+def tighter_stability(w: ZPK, db: float) -> ZPK:
+    """A stability weight |T| ≤ M tightened by ``db``: a constant M > 1 moves towards 1,
+    M' = 1 + (M − 1)·10^(−db/20) (|T| → 1 wherever the loop gain is high, so M < 1
+    could never be met); another weight is scaled down, as far as 1 at its least."""
+    if not db:
+        return w
+    if w.zeros.size == 0 and w.poles.size == 0:
+        return ZPK.constant(1.0 + (abs(w.gain) - 1.0) * 10.0 ** (-db / 20.0)) \
+            if abs(w.gain) > 1.0 else w
+    return scaled(w, db)
+
+
+def _siso(problem: MultiLoopProblem, which: str, plant: CascadeLoopPlant, st: _Stage,
+          hands: tuple[HandDesign, ...] = ()) -> Problem:
+    """The SISO problem of g1 (``which`` = outer) or g2 (inner) with ``st``'s specs."""
+    index = 0 if which == "outer" else 1
+    prefilter = None
+    if problem.prefilters is not None and any(sp.kind == "tracking" for sp in st.specs):
+        prefilter = problem.prefilters[0]
+    own = tuple(HandDesign(h.name, h.controllers[index],
+                           h.prefilters[0] if h.prefilters and prefilter else None)
+                for h in problem.hand_designs)
+    return Problem(f"{problem.name} {which}", plant, tuple(st.specs), problem.design_omega,
+                   check_omega=problem.check_omega, sampling=problem.sampling,
+                   verification=problem.verification, controller=problem.controllers[index],
+                   prefilter=prefilter, hand_designs=(*hands, *own),
+                   description=f"the {which} loop of {problem.name} on "
+                               f"{MODES[plant.mode]}", source=problem.source)
+
+
+def inner_problem(problem: MultiLoopProblem, margin_db: float = 0.0,
+                  sensitivity: float | None = None) -> tuple[Problem, list[str]]:
+    """Inner first, its first stage: g2 on p_inner, the outer loop open (the module
+    docstring's middle column). More margin for the outer loop: ``margin_db``
+    tightens the input-disturbance bound, and ``sensitivity`` asks |1/(1 + g2·p_i)|
+    ≤ it up to the outer loop's band (:func:`outer_band`): the outer loop then sees
+    q = (p_o/p_i)·g2·p_i/(1 + g2·p_i) near p_o/p_i where it must act."""
+    st = _Stage()
+    if sensitivity is not None:
+        top = outer_band(problem)
+        st.specs.append(Spec("output_disturbance", ZPK.constant(sensitivity),
+                             band=(0.0, top), name="inner sensitivity"))
+        st.lines.append(f"inner sensitivity: |1/(1 + g2·p_i)| ≤ {sensitivity:g} up to "
+                        f"{top:g} rad/s, the outer loop's band (more margin for it: q near "
+                        "p_o/p_i there)")
     for sp in problem.specs:
         label = _label(sp)
         if sp.kind == "stability" and sp.loop == "inner":
-            specs.append(Spec("stability", sp.spec.bound, band=sp.band, name=label))
-            lines.append(f"{label}: the inner loop's own |T| (native)"
-                         + ("" if sp.other == "open" else ", the outer loop open"))
+            st.native(sp, label, "stability", "the inner loop's own |T| (native)"
+                      + ("" if sp.other == "open" else ", the outer loop open"))
         elif sp.kind == "input_disturbance":
-            terms[f"p_outer {label}"] = lambda c: c.po
-            specs.append(Spec("general", scaled(sp.spec.bound, -relax_db), band=sp.band,
-                              name=f"{label} (outer open)", terms=GeneralTerms(
-                                  FamilyTF(sampled=f"p_outer {label}"), FamilyTF(gain=0.0),
-                                  FamilyTF(gain=1.0), FamilyTF.the_plant())))
-            lines.append(f"{label}: |p_outer/(1 + g2·p_inner)| with the outer loop open"
-                         + (f", {relax_db:g} dB relaxed" if relax_db else ""))
+            po = st.term(f"p_outer {label}", lambda c: c.po)
+            st.general(sp, f"{label} (outer open)", po, _ZERO, _PLANT,
+                       "|p_outer/(1 + g2·p_inner)| with the outer loop open"
+                       + (f", {margin_db:g} dB tighter" if margin_db else ""), margin_db)
         else:
-            lines.append(f"{label}: left to the outer loop")
-    plant = CascadeLoopPlant(problem, None, terms)
-    hands = tuple(HandDesign(h.name, h.controllers[1]) for h in problem.hand_designs)
-    siso = Problem(f"{problem.name} inner", plant, tuple(specs), problem.design_omega,
-                   check_omega=problem.check_omega, sampling=problem.sampling,
-                   verification=problem.verification, controller=problem.controllers[1],
-                   hand_designs=hands, description=f"the inner loop of {problem.name}",
-                   source=problem.source)
-    return siso, lines
+            st.skip(label, "left to the outer loop")
+    plant = CascadeLoopPlant(problem, "inner", None, st.terms)
+    return _siso(problem, "inner", plant, st), st.lines
 
 
-def outer_problem(problem: MultiLoopProblem, g2: ZPK, tighten: dict | None = None
+def outer_band(problem: MultiLoopProblem) -> float:
+    """The top of the outer loop's band [rad/s]: the highest finite band end of the
+    specs on the outer output, else the highest design frequency over 10."""
+    tops = [sp.band[1] for sp in problem.specs
+            if sp.loop is None and np.isfinite(sp.band[1])]
+    return float(max(tops)) if tops else float(problem.design_omega.max()) / 10.0
+
+
+def outer_problem(problem: MultiLoopProblem, g2: ZPK, start: HandDesign | None = None
                   ) -> tuple[Problem, list[str]]:
-    """The SISO problem of the outer loop g1 on q = g2·p_o/(1 + g2·p_i) (the module
-    docstring's last column); ``tighten``: spec index -> dB."""
-    terms: dict = {}
-    specs, lines = [], []
-    tighten = tighten or {}
-
-    def term(name, fn):
-        terms[name] = fn
-        return FamilyTF(sampled=name)
-
-    one, zero, plant_term = FamilyTF(gain=1.0), FamilyTF(gain=0.0), FamilyTF.the_plant()
-    for si, sp in enumerate(problem.specs):
+    """g1 on q = g2·p_o/(1 + g2·p_i), g2 fixed, every spec exact (the module
+    docstring's last column); ``start`` a design of g1 to start from."""
+    st = _Stage()
+    for sp in problem.specs:
         label = _label(sp)
-        db = tighten.get(si, 0.0)
-        w = scaled(sp.spec.bound, db)
-        general = None
-        if sp.kind == "stability" and sp.loop == "inner":
-            if sp.other == "open":
-                lines.append(f"{label}: the inner loop's alone, met by g2")
-                continue
-            general = (term(f"T_inner {label}", lambda c: c.g2 * c.pi * c.x), zero,
-                       plant_term)
+        if sp.kind == "stability" and sp.loop == "inner" and sp.other == "open":
+            st.skip(label, "the inner loop's alone, met by g2")
+        elif sp.kind == "stability" and sp.loop == "inner":
+            st.general(sp, label, st.term(f"T_inner {label}", lambda c: c.g * c.pi * c.x),
+                       _ZERO, _PLANT, "exact, g2·p_i/(1 + g2·p_i)/(1 + g1·q)")
         elif sp.kind == "stability" and sp.other == "open":
-            l1 = term(f"g2 p_outer {label}", lambda c: c.g2 * c.po)
-            general = (zero, l1, l1)
+            l1 = st.term(f"g2 p_outer {label}", lambda c: c.g * c.po)
+            st.general(sp, label, _ZERO, l1, l1, "exact, g1·g2·p_o/(1 + g1·g2·p_o)")
         elif sp.kind == "input_disturbance":
-            general = (term(f"p_outer x {label}", lambda c: c.po * c.x), zero, plant_term)
+            st.general(sp, label, st.term(f"p_outer x {label}", lambda c: c.po * c.x),
+                       _ZERO, _PLANT, "exact, p_o/(1 + g2·p_i)/(1 + g1·q)")
         elif sp.kind == "control_effort":
-            general = (zero, term(f"g2 x {label}", lambda c: c.g2 * c.x), plant_term)
-        if general is None:
-            kind = NATIVE_KIND["T" if sp.kind == "stability" else _matrix(sp.kind)]
-            if kind == "tracking":
-                specs.append(Spec("tracking", sp.spec.bound, sp.spec.lower, band=sp.band,
-                                  name=label, step=sp.spec.step))
-            else:
-                if kind == "stability" and db:
-                    kind, w = "stability", sp.spec.bound
-                specs.append(Spec(kind, w, band=sp.band, name=label))
-            lines.append(f"{label}: the outer loop's own {kind} on q = g2·p_o/(1 + g2·p_i)")
+            st.general(sp, label, _ZERO, st.term(f"g2 x {label}", lambda c: c.g * c.x),
+                       _PLANT, "exact, g2/(1 + g2·p_i)·g1/(1 + g1·q)")
         else:
-            a, b, d = general
-            specs.append(Spec("general", w, band=sp.band, name=label,
-                              terms=GeneralTerms(a, b, one, d)))
-            lines.append(f"{label}: exact, |(A + B·g1)/(C + D·g1)| on the outer loop")
-    plant = CascadeLoopPlant(problem, g2, terms)
-    prefilter = problem.prefilters[0] if problem.prefilters is not None else None
-    if not any(s.kind == "tracking" for s in specs):
-        prefilter = None
-    hands = tuple(HandDesign(h.name, h.controllers[0],
-                             h.prefilters[0] if h.prefilters and prefilter else None)
-                  for h in problem.hand_designs)
-    siso = Problem(f"{problem.name} outer", plant, tuple(specs), problem.design_omega,
-                   check_omega=problem.check_omega, sampling=problem.sampling,
-                   verification=problem.verification, controller=problem.controllers[0],
-                   prefilter=prefilter, hand_designs=hands,
-                   description=f"the outer loop of {problem.name} with the inner loop closed",
-                   source=problem.source)
-    return siso, lines
+            kind = NATIVE_KIND["T" if sp.kind == "stability" else _matrix(sp.kind)]
+            st.native(sp, label, kind, f"the outer loop's own {kind} on q (exact)")
+    plant = CascadeLoopPlant(problem, "outer", g2, st.terms)
+    return _siso(problem, "outer", plant, st, () if start is None else (start,)), st.lines
+
+
+def outer_at_inf_problem(problem: MultiLoopProblem, margin_db: float = 0.0
+                         ) -> tuple[Problem, list[str]]:
+    """Outer first, its first stage: g1 on p_o/p_i, the inner loop at infinite gain
+    (the QFT Toolbox's example 8 designs its nominal outer loop so), its bounds
+    ``margin_db`` tighter (room for the finite g2 that follows)."""
+    st = _Stage()
+    db = margin_db
+    for sp in problem.specs:
+        label = _label(sp)
+        if sp.kind == "stability" and sp.loop == "outer" and sp.other != "open":
+            st.native(sp, label, "stability", "the outer loop's own |T| on p_o/p_i", db)
+        elif sp.kind == "stability" and sp.loop == "inner" and sp.other != "open":
+            st.general(sp, label, _ONE, _ZERO, _PLANT,
+                       "with g2 = ∞, |T_inner| = |1/(1 + g1·p_o/p_i)|", db)
+        elif sp.kind in ("output_disturbance", "tracking"):
+            kind = NATIVE_KIND[_matrix(sp.kind)]
+            st.native(sp, label, kind, f"the outer loop's own {kind} on p_o/p_i",
+                      0.0 if kind == "tracking" else db)
+        elif sp.kind == "control_effort":
+            st.general(sp, label, _ZERO, st.term(f"1/p_inner {label}", lambda c: 1.0 / c.pi),
+                       _PLANT, "with g2 = ∞, |(g1/p_i)/(1 + g1·p_o/p_i)|", db)
+        else:
+            st.skip(label, "left to the inner loop (it vanishes or is the inner loop's "
+                    "alone with g2 = ∞)")
+    plant = CascadeLoopPlant(problem, "outer at inf", None, st.terms)
+    return _siso(problem, "outer", plant, st), st.lines
+
+
+def inner_with_outer_problem(problem: MultiLoopProblem, g1: ZPK, f: ZPK | None
+                             ) -> tuple[Problem, list[str]]:
+    """Outer first, its second stage: g2 with g1 fixed on p_i + g1·p_o (Δ = 1 + g2·(p_i +
+    g1·p_o)), every spec exact; tracking by its upper bound (F the first stage's)."""
+    st = _Stage()
+    for sp in problem.specs:
+        label = _label(sp)
+        if sp.kind == "stability" and sp.loop == "inner":
+            pi = st.term(f"p_inner {label}", lambda c: c.pi)
+            st.general(sp, label, _ZERO, pi, pi if sp.other == "open" else _PLANT,
+                       "exact, " + ("g2·p_i/(1 + g2·p_i)" if sp.other == "open" else
+                                    "g2·p_i/Δ"))
+        elif sp.kind == "stability":
+            l1 = st.term(f"g1 p_outer {label}", lambda c: c.g * c.po)
+            st.general(sp, label, _ZERO, l1, l1 if sp.other == "open" else _PLANT,
+                       "exact, " + ("g1·g2·p_o/(1 + g1·g2·p_o)" if sp.other == "open" else
+                                    "g1·g2·p_o/Δ"))
+        elif sp.kind == "output_disturbance":
+            st.general(sp, label, _ONE, st.term(f"p_inner {label}", lambda c: c.pi), _PLANT,
+                       "exact, (1 + g2·p_i)/Δ")
+        elif sp.kind == "input_disturbance":
+            st.general(sp, label, st.term(f"p_outer {label}", lambda c: c.po), _ZERO,
+                       _PLANT, "exact, p_o/Δ")
+        elif sp.kind == "control_effort":
+            st.general(sp, label, _ZERO, st.term(f"g1 {label}", lambda c: c.g), _PLANT,
+                       "exact, g1·g2/Δ")
+        else:  # tracking: its upper bound with F of the first stage
+            fr = f if f is not None else ZPK.constant(1.0)
+            upper = replace(sp, spec=Spec("output_disturbance", sp.spec.bound, band=sp.band,
+                                          name=sp.name))
+            st.general(upper, f"{label} (upper)", _ZERO,
+                       st.term(f"f g1 p_outer {label}", lambda c, fr=fr: fr.freqresp(
+                           c.omega.reshape(-1)).reshape(c.omega.shape) * c.g * c.po), _PLANT,
+                       "its upper bound, |F·g1·g2·p_o/Δ| (F of the outer loop's first "
+                       "design; F is refitted when g1 is redesigned on q)")
+    plant = CascadeLoopPlant(problem, "inner with outer", g1, st.terms)
+    return _siso(problem, "inner", plant, st), st.lines
 
 
 def _matrix(kind: str) -> str:
@@ -286,64 +453,147 @@ def _matrix(kind: str) -> str:
 
 
 def _label(sp: LoopSpec) -> str:
-    return sp.rows()[0][0] if sp.loop is None else f"{sp.name} {sp.rows()[0][0]}"
+    """The spec's name, with its loop for a stability spec (``stability inner``)."""
+    if sp.loop is None or sp.loop in sp.name:
+        return sp.name
+    return f"{sp.name} {sp.loop}"
 
 
 # -- the synthesis -------------------------------------------------------------------
 
+class _Run:
+    """What a cascade synthesis carries from stage to stage."""
+
+    def __init__(self, problem: MultiLoopProblem, opts: SynthOptions, say) -> None:
+        self.problem, self.opts, self.say = problem, opts, say
+        self.t0 = time.perf_counter()
+        self.deadline = None if opts.time_limit is None else self.t0 + opts.time_limit
+        self.notes: list[str] = []
+
+    def out_of_time(self) -> bool:
+        return self.deadline is not None and time.perf_counter() > self.deadline
+
+    def design(self, label: str, which: str, siso: Problem, lines, stages_left: int,
+               attempt_db: float = 0.0) -> LoopDesign:
+        say = _prefixed(self.say, f"{label}: ")
+        res = siso_synthesis(siso, loop_options(self.opts, self.deadline, stages_left), say)
+        loop = LoopDesign(0 if which == "outer" else 1, which, res, siso, tuple(lines),
+                          attempt_db)
+        say(f"khf {loop.khf_db:.2f} dB, " + ("certified on its bounds" if loop.certified
+                                             else "NOT certified on its bounds"))
+        return loop
+
+    def check(self, inner: LoopDesign, outer: LoopDesign):
+        design = _design(self.problem, inner, outer)
+        self.say(f"cascade check of (g1, g2) on the cascade itself (khf "
+                 f"{design.khf_db[0]:.2f} + {design.khf_db[1]:.2f} dB) …")
+        report = verify_multiloop(self.problem, design, time_domain=False)
+        self.say(f"  {'CERTIFIED' if report.certified else 'NOT CERTIFIED'}")
+        return [inner, outer], design, report
+
+
+def _rank(result) -> tuple:
+    """Certified first, by the khf sum; the others by their worst excess [dB]."""
+    report = result[2]
+    if report.certified:
+        return (0, sum(result[1].khf_db))
+    worst = max([c.worst_excess_db for c in report.checks] + [0.0])
+    return (1, (0.0 if report.stability.stable else 1e6) + worst)
+
+
+def _inner_first(run: _Run, spare: int):
+    """g2 on p_inner, then g1 on q; again with the inner loop's bounds tightened by
+    :data:`INNER_MARGINS` while the outer loop cannot be designed after it."""
+    best = None
+    for attempt, (margin, sens) in enumerate(INNER_MARGINS):
+        siso, lines = inner_problem(run.problem, margin, sens)
+        inner = run.design("inner first, inner", "inner", siso, lines, 2 + spare, margin)
+        siso, lines = outer_problem(run.problem, inner.controller)
+        outer = run.design("inner first, outer", "outer", siso, lines, 1 + spare)
+        result = run.check(inner, outer)
+        if best is None or _rank(result) < _rank(best):
+            best = result
+        if result[2].certified or attempt == len(INNER_MARGINS) - 1 or run.out_of_time():
+            break
+        db, sens = INNER_MARGINS[attempt + 1]
+        run.notes.append(("the outer loop could not be designed" if not outer.certified else
+                          "the cascade check failed") + " after the inner loop: the inner "
+                         "loop redesigned with more margin for it (|1/(1 + g2·p_i)| ≤ "
+                         f"{sens:g} up to {outer_band(run.problem):g} rad/s"
+                         + (f", its input-disturbance bound {db:g} dB tighter" if db else "")
+                         + ")")
+        run.say(run.notes[-1])
+    return best
+
+
+def _outer_first(run: _Run, spare: int):
+    """g1 on p_o/p_i (g2 = ∞) with its bounds :data:`OUTER_MARGINS_DB` tighter, then g2
+    with g1 fixed (again with more margin while g2 cannot be designed), then g1 again
+    on q with g2 fixed (from the first g1; F fitted there) when time allows."""
+    best = None
+    for attempt, margin in enumerate(OUTER_MARGINS_DB):
+        siso, lines = outer_at_inf_problem(run.problem, margin)
+        outer = run.design("outer first, outer (g2 = ∞)", "outer", siso, lines, 3 + spare,
+                           margin)
+        f = outer.synthesis.design.prefilter_zpk
+        siso, lines = inner_with_outer_problem(run.problem, outer.controller, f)
+        inner = run.design("outer first, inner", "inner", siso, lines, 2 + spare)
+        result = run.check(inner, outer)
+        if best is None or _rank(result) < _rank(best):
+            best = result
+        if inner.certified or attempt == len(OUTER_MARGINS_DB) - 1 or run.out_of_time():
+            break
+        run.notes.append(f"outer first: the inner loop could not be designed after the "
+                         f"outer one: the outer loop redesigned with its bounds "
+                         f"{OUTER_MARGINS_DB[attempt + 1]:g} dB tighter")
+        run.say(run.notes[-1])
+    if run.out_of_time():
+        return best
+    (inner, outer), _, _ = best
+    start = HandDesign("outer first", outer.controller, outer.synthesis.design.prefilter_zpk)
+    siso, lines = outer_problem(run.problem, inner.controller, start)
+    again = run.design("outer first, outer again on q", "outer", siso, lines, 1 + spare)
+    result = run.check(inner, again)
+    if _rank(result) < _rank(best):
+        run.notes.append("outer first: g1 redesigned on q = g2·p_o/(1 + g2·p_i) with g2 "
+                         f"fixed, {outer.khf_db:.2f} -> {again.khf_db:.2f} dB")
+        return result
+    return best
+
+
 def run_cascade(problem: MultiLoopProblem, options: SynthOptions | None = None,
                 progress: Callable[[str], None] | None = None) -> MultiSynthesis:
-    """Inner loop first, then the outer loop on what the inner loop leaves, then the
-    certificate on the cascade (module docstring)."""
+    """The cascade loop by loop (module docstring): inner first (the toolbox's example
+    7) or, with ``[loops] order = [1, 2]``, outer first (its example 8); when the
+    first method does not certify, the other; then the certificate on the cascade."""
     opts = options or SynthOptions()
     say = progress or (lambda s: None)
-    t0 = time.perf_counter()
-    deadline = None if opts.time_limit is None else t0 + opts.time_limit
-    order = (1, 0)
+    run = _Run(problem, opts, say)
     if problem.loop_order == (0, 1):
-        reason = ("[loops] order asks for the outer loop first (the toolbox's example 8); "
-                  "that method is not available yet: designed inner first instead")
+        methods = ("outer first", "inner first")
+        reason = "as given in [loops] order: the outer loop first (the toolbox's example 8)"
     elif problem.loop_order is not None:
+        methods = ("inner first", "outer first")
         reason = "as given in [loops] order: the inner loop first (the toolbox's example 7)"
     else:
+        methods = ("inner first", "outer first")
         reason = ("chosen: the inner loop first (the toolbox's example 7): the fast loop "
-                  "closes first, and the outer loop is designed on p_outer·g2/(1 + "
-                  "g2·p_inner)")
-    say(f"loop order inner, outer: {reason}")
-    notes: list[str] = []
-    best = None
-    for attempt, relax in enumerate(INNER_RELAX_DB):
-        siso_in, lines_in = inner_problem(problem, relax)
-        say_in = _prefixed(say, "inner: ")
-        res_in = siso_synthesis(siso_in, loop_options(opts, deadline, 2), say_in)
-        inner = LoopDesign(1, "inner", res_in, siso_in, tuple(lines_in), relax)
-        say_in(f"khf {inner.khf_db:.2f} dB, " + ("certified on its bounds" if inner.certified
-                                                 else "NOT certified on its bounds"))
-        siso_out, lines_out = outer_problem(problem, inner.controller)
-        say_out = _prefixed(say, "outer: ")
-        res_out = siso_synthesis(siso_out, loop_options(opts, deadline, 1), say_out)
-        outer = LoopDesign(0, "outer", res_out, siso_out, tuple(lines_out))
-        say_out(f"khf {outer.khf_db:.2f} dB, " + ("certified on its bounds"
-                                                  if outer.certified else
-                                                  "NOT certified on its bounds"))
-        design = _design(problem, inner, outer)
-        say("cascade check of (g1, g2) on the cascade itself …")
-        report = verify_multiloop(problem, design, time_domain=False)
-        say(f"  {'CERTIFIED' if report.certified else 'NOT CERTIFIED'}")
-        result = ([inner, outer], design, report)
-        if best is None or (not report.certified, sum(design.khf_db)) < \
-                (not best[2].certified, sum(best[1].khf_db)):
-            best = result
-        if report.certified or attempt == len(INNER_RELAX_DB) - 1 or \
-                (deadline is not None and time.perf_counter() > deadline):
+                  "closes first, and the outer loop is designed on g2·p_o/(1 + g2·p_i)")
+    say(f"loop order {methods[0]}: {reason}")
+    best, method = None, methods[0]
+    for k, name in enumerate(methods):
+        spare = 3 if k == 0 else 0  # stages the other method may still need
+        result = _inner_first(run, spare) if name == "inner first" else \
+            _outer_first(run, spare)
+        if best is None or _rank(result) < _rank(best):
+            best, method = result, name
+        if best[2].certified or run.out_of_time() or k == len(methods) - 1:
             break
-        nxt = INNER_RELAX_DB[attempt + 1]
-        notes.append(("the outer loop could not be designed" if not outer.certified else
-                      "the cascade check failed") + " after the inner loop: the inner loop "
-                     f"redesigned with its input-disturbance bound {nxt:g} dB relaxed (more "
-                     "of the rejection left to the outer loop)")
-        say(notes[-1])
+        run.notes.append(f"{name} did not certify: the cascade designed {methods[1]} as "
+                         "well")
+        say(run.notes[-1])
     loops, design, report = best
+    order = (1, 0) if method == "inner first" else (0, 1)
     report = verify_multiloop(problem, design)
     diagnosis = [] if report.certified else [
         f"{lp.label}: not certified on its bounds" for lp in loops if not lp.certified] + [
@@ -352,11 +602,13 @@ def run_cascade(problem: MultiLoopProblem, options: SynthOptions | None = None,
     design = MultiDesign(design.controllers, design.prefilters, order, problem=problem.name,
                          name="synth", extra={**design.extra,
                                               "certified": bool(report.certified),
-                                              "notes": notes, "diagnosis": diagnosis,
+                                              "method": method, "notes": run.notes,
+                                              "diagnosis": diagnosis,
                                               "loop_order_reason": reason,
                                               "khf_db_sum": float(sum(design.khf_db))})
-    return MultiSynthesis(design, report, loops, order, reason, notes, diagnosis,
-                          {"total": time.perf_counter() - t0}, method="inner first")
+    loops = sorted(loops, key=lambda lp: order.index(lp.loop))
+    return MultiSynthesis(design, report, loops, order, reason, run.notes, diagnosis,
+                          {"total": time.perf_counter() - run.t0}, method=method)
 
 
 def _design(problem: MultiLoopProblem, inner: LoopDesign, outer: LoopDesign) -> MultiDesign:
@@ -367,8 +619,10 @@ def _design(problem: MultiLoopProblem, inner: LoopDesign, outer: LoopDesign) -> 
     extra = {"loops": [{"loop": lp.label, "khf_db": lp.khf_db,
                         "certified_on_its_bounds": bool(lp.certified),
                         "structure": lp.synthesis.structure.describe(),
+                        "plant": MODES[lp.problem.plant.mode],
+                        "root_range": lp.synthesis.design.extra.get("root_range"),
                         "specs": list(lp.lines)} for lp in (inner, outer)]}
-    return MultiDesign((outer.controller, inner.controller), pre, (1, 0),
+    return MultiDesign((outer.controller, inner.controller), pre, None,
                        problem=problem.name, name="synth", extra=extra)
 
 
