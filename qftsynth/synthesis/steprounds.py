@@ -124,6 +124,12 @@ def meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: Budget
         history.append(_step_history("G and F together on the derived band", None, got))
         if _step_rank(got) < _step_rank(best):
             best = got
+    if best.report.certified and not budget.spent("lower gain"):
+        got = _lower_gain(problem, best, opts, say, budget)
+        if got is not best:
+            history.append(_step_history("G's gain lowered, F against the targets", None,
+                                         got))
+            best = got
     timings = dict(best.timings)
     timings["total"] = time.perf_counter() - t_start
     extra = dict(best.design.extra)
@@ -136,6 +142,59 @@ def meet_step_targets(problem: Problem, opts: SynthOptions, say, budget: Budget
     extra["diagnosis"] = diagnosis
     return replace(best, design=replace(best.design, extra=extra), diagnosis=diagnosis,
                    timings=timings)
+
+
+# a certified design's gain is lowered by at most this much [dB], in this many trials
+# (the whole drop, then bisections: 0.375 dB apart at the end)
+_LOWER_DB = 6.0
+_LOWER_STEPS = 5
+
+
+def _lower_gain(problem: Problem, best: Synthesis, opts: SynthOptions, say, budget: Budget
+                ) -> Synthesis:
+    """Where the step targets, not the frequency-domain specs, hold khf up (G shaped on
+    a band the targets need only in part): G's gain lowered with its roots kept, by
+    bisection in dB up to _LOWER_DB, each trial's F shaped against the targets again
+    and the whole certificate checked; the lowest certified design, else ``best``.
+    (A PI on a lag with dead time: the derived band admits no PI, the looser band's
+    narrowing leaves the gain 1.5 dB above what the targets need.)"""
+    g = best.design.controller_zpk
+    if best.design.prefilter_zpk is None or g.gain == 0:
+        return best
+    out, lo, hi = best, 0.0, _LOWER_DB
+    timings = dict(best.timings)
+    t0 = time.perf_counter()
+    for step in range(_LOWER_STEPS):
+        if budget.spent("lower gain"):
+            break
+        trial = hi if step == 0 else 0.5 * (lo + hi)  # (the whole drop first)
+        g_try = ZPK(g.gain * 10 ** (-trial / 20), g.zeros, g.poles)
+        cand = Design(g_try, out.design.prefilter_zpk, problem=problem.name, name="synth",
+                      extra=dict(out.design.extra))
+        quick = verify_continuous(problem, cand, time_domain=False, n_jobs=opts.n_jobs,
+                                  box_search=False)
+        if quick.n_unstable or any(not c.passed and not c.informational
+                                   for c in quick.checks):
+            hi = trial  # (a spec other than the targets, or stability, sets the gain)
+            continue
+        got = _shape_f_on_targets(problem, cand, quick, opts, lambda s: None, timings, [],
+                                  budget)
+        if got is not None and got[1].certified:
+            lo = trial
+            out = replace(out, design=got[0], report=got[1])
+            say(f"  G's gain lowered by {trial:.3g} dB: certified with F = "
+                f"{got[0].prefilter_zpk.describe()}")
+        else:
+            hi = trial
+    timings["lower gain"] = time.perf_counter() - t0
+    if out is best:
+        say(f"step targets: G's gain lowered by {_LOWER_DB:g} dB and less: not certified; "
+            "kept")
+        return replace(best, timings={**best.timings, "lower gain": timings["lower gain"]})
+    extra = dict(out.design.extra)
+    if "khf_db" in extra:
+        extra["khf_db"] = out.design.khf_db
+    return replace(out, design=replace(out.design, extra=extra), timings=timings)
 
 
 _SHARE_WORDS = {"q_settle": "below its edge frequency on both sides",
