@@ -223,10 +223,16 @@ _FAST = SynthOptions(time_limit=60, global_points=256, n_starts=1, hops=1, polis
                      max_rounds=4, n_jobs=1)
 
 
-def test_small_2x2_synthesis_certified_on_the_multiloop_loop(tmp_path):
-    (tmp_path / "s.toml").write_text(_SMALL)
-    problem = qs.load_spec(tmp_path / "s.toml")
-    result = qs.run_synthesis(problem, options=_FAST)
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    path = tmp_path_factory.mktemp("small") / "s.toml"
+    path.write_text(_SMALL)
+    problem = qs.load_spec(path)
+    return path, problem, qs.run_synthesis(problem, options=_FAST)
+
+
+def test_small_2x2_synthesis_certified_on_the_multiloop_loop(small):
+    _, problem, result = small
     assert [lp.loop for lp in result.loops] == list(result.loop_order)
     assert len(result.design.controllers) == 2
     assert result.certified, result.diagnosis
@@ -256,3 +262,33 @@ def test_cascade_inner_first_certified(tmp_path):
     assert [lp.label for lp in result.loops] == ["inner", "outer"]
     assert result.certified, result.diagnosis
     assert verify_multiloop(problem, result.design, time_domain=False).certified
+
+
+def test_synth_command_writes_the_multiloop_design(small, tmp_path, monkeypatch, capsys):
+    """``qftsynth synth`` of a multi-loop spec: per-loop lines, the table, design.json
+    of CONTRACT §8 (controllers, prefilters, loop_order, a list of khf), report.md
+    with the loop order's reason and each loop's khf (the synthesis itself is the
+    fixture's, so that the test stays fast)."""
+    import json
+
+    import qftsynth.synthesis.run as run
+    from qftsynth.cli import main
+
+    path, _, result = small
+    monkeypatch.setattr(run, "run_synthesis", lambda problem, options, progress: result)
+    code = main(["synth", str(path), "--out", str(tmp_path / "out")])
+    out = capsys.readouterr().out
+    assert code == 0 and "CERTIFIED" in out
+    assert "loop 1: g(s) =" in out and "khf per loop" in out and "loop order" in out
+    data = json.loads((tmp_path / "out" / "design.json").read_text())
+    assert len(data["controllers"]) == 2 and data["prefilters"] is None
+    assert data["loop_order"] == [i + 1 for i in result.loop_order]
+    assert data["high_frequency_gain"] == pytest.approx(list(result.design.high_frequency_gains))
+    assert "controller" not in data and data["certified"] is True
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "## Synthesis" in report and result.order_reason in report
+    for khf in result.design.khf_db:
+        assert f"{khf:.2f}" in report
+    back = qs.load_design(tmp_path / "out" / "design.json")
+    assert [g.gain for g in back.controllers] == pytest.approx(
+        [g.gain for g in result.design.controllers])

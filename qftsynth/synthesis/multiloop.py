@@ -416,13 +416,18 @@ def _loop_extra(loop: LoopDesign) -> dict:
     return {"loop": loop.loop + 1, "label": loop.label, "khf_db": d.khf_db,
             "certified_on_its_bounds": bool(loop.certified),
             "structure": loop.synthesis.structure.describe(),
+            "root_range": d.extra.get("root_range"),
             "earlier_loops_tightened_db": loop.attempt_db, "specs": list(loop.lines)}
 
 
 def _better(a, b) -> bool:
-    """Certified first, then the lower khf sum."""
+    """Certified first, by the lower khf sum; the others by their worst excess."""
     def key(r):
-        return (not r[2].certified, sum(r[1].khf_db))
+        report = r[2]
+        if report.certified:
+            return (0, sum(r[1].khf_db))
+        worst = max([c.worst_excess_db for c in report.checks] + [0.0])
+        return (1, (0.0 if report.stability.stable else 1e6) + worst)
     return key(a) < key(b)
 
 
