@@ -32,6 +32,7 @@ from .model.problem import (
 from .model.statespace import StateSpacePlant
 from .qft.bounds import Bounds, Infeasibility, bounds
 from .qft.templates import Templates, templates
+from .synthesis.multiloop import MultiSynthesis
 from .synthesis.options import Synthesis, SynthOptions
 from .synthesis.run import run_synthesis, synthesize
 
@@ -59,6 +60,7 @@ __all__ = [
     "MultiHandDesign",
     "MultiLoopProblem",
     "MultiLoopReport",
+    "MultiSynthesis",
     "Parameter",
     "PlantFamily",
     "PoleWorstCase",
