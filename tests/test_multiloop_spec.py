@@ -312,6 +312,7 @@ def test_check_bad_input(tmp_path, capsys):
     multi = _write_hand(spec, tmp_path)
     assert main(["check", str(EXAMPLES / "toolbox_1.toml"), "--design", str(multi)]) == 2
     assert "multi-loop design" in capsys.readouterr().err
-    assert main(["synth", str(spec), "--out", str(tmp_path / "s")]) == 2
-    assert "not available yet" in capsys.readouterr().err
+    # synth of a multi-loop spec works (tests/test_mlsynthesis.py); --start is single-loop
+    assert main(["synth", str(spec), "--start", str(multi), "--out", str(tmp_path / "s")]) == 2
+    assert "--start is for single-loop problems" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
