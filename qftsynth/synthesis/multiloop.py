@@ -400,7 +400,7 @@ def _final_prefilter(problem: MultiLoopProblem, i: int, controllers: tuple[ZPK, 
     g = controllers[i]
     rep = verify_continuous(siso, _siso_design(siso, g), box_search=False,
                             time_domain=False)
-    design, _, _ = prefilter_and_verify(siso, g, (None, rep), opts, {},
+    design, _, _ = prefilter_and_verify(siso, g, (None, rep), opts, {"verification": 0.0},
                                         _prefixed(say, f"loop {i + 1}: "))
     return design.prefilter_zpk or loop.synthesis.design.prefilter_zpk or ZPK.constant(1.0)
 
