@@ -59,7 +59,14 @@ from ..model.problem import HandDesign, Problem, Spec
 from ..model.statespace import BatchSS, realize_zpk
 from .mlequivalent import padded_minimal
 from .mlspecs import NATIVE_KIND, scaled
-from .multiloop import LoopDesign, MultiSynthesis, loop_options, siso_synthesis
+from .multiloop import (
+    LoopDesign,
+    MultiSynthesis,
+    cut_short_extra,
+    cut_short_notes,
+    loop_options,
+    siso_synthesis,
+)
 from .options import SynthOptions
 
 __all__ = ["CascadeLoopPlant", "run_cascade", "inner_problem", "outer_problem",
@@ -595,12 +602,13 @@ def run_cascade(problem: MultiLoopProblem, options: SynthOptions | None = None,
     loops, design, report = best
     order = (1, 0) if method == "inner first" else (0, 1)
     report = verify_multiloop(problem, design)
+    run.notes += cut_short_notes(loops)
     diagnosis = [] if report.certified else [
         f"{lp.label}: not certified on its bounds" for lp in loops if not lp.certified] + [
         "the cascade check fails: " + ", ".join(
             f"{c.spec} {c.worst_excess_db:+.2f} dB" for c in report.checks if not c.passed)]
     design = MultiDesign(design.controllers, design.prefilters, order, problem=problem.name,
-                         name="synth", extra={**design.extra,
+                         name="synth", extra={**design.extra, **cut_short_extra(loops),
                                               "certified": bool(report.certified),
                                               "method": method, "notes": run.notes,
                                               "diagnosis": diagnosis,

@@ -57,7 +57,8 @@ from .mlspecs import StageSpecs, stage_specs
 from .options import Synthesis, SynthOptions
 
 __all__ = ["MultiSynthesis", "LoopDesign", "run_multiloop", "choose_order", "stage_problem",
-           "RETRY_MARGINS_DB", "loop_options", "siso_synthesis"]
+           "RETRY_MARGINS_DB", "loop_options", "siso_synthesis", "cut_short_notes",
+           "cut_short_extra"]
 
 #: the tightening [dB] of the earlier loops' bounds when a later loop cannot be designed
 RETRY_MARGINS_DB = (0.0, 3.0, 6.0)
@@ -290,7 +291,9 @@ def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None
     loops, design, report = best
     report = verify_multiloop(problem, design)  # with the time responses for the figures
     diagnosis = [] if report.certified else _diagnosis(problem, report, loops)
+    notes += cut_short_notes(loops)
     design = replace(design, extra={**design.extra, "certified": bool(report.certified),
+                                    **cut_short_extra(loops),
                                     "notes": list(notes), "diagnosis": diagnosis,
                                     "loop_order_reason": reason,
                                     "khf_db_sum": float(sum(design.khf_db))})
@@ -473,6 +476,25 @@ def _diagnosis(problem: MultiLoopProblem, report: MultiLoopReport,
                           if lp.synthesis.diagnosis else ""))
     out.append(f"the multi-loop check fails: {_failure_text(report)}")
     return out
+
+
+def cut_short_notes(loops: list[LoopDesign]) -> list[str]:
+    """A note per loop whose SISO synthesis its share of the time limit cut short (its
+    result then depends on the machine's speed and load)."""
+    out = []
+    for lp in loops:
+        cut = lp.synthesis.cut_short
+        if cut:
+            out.append(f"{lp.label}: its share of the time limit cut short "
+                       f"{', '.join(cut)} (a longer --time-limit may do better)")
+    return out
+
+
+def cut_short_extra(loops: list[LoopDesign]) -> dict:
+    """design.json's ``cut_short``: the stages cut short per loop label (absent when
+    no loop reached its share of the time limit)."""
+    cut = {lp.label: lp.synthesis.cut_short for lp in loops if lp.synthesis.cut_short}
+    return {"cut_short": cut, "time_limit_reached": True} if cut else {}
 
 
 def _out_of_time(deadline: float | None) -> bool:
