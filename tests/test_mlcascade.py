@@ -14,7 +14,8 @@ from qftsynth.synthesis.cascade import inner_with_outer_problem, outer_at_inf_pr
 from qftsynth.synthesis.options import SynthOptions
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-_FAST = SynthOptions(time_limit=90, global_points=256, n_starts=1, hops=1, polish_rounds=2,
+# (no time limit: the result then does not depend on how busy the machine is)
+_FAST = SynthOptions(time_limit=None, global_points=256, n_starts=1, hops=1, polish_rounds=2,
                      max_rounds=4, n_jobs=1)
 # examples 7 and 8 with fewer plants, a static inner controller, the outer loop first
 _OUTER_FIRST = (EXAMPLES / "toolbox_cascade.toml").read_text().replace(

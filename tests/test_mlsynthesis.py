@@ -219,7 +219,8 @@ integrators = 1
 integrators = 1
 """
 
-_FAST = SynthOptions(time_limit=60, global_points=256, n_starts=1, hops=1, polish_rounds=2,
+# (no time limit: the result then does not depend on how busy the machine is)
+_FAST = SynthOptions(time_limit=None, global_points=256, n_starts=1, hops=1, polish_rounds=2,
                      max_rounds=4, n_jobs=1)
 
 

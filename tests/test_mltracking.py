@@ -9,7 +9,8 @@ import qftsynth as qs
 from qftsynth.analysis.multiloop import verify_multiloop
 from qftsynth.synthesis.options import SynthOptions
 
-_FAST = SynthOptions(time_limit=60, global_points=256, n_starts=1, hops=1, polish_rounds=2,
+# (no time limit: the result then does not depend on how busy the machine is)
+_FAST = SynthOptions(time_limit=None, global_points=256, n_starts=1, hops=1, polish_rounds=2,
                      max_rounds=4, n_jobs=1)
 _TRACKING = """
 name = "small2x2-tracking"

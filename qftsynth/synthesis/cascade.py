@@ -52,7 +52,7 @@ from ..analysis.mimoloop import feedback
 from ..analysis.multiloop import verify_multiloop
 from ..lti.tf import ZPK
 from ..model.design import MultiDesign
-from ..model.general import FamilyTF, GeneralTerms, known_names
+from ..model.general import FamilyTF, GeneralTerms, known_names, plant_env
 from ..model.multiloop import LoopSpec, MultiLoopProblem
 from ..model.plant import PlantFamily, PlantResponse
 from ..model.problem import HandDesign, Problem, Spec
@@ -123,14 +123,11 @@ class CascadeLoopPlant(PlantFamily):
         self.parameters = self.column.parameters
         first = self.column.entries[0][0]
         self._known = known_names(first)
-        self._env_of = getattr(first, "_env", None)
+        self._first = first
         self._cache: OrderedDict = OrderedDict()
 
     def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
-        if self._env_of is not None:
-            return self._env_of(values)
-        values = np.atleast_2d(np.asarray(values, dtype=float))
-        return {name: values[:, i] for i, name in enumerate(self.names)}
+        return plant_env(self._first, values, grid=False)
 
     def chunk(self, values: np.ndarray, omega: np.ndarray, grid: bool = True) -> _Chunk:
         values = np.atleast_2d(np.asarray(values, dtype=float))

@@ -63,7 +63,7 @@ from ..analysis.closedloop import PADE_ORDER
 from ..analysis.mimoloop import feedback
 from ..lti.minreal import minimal_batch
 from ..lti.tf import ZPK
-from ..model.general import known_names
+from ..model.general import known_names, plant_env
 from ..model.mimo import MatrixPlant
 from ..model.plant import PlantFamily, PlantResponse
 from ..model.statespace import BatchSS, realize_zpk
@@ -335,14 +335,11 @@ class EquivalentPlant(PlantFamily):
         self.label = label or f"loop {self.loop + 1}"
         first = plant.entries[0][0]
         self._known = known_names(first)
-        self._env_of = getattr(first, "_env", None)
+        self._first = first
         self._cache: OrderedDict = OrderedDict()
 
     def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
-        if self._env_of is not None:
-            return self._env_of(values)
-        values = np.atleast_2d(np.asarray(values, dtype=float))
-        return {name: values[:, i] for i, name in enumerate(self.names)}
+        return plant_env(self._first, values, grid=False)
 
     # -- the chunks ------------------------------------------------------------------
     def chunk(self, values: np.ndarray, omega: np.ndarray, grid: bool = True) -> Chunk:
