@@ -1,4 +1,4 @@
-"""Command line: ``qftsynth synth | check | bounds`` (CONTRACT §3).
+"""Command line: ``qftsynth synth | check | bounds | shape`` (CONTRACT §3, §9).
 
 Exit status: 0 success (all specs hold), 1 a check fails, 2 bad input (one
 message naming the file, table and key; no traceback; nothing written).
@@ -29,6 +29,9 @@ _EXIT = {
               "2  bad input (one message naming the file, table and key; nothing written)"),
     "bounds": ("0  the templates and bounds were written",
                "2  bad input (one message naming the file, table and key; nothing written)"),
+    "shape": ("0  stopped with Ctrl-C (the session is saved)",
+              "2  bad input, before anything is served (one message naming the file, "
+              "table and key)"),
 }
 
 
@@ -73,7 +76,7 @@ def _wrap(text: str) -> str:
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="qftsynth", description="Robust controller design by Quantitative "
-                "Feedback Theory (QFT).", epilog=_epilog("synth", "check", "bounds"),
+                "Feedback Theory (QFT).", epilog=_epilog("synth", "check", "bounds", "shape"),
                 formatter_class=_Help)
     p.add_argument("--version", action="version", version=f"qftsynth {_version()}",
                    help="print the installed version and exit")
@@ -131,7 +134,40 @@ def _parser() -> argparse.ArgumentParser:
                         "(default: %(default)g)")
     b.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="parallel workers (default: %(default)s)")
+    _shape_parser(sub)
     return p
+
+
+def _shape_parser(sub) -> None:
+    h = sub.add_parser("shape", help="interactive loop shaping in the browser (a local web "
+                       "app)", description=_wrap("Start a local web app for SPEC: the Nichols "
+                       "chart with the bounds and the nominal loop, the controller's elements "
+                       "to add, edit, drag and delete, live margins, the check, the "
+                       "synthesizer from the current design, the prefilter against the "
+                       "tracking band, save. Prints its URL; runs until Ctrl-C. "
+                       "docs/shape.md"), epilog=_epilog("shape"), formatter_class=_Help)
+    h.add_argument("spec", help="spec file (TOML)")
+    g = h.add_mutually_exclusive_group()
+    g.add_argument("--design", metavar="FILE",
+                   help="design.json to start from (default: the session's last design, "
+                        "or G = 1)")
+    g.add_argument("--hand", metavar="NAME",
+                   help="a [[hand_designs]] entry of the spec to start from (default: none)")
+    h.add_argument("--out", metavar="DIR",
+                   help="output folder for saved designs and the session (default: "
+                        "./qftsynth-out/<name>/)")
+    h.add_argument("--port", type=int, default=0, metavar="N",
+                   help="TCP port (default: 0, a free port)")
+    h.add_argument("--host", default="127.0.0.1", metavar="H",
+                   help="address to listen on (default: %(default)s, this machine only)")
+    h.add_argument("--no-browser", action="store_true",
+                   help="do not open a browser (default: open one)")
+    h.add_argument("--session", metavar="FILE",
+                   help="autosave file, resumed when it exists (default: "
+                        "DIR/shape-session.json)")
+    h.add_argument("--time-limit", type=float, default=120.0, metavar="S",
+                   help="wall-time limit of 'synthesize from here' in seconds, 0 = none "
+                        "(default: %(default)g)")
 
 
 def _progress(msg: str) -> None:
@@ -153,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _check(args)
             if args.command == "bounds":
                 return _bounds(args)
+            if args.command == "shape":
+                return _shape(args)
     except SpecError as exc:
         print(f"qftsynth: error: {exc}", file=sys.stderr)
         return 2
@@ -446,6 +484,14 @@ def _synth_multiloop(args: argparse.Namespace, problem, out: Path) -> int:
     paths = write_multiloop_synthesis(out, problem, result)
     _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
     return 0 if report.certified else 1
+
+
+def _shape(args: argparse.Namespace) -> int:
+    from .shape.app import run_shape
+
+    return run_shape(args.spec, design=args.design, hand=args.hand, out=args.out,
+                     port=args.port, host=args.host, no_browser=args.no_browser,
+                     session=args.session, time_limit=args.time_limit)
 
 
 def _bounds(args: argparse.Namespace) -> int:

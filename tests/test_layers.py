@@ -18,7 +18,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "qftsynth"
 
 # lowest first; a module may import from its own layer and the ones before it
-LAYERS = ("base", "lti", "model", "qft", "analysis", "synthesis", "io", "top")
+LAYERS = ("base", "lti", "model", "qft", "analysis", "synthesis", "io", "shape", "top")
 # the package's top-level modules: the foundations, and the entry points above all
 BASE = {"errors", "threads", "mpl"}
 TOP = {"", "cli", "__main__"}  # "" is qftsynth/__init__.py

@@ -1,0 +1,88 @@
+"""The ``qftsynth shape`` command: check the input, set up the session (bounds
+computed once), bind the server, print its URL, open the browser, serve until
+interrupted.
+
+Takes: the command's options.  Returns: the exit status (0 on Ctrl-C; bad input
+raises SpecError before anything is served, exit 2).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..errors import SpecError
+from ..io.spec import load_spec
+from ..model.design import Design, hand_design, load_design
+from ..model.problem import Problem
+from .server import make_server
+from .session import ShapeSession
+
+__all__ = ["run_shape", "open_session"]
+
+
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def open_session(spec: str, *, design: str | None = None, hand: str | None = None,
+                 out: str | None = None, session: str | None = None, say=_say
+                 ) -> ShapeSession:
+    """The session of ``spec`` (resumed from its file when it exists); SpecError on bad
+    input."""
+    problem = load_spec(spec)
+    if not isinstance(problem, Problem):
+        raise SpecError("shape of a multi-loop problem is not available yet; check its "
+                        f"hand designs with: qftsynth check {spec} --hand NAME", file=spec)
+    out_dir = Path(out) if out else Path("qftsynth-out") / problem.name
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SpecError(f"--out {out_dir} exists and is not a folder")
+    session_path = Path(session) if session else out_dir / "shape-session.json"
+    if session_path.exists() and session_path.is_dir():
+        raise SpecError(f"--session {session_path} is a folder")
+    start: Design | None = None
+    if hand is not None:
+        start = hand_design(problem, hand)
+    elif design is not None:
+        start = load_design(design)
+        if not isinstance(start, Design):
+            raise SpecError("a multi-loop design ('controllers') for a single-loop problem",
+                            file=design, key="controllers")
+    if start is not None and session_path.exists():
+        say(f"note: {session_path} exists: resuming it; the start design is its next step")
+    s = ShapeSession(problem, out_dir, session_path, start=start, say=say)
+    if start is not None and s.history[0]["label"] != f"start: {start.name}":
+        try:
+            s.push_design(start, f"start: {start.name}")
+        except SpecError as exc:
+            raise exc.located(file=design) from None
+    return s
+
+
+def run_shape(spec: str, *, design: str | None = None, hand: str | None = None,
+              out: str | None = None, port: int = 0, host: str = "127.0.0.1",
+              no_browser: bool = False, session: str | None = None,
+              time_limit: float = 120.0) -> int:
+    """``qftsynth shape``; returns 0 when interrupted."""
+    if not 0 <= port <= 65535:
+        raise SpecError(f"--port {port}: use 0 (a free port) to 65535")
+    if not time_limit >= 0:
+        raise SpecError(f"--time-limit {time_limit:g}: use seconds >= 0")
+    s = open_session(spec, design=design, hand=hand, out=out, session=session)
+    try:
+        server = make_server(s, host, port, time_limit=time_limit)
+    except OSError as exc:
+        raise SpecError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    print(f"qftsynth shape: {s.problem.name} at {server.url}  (Ctrl-C to stop; session "
+          f"{s.session_path})", flush=True)
+    if not no_browser:
+        import webbrowser
+
+        webbrowser.open(server.url)
+    try:
+        server.serve_forever(poll_interval=0.2)
+    except KeyboardInterrupt:
+        _say("qftsynth shape: stopped; the session is saved in " + str(s.session_path))
+    finally:
+        server.server_close()
+    return 0

@@ -1,0 +1,157 @@
+// The controller's elements on the page: the same forms as qftsynth/shape/elements.py
+// (each element of unit DC gain; in z by the matched map z = e^{sT}), their
+// frequency responses, and the element solved from a drag of a loop point.
+"use strict";
+
+const QE = (() => {
+  const PARAMS = {
+    gain: ["k"], real_zero: ["omega"], real_pole: ["omega"],
+    complex_zero: ["zeta", "omega"], complex_pole: ["zeta", "omega"],
+    lead_lag: ["phase_deg", "omega"], notch: ["omega", "zeta_zero", "zeta_pole"],
+    integrator: ["order"], differentiator: ["order"], z_zero: ["z"], z_pole: ["z"],
+  };
+  const LABEL = {
+    gain: "gain", real_zero: "real zero", real_pole: "real pole",
+    complex_zero: "complex zeros", complex_pole: "complex poles", lead_lag: "lead/lag",
+    notch: "notch", integrator: "integrator", differentiator: "differentiator",
+    z_zero: "z-plane zero", z_pole: "z-plane pole",
+  };
+
+  function pair(zeta, w) {
+    const re = -zeta * w, im = w * Math.sqrt(1 - zeta * zeta);
+    return [[re, im], [re, -im]];
+  }
+
+  // s-plane roots (z-plane for z_zero / z_pole): {zeros: [[re, im]], poles: [...]}
+  function roots(el) {
+    const k = el.kind;
+    if (k === "gain") return { zeros: [], poles: [] };
+    if (k === "real_zero") return { zeros: [[-el.omega, 0]], poles: [] };
+    if (k === "real_pole") return { zeros: [], poles: [[-el.omega, 0]] };
+    if (k === "complex_zero") return { zeros: pair(el.zeta, el.omega), poles: [] };
+    if (k === "complex_pole") return { zeros: [], poles: pair(el.zeta, el.omega) };
+    if (k === "lead_lag") {
+      const s = Math.sin(el.phase_deg * Math.PI / 180), a = (1 + s) / (1 - s);
+      return { zeros: [[-el.omega / Math.sqrt(a), 0]], poles: [[-el.omega * Math.sqrt(a), 0]] };
+    }
+    if (k === "notch") return { zeros: pair(el.zeta_zero, el.omega), poles: pair(el.zeta_pole, el.omega) };
+    const n = Math.round(el.order || 0), zs = [];
+    for (let i = 0; i < n; i++) zs.push([0, 0]);
+    if (k === "integrator") return { zeros: [], poles: zs };
+    if (k === "differentiator") return { zeros: zs, poles: [] };
+    if (k === "z_zero") return { zeros: [[el.z, 0]], poles: [] };
+    return { zeros: [], poles: [[el.z, 0]] };
+  }
+
+  // complex helpers on [re, im]
+  const mul = (a, b) => [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]];
+  const div = (a, b) => { const d = b[0] * b[0] + b[1] * b[1]; return [(a[0] * b[0] + a[1] * b[1]) / d, (a[1] * b[0] - a[0] * b[1]) / d]; };
+  const cexp = (a) => { const m = Math.exp(a[0]); return [m * Math.cos(a[1]), m * Math.sin(a[1])]; };
+  const abs = (a) => Math.hypot(a[0], a[1]);
+
+  // the zpk of an element list, as elements_to_zpk in Python: {gain, zeros, poles}
+  function toZpk(els, T) {
+    let gain = [1, 0];
+    const zeros = [], poles = [];
+    for (const el of els) {
+      if (el.kind === "gain") { gain = mul(gain, [el.k, 0]); continue; }
+      const zp = el.kind === "z_zero" || el.kind === "z_pole";
+      const r = roots(el);
+      for (const [list, sign, out] of [[r.zeros, 1, zeros], [r.poles, -1, poles]]) {
+        for (let root of list) {
+          if (T != null && !zp) root = (root[0] === 0 && root[1] === 0) ? [1, 0] : cexp([root[0] * T, root[1] * T]);
+          const atDc = T == null ? abs(root) <= 1e-9 : abs([root[0] - 1, root[1]]) <= 1e-9 * Math.max(1, abs(root));
+          if (atDc) { if (T != null) gain = mul(gain, [Math.pow(T, -sign), 0]); }
+          else {
+            const dc = T == null ? [-root[0], -root[1]] : [1 - root[0], -root[1]];
+            gain = sign > 0 ? div(gain, dc) : mul(gain, dc);
+          }
+          out.push(root);
+        }
+      }
+    }
+    return { gain: gain[0], zeros, poles };
+  }
+
+  // response of a zpk on the grid omega [rad/s]: {re: Float64Array, im: Float64Array}
+  function response(zpk, omega, T) {
+    const n = omega.length, re = new Float64Array(n), im = new Float64Array(n);
+    for (let i = 0; i < n; i++) {
+      const s = T == null ? [0, omega[i]] : [Math.cos(omega[i] * T), Math.sin(omega[i] * T)];
+      let v = [zpk.gain, 0];
+      for (const z of zpk.zeros) v = mul(v, [s[0] - z[0], s[1] - z[1]]);
+      for (const p of zpk.poles) v = div(v, [s[0] - p[0], s[1] - p[1]]);
+      re[i] = v[0]; im[i] = v[1];
+    }
+    return { re, im };
+  }
+
+  function elementAt(el, w, T) {
+    const r = response(toZpk([el], T), [w], T);
+    return [r.re[0], r.im[0]];
+  }
+
+  // Solve ``kind`` from the wanted factor c (complex, the target loop value over the
+  // loop value now) at w: the element's parameters, and the gain factor that the
+  // gain element takes (1 when the element meets c alone), or null when no element
+  // of the kind gives that move. Closed forms of the continuous elements (a sampled
+  // problem's elements then differ from them towards the Nyquist frequency).
+  function solve(kind, c, w, old) {
+    const m = abs(c), ph = Math.atan2(c[1], c[0]);
+    const deg = ph * 180 / Math.PI;
+    if (kind === "gain") return { el: { kind: "gain", k: (old ? old.k : 1) * m }, gain: 1 };
+    if (kind === "real_zero" || kind === "real_pole") {
+      const target = old ? mul(c, elementAt(old, w, null)) : c;
+      const phi = Math.atan2(target[1], target[0]) * (kind === "real_zero" ? 1 : -1);
+      if (!(phi > 1e-3 && phi < Math.PI / 2 - 1e-3)) return null;
+      const el = { kind, omega: w / Math.tan(phi) };
+      const got = elementAt(el, w, null);
+      return { el, gain: abs(target) / abs(got) };
+    }
+    if (kind === "lead_lag") {
+      const target = old ? mul(c, elementAt(old, w, null)) : c;
+      // (1 + j a) = target (1 + j b): a = w/wz, b = w/wp
+      const cr = target[0], ci = target[1];
+      if (Math.abs(ci) > 1e-9) {
+        const b = (cr - 1) / ci, a = ci + b * cr;
+        if (a > 0 && b > 0) {
+          const alpha = a / b, wz = w / a, wp = w / b;
+          const phase = Math.asin((alpha - 1) / (alpha + 1)) * 180 / Math.PI;
+          if (Math.abs(phase) > 0.05 && Math.abs(phase) < 89) {
+            return { el: { kind, phase_deg: phase, omega: Math.sqrt(wz * wp) }, gain: 1 };
+          }
+        }
+      }
+      const tdeg = Math.atan2(ci, cr) * 180 / Math.PI;
+      if (!(Math.abs(tdeg) > 0.05 && Math.abs(tdeg) < 85)) return null;
+      const el = { kind, phase_deg: tdeg, omega: w };
+      return { el, gain: abs(target) / abs(elementAt(el, w, null)) };
+    }
+    if (kind === "complex_pole" || kind === "complex_zero") {
+      let target = old ? mul(c, elementAt(old, w, null)) : c;
+      if (kind === "complex_pole") target = div([1, 0], target);
+      // 1 - x^2 + j 2 zeta x = target, x = w / wn
+      const x2 = 1 - target[0];
+      if (!(x2 > 1e-9)) return null;
+      const x = Math.sqrt(x2), zeta = target[1] / (2 * x);
+      if (!(zeta > 0.005 && zeta < 0.995)) return null;
+      return { el: { kind, zeta, omega: w / x }, gain: 1 };
+    }
+    void deg;
+    return null;
+  }
+
+  function defaults(kind, wMid, T) {
+    switch (kind) {
+      case "gain": return { kind, k: 1 };
+      case "real_zero": case "real_pole": return { kind, omega: wMid };
+      case "complex_zero": case "complex_pole": return { kind, zeta: 0.5, omega: wMid };
+      case "lead_lag": return { kind, phase_deg: 30, omega: wMid };
+      case "notch": return { kind, omega: wMid, zeta_zero: 0.05, zeta_pole: 0.5 };
+      case "integrator": case "differentiator": return { kind, order: 1 };
+      default: return { kind, z: T != null ? -0.5 : 0 };
+    }
+  }
+
+  return { PARAMS, LABEL, toZpk, response, elementAt, solve, defaults, mul, div, abs };
+})();
