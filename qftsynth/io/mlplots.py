@@ -1,5 +1,9 @@
 """Figures of a multi-loop check, drawn from a :class:`MultiLoopReport`.
 
+* :func:`plot_loop_bounds`: one loop's QFT bounds at the design frequencies with
+  every other loop fixed at the design (every spec entry as a bound on that loop,
+  :mod:`qftsynth.synthesis.mlbounds`) and its nominal loop q_k0·g_k, on the SISO
+  Nichols chart of :func:`qftsynth.io.plots.plot_nichols`;
 * :func:`plot_loop_nichols`: one loop's L_i(jω) with the other loops closed, on a
   Nichols chart, the family (the kept plants) and the nominal plant, with the
   contours of the specs that bound that loop's |1/(1 + L_i)| or |L_i/(1 + L_i)|;
@@ -22,9 +26,11 @@ import numpy as np
 from ..analysis.mlcertificate import MultiLoopReport
 from ..model.multiloop import MultiLoopProblem
 from ..mpl import pyplot
+from ..synthesis.mlbounds import LoopBounds
+from .plots import plot_nichols
 
-__all__ = ["plot_loop_nichols", "plot_matrix", "plot_step_matrix", "loop_contours",
-           "MATRIX_TITLES"]
+__all__ = ["plot_loop_bounds", "plot_loop_nichols", "plot_matrix", "plot_step_matrix",
+           "loop_contours", "MATRIX_TITLES"]
 
 MATRIX_TITLES = {"S": "S = (I + PG)⁻¹", "T": "T = PG(I + PG)⁻¹", "SP": "S·P", "GS": "G·S",
                  "TF": "T·F", "T:outer": "outer |L/(1+L)|, inner closed",
@@ -70,6 +76,48 @@ def loop_contours(problem: MultiLoopProblem, loop: int) -> list[tuple[str, str, 
                 continue
         out.append((sp.name, which, abs(w.gain)))
     return out
+
+
+_SUB = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
+# a cascade's loop plants (synthesis.cascade.outer_problem, inner_with_outer_problem)
+_CASCADE_LOOPS = {"outer": ("L = g1·q (q = g2·p_o/(1 + g2·p_i): the inner loop closed)",
+                            "the inner loop closed by g2"),
+                  "inner": ("L = g2·(p_i + g1·p_o) (the outer controller in place)",
+                            "the outer controller g1 in place")}
+
+
+def plot_loop_bounds(problem: MultiLoopProblem, lb: LoopBounds, omega: np.ndarray, *,
+                     design: str = "", ax=None, max_shown: int = 8):
+    """Loop ``lb.loop``'s QFT bounds at the design frequencies (every spec entry as a
+    bound on g_k with every other loop fixed at the design) and its nominal loop
+    q_k0·g_k on the dense grid ``omega`` [rad/s], on the SISO Nichols chart
+    (:func:`qftsynth.io.plots.plot_nichols`: each bound labelled with its ω, the
+    loop's point at that ω in the same colour, the forbidden side hatched). The
+    design meets every entry at a design frequency for the template plants when the
+    point lies outside that frequency's bound."""
+    plt = pyplot()
+    if ax is None:
+        _, ax = plt.subplots(figsize=(10, 7.5))
+    w = np.asarray(omega, dtype=float)
+    l0 = lb.nominal_loop(w)
+    with np.errstate(divide="ignore"):
+        mag = 20.0 * np.log10(np.abs(l0))
+    ph = np.rad2deg(np.unwrap(np.angle(l0)))
+    if problem.cascade is None:
+        k = str(lb.loop + 1).translate(_SUB)
+        others = [str(j + 1) for j in range(problem.n_loops) if j != lb.loop]
+        plural = "s" if len(others) > 1 else ""
+        label = (f"nominal loop L{k} = q{k}·g{k} (q{k}: loop {lb.loop + 1}'s plant with "
+                 f"loop{plural} {', '.join(others)} closed)")
+        closed = "every other loop closed"
+    else:
+        formula, closed = _CASCADE_LOOPS[lb.label]
+        label = f"nominal loop {formula}"
+    title = (f"{problem.name}, {lb.label}: QFT bounds of every spec entry with {closed}"
+             + (f" ('{design}', khf {lb.khf_db:.2f} dB)" if design else ""))
+    plot_nichols(lb.bounds, loop=(w, mag, ph), loop_label=label, ax=ax,
+                 given_omega=problem.design_omega, max_shown=max_shown, title=title)
+    return ax.figure
 
 
 def plot_loop_nichols(problem: MultiLoopProblem, report: MultiLoopReport, loop: int, *,

@@ -1,6 +1,8 @@
 """The report of a multi-loop check on disk: report.md, check.json and the figures
-(per loop its Nichols chart, per closed-loop matrix its entries against their
-bounds, the step responses of every output to every reference and disturbance).
+(per loop its QFT bounds with every other loop fixed at the design and its nominal
+loop on a Nichols chart, and its loops over the plants; per closed-loop matrix its
+entries against their bounds; the step responses of every output to every
+reference and disturbance).
 
 Takes: MultiLoopProblem, MultiDesign, MultiLoopReport.  Writes: files in an output
 folder; returns the paths written.
@@ -18,6 +20,7 @@ from ..analysis.certificate import fmt_db
 from ..analysis.mlcertificate import MultiLoopReport
 from ..model.design import MultiDesign, jsonable
 from ..model.multiloop import MultiLoopProblem
+from ..synthesis.mlbounds import loop_bounds
 from . import mlplots
 
 __all__ = ["write_multiloop_check", "multiloop_markdown", "save_multiloop_figures"]
@@ -31,19 +34,29 @@ def write_multiloop_check(out: Path, problem: MultiLoopProblem, design: MultiDes
     """report.md, check.json (the design.json form of CONTRACT §8 with the certificate)
     and the figures, in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    figures = save_multiloop_figures(out, problem, report)
+    figures = save_multiloop_figures(out, problem, report, design)
     (out / "report.md").write_text(multiloop_markdown(problem, design, report, figures))
     (out / "check.json").write_text(json.dumps(jsonable(design.to_dict(report)), indent=2)
                                     + "\n")
     return [out / "report.md", out / "check.json", *figures]
 
 
-def save_multiloop_figures(out: Path, problem: MultiLoopProblem, report: MultiLoopReport
-                           ) -> list[Path]:
+def save_multiloop_figures(out: Path, problem: MultiLoopProblem, report: MultiLoopReport,
+                           design: MultiDesign | None = None) -> list[Path]:
+    """The figures of a multi-loop check in ``out``: with ``design``, per loop its QFT
+    bounds at the design frequencies with every other loop fixed at the design and
+    its nominal loop (``nichols_<loop>.png``); per loop its loops over the plants
+    against its own |S|, |T| contours (``nichols_<loop>_plants.png``); per
+    closed-loop matrix its entries against their bounds; the step responses to the
+    references, the output and the input disturbances."""
     paths = []
+    if design is not None:
+        for lb in loop_bounds(problem, design):
+            fig = mlplots.plot_loop_bounds(problem, lb, report.omega, design=design.name)
+            paths.append(_save(fig, out / f"nichols_{lb.label.replace(' ', '')}.png"))
     for loop, label in enumerate(problem.loop_labels):
         fig = mlplots.plot_loop_nichols(problem, report, loop)
-        paths.append(_save(fig, out / f"nichols_{label.replace(' ', '')}.png"))
+        paths.append(_save(fig, out / f"nichols_{label.replace(' ', '')}_plants.png"))
     keys = list(dict.fromkeys(sp.matrix for sp in problem.specs))
     if problem.cascade is not None:  # scalar quantities: one figure, a subplot each
         paths.append(_save(mlplots.plot_matrix(problem, report, keys), out / "closed_loop.png"))
@@ -108,8 +121,29 @@ def multiloop_markdown(problem: MultiLoopProblem, design: MultiDesign,
     if figures:
         lines += ["## Figures", ""]
         for f in figures:
-            lines += [f"![{f.stem}]({f.name})", ""]
+            lines += [f"![{f.stem}]({f.name})", "", _caption(problem, f.stem), ""]
     return "\n".join(lines)
+
+
+def _caption(problem: MultiLoopProblem, stem: str) -> str:
+    """What a figure of :func:`save_multiloop_figures` shows (from its file name)."""
+    labels = {label.replace(" ", ""): label for label in problem.loop_labels}
+    if stem.startswith("nichols_"):
+        key = stem[len("nichols_"):]
+        if key.endswith("_plants"):
+            label = labels.get(key[:-len("_plants")], key)
+            return (f"{label}: its loop with the other loop(s) closed for the kept plants "
+                    "(grey) and the nominal (black), against the contours of its own |S| "
+                    "and |T| bounds.")
+        return (f"{labels.get(key, key)}: the QFT bounds of every spec entry at the design "
+                "frequencies with the other loop(s) fixed at this design, and the nominal "
+                "loop; each point must lie outside the bound of its ω.")
+    if stem.startswith("closed_loop"):
+        return ("Each entry's magnitude over the verified plants (band) against the bounds "
+                "of its specs (dashed); ▼ marks the worst excess.")
+    group = stem[len("steps_"):]
+    return (f"Unit-step responses of the plant outputs y and the controls u to "
+            f"{_GROUPS.get(group, group)}.")
 
 
 def _design_lines(problem: MultiLoopProblem, design: MultiDesign, report: MultiLoopReport

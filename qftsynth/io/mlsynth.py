@@ -24,7 +24,7 @@ def write_multiloop_synthesis(out: Path, problem: MultiLoopProblem, result: Mult
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result.design.save(out / "design.json", result.report)
-    figures = save_multiloop_figures(out, problem, result.report)
+    figures = save_multiloop_figures(out, problem, result.report, result.design)
     check = multiloop_markdown(problem, result.design, result.report, figures).splitlines()
     body = ["## The certificate: the multi-loop closed loop itself" if i == 0 else
             ("#" + line if line.startswith("## ") else line) for i, line in enumerate(check)]

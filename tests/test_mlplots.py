@@ -1,0 +1,164 @@
+"""Each loop's QFT bounds at a multi-loop design (synthesis/mlbounds.py) and their
+Nichols charts (io/mlplots.py): the bound drawn for loop k at a design frequency
+against a brute-force evaluation of every spec entry on the 2×2 closed loop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+
+import qftsynth as qs  # noqa: E402
+from qftsynth.analysis.multiloop import verify_multiloop  # noqa: E402
+from qftsynth.io import mlplots  # noqa: E402
+from qftsynth.io.mlreport import write_multiloop_check  # noqa: E402
+from qftsynth.model.design import multiloop_hand_design  # noqa: E402
+from qftsynth.synthesis.mlbounds import loop_bounds, loop_problem  # noqa: E402
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+@pytest.fixture(scope="module")
+def qftex15():
+    """The QFT Toolbox's example 15 with its published design and each loop's bounds."""
+    problem = qs.load_spec(EXAMPLES / "qftex15.toml")
+    design = multiloop_hand_design(problem, "toolbox")
+    return problem, design, loop_bounds(problem, design)
+
+
+def _closed_loop(p: np.ndarray, g: np.ndarray) -> dict[str, np.ndarray]:
+    """S, T, S·P and G·S of plants p (m, 2, 2) under diag(g) (2,), by numpy solve: the
+    obvious evaluation, independent of the equivalent plants and of the bounds."""
+    eye = np.eye(2)
+    big_g = np.diag(g)
+    s = np.linalg.solve(eye + p @ big_g, np.broadcast_to(eye, p.shape))
+    return {"S": s, "T": eye - s, "SP": s @ p, "GS": big_g @ s}
+
+
+def _violates(problem, values: np.ndarray, w: float, g: np.ndarray) -> bool:
+    """Whether any selected entry of any spec exceeds its bound at ω = w for any of the
+    plants ``values`` with diag(g) closed."""
+    p = problem.plant.response(values, np.array([w]))[:, 0]
+    mats = _closed_loop(p, g)
+    for sp in problem.specs:
+        if not sp.spec.active(np.array([w]))[0]:
+            continue
+        bound = float(sp.spec.upper_mag(np.array([w]))[0])
+        for i, j in sp.entries:
+            if np.any(np.abs(mats[sp.matrix][:, i, j]) > bound):
+                return True
+    return False
+
+
+def _forbidden(table: np.ndarray, mag_db: float) -> tuple[bool, float]:
+    """Inside one phase node's forbidden intervals (n, 2) [dB], and the distance to the
+    nearest edge [dB]."""
+    ok = ~np.isnan(table).any(axis=1)  # (an edge may be ±inf)
+    lo, hi = table[ok, 0], table[ok, 1]
+    inside = bool(np.any((mag_db >= lo) & (mag_db <= hi)))
+    edges = np.concatenate([lo, hi])
+    return inside, float(np.min(np.abs(edges - mag_db), initial=np.inf))
+
+
+@pytest.mark.parametrize("loop", [0, 1])
+def test_loop_bounds_agree_with_the_closed_loop_entries(qftex15, loop):
+    """A point L = q_k0·g_k inside loop k's forbidden region violates an entry of S on
+    the 2×2 closed loop for some template plant (the other loop at the published
+    g); a point outside violates none."""
+    problem, design, lbs = qftex15
+    lb = lbs[loop]
+    other = 1 - loop
+    tpl, bnd = lb.templates, lb.bounds
+    nominal = problem.plant.nominal_values()[None, :]
+    seen = {True: 0, False: 0}
+    for w in (0.1, 5.0, 100.0):
+        j = int(np.argmin(np.abs(bnd.omega - w)))
+        q0 = lb.problem.plant.response(nominal, np.array([w])).value[0, 0]
+        g_other = design.controllers[other].freqresp(np.array([w]))[0]
+        for phase in (-250.0, -180.0, -140.0, -90.0, -30.0):
+            node = int(np.argmin(np.abs(bnd.phase_deg - phase)))
+            for mag_db in np.arange(-20.0, 95.0, 1.5):
+                inside, distance = _forbidden(bnd.forbidden[j, node], mag_db)
+                if distance < 0.2:  # the edge itself: rounding decides
+                    continue
+                ell = 10.0 ** (mag_db / 20.0) * np.exp(1j * np.deg2rad(bnd.phase_deg[node]))
+                g = np.zeros(2, complex)
+                g[loop], g[other] = ell / q0, g_other
+                assert _violates(problem, tpl.parameters, bnd.omega[j], g) == inside, (
+                    f"loop {loop + 1}, ω = {bnd.omega[j]:g}, {bnd.phase_deg[node]:g} deg, "
+                    f"{mag_db:g} dB: the bound says {'forbidden' if inside else 'allowed'}")
+                seen[inside] += 1
+    assert seen[True] > 20 and seen[False] > 20
+
+
+def test_loop_problem_is_the_last_stage_with_every_entry_exact(qftex15):
+    problem, design, lbs = qftex15
+    assert [lb.label for lb in lbs] == ["loop 1", "loop 2"]
+    siso = loop_problem(problem, design, 0)
+    kinds = {sp.name: sp.kind for sp in siso.specs}
+    # loop 1's own s11 is native; every other entry a general bound on g1
+    assert kinds["margin s11"] == "output_disturbance"
+    assert kinds["margin s22"] == kinds["interaction s12"] == "general"
+    assert len(siso.specs) == sum(len(sp.entries) for sp in problem.specs)
+    np.testing.assert_allclose(lbs[0].khf_db, 126.25, atol=0.01)
+    # the nominal loop: q_10·g1 with q_1 = p11 − p12·p21·g2/(1 + p22·g2)
+    w = np.array([0.3, 3.0, 30.0])
+    p = problem.plant.response(problem.plant.nominal_values()[None, :], w)[0]
+    g1, g2 = (g.freqresp(w) for g in design.controllers)
+    q1 = p[:, 0, 0] - p[:, 0, 1] * p[:, 1, 0] * g2 / (1 + p[:, 1, 1] * g2)
+    np.testing.assert_allclose(lbs[0].nominal_loop(w), q1 * g1, rtol=1e-9)
+
+
+def test_loop_charts_draw_every_loops_bounds(qftex15):
+    from matplotlib.contour import ContourSet
+
+    problem, design, lbs = qftex15
+    w = np.logspace(-3, 3, 400)
+    for lb in lbs:
+        fig = mlplots.plot_loop_bounds(problem, lb, w, design=design.name)
+        ax = fig.axes[0]
+        edges = [c for c in ax.collections if isinstance(c, ContourSet)
+                 and list(c.levels) == [0.0]]
+        labels = [t.get_text() for t in ax.texts if t.get_text().startswith("ω=")]
+        # a bound per design frequency (7 ≤ the 8 drawn at most), each labelled
+        assert len(edges) == problem.design_omega.size == len(labels)
+        assert f"{lb.label}:" in ax.get_title() and "'toolbox'" in ax.get_title()
+        legend = [t.get_text() for t in ax.get_legend().get_texts()]
+        k = "₁₂"[lb.loop]
+        assert any(t.startswith(f"nominal loop L{k} = q{k}·g{k}") for t in legend)
+        fig.clf()
+
+
+def test_cascade_loop_bounds():
+    """The cascade's outer loop on q = g2·p_o/(1 + g2·p_i) with the inner loop closed,
+    its inner loop on p_i + g1·p_o: the nominal loops from the column's entries."""
+    problem = qs.load_spec(EXAMPLES / "toolbox_cascade.toml")
+    design = multiloop_hand_design(problem, "example7")
+    outer, inner = loop_bounds(problem, design, n_phase=90)
+    assert (outer.label, inner.label) == ("outer", "inner")
+    assert outer.bounds.forbidden.shape[:2] == (problem.design_omega.size, 90)
+    w = np.array([1.0, 10.0])
+    p = problem.plant.response(problem.plant.nominal_values()[None, :], w)[0, :, :, 0]
+    g1, g2 = (g.freqresp(w) for g in design.controllers)
+    pi, po = p[:, problem.cascade.inner], p[:, problem.cascade.outer]
+    np.testing.assert_allclose(outer.nominal_loop(w), g1 * g2 * po / (1 + g2 * pi),
+                               rtol=1e-9)
+    np.testing.assert_allclose(inner.nominal_loop(w), g2 * (pi + g1 * po), rtol=1e-9)
+
+
+def test_check_report_links_the_loop_charts(tmp_path, qftex15):
+    problem, design, _ = qftex15
+    values = np.vstack([problem.plant.nominal_values(), [7.0], [8.0]])
+    report = verify_multiloop(problem, design, values=values,
+                              omega=np.logspace(-2, 3, 200))
+    paths = write_multiloop_check(tmp_path, problem, design, report)
+    names = {p.name for p in paths}
+    assert {"nichols_loop1.png", "nichols_loop2.png", "nichols_loop1_plants.png",
+            "closed_loop_s.png", "steps_r.png", "steps_d_out.png", "steps_d_in.png"} <= names
+    md = (tmp_path / "report.md").read_text()
+    for name in names - {"report.md", "check.json"}:
+        assert f"]({name})" in md and (tmp_path / name).stat().st_size > 10_000
