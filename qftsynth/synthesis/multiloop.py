@@ -52,6 +52,7 @@ from ..model.multiloop import MultiLoopProblem
 from ..model.problem import HandDesign, Problem
 from .continuous import run_continuous
 from .fixed import absorb_for_synthesis, with_fixed_part
+from .mldiagnosis import diagnose_loops
 from .mlequivalent import EquivalentPlant
 from .mlspecs import StageSpecs, stage_specs
 from .options import Synthesis, SynthOptions
@@ -290,7 +291,8 @@ def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None
         say(f"  {notes[-1]}")
     loops, design, report = best
     report = verify_multiloop(problem, design)  # with the time responses for the figures
-    diagnosis = [] if report.certified else _diagnosis(problem, report, loops)
+    diagnosis = [] if report.certified else (_diagnosis(problem, report, loops)
+                                             + diagnose_loops(problem, loops))
     notes += cut_short_notes(loops)
     design = replace(design, extra={**design.extra, "certified": bool(report.certified),
                                     **cut_short_extra(loops),
