@@ -62,8 +62,11 @@ def test_page_add_drag_undo_check_save(browser, tmp_path):
         page.on("request", lambda r: requests.append(r.url))
         page.goto(server.url)
         page.wait_for_selector("body[data-ready='1']", timeout=30000)
+        # plotly's traces: M-circles, each bound's region and edge; the loop on its layer
         assert page.evaluate("document.querySelectorAll('#nichols .scatterlayer .trace')"
-                             ".length") >= 2 + 2 * 3
+                             ".length") == 1 + 2 * 3
+        assert page.evaluate("document.querySelector('#loop-layer path')"
+                             ".getAttribute('d').length") > 1000
         st0 = _state(page)
         page.screenshot(path=str(shots / "shape-start.png"))
 

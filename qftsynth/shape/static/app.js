@@ -127,15 +127,15 @@ function mCircles(tiles) {
     const M = Math.pow(10, mdb / 20);
     for (const root of [1, -1]) {
       for (const t of tiles) {
-        for (let i = 0; i <= 720; i++) {
-          const phi = (-360 + i * 0.5) * Math.PI / 180, cs = Math.cos(phi);
+        for (let i = 0; i <= 360; i++) {
+          const phi = (-360 + i) * Math.PI / 180, cs = Math.cos(phi);
           let l = null;
           if (Math.abs(M - 1) < 1e-9) { if (root > 0 && cs < -1e-6) l = -1 / (2 * cs); }
           else {
             const A = 1 - M * M, B = -2 * M * M * cs, C = -M * M, D = B * B - 4 * A * C;
             if (D >= 0) { const v = (-B + root * Math.sqrt(D)) / (2 * A); if (v > 0) l = v; }
           }
-          x.push(l === null ? null : -360 + i * 0.5 + 360 * (t + 1));
+          x.push(l === null ? null : -360 + i + 360 * (t + 1));
           y.push(l === null ? null : 20 * Math.log10(l));
         }
         x.push(null); y.push(null);
@@ -168,17 +168,59 @@ function initialRange(loop, tiles) {
   return App.range;
 }
 
-function loopTraces(loop) {
-  const c = App.chart, idx = designIndex();
-  const pts = { x: [], y: [], text: [], color: [] };
-  idx.forEach((i, j) => { pts.x.push(loop.ph[i]); pts.y.push(loop.mag[i]); pts.text.push(fmt(c.bounds[j].omega)); pts.color.push(colour(j, idx.length)); });
-  return [
-    { x: Array.from(loop.ph), y: Array.from(loop.mag), customdata: c.omega, mode: "lines", type: "scatter", name: "L0",
-      line: { color: "#000", width: 2.2 }, hovertemplate: "ω %{customdata:.4g} rad/s<br>∠L %{x:.1f}°, |L| %{y:.2f} dB<extra></extra>", showlegend: false },
-    { x: pts.x, y: pts.y, text: pts.text, mode: "markers+text", type: "scatter", textposition: "top right",
-      marker: { color: pts.color, size: 9, line: { color: "#000", width: 1 } }, textfont: { color: pts.color, size: 11 },
-      hoverinfo: "skip", showlegend: false, cliponaxis: false },
-  ];
+// The loop and its design-frequency points are drawn on an SVG layer of our own over
+// the plot area (plotly draws the bounds and M-circles, which do not change with G):
+// an edit redraws one path and a few dots instead of the whole plot.
+const SVGNS = "http://www.w3.org/2000/svg";
+
+function overlay() {
+  if (App.svg) return App.svg;
+  const gd = document.getElementById("nichols");
+  gd.style.position = "relative";
+  const svg = document.createElementNS(SVGNS, "svg");
+  svg.id = "loop-layer";
+  svg.style.cssText = "position:absolute; pointer-events:none; overflow:hidden; z-index:5";
+  const path = document.createElementNS(SVGNS, "path");
+  path.setAttribute("fill", "none"); path.setAttribute("stroke", "#000"); path.setAttribute("stroke-width", "2.2");
+  svg.appendChild(path);
+  const dots = document.createElementNS(SVGNS, "g");
+  svg.appendChild(dots);
+  gd.appendChild(svg);
+  App.svg = { svg, path, dots };
+  return App.svg;
+}
+
+function drawOverlay(ranges) {
+  const gd = document.getElementById("nichols"), o = overlay(), loop = App.loop;
+  if (!gd.layout || !gd.layout.xaxis || !loop) return;
+  const xr = ranges ? ranges.x : gd.layout.xaxis.range, yr = ranges ? ranges.y : gd.layout.yaxis.range;
+  const w = gd.clientWidth - MARGIN.l - MARGIN.r, h = gd.clientHeight - MARGIN.t - MARGIN.b;
+  o.svg.style.left = MARGIN.l + "px"; o.svg.style.top = MARGIN.t + "px";
+  o.svg.setAttribute("width", w); o.svg.setAttribute("height", h);
+  const sx = w / (xr[1] - xr[0]), sy = h / (yr[1] - yr[0]);
+  const X = (v) => ((v - xr[0]) * sx).toFixed(1), Y = (v) => ((yr[1] - v) * sy).toFixed(1);
+  let d = "", pen = "M";
+  for (let i = 0; i < loop.ph.length; i++) {
+    if (!isFinite(loop.mag[i]) || Math.abs(loop.mag[i]) > 1e4) { pen = "M"; continue; }
+    d += pen + X(loop.ph[i]) + "," + Y(loop.mag[i]); pen = "L";
+  }
+  o.path.setAttribute("d", d);
+  const idx = designIndex(), n = idx.length;
+  if (o.dots.childNodes.length !== 2 * n) {
+    o.dots.textContent = "";
+    idx.forEach((_, j) => {
+      const c = document.createElementNS(SVGNS, "circle");
+      c.setAttribute("r", 5); c.setAttribute("fill", colour(j, n)); c.setAttribute("stroke", "#000");
+      const t = document.createElementNS(SVGNS, "text");
+      t.setAttribute("fill", colour(j, n)); t.setAttribute("font-size", "11"); t.textContent = fmt(App.chart.bounds[j].omega);
+      o.dots.append(c, t);
+    });
+  }
+  idx.forEach((i, j) => {
+    const c = o.dots.childNodes[2 * j], t = o.dots.childNodes[2 * j + 1];
+    c.setAttribute("cx", X(loop.ph[i])); c.setAttribute("cy", Y(loop.mag[i]));
+    t.setAttribute("x", +X(loop.ph[i]) + 7); t.setAttribute("y", +Y(loop.mag[i]) - 6);
+  });
 }
 
 function drawNichols(full) {
@@ -192,21 +234,30 @@ function drawNichols(full) {
     App.tiles = tiles;
     const traces = [mCircles(tiles)];
     App.chart.bounds.forEach((_, j) => traces.push(...boundTraces(j, tiles)));
-    traces.push(...loopTraces(loop));
     const layout = {
       margin: MARGIN, xaxis: { title: { text: "open-loop phase [deg]" }, zeroline: false, dtick: 45, range: initialRange(loop, tiles).x },
       yaxis: { title: { text: "open-loop magnitude [dB]" }, zeroline: false, range: initialRange(loop, tiles).y },
-      dragmode: "zoom", hovermode: "closest", showlegend: false, uirevision: "keep",
+      dragmode: "zoom", hovermode: false, showlegend: false, uirevision: "keep",
       title: { text: `${App.state.problem.name}: QFT bounds and the nominal loop L0 = ${App.T == null ? "G(s)·P0(s)" : "G(z)·P0d(z)"}`, font: { size: 13 } },
     };
     Plotly.react(gd, traces, layout, { displaylogo: false, responsive: true, doubleClick: "reset" });
-  } else {
-    const lt = loopTraces(loop), n = gd.data.length;
-    Plotly.restyle(gd, { x: [lt[0].x, lt[1].x], y: [lt[0].y, lt[1].y] }, [n - 2, n - 1]);
   }
+  drawOverlay();
   const ms = performance.now() - t0;
   App.redrawMs.push(ms);
   return ms;
+}
+
+function followZoom() {
+  const gd = document.getElementById("nichols");
+  const rangesOf = (ev) => {
+    const x0 = ev["xaxis.range[0]"], x1 = ev["xaxis.range[1]"], y0 = ev["yaxis.range[0]"], y1 = ev["yaxis.range[1]"];
+    const xr = gd.layout.xaxis.range, yr = gd.layout.yaxis.range;
+    return { x: [x0 ?? xr[0], x1 ?? xr[1]], y: [y0 ?? yr[0], y1 ?? yr[1]] };
+  };
+  gd.on("plotly_relayouting", (ev) => drawOverlay(rangesOf(ev)));
+  gd.on("plotly_relayout", () => drawOverlay());
+  new ResizeObserver(() => setTimeout(() => drawOverlay(), 60)).observe(gd);
 }
 
 // --------------------------------------------------------------- drag -----
@@ -513,6 +564,7 @@ async function main() {
   drawNichols(true);
   renderAll();
   installDrag();
+  followZoom();
   document.querySelectorAll(".tab").forEach((b) => b.onclick = () => {
     document.querySelectorAll(".tab").forEach((x) => x.classList.toggle("on", x === b));
     document.querySelectorAll(".page").forEach((p) => { p.hidden = p.id !== "page-" + b.dataset.tab; });
@@ -542,5 +594,26 @@ async function main() {
   poll();
   document.body.dataset.ready = "1";
 }
+
+// benchmarks/bench_shape.py: ``n`` edits of the gain; per edit the time until the
+// chart is redrawn and painted (local), and until the server's answer is shown
+// (margins, stability: round trip)
+window.qftBench = async function (n) {
+  const paint = () => new Promise((ok) => requestAnimationFrame(() => requestAnimationFrame(ok)));
+  const script = [], local = [], round = [];
+  for (let k = 0; k < n; k++) {
+    const g = App.local.controller.find((e) => e.kind === "gain");
+    g.k *= Math.pow(10, (k % 2 ? -0.5 : 0.5) / 20);
+    const t0 = performance.now();
+    drawNichols(false);
+    script.push(performance.now() - t0);
+    await paint();
+    local.push(performance.now() - t0);
+    await send(`bench ${k}`);
+    await paint();
+    round.push(performance.now() - t0);
+  }
+  return { script, local, round };
+};
 
 main().catch((e) => message("cannot start: " + e.message));
