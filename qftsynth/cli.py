@@ -276,6 +276,7 @@ def _check_multiloop(args: argparse.Namespace, problem) -> int:
     from .analysis.multiloop import verify_multiloop
     from .io.mlreport import write_multiloop_check
     from .model.design import MultiDesign, load_design, multiloop_hand_design
+    from .model.precompensator import precompensated
 
     if args.hand is not None:
         design = multiloop_hand_design(problem, args.hand)
@@ -288,6 +289,7 @@ def _check_multiloop(args: argparse.Namespace, problem) -> int:
         if design.problem and design.problem != problem.name:
             _progress(f"note: design was made for problem '{design.problem}', checking it "
                       f"against '{problem.name}'")
+    problem, design = precompensated(problem, design)  # G = Gα·diag(g): on P·Gα
     t0 = time.perf_counter()
     _progress(f"verifying '{design.name}' on {problem.name} ({problem.n_loops} loops) …")
     report = verify_multiloop(problem, design)
@@ -444,6 +446,7 @@ def _synth_multiloop(args: argparse.Namespace, problem, out: Path) -> int:
     """``synth`` of a multi-loop problem (CONTRACT §8): loop by loop, certified on the
     multi-loop closed loop; design.json with ``controllers``, report.md, figures."""
     from .io.mlsynth import write_multiloop_synthesis
+    from .model.precompensator import precompensated
     from .synthesis.options import SynthOptions
     from .synthesis.run import run_synthesis
 
@@ -481,7 +484,7 @@ def _synth_multiloop(args: argparse.Namespace, problem, out: Path) -> int:
         print(f"diagnosis: {line}")
     print("CERTIFIED" if report.certified else "NOT CERTIFIED")
     _progress(f"writing design.json, report.md and the figures to {out}/ …")
-    paths = write_multiloop_synthesis(out, problem, result)
+    paths = write_multiloop_synthesis(out, precompensated(problem)[0], result)
     _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
     return 0 if report.certified else 1
 

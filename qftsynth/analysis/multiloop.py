@@ -25,6 +25,7 @@ from ..errors import SpecError
 from ..lti.steps import step_batch_ss
 from ..model.design import MultiDesign
 from ..model.multiloop import LoopSpec, MultiLoopProblem
+from ..model.precompensator import precompensated, precompensator_note
 from .certificate import BoxSearchOptions, SpecCheck
 from .check import check_plants, resonance_frequencies
 from .mimoloop import (
@@ -83,11 +84,12 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
     -------
     MultiLoopReport
     """
+    problem, design = precompensated(problem, design)
     check_design(problem, design)
     if box_search is None:
         box_search = values is None
     values, nominal_index, sampling = check_plants(problem, values)
-    notes = []
+    notes = [precompensator_note(problem)] if precompensator_note(problem) else []
     if design.prefilters is None and problem.has_tracking:
         notes.append("no prefilter given: tracking checked with F = 1")
     poles = closed_loop_poles(problem, design, values)

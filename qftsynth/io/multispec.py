@@ -30,6 +30,7 @@ from ..model.multiloop import (
     MultiHandDesign,
     MultiLoopProblem,
 )
+from ..model.precompensator import dc_inverse
 from ..model.problem import ControllerStructure, PrefilterStructure
 
 __all__ = ["is_multiloop", "multiloop_problem", "MULTI_TOP_KEYS", "MULTI_SPEC_KEYS",
@@ -47,7 +48,7 @@ MULTI_SPEC_KEYS = {
     "control_effort": _COMMON | {"bound", "entries"},
     "coupling": _COMMON | {"bound", "entries"},
 }
-LOOPS_KEYS = {"order"}
+LOOPS_KEYS = {"order", "precompensator"}
 CASCADE_KEYS = {"inner"}
 MULTI_HAND_KEYS = {"name", "controllers", "prefilters"}
 
@@ -112,6 +113,7 @@ class _MultiLoader:
         specs = self.specs(data["specs"], None if cascade is not None else n)
         controllers = self.controllers(data.get("controller"), n, cascade is not None)
         order = self.loop_order(data["loops"], n) if "loops" in data else None
+        galpha, galpha_note = self.precompensator(data.get("loops", {}), plant, n)
         tracked = _tracked(specs)
         prefilters = self.prefilters(data["prefilter"], len(tracked)) \
             if "prefilter" in data else None
@@ -126,7 +128,7 @@ class _MultiLoader:
                 check_omega=check, sampling=sampling, verification=verification,
                 controllers=controllers, prefilters=prefilters, loop_order=order,
                 cascade=cascade, hand_designs=tuple(hands), description=description,
-                source=self.file)
+                source=self.file, precompensator=galpha, precompensator_note=galpha_note)
         except SpecError as exc:
             raise exc.located(file=self.file) from None
         base.validate_plant(problem)
@@ -361,6 +363,39 @@ class _MultiLoader:
                            + ("; 1 is the outer loop g1, 2 the inner g2" if n == 2 else "")
                            + f"), got {order!r}", "loops", "order")
         return tuple(i - 1 for i in order)
+
+    def precompensator(self, loops: Mapping[str, Any], plant, n: int) -> tuple:
+        """``[loops] precompensator``: ``"dc_inverse"`` or an n × n matrix (a list of rows)
+        of transfer functions; (Gα or None, where it came from)."""
+        value = loops.get("precompensator") if isinstance(loops, Mapping) else None
+        if value is None:
+            return None, ""
+        if value == "dc_inverse":
+            try:
+                return dc_inverse(plant), ("the nominal plant's DC inverse, its diagonal "
+                                           "scaled to 1 (\"dc_inverse\")")
+            except SpecError as exc:
+                raise self.err(exc.message, "loops", "precompensator") from None
+        if not isinstance(value, list) or len(value) != n or any(
+                not isinstance(row, list) or len(row) != n for row in value):
+            raise self.err(f"expected \"dc_inverse\" or a {n}×{n} matrix (a list of {n} rows "
+                           "of transfer functions, e.g. [[1, {num = [-0.5], den = [1, 1]}], "
+                           f"[0, 1]]), got {self.base.kind(value)}", "loops", "precompensator")
+        rows = []
+        for i, row in enumerate(value):
+            out = []
+            for j, item in enumerate(row):
+                try:
+                    tf = self.base.tf(item, "loops", "precompensator")
+                except SpecError as exc:
+                    raise self.err(f"entry ({i + 1}, {j + 1}): {exc.message}", "loops",
+                                   "precompensator") from None
+                if not tf.is_proper:
+                    raise self.err(f"entry ({i + 1}, {j + 1}) is improper (more zeros than "
+                                   "poles)", "loops", "precompensator")
+                out.append(tf)
+            rows.append(tuple(out))
+        return tuple(rows), "given in [loops] precompensator"
 
     def hand_designs(self, value: Any, n: int, n_tracked: int, cascade: bool
                      ) -> list[MultiHandDesign]:

@@ -231,6 +231,9 @@ class MultiDesign:
     loop_order : tuple of int or None
         The order the loops were designed in (zero-based), if known.
     problem, name, extra : as :class:`Design`
+    precompensator : n × n tuple of ZPK, or None
+        Gα of a non-diagonal controller G = Gα·diag(controllers)
+        (:mod:`qftsynth.model.precompensator`); None: G = diag(controllers).
     """
 
     controllers: tuple[ZPK, ...]
@@ -239,6 +242,7 @@ class MultiDesign:
     problem: str = ""
     name: str = ""
     extra: dict = field(default_factory=dict)
+    precompensator: tuple[tuple[ZPK, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controllers", tuple(self.controllers))
@@ -249,6 +253,13 @@ class MultiDesign:
             object.__setattr__(self, "prefilters", tuple(self.prefilters))
         if self.loop_order is not None:
             object.__setattr__(self, "loop_order", tuple(int(i) for i in self.loop_order))
+        if self.precompensator is not None:
+            n = len(self.controllers)
+            alpha = tuple(tuple(row) for row in self.precompensator)
+            if len(alpha) != n or any(len(row) != n for row in alpha):
+                raise SpecError(f"the pre-compensator must be {n}×{n} (one row and column "
+                                "per controller)", key="precompensator")
+            object.__setattr__(self, "precompensator", alpha)
 
     @classmethod
     def from_tf(cls, controllers, prefilters=None, **kwargs: Any) -> MultiDesign:
@@ -293,6 +304,13 @@ class MultiDesign:
             "khf_db": list(self.khf_db),
             "sampling_period": None,
         }
+        if self.precompensator is not None:
+            from .precompensator import controller_matrix
+
+            out["precompensator"] = [[g.to_dict() for g in row] for row in self.precompensator]
+            out["controller_matrix"] = [[g.to_dict() for g in row] for row in
+                                        controller_matrix(self.precompensator,
+                                                          self.controllers)]
         out.update({k: v for k, v in self.extra.items() if k not in out})
         if report is not None:
             out.update(report.to_dict())
@@ -307,7 +325,8 @@ def multiloop_hand_design(problem: Any, hand: Any) -> MultiDesign:
     if isinstance(hand, str):
         hand = problem.hand_design(hand)
     return MultiDesign(hand.controllers, hand.prefilters, problem.loop_order,
-                       problem=problem.name, name=hand.name)
+                       problem=problem.name, name=hand.name,
+                       precompensator=getattr(problem, "precompensator", None))
 
 
 def _multi_from_json(data: dict, file: str) -> MultiDesign:
@@ -342,12 +361,21 @@ def _multi_from_json(data: dict, file: str) -> MultiDesign:
     if data.get("sampling_period") is not None:
         raise SpecError("multi-loop designs are continuous: sampling_period must be null",
                         file=file, key="sampling_period")
+    alpha = data.get("precompensator")
+    if alpha is not None:
+        n = len(lists["controllers"])
+        if not (isinstance(alpha, list) and len(alpha) == n and
+                all(isinstance(row, list) and len(row) == n for row in alpha)):
+            raise SpecError(f"expected an {n}×{n} matrix (a list of rows) of {{gain, zeros, "
+                            "poles}} objects or null", file=file, key="precompensator")
+        alpha = tuple(tuple(zpk_from_json(x, file, f"precompensator[{i}][{j}]")
+                            for j, x in enumerate(row)) for i, row in enumerate(alpha))
     extra = {k: v for k, v in data.items()
              if k not in ("format", "problem", "name", "controllers", "prefilters",
                           "loop_order", "high_frequency_gain", "khf_db", "sampling_period",
-                          "controller", "prefilter")}
+                          "controller", "prefilter", "precompensator", "controller_matrix")}
     return MultiDesign(lists["controllers"], lists["prefilters"], order, problem=problem,
-                       name=name, extra=extra)
+                       name=name, extra=extra, precompensator=alpha)
 
 
 def _response(zpk: ZPK, omega: np.ndarray, period: float | None) -> np.ndarray:

@@ -299,6 +299,12 @@ class MultiLoopProblem:
         The order in which loops are designed (zero-based), None: the tool chooses.
     cascade : Cascade or None
     hand_designs : tuple of MultiHandDesign
+    precompensator : n × n tuple of ZPK, or None
+        Gα of a non-diagonal controller G = Gα·diag(g) (``[loops] precompensator``;
+        :mod:`qftsynth.model.precompensator`); the hand designs' and the
+        synthesized controllers are then diag(g). None: G = diag(g).
+    precompensator_note : str
+        Where Gα came from, for reports.
     """
 
     name: str
@@ -315,6 +321,8 @@ class MultiLoopProblem:
     hand_designs: tuple[MultiHandDesign, ...] = ()
     description: str = ""
     source: str | None = None
+    precompensator: tuple[tuple[ZPK, ...], ...] | None = None
+    precompensator_note: str = ""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -362,6 +370,24 @@ class MultiLoopProblem:
         for hand in self.hand_designs:
             self._check_hand(hand)
         object.__setattr__(self, "hand_designs", tuple(self.hand_designs))
+        if self.precompensator is not None:
+            self._check_precompensator()
+
+    def _check_precompensator(self) -> None:
+        where = {"table": "loops", "key": "precompensator"}
+        if self.cascade is not None:
+            raise SpecError("a cascade has one actuator: no pre-compensator", **where)
+        n = self.n_loops
+        alpha = tuple(tuple(row) for row in self.precompensator)
+        if len(alpha) != n or any(len(row) != n for row in alpha):
+            raise SpecError(f"the pre-compensator must be {n}×{n} (one row and one column "
+                            "per loop)", **where)
+        object.__setattr__(self, "precompensator", alpha)
+        bad = [sp.name for sp in self.specs if sp.matrix not in ("S", "T", "TF")]
+        if bad:
+            raise SpecError(f"spec(s) {', '.join(repr(b) for b in bad)} are on S·P or G·S, "
+                            "which a pre-compensator changes (the extended plant P·Gα has "
+                            "other ones): remove them or the pre-compensator", **where)
 
     def _check_shape(self) -> None:
         n_out, n_in = self.plant.shape

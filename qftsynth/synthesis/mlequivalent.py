@@ -69,8 +69,12 @@ from ..model.plant import PlantFamily, PlantResponse
 from ..model.statespace import BatchSS, realize_zpk
 
 __all__ = ["LoopContext", "LoopTerms", "Chunk", "EquivalentPlant", "base_matrices",
-           "loop_terms", "inverse_terms", "padded_minimal", "MATRICES"]
+           "loop_terms", "inverse_terms", "padded_minimal", "MATRICES",
+           "VALUE_CACHE_BYTES"]
 
+#: the bytes of term values an EquivalentPlant keeps between calls (the dense check's
+#: grid: 4001 plants × 2007 frequencies are 128 MB a term)
+VALUE_CACHE_BYTES = 2 << 30
 #: the closed-loop matrices whose entries have terms
 MATRICES = ("S", "T", "SP", "GS", "TF")
 # rows evaluated at a time at their own frequencies (each row's plant on the chunk's
@@ -337,6 +341,14 @@ class EquivalentPlant(PlantFamily):
         self._known = known_names(first)
         self._first = first
         self._cache: OrderedDict = OrderedDict()
+        self._values = _ValueCache(VALUE_CACHE_BYTES)
+
+    def __getstate__(self) -> dict:
+        # the caches stay in this process (a copy sent to a worker starts empty)
+        state = dict(self.__dict__)
+        state["_cache"] = OrderedDict()
+        state["_values"] = _ValueCache(VALUE_CACHE_BYTES)
+        return state
 
     def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
         return plant_env(self._first, values, grid=False)
@@ -381,15 +393,40 @@ class EquivalentPlant(PlantFamily):
     # -- the family --------------------------------------------------------------------
     def response(self, values: np.ndarray, omega: np.ndarray, *, n_jobs: int = 1
                  ) -> PlantResponse:
-        q = self.chunk(values, omega).terms(self.context).q
+        q = self._value(None, values, omega, True)
         return PlantResponse(np.array(q, dtype=complex), np.ones(q.shape, complex))
 
     def sampled_term(self, name: str, values: np.ndarray, omega: np.ndarray,
                      grid: bool) -> np.ndarray:
         """A registered term's values: (n, n_freq) on a grid, (n,) at points."""
-        out = self.terms[name](self.chunk(values, omega, grid))
-        out = np.broadcast_to(out, self.chunk(values, omega, grid).p.shape[:2])
+        out = self._value(name, values, omega, grid)
         return out if grid else out[:, 0]
+
+    def _value(self, name: str | None, values: np.ndarray, omega: np.ndarray,
+               grid: bool) -> np.ndarray:
+        """Term ``name`` (None: q) on the chunk of ``values`` and ``omega``, (m, n_freq),
+        from the value cache when this family computed it before: the terms depend on
+        the rows and frequencies only (the designed loops are fixed), and the dense
+        check asks for the same rows and frequencies at every design it checks."""
+        values = np.atleast_2d(np.asarray(values, dtype=float))
+        omega = np.asarray(omega, dtype=float).reshape(-1)
+        key = (name, grid, values.shape, values.tobytes(), omega.tobytes())
+        hit = self._values.get(key) if grid else None
+        if hit is not None:
+            return hit
+        chunk = self.chunk(values, omega, grid)
+        out = chunk.terms(self.context).q if name is None else self.terms[name](chunk)
+        out = np.array(np.broadcast_to(out, chunk.p.shape[:2]), dtype=complex)
+        out.setflags(write=False)
+        if grid:  # (points differ at every call: not kept)
+            self._values.put(key, out)
+        return out
+
+    def release(self) -> None:
+        """Drop the cached chunks and values (memory; they are computed again when
+        asked for)."""
+        self._cache.clear()
+        self._values.clear()
 
     def polynomials(self, values: np.ndarray) -> None:
         return None
@@ -417,6 +454,29 @@ class EquivalentPlant(PlantFamily):
 
         a, b, c, d = self.state_space(np.atleast_2d(values)[:1])
         return control.ss(a[0], b[0], c[0], d[0])
+
+
+class _ValueCache:
+    """Arrays by key, up to ``budget`` bytes; once full, nothing more is kept (the dense
+    check sweeps the same chunks in the same order at every design, which a
+    least-recently-used cache smaller than the sweep would never hit)."""
+
+    def __init__(self, budget: int) -> None:
+        self.budget = int(budget)
+        self._items: OrderedDict = OrderedDict()
+        self._bytes = 0
+
+    def get(self, key) -> np.ndarray | None:
+        return self._items.get(key)
+
+    def put(self, key, value: np.ndarray) -> None:
+        if self._bytes + value.nbytes <= self.budget:
+            self._items[key] = value
+            self._bytes += value.nbytes
+
+    def clear(self) -> None:
+        self._items.clear()
+        self._bytes = 0
 
 
 def padded_minimal(found: list[tuple[np.ndarray, BatchSS]], n: int

@@ -186,7 +186,11 @@ class _Builder:
             # |c_kj|: c = Π for S (and G·S), I for S·P
             total = np.abs(pi[j]) if matrix != "SP" else np.full(q_inf.shape, float(j == k))
             for l, weights in zip(pending, rows, strict=True):
-                total = total + np.abs(pi[l]) * _min_weight(weights, c.omega)
+                # (π_kl = 0, a decoupled pair, adds nothing even where x_lj is unbounded)
+                pik = np.abs(pi[l])
+                with np.errstate(invalid="ignore"):
+                    total = total + np.where(pik == 0.0, 0.0,
+                                             pik * _min_weight(weights, c.omega))
             return np.abs(q_inf) * total
 
         term = self._term(f"|N| {tag}", magnitude)

@@ -327,6 +327,7 @@ def _sequential(problem: MultiLoopProblem, order: tuple[int, ...], opts: SynthOp
                         else ""))
             res = siso_synthesis(siso, loop_options(opts, deadline, len(order) - pos),
                                  loop_say)
+            siso.plant.release()
             loop = LoopDesign(k, f"loop {k + 1}", res, siso, stage.lines, margin)
             loops.append(loop)
             loop_say(f"khf {loop.khf_db:.2f} dB, "
@@ -362,6 +363,7 @@ def _sequential(problem: MultiLoopProblem, order: tuple[int, ...], opts: SynthOp
                                         tighten=tighten)
             res = siso_synthesis(siso, loop_options(opts, deadline, len(order) - pos),
                                  _prefixed(say, f"loop {k + 1}: "))
+            siso.plant.release()
             best.append(LoopDesign(k, f"loop {k + 1}", res, siso, stage.lines))
             designed[k] = best[-1].controller
     return best

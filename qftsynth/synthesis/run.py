@@ -1,7 +1,8 @@
 """The synthesizer's entry points: fixed controller elements and sampled-
 data problems reduced to the continuous synthesis; a multi-loop problem
 (CONTRACT §8) reduced loop by loop to SISO problems (synthesis.multiloop,
-synthesis.cascade)."""
+synthesis.cascade), with a pre-compensator Gα first reduced to a diagonal design on
+the extended plant P·Gα (model.precompensator)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from dataclasses import replace
 from ..errors import SpecError
 from ..model.design import Design, MultiDesign
 from ..model.multiloop import MultiLoopProblem
+from ..model.precompensator import precompensated
 from ..model.problem import Problem
 from ..threads import single_blas_thread
 from .cascade import run_cascade
@@ -59,8 +61,25 @@ def run_synthesis(problem: Problem | MultiLoopProblem, *, options: SynthOptions 
         if isinstance(problem, MultiLoopProblem):  # loop by loop (CONTRACT §8)
             if problem.cascade is not None:
                 return run_cascade(problem, options, progress)
-            return run_multiloop(problem, options, progress)
+            return _run_sequential(problem, options, progress)
         return _run_synthesis(problem, options, progress)
+
+
+def _run_sequential(problem: MultiLoopProblem, options: SynthOptions | None,
+                    progress: Callable[[str], None] | None) -> MultiSynthesis:
+    """The sequential design; with a pre-compensator Gα (Garcia-Sanz's method 2),
+    diag(g) designed on the extended plant P·Gα and G = Gα·diag(g) returned."""
+    reduced, _ = precompensated(problem)
+    result = run_multiloop(reduced, options, progress)
+    if reduced is problem:
+        return result
+    note = (f"pre-compensator Gα ({problem.precompensator_note}): diag(g) designed on the "
+            "extended plant P·Gα; G = Gα·diag(g)")
+    extra = {**result.design.extra, "notes": [note, *result.design.extra.get("notes", [])]}
+    result.design = replace(result.design, precompensator=problem.precompensator,
+                            extra=extra)
+    result.notes.insert(0, note)
+    return result
 
 
 def _run_synthesis(problem: Problem, options: SynthOptions | None,
