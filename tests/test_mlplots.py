@@ -151,14 +151,17 @@ def test_cascade_loop_bounds():
 
 
 def test_check_report_links_the_loop_charts(tmp_path, qftex15):
+    """check --out's report.md links each loop's bounds chart (the step responses'
+    figures are tests/test_multiloop_spec.py's: here without the time domain)."""
     problem, design, _ = qftex15
     values = np.vstack([problem.plant.nominal_values(), [7.0], [8.0]])
-    report = verify_multiloop(problem, design, values=values,
+    report = verify_multiloop(problem, design, values=values, time_domain=False,
                               omega=np.logspace(-2, 3, 200))
     paths = write_multiloop_check(tmp_path, problem, design, report)
     names = {p.name for p in paths}
     assert {"nichols_loop1.png", "nichols_loop2.png", "nichols_loop1_plants.png",
-            "closed_loop_s.png", "steps_r.png", "steps_d_out.png", "steps_d_in.png"} <= names
+            "nichols_loop2_plants.png", "closed_loop_s.png"} <= names
     md = (tmp_path / "report.md").read_text()
     for name in names - {"report.md", "check.json"}:
         assert f"]({name})" in md and (tmp_path / name).stat().st_size > 10_000
+    assert "loop 2: the QFT bounds of every spec entry at the design frequencies" in md
