@@ -31,9 +31,9 @@ def qftex15():
 
 
 def _closed_loop(p: np.ndarray, g: np.ndarray) -> dict[str, np.ndarray]:
-    """S, T, S·P and G·S of plants p (m, 2, 2) under diag(g) (2,), by numpy solve: the
+    """S, T, S·P and G·S of plants p (m, n, n) under diag(g) (n,), by numpy solve: the
     obvious evaluation, independent of the equivalent plants and of the bounds."""
-    eye = np.eye(2)
+    eye = np.eye(g.size)
     big_g = np.diag(g)
     s = np.linalg.solve(eye + p @ big_g, np.broadcast_to(eye, p.shape))
     return {"S": s, "T": eye - s, "SP": s @ p, "GS": big_g @ s}
@@ -64,35 +64,98 @@ def _forbidden(table: np.ndarray, mag_db: float) -> tuple[bool, float]:
     return inside, float(np.min(np.abs(edges - mag_db), initial=np.inf))
 
 
+def _agree(problem, design, lb, omegas, mags_db) -> dict[bool, int]:
+    """Every point L = q_k0·g_k (at the phase nodes of a few phases) inside loop k's
+    drawn bound violates some spec entry of the closed loop with the other loops at
+    ``design`` for some template plant; every point outside violates none. Returns
+    how many points of each kind were compared."""
+    loop = lb.loop
+    tpl, bnd = lb.templates, lb.bounds
+    nominal = problem.plant.nominal_values()[None, :]
+    seen = {True: 0, False: 0}
+    for w in omegas:
+        j = int(np.argmin(np.abs(bnd.omega - w)))
+        q0 = lb.problem.plant.response(nominal, np.array([w])).value[0, 0]
+        g = np.array([c.freqresp(np.array([w]))[0] for c in design.controllers])
+        for phase in (-250.0, -180.0, -140.0, -90.0, -30.0):
+            node = int(np.argmin(np.abs(bnd.phase_deg - phase)))
+            for mag_db in mags_db:
+                inside, distance = _forbidden(bnd.forbidden[j, node], mag_db)
+                if distance < 0.2:  # the edge itself: rounding decides
+                    continue
+                ell = 10.0 ** (mag_db / 20.0) * np.exp(1j * np.deg2rad(bnd.phase_deg[node]))
+                g[loop] = ell / q0
+                assert _violates(problem, tpl.parameters, bnd.omega[j], g) == inside, (
+                    f"loop {loop + 1}, ω = {bnd.omega[j]:g}, {bnd.phase_deg[node]:g} deg, "
+                    f"{mag_db:g} dB: the bound says {'forbidden' if inside else 'allowed'}")
+                seen[inside] += 1
+    return seen
+
+
 @pytest.mark.parametrize("loop", [0, 1])
 def test_loop_bounds_agree_with_the_closed_loop_entries(qftex15, loop):
     """A point L = q_k0·g_k inside loop k's forbidden region violates an entry of S on
     the 2×2 closed loop for some template plant (the other loop at the published
     g); a point outside violates none."""
     problem, design, lbs = qftex15
-    lb = lbs[loop]
-    other = 1 - loop
-    tpl, bnd = lb.templates, lb.bounds
-    nominal = problem.plant.nominal_values()[None, :]
-    seen = {True: 0, False: 0}
-    for w in (0.1, 5.0, 100.0):
-        j = int(np.argmin(np.abs(bnd.omega - w)))
-        q0 = lb.problem.plant.response(nominal, np.array([w])).value[0, 0]
-        g_other = design.controllers[other].freqresp(np.array([w]))[0]
-        for phase in (-250.0, -180.0, -140.0, -90.0, -30.0):
-            node = int(np.argmin(np.abs(bnd.phase_deg - phase)))
-            for mag_db in np.arange(-20.0, 95.0, 1.5):
-                inside, distance = _forbidden(bnd.forbidden[j, node], mag_db)
-                if distance < 0.2:  # the edge itself: rounding decides
-                    continue
-                ell = 10.0 ** (mag_db / 20.0) * np.exp(1j * np.deg2rad(bnd.phase_deg[node]))
-                g = np.zeros(2, complex)
-                g[loop], g[other] = ell / q0, g_other
-                assert _violates(problem, tpl.parameters, bnd.omega[j], g) == inside, (
-                    f"loop {loop + 1}, ω = {bnd.omega[j]:g}, {bnd.phase_deg[node]:g} deg, "
-                    f"{mag_db:g} dB: the bound says {'forbidden' if inside else 'allowed'}")
-                seen[inside] += 1
+    seen = _agree(problem, design, lbs[loop], (0.1, 5.0, 100.0), np.arange(-20.0, 95.0, 1.5))
     assert seen[True] > 20 and seen[False] > 20
+
+
+_3X3 = """
+name = "small3x3"
+[plant]
+num = [[["a"], ["0.2"], ["0.1"]], [["0.3"], ["2"], ["0.2"]], [["0.1"], ["0.3"], ["4"]]]
+den = ["1", "1"]
+[plant.parameters]
+a = { min = 1.0, max = 2.0 }
+[templates]
+points = 4
+[frequencies]
+design = [0.1, 1, 10]
+[[specs]]
+type = "output_disturbance"
+name = "margin"
+bound = 2.0
+[[specs]]
+type = "output_disturbance"
+name = "interaction"
+entries = "off_diagonal"
+bound = { num = [1, 0], den = [1, 1] }
+band = [0.0, 1.0]
+[[specs]]
+type = "control_effort"
+name = "effort"
+entries = [[2, 2]]
+bound = 20.0
+[[specs]]
+type = "stability"
+name = "coupling"
+entries = [[1, 3]]
+bound = 0.5
+[[controller]]
+integrators = 1
+[[controller]]
+integrators = 1
+[[controller]]
+integrators = 1
+"""
+
+
+@pytest.mark.parametrize("loop", [0, 1, 2])
+def test_loop_bounds_of_a_3x3_agree_with_its_closed_loop(tmp_path, loop):
+    """The same on a 3×3 plant with two loops closed around the loop, and entries of
+    G·S and T besides S."""
+    import control
+
+    (tmp_path / "s.toml").write_text(_3X3)
+    problem = qs.load_spec(tmp_path / "s.toml")
+    design = qs.MultiDesign.from_tf([control.tf([2.0], [1, 0]), control.tf([1.0], [1, 0]),
+                                     control.tf([0.5], [1, 0])], name="i")
+    lb = loop_bounds(problem, design, n_phase=180)[loop]
+    assert {sp.kind for sp in lb.problem.specs} >= {"general"}
+    seen = _agree(problem, design, lb, (0.1, 1.0, 10.0), np.arange(-40.0, 40.0, 2.0))
+    assert seen[True] > 10 and seen[False] > 10
 
 
 def test_loop_problem_is_the_last_stage_with_every_entry_exact(qftex15):
