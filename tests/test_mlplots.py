@@ -17,7 +17,7 @@ from qftsynth.analysis.multiloop import verify_multiloop  # noqa: E402
 from qftsynth.io import mlplots  # noqa: E402
 from qftsynth.io.mlreport import write_multiloop_check  # noqa: E402
 from qftsynth.model.design import multiloop_hand_design  # noqa: E402
-from qftsynth.synthesis.mlbounds import loop_bounds, loop_problem  # noqa: E402
+from qftsynth.synthesis.mlbounds import LoopBounds, loop_bounds, loop_problem  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -152,7 +152,10 @@ def test_loop_bounds_of_a_3x3_agree_with_its_closed_loop(tmp_path, loop):
     problem = qs.load_spec(tmp_path / "s.toml")
     design = qs.MultiDesign.from_tf([control.tf([2.0], [1, 0]), control.tf([1.0], [1, 0]),
                                      control.tf([0.5], [1, 0])], name="i")
-    lb = loop_bounds(problem, design, n_phase=180)[loop]
+    siso = loop_problem(problem, design, loop)  # (loop_bounds' steps, this loop only)
+    tpl = qs.templates(siso)
+    lb = LoopBounds(loop, problem.loop_labels[loop], siso, tpl,
+                    qs.bounds(siso, tpl, n_phase=180), design.controllers[loop])
     assert {sp.kind for sp in lb.problem.specs} >= {"general"}
     seen = _agree(problem, design, lb, (0.1, 1.0, 10.0), np.arange(-40.0, 40.0, 2.0))
     assert seen[True] > 10 and seen[False] > 10
