@@ -2,7 +2,9 @@
 published designs: khf per loop and their sum, certified on the multi-loop closed
 loop.
 
-    python benchmarks/bench_multiloop.py [--only qftex15 toolbox_cascade]
+    python benchmarks/bench_multiloop.py [--only qftex15 toolbox_cascade heat_exchanger
+                                          heat_exchanger_extended distillation_lv
+                                          distillation_lv_loose]
                                          [--time-limit 900] [--jobs 2] [--seed 0]
 
 Per problem: the wall time, whether the result is certified by the multi-loop
@@ -12,6 +14,18 @@ Toolbox's example 15, qftex15.m: g1 126.25 dB + g2 115.69 dB = 241.94 dB; exampl
 7 and 8, qftex7.m / qftex8.m, cascade: the outer G1 and inner G2; numbers from
 ../shared/multiloop-problems.md, each re-checked here by the same multi-loop check)
 with the structure each has and whether its roots lie in the synthesizer's root box.
+
+Garcia-Sanz's heat exchanger (his book's example 8.1, as the public script
+HX_MIMO_2x2_Method2.m of github.com/oygx210/QFT transcribes it): ``heat_exchanger``
+is the problem with a diagonal controller on P (the published design is not
+diagonal, so it has none to compare with); ``heat_exchanger_extended`` the diagonal
+part Gb of his G = Ga·Gb on the extended plant P·Ga, against the published Gb (the
+saved shaping files', and the book's equations'). The LV distillation column
+(Skogestad & Postlethwaite, section 3.7.2, ±20 % input gains) is a stress test with
+no published design: ``distillation_lv`` with specs no diagonal controller meets (the
+diagnosis is printed), ``distillation_lv_loose`` with specs one meets. At the end,
+one table of every problem run: khf per loop, their sum, the published sum where
+there is one, certified, wall time.
 """
 
 from __future__ import annotations
@@ -31,7 +45,13 @@ from qftsynth.synthesis.run import run_synthesis
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = {"qftex15": ROOT / "examples" / "qftex15.toml",
-            "toolbox_cascade": ROOT / "examples" / "toolbox_cascade.toml"}
+            "toolbox_cascade": ROOT / "examples" / "toolbox_cascade.toml",
+            "heat_exchanger": ROOT / "examples" / "heat_exchanger_mimo.toml",
+            "heat_exchanger_extended": ROOT / "examples" / "heat_exchanger_extended.toml",
+            "distillation_lv": ROOT / "examples" / "distillation_lv.toml",
+            "distillation_lv_loose": ROOT / "examples" / "distillation_lv_loose.toml"}
+# the rows of the closing table, one per problem run
+SUMMARY: list[str] = []
 
 
 def _structure(g) -> str:
@@ -57,6 +77,8 @@ def _box(g) -> tuple[float, float]:
 def _row(label: str, khf: float, structure: str, box, root_range, synth: bool) -> str:
     if synth:  # a complex pair's ωn is what the box bounds (with ζ ≤ 1.5 it may be real)
         where = f"searched in [{root_range[0]:.3g}, {root_range[1]:.3g}]"
+        if box[0] <= root_range[0] * 1.01 or box[1] >= root_range[1] * 0.99:
+            where += ", **a root on the box's edge**"
     else:
         inside = root_range[0] * (1 - 1e-9) <= box[0] and box[1] <= root_range[1] * (1 + 1e-9)
         where = "inside the synthesizer's box" if inside else "**outside** the box"
@@ -83,6 +105,7 @@ def run(name: str, path: Path, opts: SynthOptions) -> None:
         print(_row(f"synth {label}", design.khf_db[i], _structure(g), _box(g), boxes[i],
                    True))
     print(f"| **synth sum** | **{sum(design.khf_db):.2f}** | | | |")
+    published_sums = []
     for hand in problem.hand_designs:
         published = multiloop_hand_design(problem, hand)
         check = verify_multiloop(problem, published, time_domain=False)
@@ -92,6 +115,8 @@ def run(name: str, path: Path, opts: SynthOptions) -> None:
                        boxes[i], False))
         print(f"| **{hand.name} sum** | **{sum(published.khf_db):.2f}** "
               f"({'certified' if check.certified else 'NOT certified'} here) | | | |")
+        published_sums.append(f"{hand.name} {sum(published.khf_db):.2f}"
+                              f"{'' if check.certified else ' (not certified)'}")
     print()
     for lp in result.loops:
         print(f"- {problem.loop_labels[lp.loop]} root box searched: {boxes[lp.loop]}")
@@ -101,6 +126,9 @@ def run(name: str, path: Path, opts: SynthOptions) -> None:
         print(f"- diagnosis: {line}")
     print()
     print(result.report.table())
+    SUMMARY.append(f"| {name} | {', '.join(f'{x:.2f}' for x in design.khf_db)} | "
+                   f"{sum(design.khf_db):.2f} | {'; '.join(published_sums) or '—'} | "
+                   f"{'yes' if result.certified else 'no'} | {seconds:.0f} |")
 
 
 def main() -> None:
@@ -115,6 +143,10 @@ def main() -> None:
                         time_limit=args.time_limit or None)
     for name in args.only:
         run(name, PROBLEMS[name], opts)
+    print("\n| problem | synth khf per loop dB | sum dB | published sum dB | certified | "
+          "time s |")
+    print("|---|---|---|---|---|---|")
+    print("\n".join(SUMMARY))
 
 
 if __name__ == "__main__":

@@ -197,3 +197,22 @@ def test_a_diagonal_controller_exists_under_loose_specs():
                                              name="effort"), ((0, 0), (1, 1)))]
     lim = diagonal_limit(_lv(specs, [0.01]), 0.01)
     assert lim.least_db < -3.0
+
+
+def test_the_tight_column_is_beyond_a_diagonal_controller():
+    """examples/distillation_lv.toml at two of its design frequencies: every diagonal
+    G(jω) meeting the entries at 0.03 rad/min has a high loop gain, and at 0.1 a low
+    one (where |P⁻¹| ≈ 0.4·|75jω + 1| ≈ 3 is above the effort bound 2, so high gain
+    is barred, and moderate gain fails the interaction): the verdict names both."""
+    from dataclasses import replace
+
+    lv = replace(qs.load_spec(EXAMPLES / "distillation_lv.toml"),
+                 design_omega=np.array([0.03, 0.1]))
+    limits = [diagonal_limit(lv, w) for w in (0.03, 0.1)]
+    need = limits[0].gain_range_db[0][0]
+    allow = limits[1].gain_range_db[0][1]
+    assert need > 40.0 and allow < 0.0
+    text = _joint_text(lv, limits, 2.0)
+    assert text[0].startswith("no diagonal controller can meet these specs")
+    assert "at 0.03 rad/s has |p11·g1|" in text[0] and "at 0.1 rad/s ≤" in text[0]
+    assert "λ11 = 35.1" in text[0]

@@ -531,8 +531,8 @@ def diagnose_loops(problem: MultiLoopProblem, loops, *, per_decade: float = 2.0
     that are not certified on their bounds could not be designed, one line each
     (empty when every loop was): for each, the entries its stage's bounds could not
     meet together at a design frequency (:func:`loop_conflicts`) with the relative
-    gain there, or the steepest roll-off they ask; then, for a plant matrix, what
-    every diagonal controller would need (:func:`diagonal_limit` at each design
+    gain there, or the steepest roll-off they ask; and first, for a plant matrix,
+    what every diagonal controller would need (:func:`diagonal_limit` at each design
     frequency): a frequency where none meets the specs, or a loop gain that would
     have to fall faster than a loop can, or neither (then the sequential bounds or
     the structure failed, not the diagonal form)."""
@@ -562,8 +562,8 @@ def diagnose_loops(problem: MultiLoopProblem, loops, *, per_decade: float = 2.0
                    "frequency alone and in pairs; the structure "
                    f"{problem.controllers[lp.loop].describe()} found no loop shape "
                    "between them")
-    if problem.cascade is None:
+    if problem.cascade is None:  # the verdict on the diagonal form first
         limits = [diagonal_limit(problem, float(w), per_decade=per_decade)
                   for w in np.unique(np.asarray(problem.design_omega, float))]
-        out += _joint_text(problem, limits, per_decade)
+        out = _joint_text(problem, limits, per_decade) + out
     return out

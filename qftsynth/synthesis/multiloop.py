@@ -291,8 +291,8 @@ def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None
         say(f"  {notes[-1]}")
     loops, design, report = best
     report = verify_multiloop(problem, design)  # with the time responses for the figures
-    diagnosis = [] if report.certified else (_diagnosis(problem, report, loops)
-                                             + diagnose_loops(problem, loops))
+    diagnosis = [] if report.certified else (diagnose_loops(problem, loops)
+                                             + _diagnosis(problem, report, loops))
     notes += cut_short_notes(loops)
     design = replace(design, extra={**design.extra, "certified": bool(report.certified),
                                     **cut_short_extra(loops),
