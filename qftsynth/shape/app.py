@@ -8,7 +8,9 @@ raises SpecError before anything is served, exit 2).
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from ..errors import SpecError
@@ -79,10 +81,25 @@ def run_shape(spec: str, *, design: str | None = None, hand: str | None = None,
         import webbrowser
 
         webbrowser.open(server.url)
+    previous = _stop_on_sigterm()
     try:
         server.serve_forever(poll_interval=0.2)
     except KeyboardInterrupt:
         _say("qftsynth shape: stopped; the session is saved in " + str(s.session_path))
     finally:
         server.server_close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 0
+
+
+def _stop_on_sigterm():
+    """SIGTERM (a service manager, ``kill``) stops the server as Ctrl-C does; returns
+    the handler it replaced (None off the main thread, where signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, stop)

@@ -114,7 +114,7 @@ function boundTraces(j, tiles) {
   }
   const col = colour(j, c.bounds.length);
   return [
-    { x: fx, y: fy, mode: "lines", type: "scatter", fill: "toself", fillcolor: col.replace("hsl", "hsla").replace(")", ", 0.07)"),
+    { x: fx, y: fy, mode: "lines", type: "scatter", fill: "toself", fillcolor: col.replace("hsl", "hsla").replace(")", ", 0.045)"),
       line: { width: 0 }, hoverinfo: "skip", visible: App.shown[j], showlegend: false },
     { x: ex, y: ey, mode: "lines", type: "scatter", hoverinfo: "skip", name: `ω = ${fmt(b.omega)}`,
       line: { color: col, width: 1.6 }, visible: App.shown[j], showlegend: false },
@@ -179,7 +179,8 @@ function overlay() {
   gd.style.position = "relative";
   const svg = document.createElementNS(SVGNS, "svg");
   svg.id = "loop-layer";
-  svg.style.cssText = "position:absolute; pointer-events:none; overflow:hidden; z-index:5";
+  // a compositor layer of its own: moving the loop repaints this layer only
+  svg.style.cssText = "position:absolute; pointer-events:none; overflow:hidden; z-index:5; will-change:transform";
   const path = document.createElementNS(SVGNS, "path");
   path.setAttribute("fill", "none"); path.setAttribute("stroke", "#000"); path.setAttribute("stroke-width", "2.2");
   svg.appendChild(path);
@@ -219,7 +220,9 @@ function drawOverlay(ranges) {
   idx.forEach((i, j) => {
     const c = o.dots.childNodes[2 * j], t = o.dots.childNodes[2 * j + 1];
     c.setAttribute("cx", X(loop.ph[i])); c.setAttribute("cy", Y(loop.mag[i]));
-    t.setAttribute("x", +X(loop.ph[i]) + 7); t.setAttribute("y", +Y(loop.mag[i]) - 6);
+    const right = +X(loop.ph[i]) > w - 40;  // near the right edge: the label on the left
+    t.setAttribute("x", +X(loop.ph[i]) + (right ? -7 : 7)); t.setAttribute("y", +Y(loop.mag[i]) - 6);
+    t.setAttribute("text-anchor", right ? "end" : "start");
   });
 }
 
@@ -328,6 +331,7 @@ function installDrag() {
     const els = dragTo(drag, drag.i, x, y);
     if (els) { App.local.controller = els; drag.moved = true; drawNichols(false); renderElements("g"); }
     pointerText(x, y, App.chart.omega[drag.i]);
+    if (!els) document.getElementById("pointer").textContent += `   — no ${document.getElementById("dragmode").selectedOptions[0].text.replace(/^a new |^the /, "")} gives this move`;
   }, true);
   window.addEventListener("mouseup", () => {
     if (!drag) return;
@@ -356,7 +360,11 @@ function pointer(ev) {
 }
 
 // ------------------------------------------------------------ elements ----
-function fmt(v) { return v === null || v === undefined ? "—" : (typeof v === "string" ? v : Number(v).toPrecision(4).replace(/\.?0+($|e)/, "$1")); }
+function fmt(v, digits) {
+  if (v === null || v === undefined) return "—";
+  if (typeof v === "string") return v;
+  return String(Number(Number(v).toPrecision(digits || 4)));
+}
 
 function renderElements(which) {
   const box = document.getElementById(which + "-elements");
@@ -377,7 +385,7 @@ function renderElements(which) {
       span.append(isDb ? "k [dB] " : p.replace("_deg", " [°]").replace("omega", "ω") + " ");
       const num = document.createElement("input");
       num.type = "number"; num.step = "any";
-      num.value = isDb ? (20 * Math.log10(Math.abs(el.k))).toFixed(3) : fmt(el[p]);
+      num.value = isDb ? (20 * Math.log10(Math.abs(el.k))).toFixed(3) : fmt(el[p], 6);
       num.dataset.param = p;
       num.onchange = () => {
         const v = parseFloat(num.value);
@@ -395,7 +403,7 @@ function renderElements(which) {
         sl.oninput = () => {
           const v = a + (b - a) * sl.value / 1000;
           el[p] = p === "k" ? Math.sign(el.k || 1) * Math.pow(10, v / 20) : log ? Math.sign(el[p] || 1) * Math.pow(10, v) : v;
-          num.value = p === "k" ? v.toFixed(3) : fmt(el[p]);
+          num.value = p === "k" ? v.toFixed(3) : fmt(el[p], 6);
           edited(which, `slide ${QE.LABEL[el.kind]}`, true);
         };
         span.appendChild(sl);
@@ -568,7 +576,11 @@ async function main() {
   document.querySelectorAll(".tab").forEach((b) => b.onclick = () => {
     document.querySelectorAll(".tab").forEach((x) => x.classList.toggle("on", x === b));
     document.querySelectorAll(".page").forEach((p) => { p.hidden = p.id !== "page-" + b.dataset.tab; });
-    if (b.dataset.tab === "prefilter") drawPrefilter();
+    if (b.dataset.tab === "prefilter") {
+      drawPrefilter();
+      const band = App.state.band;
+      if (App.chart.tracking && !App.state.busy && (!band || band.version !== App.state.version)) job("band");
+    }
     if (b.dataset.tab === "check") renderCheck();
     window.dispatchEvent(new Event("resize"));
   });

@@ -132,10 +132,19 @@ const QE = (() => {
       if (kind === "complex_pole") target = div([1, 0], target);
       // 1 - x^2 + j 2 zeta x = target, x = w / wn
       const x2 = 1 - target[0];
-      if (!(x2 > 1e-9)) return null;
-      const x = Math.sqrt(x2), zeta = target[1] / (2 * x);
-      if (!(zeta > 0.005 && zeta < 0.995)) return null;
-      return { el: { kind, zeta, omega: w / x }, gain: 1 };
+      if (x2 > 1e-9) {
+        const x = Math.sqrt(x2), zeta = target[1] / (2 * x);
+        if (zeta > 0.005 && zeta < 0.995) return { el: { kind, zeta, omega: w / x }, gain: 1 };
+      }
+      // no pair meets the move alone: keep ζ, solve ωn from the phase, the gain the rest
+      const zeta = old ? old.zeta : 0.5, th = Math.atan2(target[1], target[0]);
+      if (!(th > 1e-3 && th < Math.PI - 1e-3)) return null;
+      const t = Math.tan(th);
+      const x = Math.abs(t) < 1e-12 ? 1 : (-zeta + Math.sign(t) * Math.sqrt(zeta * zeta + t * t)) / t;
+      if (!(x > 0)) return null;
+      const el = { kind, zeta, omega: w / x };
+      const want = old ? mul(c, elementAt(old, w, null)) : c;
+      return { el, gain: abs(want) / abs(elementAt(el, w, null)) };
     }
     void deg;
     return null;
