@@ -191,3 +191,43 @@ def test_dc_inverse_is_static(tmp_path):
     problem = qs.load_spec(tmp_path / "c.toml")
     alpha = dc_inverse(problem.plant)
     assert all(g.poles.size == 0 and g.zeros.size == 0 for row in alpha for g in row)
+
+
+def test_the_published_heat_exchanger_design_two_ways():
+    """Garcia-Sanz's method-2 design of his heat exchanger (example 8.1) checked two
+    independent ways: with ``[loops] precompensator`` (the package forms P·Gα) and
+    on examples/heat_exchanger_extended.toml, whose plant is P·Gα expanded by hand
+    into expressions; the same rows, to rounding, on the box's vertices."""
+    from pathlib import Path
+
+    from qftsynth.model.design import multiloop_hand_design
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    pre = qs.load_spec(examples / "heat_exchanger_method2.toml")
+    ext = qs.load_spec(examples / "heat_exchanger_extended.toml")
+    assert pre.precompensator is not None and ext.precompensator is None
+    names = [p.name for p in pre.plant.parameters]
+    lo = np.array([p.min for p in pre.plant.parameters])
+    hi = np.array([p.max for p in pre.plant.parameters])
+    corners = np.array(np.meshgrid(*zip(lo, hi, strict=True), indexing="ij")).reshape(8, -1).T
+
+    def rows(problem) -> np.ndarray:  # the corners in the problem's own parameter order
+        out = np.tile(problem.plant.nominal_values(), (corners.shape[0], 1))
+        for c, p in enumerate(problem.plant.parameters):
+            if p.name in names:
+                out[:, c] = corners[:, names.index(p.name)]
+        return out
+
+    omega = np.logspace(-3, 3, 300)
+    for hand in ("garcia-sanz", "garcia-sanz-shp"):
+        a = verify_multiloop(pre, multiloop_hand_design(pre, hand), values=rows(pre),
+                             omega=omega, time_domain=False)
+        b = verify_multiloop(ext, multiloop_hand_design(ext, hand), values=rows(ext),
+                             omega=omega, time_domain=False)
+        assert [c.spec for c in a.checks] == [c.spec for c in b.checks]
+        for x, y in zip(a.checks, b.checks, strict=True):
+            assert x.worst_excess_db == pytest.approx(y.worst_excess_db, abs=1e-6), x.spec
+        assert a.stability.stable == b.stability.stable
+        assert np.allclose(a.stability.max_pole_real, b.stability.max_pole_real,
+                           rtol=1e-6, atol=1e-9)
+        assert a.certified == b.certified == (hand == "garcia-sanz-shp")
