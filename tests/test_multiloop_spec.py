@@ -240,10 +240,25 @@ def test_the_multiloop_keys_are_documented():
         assert f'"{word}"' in text or f"`{word}`" in text, word
 
 
+def _several_channels(plant: dict) -> bool:
+    """The plant has more than one input or output, read off its own keys (a num whose
+    entries are lists of coefficient lists, or B / C with more than one column / row)."""
+    num = plant.get("num")
+    if isinstance(num, list) and num and isinstance(num[0], list):
+        return True
+    b, c = plant.get("B"), plant.get("C")
+    return bool(b and len(b[0]) > 1) or bool(c and len(c) > 1)
+
+
 def test_siso_specs_are_not_multiloop():
+    seen = set()
     for path in sorted(EXAMPLES.glob("*.toml")):
         doc = __import__("tomllib").loads(path.read_text())
-        assert multispec.is_multiloop(doc) == (path.stem in ("qftex15", "toolbox_cascade"))
+        expected = _several_channels(doc.get("plant", {}))
+        assert multispec.is_multiloop(doc) == expected, path.name
+        if expected:
+            seen.add(path.stem)
+    assert {"qftex15", "toolbox_cascade"} <= seen
 
 
 # -- the command line ------------------------------------------------------------------
