@@ -31,6 +31,10 @@ points = 3
 design = [0.5, 2, 20]
 check = { min = 0.01, max = 200.0, points = 200 }
 
+[verification]
+points = 4
+random = 20
+
 [[specs]]
 type = "stability"
 bound = 1.3

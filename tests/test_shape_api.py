@@ -126,7 +126,8 @@ def test_state_margins_and_a_bad_design_refused(tiny):
                           ({"prefilter": None}, "controller"),
                           ({"controller": {"gain": 1, "zeros": [[1, 2]], "poles": []}},
                            "controller"),
-                          ({"controller": {"gain": 1}, "colour": 3}, "colour"),
+                          ({"controllers": [{"gain": 1}]}, "controllers"),
+                          ({"controller": {"gain": 1}, "format": "other/1"}, "format"),
                           ({"controller": {"gain": 1}, "sampling_period": 0.01},
                            "sampling_period"),
                           ({"elements": {"controller": [{"kind": "real_pole", "omega": 0}]}},
@@ -203,8 +204,15 @@ def test_check_save_and_resume(tiny, tmp_path):
         files = st["saved"]["files"]
         assert all(Path(f).parent == out.resolve() for f in files.values())
         assert not (tmp_path / "evil.json").exists()
-    # design.json is read by load_design and by `qftsynth check`
+    # design.json is read by load_design and by `qftsynth check`, and PUT back as it is
+    # (its certificate and other result keys read past)
     d = load_design(files["design_json"])
+    with running(session) as (_, api):
+        saved = json.loads(Path(files["design_json"]).read_text())
+        saved["controller"]["gain"] = 61.0
+        code, st = api("PUT", "/api/design", saved)
+        assert code == 200 and st["design"]["controller"]["gain"] == pytest.approx(61.0)
+        api("POST", "/api/undo", {})
     assert d.controller_zpk.gain == pytest.approx(60.0)
     assert json.loads(Path(files["design_json"]).read_text())["checks"]
     assert main(["check", str(spec), "--design", files["design_json"]]) in (0, 1)

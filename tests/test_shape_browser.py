@@ -126,3 +126,37 @@ def test_page_add_drag_undo_check_save(browser, tmp_path):
     assert d.controller_zpk.gain == pytest.approx(st3["design"]["controller"]["gain"])
     assert (out / "browser-hand.toml").exists() and (out / "browser-control.py").exists()
     assert (out / "shape-session.json").exists()
+
+
+_SOLVES = """(() => { const out = [];
+  const cases = [[1, 0, 10, "gain"], [3, 25, 0, "real_zero"], [4, 20, 3, "lead_lag"],
+                 [3, -20, -3, "real_pole"], [4, -30, 4, "complex_pole"],
+                 [2, 15, 2, "complex_zero"], [5, 30, 0, "real_zero"], [6, 35, 5, "lead_lag"]];
+  for (const [j, dx, dy, mode] of cases) {
+    document.getElementById("dragmode").value = mode;
+    const i = designIndex()[j], L = loopOf(App.local.controller);
+    const start = {i, ph: L.ph[i], mag: L.mag[i], selected: null,
+                   els: JSON.parse(JSON.stringify(App.local.controller))};
+    const els = dragTo(start, i, L.ph[i] + dx, L.mag[i] + dy);
+    if (!els) { out.push([mode, null, null]); continue; }
+    const N = loopOf(els);
+    out.push([mode, N.ph[i] - L.ph[i] - (mode === "gain" ? 0 : dx), N.mag[i] - L.mag[i] - dy]);
+  }
+  return out; })()"""
+
+
+def test_drag_lands_the_point_on_the_pointer_in_z(browser, tmp_path):
+    """A sampled problem: each element solved from a move puts the loop's point where
+    the move asked, in z (the matched map), for every kind of element."""
+    root = Path(__file__).resolve().parents[1]
+    session = open_session(str(root / "examples" / "toolbox_2_digital.toml"),
+                           out=str(tmp_path), say=lambda s: None)
+    with running(session) as (server, _):
+        page = browser.new_page(viewport={"width": 1400, "height": 860})
+        page.goto(server.url)
+        page.wait_for_selector("body[data-ready='1']", timeout=30000)
+        rows = page.evaluate(_SOLVES)
+        page.close()
+    for mode, d_phase, d_mag in rows:
+        assert d_phase is not None, mode
+        assert abs(d_phase) < 1e-6 and abs(d_mag) < 1e-6, (mode, d_phase, d_mag)

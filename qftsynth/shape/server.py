@@ -216,4 +216,6 @@ class _Handler(BaseHTTPRequestHandler):
             return self._error(409, str(exc))
         except OSError as exc:
             return self._error(500, f"cannot write: {exc}")
+        except Exception as exc:  # noqa: BLE001 - a bug: answered, the server lives on
+            return self._error(500, f"internal error: {type(exc).__name__}: {exc}")
         return self._json(code, result)

@@ -37,10 +37,6 @@ from .export import atomic_write, db_list, finite_or_none
 __all__ = ["SESSION_FORMAT", "ShapeSession", "Conflict", "chart_grid"]
 
 SESSION_FORMAT = "qftsynth.shape-session/1"
-_DESIGN_RESULT_KEYS = {"format", "problem", "name", "controller", "prefilter",
-                       "high_frequency_gain", "sampling_period", "certified", "checks",
-                       "family_stability", "verification", "certified_on_samples",
-                       "box_worst_case", "box_search"}
 
 
 class Conflict(Exception):
@@ -205,7 +201,8 @@ class ShapeSession:
     def put_design(self, payload: Any) -> dict:
         """PUT /api/design: a design in the design.json form (CONTRACT §2) or as
         ``{"elements": {"controller": [...], "prefilter": [...] | null}}``; optional
-        ``version`` (the version it was made on) and ``label``. Returns the state.
+        ``version`` (the version it was made on) and ``label``. A design.json's
+        other keys (certificate, timings, …) are read past. Returns the state.
 
         Raises
         ------
@@ -247,11 +244,11 @@ class ShapeSession:
             snap = {"label": label, "controller": g, "prefilter": f}
             self.design(snap)  # roots that make no transfer function are refused here
             return snap
-        unknown = set(payload) - _DESIGN_RESULT_KEYS - {"version", "label"}
-        if unknown:
-            raise SpecError(f"unknown key(s) {', '.join(sorted(unknown))} (a design.json "
-                            "holds controller, prefilter, sampling_period, …)",
-                            key=sorted(unknown)[0])
+        # a design.json's other keys (its certificate, timings, root box, …) are results
+        # of that design, not part of it: read past them (CONTRACT §2: more keys welcome)
+        if "controllers" in payload and "controller" not in payload:
+            raise SpecError("a multi-loop design ('controllers'); this problem has one loop "
+                            "and needs 'controller'", key="controllers")
         fmt = payload.get("format", DESIGN_FORMAT)
         if fmt != DESIGN_FORMAT:
             raise SpecError(f"unknown design format {fmt!r} (expected '{DESIGN_FORMAT}')",

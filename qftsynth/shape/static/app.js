@@ -277,7 +277,13 @@ function axes() {
 }
 
 function nearestLoopPoint(px, py) {
+  // a design frequency's dot first (where the loop's points crowd, at high
+  // frequencies, the dot is what the user aims at), else the nearest loop point
   const ax = axes(), loop = App.loop;
+  for (const i of designIndex()) {
+    const [qx, qy] = ax.toPx(loop.ph[i], loop.mag[i]);
+    if (Math.hypot(qx - px, qy - py) <= 8) return i;
+  }
   let best = -1, d = 14;
   for (let i = 0; i < loop.ph.length; i++) {
     if (!isFinite(loop.mag[i])) continue;
@@ -298,14 +304,14 @@ function dragTo(start, i, x, y) {
   let gi = els.findIndex((e) => e.kind === "gain");
   if (gi < 0) { els.unshift({ kind: "gain", k: 1 }); gi = 0; }
   let sol, at = -1;
-  if (mode === "gain") { sol = QE.solve("gain", c, w, els[gi]); at = gi; }
+  if (mode === "gain") { sol = QE.solveT("gain", c, w, els[gi], App.T); at = gi; }
   else if (mode === "selected") {
     at = start.selected;
     if (at === null || at === undefined || at >= els.length) return null;
     const old = els[at];
     if (!["gain", "real_zero", "real_pole", "lead_lag", "complex_pole", "complex_zero"].includes(old.kind)) return null;
-    sol = QE.solve(old.kind, c, w, old);
-  } else { sol = QE.solve(mode, c, w, null); }
+    sol = QE.solveT(old.kind, c, w, old, App.T);
+  } else { sol = QE.solveT(mode, c, w, null, App.T); }
   if (!sol) return null;
   if (at >= 0) els[at] = sol.el; else els.push(sol.el);
   if (sol.gain !== 1 && isFinite(sol.gain) && sol.gain > 0) {

@@ -150,6 +150,62 @@ const QE = (() => {
     return null;
   }
 
+  // A sampled problem's elements are in z (the matched map): refine the continuous
+  // closed form of ``solve`` by Newton steps on the element's own response at
+  // z = e^{jwT}, so that the dragged point lands on the pointer there too. The
+  // parameters solved (ω in log) are the element's two when it meets the move alone,
+  // else the one that sets its phase (the gain takes the magnitude).
+  function solveT(kind, c, w, old, T) {
+    const sol = solve(kind, c, w, old);
+    if (T == null || !sol || kind === "gain") return sol;
+    const exact = sol.gain === 1;
+    const two = kind === "lead_lag" ? ["phase_deg", "omega"] : ["zeta", "omega"];
+    const one = kind === "real_zero" || kind === "real_pole" ? ["omega"]
+      : kind === "lead_lag" ? ["phase_deg"] : ["omega"];
+    if (exact && !(kind === "real_zero" || kind === "real_pole")) {
+      const got = refine(sol, two, c, w, old, T);
+      if (got) return got;
+    }
+    return refine(sol, one, c, w, old, T);
+  }
+
+  // Newton steps from ``sol`` on ``names``; null when they do not reach the move (an
+  // element in z cannot make every move its continuous form makes: a real zero's
+  // phase at ω is at least ωT, that of z, when it sits at z = 0)
+  function refine(sol, names, c, w, old, T) {
+    const target = old ? mul(c, elementAt(old, w, T)) : c;
+    const toX = (el) => names.map((n) => (n === "omega" ? Math.log(el.omega) : el[n]));
+    const fromX = (x) => { const el = Object.assign({}, sol.el); names.forEach((n, i) => { el[n] = n === "omega" ? Math.exp(x[i]) : x[i]; }); return el; };
+    const resid = (x) => {
+      const r = div(elementAt(fromX(x), w, T), target);
+      const out = [Math.atan2(r[1], r[0])];
+      if (names.length === 2) out.unshift(Math.log(abs(r)));
+      return out;
+    };
+    const ok = (el) => (el.zeta === undefined || (el.zeta > 0.005 && el.zeta < 0.995)) &&
+      (el.phase_deg === undefined || (Math.abs(el.phase_deg) > 0.05 && Math.abs(el.phase_deg) < 89)) && el.omega > 0 && el.omega * T < Math.PI;
+    let x = toX(sol.el), done = false;
+    for (let it = 0; it < 30; it++) {
+      const r = resid(x);
+      if (Math.hypot(...r) < 1e-9) { done = true; break; }
+      const h = 1e-6, J = names.map((_, j) => { const xp = x.slice(); xp[j] += h; const rp = resid(xp); return rp.map((v, i) => (v - r[i]) / h); });
+      let dx;
+      if (names.length === 1) dx = [-r[0] / J[0][0]];
+      else {
+        // J[j][i] = d r_i / d x_j
+        const a = J[0][0], b = J[1][0], cc = J[0][1], d = J[1][1], det = a * d - b * cc;
+        if (!isFinite(det) || Math.abs(det) < 1e-14) break;
+        dx = [-(d * r[0] - b * r[1]) / det, -(-cc * r[0] + a * r[1]) / det];
+      }
+      if (!dx.every(isFinite)) break;
+      const step = Math.min(1, 0.5 / Math.max(...dx.map(Math.abs)));
+      x = x.map((v, i) => v + step * dx[i]);
+    }
+    const el = fromX(x);
+    if (!(done || Math.hypot(...resid(x)) < 1e-6) || !ok(el)) return null;
+    return { el, gain: names.length === 2 ? 1 : abs(target) / abs(elementAt(el, w, T)) };
+  }
+
   function defaults(kind, wMid, T) {
     switch (kind) {
       case "gain": return { kind, k: 1 };
@@ -162,5 +218,5 @@ const QE = (() => {
     }
   }
 
-  return { PARAMS, LABEL, toZpk, response, elementAt, solve, defaults, mul, div, abs };
+  return { PARAMS, LABEL, toZpk, response, elementAt, solve, solveT, defaults, mul, div, abs };
 })();
