@@ -231,3 +231,59 @@ def test_check_report_links_the_loop_charts(tmp_path, qftex15):
     for name in names - {"report.md", "check.json"}:
         assert f"]({name})" in md and (tmp_path / name).stat().st_size > 10_000
     assert "loop 2: the QFT bounds of every spec entry at the design frequencies" in md
+
+
+_TRACKING = """
+name = "small2x2-tracking"
+[plant]
+num = [[["a"], ["0.1"]], [["0.2"], ["2"]]]
+den = ["1", "1"]
+[plant.parameters]
+a = { min = 1.0, max = 2.0 }
+[templates]
+points = 3
+[frequencies]
+design = [0.1, 1, 10]
+[[specs]]
+type = "output_disturbance"
+name = "margin"
+bound = 2.0
+[[specs]]
+type = "tracking"
+upper = { num = [1.5], den = [1, 1] }
+lower = { num = [0.5], den = [1, 2, 1] }
+band = [0.0, 1.0]
+[[controller]]
+integrators = 1
+[[controller]]
+integrators = 1
+"""
+
+
+def test_tracking_matrix_figure_is_t_times_f(tmp_path):
+    """T·F's figure (which the check reads as |T_ij|·|f_j|): T's envelope over the
+    plants with column j scaled by |f_j|, against a numpy solve; check --out writes it
+    (a tracking spec's figure failed before with KeyError 'TF')."""
+    import control
+
+    (tmp_path / "t.toml").write_text(_TRACKING)
+    problem = qs.load_spec(tmp_path / "t.toml")
+    design = qs.MultiDesign.from_tf([control.tf([10, 10], [1, 0]), control.tf([5, 5], [1, 0])],
+                                    [control.tf([1], [0.5, 1]), control.tf([1], [2.0, 1])],
+                                    name="pi")
+    values = np.array([[1.0], [1.5], [2.0]])
+    w = np.logspace(-2, 2, 50)
+    report = verify_multiloop(problem, design, values=values, omega=w, time_domain=False)
+    hi, lo = mlplots.matrix_envelope(problem, report, "TF", design)
+    p = problem.plant.response(values, w)
+    g = np.array([c.freqresp(w) for c in design.controllers])
+    f = np.abs(np.array([c.freqresp(w) for c in design.prefilters]))
+    tf = np.empty((3, w.size, 2, 2))
+    for m in range(3):
+        for k in range(w.size):
+            t = _closed_loop(p[m, k][None], g[:, k])["T"][0]
+            tf[m, k] = np.abs(t) * f[None, :, k]
+    np.testing.assert_allclose(hi, tf.max(axis=0), rtol=1e-8)
+    np.testing.assert_allclose(lo, tf.min(axis=0), rtol=1e-8)
+    paths = write_multiloop_check(tmp_path / "o", problem, design, report)
+    assert "closed_loop_tf.png" in {x.name for x in paths}

@@ -23,14 +23,16 @@ import textwrap
 
 import numpy as np
 
+from ..analysis.mimoloop import prefilter_responses
 from ..analysis.mlcertificate import MultiLoopReport
+from ..model.design import MultiDesign
 from ..model.multiloop import MultiLoopProblem
 from ..mpl import pyplot
 from ..synthesis.mlbounds import LoopBounds
 from .plots import plot_nichols
 
 __all__ = ["plot_loop_bounds", "plot_loop_nichols", "plot_matrix", "plot_step_matrix",
-           "loop_contours", "MATRIX_TITLES"]
+           "loop_contours", "matrix_envelope", "MATRIX_TITLES"]
 
 MATRIX_TITLES = {"S": "S = (I + PG)⁻¹", "T": "T = PG(I + PG)⁻¹", "SP": "S·P", "GS": "G·S",
                  "TF": "T·F", "T:outer": "outer |L/(1+L)|, inner closed",
@@ -206,15 +208,36 @@ def _params(report: MultiLoopReport, row: int) -> str:
                                                      strict=True)) or "fixed plant"
 
 
-def plot_matrix(problem: MultiLoopProblem, report: MultiLoopReport, key: str | list[str]):
+def matrix_envelope(problem: MultiLoopProblem, report: MultiLoopReport, key: str,
+                    design: MultiDesign | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(max, min) over the plants of every entry's magnitude of one closed-loop
+    quantity, each (n_freq, rows, columns). T·F, which the check reads as |T_ij|·|f_j|
+    (its tracking rows compare |t_ii|·|f_i| with the band), is T's envelope with each
+    column scaled by |f_j(jω)| of ``design``'s prefilters (F = 1 without a design)."""
+    env = report.matrix_envelopes
+    if key in env or key != "TF":
+        return env[key]
+    hi, lo = env["T:outer" if problem.cascade is not None else "T"]
+    n_refs = hi.shape[2]
+    f = np.ones((n_refs, report.omega.size))
+    if design is not None:
+        f = np.abs(prefilter_responses(problem, design, report.omega))
+    scale = f.T[:, None, :]
+    return hi * scale, lo * scale
+
+
+def plot_matrix(problem: MultiLoopProblem, report: MultiLoopReport, key: str | list[str],
+                *, design: MultiDesign | None = None):
     """One closed-loop matrix as a grid of subplots: in each, the entry's magnitude
     over the plants (the band between its smallest and largest) and the bound of
     every spec on that entry (dashed, inside its band), the worst excess marked. A
-    list of keys (a cascade's scalar quantities) gives one subplot per key."""
+    list of keys (a cascade's scalar quantities) gives one subplot per key. T·F's
+    entries are |T_ij|·|f_j| with ``design``'s prefilters (:func:`matrix_envelope`)."""
     plt = pyplot()
     keys = [key] if isinstance(key, str) else list(key)
+    envelopes = {k: matrix_envelope(problem, report, k, design) for k in keys}
     if len(keys) == 1:
-        hi = report.matrix_envelopes[keys[0]][0]
+        hi = envelopes[keys[0]][0]
         cells = [(keys[0], i, j) for i in range(hi.shape[1]) for j in range(hi.shape[2])]
         rows, cols = hi.shape[1], hi.shape[2]
     else:
@@ -232,7 +255,7 @@ def plot_matrix(problem: MultiLoopProblem, report: MultiLoopReport, key: str | l
     for n, cell in enumerate(cells):
         ax = axes[n // cols, n % cols]
         k, i, j = cell
-        hi, lo = report.matrix_envelopes[k]
+        hi, lo = envelopes[k]
         ax.fill_between(omega, _db(lo[:, i, j]), _db(hi[:, i, j]), color="tab:blue",
                         alpha=0.25, lw=0, label="over the plants")
         ax.semilogx(omega, _db(hi[:, i, j]), color="tab:blue", lw=0.8)

@@ -59,9 +59,10 @@ def save_multiloop_figures(out: Path, problem: MultiLoopProblem, report: MultiLo
         paths.append(_save(fig, out / f"nichols_{label.replace(' ', '')}_plants.png"))
     keys = list(dict.fromkeys(sp.matrix for sp in problem.specs))
     if problem.cascade is not None:  # scalar quantities: one figure, a subplot each
-        paths.append(_save(mlplots.plot_matrix(problem, report, keys), out / "closed_loop.png"))
+        paths.append(_save(mlplots.plot_matrix(problem, report, keys, design=design),
+                           out / "closed_loop.png"))
     for key in keys if problem.cascade is None else ():
-        fig = mlplots.plot_matrix(problem, report, key)
+        fig = mlplots.plot_matrix(problem, report, key, design=design)
         paths.append(_save(fig, out / f"closed_loop_{key.lower()}.png"))
     if report.steps is not None:
         for group, what in _GROUPS.items():
