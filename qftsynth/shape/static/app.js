@@ -451,8 +451,11 @@ function renderSummary() {
   document.getElementById("undo").disabled = h.position === 0;
   document.getElementById("redo").disabled = h.position >= h.length - 1;
   const b = st.busy;
-  document.getElementById("status").textContent = b ? `${b.task} … ${b.elapsed_s} s  ${b.progress.length ? b.progress[b.progress.length - 1] : ""}` :
+  document.getElementById("status").textContent = b ? `${b.task} … ${b.elapsed_s} s` :
     st.last_job && st.last_job.error ? st.last_job.error : `version ${st.version}`;
+  const line = document.getElementById("busy");
+  line.hidden = !b;
+  line.textContent = b && b.progress.length ? b.progress[b.progress.length - 1] : "";
   document.getElementById("cancel").disabled = !(b && b.cancellable);
   for (const id of ["check", "synth", "band", "fit"]) document.getElementById(id).disabled = !!b;
 }
@@ -522,8 +525,8 @@ function renderCheck() {
   tr.push({ x: ch.omega, y: cl.max_db, name: "max over the family", line: { color: "#000" } });
   if (cl.bound_db) tr.push({ x: ch.omega, y: cl.bound_db, name: "bound", line: { color: "#c22", dash: "dash" } });
   if (cl.lower_db) tr.push({ x: ch.omega, y: cl.lower_db, name: "lower bound", line: { color: "#292", dash: "dash" } });
-  Plotly.react("clchart", tr, { margin: MARGIN, xaxis: { type: "log", title: { text: "ω [rad/s]" } }, yaxis: { title: { text: "dB" } },
-    title: { text: `closed loop: ${spec}`, font: { size: 13 } }, legend: { orientation: "h" } }, { displaylogo: false });
+  Plotly.react("clchart", tr, { margin: { ...MARGIN, b: 90 }, xaxis: { type: "log", title: { text: "ω [rad/s]" } }, yaxis: { title: { text: "dB" } },
+    title: { text: `closed loop: ${spec}`, font: { size: 13 } }, legend: { orientation: "h", y: -0.28 } }, { displaylogo: false });
   const sd = document.getElementById("stepchart");
   if (ch.steps) {
     Plotly.react(sd, ch.steps.y.map((y, i) => ({ x: ch.steps.t, y, line: { width: 1 }, showlegend: false, name: `plant ${i}` })),
