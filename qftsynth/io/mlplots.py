@@ -82,10 +82,8 @@ def loop_contours(problem: MultiLoopProblem, loop: int) -> list[tuple[str, str, 
 
 _SUB = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
 # a cascade's loop plants (synthesis.cascade.outer_problem, inner_with_outer_problem)
-_CASCADE_LOOPS = {"outer": ("L = g1·q (q = g2·p_o/(1 + g2·p_i): the inner loop closed)",
-                            "the inner loop closed by g2"),
-                  "inner": ("L = g2·(p_i + g1·p_o) (the outer controller in place)",
-                            "the outer controller g1 in place")}
+_CASCADE_LOOPS = {"outer": ("L = g1·q, q = g2·p_o/(1 + g2·p_i)", "the inner loop closed by g2"),
+                  "inner": ("L = g2·(p_i + g1·p_o)", "the outer controller g1 in place")}
 
 
 def plot_loop_bounds(problem: MultiLoopProblem, lb: LoopBounds, omega: np.ndarray, *,
