@@ -1,4 +1,5 @@
-"""Figures of a multi-loop check, drawn from a :class:`MultiLoopReport`.
+"""Figures of a multi-loop check, drawn from a :class:`MultiLoopReport` (and each
+loop's :class:`~qftsynth.synthesis.mlbounds.LoopBounds`).
 
 * :func:`plot_loop_bounds`: one loop's QFT bounds at the design frequencies with
   every other loop fixed at the design (every spec entry as a bound on that loop,
@@ -8,12 +9,14 @@
   Nichols chart, the family (the kept plants) and the nominal plant, with the
   contours of the specs that bound that loop's |1/(1 + L_i)| or |L_i/(1 + L_i)|;
 * :func:`plot_matrix`: one closed-loop matrix (S, T, S·P, G·S, T·F) as a grid of
-  subplots, each entry's magnitude over the plants against its bounds;
+  subplots, each entry's magnitude over the plants against its bounds
+  (:func:`matrix_envelope`: T·F's as |T_ij|·|f_j|, as the check reads it);
 * :func:`plot_step_matrix`: the step responses of the outputs to one kind of
   input (references, output or input disturbances) as a grid of subplots.
 
-Each takes results computed in :mod:`qftsynth.analysis.multiloop` and axes (or
-makes a figure) and returns the figure.
+Each takes results computed in :mod:`qftsynth.analysis.multiloop` (or
+:mod:`qftsynth.synthesis.mlbounds`) and axes (or makes a figure) and returns the
+figure.
 """
 
 from __future__ import annotations
