@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .certificate import BoxSearch, SpecCheck, finite_or_none, fmt_db
+from .certificate import BoxSearch, SpecCheck, finite_or_none, fmt_db, step_figure_text
 
 __all__ = ["EntryRef", "LoopStability", "StepMatrix", "LoopCurves", "MultiLoopReport"]
 
@@ -148,6 +148,9 @@ class MultiLoopReport:
     disturbance_steps : StepMatrix or None
         The step responses over the longer window of the disturbances (their slow
         rejection), when it differs from the references' window of ``steps``.
+    step_checks : tuple of SpecCheck
+        One row per step target of a tracking spec and tracked entry
+        (:mod:`qftsynth.analysis.mlsteps`): part of ``certified``.
     """
 
     problem: str
@@ -172,11 +175,13 @@ class MultiLoopReport:
     notes: tuple[str, ...] = ()
     matrix_envelopes: dict = field(default_factory=dict, repr=False)
     disturbance_steps: StepMatrix | None = None
+    step_checks: tuple[SpecCheck, ...] = ()
 
     # -- the SISO Report's face (design.json, the command line) -------------------
     @property
     def certified_on_samples(self) -> bool:
-        return all(c.passed for c in self.checks if c.counts) and self.stability.stable
+        return all(c.passed for c in self.checks if c.counts) and self.stability.stable \
+            and all(c.passed for c in self.step_checks)
 
     @property
     def n_plants(self) -> int:
@@ -185,10 +190,6 @@ class MultiLoopReport:
     @property
     def n_unstable(self) -> int:
         return self.stability.n_unstable
-
-    @property
-    def step_checks(self) -> tuple[SpecCheck, ...]:
-        return ()
 
     def check(self, name: str) -> SpecCheck:
         for c in self.checks:
@@ -222,7 +223,9 @@ class MultiLoopReport:
         out = {"certified": bool(self.certified),
                "checks": [dict(c.to_dict(), entry=r.label,
                                spec_name=c.spec[:-len(r.label) - 1] if r.entry else c.spec)
-                          for c, r in zip(self.checks, self.refs, strict=True)],
+                          for c, r in zip(self.checks, self.refs, strict=True)]
+               + [dict(c.to_dict(), value=finite_or_none(c.value), target=c.target)
+                  for c in self.step_checks],
                "family_stability": self.stability_dict(),
                "verification": self.sampling_dict()}
         if self.box is not None:
@@ -241,6 +244,12 @@ class MultiLoopReport:
             rows.append((name + (" (derived band)" if c.informational else ""), r.label,
                          c.kind, fmt_db(c.worst_excess_db), _fmt(c.at_frequency),
                          f"{held.lower()}, for information" if c.informational else held))
+        for c in self.step_checks:
+            name, _, what = c.spec.rpartition(": ")
+            rows.append((f"{name}: {what}", "", c.kind, fmt_db(c.worst_excess_db),
+                         f"{step_figure_text(c.kind, c.value)} (≤ "
+                         f"{step_figure_text(c.kind, c.target)})",
+                         "yes" if c.passed else "NO"))
         st = self.stability
         rows.append(("closed loop", "", "multi-loop stability",
                      f"{st.n_unstable} of {self.n_plants} unstable",

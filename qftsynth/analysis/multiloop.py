@@ -43,6 +43,7 @@ from .mimoloop import (
     with_prefilter,
 )
 from .mlcertificate import EntryRef, LoopCurves, MultiLoopReport, StepMatrix
+from .mlsteps import multiloop_step_checks
 from .mlworstcase import search_multiloop_box
 
 __all__ = ["verify_multiloop", "check_design", "multiloop_steps", "step_window"]
@@ -113,12 +114,12 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
         steps = multiloop_steps(problem, design, values, stable, fast)
         if long > fast * 1.5:
             slow = multiloop_steps(problem, design, values, stable, long)
-    if any(sp.spec.step is not None for sp in problem.specs):
-        notes.append("step targets of a multi-loop tracking spec are not checked on the "
-                     "multi-loop closed loop yet: its rows are the bands derived from them, "
-                     "for information, and the design is not certified")
-    certified = all(c.passed for c in checks if c.counts) and stability.stable and \
-        not any(sp.spec.step is not None for sp in problem.specs)
+    step_checks, step_notes = multiloop_step_checks(
+        problem, design, values, box_search=bool(box_search),
+        tolerance_db=problem.verification.tolerance_db)
+    notes += step_notes
+    certified = all(c.passed for c in (*checks, *step_checks) if c.counts) and \
+        stability.stable
     report = MultiLoopReport(
         problem=problem.name, design=design.name, certified=certified, checks=checks,
         refs=tuple(sweep.refs), omega=omega, parameters=values, names=problem.plant.names,
@@ -127,7 +128,7 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
         curve_rows=np.asarray(sweep.curve_rows), loops=sweep.loop_curves(),
         steps=steps, khf_db=tuple(design.khf_db), loop_labels=problem.loop_labels,
         notes=tuple(notes), matrix_envelopes=sweep.matrix_envelopes(),
-        disturbance_steps=slow)
+        disturbance_steps=slow, step_checks=step_checks)
     if not box_search:
         return report
     box = search_multiloop_box(problem, design, report, options=box_options)

@@ -43,7 +43,7 @@ from ..model.problem import Problem
 from ..model.sampled import expm_batch
 
 __all__ = ["NonlinearPlant", "Simulation", "simulate", "hybrid_steps", "HybridSteps",
-           "discrete_ss"]
+           "discrete_ss", "step_horizon", "tracking_horizon"]
 
 
 @dataclass(frozen=True)
@@ -925,7 +925,12 @@ def hybrid_steps(problem, values: np.ndarray, g: ZPK, f: ZPK | None, t_final: fl
 
 def step_horizon(problem: Problem) -> float:
     """Three times the slower 5 % settling time of the tracking models."""
-    spec = problem.tracking_spec
+    return tracking_horizon(problem.tracking_spec, problem.design_omega)
+
+
+def tracking_horizon(spec, design_omega: np.ndarray) -> float:
+    """Three times the slower 5 % settling time of a tracking spec's models [s] (10
+    over the lowest design frequency when neither settles)."""
     times = []
     for model in (spec.bound, spec.lower):
         if model.poles.size == 0 or np.any(model.poles.real >= 0):
@@ -936,5 +941,5 @@ def step_horizon(problem: Problem) -> float:
         if math.isfinite(r.settling_time[0]):
             times.append(float(r.settling_time[0]))
     if not times:
-        return 10.0 / float(problem.design_omega.min())
+        return 10.0 / float(np.min(design_omega))
     return 3.0 * max(times)
