@@ -20,8 +20,8 @@ from qftsynth.model.multiloop import LoopSpec, MultiLoopProblem
 from qftsynth.model.plant import Parameter
 from qftsynth.model.problem import ControllerStructure, Sampling, Spec
 from qftsynth.synthesis.mldiagnosis import (
-    _joint_text,
     diagonal_limit,
+    diagonal_verdict,
     loop_conflicts,
     relative_gain,
 )
@@ -154,7 +154,7 @@ def test_no_diagonal_controller_at_one_frequency():
     assert lim.least_db > 1.0
     assert any(b.startswith("effort gs") for b in lim.binding)
     assert any(b.startswith("sensitivity s") for b in lim.binding)
-    text = _joint_text(problem, [lim], 2.0)
+    text = diagonal_verdict(problem, [lim], 2.0)
     assert text[0].startswith("no diagonal controller meets the specs at ω = 0.01")
     assert "λ11 = 35" in text[0]
     rng = np.random.default_rng(0)
@@ -212,7 +212,7 @@ def test_the_tight_column_is_beyond_a_diagonal_controller():
     need = limits[0].gain_range_db[0][0]
     allow = limits[1].gain_range_db[0][1]
     assert need > 40.0 and allow < 0.0
-    text = _joint_text(lv, limits, 2.0)
+    text = diagonal_verdict(lv, limits, 2.0)
     assert text[0].startswith("no diagonal controller can meet these specs")
     assert "at 0.03 rad/s has |p11·g1|" in text[0] and "at 0.1 rad/s ≤" in text[0]
     assert "λ11 = 35.1" in text[0]

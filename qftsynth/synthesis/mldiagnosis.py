@@ -1,9 +1,20 @@
-"""Why a loop of a multi-loop problem could not be designed: the entries that no
-controller of that loop can meet at a frequency, and the interaction behind them.
+"""Why a loop of a multi-loop problem could not be designed: what every diagonal
+controller would need, the entries that no controller of that loop can meet at a
+frequency, and the interaction behind them.
 
-A loop k that the sequential design could not design (its SISO synthesis not
-certified on its bounds) had every multi-loop entry as a SISO spec on its equivalent
-plant q_k (:mod:`qftsynth.synthesis.mlspecs`): per plant sample and frequency,
+**Every loop at once** (:func:`diagonal_limit`, a plant matrix): at a design
+frequency, every spec entry of the multi-loop closed loop itself is read over the
+template plants for every diagonal G(jω) = diag(g_1 … g_n) on a grid (refined by
+Nelder-Mead). A least worst excess above 0 dB means no diagonal controller meets
+the specs there, whatever its order and design sequence (a necessary condition;
+stability is not asked). Otherwise each loop's gain range among the G(jω) that meet
+every entry, from one frequency to a higher one, gives the roll-off any diagonal
+controller would need (:func:`diagonal_verdict`).
+
+**One loop's stage** (:func:`loop_conflicts`): a loop k that the sequential design
+could not design (its SISO synthesis not certified on its bounds) had every
+multi-loop entry as a SISO spec on its equivalent plant q_k
+(:mod:`qftsynth.synthesis.mlspecs`): per plant sample and frequency,
 
     |x(g)| = |(A + B·g)/(C + D·g)| ≤ |W(jω)|,
 
@@ -58,7 +69,8 @@ from ..model.problem import Problem, Spec
 from ..qft.templates import templates
 
 __all__ = ["EntryReading", "LoopConflict", "DiagonalLimit", "entry_readings",
-           "loop_conflicts", "diagonal_limit", "relative_gain", "diagnose_loops"]
+           "loop_conflicts", "diagonal_limit", "diagonal_verdict", "relative_gain",
+           "diagnose_loops"]
 
 # the g grid: magnitudes over ±8 decades around 1/|q0| (10 per decade), phases 2° apart
 _DECADES = 8.0
@@ -475,8 +487,8 @@ def _rolloff_text(label: str, readings: dict[float, list[EntryReading]]) -> str 
             f"{_STEEP_DB_PER_DECADE:.0f} dB/decade)")
 
 
-def _joint_text(problem: MultiLoopProblem, limits: list[DiagonalLimit],
-                per_decade: float) -> list[str]:
+def diagonal_verdict(problem: MultiLoopProblem, limits: list[DiagonalLimit],
+                     per_decade: float = 2.0) -> list[str]:
     """What every diagonal controller would need (:func:`diagonal_limit` at each design
     frequency): the frequencies no diagonal G(jω) meets, or the steepest roll-off of
     a loop's gain between a frequency where every diagonal G(jω) meeting the entries
@@ -565,5 +577,5 @@ def diagnose_loops(problem: MultiLoopProblem, loops, *, per_decade: float = 2.0
     if problem.cascade is None:  # the verdict on the diagonal form first
         limits = [diagonal_limit(problem, float(w), per_decade=per_decade)
                   for w in np.unique(np.asarray(problem.design_omega, float))]
-        out = _joint_text(problem, limits, per_decade) + out
+        out = diagonal_verdict(problem, limits, per_decade) + out
     return out
