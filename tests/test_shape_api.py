@@ -322,6 +322,50 @@ def test_cli_bad_input_exits_2_before_serving(tmp_path, capsys):
                  "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "bad.json" in err and "Traceback" not in err
+    assert main(["shape", str(ROOT / "examples" / "toolbox_cascade.toml"), "--no-browser",
+                 "--out", str(tmp_path / "o")]) == 2  # a cascade: not in the shaper yet
     assert main(["shape", str(ROOT / "examples" / "qftex15.toml"), "--no-browser",
-                 "--out", str(tmp_path / "o")]) == 2
+                 "--design", str(tmp_path / "missing.json"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_multiloop_one_loop_on_the_chart(tmp_path):
+    """A 2x2 problem (the QFT Toolbox's example 15): the design in the form of CONTRACT
+    §8, one loop on the chart with the other closed, its margins following its own
+    controller, another loop put on the chart, the §8 form PUT, saved and resumed."""
+    spec = ROOT / "examples" / "qftex15.toml"
+    session = open_session(str(spec), out=str(tmp_path), say=lambda s: None)
+    with running(session) as (_, api):
+        st = api("GET", "/api/state")[1]
+        assert st["loops"]["active"] == 1 and st["loops"]["labels"] == ["loop 1", "loop 2"]
+        assert len(st["design"]["controllers"]) == 2 and "controller" not in st["design"]
+        assert st["nominal_stability"]["stable"] is True
+        assert st["khf_db_per_loop"] == pytest.approx([126.2486, 115.6879], abs=1e-3)
+        g1 = st["elements"]["controller"]
+        g1[0] = {"kind": "gain", "k": g1[0]["k"] * 2}
+        code, st2 = api("PUT", "/api/design", {"elements": {"controller": g1},
+                                               "version": st["version"]})
+        assert code == 200
+        assert st2["khf_db_per_loop"][0] == pytest.approx(126.2486 + 6.0206, abs=1e-3)
+        assert st2["khf_db_per_loop"][1] == pytest.approx(115.6879, abs=1e-3)
+        assert st2["margins"] != st["margins"]
+        view = st2["view"]
+        code, st3 = api("POST", "/api/loop", {"loop": 2})
+        assert code == 200 and st3["loops"]["active"] == 2 and st3["view"] > view
+        assert st3["elements"]["controller"] == st3["elements"]["controllers"][1]
+        assert api("POST", "/api/loop", {"loop": 3})[1]["key"] == "loop"
+        code, err = api("PUT", "/api/design", {"controller": {"gain": 1}})
+        assert code == 400 and err["key"] == "controller"
+        code, err = api("PUT", "/api/design", {"controllers": [{"gain": 1}]})
+        assert code == 400 and err["key"] == "controllers"
+        code, st4 = api("PUT", "/api/design", {"controllers": st["design"]["controllers"]})
+        assert code == 200
+        assert st4["khf_db_per_loop"] == pytest.approx(st["khf_db_per_loop"])
+        code, st5 = api("POST", "/api/save", {"name": "ml"})
+        assert code == 200
+        assert "controllers = [" in st5["saved"]["hand_design_toml"]
+        assert st5["saved"]["python_control"].count("control.zpk(") == 2
+    d = load_design(tmp_path / "ml.json")
+    assert len(d.controllers) == 2
+    again = open_session(str(spec), out=str(tmp_path), say=lambda s: None)
+    assert again.history == session.history

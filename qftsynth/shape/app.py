@@ -15,8 +15,9 @@ from pathlib import Path
 
 from ..errors import SpecError
 from ..io.spec import load_spec
-from ..model.design import Design, hand_design, load_design
+from ..model.design import Design, MultiDesign, hand_design, load_design, multiloop_hand_design
 from ..model.problem import Problem
+from .loops import MultiShapeSession
 from .server import make_server
 from .session import ShapeSession
 
@@ -33,26 +34,29 @@ def open_session(spec: str, *, design: str | None = None, hand: str | None = Non
     """The session of ``spec`` (resumed from its file when it exists); SpecError on bad
     input."""
     problem = load_spec(spec)
-    if not isinstance(problem, Problem):
-        raise SpecError("shape of a multi-loop problem is not available yet; check its "
-                        f"hand designs with: qftsynth check {spec} --hand NAME", file=spec)
+    multi = not isinstance(problem, Problem)
     out_dir = Path(out) if out else Path("qftsynth-out") / problem.name
     if out_dir.exists() and not out_dir.is_dir():
         raise SpecError(f"--out {out_dir} exists and is not a folder")
     session_path = Path(session) if session else out_dir / "shape-session.json"
     if session_path.exists() and session_path.is_dir():
         raise SpecError(f"--session {session_path} is a folder")
-    start: Design | None = None
+    start: Design | MultiDesign | None = None
     if hand is not None:
-        start = hand_design(problem, hand)
+        start = multiloop_hand_design(problem, hand) if multi else hand_design(problem, hand)
     elif design is not None:
         start = load_design(design)
-        if not isinstance(start, Design):
-            raise SpecError("a multi-loop design ('controllers') for a single-loop problem",
-                            file=design, key="controllers")
+        if isinstance(start, MultiDesign) != multi:
+            raise SpecError("a multi-loop design ('controllers') for a single-loop problem"
+                            if not multi else f"a single-loop design ('controller'); "
+                            f"{problem.name} has {problem.n_loops} loops",
+                            file=design, key="controllers" if not multi else "controller")
     if start is not None and session_path.exists():
         say(f"note: {session_path} exists: resuming it; the start design is its next step")
-    s = ShapeSession(problem, out_dir, session_path, start=start, say=say)
+    if multi:
+        s = MultiShapeSession(problem, out_dir, session_path, start=start, say=say)
+    else:
+        s = ShapeSession(problem, out_dir, session_path, start=start, say=say)
     if start is not None and s.history[0]["label"] != f"start: {start.name}":
         try:
             s.push_design(start, f"start: {start.name}")

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..lti.tf import ZPK
-from ..model.design import Design, jsonable
+from ..model.design import Design, MultiDesign, jsonable
 
 __all__ = ["SAVE_NAME", "hand_design_toml", "control_expression", "write_saved",
            "safe_path", "atomic_write", "finite_or_none", "db_list"]
@@ -42,9 +42,17 @@ def _toml_tf(z: ZPK) -> str:
     return f"{{ gain = {_num(z.gain)}, zeros = [{zeros}], poles = [{poles}] }}"
 
 
-def hand_design_toml(design: Design, name: str) -> str:
+def hand_design_toml(design: Design | MultiDesign, name: str) -> str:
     """A ``[[hand_designs]]`` table to paste into the spec file; for a sampled problem
-    its roots are z-plane roots (CONTRACT §5)."""
+    its roots are z-plane roots (CONTRACT §5); a multi-loop design's ``controllers``
+    (and ``prefilters``) lists (CONTRACT §8)."""
+    if isinstance(design, MultiDesign):
+        lines = ["[[hand_designs]]", "# made with qftsynth shape", f'name = "{name}"',
+                 "controllers = ["] + [f"  {_toml_tf(g)}," for g in design.controllers] + ["]"]
+        if design.prefilters is not None:
+            lines += ["prefilters = ["] + [f"  {_toml_tf(f)}," for f in design.prefilters] \
+                + ["]"]
+        return "\n".join(lines) + "\n"
     lines = ["[[hand_designs]]",
              f"# made with qftsynth shape; G{'(z)' if design.sampling_period else '(s)'}"
              f" = {design.controller_zpk.describe('z' if design.sampling_period else 's')}",
@@ -68,9 +76,16 @@ def _py_tf(z: ZPK, period: float | None) -> str:
     return f"control.zpk([{zeros}], [{poles}], {_num(z.gain)}{dt})"
 
 
-def control_expression(design: Design) -> str:
+def control_expression(design: Design | MultiDesign) -> str:
     """A Python script defining ``G`` (and ``F``) as python-control transfer functions
-    (``control.zpk``; discrete-time at the sampling period for a digital design)."""
+    (``control.zpk``; discrete-time at the sampling period for a digital design); for
+    a multi-loop design the lists ``g`` and ``f``, one per loop."""
+    if isinstance(design, MultiDesign):
+        lines = ["import control", "", f"# {design.problem}: made with qftsynth shape",
+                 "g = [" + ", ".join(_py_tf(g, None) for g in design.controllers) + "]",
+                 "f = None" if design.prefilters is None else
+                 "f = [" + ", ".join(_py_tf(f, None) for f in design.prefilters) + "]"]
+        return "\n".join(lines) + "\n"
     t = design.sampling_period
     lines = ["import control", "",
              f"# {design.problem}: made with qftsynth shape",
@@ -98,7 +113,8 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_saved(folder: Path, name: str, design: Design, report=None) -> dict[str, str]:
+def write_saved(folder: Path, name: str, design: Design | MultiDesign, report=None
+                ) -> dict[str, str]:
     """Write ``name.json`` (design.json, with the certificate of ``report`` when it is
     the current design's), ``name-hand.toml`` and ``name-control.py`` into ``folder``;
     return {kind: path}."""

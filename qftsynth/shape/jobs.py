@@ -13,12 +13,15 @@ from __future__ import annotations
 import threading
 import time
 import traceback
+from dataclasses import replace
 
 import numpy as np
 
+from ..analysis.mlcertificate import MultiLoopReport
 from ..analysis.verify import verify
 from ..errors import QFTError
-from ..model.design import Design, jsonable
+from ..model.design import Design, MultiDesign, jsonable
+from ..model.multiloop import MultiHandDesign
 from ..synthesis.options import SynthOptions
 from ..synthesis.prefilter import admissible_band, fit_prefilter_grown
 from ..synthesis.run import run_synthesis
@@ -68,6 +71,9 @@ def start_job(session: ShapeSession, kind: str, *, time_limit: float = 120.0,
     with session.lock:
         if session.job is not None:
             raise Conflict(f"busy: {session.job.kind} is running (cancel it or wait)")
+        if kind in ("band", "fit_prefilter") and \
+                not isinstance(session.design(), Design):
+            raise Conflict("the prefilter page is for single-loop problems yet")
         if kind in ("band", "fit_prefilter") and not session.problem.has_tracking:
             raise Conflict("the problem has no tracking spec: there is no prefilter")
         job = Job(kind, session.version)
@@ -109,7 +115,16 @@ def _finish(session: ShapeSession, job: Job, error: str | None = None) -> None:
 
 def report_summary(report, version: int) -> dict:
     """A check's Report for the page: the design.json checks, the table, family
-    stability, and a few plants' closed-loop magnitudes and step responses."""
+    stability, and a few plants' closed-loop magnitudes and step responses (a
+    multi-loop report: the checks, the table and the stability)."""
+    if isinstance(report, MultiLoopReport):
+        return jsonable({"version": version, "certified": bool(report.certified),
+                         "checks": report.to_dict()["checks"],
+                         "table": report.table() + ("\n" + report.box.table()
+                                                    if report.box is not None else ""),
+                         "family_stability": report.stability_dict(),
+                         "notes": list(report.notes), "omega": [], "closed_loop": {},
+                         "steps": None})
     closed = {}
     for name, env in report.envelopes.items():
         entry = {"max_db": db_list(env["max"]), "min_db": db_list(env["min"])}
@@ -149,17 +164,26 @@ def _check(session: ShapeSession, job: Job, design: Design, **_) -> None:
 def _synthesize(session: ShapeSession, job: Job, design: Design, *, time_limit: float,
                 seed: int) -> None:
     t0 = time.perf_counter()
-    opts = SynthOptions(seed=seed, n_jobs=1, time_limit=time_limit or None, start=design)
+    problem = session.problem
+    if isinstance(design, MultiDesign):  # loop by loop, the current design a start
+        opts = SynthOptions(seed=seed, n_jobs=1, time_limit=time_limit or None)
+        start = MultiHandDesign("start:shape", design.controllers, design.prefilters)
+        problem = replace(problem, hand_designs=(start, *problem.hand_designs))
+    else:
+        opts = SynthOptions(seed=seed, n_jobs=1, time_limit=time_limit or None,
+                            start=design)
 
     def progress(line: str) -> None:
         job.say(f"[{time.perf_counter() - t0:6.1f} s] {line}")
 
-    result = run_synthesis(session.problem, options=opts, progress=progress)
-    job.say(f"synthesized: khf {result.design.khf_db:.2f} dB, "
+    result = run_synthesis(problem, options=opts, progress=progress)
+    khf = result.design.khf_db
+    khf = sum(khf) if isinstance(khf, tuple) else khf
+    job.say(f"synthesized: khf {khf:.2f} dB, "
             + ("CERTIFIED" if result.report.certified else "NOT CERTIFIED"))
     with session.lock:
         session.push_design(result.design, "synthesize from here "
-                            f"({result.design.khf_db:.2f} dB"
+                            f"({khf:.2f} dB"
                             + (", certified)" if result.report.certified else ")"))
         session.last_check = report_summary(result.report, session.version)
         session.last_report = result.report

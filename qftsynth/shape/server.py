@@ -163,6 +163,11 @@ class _Handler(BaseHTTPRequestHandler):
             return self._json(200, s.state())
         if path == "/api/chart":
             return self._json(200, s.chart())
+        if path == "/favicon.ico":
+            self.send_response(204)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+            return None
         if path in ("/", "/index.html"):
             path = "/static/index.html"
         if path.startswith("/static/"):
@@ -202,6 +207,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._change(cancel)
         if action == "save":
             return self._change(self.server.save)
+        if action == "loop" and hasattr(s, "select_loop"):
+            return self._change(lambda body: s.select_loop(body.get("loop")))
         return self._error(404, f"no such action: {self.path}")
 
     def _change(self, act, code: int = 200) -> None:

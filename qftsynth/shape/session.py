@@ -28,7 +28,6 @@ from ..errors import SpecError
 from ..lti.tf import ZPK
 from ..model.design import DESIGN_FORMAT, Design, jsonable, zpk_from_json
 from ..model.problem import Problem
-from ..qft.bounds import Bounds
 from ..qft.bounds import bounds as compute_bounds
 from ..qft.templates import templates as compute_templates
 from .elements import PARAMETERS, check_elements, elements_to_zpk, zpk_to_elements
@@ -79,16 +78,9 @@ class ShapeSession:
         self.problem = problem
         self.out_dir = Path(out_dir)
         self.session_path = Path(session_path)
-        self.period = problem.digital.period if problem.digital is not None else None
+        digital = getattr(problem, "digital", None)  # (a multi-loop problem: continuous)
+        self.period = digital.period if digital is not None else None
         self.lock = threading.RLock()
-        t0 = time.perf_counter()
-        tpl = compute_templates(problem)
-        self.bounds: Bounds = compute_bounds(problem, tpl)
-        say(f"templates and bounds: {tpl.n_plants} plants, {self.bounds.omega.size} "
-            f"frequencies ({time.perf_counter() - t0:.1f} s)")
-        self.omega = chart_grid(problem)
-        nominal = problem.plant.nominal_values()[None, :]
-        self.p0 = problem.loop_plant.response(nominal, self.omega).value[0]
         self.history: list[dict] = []
         self.position = -1
         self.version = 0
@@ -98,10 +90,27 @@ class ShapeSession:
         self.band: dict | None = None
         self.saved: dict | None = None
         self.last_job: dict | None = None
+        self.view_version = 0
+        self._view(problem, say)
         if not self._resume(say):
             first = start or Design(ZPK(1.0), problem=problem.name, name="G = 1",
                                     sampling_period=self.period)
             self._push(self._snapshot_of(first, "start: " + (first.name or "design")))
+
+    def _view(self, loop_problem: Problem, say) -> None:
+        """What the chart shows for ``loop_problem`` (the problem itself, or one loop
+        of a multi-loop problem with the others closed): its templates and bounds,
+        computed here once, and the nominal plant on the loop's grid."""
+        t0 = time.perf_counter()
+        tpl = compute_templates(loop_problem)
+        bounds = compute_bounds(loop_problem, tpl)
+        say(f"templates and bounds: {tpl.n_plants} plants, {bounds.omega.size} "
+            f"frequencies ({time.perf_counter() - t0:.1f} s)")
+        omega = chart_grid(loop_problem)
+        nominal = loop_problem.plant.nominal_values()[None, :]
+        p0 = loop_problem.loop_plant.response(nominal, omega).value[0]
+        self.loop_problem, self.bounds, self.omega, self.p0 = loop_problem, bounds, omega, p0
+        self.view_version += 1
 
     # -- history ------------------------------------------------------------
     def _snapshot_of(self, design: Design, label: str) -> dict:
@@ -316,9 +325,9 @@ class ShapeSession:
 
     def nominal_stability(self, design: Design) -> dict:
         """The nominal plant's closed loop with G: stable or not (the check's own rule)."""
-        values = self.problem.plant.nominal_values()[None, :]
+        values = self.loop_problem.plant.nominal_values()[None, :]
         try:
-            rep = verify(self.problem, design, values=values, omega=self.bounds.omega,
+            rep = verify(self.loop_problem, design, values=values, omega=self.bounds.omega,
                          time_domain=False, box_search=False)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return {"stable": None, "note": str(exc)}
@@ -330,16 +339,17 @@ class ShapeSession:
         """GET /api/state (CONTRACT §9) and what the page needs beside it."""
         with self.lock:
             design = self.design()
+            loop = self.loop_design()
             out = {
                 "problem": self.problem_dict(),
                 "design": jsonable(design.to_dict()),
-                "margins": self.margins(design),
+                "margins": self.margins(loop),
                 "busy": None if self.job is None else self.job.describe(),
                 "version": self.version,
-                "elements": {"controller": self.current["controller"],
-                             "prefilter": self.current["prefilter"]},
-                "khf_db": finite_or_none(design.khf_db),
-                "nominal_stability": self.nominal_stability(design),
+                "elements": self.loop_elements(),
+                "khf_db": finite_or_none(loop.khf_db),
+                "nominal_stability": self.nominal_stability(loop),
+                "view": self.view_version,
                 "history": {"position": self.position, "length": len(self.history),
                             "labels": [h["label"] for h in self.history]},
                 "check": self.last_check,
@@ -348,6 +358,15 @@ class ShapeSession:
                 "saved": self.saved,
             }
             return out
+
+    def loop_design(self) -> Design:
+        """The design of the loop on the chart (here: the design)."""
+        return self.design()
+
+    def loop_elements(self) -> dict:
+        """The elements of the loop on the chart: {controller, prefilter}."""
+        return {"controller": self.current["controller"],
+                "prefilter": self.current["prefilter"]}
 
     def problem_dict(self) -> dict:
         p = self.problem
@@ -376,7 +395,7 @@ class ShapeSession:
                     continue
                 edges.append({"lo": _edge(lo), "hi": _edge(hi)})
             bounds.append({"omega": float(w), "edges": edges})
-        track = self.problem.tracking_spec
+        track = self.loop_problem.tracking_spec
         tracking = None
         if track is not None:
             w = self.omega[track.active(self.omega)]

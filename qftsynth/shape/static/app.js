@@ -37,7 +37,8 @@ function message(text, info) {
 async function send(label) {
   clearTimeout(App.pending); App.pending = null;
   try {
-    const st = await api("PUT", "/api/design", { elements: App.local, version: App.state.version, label });
+    const elements = { controller: App.local.controller, prefilter: App.local.prefilter };
+    const st = await api("PUT", "/api/design", { elements, version: App.state.version, label });
     adopt(st);
   } catch (e) {
     message(e.message);
@@ -50,10 +51,42 @@ function sendSoon(label) {
   App.pending = setTimeout(() => send(label), 350);
 }
 
-function adopt(st) {
+async function adopt(st) {
   App.state = st;
   App.local = JSON.parse(JSON.stringify(st.elements));
+  if (st.view !== App.view) await newView(st);
   renderAll();
+}
+
+// a multi-loop problem: another loop on the chart, or the other loops changed, so
+// its bounds and plant did: fetch them and draw the chart afresh
+async function newView(st) {
+  App.view = st.view;
+  App.chart = await api("GET", "/api/chart");
+  App.range = null; App.tiles = null;
+  App.shown = App.chart.bounds.map(() => true);
+  if (App.svg) { App.svg.dots.textContent = ""; }
+  renderToggles();
+  renderLoops();
+  drawNichols(true);
+}
+
+function renderLoops() {
+  const box = document.getElementById("loops"), L = App.state.loops;
+  if (!L) { box.hidden = true; return; }
+  box.hidden = false;
+  box.innerHTML = "on the chart: ";
+  L.labels.forEach((label, i) => {
+    const b = document.createElement("button");
+    b.textContent = label; b.className = "looptab" + (L.active === i + 1 ? " on" : "");
+    b.onclick = async () => {
+      document.getElementById("status").textContent = `${label}: its bounds with the other loops closed …`;
+      try { await adopt(await api("POST", "/api/loop", { loop: i + 1 })); } catch (e) { message(e.message); }
+    };
+    box.appendChild(b);
+  });
+  box.append(` (the other loops closed with their controllers)`);
+  document.getElementById("gvar").textContent = ` of ${L.labels[L.active - 1]}`;
 }
 
 // ------------------------------------------------------------------ loop --
@@ -196,6 +229,7 @@ function drawOverlay(ranges) {
   if (!gd.layout || !gd.layout.xaxis || !loop) return;
   const xr = ranges ? ranges.x : gd.layout.xaxis.range, yr = ranges ? ranges.y : gd.layout.yaxis.range;
   const w = gd.clientWidth - MARGIN.l - MARGIN.r, h = gd.clientHeight - MARGIN.t - MARGIN.b;
+  if (w <= 0 || h <= 0) return;  // (the chart's page is hidden)
   o.svg.style.left = MARGIN.l + "px"; o.svg.style.top = MARGIN.t + "px";
   o.svg.setAttribute("width", w); o.svg.setAttribute("height", h);
   const sx = w / (xr[1] - xr[0]), sy = h / (yr[1] - yr[0]);
@@ -241,7 +275,7 @@ function drawNichols(full) {
       margin: MARGIN, xaxis: { title: { text: "open-loop phase [deg]" }, zeroline: false, dtick: 45, range: initialRange(loop, tiles).x },
       yaxis: { title: { text: "open-loop magnitude [dB]" }, zeroline: false, range: initialRange(loop, tiles).y },
       dragmode: "zoom", hovermode: false, showlegend: false, uirevision: "keep",
-      title: { text: `${App.state.problem.name}: QFT bounds and the nominal loop L0 = ${App.T == null ? "G(s)·P0(s)" : "G(z)·P0d(z)"}`, font: { size: 13 } },
+      title: { text: `${App.state.loops ? App.state.loops.chart + " (the others closed)" : App.state.problem.name}: QFT bounds and the nominal loop L0 = ${App.T == null ? "G(s)·P0(s)" : "G(z)·P0d(z)"}`, font: { size: 13 } },
     };
     Plotly.react(gd, traces, layout, { displaylogo: false, responsive: true, doubleClick: "reset" });
   }
@@ -444,7 +478,8 @@ function renderSummary() {
   const st = App.state, ns = st.nominal_stability;
   const stable = ns.stable === null ? "unknown" : ns.stable ? "stable" : "UNSTABLE";
   document.getElementById("summary").innerHTML =
-    `khf = <b>${fmt(st.khf_db)} dB</b> &nbsp; nominal closed loop: <span class="badge ${ns.stable ? "ok" : "bad"}">${stable}</span>` +
+    (st.loops ? `${st.loops.labels[st.loops.active - 1]}: ` : "") +
+    `khf = <b>${fmt(st.khf_db)} dB</b>` + (st.khf_db_per_loop ? ` (every loop: ${st.khf_db_per_loop.map((k) => fmt(k)).join(", ")} dB)` : "") + ` &nbsp; nominal closed loop: <span class="badge ${ns.stable ? "ok" : "bad"}">${stable}</span>` +
     ` &nbsp; worst margin: <b>${fmt(st.margins.worst_db)} dB</b>`;
   const h = st.history;
   document.getElementById("hist").textContent = `step ${h.position + 1} of ${h.length}: ${h.labels[h.position]}`;
@@ -520,6 +555,9 @@ function renderCheck() {
   const sel = document.getElementById("clspec"), names = Object.keys(ch.closed_loop);
   if (sel.options.length !== names.length) sel.innerHTML = names.map((n) => `<option>${n}</option>`).join("");
   if (document.getElementById("page-check").hidden) return;
+  document.querySelector("#page-check .row").hidden = !names.length;
+  document.getElementById("clspec").parentNode.hidden = !names.length;
+  if (!names.length) return;  // (a multi-loop check: its table only, yet)
   const spec = sel.value || names[0], cl = ch.closed_loop[spec], tr = [];
   (cl.curves_db || []).forEach((cv, i) => tr.push({ x: ch.omega, y: cv, line: { color: "#9ab", width: 1 }, showlegend: i === 0, name: "plants" }));
   tr.push({ x: ch.omega, y: cl.max_db, name: "max over the family", line: { color: "#000" } });
@@ -562,7 +600,7 @@ async function poll() {
   clearTimeout(poll.timer);
   try {
     const st = await api("GET", "/api/state");
-    if (st.version !== App.state.version && !App.pending) adopt(st);
+    if ((st.version !== App.state.version || st.view !== App.view) && !App.pending) await adopt(st);
     else { App.state = st; renderSummary(); renderCheck(); renderSave(); if (!document.getElementById("page-prefilter").hidden) drawPrefilter(); }
   } catch (e) { document.getElementById("status").textContent = "server not answering: " + e.message; }
   poll.timer = setTimeout(poll, App.state && App.state.busy ? 500 : 2000);
@@ -576,7 +614,9 @@ async function main() {
   document.getElementById("gvar").textContent = App.T ? "(z)" : "(s)";
   const kinds = ["gain", "real_pole", "real_zero", "complex_pole", "complex_zero", "lead_lag", "notch", "integrator", "differentiator"].concat(App.T ? ["z_zero", "z_pole"] : []);
   kindOptions("g-add-kind", kinds); kindOptions("f-add-kind", kinds.filter((k) => k !== "integrator" && k !== "differentiator"));
-  App.state = st; App.local = JSON.parse(JSON.stringify(st.elements));
+  App.state = st; App.local = JSON.parse(JSON.stringify(st.elements)); App.view = st.view;
+  if (st.loops) { document.getElementById("tab-prefilter").hidden = true; document.getElementById("gvar").textContent = ` of ${st.loops.labels[st.loops.active - 1]}`; }
+  renderLoops();
   renderToggles();
   drawNichols(true);
   renderAll();
