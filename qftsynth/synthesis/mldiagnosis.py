@@ -433,8 +433,9 @@ def _rga_text(problem: MultiLoopProblem, k: int, omega: float) -> str:
     lkk = complex(lam[k, k])
     n = problem.n_loops
     others = "the other loop" if n == 2 else "the other loops"
+    angle = math.degrees(math.atan2(lkk.imag, lkk.real))
     text = (f"the nominal plant's relative gain at {omega:.4g} rad/s is λ{k + 1}{k + 1} = "
-            f"{abs(lkk):.3g}∠{math.degrees(math.atan2(lkk.imag, lkk.real)):.0f}° "
+            f"{abs(lkk):.3g}∠{0.0 if abs(angle) < 0.5 else angle:.0f}° "
             f"(condition number {cond:.3g})")
     if abs(lkk) > 2.0 or abs(lkk) < 0.5:
         text += (f": loop {k + 1}'s plant is {abs(lkk):.3g} times ({_db(abs(lkk)):+.1f} dB) "
@@ -554,6 +555,9 @@ def diagnose_loops(problem: MultiLoopProblem, loops, *, per_decade: float = 2.0
     out: list[str] = []
     for lp in failed:
         siso = lp.problem
+        before = [q.label for q in loops[:loops.index(lp)] if not q.certified]
+        label = lp.label + (f" (after {', '.join(before)}, not designed either)"
+                            if before else "")
         readings: dict[float, list[EntryReading]] = {}
         conflicts: list[LoopConflict] = []
         for w in np.unique(np.asarray(siso.design_omega, float)):
@@ -561,14 +565,14 @@ def diagnose_loops(problem: MultiLoopProblem, loops, *, per_decade: float = 2.0
             conflicts += found[:1]
         if conflicts:
             worst = max(conflicts, key=lambda c: c.least_db)
-            out.append(_conflict_text(lp.label, worst) + "; " +
+            out.append(_conflict_text(label, worst) + "; " +
                        _rga_text(problem, lp.loop, worst.omega))
             rest = sorted({c.omega for c in conflicts} - {worst.omega})
             if rest:
                 out.append(f"{lp.label}: its bounds conflict also at "
                            f"{', '.join(f'{w:.4g}' for w in rest)} rad/s")
             continue
-        text = _rolloff_text(lp.label, readings)
+        text = _rolloff_text(label, readings)
         out.append(text if text is not None else
                    f"{lp.label}: every entry of its bounds can be met at each design "
                    "frequency alone and in pairs; the structure "
