@@ -369,3 +369,18 @@ def test_multiloop_one_loop_on_the_chart(tmp_path):
     assert len(d.controllers) == 2
     again = open_session(str(spec), out=str(tmp_path), say=lambda s: None)
     assert again.history == session.history
+
+
+def test_the_page_ships_in_the_wheel():
+    """Every static file of the page matches pyproject's package data (so a wheel,
+    not only a source tree, serves it)."""
+    import fnmatch
+    import tomllib
+
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    patterns = data["tool"]["setuptools"]["package-data"]["qftsynth"]
+    static = ROOT / "qftsynth" / "shape" / "static"
+    files = [f"shape/static/{p.name}" for p in static.iterdir()]
+    assert len(files) >= 4
+    for f in files:
+        assert any(fnmatch.fnmatch(f, pat) for pat in patterns), f

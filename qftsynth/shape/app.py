@@ -72,6 +72,11 @@ def run_shape(spec: str, *, design: str | None = None, hand: str | None = None,
     """``qftsynth shape``; returns 0 when interrupted."""
     if not 0 <= port <= 65535:
         raise SpecError(f"--port {port}: use 0 (a free port) to 65535")
+    try:
+        import plotly.offline  # noqa: F401 - the page's plotting library, served from it
+    except ImportError:
+        raise SpecError("qftsynth shape needs the plotly package, whose plotly.js the page "
+                        "uses: pip install 'qftsynth[shape]' (or pip install plotly)") from None
     if not time_limit >= 0:
         raise SpecError(f"--time-limit {time_limit:g}: use seconds >= 0")
     s = open_session(spec, design=design, hand=hand, out=out, session=session)
