@@ -14,6 +14,7 @@ design.  Returns: JSON-ready dicts (the ``/api`` answers of CONTRACT §9).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import threading
@@ -338,22 +339,31 @@ class ShapeSession:
     def state(self) -> dict:
         """GET /api/state (CONTRACT §9) and what the page needs beside it."""
         with self.lock:
-            design = self.design()
-            loop = self.loop_design()
+            # what follows from the design alone, once per version and chart (the page
+            # polls the state; a poll then costs no margins and no stability check)
+            key = (self.version, self.view_version)
+            if getattr(self, "_derived_key", None) != key:
+                design, loop = self.design(), self.loop_design()
+                self._derived = {"design": jsonable(design.to_dict()),
+                                 "margins": self.margins(loop),
+                                 "khf_db": finite_or_none(loop.khf_db),
+                                 "nominal_stability": self.nominal_stability(loop)}
+                self._derived_key = key
+            d = self._derived
             out = {
                 "problem": self.problem_dict(),
-                "design": jsonable(design.to_dict()),
-                "margins": self.margins(loop),
+                "design": copy.deepcopy(d["design"]),
+                "margins": copy.deepcopy(d["margins"]),
                 "busy": None if self.job is None else self.job.describe(),
                 "version": self.version,
-                "elements": self.loop_elements(),
-                "khf_db": finite_or_none(loop.khf_db),
-                "nominal_stability": self.nominal_stability(loop),
+                "elements": copy.deepcopy(self.loop_elements()),  # (not the history's own)
+                "khf_db": d["khf_db"],
+                "nominal_stability": d["nominal_stability"],
                 "view": self.view_version,
                 "history": {"position": self.position, "length": len(self.history),
                             "labels": [h["label"] for h in self.history]},
-                "check": self.last_check,
-                "band": self.band,
+                "check": copy.deepcopy(self.last_check),
+                "band": copy.deepcopy(self.band),
                 "last_job": self.last_job,
                 "saved": self.saved,
             }
