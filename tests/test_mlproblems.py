@@ -215,4 +215,6 @@ def test_the_tight_column_is_beyond_a_diagonal_controller():
     text = diagonal_verdict(lv, limits, 2.0)
     assert text[0].startswith("no diagonal controller can meet these specs")
     assert "at 0.03 rad/s has |p11·g1|" in text[0] and "at 0.1 rad/s ≤" in text[0]
+    assert "(below it interaction s12 fails)" in text[0]  # too little gain: interaction
+    assert limits[1].limited_by[0][1]  # one step above the range at 0.1 something fails
     assert "λ11 = 35.1" in text[0]

@@ -276,13 +276,16 @@ class DiagonalLimit:
     frequency, over the template plants and every active spec entry; ``binding`` the
     entries at that excess (within 0.5 dB of it), ``gains`` the g_i there;
     ``gain_range_db`` per loop the least and largest |p_ii0·g_i| [dB] among the grid's
-    diagonal G(jω) that meet every entry (NaN when none does)."""
+    diagonal G(jω) that meet every entry (NaN when none does); ``limited_by`` per loop
+    the entries that fail one grid step below that range and one step above it (at
+    the best G(jω) with that loop gain there; empty at the grid's ends)."""
 
     omega: float
     least_db: float
     binding: tuple[str, ...]
     gains: tuple[complex, ...]
     gain_range_db: tuple[tuple[float, float], ...] = ()
+    limited_by: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = ()
 
 
 def _joint_ratios(problem: MultiLoopProblem, p: np.ndarray, omega: float, g: np.ndarray
@@ -352,6 +355,29 @@ def _joint_grid(p0: np.ndarray, n: int, per_decade: float, phases: int, seed: in
     return centre, logs, angles, idx
 
 
+def _failing_at_level(problem: MultiLoopProblem, p: np.ndarray, omega: float, grid,
+                      k: int, level_db: float) -> tuple[str, ...]:
+    """The entries failing at the best grid G(jω) whose loop-k gain is ``level_db``."""
+    centre, logs, angles, idx = grid
+    level = 20.0 * (logs[k][idx[k]] - centre[k])
+    cols = idx[:, np.abs(level - level_db) < 1e-6]
+    if cols.shape[1] == 0:
+        return ()
+    best, best_names = math.inf, ()
+    for start in range(0, cols.shape[1], 4000):
+        c = cols[:, start:start + 4000]
+        g = np.stack([10.0 ** logs[i][c[i]] * np.exp(1j * angles[c[i]])
+                      for i in range(len(logs))])
+        ratios, names = _joint_ratios(problem, p, omega, g)
+        worst = ratios.max(axis=0)
+        j = int(np.argmin(worst))
+        if worst[j] < best:
+            best = float(worst[j])
+            best_names = tuple(nm for nm, r in zip(names, ratios[:, j], strict=True)
+                               if r > 1.0)
+    return best_names
+
+
 def diagonal_limit(problem: MultiLoopProblem, omega: float, *, per_decade: float = 2.0,
                    phases: int = 8, max_plants: int = _MAX_PLANTS, seed: int = 0
                    ) -> DiagonalLimit:
@@ -411,8 +437,14 @@ def diagonal_limit(problem: MultiLoopProblem, omega: float, *, per_decade: float
     found = np.isfinite(lo_db)
     ranges = tuple((float(a), float(b)) if ok else (math.nan, math.nan)
                    for a, b, ok in zip(lo_db, hi_db, found, strict=True))
+    step = 20.0 / per_decade
+    grid = (centre, logs, angles, idx)
+    limited = tuple((_failing_at_level(problem, p, omega, grid, k, a - step),
+                     _failing_at_level(problem, p, omega, grid, k, b + step)) if ok else
+                    ((), ()) for k, (a, b, ok) in enumerate(zip(lo_db, hi_db, found,
+                                                                 strict=True)))
     return DiagonalLimit(float(omega), least, binding, tuple(complex(x) for x in gains),
-                         ranges)
+                         ranges, limited)
 
 
 # -- the interaction ------------------------------------------------------------------
@@ -488,6 +520,12 @@ def _rolloff_text(label: str, readings: dict[float, list[EntryReading]]) -> str 
             f"{_STEEP_DB_PER_DECADE:.0f} dB/decade)")
 
 
+def _fail(names: tuple[str, ...]) -> str:
+    if not names:
+        return "some entry fails"
+    return f"{', '.join(names)} {'fails' if len(names) == 1 else 'fail'}"
+
+
 def diagonal_verdict(problem: MultiLoopProblem, limits: list[DiagonalLimit],
                      per_decade: float = 2.0) -> list[str]:
     """What every diagonal controller would need (:func:`diagonal_limit` at each design
@@ -526,10 +564,12 @@ def diagonal_verdict(problem: MultiLoopProblem, limits: list[DiagonalLimit],
                    "necessary) or the structure's")
         return out
     slope, k, la, need, lb, allow = best
+    below = la.limited_by[k][0] if la.limited_by else ()
+    above = lb.limited_by[k][1] if lb.limited_by else ()
     out.append(f"no diagonal controller can meet these specs: every diagonal G(jω) that meets "
                f"every entry at {la.omega:.4g} rad/s has |p{k + 1}{k + 1}·g{k + 1}| ≥ "
-               f"{need:.0f} dB (nearest their bounds there: {', '.join(la.binding)}), and at "
-               f"{lb.omega:.4g} rad/s ≤ {allow:.0f} dB ({', '.join(lb.binding)}): loop "
+               f"{need:.0f} dB (below it {_fail(below)}), and at {lb.omega:.4g} rad/s ≤ "
+               f"{allow:.0f} dB (above it {_fail(above)}): loop "
                f"{k + 1}'s gain would fall {need - allow:.0f} dB in "
                f"{math.log10(lb.omega / la.omega):.2g} decades ({slope:.0f} dB/decade), "
                f"steeper than a loop with a phase margin falls (about "
