@@ -126,7 +126,10 @@ def run(name: str, path: Path, opts: SynthOptions) -> None:
         print(f"- diagnosis: {line}")
     print()
     print(result.report.table())
-    SUMMARY.append(f"| {name} | {', '.join(f'{x:.2f}' for x in design.khf_db)} | "
+    undesigned = [problem.loop_labels[lp.loop] for lp in result.loops if not lp.certified]
+    khf = ", ".join(f"{x:.2f}" for x in design.khf_db) + (
+        f" ({', '.join(undesigned)} not designed)" if undesigned else "")
+    SUMMARY.append(f"| {name} | {khf} | "
                    f"{sum(design.khf_db):.2f} | {'; '.join(published_sums) or '—'} | "
                    f"{'yes' if result.certified else 'no'} | {seconds:.0f} |")
 
