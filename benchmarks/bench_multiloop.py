@@ -128,7 +128,7 @@ def run(name: str, path: Path, opts: SynthOptions) -> None:
     print(result.report.table())
     undesigned = [problem.loop_labels[lp.loop] for lp in result.loops if not lp.certified]
     khf = ", ".join(f"{x:.2f}" for x in design.khf_db) + (
-        f" ({', '.join(undesigned)} not designed)" if undesigned else "")
+        f" ({', '.join(undesigned)}: none met its bounds)" if undesigned else "")
     SUMMARY.append(f"| {name} | {khf} | "
                    f"{sum(design.khf_db):.2f} | {'; '.join(published_sums) or '—'} | "
                    f"{'yes' if result.certified else 'no'} | {seconds:.0f} |")
