@@ -278,6 +278,12 @@ def test_loopback_only_and_static_files(tiny):
     with running(session) as (server, api):
         code, _ = api("GET", "/api/state", headers={"Host": "evil.example:80"})
         assert code == 403
+        # a page of another site posting here (its browser sends its Origin)
+        code, _ = api("POST", "/api/save", {"name": "x"},
+                      headers={"Origin": "http://evil.example"})
+        assert code == 403 and not (session.out_dir / "x.json").exists()
+        host = server.url.removeprefix("http://").rstrip("/")
+        assert api("GET", "/api/state", headers={"Origin": f"http://{host}"})[0] == 200
         import urllib.request
 
         with urllib.request.urlopen(server.url) as r:

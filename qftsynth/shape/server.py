@@ -6,7 +6,8 @@ its script (``qftsynth/shape/static``) and plotly.js from the ``plotly``
 package's own copy (``plotly.offline.get_plotlyjs``); nothing is fetched from
 the network. The server binds 127.0.0.1 unless another host is asked for, and
 when bound to the loopback answers only requests addressed to it (a page of
-another site cannot reach it through a rebound host name).
+another site cannot reach it through a rebound host name); a request that a
+browser sends from another page (its Origin another site's) is refused.
 
 Routes: ``GET /``, ``GET /static/<file>``, ``GET /api/state``, ``GET /api/chart``,
 ``PUT /api/design``, ``POST /api/{undo,redo,check,synthesize,band,fit_prefilter,
@@ -134,10 +135,15 @@ class _Handler(BaseHTTPRequestHandler):
         self._json(code, {"error": message, "key": key})
 
     def _host_ok(self) -> bool:
-        """Bound to the loopback: only requests addressed to it (DNS rebinding)."""
+        """Bound to the loopback: only requests addressed to it (DNS rebinding); and
+        from a browser, only the app's own page: a page of another site that posts
+        here (a cross-site request carries its Origin) is refused."""
+        host = self.headers.get("Host", "")
+        origin = self.headers.get("Origin")
+        if origin is not None and origin != f"http://{host}":
+            return False
         if self.server.server_address[0] not in ("127.0.0.1", "::1"):
             return True
-        host = self.headers.get("Host", "")
         name = host.rsplit(":", 1)[0] if not host.startswith("[") else host[1:].split("]")[0]
         return name in LOOPBACK
 
@@ -156,7 +162,7 @@ class _Handler(BaseHTTPRequestHandler):
     # -- methods --------------------------------------------------------------
     def do_GET(self) -> None:  # noqa: N802 - the stdlib's name
         if not self._host_ok():
-            return self._error(403, "wrong Host header")
+            return self._error(403, "not this app's address (Host) or page (Origin)")
         path = self.path.split("?", 1)[0]
         s = self.server.session
         if path == "/api/state":
@@ -181,14 +187,14 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_PUT(self) -> None:  # noqa: N802
         if not self._host_ok():
-            return self._error(403, "wrong Host header")
+            return self._error(403, "not this app's address (Host) or page (Origin)")
         if self.path.split("?", 1)[0] != "/api/design":
             return self._error(405, "PUT is for /api/design")
         self._change(lambda body: self.server.session.put_design(body))
 
     def do_POST(self) -> None:  # noqa: N802
         if not self._host_ok():
-            return self._error(403, "wrong Host header")
+            return self._error(403, "not this app's address (Host) or page (Origin)")
         s = self.server.session
         action = self.path.split("?", 1)[0].removeprefix("/api/")
         if action in ("undo", "redo"):
