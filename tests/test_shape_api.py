@@ -144,6 +144,15 @@ def test_state_margins_and_a_bad_design_refused(tiny):
         code, st = api("GET", "/api/state")
         assert (json.dumps(st["design"]), st["version"], st["margins"]) == before
 
+        # a preview (the page's live margins while dragging) changes nothing
+        code, pv = api("POST", "/api/preview", {"elements": {"controller": [
+            {"kind": "gain", "k": 10.0}, {"kind": "real_zero", "omega": 2.0},
+            {"kind": "real_pole", "omega": 40.0}]}})
+        assert code == 200 and pv["margins"] != st["margins"]
+        assert api("POST", "/api/preview", {"elements": {"controller": [{"kind": "x"}]}}
+                   )[1]["key"] == "elements.controller[0].kind"
+        assert api("GET", "/api/state")[1]["version"] == st["version"]
+
         # a changed design changes the margins; undo and redo walk the history
         new = {"controller": {"gain": 200.0, "zeros": [[-2.0, 0.0]], "poles": [[-40.0, 0.0]]},
                "prefilter": None}
@@ -152,6 +161,9 @@ def test_state_margins_and_a_bad_design_refused(tiny):
         assert st2["design"]["controller"]["gain"] == pytest.approx(200.0)
         assert st2["margins"] != st["margins"]
         lift = 20 * math.log10(200 / 60)
+        # (the same design as the preview's: DC gain 200·2/40 = 10)
+        got, want = st2["margins"]["specs"]["tracking"], pv["margins"]["specs"]["tracking"]
+        assert got[:2] == pytest.approx(want[:2]) and got[2] is want[2] is None
         m0, m1 = st["margins"]["specs"]["tracking"][0], st2["margins"]["specs"]["tracking"][0]
         assert m1 != m0 and abs(m1 - m0) <= lift + 1e-6
         code, st3 = api("PUT", "/api/design", {**new, "version": st["version"]})

@@ -108,9 +108,9 @@ class MultiShapeSession(ShapeSession):
             tuple(elements_to_zpk(e) for e in snap["prefilters"])
         return MultiDesign(self.controllers(snap), f, problem=self.problem.name, name="shape")
 
-    def loop_design(self) -> Design:
+    def loop_design(self, snapshot: dict | None = None) -> Design:
         k = self.active
-        g = elements_to_zpk(self.current["controllers"][k])
+        g = elements_to_zpk((snapshot or self.current)["controllers"][k])
         return Design(g, None, problem=self.loop_problem.name, name=f"loop {k + 1}")
 
     def loop_elements(self) -> dict:

@@ -11,7 +11,7 @@ browser sends from another page (its Origin another site's) is refused.
 
 Routes: ``GET /``, ``GET /static/<file>``, ``GET /api/state``, ``GET /api/chart``,
 ``PUT /api/design``, ``POST /api/{undo,redo,check,synthesize,band,fit_prefilter,
-cancel,save}``. Bad input is answered 400 with ``{"error", "key"}`` and changes
+cancel,save,preview,loop}``. Bad input is answered 400 with ``{"error", "key"}`` and changes
 nothing; a change on a stale version, or a second job, 409.
 
 Takes: a :class:`~qftsynth.shape.session.ShapeSession`.  Returns: a running server.
@@ -213,6 +213,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._change(cancel)
         if action == "save":
             return self._change(self.server.save)
+        if action == "preview":
+            return self._change(s.preview)
         if action == "loop" and hasattr(s, "select_loop"):
             return self._change(lambda body: s.select_loop(body.get("loop")))
         return self._error(404, f"no such action: {self.path}")

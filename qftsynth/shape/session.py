@@ -369,9 +369,19 @@ class ShapeSession:
             }
             return out
 
-    def loop_design(self) -> Design:
+    def loop_design(self, snapshot: dict | None = None) -> Design:
         """The design of the loop on the chart (here: the design)."""
-        return self.design()
+        return self.design(snapshot)
+
+    def preview(self, payload: Any) -> dict:
+        """POST /api/preview: the margins, nominal stability and khf of a design (as
+        PUT /api/design takes it) without making it a step: what the page shows live
+        while a point is dragged or a slider moved."""
+        snap = self.parse_design(payload)
+        with self.lock:
+            loop = self.loop_design(snap)
+            return {"margins": self.margins(loop), "khf_db": finite_or_none(loop.khf_db),
+                    "nominal_stability": self.nominal_stability(loop)}
 
     def loop_elements(self) -> dict:
         """The elements of the loop on the chart: {controller, prefilter}."""

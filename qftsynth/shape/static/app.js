@@ -46,6 +46,19 @@ async function send(label) {
   }
 }
 
+// live margins while a point is dragged or a slider moved: the server's margins of
+// the design as drawn, one request in flight at a time, nothing made a step
+async function preview() {
+  if (App.previewing) { App.previewAgain = true; return; }
+  App.previewing = true;
+  try {
+    const p = await api("POST", "/api/preview", { elements: { controller: App.local.controller, prefilter: App.local.prefilter } });
+    if (App.previewing) { App.live = p; renderSummary(); renderMargins(); }
+  } catch (e) { /* a move no design makes yet: the last margins stay */ }
+  App.previewing = false;
+  if (App.previewAgain) { App.previewAgain = false; preview(); }
+}
+
 function sendSoon(label) {
   clearTimeout(App.pending);
   App.pending = setTimeout(() => send(label), 350);
@@ -53,6 +66,7 @@ function sendSoon(label) {
 
 async function adopt(st) {
   App.state = st;
+  App.previewing = false; App.previewAgain = false; App.live = null;
   App.local = JSON.parse(JSON.stringify(st.elements));
   if (st.view !== App.view) await newView(st);
   renderAll();
@@ -369,7 +383,7 @@ function installDrag() {
     if (!drag) { pointer(ev); return; }
     const [x, y] = axes().toData(ev.clientX, ev.clientY);
     const els = dragTo(drag, drag.i, x, y);
-    if (els) { App.local.controller = els; drag.moved = true; drawNichols(false); renderElements("g"); }
+    if (els) { App.local.controller = els; drag.moved = true; drawNichols(false); renderElements("g"); preview(); }
     pointerText(x, y, App.chart.omega[drag.i]);
     if (!els) document.getElementById("pointer").textContent += `   — no ${document.getElementById("dragmode").selectedOptions[0].text.replace(/^a new |^the /, "")} gives this move`;
   }, true);
@@ -460,7 +474,7 @@ function renderElements(which) {
 
 function edited(which, label, soon) {
   if (which === "g") drawNichols(false); else drawPrefilter();
-  if (soon) sendSoon(label); else send(label);
+  if (soon) { sendSoon(label); if (which === "g") preview(); } else send(label);
 }
 
 function addElement(which) {
@@ -475,12 +489,13 @@ function addElement(which) {
 
 // ------------------------------------------------------------- panels -----
 function renderSummary() {
-  const st = App.state, ns = st.nominal_stability;
+  const live = App.live, st = App.state, ns = (live || st).nominal_stability, khf = (live || st).khf_db;
+  const worst = (live || st).margins.worst_db;
   const stable = ns.stable === null ? "unknown" : ns.stable ? "stable" : "UNSTABLE";
   document.getElementById("summary").innerHTML =
     (st.loops ? `${st.loops.labels[st.loops.active - 1]}: ` : "") +
-    `khf = <b>${fmt(st.khf_db)} dB</b>` + (st.khf_db_per_loop ? ` (every loop: ${st.khf_db_per_loop.map((k) => fmt(k)).join(", ")} dB)` : "") + ` &nbsp; nominal closed loop: <span class="badge ${ns.stable ? "ok" : "bad"}">${stable}</span>` +
-    ` &nbsp; worst margin: <b>${fmt(st.margins.worst_db)} dB</b>`;
+    `khf = <b>${fmt(khf)} dB</b>` + (st.khf_db_per_loop ? ` (every loop: ${st.khf_db_per_loop.map((k) => fmt(k)).join(", ")} dB)` : "") + ` &nbsp; nominal closed loop: <span class="badge ${ns.stable ? "ok" : "bad"}">${stable}</span>` +
+    ` &nbsp; worst margin: <b>${fmt(worst)} dB</b>` + (live ? " <span class='hint'>(live)</span>" : "");
   const h = st.history;
   document.getElementById("hist").textContent = `step ${h.position + 1} of ${h.length}: ${h.labels[h.position]}`;
   document.getElementById("undo").disabled = h.position === 0;
@@ -496,7 +511,7 @@ function renderSummary() {
 }
 
 function renderMargins() {
-  const m = App.state.margins, names = Object.keys(m.specs);
+  const m = App.live ? App.live.margins : App.state.margins, names = Object.keys(m.specs);
   let html = "<table class='m'><tr><th>spec \\ ω</th>" + m.omega.map((w) => `<th>${fmt(w)}</th>`).join("") + "</tr>";
   for (const n of names) {
     html += `<tr><th>${n}</th>` + m.specs[n].map((v) => {
