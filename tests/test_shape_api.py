@@ -402,3 +402,23 @@ def test_the_page_ships_in_the_wheel():
     assert len(files) >= 4
     for f in files:
         assert any(fnmatch.fnmatch(f, pat) for pat in patterns), f
+
+
+def test_bounds_are_computed_once_per_session(tmp_path, monkeypatch):
+    import qftsynth.shape.session as session_module
+
+    calls = []
+    real = session_module.compute_bounds
+    monkeypatch.setattr(session_module, "compute_bounds",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    spec = write_tiny(tmp_path)
+    session = open_session(str(spec), hand="start", out=str(tmp_path / "out"),
+                           say=lambda s: None)
+    with running(session) as (_, api):
+        for k in (2.0, 3.0, 4.0):
+            assert api("PUT", "/api/design", {"elements": {"controller": [
+                {"kind": "gain", "k": k}, {"kind": "real_pole", "omega": 30.0}]}})[0] == 200
+        api("POST", "/api/undo", {})
+        api("POST", "/api/preview", {"elements": {"controller": [{"kind": "gain", "k": 9.0}]}})
+        api("GET", "/api/chart")
+    assert len(calls) == 1
