@@ -86,6 +86,9 @@ def run_shape(spec: str, *, design: str | None = None, hand: str | None = None,
         raise SpecError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
     print(f"qftsynth shape: {s.problem.name} at {server.url}  (Ctrl-C to stop; session "
           f"{s.session_path})", flush=True)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        _say(f"note: listening on {host}: whoever reaches this address can see and change "
+             "the session and write designs into " + str(s.out_dir))
     if not no_browser:
         import webbrowser
 
