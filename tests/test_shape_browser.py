@@ -40,6 +40,16 @@ def _shots(tmp_path: Path) -> Path:
     return d
 
 
+def _same_zpk(js: dict, server: dict) -> None:
+    """The page's G (elements.js) is the server's (elements.py): gain and roots."""
+    assert js["gain"] == pytest.approx(server["gain"], rel=1e-12)
+    for part in ("zeros", "poles"):
+        a = sorted((complex(*r) for r in js[part]), key=lambda z: (z.real, z.imag))
+        b = sorted((complex(*r) for r in server[part]), key=lambda z: (z.real, z.imag))
+        assert len(a) == len(b) and all(abs(x - y) <= 1e-12 * max(1, abs(y))
+                                        for x, y in zip(a, b, strict=True)), part
+
+
 def _state(page) -> dict:
     return page.evaluate("fetch('/api/state').then(r => r.json())")
 
@@ -76,6 +86,8 @@ def test_page_add_drag_undo_check_save(browser, tmp_path):
         st1 = _wait_version(page, st0["version"] + 1)
         kinds = [e["kind"] for e in st1["elements"]["controller"]]
         assert kinds.count("real_pole") == 2 and st1["history"]["length"] == 2
+        _same_zpk(page.evaluate("QE.toZpk(App.local.controller, App.T)"),
+                  st1["design"]["controller"])
 
         # drag the loop's point at ω = 2 rad/s up by 60 px: the gain solved from the move
         i, x, y = page.evaluate("""(() => {
@@ -156,7 +168,16 @@ def test_drag_lands_the_point_on_the_pointer_in_z(browser, tmp_path):
         page.goto(server.url)
         page.wait_for_selector("body[data-ready='1']", timeout=30000)
         rows = page.evaluate(_SOLVES)
+        # the page's G(z) of a design with every kind of element is the server's
+        st, js = page.evaluate("""fetch('/api/design', {method: 'PUT', body: JSON.stringify(
+            {elements: {controller: [{kind: 'gain', k: 40}, {kind: 'real_zero', omega: 3},
+             {kind: 'lead_lag', phase_deg: 30, omega: 20}, {kind: 'complex_pole',
+             zeta: 0.4, omega: 300}, {kind: 'notch', omega: 50, zeta_zero: 0.05,
+             zeta_pole: 0.5}, {kind: 'integrator', order: 1}, {kind: 'z_zero', z: -0.6}],
+             prefilter: null}})}).then(r => r.json()).then(st =>
+             [st, QE.toZpk(st.elements.controller, App.T)])""")
         page.close()
+    _same_zpk(js, st["design"]["controller"])
     for mode, d_phase, d_mag in rows:
         assert d_phase is not None, mode
         assert abs(d_phase) < 1e-6 and abs(d_mag) < 1e-6, (mode, d_phase, d_mag)
