@@ -148,8 +148,11 @@ class _Handler(BaseHTTPRequestHandler):
         return name in LOOPBACK
 
     def _body(self) -> Any:
-        n = int(self.headers.get("Content-Length") or 0)
-        if n > _MAX_BODY:
+        try:
+            n = int(self.headers.get("Content-Length") or 0)
+        except ValueError:
+            raise SpecError("Content-Length is not a number") from None
+        if n < 0 or n > _MAX_BODY:
             raise SpecError(f"request body too large ({n} bytes)")
         raw = self.rfile.read(n) if n else b""
         if not raw.strip():
