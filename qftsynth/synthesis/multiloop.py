@@ -67,6 +67,8 @@ RETRY_MARGINS_DB = (0.0, 3.0, 6.0)
 _CHECK_ROUNDS = 2
 # extra tightening [dB] beyond an entry's excess
 _TIGHTEN_EXTRA_DB = 0.3
+# an excess above this [dB] is not worth a redesign on tightened bounds
+_MAX_TIGHTEN_DB = 20.0
 
 
 @dataclass(frozen=True)
@@ -281,6 +283,13 @@ def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None
             break
         failing = _failing(problem, report)
         if not failing:
+            break
+        if max(failing.values()) > _MAX_TIGHTEN_DB:  # (no tightening closes that)
+            notes.append(f"the multi-loop check failed by up to {max(failing.values()):.1f} dB "
+                         f"({_failure_text(report)}): more than the {_MAX_TIGHTEN_DB:g} dB "
+                         "that tightening the loops' bounds and designing again can close; "
+                         "not tried")
+            say(f"  {notes[-1]}")
             break
         for key, db in failing.items():
             tighten[key] = tighten.get(key, 0.0) + db + _TIGHTEN_EXTRA_DB
