@@ -98,9 +98,9 @@ def test_toml_writer_round_trips_examples(path):
 def test_every_example_loads(path):
     problem = qs.load_spec(path)
     if isinstance(problem, MultiLoopProblem):  # CONTRACT §8 (tests/test_multiloop_spec.py)
-        # (a stress test such as the LV column has no published design to ship)
-        assert problem.source == str(path) and problem.specs
-        assert problem.hand_designs or "distillation" in path.stem
+        # (hand designs optional: the LV column and the heat exchanger's diagonal
+        # problem have no published design of their form to ship)
+        assert problem.source == str(path) and problem.specs and problem.n_loops >= 2
         return
     assert isinstance(problem, qs.Problem)
     assert problem.source == str(path)
