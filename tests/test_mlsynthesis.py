@@ -293,3 +293,17 @@ def test_synth_command_writes_the_multiloop_design(small, tmp_path, monkeypatch,
     back = qs.load_design(tmp_path / "out" / "design.json")
     assert [g.gain for g in back.controllers] == pytest.approx(
         [g.gain for g in result.design.controllers])
+
+
+def test_an_overrun_time_limit_is_said():
+    """A run longer than its time limit says so (notes, design.json), since its result
+    then depends on the machine's load; within the limit, or without one, nothing."""
+    import time
+
+    from qftsynth.synthesis.multiloop import overrun
+
+    notes, extra = overrun(SynthOptions(time_limit=1.0), time.perf_counter() - 5.0)
+    assert notes and "time limit of 1 s" in notes[0]
+    assert extra["time_limit_reached"] and extra["time_limit_exceeded_s"] >= 5.0
+    assert overrun(SynthOptions(time_limit=60.0), time.perf_counter()) == ([], {})
+    assert overrun(SynthOptions(time_limit=None), time.perf_counter() - 1e4) == ([], {})

@@ -65,6 +65,7 @@ from .multiloop import (
     cut_short_extra,
     cut_short_notes,
     loop_options,
+    overrun,
     siso_synthesis,
 )
 from .options import SynthOptions
@@ -600,12 +601,15 @@ def run_cascade(problem: MultiLoopProblem, options: SynthOptions | None = None,
     order = (1, 0) if method == "inner first" else (0, 1)
     report = verify_multiloop(problem, design)
     run.notes += cut_short_notes(loops)
+    late, late_extra = overrun(run.opts, run.t0)
+    run.notes += late
     diagnosis = [] if report.certified else [
         f"{lp.label}: not certified on its bounds" for lp in loops if not lp.certified] + [
         "the cascade check fails: " + ", ".join(
             f"{c.spec} {c.worst_excess_db:+.2f} dB" for c in report.checks if not c.passed)]
     design = MultiDesign(design.controllers, design.prefilters, order, problem=problem.name,
                          name="synth", extra={**design.extra, **cut_short_extra(loops),
+                                              **late_extra,
                                               "certified": bool(report.certified),
                                               "method": method, "notes": run.notes,
                                               "diagnosis": diagnosis,

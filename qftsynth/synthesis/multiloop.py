@@ -59,7 +59,7 @@ from .options import Synthesis, SynthOptions
 
 __all__ = ["MultiSynthesis", "LoopDesign", "run_multiloop", "choose_order", "stage_problem",
            "RETRY_MARGINS_DB", "loop_options", "siso_synthesis", "cut_short_notes",
-           "cut_short_extra"]
+           "cut_short_extra", "overrun"]
 
 #: the tightening [dB] of the earlier loops' bounds when a later loop cannot be designed
 RETRY_MARGINS_DB = (0.0, 3.0, 6.0)
@@ -303,8 +303,10 @@ def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None
     diagnosis = [] if report.certified else (diagnose_loops(problem, loops)
                                              + _diagnosis(problem, report, loops))
     notes += cut_short_notes(loops)
+    late, late_extra = overrun(opts, t0)
+    notes += late
     design = replace(design, extra={**design.extra, "certified": bool(report.certified),
-                                    **cut_short_extra(loops),
+                                    **cut_short_extra(loops), **late_extra,
                                     "notes": list(notes), "diagnosis": diagnosis,
                                     "loop_order_reason": reason,
                                     "khf_db_sum": float(sum(design.khf_db))})
@@ -501,6 +503,21 @@ def cut_short_notes(loops: list[LoopDesign]) -> list[str]:
             out.append(f"{lp.label}: its share of the time limit cut short "
                        f"{', '.join(cut)} (a longer --time-limit may do better)")
     return out
+
+
+def overrun(opts: SynthOptions, t0: float) -> tuple[list[str], dict]:
+    """A note and design.json's ``time_limit_exceeded_s`` when the run took longer than
+    its ``time_limit`` (the loops' syntheses and the final check finish the stage
+    they are in, so a short limit can be overrun several times over); nothing
+    otherwise. The result then depends on the machine's speed and load."""
+    elapsed = time.perf_counter() - t0
+    if opts.time_limit is None or elapsed <= opts.time_limit:
+        return [], {}
+    return ([f"the run took {elapsed:.0f} s against its time limit of {opts.time_limit:g} s: "
+             "each loop got a share of the limit, but a stage once started (bounds, an "
+             "NLP start, a dense check, the final multi-loop check) runs to its end; the "
+             "result depends on the machine's speed and load (--time-limit 0: none)"],
+            {"time_limit_exceeded_s": float(elapsed), "time_limit_reached": True})
 
 
 def cut_short_extra(loops: list[LoopDesign]) -> dict:
