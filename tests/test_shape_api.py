@@ -322,7 +322,10 @@ def test_sampled_problem_state(tmp_path):
         assert "z_zero" in kinds and "integrator" in kinds and "complex_pole" in kinds
         got = st2["design"]["controller"]
         assert got["gain"] == pytest.approx(50.0)
-        assert sorted(map(tuple, got["zeros"])) == pytest.approx(sorted(map(tuple, g["zeros"])))
+        # (pytest.approx takes no nested lists: compare the sorted pairs as arrays)
+        np.testing.assert_allclose(np.array(sorted(map(tuple, got["zeros"])), float),
+                                   np.array(sorted(map(tuple, g["zeros"])), float),
+                                   rtol=1e-6, atol=1e-12)
         assert st2["margins"] != st["margins"]
         code, err = api("PUT", "/api/design", {"controller": g, "sampling_period": None})
         assert code == 400 and err["key"] == "sampling_period"
