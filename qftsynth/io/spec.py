@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import SpecError
-from ..lti.tf import ZPK
+from ..lti.tf import ZPK, zpk_product
 from ..model.expr import parse_expression
 from ..model.general import TERM_KEYS, FamilyTF, GeneralTerms, known_names
 from ..model.measured import MeasuredPlant, read_frd_csv
@@ -850,8 +850,7 @@ class _Loader:
             except SpecError as exc:
                 where = f"fixed #{i + 1} of {len(items)}: " if isinstance(value, list) else ""
                 raise self.err(where + exc.message, "controller", "fixed") from None
-            out = ZPK(out.gain * part.gain, np.concatenate([out.zeros, part.zeros]),
-                      np.concatenate([out.poles, part.poles]))
+            out = zpk_product(out, part)
         if out.zeros.size + out.poles.size > 24:
             raise self.err(f"{out.zeros.size} zeros and {out.poles.size} poles: more than the "
                            "24 roots a fixed part may have", "controller", "fixed")

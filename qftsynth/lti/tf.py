@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ZPK", "polymul_rows", "strip_leading_zeros"]
+__all__ = ["ZPK", "polymul_rows", "strip_leading_zeros", "zpk_product"]
 
 
 def strip_leading_zeros(coeffs: np.ndarray) -> np.ndarray:
@@ -250,3 +250,14 @@ def _conjugate_closed(roots: np.ndarray) -> bool:
         return False
     scale = np.maximum(np.abs(pos), 1.0)
     return bool(np.all(np.abs(pos - neg) <= 1e-6 * scale))
+
+
+def zpk_product(a: ZPK, b: ZPK, power: int = 1) -> ZPK:
+    """a·b^power (power may be negative: b's zeros become poles), roots concatenated,
+    nothing cancelled."""
+    if power == 0:
+        return a
+    zb, pb = (b.zeros, b.poles) if power > 0 else (b.poles, b.zeros)
+    k = abs(power)
+    return ZPK(a.gain * b.gain ** power, np.concatenate([a.zeros, *([zb] * k)]),
+               np.concatenate([a.poles, *([pb] * k)]))

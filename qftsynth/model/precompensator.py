@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import SpecError
 from ..lti.minreal import minimal_batch
-from ..lti.tf import ZPK
+from ..lti.tf import ZPK, zpk_product
 from .mimo import MatrixPlant
 from .statespace import BatchSS, realize_zpk, series
 
@@ -179,15 +179,9 @@ def controller_matrix(galpha: tuple[tuple[ZPK, ...], ...], controllers: tuple[ZP
                       ) -> tuple[tuple[ZPK, ...], ...]:
     """G = Gα·diag(g): entry (i, j) is gα_ij·g_j."""
     n = len(controllers)
-    return tuple(tuple(_product(galpha[i][j], controllers[j]) for j in range(n))
+    return tuple(tuple(ZPK.constant(0.0) if galpha[i][j].gain == 0.0 else
+                       zpk_product(galpha[i][j], controllers[j]) for j in range(n))
                  for i in range(n))
-
-
-def _product(a: ZPK, b: ZPK) -> ZPK:
-    if a.gain == 0.0 or b.gain == 0.0:
-        return ZPK.constant(0.0)
-    return ZPK(a.gain * b.gain, np.concatenate([a.zeros, b.zeros]),
-               np.concatenate([a.poles, b.poles]))
 
 
 def precompensated(problem, design=None):

@@ -50,7 +50,7 @@ import numpy as np
 
 from ..analysis.verify import verify
 from ..errors import SpecError
-from ..lti.tf import ZPK, polymul_rows
+from ..lti.tf import ZPK, polymul_rows, zpk_product
 from ..model.design import Design
 from ..model.general import FamilyTF, GeneralTerms, known_names
 from ..model.measured import FrequencyData, MeasuredPlant
@@ -64,17 +64,6 @@ __all__ = ["FixedSeriesPlant", "absorb_fixed", "absorbed_plant", "compose_fixed"
 _MATCH = 1e-6
 # an improper rewritten bound's band ends this many decades above anything evaluated
 _BAND_DECADES = 4.0
-
-
-def zpk_product(a: ZPK, b: ZPK, power: int = 1) -> ZPK:
-    """a·b^power (power may be negative: b's zeros become poles), roots concatenated,
-    nothing cancelled."""
-    if power == 0:
-        return a
-    zb, pb = (b.zeros, b.poles) if power > 0 else (b.poles, b.zeros)
-    k = abs(power)
-    return ZPK(a.gain * b.gain ** power, np.concatenate([a.zeros, *([zb] * k)]),
-               np.concatenate([a.poles, *([pb] * k)]))
 
 
 def divide_fixed(g: ZPK, fixed: ZPK) -> ZPK | None:
