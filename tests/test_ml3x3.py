@@ -11,56 +11,22 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
+from ml_util import FAST, small_spec
 
 import qftsynth as qs
 from qftsynth.analysis.multiloop import verify_multiloop
-from qftsynth.synthesis.options import SynthOptions
 
 # p_ij = k_ij/(s + 1), the (1, 1) gain uncertain: diagonally dominant, every loop
 # coupled to the two others
 _K = [["a", "0.2", "0.1"], ["0.3", "2", "0.2"], ["0.1", "0.3", "4"]]
-_SPEC = f"""
-name = "small3x3"
-[plant]
-num = {[[[k] for k in row] for row in _K]}
-den = ["1", "1"]
-[plant.parameters]
-a = {{ min = 1.0, max = 2.0 }}
-[templates]
-points = 3
-[verification]
-points = 5
-random = 20
-[frequencies]
-design = [0.1, 1, 10]
-[[specs]]
-type = "output_disturbance"
-name = "margin"
-bound = 2.0
-[[specs]]
-type = "output_disturbance"
-name = "interaction"
-entries = "off_diagonal"
-bound = {{ num = [1, 0], den = [1, 1] }}
-band = [0.0, 1.0]
-[[controller]]
-integrators = 1
-[[controller]]
-integrators = 1
-[[controller]]
-integrators = 1
-""".replace("'", '"')
-
-_FAST = SynthOptions(time_limit=None, global_points=256, n_starts=1, hops=1, polish_rounds=2,
-                     max_rounds=4, n_jobs=1)
-
+_SPEC = small_spec("small3x3", str([[[k] for k in row] for row in _K]).replace("'", '"'))
 
 @pytest.fixture(scope="module")
 def three(tmp_path_factory):
     path = tmp_path_factory.mktemp("m3") / "s.toml"
     path.write_text(_SPEC)
     problem = qs.load_spec(path)
-    return problem, qs.run_synthesis(problem, options=_FAST)
+    return problem, qs.run_synthesis(problem, options=FAST)
 
 
 def _gains(a: float) -> np.ndarray:

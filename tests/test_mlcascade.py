@@ -8,15 +8,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ml_util import FAST
+
 import qftsynth as qs
 from qftsynth.analysis.multiloop import verify_multiloop
 from qftsynth.synthesis.cascade import inner_with_outer_problem, outer_at_inf_problem
-from qftsynth.synthesis.options import SynthOptions
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-# (no time limit: the result then does not depend on how busy the machine is)
-_FAST = SynthOptions(time_limit=None, global_points=256, n_starts=1, hops=1, polish_rounds=2,
-                     max_rounds=4, n_jobs=1)
 # examples 7 and 8 with fewer plants, a static inner controller, the outer loop first
 _OUTER_FIRST = (EXAMPLES / "toolbox_cascade.toml").read_text().replace(
     "points = 5", "points = 3").replace(
@@ -34,7 +32,7 @@ def test_outer_first_stages_and_synthesis(tmp_path):
                                                       for x in lines)
     second, _ = inner_with_outer_problem(problem, qs.ZPK.constant(100.0), None)
     assert second.plant.mode == "inner with outer" and len(second.specs) == 4
-    result = qs.run_synthesis(problem, options=_FAST)
+    result = qs.run_synthesis(problem, options=FAST)
     assert result.method == "outer first" and result.loop_order == (0, 1)
     assert [lp.label for lp in result.loops] == ["outer", "inner"]
     assert result.certified, result.diagnosis

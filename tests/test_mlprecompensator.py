@@ -15,6 +15,7 @@ import json
 import control
 import numpy as np
 import pytest
+from ml_util import FAST, small_spec
 
 import qftsynth as qs
 from qftsynth.analysis.multiloop import verify_multiloop
@@ -27,45 +28,13 @@ from qftsynth.model.precompensator import (
     dc_inverse,
     matrix_response,
 )
-from qftsynth.synthesis.options import SynthOptions
 
 # P(0) = [[7a, 9], [3, 5]] (Garcia-Sanz's heat exchanger's DC gains), one lag
-_SPEC = """
-name = "coupled2x2"
-[plant]
-num = [[["7*a"], ["9"]], [["3"], ["5"]]]
-den = ["1", "1"]
-[plant.parameters]
-a = { min = 0.95, max = 1.05 }
-[templates]
-points = 3
-[verification]
-points = 5
-random = 20
-[frequencies]
-design = [0.1, 1, 10]
-[[specs]]
-type = "output_disturbance"
-name = "margin"
-bound = 2.0
-[[specs]]
-type = "output_disturbance"
-name = "interaction"
-entries = "off_diagonal"
-bound = { num = [3, 0], den = [1, 1] }
-band = [0.0, 1.0]
-[[controller]]
-integrators = 1
-[[controller]]
-integrators = 1
-[loops]
+_SPEC = small_spec("coupled2x2", '[[["7*a"], ["9"]], [["3"], ["5"]]]', a_range=(0.95, 1.05),
+                   interaction_gain=3.0, extra="""[loops]
 order = [2, 1]
 precompensator = "dc_inverse"
-"""
-
-_FAST = SynthOptions(time_limit=None, global_points=256, n_starts=1, hops=1, polish_rounds=2,
-                     max_rounds=4, n_jobs=1)
-
+""")
 
 def _k(a: float) -> np.ndarray:
     return np.array([[7.0 * a, 9.0], [3.0, 5.0]])
@@ -76,7 +45,7 @@ def coupled(tmp_path_factory):
     path = tmp_path_factory.mktemp("pre") / "c.toml"
     path.write_text(_SPEC)
     problem = qs.load_spec(path)
-    return path, problem, qs.run_synthesis(problem, options=_FAST)
+    return path, problem, qs.run_synthesis(problem, options=FAST)
 
 
 def test_dc_inverse_decouples_the_nominal_dc_gain(tmp_path):

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ml_util import FAST, small_spec
 
 import qftsynth as qs
 from qftsynth.analysis.mimoloop import closed_loop_matrices
@@ -189,39 +190,9 @@ def test_the_order(ex15, tmp_path):
     assert order == (0, 1) and "fastest" in reason and "λ11" in reason
 
 
-_SMALL = """
-name = "small2x2"
-[plant]
-num = [[["a"], ["0.1"]], [["0.2"], ["2"]]]
-den = ["1", "1"]
-[plant.parameters]
-a = { min = 1.0, max = 2.0 }
-[templates]
-points = 3
-[verification]
-points = 5
-random = 20
-[frequencies]
-design = [0.1, 1, 10]
-[[specs]]
-type = "output_disturbance"
-name = "margin"
-bound = 2.0
-[[specs]]
-type = "output_disturbance"
-name = "interaction"
-entries = "off_diagonal"
-bound = { num = [1, 0], den = [1, 1] }
-band = [0.0, 1.0]
-[[controller]]
-integrators = 1
-[[controller]]
-integrators = 1
-"""
+_SMALL = small_spec("small2x2", '[[["a"], ["0.1"]], [["0.2"], ["2"]]]')
 
 # (no time limit: the result then does not depend on how busy the machine is)
-_FAST = SynthOptions(time_limit=None, global_points=256, n_starts=1, hops=1, polish_rounds=2,
-                     max_rounds=4, n_jobs=1)
 
 
 @pytest.fixture(scope="module")
@@ -229,7 +200,7 @@ def small(tmp_path_factory):
     path = tmp_path_factory.mktemp("small") / "s.toml"
     path.write_text(_SMALL)
     problem = qs.load_spec(path)
-    return path, problem, qs.run_synthesis(problem, options=_FAST)
+    return path, problem, qs.run_synthesis(problem, options=FAST)
 
 
 def test_small_2x2_synthesis_certified_on_the_multiloop_loop(small):
@@ -258,7 +229,7 @@ _CASCADE = (EXAMPLES / "toolbox_cascade.toml").read_text().replace(
 def test_cascade_inner_first_certified(tmp_path):
     (tmp_path / "c.toml").write_text(_CASCADE)
     problem = qs.load_spec(tmp_path / "c.toml")
-    result = qs.run_synthesis(problem, options=_FAST)
+    result = qs.run_synthesis(problem, options=FAST)
     assert result.method == "inner first"
     assert [lp.label for lp in result.loops] == ["inner", "outer"]
     assert result.certified, result.diagnosis
