@@ -328,6 +328,9 @@ def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = COR
             "edge": edge_roots(as_searched(g, problem), tuple(box)),
             "controller": g.describe(), "wall_s": wall,
             "worst_db": max((c.worst_excess_db for c in res.report.checks), default=math.nan),
+            "lower_bound_db": extra.get("khf_lower_bound_db"),
+            "lower_bound": {k: v for k, v in (extra.get("khf_lower_bound") or {}).items()
+                            if k in ("finished", "seconds", "boxes_explored", "note")},
             "diagnosis": list(res.diagnosis), "timings": {k: float(v) for k, v in
                                                           res.timings.items()}}
 
@@ -379,9 +382,13 @@ def row_text(stem: str, problem, r: dict, best: float | None, source: str) -> st
         return (f"{stem:36} {problem.controller.describe():58} {'error':>9} {'':>8} "
                 f"{box_txt:>20} {'':24} {r['wall_s']:7.1f} {best_txt:>22} {'':>7}")
     gap = f"{r['khf_db'] - best:+7.2f}" if best is not None else f"{'-':>7}"
+    lb = r.get("lower_bound_db")
+    lb_txt = f"{lb:8.2f}" + ("" if r.get("lower_bound", {}).get("finished") else "+") \
+        if lb is not None else f"{'-':>9}"
+    lb_gap = f"{r['khf_db'] - lb:+8.2f}" if lb is not None and r["certified"] else f"{'-':>8}"
     return (f"{stem:36} {r['structure']:58} {'yes' if r['certified'] else 'no':>9} "
             f"{r['khf_db']:8.2f} {box_txt:>20} {'; '.join(r['edge']) or '-':24} "
-            f"{r['wall_s']:7.1f} {best_txt:>22} {gap}")
+            f"{r['wall_s']:7.1f} {best_txt:>22} {gap} {lb_txt:>9} {lb_gap}")
 
 
 def problem_stems(folder: Path, only: list[str] | None) -> list[str]:
@@ -423,8 +430,9 @@ def main() -> int:
         print(line)
     print(f"{'problem':36} {'structure':58} {'certified':>9} {'khf dB':>8} "
           f"{'root box rad/s':>20} {'roots on box edge':24} {'wall s':>7} "
-          f"{'best known dB':>22} {'gap dB':>7}")
+          f"{'best known dB':>22} {'gap dB':>7} {'bound dB':>9} {'above dB':>8}")
     walls, n_cert, n_close = [], 0, 0
+    above = {}  # certified khf − proven lower bound, per problem
     notes = []
     stages: dict[str, dict] = {}
     for stem in stems:
@@ -437,6 +445,8 @@ def main() -> int:
         if "error" in r:
             notes.append(f"{stem}: {r['error']}")
             continue
+        if r["certified"] and r.get("lower_bound_db") is not None:
+            above[stem] = r["khf_db"] - r["lower_bound_db"]
         if r["certified"]:
             n_cert += 1
             if best is not None and r["khf_db"] - best <= WITHIN_DB:
@@ -447,6 +457,12 @@ def main() -> int:
     print(f"\nmedian wall time {float(np.median(walls)):.1f} s over {len(walls)} problems; "
           f"certified {n_cert} of {len(stems)}; certified within {WITHIN_DB} dB of the best "
           f"known {n_close}")
+    if above:
+        cont = [v for k, v in above.items() if qs.load_spec(args.dir / f"{k}.toml").digital
+                is None]
+        print(f"certified khf above the proven lower bound: median {np.median(cont):.2f} dB "
+              f"over {len(cont)} continuous problems with a bound (at most 1 dB: "
+              f"{sum(v <= 1.0 for v in cont)})" if cont else "")
     for line in notes:
         print(f"  {line}")
     print_stages(stages)

@@ -75,6 +75,8 @@ def _wrap(text: str) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from .synthesis.lowerbound import LOWER_BOUND_SECONDS
+
     p = _Parser(prog="qftsynth", description="Robust controller design by Quantitative "
                 "Feedback Theory (QFT).", epilog=_epilog("synth", "check", "bounds", "shape"),
                 formatter_class=_Help)
@@ -101,6 +103,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--time-limit", type=float, default=300.0, metavar="S",
                    help="wall-time limit in seconds, 0 = none: synth then stops with its "
                         "best design and says which stage was cut short (default: 300)")
+    s.add_argument("--lower-bound", type=float, default=LOWER_BOUND_SECONDS, metavar="S",
+                   help="seconds for a proven lower bound on khf over the structure and root "
+                        "box after the synthesis (design.json khf_lower_bound_db, report.md), "
+                        "0 = skip (default: %(default)g)")
     s.add_argument("--start", metavar="FILE",
                    help="a design.json to start from (an earlier design of this problem, "
                         "of the same kind: continuous or at the spec's sampling period) "
@@ -394,6 +400,9 @@ def _synth(args: argparse.Namespace) -> int:
     if not args.time_limit >= 0 or args.time_limit == float("inf"):
         raise SpecError(f"--time-limit {args.time_limit:g}: use a number of seconds >= 0 "
                         "(0 = no limit)")
+    if not args.lower_bound >= 0 or args.lower_bound == float("inf"):
+        raise SpecError(f"--lower-bound {args.lower_bound:g}: use a number of seconds >= 0 "
+                        "(0 = skip)")
     problem = load_spec(args.spec)
     out = Path(args.out) if args.out else Path("qftsynth-out") / problem.name
     if out.exists() and not out.is_dir():
@@ -402,7 +411,7 @@ def _synth(args: argparse.Namespace) -> int:
         return _synth_multiloop(args, problem, out)
     start = None if args.start is None else _start_design(problem, args.start)
     opts = SynthOptions(seed=args.seed, n_jobs=args.jobs,
-                        time_limit=args.time_limit or None,
+                        time_limit=args.time_limit or None, lower_bound=args.lower_bound,
                         **({"n_starts": args.starts} if args.starts is not None else {}),
                         **({"start": start} if start is not None else {}))
     t0 = time.perf_counter()
@@ -427,6 +436,9 @@ def _synth(args: argparse.Namespace) -> int:
     if design.prefilter_zpk is not None:
         print(f"{problem.name}: F({var}) = {design.prefilter_zpk.describe(var)}")
     print(f"khf = {design.high_frequency_gain:.6g} ({design.khf_db:.2f} dB)")
+    bound = design.extra.get("khf_lower_bound") or {}
+    if bound.get("statement"):
+        print(f"lower bound: {bound['statement']}")
     print(report.table())
     for line in result.diagnosis:
         print(f"diagnosis: {line}")

@@ -296,6 +296,9 @@ def markdown_report(problem: Problem, design: Design, report: Report, *,
                   f"- G(s) in time-constant form = {g.describe_time_constant()}",
                   f"- high-frequency gain khf = {g.gain:.6g} ({design.khf_db:.2f} dB)"]
         var = "s"
+    bound = design.extra.get("khf_lower_bound")
+    if isinstance(bound, dict) and bound.get("statement"):
+        lines.append(f"- lower bound: {bound['statement']}")
     if design.prefilter_zpk is not None:
         lines.append(f"- F({var}) = {design.prefilter_zpk.describe(var)}")
     elif problem.has_tracking:

@@ -60,15 +60,19 @@ import numpy as np
 from ..analysis.check import verification_samples
 from ..model.problem import ControllerStructure, Problem
 from ..qft.boundary import template_boundary
-from ..qft.intervals import quadratic_forbidden
+from ..qft.intervals import quadratic_forbidden, union_nan
 from ..qft.quadratic import general_quadratic
 from ..qft.raysearch import hull_vertices
 from ..qft.templates import templates as compute_templates
+from ..lti.nyquist import NyquistPlant
+from .fixed import absorb_fixed
 from .lowerstability import NominalStability
 from .parametrization import Parametrization
 from .rootbox import PAD_DB, enclosure, intersect_keep, union_keep
+from .structure import controller_signs, stability_poly
 
 __all__ = ["LowerBoundOptions", "KhfLowerBound", "CellTables", "khf_lower_bound",
+           "design_lower_bound", "lower_bound_entries",
            "constraint_tables", "cell_tables", "box_bounds", "counted_specs",
            "bound_frequencies", "LOWER_BOUND_SECONDS"]
 
@@ -88,7 +92,10 @@ class LowerBoundOptions:
     n_cells : phase cells over 360°.
     k_keep : forbidden intervals kept per cell table (dropping one only relaxes).
     max_plants : per frequency at most this many template boundary points enter the
-        per-plant quadratics and the high side of the tracking pairs.
+        per-plant quadratics.
+    pair_plants : the tracking pairs (i, k): i among this many boundary points, k among
+        this many vertices of the inverse template's convex hull (the farthest point
+        from any −L0 is one: min|T|).
     batch : boxes split per step (their children are evaluated in one call).
     tol_db : the search stops when the bound is this close to the best point found.
     min_width : boxes narrower than this in every coordinate [decades, ζ] are not split.
@@ -103,6 +110,7 @@ class LowerBoundOptions:
     n_cells: int = 1024
     k_keep: int = 4
     max_plants: int = 120
+    pair_plants: int = 40
     batch: int = 256
     tol_db: float = 0.01
     min_width: float = 1e-5
@@ -160,12 +168,12 @@ class KhfLowerBound:
         if self.db is None:
             return f"lower bound on khf: not computed ({self.note or 'no bound'})"
         lo, hi = self.root_range or (math.nan, math.nan)
-        text = (f"no controller of this structure in the box (roots in [{lo:.4g}, "
-                f"{hi:.4g}] rad/s) has khf below {self.db:.2f} dB (proved)")
+        text = f"no controller of this structure in the box has khf below {self.db:.2f} dB (proved)"
         if khf_db is not None and math.isfinite(khf_db):
             text += f"; this design is {khf_db - self.db:.2f} dB above"
         how = "finished" if self.finished else "stopped at the time limit"
-        return text + f" ({self.boxes} boxes, {self.seconds:.1f} s, {how})"
+        text += f" (roots in [{lo:.4g}, {hi:.4g}] rad/s"
+        return text + f"; {self.boxes} boxes, {self.seconds:.1f} s, {how})"
 
 
 # ---------------------------------------------------------------------------
@@ -245,12 +253,15 @@ def _quadratics(sp, j: int, omega: float, rel: np.ndarray, p_abs: np.ndarray, p0
 
 def _max_cos(theta: np.ndarray, n_cells: int) -> np.ndarray:
     """max of cos(ψ + θ) over each phase cell ψ ∈ [−2π + 2πc/N, −2π + 2π(c+1)/N]:
-    shape (N, n)."""
-    edges = -2.0 * np.pi + 2.0 * np.pi * np.arange(n_cells + 1) / n_cells
-    u0 = edges[:-1, None] + theta[None, :]
-    u1 = edges[1:, None] + theta[None, :]
-    top = np.floor(u1 / (2.0 * np.pi)) >= np.ceil(u0 / (2.0 * np.pi))
-    return np.where(top, 1.0, np.maximum(np.cos(u0), np.cos(u1)))
+    shape (N, n). At the cell's ends (cos by the angle-sum formula), or 1 in the
+    cell that holds ψ = −θ (mod 2π)."""
+    edges = 2.0 * np.pi * np.arange(n_cells + 1) / n_cells  # (−2π shifts nothing)
+    ends = np.cos(edges)[:, None] * np.cos(theta)[None, :] - \
+        np.sin(edges)[:, None] * np.sin(theta)[None, :]
+    out = np.maximum(ends[:-1], ends[1:])
+    top = np.floor(np.mod(-theta, 2.0 * np.pi) / (2.0 * np.pi / n_cells)).astype(int)
+    out[np.clip(top, 0, n_cells - 1), np.arange(theta.size)] = 1.0
+    return np.minimum(out, 1.0)
 
 
 def cell_tables(items: list[tuple[np.ndarray, ...]], n_cells: int, keep: int,
@@ -273,8 +284,38 @@ def cell_tables(items: list[tuple[np.ndarray, ...]], n_cells: int, keep: int,
             hi = np.where(np.isnan(lo.reshape(hi.shape)), np.nan, hi - PAD_DB
                           ).reshape(n_cells, -1)
             both = np.concatenate([table, np.stack([lo, hi], axis=-1)], axis=1)
-            table = union_keep(both[..., 0], both[..., 1], keep)
+            table = _union_fast(both[..., 0], both[..., 1], keep)
     return table
+
+
+def _union_fast(lo: np.ndarray, hi: np.ndarray, keep: int) -> np.ndarray:
+    """:func:`union_keep`, through :func:`union_nan` where that is exact: a row with
+    fewer than ``_UNION_WIDE`` pieces (union_nan fills gaps only beyond its k_max);
+    the other rows by the exact sort."""
+    lo, hi = lo.copy(), hi.copy()
+    bad = ~(hi > lo)
+    lo[bad] = np.nan
+    hi[bad] = np.nan
+    wide = union_nan(lo.copy(), hi.copy(), _UNION_WIDE)
+    full = ~np.isnan(wide[:, -1, 0])
+    out = np.full((lo.shape[0], keep, 2), np.nan)
+    if np.any(~full):
+        part = wide[~full]
+        if _UNION_WIDE > keep:  # keep the widest
+            width = np.where(np.isnan(part[..., 0]), -1.0, part[..., 1] - part[..., 0])
+            idx = np.sort(np.argsort(-width, axis=1, kind="stable")[:, :keep], axis=1)
+            part = np.take_along_axis(part, idx[..., None], axis=1)
+            ok = np.take_along_axis(width, idx, axis=1) >= 0
+            part = np.where(ok[..., None], part, np.nan)
+            order = np.argsort(~ok, axis=1, kind="stable")
+            part = np.take_along_axis(part, order[..., None], axis=1)
+        out[~full] = part[:, :keep]
+    if np.any(full):
+        out[full] = union_keep(lo[full], hi[full], keep)
+    return out
+
+
+_UNION_WIDE = 8
 
 
 class CellTables:
@@ -379,9 +420,14 @@ def constraint_tables(problem: Problem, opts: LowerBoundOptions
             rows = rows[_spread_subset(rel[rows], opts.max_plants)]
         inv = 1.0 / rel[finite]
         far = finite[hull_vertices(np.column_stack([inv.real, inv.imag]))]
+        if far.size > opts.pair_plants:
+            far = far[_spread_subset(rel[far], opts.pair_plants)]
+        near = rows if rows.size <= opts.pair_plants else \
+            rows[_spread_subset(rel[rows], opts.pair_plants)]
         used = max(used, rows.size)
-        items = [_quadratics(sp, j, float(w), rel, p_abs_all[:, j], float(abs(p0[j])), rows,
-                             far, general.get(sp.name), slack)
+        items = [_quadratics(sp, j, float(w), rel, p_abs_all[:, j], float(abs(p0[j])),
+                             near if sp.kind == "tracking" else rows, far,
+                             general.get(sp.name), slack)
                  for sp in specs if sp.active(w)]
         cells[j] = cell_tables(items, opts.n_cells, opts.k_keep)
     info["plants_per_frequency"] = used
@@ -550,9 +596,6 @@ def _stability(problem: Problem, structure: ControllerStructure, box, zeta
                ) -> NominalStability | None:
     """The nominal loop's stability test, or None for a plant without polynomials
     (measured, or a callable family): then only the sign is kept."""
-    from ..lti.nyquist import NyquistPlant
-    from .structure import stability_poly
-
     try:
         plant = stability_poly(problem, problem.plant.nominal_values(), structure)
     except NotImplementedError:
@@ -580,9 +623,6 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
     -------
     KhfLowerBound
     """
-    from .fixed import absorb_fixed
-    from .structure import controller_signs
-
     opts = options or LowerBoundOptions()
     t0 = time.perf_counter()
     box = tuple(float(v) for v in (root_range or problem.root_range))
@@ -644,3 +684,33 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
                              "below in this box", **common)
     return KhfLowerBound(low + fixed_db, search.boxes, seconds, finished, relaxed, point,
                          **common)
+
+
+def design_lower_bound(problem: Problem, design, certified: bool, seconds: float,
+                       say=None) -> KhfLowerBound:
+    """:func:`khf_lower_bound` for the box a synthesis searched (design.json's
+    ``root_range``), pruned against the design's khf when it is certified."""
+    box = design.extra.get("root_range") or problem.root_range
+    inc = design.khf_db if certified and math.isfinite(design.khf_db) else None
+    if say:
+        say(f"lower bound on khf: branch and bound over the root box [{box[0]:.4g}, "
+            f"{box[1]:.4g}] rad/s for {seconds:g} s …")
+    got = khf_lower_bound(problem, root_range=(float(box[0]), float(box[1])),
+                          options=LowerBoundOptions(seconds=seconds, incumbent_db=inc))
+    if say:
+        say(got.sentence(design.khf_db))
+    return got
+
+
+def lower_bound_entries(bound: KhfLowerBound | None, khf_db: float | None) -> dict:
+    """design.json's ``khf_lower_bound_db`` and ``khf_lower_bound`` (CONTRACT §10);
+    ``bound`` None: not computed (``--lower-bound 0``)."""
+    if bound is None:
+        return {"khf_lower_bound_db": None,
+                "khf_lower_bound": {"boxes_explored": 0, "seconds": 0.0, "finished": False,
+                                    "note": "not computed (lower bound time 0)"}}
+    details = bound.to_dict()
+    details["statement"] = bound.sentence(khf_db)
+    if bound.db is not None and khf_db is not None and math.isfinite(khf_db):
+        details["gap_db"] = khf_db - bound.db
+    return {"khf_lower_bound_db": bound.db, "khf_lower_bound": details}

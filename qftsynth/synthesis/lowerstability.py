@@ -36,7 +36,7 @@ from .rootbox import enclosure, union_keep
 
 __all__ = ["NominalStability"]
 
-_CELLS_PER_DECADE = 24
+_CELLS_PER_DECADE = 12
 _GAPS = 6          # gain intervals between crossings tested per box, lowest first
 _UNSTABLE = 1e-7   # a root this far right of the axis (relative) is surely unstable
 _PAD = 1e-9

@@ -19,6 +19,7 @@ from .cascade import run_cascade
 from .continuous import run_continuous
 from .digital import synthesize_digital
 from .fixed import absorb_for_synthesis, with_fixed_part
+from .lowerbound import design_lower_bound, lower_bound_entries
 from .multiloop import MultiSynthesis, run_multiloop
 from .options import Synthesis, SynthOptions
 from .parametrization import Parametrization
@@ -62,7 +63,21 @@ def run_synthesis(problem: Problem | MultiLoopProblem, *, options: SynthOptions 
             if problem.cascade is not None:
                 return run_cascade(problem, options, progress)
             return _run_sequential(problem, options, progress)
-        return _run_synthesis(problem, options, progress)
+        result = _run_synthesis(problem, options, progress)
+        return _with_lower_bound(problem, result, options or SynthOptions(), progress)
+
+
+def _with_lower_bound(problem: Problem, result: Synthesis, opts: SynthOptions,
+                      progress) -> Synthesis:
+    """design.json's proven lower bound on khf (CONTRACT §10), after the synthesis."""
+    design = result.design
+    bound = None
+    if opts.lower_bound > 0:
+        bound = design_lower_bound(problem, design, result.certified, opts.lower_bound,
+                                   progress)
+        result.timings["lower bound"] = bound.seconds
+    design.extra.update(lower_bound_entries(bound, design.khf_db))
+    return result
 
 
 def _run_sequential(problem: MultiLoopProblem, options: SynthOptions | None,
