@@ -58,13 +58,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..analysis.check import verification_samples
+from ..lti.nyquist import NyquistPlant
 from ..model.problem import ControllerStructure, Problem
 from ..qft.boundary import template_boundary
 from ..qft.intervals import quadratic_forbidden, union_nan
 from ..qft.quadratic import general_quadratic
 from ..qft.raysearch import hull_vertices
 from ..qft.templates import templates as compute_templates
-from ..lti.nyquist import NyquistPlant
 from .fixed import absorb_fixed
 from .lowerstability import NominalStability
 from .parametrization import Parametrization
