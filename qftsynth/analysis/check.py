@@ -13,7 +13,7 @@ Takes: Problem and Design.  Returns: :class:`Report`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from ..lti.poly import pade_coefficients
 from ..lti.steps import StepResult, step_batch, step_batch_ss
 from ..lti.tf import ZPK, polymul_rows
 from ..model.design import Design
-from ..model.margins import SYNTHESIS_RADIUS, LoopMargins, loop_margins, margin_grid
+from ..model.margins import SYNTHESIS_RADIUS, LoopMargins
 from ..model.measured import MeasuredPlant, measured_notes
 from ..model.plant import sample_parameters
 from ..model.problem import Problem
@@ -36,17 +36,14 @@ from .certificate import (
 )
 from .closedloop import (
     PADE_ORDER,
-    closed_loop_magnitudes,
     closed_loop_poles,
     largest_real_part,
     loop_polynomials,
     nyquist_stability,
-    spec_keys,
-    spec_ratio,
     state_space_loops,
-    with_general,
 )
 from .simulate import step_horizon
+from .sweep import Sweep, join_margins, sweep_plants
 from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box, search_step_targets
 
 __all__ = ["Report", "SpecCheck", "StepSummary", "verification_samples",
@@ -113,7 +110,7 @@ def verify_continuous(problem: Problem, design: Design, *, omega: np.ndarray | N
         omega, slowest, more = _extended_grid(problem, omega, g, f, cl_poles)
         notes += more
 
-    sweep = _sweep_plants(problem, values, nominal_index, omega, g, f, keep_curves, n_jobs)
+    sweep = sweep_plants(problem, values, nominal_index, omega, g, f, keep_curves, n_jobs)
     checks, envelopes, more = _spec_checks(problem, values, omega, sweep)
     notes += more
     spread = _tracking_spread(problem, omega, sweep)
@@ -213,93 +210,7 @@ def _extended_grid(problem: Problem, omega: np.ndarray, g: ZPK, f: ZPK | None,
     return omega, slowest, notes
 
 
-@dataclass(frozen=True)
-class _Sweep:
-    """What one pass over the plants keeps, per spec (by name) and check frequency:
-    the worst excess [dB] and its plant's row, the envelope of the constrained
-    magnitude, the curves of the kept plants (their rows in ``curve_rows``), the
-    margins' parts; and |T|'s largest and smallest over the plants with their rows
-    (the tracking spread)."""
-
-    worst: dict[str, np.ndarray]
-    worst_idx: dict[str, np.ndarray]
-    env_max: dict[str, np.ndarray]
-    env_min: dict[str, np.ndarray]
-    curves: dict[str, np.ndarray]
-    curve_rows: list
-    margin_parts: dict[str, list[LoopMargins]]
-    t_max: np.ndarray
-    t_min: np.ndarray
-    t_rows: np.ndarray
-
-
-def _sweep_plants(problem: Problem, values: np.ndarray, nominal_index: int,
-                  omega: np.ndarray, g: ZPK, f: ZPK | None, keep_curves: int,
-                  n_jobs: int) -> _Sweep:
-    """Every spec's closed-loop magnitude for every plant on ``omega``, in chunks of
-    plants (about 400,000 plant-frequency pairs each)."""
-    n = values.shape[0]
-    rng = np.random.default_rng(0)
-    keep = np.unique(np.concatenate([[nominal_index],
-                                     rng.choice(n, size=min(n, keep_curves), replace=False)]))
-    s = 1j * omega
-    gn, gd = g.num_den_at(s)
-    fr = f.freqresp(omega) if f is not None else None
-
-    specs = problem.specs
-    worst = {sp.name: np.full(omega.size, -np.inf) for sp in specs}
-    worst_idx = {sp.name: np.zeros(omega.size, dtype=int) for sp in specs}
-    env_max = {sp.name: np.full(omega.size, -np.inf) for sp in specs}
-    env_min = {sp.name: np.full(omega.size, np.inf) for sp in specs}
-    curves = {sp.name: [] for sp in specs}
-    t_max = np.full(omega.size, -np.inf)
-    t_min = np.full(omega.size, np.inf)
-    t_rows = np.zeros((2, omega.size), dtype=int)  # the plants of t_max and t_min
-    step_rows = max(1, 400_000 // max(1, omega.size))
-    keys = spec_keys(specs)
-    curve_rows = []
-    margin_parts: dict[str, list[LoopMargins]] = {sp.name: [] for sp in specs
-                                                  if sp.kind == "margins"}
-    for start in range(0, n, step_rows):
-        stop = min(n, start + step_rows)
-        resp = problem.plant.response(values[start:stop], omega, n_jobs=n_jobs)
-        mags = closed_loop_magnitudes(resp.num, resp.den, gn[None, :], gd[None, :], keys)
-        with_general(mags, specs, problem, values[start:stop], omega, resp.num, resp.den,
-                     gn[None, :], gd[None, :])
-        for sp in specs:
-            if sp.kind == "margins":
-                margin_parts[sp.name].append(_chunk_margins(problem, sp, g, values[start:stop],
-                                                            omega, resp, n_jobs))
-        finite = ~np.isnan(mags["T"])
-        hi = np.argmax(np.where(finite, mags["T"], -np.inf), axis=0)
-        lo = np.argmin(np.where(finite, mags["T"], np.inf), axis=0)
-        cols = np.arange(omega.size)
-        t_rows[0] = np.where(mags["T"][hi, cols] > t_max, hi + start, t_rows[0])
-        t_rows[1] = np.where(mags["T"][lo, cols] < t_min, lo + start, t_rows[1])
-        t_max = np.fmax(t_max, mags["T"].max(axis=0))
-        t_min = np.fmin(t_min, mags["T"].min(axis=0))
-        local_keep = keep[(keep >= start) & (keep < stop)] - start
-        curve_rows.extend(local_keep + start)
-        for sp in specs:
-            # (the worst plant by the ratio: the logarithm of the maxima only)
-            mag, ratio = spec_ratio(sp, mags, fr, omega)
-            idx = np.argmax(ratio, axis=0)
-            with np.errstate(divide="ignore"):
-                val = 20.0 * np.log10(ratio[idx, np.arange(omega.size)])
-            val = np.where(sp.active(omega), val, -np.inf)
-            better = val > worst[sp.name]
-            worst[sp.name] = np.where(better, val, worst[sp.name])
-            worst_idx[sp.name] = np.where(better, idx + start, worst_idx[sp.name])
-            env_max[sp.name] = np.fmax(env_max[sp.name], mag.max(axis=0))
-            env_min[sp.name] = np.fmin(env_min[sp.name], mag.min(axis=0))
-            curves[sp.name].append(mag[local_keep])
-    curves = {k: np.concatenate(v, axis=0) if v else np.zeros((0, omega.size))
-              for k, v in curves.items()}
-    return _Sweep(worst, worst_idx, env_max, env_min, curves, curve_rows, margin_parts,
-                  t_max, t_min, t_rows)
-
-
-def _spec_checks(problem: Problem, values: np.ndarray, omega: np.ndarray, sweep: _Sweep
+def _spec_checks(problem: Problem, values: np.ndarray, omega: np.ndarray, sweep: Sweep
                  ) -> tuple[tuple[SpecCheck, ...], dict, list[str]]:
     """One SpecCheck per spec from the sweep (margins specs: their worst margins), the
     envelopes for the figures, and a note for each spec with no frequency in its band."""
@@ -323,7 +234,7 @@ def _spec_checks(problem: Problem, values: np.ndarray, omega: np.ndarray, sweep:
         check = SpecCheck(sp.name, sp.kind, passed, w_db, at, params, exc,
                           sweep.worst_idx[sp.name], informational=sp.derived_band)
         if sp.kind == "margins":
-            check = _margins_check(problem, sp, check, _join(sweep.margin_parts[sp.name]),
+            check = _margins_check(problem, sp, check, join_margins(sweep.margin_parts[sp.name]),
                                    values, omega)
         checks.append(check)
         envelopes[sp.name] = {"max": sweep.env_max[sp.name], "min": sweep.env_min[sp.name],
@@ -334,7 +245,7 @@ def _spec_checks(problem: Problem, values: np.ndarray, omega: np.ndarray, sweep:
     return tuple(checks), envelopes, notes
 
 
-def _tracking_spread(problem: Problem, omega: np.ndarray, sweep: _Sweep
+def _tracking_spread(problem: Problem, omega: np.ndarray, sweep: Sweep
                      ) -> TrackingSpread | None:
     """The family's spread max|T|/min|T| against the tracking band's upper/lower,
     which no prefilter changes (None without a tracking spec)."""
@@ -458,27 +369,6 @@ def step_figures(problem: Problem, design: Design):
         return out
 
     return figures
-
-
-def _chunk_margins(problem: Problem, spec, g: ZPK, values: np.ndarray, omega: np.ndarray,
-                   resp, n_jobs: int) -> LoopMargins:
-    """Margins of a chunk of rows from L on :func:`qftsynth.model.margins.margin_grid`."""
-    inside, extra = margin_grid(omega, spec)
-    w = np.concatenate([omega[inside], extra])
-    order = np.argsort(w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = resp.num[:, inside] / resp.den[:, inside]
-        if extra.size:
-            r2 = problem.plant.response(values, extra, n_jobs=n_jobs)
-            p = np.concatenate([p, r2.num / r2.den], axis=1)
-        loop = p[:, order] * g.freqresp(w[order])[None, :]
-    return loop_margins(problem, g, values, w[order], loop)
-
-
-def _join(parts: list[LoopMargins]) -> LoopMargins:
-    return LoopMargins(*(np.concatenate([getattr(p, f) for p in parts])
-                         for f in ("gain_margin_db", "gain_omega", "phase_margin_deg",
-                                   "phase_omega")))
 
 
 def _margins_check(problem: Problem, spec, disc: SpecCheck, lm: LoopMargins,

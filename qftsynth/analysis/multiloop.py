@@ -46,7 +46,8 @@ from .mlcertificate import EntryRef, LoopCurves, MultiLoopReport, StepMatrix
 from .mlsteps import multiloop_step_checks
 from .mlworstcase import search_multiloop_box
 
-__all__ = ["verify_multiloop", "check_design", "multiloop_steps", "step_window"]
+__all__ = ["verify_multiloop", "with_time_responses", "check_design", "multiloop_steps",
+           "step_window"]
 
 # plant-frequency pairs per chunk of the sweep (each pair an n × n solve)
 _PAIRS = 200_000
@@ -106,14 +107,8 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
     sweep = _Sweep(problem, design, values, nominal_index, omega, keep_curves)
     checks = tuple(_entry_check(problem, sweep, k, values, omega)
                    for k in range(len(sweep.refs)))
-    steps = slow = None
-    if time_domain:
-        unstable = set(stability.unstable_indices.tolist())
-        stable = np.array([r for r in sweep.curve_rows if r not in unstable], dtype=int)
-        fast, long = step_window(problem, design, values[stable]) if stable.size else (0, 0)
-        steps = multiloop_steps(problem, design, values, stable, fast)
-        if long > fast * 1.5:
-            slow = multiloop_steps(problem, design, values, stable, long)
+    steps, slow = _time_responses(problem, design, values, stability.unstable_indices,
+                                  sweep.curve_rows) if time_domain else (None, None)
     step_checks, step_notes = multiloop_step_checks(
         problem, design, values, box_search=bool(box_search),
         tolerance_db=problem.verification.tolerance_db)
@@ -133,6 +128,31 @@ def verify_multiloop(problem: MultiLoopProblem, design: MultiDesign, *,
         return report
     box = search_multiloop_box(problem, design, report, options=box_options)
     return replace(report, box=box, certified=report.certified and box.held)
+
+
+def with_time_responses(problem: MultiLoopProblem, design: MultiDesign,
+                        report: MultiLoopReport) -> MultiLoopReport:
+    """``report`` (of :func:`verify_multiloop` with ``time_domain=False``) with the step
+    responses for the figures added, as ``time_domain=True`` would have simulated them:
+    the verdict is the same, and nothing else is computed again."""
+    if report.steps is not None:
+        return report
+    problem, design = precompensated(problem, design)
+    steps, slow = _time_responses(problem, design, report.parameters,
+                                  report.stability.unstable_indices, report.curve_rows)
+    return replace(report, steps=steps, disturbance_steps=slow)
+
+
+def _time_responses(problem: MultiLoopProblem, design: MultiDesign, values: np.ndarray,
+                    unstable_indices: np.ndarray, curve_rows) -> tuple:
+    """(steps, slow steps or None) of the kept stable plants."""
+    unstable = set(np.asarray(unstable_indices).tolist())
+    stable = np.array([r for r in curve_rows if r not in unstable], dtype=int)
+    fast, long = step_window(problem, design, values[stable]) if stable.size else (0, 0)
+    steps = multiloop_steps(problem, design, values, stable, fast)
+    slow = multiloop_steps(problem, design, values, stable, long) if long > fast * 1.5 \
+        else None
+    return steps, slow
 
 
 def check_design(problem: MultiLoopProblem, design: MultiDesign) -> None:

@@ -49,7 +49,7 @@ import numpy as np
 
 from ..analysis.closedloop import PADE_ORDER
 from ..analysis.mimoloop import feedback
-from ..analysis.multiloop import verify_multiloop
+from ..analysis.multiloop import verify_multiloop, with_time_responses
 from ..lti.tf import ZPK
 from ..model.design import MultiDesign
 from ..model.general import FamilyTF, GeneralTerms, known_names, plant_env
@@ -599,7 +599,7 @@ def run_cascade(problem: MultiLoopProblem, options: SynthOptions | None = None,
         say(run.notes[-1])
     loops, design, report = best
     order = (1, 0) if method == "inner first" else (0, 1)
-    report = verify_multiloop(problem, design)
+    report = with_time_responses(problem, design, report)  # (for the figures)
     run.notes += cut_short_notes(loops)
     late, late_extra = overrun(run.opts, run.t0)
     run.notes += late

@@ -53,6 +53,7 @@ Design Toolbox for use with MATLAB, user's guide, example 15 (sequential design)
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -341,6 +342,7 @@ class EquivalentPlant(PlantFamily):
         self._known = known_names(first)
         self._first = first
         self._cache: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
         self._values = _ValueCache(VALUE_CACHE_BYTES)
 
     def __getstate__(self) -> dict:
@@ -348,7 +350,12 @@ class EquivalentPlant(PlantFamily):
         state = dict(self.__dict__)
         state["_cache"] = OrderedDict()
         state["_values"] = _ValueCache(VALUE_CACHE_BYTES)
+        del state["_lock"]
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     def _env(self, values: np.ndarray) -> dict[str, np.ndarray]:
         return plant_env(self._first, values, grid=False)
@@ -360,10 +367,11 @@ class EquivalentPlant(PlantFamily):
         values = np.atleast_2d(np.asarray(values, dtype=float))
         omega = np.asarray(omega, dtype=float).reshape(-1)
         key = (grid, values.shape, values.tobytes(), omega.tobytes())
-        hit = self._cache.get(key)
-        if hit is not None:
-            self._cache.move_to_end(key)
-            return hit
+        with self._lock:  # (the dense check's chunks may run on threads)
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                return hit
         if grid:
             p = self.matrix.response(values, omega)
             w = omega[None, :]
@@ -375,9 +383,10 @@ class EquivalentPlant(PlantFamily):
         pre = {k: f.freqresp(w.reshape(-1)).reshape(w.shape)
                for k, f in self.designed_prefilters.items()}
         out = Chunk(p, w, gains, pre)
-        self._cache[key] = out
-        while len(self._cache) > 3:
-            self._cache.popitem(last=False)
+        with self._lock:
+            self._cache[key] = out
+            while len(self._cache) > 3:
+                self._cache.popitem(last=False)
         return out
 
     def _points(self, values: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -465,18 +474,30 @@ class _ValueCache:
         self.budget = int(budget)
         self._items: OrderedDict = OrderedDict()
         self._bytes = 0
+        self._lock = threading.Lock()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        del state["_lock"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     def get(self, key) -> np.ndarray | None:
         return self._items.get(key)
 
     def put(self, key, value: np.ndarray) -> None:
-        if self._bytes + value.nbytes <= self.budget:
-            self._items[key] = value
-            self._bytes += value.nbytes
+        with self._lock:
+            if key not in self._items and self._bytes + value.nbytes <= self.budget:
+                self._items[key] = value
+                self._bytes += value.nbytes
 
     def clear(self) -> None:
-        self._items.clear()
-        self._bytes = 0
+        with self._lock:
+            self._items.clear()
+            self._bytes = 0
 
 
 def padded_minimal(found: list[tuple[np.ndarray, BatchSS]], n: int

@@ -45,7 +45,7 @@ import numpy as np
 
 from ..analysis.check import verify_continuous
 from ..analysis.mlcertificate import MultiLoopReport
-from ..analysis.multiloop import verify_multiloop
+from ..analysis.multiloop import verify_multiloop, with_time_responses
 from ..lti.tf import ZPK
 from ..model.design import MultiDesign
 from ..model.multiloop import MultiLoopProblem
@@ -299,7 +299,7 @@ def run_multiloop(problem: MultiLoopProblem, options: SynthOptions | None = None
                      f"entries' bounds tightened ({text}) and the loops redesigned")
         say(f"  {notes[-1]}")
     loops, design, report = best
-    report = verify_multiloop(problem, design)  # with the time responses for the figures
+    report = with_time_responses(problem, design, report)  # (for the figures)
     diagnosis = [] if report.certified else (diagnose_loops(problem, loops)
                                              + _diagnosis(problem, report, loops))
     notes += cut_short_notes(loops)

@@ -165,7 +165,7 @@ def prepare(problem: Problem, opts: SynthOptions, timings: dict, say) -> Prepare
         + "; ".join(f"added {k}: {len(v)}" for k, v in added.items() if v) + ")")
     t0 = time.perf_counter()
     shaping = tightened(problem, opts.tracking_margin_db)
-    bnd = compute_bounds(shaping, tpl, n_phase=opts.n_phase, n_jobs=1)
+    bnd = compute_bounds(shaping, tpl, n_phase=opts.n_phase, n_jobs=opts.n_jobs)
     timings["bounds"] = time.perf_counter() - t0
     say(f"bounds: {len(problem.specs)} specs at {omega.size} frequencies "
         f"({timings['bounds']:.1f} s)")

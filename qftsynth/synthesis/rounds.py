@@ -98,6 +98,7 @@ class _Context:
     timings: dict
     solver_stats: dict
     say: Callable[[str], None]
+    checked: dict = field(default_factory=dict)  # the dense checks of G so far, by G
 
 
 def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructure,
@@ -287,7 +288,8 @@ def _none_feasible(cx: _Context, st: _Rounds, rnd: int, cands: list, screened_no
             "phase grid and a fresh global stage")
         t0 = time.perf_counter()
         st.bnd = roll_off(compute_bounds(cx.prep.shaping, st.tpl, n_phase=st.n_phase,
-                                         n_jobs=1), cx.problem, cx.structure, cx.prep.signs)
+                                         n_jobs=opts.n_jobs),
+                          cx.problem, cx.structure, cx.prep.signs)
         cx.timings["bounds"] += time.perf_counter() - t0
         st.fresh = True
         return True
@@ -307,13 +309,20 @@ def _none_feasible(cx: _Context, st: _Rounds, rnd: int, cands: list, screened_no
 
 
 def _verify_g(cx: _Context, cand) -> Report:
-    """The dense check of G alone (no prefilter, no time domain, no box search)."""
+    """The dense check of G alone (no prefilter, no time domain, no box search); a G
+    checked before in this stage (a round's best that the last round found too) is
+    not checked again."""
+    g = cand.zpk
+    key = (float(g.gain), g.zeros.tobytes(), g.poles.tobytes())
+    if key in cx.checked:
+        return cx.checked[key]
     t0 = time.perf_counter()
     design = Design(cand.zpk, None, problem=cx.problem.name, name="synth")
     report = verify_continuous(cx.problem, design, time_domain=False, n_jobs=cx.opts.n_jobs,
                                box_search=False)
     cx.timings["verification"] = cx.timings.get("verification", 0.0) + \
         time.perf_counter() - t0
+    cx.checked[key] = report
     return report
 
 
@@ -442,7 +451,8 @@ def _refine(cx: _Context, st: _Rounds, checked: tuple, feas: list) -> bool:
     t0 = time.perf_counter()
     st.tpl = compute_templates(problem, np.union1d(st.bnd.omega, new_w), values=values_now,
                                n_jobs=opts.n_jobs)
-    st.bnd = roll_off(compute_bounds(prep.shaping, st.tpl, n_phase=st.n_phase, n_jobs=1),
+    st.bnd = roll_off(compute_bounds(prep.shaping, st.tpl, n_phase=st.n_phase,
+                                     n_jobs=opts.n_jobs),
                       problem, cx.structure, prep.signs)
     cx.timings["bounds"] += time.perf_counter() - t0
     st.warm = [(c.sign, c.x) for c in feas[:3]]
