@@ -377,13 +377,15 @@ def _spread_subset(points: np.ndarray, m: int) -> np.ndarray:
     chosen = list(hull_vertices(xy)[:m])
     if not chosen:
         chosen = [0]
-    dist = np.min(np.linalg.norm(xy[:, None, :] - xy[None, chosen, :], axis=-1), axis=1)
+    dist = np.full(xy.shape[0], np.inf)
+    for i in chosen:
+        dist = np.minimum(dist, np.sum((xy - xy[i]) ** 2, axis=1))
     while len(chosen) < m:
         i = int(np.argmax(dist))
         if dist[i] <= 0:
             break
         chosen.append(i)
-        dist = np.minimum(dist, np.linalg.norm(xy - xy[i], axis=1))
+        dist = np.minimum(dist, np.sum((xy - xy[i]) ** 2, axis=1))
     return np.sort(np.array(chosen, dtype=int))
 
 

@@ -1,0 +1,239 @@
+"""The proven lower bound on khf (synthesis/lowerbound.py, CONTRACT §10).
+
+Oracles: a dense scan of 1-2 root coordinates with the global stage's exact
+lowest feasible stabilizing gain per root set (``lowest_gain`` on the bounds of
+the same plants and frequencies, read conservatively between phase nodes), and
+direct evaluation of the enclosures, tables and unions on samples. Reference
+designs: benchmarks/corpus/reference.json (the long reference search, certified
+by qftsynth.verify) and the corpus files' hand designs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qftsynth as qs
+from qftsynth.analysis.check import verification_samples
+from qftsynth.qft.bounds import bounds as compute_bounds
+from qftsynth.qft.templates import templates as compute_templates
+from qftsynth.synthesis.globalstage import lowest_gain
+from qftsynth.synthesis.lowerbound import (
+    LowerBoundOptions,
+    bound_frequencies,
+    cell_tables,
+    counted_specs,
+    khf_lower_bound,
+)
+from qftsynth.synthesis.rootbox import enclosure, intersect_keep, union_keep
+from qftsynth.synthesis.structure import stability_poly
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SMALL = """
+name = "lb-small"
+[plant]
+num = ["k"]
+den = ["1", "a", "0"]
+[plant.parameters]
+k = { nominal = 2.0, min = 1.0, max = 4.0 }
+a = { nominal = 2.0, min = 1.0, max = 3.0 }
+[templates]
+points = 4
+[verification]
+points = 5
+random = 0
+[frequencies]
+design = [0.3, 1, 3, 10]
+check = { min = 0.1, max = 100.0, points = 200 }
+[[specs]]
+type = "stability"
+bound = 1.3
+[[specs]]
+type = "output_disturbance"
+bound = { num = [1, 0], den = [1, 1] }
+band = [0.0, 1.0]
+[controller]
+real_zeros = 1
+real_poles = 1
+root_range = [0.1, 100.0]
+"""
+
+
+def _small(**controller) -> qs.Problem:
+    text = SMALL
+    if controller:
+        body = "\n".join(f"{k} = {v}" for k, v in controller.items())
+        text = text.split("[controller]")[0] + "[controller]\n" + body + \
+            "\nroot_range = [0.1, 100.0]\n"
+    return qs.loads_spec(text)
+
+
+def _scan_oracle(problem: qs.Problem, n: int) -> float:
+    """min over a dense scan of the root coordinates of the exact lowest gain that
+    meets the bounds of the verification plants at the lower bound's frequencies
+    and stabilizes the nominal loop [dB]."""
+    opts = LowerBoundOptions()
+    omega = bound_frequencies(problem, opts.per_decade, counted_specs(problem)[0])
+    values, _, _ = verification_samples(problem)
+    tpl = compute_templates(problem, omega, values=values)
+    bnd = compute_bounds(problem, tpl, n_phase=720, pairs="all")
+    st = problem.controller
+    plant = stability_poly(problem, problem.plant.nominal_values(), st)
+    lo, hi = (math.log10(v) for v in problem.root_range)
+    axes = [np.linspace(lo, hi, n)] * (st.real_zeros + st.real_poles)
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
+    best = math.inf
+    for sign in (1, -1):
+        g = lowest_gain(st, sign, grid, bnd, plant)
+        best = min(best, float(np.min(g)))
+    return 20.0 * best
+
+
+@pytest.mark.parametrize("structure", [{"integrators": 1, "real_zeros": 1},
+                                       {"real_zeros": 1, "real_poles": 1}])
+def test_bound_against_a_dense_scan(structure):
+    problem = _small(**structure)
+    got = khf_lower_bound(problem, options=LowerBoundOptions(seconds=6.0))
+    scan = _scan_oracle(problem, 60 if len(structure) == 1 else 45)
+    assert got.db is not None and math.isfinite(scan)
+    # never above the exact optimum on the same constraints (the scan is above that)
+    assert got.db <= scan + 1e-6
+    # and close to it: the relaxation gives away little on such a problem
+    assert got.db >= scan - 1.5
+    # the relaxed optimum found is a root set the scan also judges: not below the bound
+    assert got.relaxed_db is None or got.relaxed_db >= got.db - 1e-9
+
+
+def test_union_keep_is_the_exact_union_or_less():
+    rng = np.random.default_rng(3)
+    lo = rng.uniform(0, 50, (200, 12))
+    hi = lo + rng.exponential(2.0, lo.shape)
+    lo[rng.random(lo.shape) < 0.2] = np.nan
+    out = union_keep(lo, hi, 3)
+    xs = np.linspace(-1, 70, 3001)
+    for r in range(lo.shape[0]):
+        ok = ~np.isnan(lo[r])
+        covered = np.any((xs[:, None] > lo[r, ok]) & (xs[:, None] < hi[r, ok]), axis=1)
+        p = out[r][~np.isnan(out[r, :, 0])]
+        mine = np.any((xs[:, None] > p[:, 0]) & (xs[:, None] < p[:, 1]), axis=1)
+        assert not np.any(mine & ~covered)  # forbids nothing the intervals do not
+    full = union_keep(lo, hi, 12)
+    a = intersect_keep(full[:5], full[5:10], 12)
+    for r in range(5):
+        for x in xs[::10]:
+            ina = np.any((x > full[r, :, 0]) & (x < full[r, :, 1]))
+            inb = np.any((x > full[r + 5, :, 0]) & (x < full[r + 5, :, 1]))
+            inab = np.any((x > a[r, :, 0]) & (x < a[r, :, 1]))
+            assert inab == (ina and inb)
+
+
+def test_enclosure_holds_every_sample_of_the_box():
+    st = qs.ControllerStructure(integrators=1, real_zeros=1, real_poles=1,
+                                complex_zeros=1, complex_poles=1)
+    rng = np.random.default_rng(0)
+    omega = np.logspace(-2, 3, 40)
+    lo = np.array([[-1.0, 0.5, 0.0, 0.05, 1.0, 0.0]])
+    hi = np.array([[0.2, 1.5, 1.2, 1.4, 1.8, 0.9]])
+    p_lo, p_hi, m_lo, m_hi = enclosure(st, omega, lo, hi)
+    x = lo + (hi - lo) * rng.random((3000, 6))
+    x[:8] = np.where(rng.random((8, 6)) < 0.5, lo, hi)  # corners too
+    s = 1j * omega[None, :]
+    a, b = 10 ** x[:, 0:1], 10 ** x[:, 1:2]
+    wz, zz, wp, zp = 10 ** x[:, 2:3], x[:, 3:4], 10 ** x[:, 4:5], x[:, 5:6]
+    g = (s + a) * (s * s + 2 * zz * wz * s + wz * wz) / (
+        s * (s + b) * (s * s + 2 * zp * wp * s + wp * wp))
+    mag = 20 * np.log10(np.abs(g))
+    assert np.all(mag >= m_lo - 1e-9) and np.all(mag <= m_hi + 1e-9)
+    mid = 0.5 * (p_lo + p_hi)
+    ph = mid + np.angle(g * np.exp(-1j * mid))  # the branch nearest the middle
+    assert np.all(ph >= p_lo - 1e-9) and np.all(ph <= p_hi + 1e-9)
+
+
+def test_cell_tables_forbid_only_what_every_phase_of_the_cell_forbids():
+    rng = np.random.default_rng(1)
+    n = 30
+    a = rng.uniform(-1, 2, n)
+    b = rng.uniform(0, 3, n)
+    th = rng.uniform(-np.pi, np.pi, n)
+    c = rng.uniform(-1, 2, n)
+    cells = 64
+    table = cell_tables([(a, b, th, c)], cells, 6)
+    for cell in range(0, cells, 5):
+        psi = -2 * np.pi + 2 * np.pi * (cell + np.linspace(0, 1, 41)) / cells
+        for lo_db, hi_db in table[cell]:
+            if np.isnan(lo_db):
+                continue
+            for l_db in np.linspace(max(lo_db, -60), min(hi_db, 60), 9)[1:-1]:
+                lv = 10 ** (l_db / 20)
+                q = a[None, :] * lv * lv + 2 * b[None, :] * np.cos(psi[:, None] + th) * lv + c
+                assert np.all(np.any(q < 0, axis=1))  # forbidden at every phase
+
+
+def _reference(stem: str) -> float:
+    ref = json.loads((ROOT / "benchmarks/corpus/reference.json").read_text())
+    entry = ref["problems"][stem]
+    assert entry["certified"]
+    return float(entry["khf_db"])
+
+
+@pytest.mark.parametrize("stem", ["toolbox_ex1_proper", "toolbox_ex9_flexible"])
+def test_bound_never_above_a_reference_design(stem):
+    problem = qs.load_spec(ROOT / "benchmarks/corpus" / f"{stem}.toml")
+    # (the tables of 4,000 plants at some 50 frequencies take most of the time)
+    got = khf_lower_bound(problem, options=LowerBoundOptions(seconds=15.0, per_decade=4))
+    assert got.db is not None
+    assert got.db <= _reference(stem)
+    for hand in problem.hand_designs:  # hand designs of the same structure and box
+        v = qs.synthesis.parametrization.Parametrization.vector_of(problem.controller,
+                                                                  hand.controller)
+        if v is None:
+            continue
+        mags = np.abs(np.concatenate([hand.controller.zeros, hand.controller.poles]))
+        mags = mags[mags > 1e-12]
+        lo, hi = problem.root_range
+        if np.all((mags >= lo) & (mags <= hi)):
+            assert got.db <= 20 * math.log10(abs(hand.controller.gain))
+
+
+def test_synthesis_reports_the_bound(tmp_path):
+    problem = _small()
+    result = qs.run_synthesis(problem, options=qs.SynthOptions(n_jobs=1, time_limit=60,
+                                                               lower_bound=4.0))
+    extra = result.design.extra
+    assert isinstance(extra["khf_lower_bound_db"], float)
+    details = extra["khf_lower_bound"]
+    assert {"boxes_explored", "seconds", "finished"} <= set(details)
+    if result.certified:
+        assert extra["khf_lower_bound_db"] <= result.design.khf_db + 1e-9
+    result.design.save(tmp_path / "design.json", result.report)
+    data = json.loads((tmp_path / "design.json").read_text())
+    assert data["khf_lower_bound_db"] == extra["khf_lower_bound_db"]
+    from qftsynth.io.report import write_synthesis_report
+
+    write_synthesis_report(tmp_path, problem, result)
+    text = (tmp_path / "report.md").read_text()
+    assert "has khf below" in text and "(proved)" in text and "dB above" in text
+
+
+def test_cli_lower_bound_zero_gives_null(tmp_path):
+    from qftsynth.cli import main
+
+    spec = tmp_path / "small.toml"
+    spec.write_text(SMALL)
+    out = tmp_path / "out"
+    main(["synth", str(spec), "--out", str(out), "--jobs", "1", "--lower-bound", "0"])
+    data = json.loads((out / "design.json").read_text())
+    assert data["khf_lower_bound_db"] is None
+    assert data["khf_lower_bound"]["finished"] is False
+    assert main(["synth", str(spec), "--lower-bound", "-1"]) == 2
+
+
+def test_sampled_data_problems_get_null():
+    problem = qs.load_spec(ROOT / "benchmarks/corpus/toolbox_ex12_digital_T10ms.toml")
+    got = khf_lower_bound(problem, options=LowerBoundOptions(seconds=1.0))
+    assert got.db is None and "sampled" in got.note
