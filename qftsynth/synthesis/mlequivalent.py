@@ -344,12 +344,14 @@ class EquivalentPlant(PlantFamily):
         self._cache: OrderedDict = OrderedDict()
         self._lock = threading.Lock()
         self._values = _ValueCache(VALUE_CACHE_BYTES)
+        self._realized: dict = {}
 
     def __getstate__(self) -> dict:
         # the caches stay in this process (a copy sent to a worker starts empty)
         state = dict(self.__dict__)
         state["_cache"] = OrderedDict()
         state["_values"] = _ValueCache(VALUE_CACHE_BYTES)
+        state["_realized"] = {}
         del state["_lock"]
         return state
 
@@ -432,10 +434,11 @@ class EquivalentPlant(PlantFamily):
         return out
 
     def release(self) -> None:
-        """Drop the cached chunks and values (memory; they are computed again when
-        asked for)."""
+        """Drop the cached chunks, values and realizations (memory; they are computed
+        again when asked for)."""
         self._cache.clear()
         self._values.clear()
+        self._realized.clear()
 
     def polynomials(self, values: np.ndarray) -> None:
         return None
@@ -448,7 +451,15 @@ class EquivalentPlant(PlantFamily):
 
     def state_space(self, values: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D) of q per row, minimal; the last rows asked for are kept (the
+        dense check asks for the same verification plants at every design it checks,
+        and q does not depend on this loop's g)."""
         values = np.atleast_2d(np.asarray(values, dtype=float))
+        key = (values.shape, values.tobytes())
+        with self._lock:
+            hit = self._realized.get(key)
+        if hit is not None:
+            return tuple(m.copy() for m in hit)
         n = self.matrix.shape[0]
         k = self.loop
         controller = _controller(self.designed, n)
@@ -456,7 +467,12 @@ class EquivalentPlant(PlantFamily):
         for rows, plant in self.matrix.realization(values, PADE_ORDER):
             closed, _ = feedback(plant, controller, n)
             found.append((rows, closed.channel(k, 2 * n + k)))
-        return padded_minimal(found, values.shape[0])
+        out = padded_minimal(found, values.shape[0])
+        with self._lock:
+            if len(self._realized) >= 4:
+                self._realized.pop(next(iter(self._realized)))
+            self._realized[key] = tuple(m.copy() for m in out)
+        return out
 
     def lti(self, values: np.ndarray):
         import control
