@@ -32,6 +32,7 @@ from .model.problem import (
 from .model.statespace import StateSpacePlant
 from .qft.bounds import Bounds, Infeasibility, bounds
 from .qft.templates import Templates, templates
+from .synthesis.lowerbound import KhfLowerBound, LowerBoundOptions, khf_lower_bound
 from .synthesis.multiloop import MultiSynthesis
 from .synthesis.options import Synthesis, SynthOptions
 from .synthesis.run import run_synthesis, synthesize
@@ -54,6 +55,8 @@ __all__ = [
     "HandDesign",
     "Infeasibility",
     "InfeasibleError",
+    "KhfLowerBound",
+    "LowerBoundOptions",
     "LoopSpec",
     "MatrixPlant",
     "MultiDesign",
@@ -82,6 +85,7 @@ __all__ = [
     "ZPK",
     "bounds",
     "discretize",
+    "khf_lower_bound",
     "load_design",
     "load_spec",
     "loads_spec",
