@@ -90,10 +90,11 @@ def with_general(mags: dict, specs, problem: Problem, values: np.ndarray,
     P = pn/pd and G = gn/gd there)."""
     from ..model.general import general_magnitude
 
+    memo: dict = {}  # (the specs' shared denominators, formed once)
     for sp in specs:
         if sp.is_general:
             mags[spec_key(sp)] = general_magnitude(sp.terms, problem.plant, values, omega,
-                                                   gn, gd, pn, pd, grid=grid)
+                                                   gn, gd, pn, pd, grid=grid, memo=memo)
     return mags
 
 

@@ -281,7 +281,7 @@ def plant_env(plant, values: np.ndarray, *, grid: bool) -> dict[str, np.ndarray]
 
 def general_magnitude(terms: GeneralTerms, plant, values: np.ndarray, omega: np.ndarray,
                       gn: np.ndarray, gd: np.ndarray, pn: np.ndarray, pd: np.ndarray, *,
-                      grid: bool = True) -> np.ndarray:
+                      grid: bool = True, memo: dict | None = None) -> np.ndarray:
     """|(A + B·G)/(C + D·G)| from values kept apart: |A·gd + B·gn| / |C·gd + D·gn|,
     numerator and denominator both times the plant's denominator (so that a plant
     pole on the jω axis gives a limit, not inf/inf).
@@ -301,6 +301,10 @@ def general_magnitude(terms: GeneralTerms, plant, values: np.ndarray, omega: np.
         The loop plant's numerator and denominator values: (n, n_freq) (grid), or
         n values (points).
 
+    memo : dict, optional
+        Shared by the calls of one set of rows, frequencies and G (several specs): a
+        |C·gd + D·gn| already formed from the same C and D is not formed again.
+
     Returns
     -------
     ndarray, shape (n, n_freq) (grid) or (1, n) (points, like
@@ -316,11 +320,36 @@ def general_magnitude(terms: GeneralTerms, plant, values: np.ndarray, omega: np.
         gn, gd, pn, pd = (np.asarray(x, complex).reshape(-1) for x in (gn, gd, pn, pd))
     pn = np.asarray(pn, complex)
     pd = np.asarray(pd, complex)
+    memo = {} if memo is None else memo
+    if "unit" not in memo:  # (an equivalent plant's values come with a denominator of 1)
+        memo["unit"] = bool(np.all(pd == 1.0))
+
+    def scaled(t: FamilyTF) -> np.ndarray:
+        if t.plant:
+            return pn
+        v = sampled_value(t, plant, values, omega, grid) if t.sampled is not None \
+            else t.evaluate(env, s)
+        return v if memo["unit"] else v * pd
+
     with np.errstate(all="ignore"):
-        scaled = [pn if t.plant else
-                  (sampled_value(t, plant, values, omega, grid) if t.sampled is not None
-                   else t.evaluate(env, s)) * pd for t in terms.terms()]
-        a, b, c, d = scaled
-        out = np.abs(a * gd + b * gn) / np.abs(c * gd + d * gn)
+        key = ("den", _term_key(terms.C), _term_key(terms.D))
+        den = memo.get(key)
+        if den is None:
+            den = memo[key] = np.abs(scaled(terms.C) * gd + scaled(terms.D) * gn)
+        out = np.abs(scaled(terms.A) * gd + scaled(terms.B) * gn) / den
     out = np.where(np.isnan(out), np.inf, out)
     return out if grid else out.reshape(1, -1)
+
+
+def _term_key(t: FamilyTF):
+    """What makes two terms' values equal on the same rows and frequencies: the plant,
+    a sampled term's name, a plain constant's gain; else the object itself."""
+    if t.plant:
+        return ("plant",)
+    if t.sampled is not None:
+        return ("sampled", t.sampled)
+    if t._exprs is None and t.num == (1.0,) and t.den == (1.0,) and \
+            isinstance(t.gain, int | float) and t.base.gain == 1.0 and \
+            t.base.zeros.size == 0 and t.base.poles.size == 0:
+        return ("constant", float(t.gain))
+    return ("object", id(t))
