@@ -344,7 +344,7 @@ def test_cli_bad_input_exits_2_before_serving(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.json" in err and "Traceback" not in err
     assert main(["shape", str(ROOT / "examples" / "toolbox_cascade.toml"), "--no-browser",
-                 "--out", str(tmp_path / "o")]) == 2  # a cascade: not in the shaper yet
+                 "--hand", "nobody", "--out", str(tmp_path / "o")]) == 2
     assert main(["shape", str(ROOT / "examples" / "qftex15.toml"), "--no-browser",
                  "--design", str(tmp_path / "missing.json"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()

@@ -28,12 +28,13 @@ from ..synthesis.run import run_synthesis
 from ..threads import single_blas_thread
 from .elements import elements_to_zpk, zpk_to_elements
 from .export import db_list
+from .mljobs import KEEP_CURVES, fit_multiloop_prefilter, multiloop_band, multiloop_summary
 from .session import Conflict, ShapeSession
 
 __all__ = ["Cancelled", "Job", "start_job", "JOB_KINDS", "report_summary"]
 
 JOB_KINDS = ("check", "synthesize", "band", "fit_prefilter")
-_KEEP_CURVES = 12  # closed-loop and step curves of this many plants go to the page
+_KEEP_CURVES = KEEP_CURVES  # closed-loop and step curves of this many plants: the page
 
 
 class Cancelled(BaseException):  # noqa: N818 - not an error: the user asked for it
@@ -64,16 +65,15 @@ class Job:
 
 
 def start_job(session: ShapeSession, kind: str, *, time_limit: float = 120.0,
-              seed: int = 0) -> Job:
-    """Start ``kind`` on the current design; Conflict when a job already runs."""
+              seed: int = 0, entry: int = 0) -> Job:
+    """Start ``kind`` on the current design; Conflict when a job already runs.
+    ``entry``: the prefilter a multi-loop ``fit_prefilter`` fits (an index into the
+    tracked references)."""
     if kind not in JOB_KINDS:
         raise ValueError(f"unknown job {kind!r}")
     with session.lock:
         if session.job is not None:
             raise Conflict(f"busy: {session.job.kind} is running (cancel it or wait)")
-        if kind in ("band", "fit_prefilter") and \
-                not isinstance(session.design(), Design):
-            raise Conflict("the prefilter page is for single-loop problems yet")
         if kind in ("band", "fit_prefilter") and not session.problem.has_tracking:
             raise Conflict("the problem has no tracking spec: there is no prefilter")
         job = Job(kind, session.version)
@@ -85,7 +85,7 @@ def start_job(session: ShapeSession, kind: str, *, time_limit: float = 120.0,
     def target() -> None:
         try:
             with single_blas_thread():
-                run(session, job, design, time_limit=time_limit, seed=seed)
+                run(session, job, design, time_limit=time_limit, seed=seed, entry=entry)
         except Cancelled:
             job.lines.append("cancelled")
             _finish(session, job, error="cancelled")
@@ -118,13 +118,7 @@ def report_summary(report, version: int) -> dict:
     stability, and a few plants' closed-loop magnitudes and step responses (a
     multi-loop report: the checks, the table and the stability)."""
     if isinstance(report, MultiLoopReport):
-        return jsonable({"version": version, "certified": bool(report.certified),
-                         "checks": report.to_dict()["checks"],
-                         "table": report.table() + ("\n" + report.box.table()
-                                                    if report.box is not None else ""),
-                         "family_stability": report.stability_dict(),
-                         "notes": list(report.notes), "omega": [], "closed_loop": {},
-                         "steps": None})
+        return multiloop_summary(report, version)
     closed = {}
     for name, env in report.envelopes.items():
         entry = {"max_db": db_list(env["max"]), "min_db": db_list(env["min"])}
@@ -162,7 +156,7 @@ def _check(session: ShapeSession, job: Job, design: Design, **_) -> None:
 
 
 def _synthesize(session: ShapeSession, job: Job, design: Design, *, time_limit: float,
-                seed: int) -> None:
+                seed: int, **_) -> None:
     t0 = time.perf_counter()
     problem = session.problem
     if isinstance(design, MultiDesign):  # loop by loop, the current design a start
@@ -191,7 +185,10 @@ def _synthesize(session: ShapeSession, job: Job, design: Design, *, time_limit: 
 
 def _band(session: ShapeSession, job: Job, design: Design, **_) -> None:
     job.say("the family's closed loops with G (no prefilter) …")
-    band, _ = tracking_band(session, design)
+    if isinstance(design, MultiDesign):
+        band = multiloop_band(session.problem, design)[0]
+    else:
+        band, _ = tracking_band(session, design)
     band["version"] = job.version
     with session.lock:
         session.band = band
@@ -212,8 +209,10 @@ def tracking_band(session: ShapeSession, design: Design) -> tuple[dict, tuple]:
                                                                sp.t_min)
 
 
-def _fit_prefilter(session: ShapeSession, job: Job, design: Design, *, seed: int, **_
-                   ) -> None:
+def _fit_prefilter(session: ShapeSession, job: Job, design: Design, *, seed: int,
+                   entry: int = 0, **_) -> None:
+    if isinstance(design, MultiDesign):
+        return _fit_multiloop(session, job, design, seed, entry)
     job.say("the band G leaves …")
     band, (omega, t_max, t_min) = tracking_band(session, design)
     job.say("fitting F inside it …")
@@ -229,5 +228,26 @@ def _fit_prefilter(session: ShapeSession, job: Job, design: Design, *, seed: int
         session.push_design(Design(cur.controller_zpk, f, problem=cur.problem,
                                    sampling_period=session.period),
                             f"fit prefilter ({fit.clearance_db:+.2f} dB)")
+        band["version"] = session.version
+        session.band = band
+
+
+def _fit_multiloop(session: ShapeSession, job: Job, design: MultiDesign, seed: int,
+                   entry: int) -> None:
+    job.say("the band the loops leave (the multi-loop closed loop, F = I) …")
+    band, omega, spread = multiloop_band(session.problem, design)
+    label = band["entries"][entry]["label"]
+    job.say(f"fitting {label} inside it …")
+    fitted, fit = fit_multiloop_prefilter(session.problem, design, entry, omega,
+                                          spread[entry], seed=seed,
+                                          diagonal=getattr(session, "diagonal", None))
+    job.say(f"{label} fitted: clearance {fit.clearance_db:+.3f} dB ({fit.status})")
+    with session.lock:
+        cur = session.design()
+        fs = list(cur.prefilters) if cur.prefilters is not None else \
+            list(fitted.prefilters)
+        fs[entry] = fitted.prefilters[entry]
+        session.push_design(replace(cur, prefilters=tuple(fs)),
+                            f"fit {label.split()[0]} ({fit.clearance_db:+.2f} dB)")
         band["version"] = session.version
         session.band = band

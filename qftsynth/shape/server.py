@@ -105,6 +105,16 @@ def make_server(session: ShapeSession, host: str = "127.0.0.1", port: int = 0, *
     return ShapeServer((host, port), session, **kwargs)
 
 
+def _entry(session: ShapeSession, body: dict) -> int:
+    """``{"entry": k}`` of POST /api/fit_prefilter (1-based, default 1): which tracked
+    reference's prefilter a multi-loop fit fits; zero-based."""
+    n = len(getattr(session.problem, "tracking_loops", (0,))) or 1
+    k = body.get("entry", 1)
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= n:
+        raise SpecError(f"expected a prefilter number 1 … {n}, got {k!r}", key="entry")
+    return k - 1
+
+
 class _Handler(BaseHTTPRequestHandler):
     server: ShapeServer
     protocol_version = "HTTP/1.1"
@@ -204,7 +214,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._change(lambda body: getattr(s, action)(body.get("version")))
         if action in JOB_KINDS:
             def job(body):
-                start_job(s, action, time_limit=self.server.time_limit)
+                start_job(s, action, time_limit=self.server.time_limit,
+                          entry=_entry(s, body) if action == "fit_prefilter" else 0)
                 return s.state()
             return self._change(job, code=202)
         if action == "cancel":

@@ -92,11 +92,11 @@ class ShapeSession:
         self.saved: dict | None = None
         self.last_job: dict | None = None
         self.view_version = 0
-        self._view(problem, say)
         if not self._resume(say):
             first = start or Design(ZPK(1.0), problem=problem.name, name="G = 1",
                                     sampling_period=self.period)
             self._push(self._snapshot_of(first, "start: " + (first.name or "design")))
+        self._view(problem, say)
 
     def _view(self, loop_problem: Problem, say) -> None:
         """What the chart shows for ``loop_problem`` (the problem itself, or one loop
@@ -153,7 +153,7 @@ class ShapeSession:
         data = {"format": SESSION_FORMAT, "problem": self.problem.name,
                 "spec": str(self.problem.source or ""), "sampling_period": self.period,
                 "history": self.history, "position": self.position,
-                "version": self.version, "saved": self.saved}
+                "version": self.version, "saved": self.saved, **self.session_extra()}
         atomic_write(self.session_path, json.dumps(jsonable(data), indent=1) + "\n")
 
     def _resume(self, say) -> bool:
@@ -185,8 +185,16 @@ class ShapeSession:
         self.history, self.position = history, pos
         self.version = int(data.get("version") or 0)
         self.saved = data.get("saved")
+        self.resume_extra(data)
         say(f"resumed {where}: step {pos + 1} of {len(history)}")
         return True
+
+    def session_extra(self) -> dict:
+        """More keys of the session file (a multi-loop session's loop on the chart)."""
+        return {}
+
+    def resume_extra(self, data: dict) -> None:
+        """Read :meth:`session_extra`'s keys back (what is not valid is ignored)."""
 
     def _check_snapshot(self, h: Any, key: str) -> dict:
         if not isinstance(h, dict):

@@ -13,6 +13,8 @@ const App = {
   T: null,            // sampling period, or null
   pending: null,      // debounce timer of a PUT
   redrawMs: [],       // redraw times after edits (benchmarks/bench_shape.py)
+  fsel: 0,            // a multi-loop problem: the prefilter on the prefilter page
+  stepSel: 0,         // a multi-loop check: the step entry shown
 };
 const MARGIN = { l: 62, r: 18, t: 28, b: 48 };
 const M_DB = [-20, -12, -6, -3, -1, 0, 0.5, 1, 2, 3, 6, 12];
@@ -34,10 +36,18 @@ function message(text, info) {
   message.timer = setTimeout(() => { m.hidden = true; }, info ? 2500 : 6000);
 }
 
+// the design as drawn, for PUT /api/design and /api/preview: a multi-loop problem's
+// loop on this page's chart (``loop``, so that a change made while another tab put
+// another loop on the chart goes to the loop it was made on) and its prefilters
+function payloadElements() {
+  if (!App.state.loops) return { controller: App.local.controller, prefilter: App.local.prefilter };
+  return { controller: App.local.controller, loop: App.state.loops.active, prefilters: App.local.prefilters };
+}
+
 async function send(label) {
   clearTimeout(App.pending); App.pending = null;
   try {
-    const elements = { controller: App.local.controller, prefilter: App.local.prefilter };
+    const elements = payloadElements();
     const st = await api("PUT", "/api/design", { elements, version: App.state.version, label });
     adopt(st);
   } catch (e) {
@@ -52,7 +62,7 @@ async function preview() {
   if (App.previewing) { App.previewAgain = true; return; }
   App.previewing = true;
   try {
-    const p = await api("POST", "/api/preview", { elements: { controller: App.local.controller, prefilter: App.local.prefilter } });
+    const p = await api("POST", "/api/preview", { elements: payloadElements() });
     if (App.previewing) { App.live = p; renderSummary(); renderMargins(); }
   } catch (e) { /* a move no design makes yet: the last margins stay */ }
   App.previewing = false;
@@ -99,7 +109,7 @@ function renderLoops() {
     };
     box.appendChild(b);
   });
-  box.append(` (the other loops closed with their controllers)`);
+  box.append(L.cascade ? ` (the other loop closed with its controller): ${L.plant}` : ` (the other loops closed with their controllers): ${L.plant}`);
   document.getElementById("gvar").textContent = ` of ${L.labels[L.active - 1]}`;
 }
 
@@ -289,7 +299,7 @@ function drawNichols(full) {
       margin: MARGIN, xaxis: { title: { text: "open-loop phase [deg]" }, zeroline: false, dtick: 45, range: initialRange(loop, tiles).x },
       yaxis: { title: { text: "open-loop magnitude [dB]" }, zeroline: false, range: initialRange(loop, tiles).y },
       dragmode: "zoom", hovermode: false, showlegend: false, uirevision: "keep",
-      title: { text: `${App.state.loops ? App.state.loops.chart + " (the others closed)" : App.state.problem.name}: QFT bounds and the nominal loop L0 = ${App.T == null ? "G(s)·P0(s)" : "G(z)·P0d(z)"}`, font: { size: 13 } },
+      title: { text: `${App.state.loops ? App.state.loops.chart + (App.state.loops.cascade ? " (the other loop closed)" : " (the others closed)") : App.state.problem.name}: QFT bounds and the nominal loop L0 = ${App.T == null ? "G(s)·P0(s)" : "G(z)·P0d(z)"}`, font: { size: 13 } },
     };
     Plotly.react(gd, traces, layout, { displaylogo: false, responsive: true, doubleClick: "reset" });
   }
@@ -342,6 +352,9 @@ function nearestLoopPoint(px, py) {
   return best;
 }
 
+// the kinds an element solved from a drag can be (the z-plane roots cannot)
+const DRAGGABLE = ["gain", "real_zero", "real_pole", "lead_lag", "complex_pole", "complex_zero", "notch", "integrator", "differentiator"];
+
 function dragTo(start, i, x, y) {
   // the loop point at omega[i] from (start.ph, start.mag) to (x, y): solve the element
   const w = App.chart.omega[i];
@@ -352,14 +365,15 @@ function dragTo(start, i, x, y) {
   let gi = els.findIndex((e) => e.kind === "gain");
   if (gi < 0) { els.unshift({ kind: "gain", k: 1 }); gi = 0; }
   let sol, at = -1;
+  const dph = x - start.ph;  // (unwrapped: an integrator's order may be 3 or 4)
   if (mode === "gain") { sol = QE.solveT("gain", c, w, els[gi], App.T); at = gi; }
   else if (mode === "selected") {
     at = start.selected;
     if (at === null || at === undefined || at >= els.length) return null;
     const old = els[at];
-    if (!["gain", "real_zero", "real_pole", "lead_lag", "complex_pole", "complex_zero"].includes(old.kind)) return null;
-    sol = QE.solveT(old.kind, c, w, old, App.T);
-  } else { sol = QE.solveT(mode, c, w, null, App.T); }
+    if (!DRAGGABLE.includes(old.kind)) return null;
+    sol = QE.solveT(old.kind, c, w, old, App.T, dph);
+  } else { sol = QE.solveT(mode, c, w, null, App.T, dph); }
   if (!sol) return null;
   if (at >= 0) els[at] = sol.el; else els.push(sol.el);
   if (sol.gain !== 1 && isFinite(sol.gain) && sol.gain > 0) {
@@ -420,11 +434,17 @@ function fmt(v, digits) {
   return String(Number(Number(v).toPrecision(digits || 4)));
 }
 
+// the prefilter's element list on the page: a multi-loop problem's selected f_i
+function fList() {
+  if (!App.state.loops) return App.local.prefilter;
+  return App.local.prefilters ? App.local.prefilters[App.fsel] : null;
+}
+
 function renderElements(which) {
   const box = document.getElementById(which + "-elements");
-  const list = which === "g" ? App.local.controller : App.local.prefilter;
+  const list = which === "g" ? App.local.controller : fList();
   box.innerHTML = "";
-  if (!list) { box.textContent = "none (F = 1)"; return; }
+  if (!list) { box.textContent = App.state.loops ? "none (F = I)" : "none (F = 1)"; return; }
   list.forEach((el, idx) => {
     const div = document.createElement("div");
     div.className = "el" + (which === "g" && App.selected === idx ? " sel" : "");
@@ -482,7 +502,10 @@ function addElement(which) {
   const w = App.chart.bounds.length ? App.chart.bounds[Math.floor(App.chart.bounds.length / 2)].omega : 1;
   const el = QE.defaults(kind, w, App.T);
   if (which === "g") { App.local.controller.push(el); App.selected = App.local.controller.length - 1; }
-  else { if (!App.local.prefilter) App.local.prefilter = [{ kind: "gain", k: 1 }]; App.local.prefilter.push(el); }
+  else if (App.state.loops) {
+    if (!App.local.prefilters) App.local.prefilters = App.state.problem.prefilter_labels.map(() => [{ kind: "gain", k: 1 }]);
+    App.local.prefilters[App.fsel].push(el);
+  } else { if (!App.local.prefilter) App.local.prefilter = [{ kind: "gain", k: 1 }]; App.local.prefilter.push(el); }
   renderElements(which);
   edited(which, `add ${QE.LABEL[kind]}`);
 }
@@ -542,14 +565,16 @@ function renderToggles() {
 }
 
 function drawPrefilter() {
-  const gd = document.getElementById("fchart"), c = App.chart;
+  const gd = document.getElementById("fchart"), c = App.chart, multi = !!App.state.loops;
   if (document.getElementById("page-prefilter").hidden) return;
-  if (!c.tracking) { gd.textContent = "The problem has no tracking spec: no prefilter."; return; }
-  const w = c.tracking.omega;
-  const f = App.local.prefilter ? QE.response(QE.toZpk(App.local.prefilter, App.T), w, App.T) : null;
+  renderFsel();
+  const track = multi ? (c.prefilter_tracking || [])[App.fsel] : c.tracking;
+  if (!track) { gd.textContent = "The problem has no tracking spec: no prefilter."; return; }
+  const w = track.omega, fl = fList();
+  const f = fl ? QE.response(QE.toZpk(fl, App.T), w, App.T) : null;
   const fdb = f ? w.map((_, i) => 20 * Math.log10(Math.hypot(f.re[i], f.im[i]))) : w.map(() => 0);
-  const traces = [{ x: w, y: fdb, name: "|F|", line: { color: "#000", width: 2.2 } }];
-  const b = App.state.band;
+  const traces = [{ x: w, y: fdb, name: multi ? `|${App.state.problem.prefilter_labels[App.fsel].split(" ")[0]}|` : "|F|", line: { color: "#000", width: 2.2 } }];
+  const b = App.state.band && (multi ? (App.state.band.entries ? { ...App.state.band.entries[App.fsel], version: App.state.band.version } : null) : App.state.band);
   if (b) {
     traces.push({ x: b.omega, y: b.hi_db, name: "upper: upper/max|T|", line: { color: "#c22", dash: "dash" } });
     traces.push({ x: b.omega, y: b.lo_db, name: "lower: lower/min|T|", line: { color: "#292", dash: "dash" } });
@@ -557,8 +582,25 @@ function drawPrefilter() {
   document.getElementById("band-note").textContent = b ? (b.version === App.state.version ? "band of the current G" :
     `band of version ${b.version} (G may have changed since: compute it again)`) : "no band yet";
   Plotly.react(gd, traces, { margin: MARGIN, xaxis: { type: "log", title: { text: "ω [rad/s]" } },
-    yaxis: { title: { text: "|F| [dB]" } }, title: { text: "the prefilter's magnitude against the band G leaves", font: { size: 13 } },
+    yaxis: { title: { text: "|F| [dB]" } }, title: { text: multi ? `${App.state.problem.prefilter_labels[App.fsel]}: its magnitude against the band the loops leave` : "the prefilter's magnitude against the band G leaves", font: { size: 13 } },
     legend: { orientation: "h" } }, { displaylogo: false, responsive: true });
+}
+
+// a multi-loop problem: which tracked reference's prefilter the page shows
+function renderFsel() {
+  const box = document.getElementById("fsel"), labels = App.state.loops ? App.state.problem.prefilter_labels : [];
+  box.hidden = labels.length < 2;
+  if (box.hidden || box.childElementCount === labels.length) {
+    Array.from(box.children).forEach((b, i) => b.classList.toggle("on", i === App.fsel));
+    return;
+  }
+  box.textContent = "prefilter: ";
+  labels.forEach((label, i) => {
+    const b = document.createElement("button");
+    b.textContent = label; b.className = "looptab" + (i === App.fsel ? " on" : "");
+    b.onclick = () => { App.fsel = i; renderElements("f"); drawPrefilter(); };
+    box.appendChild(b);
+  });
 }
 
 function renderCheck() {
@@ -572,7 +614,7 @@ function renderCheck() {
   if (document.getElementById("page-check").hidden) return;
   document.querySelector("#page-check .row").hidden = !names.length;
   document.getElementById("clspec").parentNode.hidden = !names.length;
-  if (!names.length) return;  // (a multi-loop check: its table only, yet)
+  if (!names.length) return;
   const spec = sel.value || names[0], cl = ch.closed_loop[spec], tr = [];
   (cl.curves_db || []).forEach((cv, i) => tr.push({ x: ch.omega, y: cv, line: { color: "#9ab", width: 1 }, showlegend: i === 0, name: "plants" }));
   tr.push({ x: ch.omega, y: cl.max_db, name: "max over the family", line: { color: "#000" } });
@@ -580,11 +622,16 @@ function renderCheck() {
   if (cl.lower_db) tr.push({ x: ch.omega, y: cl.lower_db, name: "lower bound", line: { color: "#292", dash: "dash" } });
   Plotly.react("clchart", tr, { margin: { ...MARGIN, b: 90 }, xaxis: { type: "log", title: { text: "ω [rad/s]" } }, yaxis: { title: { text: "dB" } },
     title: { text: `closed loop: ${spec}`, font: { size: 13 } }, legend: { orientation: "h", y: -0.28 } }, { displaylogo: false });
-  const sd = document.getElementById("stepchart");
+  const sd = document.getElementById("stepchart"), ssel = document.getElementById("stepentry");
+  const entries = ch.steps && ch.steps.entries;
+  ssel.parentNode.hidden = !entries;
+  if (entries && ssel.options.length !== entries.length) { ssel.innerHTML = entries.map((e, i) => `<option value="${i}">${e.label}</option>`).join(""); ssel.value = String(App.stepSel = 0); }
   if (ch.steps) {
-    Plotly.react(sd, ch.steps.y.map((y, i) => ({ x: ch.steps.t, y, line: { width: 1 }, showlegend: false, name: `plant ${i}` })),
-      { margin: MARGIN, xaxis: { title: { text: "t [s]" } }, yaxis: { title: { text: "y" } }, title: { text: "step responses of the family", font: { size: 13 } } }, { displaylogo: false });
-  } else sd.textContent = "(no step responses: the problem has no tracking spec)";
+    const ent = entries ? entries[Math.min(App.stepSel, entries.length - 1)] : null, ys = ent ? ent.y : ch.steps.y;
+    Plotly.react(sd, ys.map((y, i) => ({ x: ch.steps.t, y, line: { width: 1 }, showlegend: false, name: `plant ${i}` })),
+      { margin: MARGIN, xaxis: { title: { text: "t [s]" } }, yaxis: { title: { text: ent ? ent.label.split(" ")[0] : "y" } },
+        title: { text: ent ? `step responses of the family: ${ent.label}` : "step responses of the family", font: { size: 13 } } }, { displaylogo: false });
+  } else sd.textContent = App.state.loops ? "(no step responses: no closed loop of the family is stable)" : "(no step responses: the problem has no tracking spec)";
 }
 
 function renderSave() {
@@ -608,7 +655,8 @@ function kindOptions(id, kinds) {
 }
 
 async function job(name) {
-  try { adopt(await api("POST", "/api/" + name, {})); poll(); } catch (e) { message(e.message); }
+  const body = name === "fit_prefilter" && App.state.loops ? { entry: App.fsel + 1 } : {};
+  try { adopt(await api("POST", "/api/" + name, body)); poll(); } catch (e) { message(e.message); }
 }
 
 async function poll() {
@@ -630,7 +678,12 @@ async function main() {
   const kinds = ["gain", "real_pole", "real_zero", "complex_pole", "complex_zero", "lead_lag", "notch", "integrator", "differentiator"].concat(App.T ? ["z_zero", "z_pole"] : []);
   kindOptions("g-add-kind", kinds); kindOptions("f-add-kind", kinds.filter((k) => k !== "integrator" && k !== "differentiator"));
   App.state = st; App.local = JSON.parse(JSON.stringify(st.elements)); App.view = st.view;
-  if (st.loops) { document.getElementById("tab-prefilter").hidden = true; document.getElementById("gvar").textContent = ` of ${st.loops.labels[st.loops.active - 1]}`; }
+  if (st.loops) {
+    document.getElementById("tab-prefilter").hidden = !st.problem.has_tracking;
+    document.getElementById("gvar").textContent = ` of ${st.loops.labels[st.loops.active - 1]}`;
+    document.getElementById("f-none").textContent = "no prefilters (F = I)";
+    document.getElementById("fvar").textContent = "s";
+  }
   renderLoops();
   renderToggles();
   drawNichols(true);
@@ -643,7 +696,8 @@ async function main() {
     if (b.dataset.tab === "prefilter") {
       drawPrefilter();
       const band = App.state.band;
-      if (App.chart.tracking && !App.state.busy && (!band || band.version !== App.state.version)) job("band");
+      const tracked = App.state.loops ? App.state.problem.has_tracking : App.chart.tracking;
+      if (tracked && !App.state.busy && (!band || band.version !== App.state.version)) job("band");
     }
     if (b.dataset.tab === "check") renderCheck();
     window.dispatchEvent(new Event("resize"));
@@ -657,8 +711,12 @@ async function main() {
   document.getElementById("cancel").onclick = () => job("cancel");
   document.getElementById("g-add").onclick = () => addElement("g");
   document.getElementById("f-add").onclick = () => addElement("f");
-  document.getElementById("f-none").onclick = () => { App.local.prefilter = null; renderElements("f"); edited("f", "no prefilter"); };
+  document.getElementById("f-none").onclick = () => {
+    if (App.state.loops) App.local.prefilters = null; else App.local.prefilter = null;
+    renderElements("f"); edited("f", App.state.loops ? "no prefilters" : "no prefilter");
+  };
   document.getElementById("clspec").onchange = renderCheck;
+  document.getElementById("stepentry").onchange = (ev) => { App.stepSel = +ev.target.value; renderCheck(); };
   document.getElementById("save").onclick = async () => {
     try { adopt(await api("POST", "/api/save", { name: document.getElementById("save-name").value })); message("saved", true); } catch (e) { message(e.message); }
   };

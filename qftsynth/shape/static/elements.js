@@ -96,7 +96,7 @@ const QE = (() => {
   // gain element takes (1 when the element meets c alone), or null when no element
   // of the kind gives that move. Closed forms of the continuous elements (a sampled
   // problem's elements then differ from them towards the Nyquist frequency).
-  function solve(kind, c, w, old) {
+  function solve(kind, c, w, old, dphDeg) {
     const m = abs(c), ph = Math.atan2(c[1], c[0]);
     const deg = ph * 180 / Math.PI;
     if (kind === "gain") return { el: { kind: "gain", k: (old ? old.k : 1) * m }, gain: 1 };
@@ -146,8 +146,38 @@ const QE = (() => {
       const want = old ? mul(c, elementAt(old, w, null)) : c;
       return { el, gain: abs(want) / abs(elementAt(el, w, null)) };
     }
+    if (kind === "notch") {
+      // (1 − x² + 2jζz·x) = t·(1 − x² + 2jζp·x), x = w/ωn: ζp kept (the element's, else
+      // 0.5, else the first of a few that reaches), ωn and ζz solved so that the notch
+      // alone is the move
+      const t = old ? mul(c, elementAt(old, w, null)) : c;
+      if (Math.abs(1 - t[0]) < 1e-12) return null;
+      for (const zp of [old ? old.zeta_pole : 0.5, 0.5, 0.7, 0.3, 0.9, 0.2, 0.1]) {
+        const r = -t[1] * zp / (1 - t[0]), x = -r + Math.sqrt(r * r + 1), zz = t[1] * r + t[0] * zp;
+        if (x > 0 && zz > 1e-4 && zz < 0.995) return { el: { kind, omega: w / x, zeta_zero: zz, zeta_pole: zp }, gain: 1 };
+      }
+      return null;
+    }
+    if (kind === "integrator" || kind === "differentiator") return solveOrder(kind, c, w, old, null, dphDeg);
     void deg;
     return null;
+  }
+
+  // An integrator or differentiator: its order from the phase of the move (unwrapped,
+  // ``dphDeg``, so that 3 or 4 of them can be asked for), the gain the magnitude; in z
+  // (T/(z − 1) per order) from that element's own phase and magnitude at z = e^{jwT}
+  function solveOrder(kind, c, w, old, T, dphDeg) {
+    const one = elementAt({ kind, order: 1 }, w, T);
+    let step = Math.atan2(one[1], one[0]) * 180 / Math.PI;  // one order's phase
+    if (kind === "integrator" && step > 0) step -= 360;
+    if (kind === "differentiator" && step < 0) step += 360;
+    const dph = dphDeg === undefined || dphDeg === null ? Math.atan2(c[1], c[0]) * 180 / Math.PI : dphDeg;
+    const want = dph + (old ? old.order * step : 0);
+    const n = Math.round(want / step);
+    if (!(n >= 1 && n <= 4)) return null;
+    const el = { kind, order: n };
+    const mag = abs(c) * (old ? abs(elementAt(old, w, T)) : 1);
+    return { el, gain: mag / abs(elementAt(el, w, T)) };
   }
 
   // A sampled problem's elements are in z (the matched map): refine the continuous
@@ -155,11 +185,12 @@ const QE = (() => {
   // z = e^{jwT}, so that the dragged point lands on the pointer there too. The
   // parameters solved (ω in log) are the element's two when it meets the move alone,
   // else the one that sets its phase (the gain takes the magnitude).
-  function solveT(kind, c, w, old, T) {
-    const sol = solve(kind, c, w, old);
+  function solveT(kind, c, w, old, T, dphDeg) {
+    if (kind === "integrator" || kind === "differentiator") return solveOrder(kind, c, w, old, T, dphDeg);
+    const sol = solve(kind, c, w, old, dphDeg);
     if (T == null || !sol || kind === "gain") return sol;
     const exact = sol.gain === 1;
-    const two = kind === "lead_lag" ? ["phase_deg", "omega"] : ["zeta", "omega"];
+    const two = kind === "lead_lag" ? ["phase_deg", "omega"] : kind === "notch" ? ["zeta_zero", "omega"] : ["zeta", "omega"];
     const one = kind === "real_zero" || kind === "real_pole" ? ["omega"]
       : kind === "lead_lag" ? ["phase_deg"] : ["omega"];
     if (exact && !(kind === "real_zero" || kind === "real_pole")) {
@@ -183,6 +214,7 @@ const QE = (() => {
       return out;
     };
     const ok = (el) => (el.zeta === undefined || (el.zeta > 0.005 && el.zeta < 0.995)) &&
+      (el.zeta_zero === undefined || (el.zeta_zero > 1e-4 && el.zeta_zero < 0.995)) &&
       (el.phase_deg === undefined || (Math.abs(el.phase_deg) > 0.05 && Math.abs(el.phase_deg) < 89)) && el.omega > 0 && el.omega * T < Math.PI;
     let x = toX(sol.el), done = false;
     for (let it = 0; it < 30; it++) {
