@@ -196,7 +196,9 @@ def test_bound_never_above_a_reference_design(stem):
         mags = np.abs(np.concatenate([hand.controller.zeros, hand.controller.poles]))
         mags = mags[mags > 1e-12]
         lo, hi = problem.root_range
-        if np.all((mags >= lo) & (mags <= hi)):
+        if np.all((mags >= lo) & (mags <= hi)) and \
+                qs.verify(problem, qs.Design(hand.controller, hand.prefilter),
+                          time_domain=False, box_search=False).certified:
             assert got.db <= 20 * math.log10(abs(hand.controller.gain))
 
 

@@ -389,11 +389,13 @@ def _spread_subset(points: np.ndarray, m: int) -> np.ndarray:
     return np.sort(np.array(chosen, dtype=int))
 
 
-def constraint_tables(problem: Problem, opts: LowerBoundOptions
+def constraint_tables(problem: Problem, opts: LowerBoundOptions, extra: np.ndarray = ()
                       ) -> tuple[np.ndarray, np.ndarray, CellTables | None, dict]:
-    """(frequencies [rad/s], P0 there, the cell tables, what was used)."""
+    """(frequencies [rad/s], P0 there, the cell tables, what was used); ``extra``:
+    check frequencies to use besides :func:`bound_frequencies`."""
     specs, dropped = counted_specs(problem)
-    omega = bound_frequencies(problem, opts.per_decade, specs)
+    omega = np.union1d(bound_frequencies(problem, opts.per_decade, specs),
+                       np.asarray(extra, float))
     values, _, how = verification_samples(problem)
     info = {"dropped_specs": dropped, "plants": int(values.shape[0]), "sampling": how}
     if omega.size == 0:
@@ -607,6 +609,60 @@ def _stability(problem: Problem, structure: ControllerStructure, box, zeta
     return NominalStability(structure, plant, box, zeta)
 
 
+_REFINE_ROUNDS = 6
+
+
+def _search(ev, structure: ControllerStructure, lo0: np.ndarray, hi0: np.ndarray,
+            signs: list[int], opts: LowerBoundOptions, cut: float, deadline: float
+            ) -> tuple[_Search, bool]:
+    """One branch and bound from the whole root box."""
+    d = lo0.size
+    s = np.array(signs, float)
+    search = _Search(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0), np.zeros(0))
+    _evaluate(search, ev, np.repeat(lo0[None, :], s.size, axis=0),
+              np.repeat(hi0[None, :], s.size, axis=0), s, cut, opts.tol_db)
+    if d == 0:
+        search.closed_min = min(search.closed_min, search.lower())
+        search.bound = np.zeros(0)
+        return search, True
+    return search, _branch(search, ev, opts, np.ones(d), _order_groups(structure),
+                           deadline, cut)
+
+
+def _worst_frequencies(problem: Problem, structure: ControllerStructure, sign: int,
+                       x: np.ndarray, omega: np.ndarray, count: int = 4) -> np.ndarray:
+    """The check frequencies, not yet used, where the relaxation's best root set
+    (x with its gain) breaks a counted spec worst (the tracking spread for
+    tracking): where the constraints between the used frequencies are loosest."""
+    from ..analysis.check import verify_continuous
+    from ..model.design import Design
+
+    g = Parametrization(structure, sign).to_zpk(x)
+    rep = verify_continuous(problem, Design(g, None, problem=problem.name),
+                            time_domain=False, box_search=False)
+    specs, _ = counted_specs(problem)
+    names = {sp.name for sp in specs if sp.kind != "tracking"}
+    worst = np.full(rep.omega.size, -np.inf)
+    for c in rep.checks:
+        if c.spec in names and np.size(c.excess_by_frequency) == rep.omega.size:
+            worst = np.maximum(worst, c.excess_by_frequency)
+    if rep.spread is not None and any(sp.kind == "tracking" for sp in specs):
+        t = problem.tracking_spec
+        ex = np.where(t.active(rep.omega), rep.spread.family_db - rep.spread.allowed_db,
+                      -np.inf)
+        worst = np.maximum(worst, np.nan_to_num(ex, nan=-np.inf))
+    grid = np.union1d(problem.check_omega, problem.design_omega)
+    ok = np.isin(rep.omega, grid) & ~np.isin(rep.omega, omega) & \
+        (worst > problem.verification.tolerance_db)
+    picked: list[float] = []
+    for i in np.flatnonzero(ok)[np.argsort(-worst[ok])]:  # worst first, a peak each
+        if all(abs(math.log10(rep.omega[i] / w)) > 0.05 for w in picked):
+            picked.append(float(rep.omega[i]))
+        if len(picked) >= count:
+            break
+    return np.array(picked)
+
+
 def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None = None,
                     options: LowerBoundOptions | None = None) -> KhfLowerBound:
     """A proven lower bound on khf for ``problem``'s controller structure.
@@ -655,19 +711,32 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
         return box_bounds(tables, structure, omega, p0, sign, lo, hi, stability)
 
     lo0, hi0 = _root_box(structure, box, opts.zeta)
-    d = lo0.size
-    s = np.array(signs, float)
-    search = _Search(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0), np.zeros(0))
     cut = math.inf if opts.incumbent_db is None else opts.incumbent_db - fixed_db
-    _evaluate(search, ev, np.repeat(lo0[None, :], s.size, axis=0),
-              np.repeat(hi0[None, :], s.size, axis=0), s, cut, opts.tol_db)
-    scale = np.ones(d)
-    finished = _branch(search, ev, opts, scale, _order_groups(structure),
-                       t0 + opts.seconds, cut) if d else True
-    if d == 0:
-        search.closed_min = min(search.closed_min, search.lower())
-        search.bound = np.zeros(0)
-    low = search.lower()
+    deadline = t0 + opts.seconds
+    extra, rounds, boxes, low = np.zeros(0), 0, 0, -math.inf
+    while True:
+        search, finished = _search(ev, structure, lo0, hi0, signs, opts, cut, deadline)
+        boxes += search.boxes
+        low = max(low, search.lower())  # every round's bound is valid: the highest
+        # a finished search whose best root set breaks a spec between the frequencies
+        # used: those frequencies join, and the search runs again
+        left = deadline - time.perf_counter()
+        if not (finished and search.best_x is not None and math.isfinite(search.best_db)
+                and rounds < _REFINE_ROUNDS and left > 1.2 * t_tab
+                and low < cut - opts.tol_db):
+            break
+        x = np.concatenate([[search.best_db / 20.0], search.best_x])
+        more = _worst_frequencies(problem, structure, search.best_sign, x, omega)
+        if more.size == 0:
+            break
+        extra = np.union1d(extra, more)
+        t1 = time.perf_counter()
+        omega, p0, tables, _ = constraint_tables(problem, opts, extra)
+        t_tab = time.perf_counter() - t1
+        rounds += 1
+    common["n_frequencies"] = int(omega.size)
+    common["extra"]["refinement_rounds"] = rounds
+    common["extra"]["added_frequencies"] = [float(w) for w in extra]
     point = None
     if search.best_x is not None and math.isfinite(search.best_db):
         x = np.concatenate([[search.best_db / 20.0], search.best_x])
@@ -677,14 +746,14 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
     relaxed = search.best_db + fixed_db if math.isfinite(search.best_db) else None
     seconds = time.perf_counter() - t0
     if low == math.inf:
-        return KhfLowerBound(None, search.boxes, seconds, finished, relaxed, point,
+        return KhfLowerBound(None, boxes, seconds, finished, relaxed, point,
                              note="no root set of the box meets the constraints: no "
                              "controller of this structure meets the specs", **common)
     if low <= _FLOOR_DB + 1.0:
-        return KhfLowerBound(None, search.boxes, seconds, finished, relaxed, point,
+        return KhfLowerBound(None, boxes, seconds, finished, relaxed, point,
                              note="the specs at these frequencies do not bound khf from "
                              "below in this box", **common)
-    return KhfLowerBound(low + fixed_db, search.boxes, seconds, finished, relaxed, point,
+    return KhfLowerBound(low + fixed_db, boxes, seconds, finished, relaxed, point,
                          **common)
 
 
