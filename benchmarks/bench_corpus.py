@@ -25,7 +25,10 @@ box (``benchmarks/corpus_reference.py``; a widened box's under ``"widened"``,
 from ``--widen-decades``; not when its gain sits at the floor of the search's
 gain box, where the specs do not bound khf from below) and every hand design of
 the file that has the structure and keeps its roots in the box -- and the gap
-(khf − best known, dB). A design counts as best known only when it holds
+(khf − best known, dB), then the proven lower bound on khf of the structure and
+box (design.json's ``khf_lower_bound_db``, the synthesizer's default time; ``+``
+when its search did not finish) and how far the certified design is above it,
+with their median over the continuous problems. A design counts as best known only when it holds
 strictly, the project's rule: every worst excess <= 0 dB over the verification
 set, box search included (``qftsynth.verify`` on the problem with
 ``tolerance_db`` = 0; verify itself certifies within the tolerance, and so did
