@@ -311,6 +311,10 @@ def child(stem: str, jobs: int, time_limit: float, seed: int, folder: Path = COR
     problem = qs.load_spec(folder / f"{stem}.toml")
     fields = {f.name for f in dataclasses.fields(SynthOptions)}
     kwargs = {"seed": seed, "n_jobs": jobs}
+    if "lower_bound" in fields:  # the CLI's default time for the proven lower bound
+        from qftsynth.synthesis.lowerbound import LOWER_BOUND_SECONDS
+
+        kwargs["lower_bound"] = LOWER_BOUND_SECONDS
     if "time_limit" in fields:
         kwargs["time_limit"] = time_limit if time_limit > 0 else None
     t0 = time.perf_counter()

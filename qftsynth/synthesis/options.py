@@ -9,7 +9,6 @@ from ..model.design import Design
 from ..model.problem import ControllerStructure
 from ..qft.bounds import Bounds
 from ..qft.templates import Templates
-from .lowerbound import LOWER_BOUND_SECONDS
 from .prefilter import PrefilterFit
 
 
@@ -75,8 +74,9 @@ class SynthOptions:
         for the closest one (False: return the search's best as it is; the step-target
         stage then shapes G on a looser band instead).
     lower_bound : seconds for the proven lower bound on khf after the synthesis
-        (:mod:`qftsynth.synthesis.lowerbound`; 0: not computed): design.json's
-        ``khf_lower_bound_db``.
+        (:mod:`qftsynth.synthesis.lowerbound`; 0, the API's default: not computed,
+        design.json's ``khf_lower_bound_db`` null). ``qftsynth synth`` passes its
+        ``--lower-bound`` (default ``LOWER_BOUND_SECONDS``, 20 s).
     start : a design to start from (an earlier design.json, ``qftsynth.load_design``):
         its controller is a start of the search like a hand design (when it has the
         spec's structure), its prefilter a start of F.
@@ -120,7 +120,7 @@ class SynthOptions:
     shape_f_with_g: bool = True
     start: Design | None = None
     closest_controller: bool = True
-    lower_bound: float = LOWER_BOUND_SECONDS
+    lower_bound: float = 0.0
 
 
 @dataclass
