@@ -135,7 +135,15 @@ def test_best_known_takes_the_reference_of_the_box_the_run_searched(monkeypatch)
     # the row: a gap against the widened box's reference
     row = bench.row_text(stem, problem, {**wide_run, "structure": structure, "edge": [],
                                          "wall_s": 1.0}, best, source)
-    assert "[0.0001, 3e+04]*" in row and row.rstrip().endswith("+0.50")
+    # ... then the bound columns: none computed, "-" twice
+    assert "[0.0001, 3e+04]*" in row and row.split()[-3:] == ["+0.50", "-", "-"]
+    # a proven bound of 77.2 dB (finished) and one whose search did not finish (+)
+    run = {**wide_run, "structure": structure, "edge": [], "wall_s": 1.0,
+           "lower_bound_db": 77.2, "lower_bound": {"finished": True}}
+    row = bench.row_text(stem, problem, run, best, source)
+    assert row.split()[-3:] == ["+0.50", "77.20", "+0.80"]
+    run["lower_bound"] = {"finished": False}
+    assert bench.row_text(stem, problem, run, best, source).split()[-2:] == ["77.20+", "+0.80"]
 
 
 def test_best_known_counts_only_designs_that_hold_strictly(monkeypatch):
