@@ -65,10 +65,11 @@ class Job:
 
 
 def start_job(session: ShapeSession, kind: str, *, time_limit: float = 120.0,
-              seed: int = 0, entry: int = 0) -> Job:
+              seed: int = 0, entry: int = 0, options: SynthOptions | None = None) -> Job:
     """Start ``kind`` on the current design; Conflict when a job already runs.
     ``entry``: the prefilter a multi-loop ``fit_prefilter`` fits (an index into the
-    tracked references)."""
+    tracked references); ``options``: the synthesizer's (default SynthOptions();
+    its seed, time limit, start and n_jobs = 1 are set here)."""
     if kind not in JOB_KINDS:
         raise ValueError(f"unknown job {kind!r}")
     with session.lock:
@@ -85,7 +86,8 @@ def start_job(session: ShapeSession, kind: str, *, time_limit: float = 120.0,
     def target() -> None:
         try:
             with single_blas_thread():
-                run(session, job, design, time_limit=time_limit, seed=seed, entry=entry)
+                run(session, job, design, time_limit=time_limit, seed=seed, entry=entry,
+                    options=options)
         except Cancelled:
             job.lines.append("cancelled")
             _finish(session, job, error="cancelled")
@@ -156,16 +158,17 @@ def _check(session: ShapeSession, job: Job, design: Design, **_) -> None:
 
 
 def _synthesize(session: ShapeSession, job: Job, design: Design, *, time_limit: float,
-                seed: int, **_) -> None:
+                seed: int, options: SynthOptions | None = None, **_) -> None:
     t0 = time.perf_counter()
     problem = session.problem
     if isinstance(design, MultiDesign):  # loop by loop, the current design a start
-        opts = SynthOptions(seed=seed, n_jobs=1, time_limit=time_limit or None)
+        opts = replace(options or SynthOptions(), seed=seed, n_jobs=1,
+                       time_limit=time_limit or None, start=None)
         start = MultiHandDesign("start:shape", design.controllers, design.prefilters)
         problem = replace(problem, hand_designs=(start, *problem.hand_designs))
     else:
-        opts = SynthOptions(seed=seed, n_jobs=1, time_limit=time_limit or None,
-                            start=design)
+        opts = replace(options or SynthOptions(), seed=seed, n_jobs=1,
+                       time_limit=time_limit or None, start=design)
 
     def progress(line: str) -> None:
         job.say(f"[{time.perf_counter() - t0:6.1f} s] {line}")

@@ -213,7 +213,7 @@ class MultiShapeSession(ShapeSession):
             raise SpecError("expected a short string", key="label")
         if "elements" in payload:
             snap = self._parse_elements(payload["elements"], label)
-            self.design(snap)  # roots that make no transfer function are refused here
+            self.buildable(snap, "elements")
             return snap
         if "controller" in payload and "controllers" not in payload:
             raise SpecError("a single-loop design ('controller'); this problem has "

@@ -28,6 +28,7 @@ from typing import Any
 
 from ..errors import SpecError
 from ..model.design import jsonable
+from ..synthesis.options import SynthOptions
 from .export import SAVE_NAME, control_expression, hand_design_toml, write_saved
 from .jobs import JOB_KINDS, start_job
 from .session import Conflict, ShapeSession
@@ -68,9 +69,11 @@ class ShapeServer(ThreadingHTTPServer):
     allow_reuse_address = True
 
     def __init__(self, address: tuple[str, int], session: ShapeSession, *,
-                 time_limit: float = 120.0, quiet: bool = True) -> None:
+                 time_limit: float = 120.0, quiet: bool = True,
+                 synth_options: SynthOptions | None = None) -> None:
         self.session = session
         self.time_limit = time_limit
+        self.synth_options = synth_options
         self.quiet = quiet
         super().__init__(address, _Handler)
 
@@ -215,7 +218,8 @@ class _Handler(BaseHTTPRequestHandler):
         if action in JOB_KINDS:
             def job(body):
                 start_job(s, action, time_limit=self.server.time_limit,
-                          entry=_entry(s, body) if action == "fit_prefilter" else 0)
+                          entry=_entry(s, body) if action == "fit_prefilter" else 0,
+                          options=self.server.synth_options)
                 return s.state()
             return self._change(job, code=202)
         if action == "cancel":
@@ -232,6 +236,18 @@ class _Handler(BaseHTTPRequestHandler):
         if action == "loop" and hasattr(s, "select_loop"):
             return self._change(lambda body: s.select_loop(body.get("loop")))
         return self._error(404, f"no such action: {self.path}")
+
+    def _not_allowed(self) -> None:
+        self.send_response(405)
+        body = json.dumps({"error": f"{self.command} is not served: GET, PUT /api/design "
+                                    "and POST /api/<action> are", "key": None}).encode()
+        self.send_header("Allow", "GET, PUT, POST")
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    do_DELETE = do_PATCH = do_OPTIONS = do_CONNECT = do_TRACE = _not_allowed  # noqa: N815
 
     def _change(self, act, code: int = 200) -> None:
         try:

@@ -260,7 +260,7 @@ class ShapeSession:
             f = els.get("prefilter")
             f = None if f is None else check_elements(f, "elements.prefilter", digital)
             snap = {"label": label, "controller": g, "prefilter": f}
-            self.design(snap)  # roots that make no transfer function are refused here
+            self.buildable(snap, "elements")
             return snap
         # a design.json's other keys (its certificate, timings, root box, …) are results
         # of that design, not part of it: read past them (CONTRACT §2: more keys welcome)
@@ -283,6 +283,19 @@ class ShapeSession:
                             key="sampling_period")
         design = Design(g, f, problem=self.problem.name, sampling_period=period)
         return self._snapshot_of(design, label)
+
+    def buildable(self, snap: dict, key: str) -> None:
+        """SpecError (naming ``key``) unless ``snap`` makes finite transfer functions
+        that the chart's frequencies can be evaluated at; an unstable or improper G is
+        a design (the margins and the check judge it), an overflow is not."""
+        try:
+            self.design(snap)
+            self.loop_design(snap).controller_response(self.bounds.omega)
+        except SpecError:
+            raise
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise SpecError(f"the elements make no transfer function: {exc}",
+                            key=key) from None
 
     def undo(self, version: Any = None) -> dict:
         with self.lock:
