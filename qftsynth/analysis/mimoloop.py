@@ -2,7 +2,9 @@
 
 For a MIMO problem (G = diag(g_i), F = diag(f_i), negative unity feedback):
 S = (I + P·G)⁻¹, T = P·G·S, S·P, G·S and T·F, batched over plants and
-frequencies by ``numpy.linalg.solve`` on (…, n, n) stacks; L_i = 1/s_ii − 1,
+frequencies on (…, n, n) stacks (:mod:`qftsynth.lti.smallmat`: the adjugate over
+the determinant for n = 2, LU above; NaN where I + P·G is singular);
+L_i = 1/s_ii − 1,
 the i-th loop with every other loop closed. For a cascade (u = g2·(g1·(r −
 y_outer) − y_inner)): the outer output's sensitivity, input disturbance,
 effort and tracking, and each loop's |L/(1 + L)| with the other loop closed.
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..lti.smallmat import inv_lu, inv_small
 from ..lti.tf import ZPK
 from ..model.design import MultiDesign
 from ..model.multiloop import LoopSpec, MultiLoopProblem
@@ -80,10 +83,9 @@ def closed_loop_matrices(problem: MultiLoopProblem, p: np.ndarray, g: np.ndarray
     with np.errstate(all="ignore"):
         finite = np.all(np.isfinite(pg), axis=(-2, -1))
         m = np.where(finite[..., None, None], pg, 0.0) + eye
-        try:
-            s = np.linalg.inv(m)
-        except np.linalg.LinAlgError:
-            s = _solve_each(m)
+        # (2 × 2: the adjugate, about twice as fast as a LAPACK call per matrix; from
+        # 3 × 3 on LU is the faster)
+        s = inv_small(m) if n <= 2 else inv_lu(m)
         s = np.where(finite[..., None, None], s, np.nan)
         out = {"S": s}
         if {"T", "TF"} & set(keys):
@@ -95,17 +97,6 @@ def closed_loop_matrices(problem: MultiLoopProblem, p: np.ndarray, g: np.ndarray
         if "GS" in keys:
             out["GS"] = gt[None, :, :, None] * s
     return {k: out[k] for k in keys}
-
-
-def _solve_each(m: np.ndarray) -> np.ndarray:
-    """(I + P·G)⁻¹ matrix by matrix, NaN where singular."""
-    out = np.full(m.shape, np.nan, complex)
-    for idx in np.ndindex(*m.shape[:-2]):
-        try:
-            out[idx] = np.linalg.inv(m[idx])
-        except np.linalg.LinAlgError:
-            pass
-    return out
 
 
 def _cascade_matrices(problem: MultiLoopProblem, p: np.ndarray, g: np.ndarray,

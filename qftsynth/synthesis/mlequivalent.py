@@ -63,6 +63,7 @@ import numpy as np
 from ..analysis.closedloop import PADE_ORDER
 from ..analysis.mimoloop import feedback
 from ..lti.minreal import minimal_batch
+from ..lti.smallmat import inv_small, matmul_small
 from ..lti.tf import ZPK
 from ..model.general import known_names, plant_env
 from ..model.mimo import MatrixPlant
@@ -93,52 +94,6 @@ class LoopContext:
     infinite: tuple[int, ...] = ()
 
 
-def _inv(m: np.ndarray) -> np.ndarray:
-    """Inverses of a stack of small matrices (…, n, n): closed forms for n ≤ 3 (numpy's
-    batched inverse costs a LAPACK call per matrix), NaN where singular."""
-    n = m.shape[-1]
-    with np.errstate(all="ignore"):
-        if n == 1:
-            return 1.0 / m
-        if n == 2:
-            a, b, c, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
-            det = a * d - b * c
-            return np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2) \
-                / det[..., None, None]
-        if n == 3:
-            cof = np.empty(m.shape, complex)
-            for i in range(3):
-                for j in range(3):
-                    r = [x for x in range(3) if x != i]
-                    c = [x for x in range(3) if x != j]
-                    cof[..., j, i] = (-1) ** (i + j) * (
-                        m[..., r[0], c[0]] * m[..., r[1], c[1]]
-                        - m[..., r[0], c[1]] * m[..., r[1], c[0]])
-            det = np.sum(m[..., 0, :] * cof[..., :, 0], axis=-1)
-            return cof / det[..., None, None]
-        try:
-            return np.linalg.inv(m)
-        except np.linalg.LinAlgError:
-            out = np.full(m.shape, np.nan, complex)
-            for idx in np.ndindex(*m.shape[:-2]):
-                try:
-                    out[idx] = np.linalg.inv(m[idx])
-                except np.linalg.LinAlgError:
-                    pass
-            return out
-
-
-def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a @ b for stacks of small matrices, as broadcast sums (numpy's matmul loops
-    over the stack one tiny product at a time)."""
-    if a.shape[-1] > 4:
-        return a @ b
-    out = a[..., :, :1] * b[..., :1, :]
-    for t in range(1, a.shape[-1]):
-        out = out + a[..., :, t:t + 1] * b[..., t:t + 1, :]
-    return out
-
-
 def _diagonal(gains: Mapping[int, np.ndarray], loops, shape: tuple[int, int], n: int
               ) -> np.ndarray:
     """diag(g) as the (m, n_freq, n) stack of its diagonal (zero outside ``loops``)."""
@@ -160,12 +115,12 @@ def base_matrices(p: np.ndarray, gains: Mapping[int, np.ndarray], ctx: LoopConte
         so = sf
         jj = list(ctx.infinite)
         if jj:
-            sfp = _mm(sf, p)
-            winv = _inv(sfp[..., jj, :][..., :, jj])
-            so = sf - _mm(_mm(sfp[..., :, jj], winv), sf[..., jj, :])
+            sfp = matmul_small(sf, p)
+            winv = inv_small(sfp[..., jj, :][..., :, jj], nan_where_singular=False)
+            so = sf - matmul_small(matmul_small(sfp[..., :, jj], winv), sf[..., jj, :])
         r = diag[..., :, None] * so
         if jj:
-            r[..., jj, :] = _mm(winv, sf[..., jj, :])
+            r[..., jj, :] = matmul_small(winv, sf[..., jj, :])
     return so, r
 
 
@@ -174,7 +129,7 @@ def _closed_sensitivity(p: np.ndarray, diag: np.ndarray) -> np.ndarray:
     n = p.shape[-1]
     if not np.any(diag):
         return np.broadcast_to(np.eye(n, dtype=complex), p.shape).copy()
-    return _inv(np.eye(n) + p * diag[..., None, :])
+    return inv_small(np.eye(n) + p * diag[..., None, :], nan_where_singular=False)
 
 
 class LoopTerms:
@@ -189,7 +144,7 @@ class LoopTerms:
     def __init__(self, p: np.ndarray, so: np.ndarray, r: np.ndarray, k: int) -> None:
         self.p, self.so, self.r, self.k = p, so, r, k
         with np.errstate(all="ignore"):
-            self.u = _mm(so, p[..., :, k:k + 1])[..., 0]
+            self.u = matmul_small(so, p[..., :, k:k + 1])[..., 0]
         self.q = self.u[..., k]
         self.v = so[..., k, :]
         self._lazy: dict[str, np.ndarray] = {}
@@ -198,21 +153,21 @@ class LoopTerms:
     def sop(self) -> np.ndarray:
         if "sop" not in self._lazy:
             with np.errstate(all="ignore"):
-                self._lazy["sop"] = _mm(self.so, self.p)
+                self._lazy["sop"] = matmul_small(self.so, self.p)
         return self._lazy["sop"]
 
     @property
     def vp(self) -> np.ndarray:
         if "vp" not in self._lazy:
             with np.errstate(all="ignore"):
-                self._lazy["vp"] = _mm(self.v[..., None, :], self.p)[..., 0, :]
+                self._lazy["vp"] = matmul_small(self.v[..., None, :], self.p)[..., 0, :]
         return self._lazy["vp"]
 
     @property
     def w(self) -> np.ndarray:
         if "w" not in self._lazy:
             with np.errstate(all="ignore"):
-                self._lazy["w"] = _mm(self.r, self.p[..., :, self.k:self.k + 1])[..., 0]
+                self._lazy["w"] = matmul_small(self.r, self.p[..., :, self.k:self.k + 1])[..., 0]
         return self._lazy["w"]
 
     def entry(self, matrix: str, i: int, j: int, f_j: np.ndarray | None = None
@@ -255,8 +210,8 @@ def inverse_terms(p: np.ndarray, gains: Mapping[int, np.ndarray], k: int,
     rest = [i for i in range(n) if i not in closed]
     diag = _diagonal(gains, closed, p.shape[:2], n)
     with np.errstate(all="ignore"):
-        pe = _mm(_closed_sensitivity(p, diag), p) if closed else p
-        pi = _inv(pe[..., rest, :][..., :, rest])
+        pe = matmul_small(_closed_sensitivity(p, diag), p) if closed else p
+        pi = inv_small(pe[..., rest, :][..., :, rest], nan_where_singular=False)
         row = rest.index(k)
         pik = {loop: pi[..., row, c] for c, loop in enumerate(rest)}
         return 1.0 / pik[k], pik
