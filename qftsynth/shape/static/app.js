@@ -93,6 +93,7 @@ async function newView(st) {
   renderToggles();
   renderLoops();
   drawNichols(true);
+  App.drawnView = st.view;  // (the chart of this view is drawn)
 }
 
 function renderLoops() {
@@ -682,7 +683,8 @@ async function main() {
     document.getElementById("tab-prefilter").hidden = !st.problem.has_tracking;
     document.getElementById("gvar").textContent = ` of ${st.loops.labels[st.loops.active - 1]}`;
     document.getElementById("f-none").textContent = "no prefilters (F = I)";
-    document.getElementById("fvar").textContent = "s";
+    document.getElementById("fvar").textContent = " (one per tracked reference)";
+    document.getElementById("band").textContent = "Compute the band the loops leave";
   }
   renderLoops();
   renderToggles();
