@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import math
+from dataclasses import replace
 from fractions import Fraction
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from oracle import mask_intervals, spec_levels, sweep, sweep_template
 import qftsynth as qs
 from qftsynth.qft import intervals, raysearch  # monkeypatched (block size, search tolerances)
 from qftsynth.qft.boundary import template_boundary
-from qftsynth.qft.bounds import spec_bound
+from qftsynth.qft.bounds import fine_factors, spec_bound
 from qftsynth.qft.intervals import quadratic_forbidden, union_intervals
 
 # the package re-exports the function bounds(), which shadows the module attribute
@@ -765,16 +766,26 @@ def test_tracking_spread_infinite_zero_and_nan_responses():
 
 
 def test_tracking_spread_on_the_examples_matches_pairs(example):
-    """toolbox_2 (100 plants) and fip_paper (1,024 plants): the default bounds equal the
-    all-pairs bounds piece by piece (tracking spec, every active frequency, 36 phases)."""
+    """toolbox_2 (100 plants) and fip_paper (1,024 plants): the default bounds of the
+    tracking spec equal its all-pairs bounds piece by piece (36 phases; toolbox_2 at
+    every tracking frequency; fip_paper at three of them, one on a 6x finer phase grid,
+    skipping ω = 1 rad/s, whose 54x finer grid makes the O(n²) pairs, a million per
+    phase, take minutes)."""
     for name in ("toolbox_2", "fip_paper"):
         problem, tpl = example(name)
-        fast = qs.bounds(problem, tpl, n_phase=36, k_max=K_WIDE)
-        ref = qs.bounds(problem, tpl, n_phase=36, k_max=K_WIDE, pairs="all")
         s = [sp.kind for sp in problem.specs].index("tracking")
-        assert fast.spec_active[s].any()
-        for j in np.flatnonzero(fast.spec_active[s]):
-            _assert_same_pieces(fast.spec_forbidden[s, j], ref.spec_forbidden[s, j], 1e-6)
+        tracking = replace(problem, specs=(problem.specs[s],))
+        if name == "fip_paper":
+            tracked = np.flatnonzero(problem.specs[s].active(tpl.omega) &
+                                     (fine_factors(tpl.relative(), 36) <= 6))
+            keep = tracked[np.unique(np.linspace(0, tracked.size - 1, 3).round().astype(int))]
+            assert np.any(fine_factors(tpl.relative(), 36)[keep] > 1)
+            tpl = replace(tpl, omega=tpl.omega[keep], response=tpl.response[:, keep])
+        fast = qs.bounds(tracking, tpl, n_phase=36, k_max=K_WIDE)
+        ref = qs.bounds(tracking, tpl, n_phase=36, k_max=K_WIDE, pairs="all")
+        assert fast.spec_active[0].any()
+        for j in np.flatnonzero(fast.spec_active[0]):
+            _assert_same_pieces(fast.spec_forbidden[0, j], ref.spec_forbidden[0, j], 1e-6)
 
 
 def test_pairs_option_is_checked():
