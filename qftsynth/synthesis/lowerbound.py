@@ -57,18 +57,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..analysis.check import verification_samples
 from ..lti.nyquist import NyquistPlant
 from ..model.problem import ControllerStructure, Problem
-from ..qft.boundary import template_boundary
-from ..qft.intervals import quadratic_forbidden, union_nan
-from ..qft.quadratic import general_quadratic
-from ..qft.raysearch import hull_vertices
-from ..qft.templates import templates as compute_templates
 from .fixed import absorb_fixed
 from .lowerstability import NominalStability
+from .lowertables import (
+    CellTables,
+    TableBuilder,
+    bound_frequencies,
+    cell_tables,
+    counted_specs,
+)
 from .parametrization import Parametrization
-from .rootbox import PAD_DB, enclosure, intersect_keep, union_keep
+from .rootbox import enclosure, factor_widths
 from .structure import controller_signs, stability_poly
 
 __all__ = ["LowerBoundOptions", "KhfLowerBound", "CellTables", "khf_lower_bound",
@@ -180,263 +181,6 @@ class KhfLowerBound:
 # the constraints: cell tables of surely forbidden |L0| per frequency
 # ---------------------------------------------------------------------------
 
-def bound_frequencies(problem: Problem, per_decade: float, specs: list) -> np.ndarray:
-    """Frequencies of the check grid (the spec's check and design frequencies, as
-    verify checks them) where some counted spec applies: the spec's design
-    frequencies and, ``per_decade`` to a decade, the check frequencies nearest to
-    log-spaced targets."""
-    if problem.plant.measured_omega() is not None:
-        grid = np.asarray(problem.check_omega, float)
-    else:
-        grid = np.union1d(problem.check_omega, problem.design_omega)
-    grid = grid[grid > 0]
-    if not specs:
-        return grid[:0]
-    on = np.zeros(grid.size, dtype=bool)
-    for sp in specs:
-        on |= sp.active(grid)
-    grid = grid[on]
-    if grid.size == 0:
-        return grid
-    chosen = set(np.flatnonzero(np.isin(grid, problem.design_omega)).tolist())
-    if per_decade > 0 and grid.size > 1:
-        n = max(2, int(round(per_decade * math.log10(grid.max() / grid.min()))) + 1)
-        targets = np.logspace(math.log10(grid.min()), math.log10(grid.max()), n)
-        lg = np.log(grid)
-        chosen |= set(np.abs(lg[None, :] - np.log(targets)[:, None]).argmin(axis=1).tolist())
-    return grid[sorted(chosen)]
-
-
-def counted_specs(problem: Problem) -> tuple[list, list[str]]:
-    """The specs every certified design meets on the check grid, and what is dropped."""
-    keep, dropped = [], []
-    for sp in problem.specs:
-        if sp.kind == "margins":
-            dropped.append(f"{sp.name} (margins: checked at the crossings)")
-        elif sp.derived_band:
-            dropped.append(f"{sp.name} (a band derived from step targets)")
-        else:
-            keep.append(sp)
-    return keep, dropped
-
-
-def _quadratics(sp, j: int, omega: float, rel: np.ndarray, p_abs: np.ndarray, p0_abs: float,
-                rows: np.ndarray, far: np.ndarray, general, slack: float):
-    """(a, B, θ, c) per plant (or per ordered pair for tracking): allowed where
-    a·l² + 2·B·cos(ψ + θ)·l + c >= 0."""
-    if sp.kind == "tracking":
-        delta2 = (float(sp.upper_mag(omega)) / float(sp.lower_mag(omega)) * slack ** 2) ** 2
-        ti, tk = rel[rows][:, None], rel[far][None, :]
-        ai, ak = np.abs(ti) ** 2, np.abs(tk) ** 2
-        q = delta2 * ak * ti - ai * tk
-        a = ai * ak * (delta2 - 1.0)
-        c = delta2 * ak - ai
-        a, q, c = np.broadcast_arrays(a, q, c)
-        return a.ravel(), np.abs(q).ravel(), np.angle(q).ravel(), c.ravel()
-    w = float(sp.upper_mag(omega)) * slack
-    if sp.is_general:
-        terms = tuple(t[rows, j] for t in general)
-        qa, k, qc = general_quadratic(terms, w)
-        return qa, np.abs(k), np.angle(k), qc
-    tau, theta = np.abs(rel[rows]), np.angle(rel[rows])
-    w2 = w * w
-    if sp.kind == "stability":
-        return tau * tau * (w2 - 1.0), w2 * tau, theta, np.full(tau.size, w2)
-    if sp.kind == "output_disturbance":
-        return tau * tau, tau, theta, np.full(tau.size, 1.0 - 1.0 / w2)
-    if sp.kind == "input_disturbance":
-        return w2 * tau * tau, w2 * tau, theta, w2 - p_abs[rows] ** 2
-    if sp.kind == "control_effort":
-        return w2 * tau * tau - 1.0 / p0_abs ** 2, w2 * tau, theta, np.full(tau.size, w2)
-    raise ValueError(f"no quadratic for a {sp.kind} spec")
-
-
-def _max_cos(theta: np.ndarray, n_cells: int) -> np.ndarray:
-    """max of cos(ψ + θ) over each phase cell ψ ∈ [−2π + 2πc/N, −2π + 2π(c+1)/N]:
-    shape (N, n). At the cell's ends (cos by the angle-sum formula), or 1 in the
-    cell that holds ψ = −θ (mod 2π)."""
-    edges = 2.0 * np.pi * np.arange(n_cells + 1) / n_cells  # (−2π shifts nothing)
-    ends = np.cos(edges)[:, None] * np.cos(theta)[None, :] - \
-        np.sin(edges)[:, None] * np.sin(theta)[None, :]
-    out = np.maximum(ends[:-1], ends[1:])
-    top = np.floor(np.mod(-theta, 2.0 * np.pi) / (2.0 * np.pi / n_cells)).astype(int)
-    out[np.clip(top, 0, n_cells - 1), np.arange(theta.size)] = 1.0
-    return np.minimum(out, 1.0)
-
-
-def cell_tables(items: list[tuple[np.ndarray, ...]], n_cells: int, keep: int,
-                chunk: int = 512) -> np.ndarray:
-    """The |L0| [dB] forbidden at every phase of each cell by some item (a, B, θ, c),
-    shape (n_cells, keep, 2): per item the quadratic with cos(ψ + θ) at its largest
-    over the cell (a·l² + 2·B·cos·l + c, B >= 0, is then largest over the cell, and
-    negative there only if negative at every phase of it), united over the items."""
-    table = np.full((n_cells, keep, 2), np.nan)
-    for a, b, th, c in items:
-        good = np.isfinite(a) & np.isfinite(b) & np.isfinite(th) & np.isfinite(c)
-        a, b, th, c = a[good], np.maximum(b[good], 0.0), th[good], c[good]
-        for s in range(0, a.size, chunk):
-            sl = slice(s, s + chunk)
-            bm = b[sl][None, :] * _max_cos(th[sl], n_cells)
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                lo, hi = quadratic_forbidden(np.broadcast_to(a[sl], bm.shape), bm,
-                                             np.broadcast_to(c[sl], bm.shape), db=True)
-            lo = np.where(lo == np.inf, np.nan, lo + PAD_DB).reshape(n_cells, -1)
-            hi = np.where(np.isnan(lo.reshape(hi.shape)), np.nan, hi - PAD_DB
-                          ).reshape(n_cells, -1)
-            both = np.concatenate([table, np.stack([lo, hi], axis=-1)], axis=1)
-            table = _union_fast(both[..., 0], both[..., 1], keep)
-    return table
-
-
-def _union_fast(lo: np.ndarray, hi: np.ndarray, keep: int) -> np.ndarray:
-    """:func:`union_keep`, through :func:`union_nan` where that is exact: a row with
-    fewer than ``_UNION_WIDE`` pieces (union_nan fills gaps only beyond its k_max);
-    the other rows by the exact sort."""
-    lo, hi = lo.copy(), hi.copy()
-    bad = ~(hi > lo)
-    lo[bad] = np.nan
-    hi[bad] = np.nan
-    wide = union_nan(lo.copy(), hi.copy(), _UNION_WIDE)
-    full = ~np.isnan(wide[:, -1, 0])
-    out = np.full((lo.shape[0], keep, 2), np.nan)
-    if np.any(~full):
-        part = wide[~full]
-        if _UNION_WIDE > keep:  # keep the widest
-            width = np.where(np.isnan(part[..., 0]), -1.0, part[..., 1] - part[..., 0])
-            idx = np.sort(np.argsort(-width, axis=1, kind="stable")[:, :keep], axis=1)
-            part = np.take_along_axis(part, idx[..., None], axis=1)
-            ok = np.take_along_axis(width, idx, axis=1) >= 0
-            part = np.where(ok[..., None], part, np.nan)
-            order = np.argsort(~ok, axis=1, kind="stable")
-            part = np.take_along_axis(part, order[..., None], axis=1)
-        out[~full] = part[:, :keep]
-    if np.any(full):
-        out[full] = union_keep(lo[full], hi[full], keep)
-    return out
-
-
-_UNION_WIDE = 8
-
-
-class CellTables:
-    """Per frequency, the cells' tables and the intersections over runs of 2^j cells
-    (a sparse table over the doubled, circular cell axis), so that the intersection
-    over any run of cells is that of two entries.
-
-    tables : (n_freq, n_levels, 2·n_cells, keep, 2) [dB of |L0|].
-    """
-
-    def __init__(self, cells: np.ndarray, keep: int):
-        n_freq, n_cells = cells.shape[:2]
-        self.n_cells = n_cells
-        self.keep = keep
-        levels = int(math.floor(math.log2(n_cells))) + 1
-        tab = np.full((n_freq, levels, 2 * n_cells, keep, 2), np.nan)
-        tab[:, 0] = np.concatenate([cells, cells], axis=1)
-        for j in range(1, levels):
-            h = 1 << (j - 1)
-            m = 2 * n_cells - (1 << j) + 1
-            tab[:, j, :m] = intersect_keep(tab[:, j - 1, :m], tab[:, j - 1, h:h + m], keep)
-        self.tables = tab
-        top = levels - 1
-        self.full = intersect_keep(tab[:, top, 0], tab[:, top, n_cells - (1 << top)], keep)
-
-    def query(self, phase_lo: np.ndarray, phase_hi: np.ndarray) -> np.ndarray:
-        """|L0| [dB] forbidden at every phase of [phase_lo, phase_hi] (rad, shape
-        (B, n_freq)) as far as the tables know: (B, n_freq, keep, 2)."""
-        n = self.n_cells
-        step = 2.0 * np.pi / n
-        k = np.floor(phase_lo / (2.0 * np.pi))
-        lo = phase_lo - 2.0 * np.pi * k  # in [0, 2π): cell c covers [c·step, (c+1)·step]
-        hi = phase_hi - 2.0 * np.pi * k
-        ia = np.clip(np.floor(lo / step), 0, n - 1).astype(np.int64)
-        span = np.floor(hi / step).astype(np.float64) - ia + 1
-        bad = ~np.isfinite(span)
-        whole = bad | (span >= n)
-        length = np.where(whole, 1, np.clip(span, 1, n)).astype(np.int64)
-        lev = np.floor(np.log2(length)).astype(np.int64)
-        f = np.broadcast_to(np.arange(phase_lo.shape[1])[None, :], phase_lo.shape)
-        first = self.tables[f, lev, ia]
-        second = self.tables[f, lev, ia + length - (1 << lev)]
-        out = intersect_keep(first, second, self.keep)
-        if np.any(whole):
-            out[whole] = self.full[f[whole]]
-        return out
-
-
-def _spread_subset(points: np.ndarray, m: int) -> np.ndarray:
-    """Indices of ``m`` template points spread over the template in Nichols
-    coordinates (each scaled to the template's extent): the convex hull's vertices,
-    then farthest-point sampling. Any subset is valid for the bound (fewer plants
-    forbid less); a spread one keeps it close to the whole set's."""
-    ph = np.unwrap(np.angle(points))
-    ph = np.angle(np.exp(1j * (ph - np.median(ph))))
-    xy = np.column_stack([ph, np.log(np.abs(points))])
-    span = np.ptp(xy, axis=0)
-    xy = xy / np.where(span > 1e-12, span, 1.0)
-    chosen = list(hull_vertices(xy)[:m])
-    if not chosen:
-        chosen = [0]
-    dist = np.full(xy.shape[0], np.inf)
-    for i in chosen:
-        dist = np.minimum(dist, np.sum((xy - xy[i]) ** 2, axis=1))
-    while len(chosen) < m:
-        i = int(np.argmax(dist))
-        if dist[i] <= 0:
-            break
-        chosen.append(i)
-        dist = np.minimum(dist, np.sum((xy - xy[i]) ** 2, axis=1))
-    return np.sort(np.array(chosen, dtype=int))
-
-
-def constraint_tables(problem: Problem, opts: LowerBoundOptions, extra: np.ndarray = ()
-                      ) -> tuple[np.ndarray, np.ndarray, CellTables | None, dict]:
-    """(frequencies [rad/s], P0 there, the cell tables, what was used); ``extra``:
-    check frequencies to use besides :func:`bound_frequencies`."""
-    specs, dropped = counted_specs(problem)
-    omega = np.union1d(bound_frequencies(problem, opts.per_decade, specs),
-                       np.asarray(extra, float))
-    values, _, how = verification_samples(problem)
-    info = {"dropped_specs": dropped, "plants": int(values.shape[0]), "sampling": how}
-    if omega.size == 0:
-        return omega, np.zeros(0, complex), None, info
-    tpl = compute_templates(problem, omega, values=values)
-    rel_all = tpl.relative()
-    p_abs_all = np.abs(tpl.response)
-    p0 = tpl.nominal.copy()
-    slack = 10.0 ** (problem.verification.tolerance_db / 20.0)
-    general = {}
-    for sp in specs:
-        if sp.is_general:
-            a_, b_, c_, d_ = sp.terms.at(problem.plant, tpl.parameters, omega, tpl.response)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                general[sp.name] = (a_, b_ / tpl.nominal[None, :], c_, d_ / tpl.nominal[None, :])
-    cells = np.full((omega.size, opts.n_cells, opts.k_keep, 2), np.nan)
-    used = 0
-    for j, w in enumerate(omega):
-        rel = rel_all[:, j]
-        finite = np.flatnonzero(np.isfinite(rel) & (rel != 0))
-        if finite.size == 0:
-            continue
-        rows = finite[template_boundary(rel[finite])]
-        rows = np.union1d(rows, [tpl.nominal_index]) if tpl.nominal_index in finite else rows
-        if rows.size > opts.max_plants:
-            rows = rows[_spread_subset(rel[rows], opts.max_plants)]
-        inv = 1.0 / rel[finite]
-        far = finite[hull_vertices(np.column_stack([inv.real, inv.imag]))]
-        if far.size > opts.pair_plants:
-            far = far[_spread_subset(rel[far], opts.pair_plants)]
-        near = rows if rows.size <= opts.pair_plants else \
-            rows[_spread_subset(rel[rows], opts.pair_plants)]
-        used = max(used, rows.size)
-        items = [_quadratics(sp, j, float(w), rel, p_abs_all[:, j], float(abs(p0[j])),
-                             near if sp.kind == "tracking" else rows, far,
-                             general.get(sp.name), slack)
-                 for sp in specs if sp.active(w)]
-        cells[j] = cell_tables(items, opts.n_cells, opts.k_keep)
-    info["plants_per_frequency"] = used
-    return omega, p0, CellTables(cells, opts.k_keep), info
-
 
 # ---------------------------------------------------------------------------
 # the loop over a box of roots
@@ -489,7 +233,7 @@ def _lowest_allowed(g_lo: np.ndarray, g_hi: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------------
 # branch and bound
-# ---------------------------------------------------------------------------
+
 
 def _root_box(structure: ControllerStructure, root_range: tuple[float, float],
               zeta: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -508,6 +252,44 @@ def _order_groups(structure: ControllerStructure) -> list[tuple[int, int]]:
     return out
 
 
+class _Constraints:
+    """The frequencies in use and their tables; frequencies join during the search
+    (every bound computed before stays valid: it used fewer constraints)."""
+
+    def __init__(self, builder: TableBuilder, structure: ControllerStructure,
+                 stability: NominalStability | None, omega, deadline: float):
+        self.builder, self.structure, self.stability = builder, structure, stability
+        self.omega, self.p0, self.tables = builder.build(omega, deadline)
+
+    def add(self, omega: np.ndarray, deadline: float) -> None:
+        w, p0, tab = self.builder.build(omega, deadline)
+        if tab is None:
+            return
+        self.omega = np.concatenate([self.omega, w])
+        self.p0 = np.concatenate([self.p0, p0])
+        self.tables = self.tables.joined(tab)
+
+    def add_cuts(self, sign: int, x: np.ndarray, khf_db: float) -> int:
+        """Entries for the plants that the root set x (gain khf_db) finds breaking a
+        spec at the frequencies used; how many frequencies got one."""
+        w, first = np.unique(self.omega, return_index=True)
+        p0 = self.p0[first]
+        ph, _, mag, _ = enclosure(self.structure, w, x[None, :], x[None, :])
+        l0 = 10.0 ** ((khf_db + mag[0]) / 20.0) * np.abs(p0) * \
+            np.exp(1j * (ph[0] + np.angle(p0) + (np.pi if sign < 0 else 0.0)))
+        got, _, tab = self.builder.cuts(w, l0)
+        if tab is None:
+            return 0
+        self.omega = np.concatenate([self.omega, got])
+        self.p0 = np.concatenate([self.p0, p0[np.searchsorted(w, got)]])
+        self.tables = self.tables.joined(tab)
+        return int(got.size)
+
+    def __call__(self, sign, lo, hi):
+        return box_bounds(self.tables, self.structure, self.omega, self.p0, sign, lo, hi,
+                          self.stability)
+
+
 @dataclass
 class _Search:
     """The open boxes of the branch and bound and what it has found."""
@@ -521,14 +303,22 @@ class _Search:
     best_sign: int = 1
     closed_min: float = math.inf  # least bound of the boxes pruned or at the resolution
     boxes: int = 0
+    changed: bool = False         # a new best point since it was last checked
 
     def lower(self) -> float:
         return float(min(self.closed_min, self.bound.min() if self.bound.size else math.inf))
 
+    def take(self, pick: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Remove the boxes ``pick`` (a boolean mask) and return them."""
+        got = self.lo[pick], self.hi[pick], self.sign[pick], self.bound[pick]
+        for name in ("lo", "hi", "sign", "bound"):
+            setattr(self, name, getattr(self, name)[~pick])
+        return got
+
 
 def _evaluate(search: _Search, ev, lo: np.ndarray, hi: np.ndarray, sign: np.ndarray,
               cut: float, tol: float) -> None:
-    """Bound the boxes and their centres, keep those that can still matter."""
+    """Bound the boxes and their centres, keep those below the incumbent (``cut``)."""
     mid = 0.5 * (lo + hi)
     both = ev(np.concatenate([sign, sign]), np.concatenate([lo, mid]),
               np.concatenate([hi, mid]))
@@ -539,7 +329,7 @@ def _evaluate(search: _Search, ev, lo: np.ndarray, hi: np.ndarray, sign: np.ndar
         search.best_db = float(point[i])
         search.best_x = mid[i].copy()
         search.best_sign = int(sign[i])
-    cut = min(cut, search.best_db)
+        search.changed = True
     keep = bound < cut - tol
     if np.any(~keep):
         search.closed_min = min(search.closed_min, float(bound[~keep].min()))
@@ -549,51 +339,39 @@ def _evaluate(search: _Search, ev, lo: np.ndarray, hi: np.ndarray, sign: np.ndar
     search.bound = np.concatenate([search.bound, bound[keep]])
 
 
-def _branch(search: _Search, ev, opts: LowerBoundOptions, scale: np.ndarray,
-            pairs: list[tuple[int, int]], deadline: float, cut: float) -> bool:
-    """Best first until the deadline; True when no box is left open."""
-    tol = opts.tol_db
-    while search.bound.size:
-        if time.perf_counter() > deadline:
-            return False
-        c = min(cut, search.best_db) - tol
-        drop = search.bound >= c
-        if drop.any():
-            search.closed_min = min(search.closed_min, float(search.bound[drop].min()))
-            for name in ("lo", "hi", "sign", "bound"):
-                setattr(search, name, getattr(search, name)[~drop])
-            if not search.bound.size:
-                break
-        n = min(opts.batch, search.bound.size)
-        pick = np.argpartition(search.bound, n - 1)[:n] if n < search.bound.size else \
-            np.arange(search.bound.size)
-        rest = np.ones(search.bound.size, dtype=bool)
-        rest[pick] = False
-        lo, hi, sign, bound = search.lo[pick], search.hi[pick], search.sign[pick], \
-            search.bound[pick]
-        for name in ("lo", "hi", "sign", "bound"):
-            setattr(search, name, getattr(search, name)[rest])
-        width = (hi - lo) * scale[None, :]
-        k = np.argmax(width, axis=1)
-        fine = width[np.arange(n), k] < opts.min_width
-        if fine.any():
-            search.closed_min = min(search.closed_min, float(bound[fine].min()))
-        lo, hi, sign, k = lo[~fine], hi[~fine], sign[~fine], k[~fine]
-        if lo.shape[0] == 0:
-            continue
-        r = np.arange(lo.shape[0])
-        mid = 0.5 * (lo[r, k] + hi[r, k])
-        lo2, hi2 = lo.copy(), hi.copy()
-        hi[r, k] = mid
-        lo2[r, k] = mid
-        lo = np.concatenate([lo, lo2])
-        hi = np.concatenate([hi, hi2])
-        sign = np.concatenate([sign, sign])
-        ordered = np.ones(lo.shape[0], dtype=bool)
-        for a, b in pairs:  # a box wholly with x_a > x_b holds only reorderings
-            ordered &= lo[:, a] <= hi[:, b]
-        _evaluate(search, ev, lo[ordered], hi[ordered], sign[ordered], cut, tol)
-    return True
+def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
+           structure: ControllerStructure, pairs: list[tuple[int, int]], cut: float) -> None:
+    """One step: the ``opts.batch`` open boxes of least bound split in two across the
+    coordinate whose factor's phase and magnitude ranges are widest at the frequencies
+    used (a coordinate that hardly moves the loop there is split last)."""
+    n = min(opts.batch, search.bound.size)
+    mask = np.zeros(search.bound.size, dtype=bool)
+    mask[np.argpartition(search.bound, n - 1)[:n] if n < search.bound.size else
+         slice(None)] = True
+    lo, hi, sign, bound = search.take(mask)
+    width = hi - lo
+    score = factor_widths(structure, omega, lo, hi) + 1e-3 * width
+    score = np.where(width >= opts.min_width, score, -1.0)
+    k = np.argmax(score, axis=1)
+    r = np.arange(lo.shape[0])
+    fine = score[r, k] < 0
+    if fine.any():
+        search.closed_min = min(search.closed_min, float(bound[fine].min()))
+    lo, hi, sign, k = lo[~fine], hi[~fine], sign[~fine], k[~fine]
+    if lo.shape[0] == 0:
+        return
+    r = np.arange(lo.shape[0])
+    mid = 0.5 * (lo[r, k] + hi[r, k])
+    lo2, hi2 = lo.copy(), hi.copy()
+    hi[r, k] = mid
+    lo2[r, k] = mid
+    lo = np.concatenate([lo, lo2])
+    hi = np.concatenate([hi, hi2])
+    sign = np.concatenate([sign, sign])
+    ordered = np.ones(lo.shape[0], dtype=bool)
+    for a, b in pairs:  # a box wholly with x_a > x_b holds only reorderings
+        ordered &= lo[:, a] <= hi[:, b]
+    _evaluate(search, ev, lo[ordered], hi[ordered], sign[ordered], cut, opts.tol_db)
 
 
 def _stability(problem: Problem, structure: ControllerStructure, box, zeta
@@ -609,24 +387,8 @@ def _stability(problem: Problem, structure: ControllerStructure, box, zeta
     return NominalStability(structure, plant, box, zeta)
 
 
-_REFINE_ROUNDS = 6
-
-
-def _search(ev, structure: ControllerStructure, lo0: np.ndarray, hi0: np.ndarray,
-            signs: list[int], opts: LowerBoundOptions, cut: float, deadline: float
-            ) -> tuple[_Search, bool]:
-    """One branch and bound from the whole root box."""
-    d = lo0.size
-    s = np.array(signs, float)
-    search = _Search(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0), np.zeros(0))
-    _evaluate(search, ev, np.repeat(lo0[None, :], s.size, axis=0),
-              np.repeat(hi0[None, :], s.size, axis=0), s, cut, opts.tol_db)
-    if d == 0:
-        search.closed_min = min(search.closed_min, search.lower())
-        search.bound = np.zeros(0)
-        return search, True
-    return search, _branch(search, ev, opts, np.ones(d), _order_groups(structure),
-                           deadline, cut)
+_REFINE_ROUNDS = 12
+_REFINE_EVERY_S = 2.0   # at most this often before the search has closed [s]
 
 
 def _worst_frequencies(problem: Problem, structure: ControllerStructure, sign: int,
@@ -663,6 +425,94 @@ def _worst_frequencies(problem: Problem, structure: ControllerStructure, sign: i
     return np.array(picked)
 
 
+@dataclass
+class _Refiner:
+    """Adds the check frequencies where the best root set found breaks a spec."""
+
+    problem: Problem
+    structure: ControllerStructure
+    rounds: int = 0
+    last: float = -math.inf
+    added: list = field(default_factory=list)
+    held: bool = False   # the last best root set checked met every counted spec
+    plant_cuts: int = 0  # entries of plants the first choice missed
+
+    def __call__(self, search: _Search, cons: _Constraints, deadline: float,
+                 closed: bool) -> bool:
+        """True when frequencies were added (the best point re-evaluated with them)."""
+        now = time.perf_counter()
+        if search.best_x is None or not math.isfinite(search.best_db) or \
+                self.rounds >= _REFINE_ROUNDS or not search.changed or \
+                (not closed and now - self.last < _REFINE_EVERY_S):
+            return False
+        search.changed = False
+        x = np.concatenate([[search.best_db / 20.0], search.best_x])
+        more = _worst_frequencies(self.problem, self.structure, search.best_sign, x,
+                                  cons.omega)
+        self.last = time.perf_counter()
+        cut = cons.add_cuts(search.best_sign, search.best_x, search.best_db)
+        self.held = more.size == 0 and cut == 0
+        if self.held or time.perf_counter() > deadline:
+            return False
+        if more.size:
+            cons.add(more, deadline)
+        self.added += [float(w) for w in more]
+        self.plant_cuts += cut
+        self.rounds += 1
+        s = np.array([float(search.best_sign)])
+        search.best_db = float(cons(s, search.best_x[None, :], search.best_x[None, :])[0])
+        search.changed = True
+        return True
+
+
+def _search(cons: _Constraints, refine: _Refiner, lo0: np.ndarray, hi0: np.ndarray,
+            signs: list[int], opts: LowerBoundOptions, cut: float, deadline: float
+            ) -> tuple[_Search, bool]:
+    """Best first from the whole root box until the deadline; (the search, closed:
+    the bound within ``tol_db`` of the best point, no frequency left to add)."""
+    d = lo0.size
+    s = np.array(signs, float)
+    search = _Search(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0), np.zeros(0))
+    _evaluate(search, cons, np.repeat(lo0[None, :], s.size, axis=0),
+              np.repeat(hi0[None, :], s.size, axis=0), s, cut, opts.tol_db)
+    pairs = _order_groups(cons.structure)
+    while True:
+        closed = d == 0 or search.bound.size == 0 or \
+            search.lower() >= search.best_db - opts.tol_db
+        if search.lower() < cut - opts.tol_db and refine(search, cons, deadline, closed):
+            continue
+        if closed:
+            if d == 0:  # the box is a point: its bound with every frequency added
+                search.bound = np.zeros(0)
+                search.closed_min = float(np.min(cons(s, np.zeros((s.size, 0)),
+                                                      np.zeros((s.size, 0)))))
+            return search, True
+        if time.perf_counter() > deadline:
+            return search, False
+        _split(search, cons, opts, cons.omega, cons.structure, pairs, cut)
+
+
+def constraint_tables(problem: Problem, opts: LowerBoundOptions, extra: np.ndarray = ()
+                      ) -> tuple[np.ndarray, np.ndarray, CellTables | None, dict]:
+    """(frequencies [rad/s], P0 there, the cell tables, what was used) at
+    :func:`bound_frequencies` and ``extra`` check frequencies, no deadline."""
+    builder = _builder(problem, opts)
+    omega = np.union1d(bound_frequencies(problem, opts.per_decade, builder.specs),
+                       np.asarray(extra, float))
+    omega, p0, tables = builder.build(omega)
+    return omega, p0, tables, _info(builder)
+
+
+def _builder(problem: Problem, opts: LowerBoundOptions) -> TableBuilder:
+    return TableBuilder(problem, n_cells=opts.n_cells, keep=opts.k_keep,
+                        max_plants=opts.max_plants, pair_plants=opts.pair_plants)
+
+
+def _info(builder: TableBuilder) -> dict:
+    return {"dropped_specs": builder.dropped, "plants": int(builder.values.shape[0]),
+            "sampling": builder.how, "plants_per_frequency": builder.used}
+
+
 def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None = None,
                     options: LowerBoundOptions | None = None) -> KhfLowerBound:
     """A proven lower bound on khf for ``problem``'s controller structure.
@@ -683,6 +533,7 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
     """
     opts = options or LowerBoundOptions()
     t0 = time.perf_counter()
+    deadline = t0 + opts.seconds
     box = tuple(float(v) for v in (root_range or problem.root_range))
     if problem.digital is not None:
         return KhfLowerBound(None, root_range=box, note="not computed for sampled-data "
@@ -696,47 +547,30 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
         signs, _ = controller_signs(problem, structure)
     except NotImplementedError:
         signs = [1, -1]
-    omega, p0, tables, info = constraint_tables(problem, opts)
+    builder = _builder(problem, opts)
+    omega = bound_frequencies(problem, opts.per_decade, builder.specs)
+    # the tables may take at most half the time; the frequencies left out are only
+    # constraints not used (the search adds the check frequencies that matter)
+    cons = _Constraints(builder, structure, _stability(problem, structure, box, opts.zeta),
+                        omega, t0 + 0.5 * opts.seconds)
     t_tab = time.perf_counter() - t0
-    common = dict(root_range=box, zeta=opts.zeta, n_frequencies=int(omega.size),
-                  n_plants=info["plants"], signs=tuple(signs), table_seconds=t_tab,
-                  extra={k: v for k, v in info.items() if k != "plants"})
-    if tables is None:
+    common = dict(root_range=box, zeta=opts.zeta, signs=tuple(signs), table_seconds=t_tab,
+                  n_plants=int(builder.values.shape[0]))
+    info = _info(builder)
+    info.pop("plants")
+    if cons.tables is None:
         return KhfLowerBound(None, seconds=t_tab, note="no spec applies on the check grid",
-                             **common)
-
-    stability = _stability(problem, structure, box, opts.zeta)
-
-    def ev(sign, lo, hi):
-        return box_bounds(tables, structure, omega, p0, sign, lo, hi, stability)
-
+                             extra=info, **common)
+    info["frequencies_left_out"] = int(omega.size - cons.omega.size)
     lo0, hi0 = _root_box(structure, box, opts.zeta)
     cut = math.inf if opts.incumbent_db is None else opts.incumbent_db - fixed_db
-    deadline = t0 + opts.seconds
-    extra, rounds, boxes, low = np.zeros(0), 0, 0, -math.inf
-    while True:
-        search, finished = _search(ev, structure, lo0, hi0, signs, opts, cut, deadline)
-        boxes += search.boxes
-        low = max(low, search.lower())  # every round's bound is valid: the highest
-        # a finished search whose best root set breaks a spec between the frequencies
-        # used: those frequencies join, and the search runs again
-        left = deadline - time.perf_counter()
-        if not (finished and search.best_x is not None and math.isfinite(search.best_db)
-                and rounds < _REFINE_ROUNDS and left > 1.2 * t_tab
-                and low < cut - opts.tol_db):
-            break
-        x = np.concatenate([[search.best_db / 20.0], search.best_x])
-        more = _worst_frequencies(problem, structure, search.best_sign, x, omega)
-        if more.size == 0:
-            break
-        extra = np.union1d(extra, more)
-        t1 = time.perf_counter()
-        omega, p0, tables, _ = constraint_tables(problem, opts, extra)
-        t_tab = time.perf_counter() - t1
-        rounds += 1
-    common["n_frequencies"] = int(omega.size)
-    common["extra"]["refinement_rounds"] = rounds
-    common["extra"]["added_frequencies"] = [float(w) for w in extra]
+    refine = _Refiner(problem, structure)
+    search, finished = _search(cons, refine, lo0, hi0, signs, opts, cut, deadline)
+    low = search.lower()
+    common["n_frequencies"] = int(cons.omega.size)
+    info.update(refinement_rounds=refine.rounds, added_frequencies=refine.added,
+                plant_cuts=refine.plant_cuts,
+                relaxed_optimum_holds=refine.held)
     point = None
     if search.best_x is not None and math.isfinite(search.best_db):
         x = np.concatenate([[search.best_db / 20.0], search.best_x])
@@ -746,15 +580,16 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
     relaxed = search.best_db + fixed_db if math.isfinite(search.best_db) else None
     seconds = time.perf_counter() - t0
     if low == math.inf:
-        return KhfLowerBound(None, boxes, seconds, finished, relaxed, point,
+        return KhfLowerBound(None, search.boxes, seconds, finished, relaxed, point,
                              note="no root set of the box meets the constraints: no "
-                             "controller of this structure meets the specs", **common)
+                             "controller of this structure meets the specs", extra=info,
+                             **common)
     if low <= _FLOOR_DB + 1.0:
-        return KhfLowerBound(None, boxes, seconds, finished, relaxed, point,
+        return KhfLowerBound(None, search.boxes, seconds, finished, relaxed, point,
                              note="the specs at these frequencies do not bound khf from "
-                             "below in this box", **common)
-    return KhfLowerBound(low + fixed_db, boxes, seconds, finished, relaxed, point,
-                         **common)
+                             "below in this box", extra=info, **common)
+    return KhfLowerBound(low + fixed_db, search.boxes, seconds, finished, relaxed, point,
+                         extra=info, **common)
 
 
 def design_lower_bound(problem: Problem, design, certified: bool, seconds: float,

@@ -13,7 +13,7 @@ import numpy as np
 from ..model.problem import ControllerStructure
 from .parametrization import Parametrization
 
-__all__ = ["enclosure", "union_keep", "intersect_keep", "PAD_DB", "PAD_RAD"]
+__all__ = ["enclosure", "factor_widths", "union_keep", "intersect_keep", "PAD_DB", "PAD_RAD"]
 
 PAD_RAD = 1e-9      # rounding cover of the phase enclosure [rad]
 PAD_DB = 1e-9       # and of the magnitude enclosure and table ends [dB]
@@ -55,20 +55,10 @@ def enclosure(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for name, sgn in (("rz", 1.0), ("rp", -1.0)):
             for i in range(sl[name].start - 1, sl[name].stop - 1):
-                al, ah = 10.0 ** lo[:, i:i + 1], 10.0 ** hi[:, i:i + 1]
-                add(np.arctan2(wl, ah), np.arctan2(wh, al),
-                    10.0 * np.log10(wl * wl + al * al), 10.0 * np.log10(wh * wh + ah * ah), sgn)
+                add(*_real_factor(wl, wh, lo[:, i:i + 1], hi[:, i:i + 1]), sgn)
         for name, sgn in (("cz", 1.0), ("cp", -1.0)):
             for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
-                ul, uh = 10.0 ** lo[:, i:i + 1] / wh, 10.0 ** hi[:, i:i + 1] / wl
-                zl, zh = lo[:, i + 1:i + 2], hi[:, i + 1:i + 2]
-                ustar = np.clip(np.sqrt(np.maximum(0.0, 1.0 - 2.0 * zl * zl)), ul, uh)
-                mag_l = 40.0 * np.log10(wl) + 10.0 * np.log10(_h(ustar, zl))
-                mag_h = 40.0 * np.log10(wh) + 10.0 * np.log10(np.maximum(_h(ul, zh),
-                                                                          _h(uh, zh)))
-                z_top = np.where(ul >= 1.0, zh, zl)
-                z_bot = np.where(uh > 1.0, zl, zh)
-                add(_pair_phase(uh, z_bot), _pair_phase(ul, z_top), mag_l, mag_h, sgn)
+                add(*_pair_factor(wl, wh, lo[:, i:i + 2], hi[:, i:i + 2]), sgn)
         r = structure.integrators
         if r:
             add(np.full_like(wl, 0.5 * np.pi * r), np.full_like(wl, 0.5 * np.pi * r),
@@ -76,6 +66,59 @@ def enclosure(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
     pad_l = PAD_DB * (1.0 + np.abs(m_lo))
     pad_h = PAD_DB * (1.0 + np.abs(m_hi))
     return p_lo - PAD_RAD, p_hi + PAD_RAD, m_lo - pad_l, m_hi + pad_h
+
+
+def _real_factor(wl, wh, lo, hi):
+    """Phase [rad] and magnitude [dB] ranges of jω + a, log10 a in [lo, hi] (B, 1),
+    ω in [wl, wh] (1, F)."""
+    al, ah = 10.0 ** lo, 10.0 ** hi
+    return (np.arctan2(wl, ah), np.arctan2(wh, al), 10.0 * np.log10(wl * wl + al * al),
+            10.0 * np.log10(wh * wh + ah * ah))
+
+
+def _pair_factor(wl, wh, lo, hi):
+    """The same for (jω)² + 2ζωn·jω + ωn², (log10 ωn, ζ) in the box [lo, hi] (B, 2)."""
+    ul, uh = 10.0 ** lo[:, :1] / wh, 10.0 ** hi[:, :1] / wl
+    zl, zh = lo[:, 1:2], hi[:, 1:2]
+    ustar = np.clip(np.sqrt(np.maximum(0.0, 1.0 - 2.0 * zl * zl)), ul, uh)
+    mag_l = 40.0 * np.log10(wl) + 10.0 * np.log10(_h(ustar, zl))
+    mag_h = 40.0 * np.log10(wh) + 10.0 * np.log10(np.maximum(_h(ul, zh), _h(uh, zh)))
+    z_top = np.where(ul >= 1.0, zh, zl)
+    z_bot = np.where(uh > 1.0, zl, zh)
+    return _pair_phase(uh, z_bot), _pair_phase(ul, z_top), mag_l, mag_h
+
+
+def factor_widths(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray) -> np.ndarray:
+    """Per box and root coordinate, how much the loop moves with it alone at the
+    frequencies ``omega``: the largest over ω of its factor's phase range [deg] plus
+    magnitude range [dB] (a pair's ωn with ζ at its middle, its ζ with ωn at its
+    middle), shape (B, d): where to split a box."""
+    sl = Parametrization(structure, 1).slices()
+    w = np.asarray(omega, float)[None, :]
+    out = np.zeros(lo.shape)
+    if w.size == 0:
+        return out
+
+    def score(ph_l, ph_h, m_l, m_h):
+        with np.errstate(invalid="ignore"):
+            v = np.degrees(ph_h - ph_l) + (m_h - m_l)
+        return np.nan_to_num(v, nan=0.0, posinf=1e6).max(axis=1)
+
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for name in ("rz", "rp"):
+            for i in range(sl[name].start - 1, sl[name].stop - 1):
+                out[:, i] = score(*_real_factor(w, w, lo[:, i:i + 1], hi[:, i:i + 1]))
+        for name in ("cz", "cp"):
+            for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
+                mid = 0.5 * (lo[:, i:i + 2] + hi[:, i:i + 2])
+                a_lo, a_hi = lo[:, i:i + 2].copy(), hi[:, i:i + 2].copy()
+                a_lo[:, 1], a_hi[:, 1] = mid[:, 1], mid[:, 1]
+                out[:, i] = score(*_pair_factor(w, w, a_lo, a_hi))
+                b_lo, b_hi = lo[:, i:i + 2].copy(), hi[:, i:i + 2].copy()
+                b_lo[:, 0], b_hi[:, 0] = mid[:, 0], mid[:, 0]
+                out[:, i + 1] = score(*_pair_factor(w, w, b_lo, b_hi))
+    return out
 
 
 def _h(u, z):
