@@ -1,6 +1,7 @@
 """qftsynth shape: how fast the chart follows an edit, measured from the browser.
 
-For each shipped single-loop example: a session (templates and bounds, timed), the
+For each shipped single-loop example (``--multiloop``: each multi-loop one, its
+first loop on the chart with the others closed): a session (templates and bounds, timed), the
 page in headless Chromium (Debian's chromium, driven by playwright), then N edits
 of the gain. Per edit: *script*, the page's own work (the loop computed from the
 elements, the chart's loop layer redrawn); *redraw*, from the edit until that is
@@ -9,7 +10,7 @@ painted (two animation frames, about 33 ms of which is the frame clock at 60 Hz)
 server's answer (margins per spec and design frequency, nominal stability, khf)
 is shown too. Target (issue 29): redraw < 100 ms. Prints a table.
 
-    python benchmarks/bench_shape.py [--edits 20] [--examples toolbox_1 toolbox_2 …]
+    python benchmarks/bench_shape.py [--edits 20] [--multiloop] [--examples toolbox_1 …]
 """
 
 from __future__ import annotations
@@ -27,13 +28,15 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-f
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
-def single_loop_examples() -> list[Path]:
+def shipped_examples(multiloop: bool = False) -> list[Path]:
+    """The shipped examples: the single-loop ones, or the multi-loop ones (their
+    loop on the chart edited, the other loops closed)."""
     from qftsynth.io.spec import load_spec
     from qftsynth.model.problem import Problem
 
     out = []
     for path in sorted((ROOT / "examples").glob("*.toml")):
-        if isinstance(load_spec(path), Problem):
+        if isinstance(load_spec(path), Problem) != multiloop:
             out.append(path)
     return out
 
@@ -73,10 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--edits", type=int, default=20)
     ap.add_argument("--examples", nargs="*", help="example stems (default: every "
                     "single-loop example)")
+    ap.add_argument("--multiloop", action="store_true", help="the multi-loop examples "
+                    "instead (cascades and pre-compensators included)")
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
-    specs = single_loop_examples()
+    specs = shipped_examples(args.multiloop)
     if args.examples:
         specs = [s for s in specs if s.stem in args.examples]
     rows = []

@@ -325,6 +325,11 @@ def test_multiloop_prefilter_page_and_check_figures(browser, tmp_path):
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(server.url)
         page.wait_for_selector("body[data-ready='1']", timeout=30000)
+        # a margin of -inf (deep inside a bound that has no floor: the published design
+        # of examples/heat_exchanger_mimo.toml has some) is shown, not a failed page
+        assert page.evaluate("""(() => { const m = App.state.margins.specs;
+            m[Object.keys(m)[0]][0] = "-inf"; renderMargins();
+            return document.querySelector("#margins td.bad").textContent; })()""") == "−∞"
         page.click("#tab-prefilter")  # the band is computed when the page opens
         page.wait_for_function("App.state.band && App.state.band.entries && !App.state.busy",
                                timeout=60000)

@@ -541,6 +541,7 @@ function renderMargins() {
     html += `<tr><th>${n}</th>` + m.specs[n].map((v) => {
       if (v === null) return "<td>·</td>";
       if (v === "inf") return "<td class='ok'>∞</td>";
+      if (typeof v !== "number") return "<td class='bad'>−∞</td>";  // ("-inf": deep inside)
       return `<td class='${v < 0 ? "bad" : v < 1 ? "tight" : "ok"}'>${v.toFixed(2)}</td>`;
     }).join("") + "</tr>";
   }
