@@ -239,3 +239,55 @@ def test_sampled_data_problems_get_null():
     problem = qs.load_spec(ROOT / "benchmarks/corpus/toolbox_ex12_digital_T10ms.toml")
     got = khf_lower_bound(problem, options=LowerBoundOptions(seconds=1.0))
     assert got.db is None and "sampled" in got.note
+
+
+def test_stability_over_a_box_on_a_plant_with_poles_on_the_axis():
+    """lowerstability.NominalStability on k/(s² + a) (poles at ±j20.7, the marginal
+    maglev of benchmarks/corpus/purohit_maglev_marginal.toml, nominal values) with a
+    filtered PID: every gain it calls unstable has a closed-loop pole in the right
+    half plane (numpy.roots of the characteristic polynomial, the oracle), and the
+    loop that gave the old bound of -103 dB (6.99e-6·(s + 2957)²/(s(s + 29.2)),
+    every plant unstable) is called unstable: near an axis pole the cells get finer,
+    so a cell's magnitude range no longer holds every gain."""
+    from qftsynth.model.problem import ControllerStructure
+    from qftsynth.synthesis.lowerstability import NominalStability
+
+    structure = ControllerStructure(integrators=1, real_zeros=2, real_poles=1)
+    k, a = 877.5, 430.25
+    stab = NominalStability(structure, (np.array([k]), np.array([1.0, 0.0, a]), 0),
+                            (1e-3, 3e3), (0.0, 1.5))
+    rng = np.random.default_rng(3)
+    x = np.column_stack([rng.uniform(-1, 3.4, 40), rng.uniform(-1, 3.4, 40),
+                         rng.uniform(-1, 3.4, 40)])
+    x = np.vstack([x, [[3.4708, 3.4708, 1.4657]]])
+    sign = np.ones(x.shape[0])
+    forb = stab.forbidden(sign, x, x)
+    for i in range(x.shape[0]):
+        num = np.poly(-(10.0 ** x[i, :2])).real
+        den = np.polymul([1.0, 0.0], [1.0, 10.0 ** x[i, 2]])
+        for lo_db, hi_db in forb[i]:
+            if np.isnan(lo_db):
+                continue
+            for g_db in np.linspace(max(lo_db, -200.0), min(hi_db, 200.0), 7)[1:-1]:
+                char = np.polyadd(np.polymul(den, [1.0, 0.0, a]),
+                                  10.0 ** (g_db / 20.0) * k * num)
+                assert np.roots(char).real.max() > 0, (x[i], g_db)
+    last = forb[-1]
+    assert np.any((last[:, 0] < -103.0) & (last[:, 1] > -103.0))
+
+
+def test_plant_choices_and_frequency_order():
+    """lowertables.boundary_subset keeps the convex hull's vertices and at most m
+    points; coarse_to_fine is a permutation whose prefixes spread (the ends first)."""
+    from qftsynth.qft.raysearch import hull_vertices
+    from qftsynth.synthesis.lowertables import boundary_subset, coarse_to_fine
+
+    rng = np.random.default_rng(0)
+    pts = np.exp(rng.uniform(-1, 1, 3000) + 1j * rng.uniform(-2, -1, 3000))
+    got = boundary_subset(pts, 200)
+    assert got.size <= 200 and np.unique(got).size == got.size
+    xy = np.column_stack([np.angle(pts), np.log(np.abs(pts))])
+    assert set(hull_vertices(xy).tolist()) <= set(got.tolist())
+    order = coarse_to_fine(37)
+    assert sorted(order.tolist()) == list(range(37)) and order[:2].tolist() == [0, 36]
+    assert np.max(np.diff(np.sort(order[:9]))) <= 9
