@@ -215,7 +215,8 @@ def test_precompensator_design_band_fit_check(tmp_path, capsys):
         assert [e["label"] for e in ch["steps"]["entries"]] == \
             ["y1 ← r1", "y1 ← r2", "y2 ← r1", "y2 ← r2"]
         assert len(ch["steps"]["t"]) == len(ch["steps"]["entries"][0]["y"][0])
-        assert api("POST", "/api/save", {"name": "heat"})[0] == 200
+        code, st3 = api("POST", "/api/save", {"name": "heat"})
+        assert code == 200 and "galpha = [[control.zpk(" in st3["saved"]["python_control"]
     saved = json.loads((out / "heat.json").read_text())
     assert _close(saved["precompensator"], want["precompensator"])
     assert len(saved["controller_matrix"]) == 2

@@ -85,6 +85,12 @@ def control_expression(design: Design | MultiDesign) -> str:
                  "g = [" + ", ".join(_py_tf(g, None) for g in design.controllers) + "]",
                  "f = None" if design.prefilters is None else
                  "f = [" + ", ".join(_py_tf(f, None) for f in design.prefilters) + "]"]
+        if design.precompensator is not None:  # G = Gα·diag(g) (CONTRACT §8, method 2)
+            lines += ["# the pre-compensator Gα of [loops] precompensator; G = Gα·diag(g)",
+                      "galpha = [" + ", ".join("[" + ", ".join(_py_tf(a, None) for a in row)
+                                               + "]" for row in design.precompensator) + "]",
+                      "G = [[galpha[i][j] * g[j] for j in range(len(g))] "
+                      "for i in range(len(g))]"]
         return "\n".join(lines) + "\n"
     t = design.sampling_period
     lines = ["import control", "",
