@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from shape_util import running, write_tiny
 
+from qftsynth.analysis.verify import verify
 from qftsynth.cli import main
 from qftsynth.errors import SpecError
 from qftsynth.io.spec import load_spec
@@ -425,3 +426,28 @@ def test_bounds_are_computed_once_per_session(tmp_path, monkeypatch):
         api("POST", "/api/preview", {"elements": {"controller": [{"kind": "gain", "k": 9.0}]}})
         api("GET", "/api/chart")
     assert len(calls) == 1
+
+
+def test_synthesize_does_not_replace_a_certified_design_by_a_worse_one(tiny):
+    # the rule of "synthesize from here": a certified current design (its last check
+    # at this version) gives way only to a certified result of no higher khf
+    from qftsynth.shape import jobs
+
+    _, session = tiny
+    design = session.design()
+    khf = float(design.khf_db)
+    job = jobs.Job("synthesize", session.version)
+    session.last_check = {"version": session.version, "certified": True}
+    assert "not certified" in jobs._keeps_current(session, job, design, False, khf - 5.0)
+    assert "above the certified design" in jobs._keeps_current(session, job, design, True,
+                                                               khf + 0.5)
+    assert jobs._keeps_current(session, job, design, True, khf - 0.5) == ""
+    # a current design known not certified gives way to anything
+    session.last_check = {"version": session.version, "certified": False}
+    assert jobs._keeps_current(session, job, design, False, khf + 9.0) == ""
+    # a check of another version says nothing: the current design is checked now
+    session.last_check = {"version": session.version - 1, "certified": True}
+    certified_now = bool(verify(session.problem, design).certified)
+    kept = jobs._keeps_current(session, job, design, False, khf)
+    assert bool(kept) == certified_now
+    assert any("checking the design it started from" in line for line in job.lines)

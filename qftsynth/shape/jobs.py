@@ -174,16 +174,49 @@ def _synthesize(session: ShapeSession, job: Job, design: Design, *, time_limit: 
         job.say(f"[{time.perf_counter() - t0:6.1f} s] {line}")
 
     result = run_synthesis(problem, options=opts, progress=progress)
-    khf = result.design.khf_db
-    khf = sum(khf) if isinstance(khf, tuple) else khf
+    khf = _khf_sum(result.design)
     job.say(f"synthesized: khf {khf:.2f} dB, "
             + ("CERTIFIED" if result.report.certified else "NOT CERTIFIED"))
+    kept = _keeps_current(session, job, design, result.report.certified, khf)
+    if kept:
+        job.say(kept)
+        return
     with session.lock:
         session.push_design(result.design, "synthesize from here "
                             f"({khf:.2f} dB"
                             + (", certified)" if result.report.certified else ")"))
         session.last_check = report_summary(result.report, session.version)
         session.last_report = result.report
+
+
+def _khf_sum(design) -> float:
+    khf = design.khf_db
+    return float(sum(khf) if isinstance(khf, tuple) else khf)
+
+
+def _keeps_current(session: ShapeSession, job: Job, design, certified: bool,
+                   khf: float) -> str:
+    """Why the synthesizer's result does not replace the design it started from ("" when
+    it does): a certified current design (by the last check of this version, else by
+    a check now, done only when the result is not certified) gives way only to a
+    certified result of no higher khf."""
+    with session.lock:
+        last = session.last_check
+    current = bool(last["certified"]) if last and last.get("version") == job.version \
+        else None
+    if not certified and current is None:
+        job.say("the result is not certified: checking the design it started from …")
+        current = bool(verify(session.problem, design).certified)
+    if not current:
+        return ""
+    if not certified:
+        return ("the result is not certified and the design it started from is: the "
+                "current design is kept")
+    own = _khf_sum(design)
+    if khf > own + 1e-9:
+        return (f"the result ({khf:.2f} dB) is above the certified design it started from "
+                f"({own:.2f} dB): the current design is kept")
+    return ""
 
 
 def _band(session: ShapeSession, job: Job, design: Design, **_) -> None:
