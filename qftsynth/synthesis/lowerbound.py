@@ -210,7 +210,7 @@ def box_bounds(tables: CellTables, structure: ControllerStructure, omega: np.nda
     g_lo = np.where(ok, g_lo, np.nan).reshape(lo.shape[0], -1)
     g_hi = np.where(ok, g_hi, np.nan).reshape(lo.shape[0], -1)
     if stability is not None:
-        unstable = stability.forbidden(signs, lo, hi)
+        unstable = stability.forbidden(signs, lo, hi, hint=_lowest_allowed(g_lo, g_hi))
         g_lo = np.concatenate([g_lo, unstable[..., 0]], axis=1)
         g_hi = np.concatenate([g_hi, unstable[..., 1]], axis=1)
     return _lowest_allowed(g_lo, g_hi)
@@ -350,7 +350,10 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
          slice(None)] = True
     lo, hi, sign, bound = search.take(mask)
     width = hi - lo
-    score = factor_widths(structure, omega, lo, hi) + 1e-3 * width
+    w = np.unique(omega)
+    if w.size > 12:  # a spread dozen says which coordinate matters
+        w = w[np.unique(np.linspace(0, w.size - 1, 12).round().astype(int))]
+    score = factor_widths(structure, w, lo, hi) + 1e-3 * width
     score = np.where(width >= opts.min_width, score, -1.0)
     k = np.argmax(score, axis=1)
     r = np.arange(lo.shape[0])
@@ -388,7 +391,8 @@ def _stability(problem: Problem, structure: ControllerStructure, box, zeta
 
 
 _REFINE_ROUNDS = 12
-_REFINE_EVERY_S = 2.0   # at most this often before the search has closed [s]
+_REFINE_EVERY_S = 2.0   # at most this often (and 5 times the check's own time) before
+                        # the search has closed [s]
 
 
 def _worst_frequencies(problem: Problem, structure: ControllerStructure, sign: int,
@@ -436,6 +440,7 @@ class _Refiner:
     added: list = field(default_factory=list)
     held: bool = False   # the last best root set checked met every counted spec
     plant_cuts: int = 0  # entries of plants the first choice missed
+    cost: float = 0.0    # seconds of the last check
 
     def __call__(self, search: _Search, cons: _Constraints, deadline: float,
                  closed: bool) -> bool:
@@ -443,13 +448,14 @@ class _Refiner:
         now = time.perf_counter()
         if search.best_x is None or not math.isfinite(search.best_db) or \
                 self.rounds >= _REFINE_ROUNDS or not search.changed or \
-                (not closed and now - self.last < _REFINE_EVERY_S):
+                (not closed and now - self.last < max(_REFINE_EVERY_S, 5.0 * self.cost)):
             return False
         search.changed = False
         x = np.concatenate([[search.best_db / 20.0], search.best_x])
         more = _worst_frequencies(self.problem, self.structure, search.best_sign, x,
                                   cons.omega)
         self.last = time.perf_counter()
+        self.cost = self.last - now
         cut = cons.add_cuts(search.best_sign, search.best_x, search.best_db)
         self.held = more.size == 0 and cut == 0
         if self.held or time.perf_counter() > deadline:

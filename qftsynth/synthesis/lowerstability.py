@@ -172,9 +172,15 @@ class NominalStability:
         out[cross, 1, 0], out[cross, 1, 1] = -top - _PAD, np.inf
         return out
 
-    def forbidden(self, sign: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    def forbidden(self, sign: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  hint: np.ndarray | None = None) -> np.ndarray:
         """Gain intervals [dB of khf] where every root set of each box (rows of lo, hi
-        with its sign) has an unstable nominal closed loop: (B, _GAPS, 2), NaN-padded."""
+        with its sign) has an unstable nominal closed loop: (B, _GAPS, 2), NaN-padded.
+
+        hint : (B,) [dB], optional: a gap holding it is tested there (any gain of a
+        gap decides it; at the gain the bound would take, the unstable poles are as
+        far right as they will matter, where at a gap's far end they can sit within
+        rounding of the axis, e.g. a double integrator's at a low gain)."""
         b = lo.shape[0]
         out = np.full((b, _GAPS, 2), np.nan)
         if self.rel < 1:
@@ -203,6 +209,9 @@ class NominalStability:
         test = np.where(np.isinf(a) & np.isinf(z), 0.0,
                         np.where(np.isinf(a), z - 20.0, np.where(np.isinf(z), a + 20.0,
                                                                  0.5 * (a + z))))
+        if hint is not None:
+            h = np.asarray(hint, float)[:, None] + 1e-6
+            test = np.where((a < h) & (h < z) & np.isfinite(h), h, test)
         unstable = np.zeros(ok.shape, dtype=bool)
         rows, cols = np.nonzero(ok)
         if rows.size:
