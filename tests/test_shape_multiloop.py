@@ -287,7 +287,7 @@ def test_every_malformed_request_is_refused_and_changes_nothing(tmp_path, multi)
     else:
         session = _quiet(write_tiny(tmp_path), tmp_path / "out", hand="start")
     before = json.loads(session.session_path.read_text())
-    with running(session) as (_, api):
+    with running(session) as (server, api):
         st0 = api("GET", "/api/state")[1]
         for method, path, body, status in _BAD + (_BAD_MULTI if multi else []):
             raw = body if isinstance(body, bytes) else None
@@ -297,4 +297,14 @@ def test_every_malformed_request_is_refused_and_changes_nothing(tmp_path, multi)
             st = api("GET", "/api/state")[1]
             assert st["version"] == st0["version"] and st["history"] == st0["history"], \
                 (method, path, body)
+        # HEAD: 405 like the other methods not served, and no body (RFC 9110)
+        import http.client
+
+        host, port = server.server_address[:2]
+        conn = http.client.HTTPConnection(host, port, timeout=10)
+        conn.request("HEAD", "/api/state")
+        resp = conn.getresponse()
+        assert resp.status == 405 and resp.getheader("Allow") == "GET, PUT, POST"
+        assert resp.read() == b""
+        conn.close()
     assert json.loads(session.session_path.read_text())["history"] == before["history"]

@@ -249,6 +249,12 @@ class _Handler(BaseHTTPRequestHandler):
 
     do_DELETE = do_PATCH = do_OPTIONS = do_CONNECT = do_TRACE = _not_allowed  # noqa: N815
 
+    def do_HEAD(self) -> None:  # noqa: N802 - as the others, without a body (RFC 9110)
+        self.send_response(405)
+        self.send_header("Allow", "GET, PUT, POST")
+        self.send_header("Content-Length", "0")
+        self.end_headers()
+
     def _change(self, act, code: int = 200) -> None:
         try:
             body = self._body()
