@@ -174,20 +174,27 @@ def test_cell_tables_forbid_only_what_every_phase_of_the_cell_forbids():
                 assert np.all(np.any(q < 0, axis=1))  # forbidden at every phase
 
 
-def _reference(stem: str) -> float:
-    ref = json.loads((ROOT / "benchmarks/corpus/reference.json").read_text())
+def _reference(stem: str, folder: str = "corpus") -> float:
+    ref = json.loads((ROOT / "benchmarks" / folder / "reference.json").read_text())
     entry = ref["problems"][stem]
     assert entry["certified"]
     return float(entry["khf_db"])
 
 
-@pytest.mark.parametrize("stem", ["toolbox_ex1_proper", "toolbox_ex9_flexible"])
-def test_bound_never_above_a_reference_design(stem):
-    problem = qs.load_spec(ROOT / "benchmarks/corpus" / f"{stem}.toml")
+@pytest.mark.parametrize("stem, folder, seconds", [
+    ("toolbox_ex1_proper", "corpus", 15.0), ("toolbox_ex9_flexible", "corpus", 15.0),
+    # a tracking problem whose first plant choice misses the worst pairs (plant cuts),
+    # and a double integrator (the stability gap tested at the specs' gain)
+    ("horowitz_sidi_dcmotor", "corpus", 8.0), ("satellite_attitude", "unseen", 8.0)])
+def test_bound_never_above_a_reference_design(stem, folder, seconds):
+    """The bound at or below the certified reference design of the structure and box
+    (benchmarks/<folder>/reference.json: differential evolution, corpus_reference.py)
+    and every certified hand design of the file in the box."""
+    problem = qs.load_spec(ROOT / "benchmarks" / folder / f"{stem}.toml")
     # (the tables of 4,000 plants at some 50 frequencies take most of the time)
-    got = khf_lower_bound(problem, options=LowerBoundOptions(seconds=15.0, per_decade=4))
+    got = khf_lower_bound(problem, options=LowerBoundOptions(seconds=seconds, per_decade=4))
     assert got.db is not None
-    assert got.db <= _reference(stem)
+    assert got.db <= _reference(stem, folder)
     for hand in problem.hand_designs:  # hand designs of the same structure and box
         v = qs.synthesis.parametrization.Parametrization.vector_of(problem.controller,
                                                                   hand.controller)
