@@ -100,8 +100,9 @@ class LowerBoundOptions:
     batch : boxes split per step (their children are evaluated in one call).
     tol_db : the search stops when the bound is this close to the best point found.
     min_width : boxes narrower than this in every coordinate [decades, ζ] are not split.
-    zeta : ζ range of complex pairs (the synthesizer's is (0.1, 1.5); this covers it
-        and every lightly damped pair).
+    zeta : ζ range of complex pairs: the synthesizer's (loopshape's (0.1, 1.5)), part of
+        the box it searches (a range reaching ζ = 0 holds controllers with poles on
+        the axis, whose resonance between check frequencies no box can rule out).
     incumbent_db : khf of a certified design of the structure [dB]: boxes whose bound
         passes it are pruned (the bound stays valid; it only saves time).
     """
@@ -115,7 +116,7 @@ class LowerBoundOptions:
     batch: int = 256
     tol_db: float = 0.01
     min_width: float = 1e-5
-    zeta: tuple[float, float] = (0.0, 1.5)
+    zeta: tuple[float, float] = (0.1, 1.5)
     incumbent_db: float | None = None
 
 

@@ -90,11 +90,13 @@ class NominalStability:
         self.r_lo, self.r_hi = root_range[0] / spread, root_range[1] * spread
         n = max(8, int(math.ceil(_CELLS_PER_DECADE * math.log10(self.w_t / self.w_b))))
         edges = np.logspace(math.log10(self.w_b), math.log10(self.w_t), n + 1)
-        # finer cells towards each plant root's magnitude: a lightly damped or
-        # imaginary-axis root makes |R| vary fast (or unbounded) there, and a wide
-        # cell's magnitude range would hold every gain
-        near = mags[:, None] * (1.0 + np.concatenate([-(2.0 ** -np.arange(1, 31)),
-                                                        2.0 ** -np.arange(1, 31)])[None, :])
+        # finer cells towards each lightly damped plant root's magnitude (ζ < 0.2):
+        # it makes |R| vary fast there (unbounded for a root on the axis), and a
+        # wide cell's magnitude range would hold every gain
+        roots = np.concatenate([zeros, poles])
+        light = mags[np.abs(roots.real) < 0.2 * mags]   # ζ < 0.2, the axis included
+        steps = 2.0 ** -np.arange(1, 31, 2)
+        near = light[:, None] * (1.0 + np.concatenate([-steps, steps])[None, :])
         near = near[(near > self.w_b) & (near < self.w_t)]
         edges = np.unique(np.concatenate([edges, near]))
         n = edges.size - 1
