@@ -20,14 +20,17 @@ intersection of their tables is read from a sparse table of intersections
 (:class:`CellTables`). A gain is then surely forbidden for the whole box at
 ω when the rectangle it puts L0 in lies inside one forbidden interval of
 every cell the phase interval meets; the lowest gain not surely forbidden at
-any frequency is the box's bound (:func:`box_bounds`). Branch and bound over
-the boxes (best first, the widest coordinate split, boxes above the best
-point of the relaxation or the incumbent design pruned) gives a global bound,
-the least over the boxes still open, valid whenever the search stops.
+any frequency nor surely nominally unstable (:mod:`.lowerstability`) is the
+box's bound (:func:`box_bounds`). Branch and bound over the boxes (best
+first, the coordinate that moves the loop most split, boxes above the
+incumbent design pruned; the check frequencies and plants where the best
+root set found breaks a spec join the constraints during the search) gives
+a global bound, the least over the boxes still open, valid whenever the
+search stops.
 
-What it drops, which only lowers the bound: nominal and family stability
-(only the controller sign that :func:`controller_signs` allows by a
-necessary condition of nominal stability is kept), every frequency and
+What it drops, which only lowers the bound: family stability (nominal
+stability is kept, through crossing gains and one root test per gap of
+gains; the controller sign that :func:`controller_signs` allows), every frequency and
 plant not chosen, step-response targets and the tracking band derived from
 them (a means of the tool, not the user's spec), the margins specs (their
 check is on the crossings, not a per-frequency region), the prefilter
