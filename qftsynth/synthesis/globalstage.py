@@ -64,7 +64,7 @@ from ..model.problem import ControllerStructure
 from ..qft.bounds import Bounds, bracketing_nodes
 from ..qft.intervals import union_nan
 from .neldermead import initial_simplex, nelder_mead_batch
-from .parametrization import Parametrization
+from .parametrization import Parametrization, unit_gain_polys
 
 __all__ = ["GlobalOptions", "Seed", "GlobalResult", "NominalCheck", "global_stage", "refine_seeds",
            "least_relaxation", "lowest_gain",
@@ -555,26 +555,7 @@ class _Problem:
         """(num, den) rows of the nominal loop at unit gain, each (n_sets, w),
         common factors s cancelled."""
         pn, pd, cancel = self.plant
-        n = roots.shape[0]
-        sl = self.param.slices()
-        x = np.concatenate([np.zeros((n, 1)), roots], axis=1)
-        gn = np.full((n, 1), float(self.param.sign))
-        gd = np.ones((n, 1))
-        for name, which in (("rz", "n"), ("rp", "d")):
-            for i in range(sl[name].start, sl[name].stop):
-                f = np.stack([np.ones(n), 10.0 ** x[:, i]], axis=1)
-                if which == "n":
-                    gn = polymul_rows(gn, f)
-                else:
-                    gd = polymul_rows(gd, f)
-        for name, which in (("cz", "n"), ("cp", "d")):
-            for i in range(sl[name].start, sl[name].stop, 2):
-                wn = 10.0 ** x[:, i]
-                f = np.stack([np.ones(n), 2.0 * x[:, i + 1] * wn, wn * wn], axis=1)
-                if which == "n":
-                    gn = polymul_rows(gn, f)
-                else:
-                    gd = polymul_rows(gd, f)
+        gn, gd = unit_gain_polys(self.param, roots, float(self.param.sign))
         if self.param.structure.integrators:
             gd = np.pad(gd, ((0, 0), (0, self.param.structure.integrators)))
         nl = polymul_rows(pn[None, :], gn)

@@ -31,7 +31,7 @@ import numpy as np
 from ..lti.poly import companion
 from ..lti.tf import polymul_rows
 from ..model.problem import ControllerStructure
-from .parametrization import Parametrization
+from .parametrization import Parametrization, unit_gain_polys
 from .rootbox import enclosure, union_keep
 
 __all__ = ["NominalStability"]
@@ -226,7 +226,7 @@ class NominalStability:
     def _unstable(self, sign: np.ndarray, x: np.ndarray, k_db: np.ndarray) -> np.ndarray:
         """The nominal closed loop at roots x (rows), sign and gain k [dB] has a pole
         clearly right of the imaginary axis."""
-        num, den = _controller_polys(self.structure, sign, x)
+        num, den = unit_gain_polys(Parametrization(self.structure, 1), x, sign)
         nl = polymul_rows(self.pn[None, :], num) * (10.0 ** (k_db / 20.0))[:, None]
         dl = polymul_rows(self.pd[None, :], den)
         if self.structure.integrators:
@@ -268,27 +268,3 @@ def _holds_minus_pi(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """[lo, hi] [rad] holds −π + 2πn for some integer n."""
     with np.errstate(invalid="ignore"):
         return np.floor((hi + math.pi) / (2 * math.pi)) >= np.ceil((lo + math.pi) / (2 * math.pi))
-
-
-def _controller_polys(structure: ControllerStructure, sign: np.ndarray, x: np.ndarray):
-    """(num, den) rows of G/khf (den without the integrators) at root coordinates x."""
-    sl = Parametrization(structure, 1).slices()
-    n = x.shape[0]
-    num = sign[:, None].astype(float)
-    den = np.ones((n, 1))
-    for name, target in (("rz", "n"), ("rp", "d")):
-        for i in range(sl[name].start - 1, sl[name].stop - 1):
-            f = np.stack([np.ones(n), 10.0 ** x[:, i]], axis=1)
-            if target == "n":
-                num = polymul_rows(num, f)
-            else:
-                den = polymul_rows(den, f)
-    for name, target in (("cz", "n"), ("cp", "d")):
-        for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
-            wn = 10.0 ** x[:, i]
-            f = np.stack([np.ones(n), 2.0 * x[:, i + 1] * wn, wn * wn], axis=1)
-            if target == "n":
-                num = polymul_rows(num, f)
-            else:
-                den = polymul_rows(den, f)
-    return num, den

@@ -18,10 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..lti.tf import ZPK
+from ..lti.tf import ZPK, polymul_rows
 from ..model.problem import ControllerStructure
 
-__all__ = ["Parametrization", "DCParametrization", "parameters_of", "polymul_sx"]
+__all__ = ["Parametrization", "DCParametrization", "parameters_of", "polymul_sx",
+           "unit_gain_polys"]
 
 _LN10 = math.log(10.0)
 
@@ -181,6 +182,35 @@ class Parametrization:
                 else:
                     den = polymul_sx(den, quad)
         return num, den
+
+
+def unit_gain_polys(param: Parametrization, roots: np.ndarray, sign
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficient rows (descending) of G/|k|'s numerator and denominator (without the
+    integrators) at the root coordinates ``roots`` (n_sets, n − 1: the vectors without
+    the gain), times ``sign`` (a number or one per row): the numpy counterpart of
+    :meth:`Parametrization.controller_polys_sx` at unit gain."""
+    sl = param.slices()
+    roots = np.atleast_2d(np.asarray(roots, float))
+    n = roots.shape[0]
+    num = np.broadcast_to(np.asarray(sign, float), (n,)).reshape(n, 1).copy()
+    den = np.ones((n, 1))
+    for name, target in (("rz", "num"), ("rp", "den")):
+        for i in range(sl[name].start - 1, sl[name].stop - 1):
+            f = np.stack([np.ones(n), 10.0 ** roots[:, i]], axis=1)
+            if target == "num":
+                num = polymul_rows(num, f)
+            else:
+                den = polymul_rows(den, f)
+    for name, target in (("cz", "num"), ("cp", "den")):
+        for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
+            wn = 10.0 ** roots[:, i]
+            f = np.stack([np.ones(n), 2.0 * roots[:, i + 1] * wn, wn * wn], axis=1)
+            if target == "num":
+                num = polymul_rows(num, f)
+            else:
+                den = polymul_rows(den, f)
+    return num, den
 
 
 def polymul_sx(a: list, b: list) -> list:
