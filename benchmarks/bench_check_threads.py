@@ -9,6 +9,10 @@ whether both gave the same worst excesses and plants (they must: the chunks are
 folded in order). The cases: three SISO hand designs (toolbox_1, toolbox_2,
 fip_paper) and qftex15's loop 2 on its equivalent plant with the published g1
 closed (its terms cached after a first check, as in a synthesis).
+
+Then the small-matrix inverses the multi-loop check uses: 200,000 complex n × n
+matrices (n = 2, 3) by ``qftsynth.lti.smallmat.inv_small`` (the adjugate) and by
+numpy's LAPACK ``inv``, best of ``--repeat``.
 """
 
 from __future__ import annotations
@@ -65,6 +69,24 @@ def main() -> None:
             np.array_equal(a, b) for a, b in zip(keys[1][1], keys[2][1], strict=True))
         print(f"{name:<16} {rep.n_plants:>6} {rep.omega.size:>6} {best[1]:>10.2f} "
               f"{best[2]:>11.2f} {best[1] / best[2]:>6.2f} {'yes' if same else 'NO'}")
+    inverses(args.repeat)
+
+
+def inverses(repeat: int) -> None:
+    from qftsynth.lti.smallmat import inv_small
+
+    rng = np.random.default_rng(0)
+    print(f"\n{'n':>2} {'adjugate s':>10} {'LAPACK s':>9} {'ratio':>6}")
+    for n in (2, 3):
+        m = rng.normal(size=(100, 2000, n, n)) + 1j * rng.normal(size=(100, 2000, n, n))
+        best = {}
+        for _ in range(repeat):
+            for name, fn in (("adjugate", inv_small), ("lapack", np.linalg.inv)):
+                t0 = time.perf_counter()
+                fn(m)
+                best[name] = min(best.get(name, np.inf), time.perf_counter() - t0)
+        print(f"{n:>2} {best['adjugate']:>10.3f} {best['lapack']:>9.3f} "
+              f"{best['lapack'] / best['adjugate']:>6.2f}")
 
 
 if __name__ == "__main__":

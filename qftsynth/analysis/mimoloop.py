@@ -3,7 +3,7 @@
 For a MIMO problem (G = diag(g_i), F = diag(f_i), negative unity feedback):
 S = (I + P·G)⁻¹, T = P·G·S, S·P, G·S and T·F, batched over plants and
 frequencies on (…, n, n) stacks (:mod:`qftsynth.lti.smallmat`: the adjugate over
-the determinant for n = 2, LU above; NaN where I + P·G is singular);
+the determinant for n ≤ 3, LU above; NaN where I + P·G is singular);
 L_i = 1/s_ii − 1,
 the i-th loop with every other loop closed. For a cascade (u = g2·(g1·(r −
 y_outer) − y_inner)): the outer output's sensitivity, input disturbance,
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..lti.smallmat import inv_lu, inv_small
+from ..lti.smallmat import inv_small
 from ..lti.tf import ZPK
 from ..model.design import MultiDesign
 from ..model.multiloop import LoopSpec, MultiLoopProblem
@@ -83,9 +83,9 @@ def closed_loop_matrices(problem: MultiLoopProblem, p: np.ndarray, g: np.ndarray
     with np.errstate(all="ignore"):
         finite = np.all(np.isfinite(pg), axis=(-2, -1))
         m = np.where(finite[..., None, None], pg, 0.0) + eye
-        # (2 × 2: the adjugate, about twice as fast as a LAPACK call per matrix; from
-        # 3 × 3 on LU is the faster)
-        s = inv_small(m) if n <= 2 else inv_lu(m)
+        # (the adjugate for n ≤ 3: 2.5 and 1.5 times as fast as a LAPACK call per
+        # matrix, benchmarks/bench_check_threads.py; LU above)
+        s = inv_small(m)
         s = np.where(finite[..., None, None], s, np.nan)
         out = {"S": s}
         if {"T", "TF"} & set(keys):

@@ -51,9 +51,10 @@ def inv_small(m: np.ndarray, *, nan_where_singular: bool = True) -> np.ndarray:
 
 def inv_lu(m: np.ndarray) -> np.ndarray:
     """Inverses of a stack of matrices by numpy's LU (a LAPACK call per matrix), NaN for
-    a matrix whose factorization breaks down. From n = 3 on it is faster than the
-    adjugate (on 200,000 complex matrices: 0.38 s against 0.43 s; for n = 2 0.20 s
-    against 0.085 s, benchmarks/bench_check_threads.py's machine)."""
+    a matrix whose factorization breaks down. For n ≤ 3 :func:`inv_small`'s adjugate
+    is faster (200,000 complex matrices, the machine quiet: n = 2 0.024 s against
+    0.059 s, n = 3 0.079 s against 0.119 s; ``python
+    benchmarks/bench_check_threads.py``)."""
     try:
         return np.linalg.inv(m)
     except np.linalg.LinAlgError:
