@@ -72,7 +72,7 @@ from .lowertables import (
     counted_specs,
 )
 from .parametrization import Parametrization
-from .rootbox import enclosure, factor_widths
+from .rootbox import enclosure, factor_widths, union_keep
 from .structure import controller_signs, stability_poly
 
 __all__ = ["LowerBoundOptions", "KhfLowerBound", "CellTables", "khf_lower_bound",
@@ -196,28 +196,57 @@ def box_bounds(tables: CellTables, structure: ControllerStructure, omega: np.nda
     """Per box (rows of lo, hi with its sign), the lowest khf [dB] not surely
     forbidden at some frequency nor by the nominal closed loop's stability
     (+inf: every gain is; ``_FLOOR_DB``: no bound)."""
+    return _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability)[0]
+
+
+_KEEP_UNSTABLE = 8   # unstable gain intervals a box carries to its sub-boxes
+
+
+def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherited=None):
+    """:func:`box_bounds`, and the stability verdicts the boxes hand down:
+    (bound (B,), unstable (B, n_u, 2), no-pole-found gaps (B, n_s, 2)) [dB].
+
+    inherited : (unstable, stable) of the box each row was split from, or None. The
+    parent's unstable gains are unstable for every root set of the row (it holds
+    fewer); where the least gain they and the specs leave lies in a gap the parent
+    tested without finding an unstable pole, a test of the row would find the same
+    (its gap holds the parent's), so it is skipped: only the rows whose least gain
+    lies in none of the parent's gaps are tested afresh."""
     p_lo, p_hi, m_lo, m_hi = enclosure(structure, omega, lo, hi)
     shift = np.angle(p0)[None, :] + np.where(signs < 0, np.pi, 0.0)[:, None]
     with np.errstate(divide="ignore"):
         gain0 = 20.0 * np.log10(np.abs(p0))[None, :]
-    forb = tables.query(p_lo + shift, p_hi + shift)  # (B, F, K, 2) of |L0|
-    a, b = forb[..., 0], forb[..., 1]
-    ml = (m_lo + gain0)[..., None]
-    mh = (m_hi + gain0)[..., None]
+    g_lo, g_hi = tables.forbidden_gains(p_lo + shift, p_hi + shift, m_lo + gain0,
+                                        m_hi + gain0)
+    n_b = lo.shape[0]
+    if stability is None:
+        empty = np.zeros((n_b, 0, 2))
+        return _lowest_allowed(g_lo, g_hi), empty, empty
+    if inherited is None:
+        u_in, s_in = np.zeros((n_b, 0, 2)), np.zeros((n_b, 0, 2))
+    else:
+        u_in, s_in = inherited
+    g = _lowest_allowed(np.concatenate([g_lo, u_in[..., 0]], axis=1),
+                        np.concatenate([g_hi, u_in[..., 1]], axis=1))
     with np.errstate(invalid="ignore"):
-        g_lo = a - ml
-        g_hi = b - mh
-        full = (a == -np.inf) & (b == np.inf)
-        g_lo = np.where(full, -np.inf, g_lo)
-        g_hi = np.where(full, np.inf, g_hi)
-        ok = g_hi > g_lo
-    g_lo = np.where(ok, g_lo, np.nan).reshape(lo.shape[0], -1)
-    g_hi = np.where(ok, g_hi, np.nan).reshape(lo.shape[0], -1)
-    if stability is not None:
-        unstable = stability.forbidden(signs, lo, hi, hint=_lowest_allowed(g_lo, g_hi))
-        g_lo = np.concatenate([g_lo, unstable[..., 0]], axis=1)
-        g_hi = np.concatenate([g_hi, unstable[..., 1]], axis=1)
-    return _lowest_allowed(g_lo, g_hi)
+        known = np.any((s_in[..., 0] < g[:, None]) & (g[:, None] < s_in[..., 1]), axis=1)
+    test = np.flatnonzero(~known & np.isfinite(g))
+    u_out, s_out = u_in, s_in
+    if test.size:
+        u_new, s_new = stability.gaps(signs[test], lo[test], hi[test], hint=g[test])
+        width = max(s_in.shape[1], s_new.shape[1])
+        s_out = np.full((n_b, width, 2), np.nan)
+        s_out[:, :s_in.shape[1]] = s_in
+        s_out[test] = np.nan
+        s_out[test, :s_new.shape[1]] = s_new
+        both = np.full((n_b, u_in.shape[1] + u_new.shape[1], 2), np.nan)
+        both[:, :u_in.shape[1]] = u_in
+        both[test, u_in.shape[1]:] = u_new
+        g = g.copy()
+        g[test] = _lowest_allowed(np.concatenate([g_lo[test], both[test, :, 0]], axis=1),
+                                  np.concatenate([g_hi[test], both[test, :, 1]], axis=1))
+        u_out = union_keep(both[..., 0], both[..., 1], _KEEP_UNSTABLE)
+    return g, u_out, s_out
 
 
 def _lowest_allowed(g_lo: np.ndarray, g_hi: np.ndarray) -> np.ndarray:
@@ -271,7 +300,7 @@ class _Constraints:
             return
         self.omega = np.concatenate([self.omega, w])
         self.p0 = np.concatenate([self.p0, p0])
-        self.tables = self.tables.joined(tab)
+        self.tables.extend(tab)
 
     def add_cuts(self, sign: int, x: np.ndarray, khf_db: float) -> int:
         """Entries for the plants that the root set x (gain khf_db) finds breaking a
@@ -286,12 +315,16 @@ class _Constraints:
             return 0
         self.omega = np.concatenate([self.omega, got])
         self.p0 = np.concatenate([self.p0, p0[np.searchsorted(w, got)]])
-        self.tables = self.tables.joined(tab)
+        self.tables.extend(tab)
         return int(got.size)
 
     def __call__(self, sign, lo, hi):
-        return box_bounds(self.tables, self.structure, self.omega, self.p0, sign, lo, hi,
-                          self.stability)
+        return self.state(sign, lo, hi)[0]
+
+    def state(self, sign, lo, hi, inherited=None):
+        """(bounds, unstable gaps, gaps found stable) of the boxes (:func:`_box_bounds`)."""
+        return _box_bounds(self.tables, self.structure, self.omega, self.p0, sign, lo, hi,
+                           self.stability, inherited)
 
 
 @dataclass
@@ -302,6 +335,8 @@ class _Search:
     hi: np.ndarray
     sign: np.ndarray
     bound: np.ndarray
+    unstable: np.ndarray          # (N, n_u, 2) gains [dB] proved unstable per box
+    stable: np.ndarray            # (N, n_s, 2) gaps its test found no unstable pole in
     best_db: float = math.inf     # the lowest relaxed point found
     best_x: np.ndarray | None = None
     best_sign: int = 1
@@ -314,33 +349,59 @@ class _Search:
 
     def take(self, pick: np.ndarray) -> tuple[np.ndarray, ...]:
         """Remove the boxes ``pick`` (a boolean mask) and return them."""
-        got = self.lo[pick], self.hi[pick], self.sign[pick], self.bound[pick]
-        for name in ("lo", "hi", "sign", "bound"):
+        got = tuple(getattr(self, name)[pick] for name in _FIELDS)
+        for name in _FIELDS:
             setattr(self, name, getattr(self, name)[~pick])
         return got
 
+    def append(self, keep: np.ndarray, *arrays: np.ndarray) -> None:
+        """Add the rows ``keep`` of (lo, hi, sign, bound, unstable, stable)."""
+        for name, new in zip(_FIELDS, arrays, strict=True):
+            old = getattr(self, name)
+            new = new[keep]
+            if new.ndim == 3 and new.shape[1] != old.shape[1]:  # pad the narrower
+                width = max(new.shape[1], old.shape[1])
+                old, new = (np.concatenate([v, np.full((v.shape[0], width - v.shape[1], 2),
+                                                      np.nan)], axis=1)
+                            for v in (old, new))
+            setattr(self, name, np.concatenate([old, new]))
 
-def _evaluate(search: _Search, ev, lo: np.ndarray, hi: np.ndarray, sign: np.ndarray,
-              cut: float, tol: float) -> None:
-    """Bound the boxes and their centres, keep those below the incumbent (``cut``)."""
-    mid = 0.5 * (lo + hi)
-    both = ev(np.concatenate([sign, sign]), np.concatenate([lo, mid]),
-              np.concatenate([hi, mid]))
-    bound, point = both[:lo.shape[0]], both[lo.shape[0]:]
+
+_FIELDS = ("lo", "hi", "sign", "bound", "unstable", "stable")
+
+
+def _evaluate(search: _Search, ev: _Constraints, lo: np.ndarray, hi: np.ndarray,
+              sign: np.ndarray, cut: float, tol: float, parent=None,
+              centres: int = 64) -> None:
+    """Bound the boxes, keep those below the incumbent (``cut``); evaluate the
+    centres of the ``centres`` boxes of least bound (the root sets likeliest to be
+    the relaxation's best: its upper bound, which closes the search).
+
+    parent : (bound (B,) [dB], unstable, stable) of the box each was split from, or
+    None. A sub-box holds fewer root sets, so its least feasible gain is at least
+    its parent's: the larger of the two bounds is a bound (each computed with the
+    constraints of its time, both valid); its stability verdicts hold too."""
+    inherited = None if parent is None else parent[1:]
+    bound, unstable, stable = ev.state(sign, lo, hi, inherited)
+    if parent is not None:
+        bound = np.maximum(bound, parent[0])
     search.boxes += lo.shape[0]
-    i = int(np.argmin(point))
-    if point[i] < search.best_db:
-        search.best_db = float(point[i])
-        search.best_x = mid[i].copy()
-        search.best_sign = int(sign[i])
-        search.changed = True
+    pick = np.flatnonzero(bound < cut - tol)
+    if pick.size > centres:
+        pick = pick[np.argpartition(bound[pick], centres - 1)[:centres]]
+    if pick.size:
+        mid = 0.5 * (lo[pick] + hi[pick])
+        point = ev.state(sign[pick], mid, mid, (unstable[pick], stable[pick]))[0]
+        i = int(np.argmin(point))
+        if point[i] < search.best_db:
+            search.best_db = float(point[i])
+            search.best_x = mid[i].copy()
+            search.best_sign = int(sign[pick][i])
+            search.changed = True
     keep = bound < cut - tol
     if np.any(~keep):
         search.closed_min = min(search.closed_min, float(bound[~keep].min()))
-    search.lo = np.concatenate([search.lo, lo[keep]])
-    search.hi = np.concatenate([search.hi, hi[keep]])
-    search.sign = np.concatenate([search.sign, sign[keep]])
-    search.bound = np.concatenate([search.bound, bound[keep]])
+    search.append(keep, lo, hi, sign, bound, unstable, stable)
 
 
 def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
@@ -352,7 +413,7 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
     mask = np.zeros(search.bound.size, dtype=bool)
     mask[np.argpartition(search.bound, n - 1)[:n] if n < search.bound.size else
          slice(None)] = True
-    lo, hi, sign, bound = search.take(mask)
+    lo, hi, sign, bound, unstable, stable = search.take(mask)
     width = hi - lo
     w = np.unique(omega)
     if w.size > 12:  # a spread dozen says which coordinate matters
@@ -365,6 +426,7 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
     if fine.any():
         search.closed_min = min(search.closed_min, float(bound[fine].min()))
     lo, hi, sign, k = lo[~fine], hi[~fine], sign[~fine], k[~fine]
+    bound, unstable, stable = bound[~fine], unstable[~fine], stable[~fine]
     if lo.shape[0] == 0:
         return
     r = np.arange(lo.shape[0])
@@ -375,10 +437,12 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
     lo = np.concatenate([lo, lo2])
     hi = np.concatenate([hi, hi2])
     sign = np.concatenate([sign, sign])
+    parent = tuple(np.concatenate([v, v]) for v in (bound, unstable, stable))
     ordered = np.ones(lo.shape[0], dtype=bool)
     for a, b in pairs:  # a box wholly with x_a > x_b holds only reorderings
         ordered &= lo[:, a] <= hi[:, b]
-    _evaluate(search, ev, lo[ordered], hi[ordered], sign[ordered], cut, opts.tol_db)
+    _evaluate(search, ev, lo[ordered], hi[ordered], sign[ordered], cut, opts.tol_db,
+              tuple(v[ordered] for v in parent))
 
 
 def _stability(problem: Problem, structure: ControllerStructure, box, zeta
@@ -482,7 +546,8 @@ def _search(cons: _Constraints, refine: _Refiner, lo0: np.ndarray, hi0: np.ndarr
     the bound within ``tol_db`` of the best point, no frequency left to add)."""
     d = lo0.size
     s = np.array(signs, float)
-    search = _Search(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0), np.zeros(0))
+    search = _Search(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0), np.zeros(0),
+                     np.zeros((0, 0, 2)), np.zeros((0, 0, 2)))
     _evaluate(search, cons, np.repeat(lo0[None, :], s.size, axis=0),
               np.repeat(hi0[None, :], s.size, axis=0), s, cut, opts.tol_db)
     pairs = _order_groups(cons.structure)

@@ -183,10 +183,22 @@ class NominalStability:
         gap decides it; at the gain the bound would take, the unstable poles are as
         far right as they will matter, where at a gap's far end they can sit within
         rounding of the axis, e.g. a double integrator's at a low gain)."""
+        return self.gaps(sign, lo, hi, hint)[0]
+
+    def gaps(self, sign: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+             hint: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(unstable, stable): the gaps of gains [dB] between crossing intervals that
+        the root test found unstable, and those where it found no pole clearly right
+        of the axis, each (B, _GAPS, 2),
+        NaN-padded (:meth:`forbidden`). Both hold for every root set of the box and so
+        of any box inside it: a sub-box's crossing gains are among the box's, so each
+        of the box's gaps lies inside one gap of the sub-box, over which the number of
+        unstable poles is the one the box's test found (the lower bound reuses the
+        unstable gaps as proved and the others only to skip a test, never as proof)."""
         b = lo.shape[0]
         out = np.full((b, _GAPS, 2), np.nan)
         if self.rel < 1:
-            return out
+            return out, out.copy()
         c_pl, c_ph, c_ml, c_mh = enclosure(self.structure, self.w0, lo, hi, self.w1)
         pl, ph, ml, mh = self.plant_cells
         s = np.where(sign < 0, math.pi, 0.0)[:, None]
@@ -221,7 +233,11 @@ class NominalStability:
             unstable[rows, cols] = self._unstable(sign[rows], mid[rows], test[rows, cols])
         out[..., 0] = np.where(unstable, a, np.nan)
         out[..., 1] = np.where(unstable, z, np.nan)
-        return out
+        stable = np.full_like(out, np.nan)
+        fine = ok & ~unstable
+        stable[..., 0] = np.where(fine, a, np.nan)
+        stable[..., 1] = np.where(fine, z, np.nan)
+        return out, stable
 
     def _unstable(self, sign: np.ndarray, x: np.ndarray, k_db: np.ndarray) -> np.ndarray:
         """The nominal closed loop at roots x (rows), sign and gain k [dB] has a pole

@@ -190,12 +190,25 @@ def _union_fast(lo: np.ndarray, hi: np.ndarray, keep: int) -> np.ndarray:
 _UNION_WIDE = 8
 
 
+def _inward32(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Forbidden intervals (…, 2) as float32, each end rounded towards the inside
+    (the stored interval within the exact one: it forbids less, never more)."""
+    lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        lo32 = np.where(lo32 < lo, np.nextafter(lo32, np.float32(np.inf)), lo32)
+        hi32 = np.where(hi32 > hi, np.nextafter(hi32, np.float32(-np.inf)), hi32)
+    return np.stack([lo32, hi32], axis=-1)
+
+
 class CellTables:
     """Per frequency, the cells' tables and the intersections over runs of 2^j cells
     (a sparse table over the doubled, circular cell axis), so that the intersection
     over any run of cells is that of two entries.
 
-    tables : (n_freq, n_levels, 2·n_cells, keep, 2) [dB of |L0|].
+    tables : (n_freq, n_levels, 2·n_cells, keep, 2) [dB of |L0|], float32 with each
+    end rounded inwards (half the memory the look-ups walk; a subset of the float64
+    intervals). Frequencies join with :meth:`extend` (into spare capacity: the
+    tables of a search grow without copying them at every join).
     """
 
     def __init__(self, cells: np.ndarray, keep: int):
@@ -203,27 +216,48 @@ class CellTables:
         self.n_cells = n_cells
         self.keep = keep
         levels = int(math.floor(math.log2(n_cells))) + 1
-        tab = np.full((n_freq, levels, 2 * n_cells, keep, 2), np.nan)
-        tab[:, 0] = np.concatenate([cells, cells], axis=1)
+        tab = np.full((n_freq, levels, 2 * n_cells, keep, 2), np.nan, dtype=np.float32)
+        prev = np.concatenate([cells, cells], axis=1)
+        tab[:, 0] = _inward32(prev[..., 0], prev[..., 1])
         for j in range(1, levels):
             h = 1 << (j - 1)
             m = 2 * n_cells - (1 << j) + 1
-            tab[:, j, :m] = intersect_keep(tab[:, j - 1, :m], tab[:, j - 1, h:h + m], keep)
-        self.tables = tab
+            cur = np.full_like(prev, np.nan)
+            cur[:, :m] = intersect_keep(prev[:, :m], prev[:, h:h + m], keep)
+            tab[:, j] = _inward32(cur[..., 0], cur[..., 1])
+            prev = cur
         top = levels - 1
-        self.full = intersect_keep(tab[:, top, 0], tab[:, top, n_cells - (1 << top)], keep)
+        full = intersect_keep(prev[:, 0], prev[:, n_cells - (1 << top)], keep)
+        self._tables = tab
+        self._full = _inward32(full[..., 0], full[..., 1])
+        self.n_freq = n_freq
 
-    def joined(self, other: CellTables) -> CellTables:
-        """These tables with ``other``'s frequencies after them."""
-        out = object.__new__(CellTables)
-        out.n_cells, out.keep = self.n_cells, self.keep
-        out.tables = np.concatenate([self.tables, other.tables])
-        out.full = np.concatenate([self.full, other.full])
-        return out
+    @property
+    def tables(self) -> np.ndarray:
+        return self._tables[:self.n_freq]
 
-    def query(self, phase_lo: np.ndarray, phase_hi: np.ndarray) -> np.ndarray:
-        """|L0| [dB] forbidden at every phase of [phase_lo, phase_hi] (rad, shape
-        (B, n_freq)) as far as the tables know: (B, n_freq, keep, 2)."""
+    @property
+    def full(self) -> np.ndarray:
+        return self._full[:self.n_freq]
+
+    def extend(self, other: CellTables) -> None:
+        """Append ``other``'s frequencies after these (every look-up before stays
+        valid: it used fewer frequencies)."""
+        need = self.n_freq + other.n_freq
+        if need > self._tables.shape[0]:
+            cap = max(need, 2 * self._tables.shape[0])
+            for name in ("_tables", "_full"):
+                old = getattr(self, name)
+                grown = np.full((cap, *old.shape[1:]), np.nan, dtype=old.dtype)
+                grown[:self.n_freq] = old[:self.n_freq]
+                setattr(self, name, grown)
+        self._tables[self.n_freq:need] = other.tables
+        self._full[self.n_freq:need] = other.full
+        self.n_freq = need
+
+    def _runs(self, phase_lo: np.ndarray, phase_hi: np.ndarray):
+        """The two sparse-table entries whose intersection is that over the cells
+        [phase_lo, phase_hi] meets, each (B, n_freq, keep, 2)."""
         n = self.n_cells
         step = 2.0 * np.pi / n
         k = np.floor(phase_lo / (2.0 * np.pi))
@@ -236,12 +270,46 @@ class CellTables:
         length = np.where(whole, 1, np.clip(span, 1, n)).astype(np.int64)
         lev = np.floor(np.log2(length)).astype(np.int64)
         f = np.broadcast_to(np.arange(phase_lo.shape[1])[None, :], phase_lo.shape)
-        first = self.tables[f, lev, ia]
-        second = self.tables[f, lev, ia + length - (1 << lev)]
-        out = intersect_keep(first, second, self.keep)
+        tab = self.tables
+        first = tab[f, lev, ia]
+        second = tab[f, lev, ia + length - (1 << lev)]
         if np.any(whole):
-            out[whole] = self.full[f[whole]]
-        return out
+            first[whole] = self.full[f[whole]]
+            second[whole] = first[whole]
+        return first, second
+
+    def query(self, phase_lo: np.ndarray, phase_hi: np.ndarray) -> np.ndarray:
+        """|L0| [dB] forbidden at every phase of [phase_lo, phase_hi] (rad, shape
+        (B, n_freq)) as far as the tables know: (B, n_freq, keep, 2)."""
+        first, second = self._runs(phase_lo, phase_hi)
+        return intersect_keep(first.astype(float), second.astype(float), self.keep)
+
+    def forbidden_gains(self, phase_lo: np.ndarray, phase_hi: np.ndarray,
+                        mag_lo: np.ndarray, mag_hi: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Open intervals (g_lo, g_hi) [dB] of gains g for which the rectangle
+        [g + mag_lo, g + mag_hi] × [phase_lo, phase_hi] lies inside one forbidden
+        interval of every cell the phase range meets (inputs (B, n_freq)):
+        (B, n) each, NaN = none. The rectangle's magnitude range is connected, so
+        it lies in the intersection of two unions of disjoint intervals exactly
+        when it lies in one piece of each: the pieces' pairwise intersections, no
+        sorting or keeping needed (each pair gives (max lo − mag_lo, min hi − mag_hi))."""
+        first, second = self._runs(phase_lo, phase_hi)
+        a = np.maximum(first[..., :, None, 0], second[..., None, :, 0])
+        b = np.minimum(first[..., :, None, 1], second[..., None, :, 1])
+        ml = mag_lo[..., None, None]
+        mh = mag_hi[..., None, None]
+        with np.errstate(invalid="ignore"):
+            full = (a == -np.inf) & (b == np.inf)
+            g_lo = np.where(full, -np.inf, a - ml)
+            g_hi = np.where(full, np.inf, b - mh)
+            ok = g_hi > g_lo
+        n_b = phase_lo.shape[0]
+        ok = ok.reshape(n_b, -1)
+        used = ok.any(axis=0)   # columns empty in every row say nothing
+        g_lo = np.where(ok, g_lo.reshape(n_b, -1), np.nan)[:, used]
+        g_hi = np.where(ok, g_hi.reshape(n_b, -1), np.nan)[:, used]
+        return g_lo, g_hi
 
 
 def spread_subset(points: np.ndarray, m: int, seed: np.ndarray | None = None) -> np.ndarray:
