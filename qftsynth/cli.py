@@ -311,7 +311,8 @@ def _check_multiloop(args: argparse.Namespace, problem) -> int:
         print(f"note: {n}")
     print("CERTIFIED" if report.certified else "NOT CERTIFIED")
     if args.out:
-        paths = write_multiloop_check(Path(args.out), problem, design, report)
+        paths = write_multiloop_check(Path(args.out), problem, design, report,
+                                      n_jobs=args.jobs)
         _progress(f"wrote {len(paths)} files to {args.out}/")
     return 0 if report.certified else 1
 
@@ -496,7 +497,8 @@ def _synth_multiloop(args: argparse.Namespace, problem, out: Path) -> int:
         print(f"diagnosis: {line}")
     print("CERTIFIED" if report.certified else "NOT CERTIFIED")
     _progress(f"writing design.json, report.md and the figures to {out}/ …")
-    paths = write_multiloop_synthesis(out, precompensated(problem)[0], result)
+    paths = write_multiloop_synthesis(out, precompensated(problem)[0], result,
+                                      n_jobs=args.jobs)
     _progress(f"wrote {len(paths)} files to {out}/ ({time.perf_counter() - t0:.1f} s)")
     return 0 if report.certified else 1
 

@@ -30,11 +30,12 @@ _GROUPS = {"r": "the references (through F)", "d_out": "output disturbances",
 
 
 def write_multiloop_check(out: Path, problem: MultiLoopProblem, design: MultiDesign,
-                          report: MultiLoopReport) -> list[Path]:
+                          report: MultiLoopReport, n_jobs: int = 1) -> list[Path]:
     """report.md, check.json (the design.json form of CONTRACT §8 with the certificate)
-    and the figures, in ``out``."""
+    and the figures (on ``n_jobs`` processes: :func:`save_multiloop_figures`), in
+    ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    figures = save_multiloop_figures(out, problem, report, design)
+    figures = save_multiloop_figures(out, problem, report, design, n_jobs=n_jobs)
     (out / "report.md").write_text(multiloop_markdown(problem, design, report, figures))
     (out / "check.json").write_text(json.dumps(jsonable(design.to_dict(report)), indent=2)
                                     + "\n")
@@ -42,34 +43,105 @@ def write_multiloop_check(out: Path, problem: MultiLoopProblem, design: MultiDes
 
 
 def save_multiloop_figures(out: Path, problem: MultiLoopProblem, report: MultiLoopReport,
-                           design: MultiDesign | None = None) -> list[Path]:
+                           design: MultiDesign | None = None, n_jobs: int = 1) -> list[Path]:
     """The figures of a multi-loop check in ``out``: with ``design``, per loop its QFT
     bounds at the design frequencies with every other loop fixed at the design and
     its nominal loop (``nichols_<loop>.png``); per loop its loops over the plants
     against its own |S|, |T| contours (``nichols_<loop>_plants.png``); per
     closed-loop matrix its entries against their bounds; the step responses to the
-    references, the output and the input disturbances."""
-    paths = []
+    references, the output and the input disturbances.
+
+    With ``n_jobs`` other than 1 the figures are split by their expected cost
+    between this process and ``n_jobs`` - 1 joblib worker processes (-1: one per
+    core; after a synthesis, the NLP starts' workers, the package imported): drawing
+    is Python work that threads would not share, and each worker gets the report
+    once. The files are the same either way."""
+    jobs = _figure_jobs(problem, report, design)
+    workers = _workers(n_jobs, len(jobs))
+    if workers == 1:
+        return _draw(out, problem, report, design, jobs)
+    from concurrent.futures import ThreadPoolExecutor
+
+    from joblib import Parallel, delayed
+
+    batches = _balanced(jobs, workers)
+    # (joblib runs n_jobs=1 in this process: at least 2, the NLP starts' executor)
+    parallel = Parallel(n_jobs=max(2, workers - 1))
+    with ThreadPoolExecutor(max_workers=1) as waiter:
+        rest = waiter.submit(parallel, (delayed(_draw)(out, problem, report, design, b)
+                                        for b in batches[1:]))
+        drawn = [_draw(out, problem, report, design, batches[0]), *rest.result()]
+    where = {job: path for batch, paths in zip(batches, drawn, strict=True)
+             for job, path in zip(batch, paths, strict=True)}
+    return [where[job] for job in jobs]
+
+
+# a figure's expected drawing time in units of one loop's plant chart (measured on
+# qftex15: a loop's bounds 6, a matrix of closed-loop entries 4 and a step matrix 3
+# such units): only their ratios matter, to split the figures between processes
+_COST = {"bounds": 6.0, "plants": 1.0, "matrix": 4.0, "steps": 3.0}
+
+
+def _figure_jobs(problem: MultiLoopProblem, report: MultiLoopReport,
+                 design: MultiDesign | None) -> list[tuple[str, object, str]]:
+    """The figures of :func:`save_multiloop_figures` as (kind, what, file name), in the
+    order report.md lists them."""
+    jobs: list[tuple[str, object, str]] = []
     if design is not None:
-        for lb in loop_bounds(problem, design):
-            fig = mlplots.plot_loop_bounds(problem, lb, report.omega, design=design.name)
-            paths.append(_save(fig, out / f"nichols_{lb.label.replace(' ', '')}.png"))
-    for loop, label in enumerate(problem.loop_labels):
-        fig = mlplots.plot_loop_nichols(problem, report, loop)
-        paths.append(_save(fig, out / f"nichols_{label.replace(' ', '')}_plants.png"))
+        jobs += [("bounds", k, f"nichols_{label.replace(' ', '')}.png")
+                 for k, label in enumerate(problem.loop_labels)]
+    jobs += [("plants", k, f"nichols_{label.replace(' ', '')}_plants.png")
+             for k, label in enumerate(problem.loop_labels)]
     keys = list(dict.fromkeys(sp.matrix for sp in problem.specs))
     if problem.cascade is not None:  # scalar quantities: one figure, a subplot each
-        paths.append(_save(mlplots.plot_matrix(problem, report, keys, design=design),
-                           out / "closed_loop.png"))
-    for key in keys if problem.cascade is None else ():
-        fig = mlplots.plot_matrix(problem, report, key, design=design)
-        paths.append(_save(fig, out / f"closed_loop_{key.lower()}.png"))
+        jobs.append(("matrix", tuple(keys), "closed_loop.png"))
+    else:
+        jobs += [("matrix", key, f"closed_loop_{key.lower()}.png") for key in keys]
     if report.steps is not None:
-        for group, what in _GROUPS.items():
-            fig = mlplots.plot_step_matrix(report, group, title=(
-                f"{problem.name} / '{report.design}': unit-step responses to {what}; "
+        jobs += [("steps", group, f"steps_{group}.png") for group in _GROUPS]
+    return jobs
+
+
+def _workers(n_jobs: int, n_figures: int) -> int:
+    import os
+
+    cores = os.cpu_count() or 1
+    wanted = cores if n_jobs is None or n_jobs < 0 else n_jobs
+    # (a process costs its start and the report's transfer: not for a few figures)
+    return max(1, min(wanted, cores, n_figures // 2))
+
+
+def _balanced(jobs: list, workers: int) -> list[list]:
+    """``jobs`` split into ``workers`` batches of about equal expected cost (the most
+    costly first, each to the batch with the least so far)."""
+    batches: list[list] = [[] for _ in range(workers)]
+    load = [0.0] * workers
+    for job in sorted(jobs, key=lambda j: -_COST[j[0]]):
+        i = load.index(min(load))
+        batches[i].append(job)
+        load[i] += _COST[job[0]]
+    return [b for b in batches if b]
+
+
+def _draw(out: Path, problem: MultiLoopProblem, report: MultiLoopReport,
+          design: MultiDesign | None, jobs: list) -> list[Path]:
+    """Each job's figure drawn and saved in ``out``; the paths, in ``jobs``' order."""
+    paths = []
+    for kind, what, name in jobs:
+        if kind == "bounds":
+            lb = loop_bounds(problem, design, loops=(what,))[0]
+            fig = mlplots.plot_loop_bounds(problem, lb, report.omega, design=design.name)
+        elif kind == "plants":
+            fig = mlplots.plot_loop_nichols(problem, report, what)
+        elif kind == "matrix":
+            fig = mlplots.plot_matrix(problem, report, list(what) if isinstance(what, tuple)
+                                      else what, design=design)
+        else:
+            what_in = _GROUPS[what]
+            fig = mlplots.plot_step_matrix(report, what, title=(
+                f"{problem.name} / '{report.design}': unit-step responses to {what_in}; "
                 f"nominal plant black, {report.steps.plant_rows.size - 1} more grey"))
-            paths.append(_save(fig, out / f"steps_{group}.png"))
+        paths.append(_save(fig, Path(out) / name))
     return paths
 
 

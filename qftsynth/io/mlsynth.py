@@ -18,13 +18,15 @@ from .mlreport import multiloop_markdown, save_multiloop_figures
 __all__ = ["write_multiloop_synthesis", "synthesis_lines"]
 
 
-def write_multiloop_synthesis(out: Path, problem: MultiLoopProblem, result: MultiSynthesis
-                              ) -> list[Path]:
-    """design.json, report.md and the figures in ``out``."""
+def write_multiloop_synthesis(out: Path, problem: MultiLoopProblem, result: MultiSynthesis,
+                              n_jobs: int = 1) -> list[Path]:
+    """design.json, report.md and the figures in ``out`` (drawn on ``n_jobs`` processes:
+    :func:`~qftsynth.io.mlreport.save_multiloop_figures`)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result.design.save(out / "design.json", result.report)
-    figures = save_multiloop_figures(out, problem, result.report, result.design)
+    figures = save_multiloop_figures(out, problem, result.report, result.design,
+                                     n_jobs=n_jobs)
     check = multiloop_markdown(problem, result.design, result.report, figures).splitlines()
     body = ["## The certificate: the multi-loop closed loop itself" if i == 0 else
             ("#" + line if line.startswith("## ") else line) for i, line in enumerate(check)]

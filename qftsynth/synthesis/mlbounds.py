@@ -27,6 +27,7 @@ Design Toolbox for use with MATLAB, user's guide, examples 7, 8 and 15.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,7 +102,7 @@ def loop_problem(problem: MultiLoopProblem, design: MultiDesign, loop: int) -> P
 
 
 def loop_bounds(problem: MultiLoopProblem, design: MultiDesign, *, n_phase: int = 360,
-                n_jobs: int = 1) -> list[LoopBounds]:
+                n_jobs: int = 1, loops: Sequence[int] | None = None) -> list[LoopBounds]:
     """Each loop's templates and QFT bounds at the design frequencies with every other
     loop fixed at ``design`` (loop 1 first; a cascade's outer loop first).
 
@@ -113,6 +114,8 @@ def loop_bounds(problem: MultiLoopProblem, design: MultiDesign, *, n_phase: int 
         Phase-grid points over 360° (:func:`qftsynth.bounds`).
     n_jobs : int
         Workers for callable plants and for the bounds over frequencies.
+    loops : sequence of int, optional
+        Only these loops (0-based), in this order; every loop when None.
 
     Returns
     -------
@@ -121,7 +124,9 @@ def loop_bounds(problem: MultiLoopProblem, design: MultiDesign, *, n_phase: int 
     if len(design.controllers) != problem.n_loops:
         raise ValueError(f"{len(design.controllers)} controllers for {problem.n_loops} loops")
     out = []
-    for k, label in enumerate(problem.loop_labels):
+    labels = problem.loop_labels
+    for k, label in ((k, labels[k]) for k in (range(problem.n_loops) if loops is None
+                                               else loops)):
         siso = loop_problem(problem, design, k)
         tpl = templates(siso, n_jobs=n_jobs)
         bnd = bounds(siso, tpl, n_phase=n_phase, n_jobs=n_jobs)

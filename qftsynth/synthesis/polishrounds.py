@@ -8,7 +8,7 @@ Takes: Problem, structure, a start.  Returns: the polished Design and Report.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -203,12 +203,15 @@ _LOCAL_DB = 0.5  # ... when it fails by at most this much (no unstable closed lo
 class _Walk:
     """Where the polish's rounds go on from: the start of the next solve, whether it
     is confined to the step around it, the prefilter's state, and a certified result
-    IPOPT left short of an optimum (gone on from)."""
+    IPOPT left short of an optimum (gone on from) or one on the edge of its step
+    whose dense check waits (its report None: :func:`_settled`)."""
     x0: np.ndarray
     prefilter: tuple | None
     local: bool = False  # re-solve within _LOCAL_STEP of the last solution
     near_only: bool = False  # ... and not again over the whole range when that fails
-    kept: tuple | None = None
+    kept: tuple | None = None  # (Polished, Report or None: its dense check deferred)
+    chain: list = field(default_factory=list)  # every kept result, in order
+    last: tuple | None = None  # the last round's (Polished, Report) of a dense check
     # IPOPT stopping short of the samples' limits (its iteration limit, a failed
     # restoration) says nothing of the problem: the polish goes on from there, or
     # starts again near the round's start, this many times (each a round, its
@@ -216,6 +219,13 @@ class _Walk:
     # (toolbox_ex5_acc: its round-0 polish from the same G, the start moved by 10⁻⁶
     # relative, ends with an unstable nominal loop for 2 of 30 moves)
     restarts_left: int = 2
+
+    def keep(self, result: tuple) -> None:
+        """``result`` (its report None while its dense check is deferred) is the one to
+        fall back on, and the walk goes on from its solution within its step."""
+        self.kept = result
+        self.chain.append(result)
+        self.x0, self.local = result[0].x, True
 
     def go_on_from(self, pol: Polished, fix_f: bool = False) -> None:
         """The next round corrects ``pol`` within the step around it (F fixed at
@@ -250,6 +260,15 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             shape_prefilter=prefilter, always=state.always, boundary_rows=state.n_grid)
 
     walk = _Walk(x0, prefilter)
+    result = _walk_rounds(problem, structure, walk, solve, lbx, ubx, state, opts, say)
+    return _settled(problem, walk, result, opts, say)
+
+
+def _walk_rounds(problem: Problem, structure: ControllerStructure, walk: _Walk, solve,
+                 lbx: np.ndarray, ubx: np.ndarray, state: PolishState, opts: SynthOptions,
+                 say) -> tuple[Polished, Report | None] | None:
+    """The rounds of :func:`_polish_rounds`: solve, check, sample what fails, until a
+    result (its report None when it is a kept one whose dense check was deferred)."""
     for rnd in range(opts.polish_rounds):
         if state.iterations <= 0:
             say(f"  polish: work budget ({opts.polish_iterations} IPOPT iterations) spent")
@@ -264,7 +283,23 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
             return walk.kept
         with_f = walk.prefilter is not None
         design = Design(pol.zpk, pol.prefilter, problem=problem.name, name="synth")
-        rep, screened = polish_check(problem, design, state, opts, with_f)
+        if _goes_on_unchecked(walk, pol, near, (lbx, ubx), state, opts, rnd):
+            # a step that only leads to the next one: its screen decides, and its
+            # dense check waits until a result needs it (qftex15's loop 1 walks 4
+            # such steps, each dense check 1.2 s against its screen's 0.1 s)
+            quick = screen_check(problem, design, state, opts)
+            if not spec_failures(problem, quick, tracking=with_f, tol=POLISH_TARGET_DB):
+                walk.keep((pol, None))
+                where = "on the edge of its step" if pol.converged else \
+                    f"where IPOPT stopped short ({pol.status})"
+                say(f"  polish: holds on the screen's {quick.n_plants} plants {where}; going "
+                    "on from there (its dense check deferred)")
+                continue
+            rep, screened = quick, True
+        else:
+            rep, screened = polish_check(problem, design, state, opts, with_f)
+        if not screened:
+            walk.last = (pol, rep)
         failures = spec_failures(problem, rep, tracking=with_f, tol=POLISH_TARGET_DB)
         if not failures:
             # the samples hold: search the parameter box between them (the dense
@@ -279,6 +314,56 @@ def _polish_rounds(problem: Problem, structure: ControllerStructure, sign: int,
         if done:
             return result
     return walk.kept
+
+
+def _goes_on_unchecked(walk: _Walk, pol: Polished, near: tuple | None, box_range: tuple,
+                       state: PolishState, opts: SynthOptions, rnd: int) -> bool:
+    """Whether this round's solution, certified, would only be gone on from (IPOPT
+    stopped short, or it lies on the edge of its step, and khf fell), so that its
+    dense check can wait: there is a screen to check it on first, and a round
+    after it."""
+    return state.screen is not None and rnd + 1 < opts.polish_rounds and \
+        (not pol.converged or _on_edge(pol, near, *box_range)) and \
+        (walk.kept is None or pol.log10_khf < walk.kept[0].log10_khf - _GOING_ON)
+
+
+def _on_edge(pol: Polished, near: tuple | None, lbx: np.ndarray, ubx: np.ndarray) -> bool:
+    """The solution lies on a side of the step it was confined to that is not the
+    root box's."""
+    return near is not None and bool(np.any(
+        ((pol.x <= near[0] + 1e-6) & (near[0] > lbx + 1e-6)) |
+        ((pol.x >= near[1] - 1e-6) & (near[1] < ubx - 1e-6))))
+
+
+def _settled(problem: Problem, walk: _Walk, result: tuple | None, opts: SynthOptions,
+             say) -> tuple[Polished, Report] | None:
+    """``result`` with its deferred dense check done. A kept step that fails it gives
+    way to the one kept before it (checked the same way), or to the last round's
+    dense-checked result where that is certified and lower: the lowest certified of
+    the steps gone on from, as when every step was checked at once."""
+    if result is None or result[1] is not None:
+        return result
+    with_f = walk.prefilter is not None
+    last = walk.last
+    last_ok = last is not None and last[1].certified and not spec_failures(
+        problem, last[1], tracking=with_f, tol=POLISH_TARGET_DB)
+    upto = next(i for i, r in enumerate(walk.chain) if r is result)
+    for pol, rep in reversed(walk.chain[:upto + 1]):
+        if last_ok and last[0].log10_khf <= pol.log10_khf:
+            return last
+        if rep is not None:
+            return pol, rep
+        design = Design(pol.zpk, pol.prefilter, problem=problem.name, name="synth")
+        rep, _ = polish_check(problem, design, None, opts, with_f)
+        fails = spec_failures(problem, rep, tracking=with_f, tol=POLISH_TARGET_DB)
+        if rep.certified and not fails:
+            say(f"  polish: the deferred dense check of the {20 * pol.log10_khf:.2f} dB step "
+                "holds")
+            return pol, rep
+        say(f"  polish: the deferred dense check of the {20 * pol.log10_khf:.2f} dB step "
+            "fails" + (": " + "; ".join(describe_failure(*f) for f in fails) if fails else
+                       " (the box search)") + "; the step before it")
+    return last
 
 
 def _solve_round(walk: _Walk, solve, lbx: np.ndarray, ubx: np.ndarray, state: PolishState,
@@ -397,10 +482,7 @@ def _nothing_new_between(problem: Problem, walk: _Walk, pol: Polished, rep: Repo
         say("  polish: the box search fails where it has sampled already")
         # (a certified result gone on from beats one that fails)
         return True, walk.kept or (pol, rep)
-    # (a solution on a side of the step that is not the root box's)
-    edge = near is not None and bool(np.any(
-        ((pol.x <= near[0] + 1e-6) & (near[0] > lbx + 1e-6)) |
-        ((pol.x >= near[1] - 1e-6) & (near[1] < ubx - 1e-6))))
+    edge = _on_edge(pol, near, lbx, ubx)
     if (not pol.converged or edge) and rnd + 1 < opts.polish_rounds and \
             (walk.kept is None or pol.log10_khf < walk.kept[0].log10_khf - _GOING_ON):
         # certified where IPOPT stopped short (its iteration limit, a failed
@@ -410,11 +492,10 @@ def _nothing_new_between(problem: Problem, walk: _Walk, pol: Polished, rep: Repo
         # another; from starts moved by 10⁻⁶ relative, at -69.46 dB on the
         # edge of its steps of 0.1 in log10 k, 2 dB, and at -68.87 dB where
         # IPOPT's restoration failed)
-        walk.kept = (pol, rep)
+        walk.keep((pol, rep))
         say(f"  polish: certified where IPOPT stopped short ({pol.status}); "
             "going on from there" if not edge else
             "  polish: certified on the edge of its step; going on from there")
-        walk.x0, walk.local = pol.x, True
         return False, None
     return True, _lower(walk.kept, (pol, rep))
 
@@ -465,16 +546,25 @@ def polish_check(problem: Problem, design: Design, state: PolishState | None,
     (toolbox-2: 0.03 s against 0.5 s, three rounds of four); a failure on the screen
     is one of the dense check (its plants are verification samples). Without
     ``state``: the dense check alone, recorded nowhere."""
-    rows = state.screen if state is not None else None
-    if rows is not None:
-        quick = verify_continuous(problem, design, values=rows, time_domain=False,
-                                  n_jobs=opts.n_jobs, box_search=False)
-        if spec_failures(problem, quick, tracking=with_f, tol=POLISH_TARGET_DB):
-            return quick, True
+    quick = screen_check(problem, design, state, opts)
+    if quick is not None and spec_failures(problem, quick, tracking=with_f,
+                                           tol=POLISH_TARGET_DB):
+        return quick, True
     rep = verify_continuous(problem, design, time_domain=False, n_jobs=opts.n_jobs)
     if state is not None:
         state.screen = screen_rows(rep)
     return rep, False
+
+
+def screen_check(problem: Problem, design: Design, state: PolishState | None,
+                 opts: SynthOptions) -> Report | None:
+    """The check of ``design`` on ``state.screen``'s plants only (no box search), or
+    None without a screen."""
+    rows = state.screen if state is not None else None
+    if rows is None:
+        return None
+    return verify_continuous(problem, design, values=rows, time_domain=False,
+                             n_jobs=opts.n_jobs, box_search=False)
 
 
 # the screen is skipped when it would hold more than this share of the dense check's
