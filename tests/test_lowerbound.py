@@ -174,6 +174,54 @@ def test_cell_tables_forbid_only_what_every_phase_of_the_cell_forbids():
                 assert np.all(np.any(q < 0, axis=1))  # forbidden at every phase
 
 
+def test_forbidden_gains_against_a_scan_of_gains():
+    """CellTables.forbidden_gains (the two sparse-table entries' pairwise pieces,
+    float32 rounded inwards) against the obvious check on the float64 cell tables: a
+    gain is forbidden when the rectangle it puts L0 in lies inside one interval of
+    the table of every cell its phase range meets. Every gain called forbidden is
+    (a proof may forbid less, never more), and the scan's forbidden gains are found
+    but for the float32 rounding."""
+    from qftsynth.synthesis.lowertables import CellTables
+
+    rng = np.random.default_rng(7)
+    n_cells, keep, n_freq = 64, 4, 3
+    cells = np.stack([cell_tables([(rng.uniform(-1, 2, 25), rng.uniform(0, 3, 25),
+                                    rng.uniform(-np.pi, np.pi, 25),
+                                    rng.uniform(-1, 2, 25))], n_cells, keep)
+                      for _ in range(n_freq)])
+    tab = CellTables(cells, keep)
+    b = 60
+    p_lo = rng.uniform(-8.0, 8.0, (b, n_freq))
+    p_hi = p_lo + rng.choice([0.0, 0.01, 0.2, 1.0, 7.0], (b, n_freq))
+    m_lo = rng.uniform(-10.0, 10.0, (b, n_freq))
+    m_hi = m_lo + rng.choice([0.0, 0.5, 3.0], (b, n_freq))
+    g_lo, g_hi = tab.forbidden_gains(p_lo, p_hi, m_lo, m_hi)
+    step = 2 * np.pi / n_cells
+    gains = np.linspace(-60.0, 60.0, 1201)
+
+    def scan(r, margin):
+        """Gains forbidden at some frequency, each rectangle kept ``margin`` dB
+        inside the cells' intervals."""
+        out = np.zeros(gains.size, dtype=bool)
+        for f in range(n_freq):
+            first = int(np.floor(p_lo[r, f] / step))
+            last = min(int(np.floor(p_hi[r, f] / step)), first + n_cells - 1)
+            inside = np.ones(gains.size, dtype=bool)
+            for c in np.arange(first, last + 1) % n_cells:
+                lo_db, hi_db = cells[f, c, :, 0], cells[f, c, :, 1]
+                ok = ~np.isnan(lo_db)
+                inside &= np.any((gains[:, None] + m_lo[r, f] >= lo_db[ok] + margin) &
+                                 (gains[:, None] + m_hi[r, f] <= hi_db[ok] - margin),
+                                 axis=1)
+            out |= inside
+        return out
+
+    for r in range(b):
+        mine = np.any((gains[:, None] > g_lo[r]) & (gains[:, None] < g_hi[r]), axis=1)
+        assert not np.any(mine & ~scan(r, 0.0)), r    # never more than the scan
+        assert not np.any(scan(r, 1e-3) & ~mine), r   # and all it finds, off the edges
+
+
 def _reference(stem: str, folder: str = "corpus") -> float:
     ref = json.loads((ROOT / "benchmarks" / folder / "reference.json").read_text())
     entry = ref["problems"][stem]
@@ -182,7 +230,9 @@ def _reference(stem: str, folder: str = "corpus") -> float:
 
 
 @pytest.mark.parametrize("stem, folder, seconds", [
-    ("toolbox_ex1_proper", "corpus", 15.0), ("toolbox_ex9_flexible", "corpus", 15.0),
+    ("toolbox_ex1_proper", "corpus", 10.0), ("toolbox_ex9_flexible", "corpus", 10.0),
+    ("dycops_dcmotor_fourth_order", "corpus", 6.0),
+    ("nataraj_tharewal_desalination", "corpus", 6.0),
     # a tracking problem whose first plant choice misses the worst pairs (plant cuts),
     # and a double integrator (the stability gap tested at the specs' gain)
     ("horowitz_sidi_dcmotor", "corpus", 8.0), ("satellite_attitude", "unseen", 8.0)])

@@ -115,7 +115,7 @@ class LowerBoundOptions:
     n_cells: int = 1024
     k_keep: int = 4
     max_plants: int = 120
-    pair_plants: int = 40
+    pair_plants: int = 28
     batch: int = 256
     tol_db: float = 0.01
     min_width: float = 1e-5

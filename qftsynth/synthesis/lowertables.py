@@ -329,8 +329,10 @@ def spread_subset(points: np.ndarray, m: int, seed: np.ndarray | None = None) ->
     if not chosen:
         chosen = [0]
     dist = np.full(xy.shape[0], np.inf)
-    for i in chosen:
-        dist = np.minimum(dist, np.sum((xy - xy[i]) ** 2, axis=1))
+    for s in range(0, len(chosen), 64):  # the seeds' distances 64 at a time
+        c = xy[chosen[s:s + 64]]
+        d2 = (xy[:, None, 0] - c[None, :, 0]) ** 2 + (xy[:, None, 1] - c[None, :, 1]) ** 2
+        dist = np.minimum(dist, d2.min(axis=1))
     while len(chosen) < m:
         i = int(np.argmax(dist))
         if dist[i] <= 0:
