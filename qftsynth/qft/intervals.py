@@ -62,26 +62,38 @@ def quadratic_forbidden(a: np.ndarray, b: np.ndarray, c: np.ndarray, *, db: bool
     return lo, hi
 
 
-def forbidden_convex(a: np.ndarray, b: np.ndarray, c: np.ndarray
+def forbidden_convex(a: np.ndarray, b: np.ndarray, c: np.ndarray, empty: float = np.inf
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """a > 0 everywhere: one forbidden interval between the real roots (linear l).
+    """a > 0 everywhere: one forbidden interval between the real roots (linear l);
+    an entry without one (or whose lower end overflows) is (``empty``, ``empty``):
+    +inf, or NaN as :func:`union_nan` reads them.
 
     Whole-array arithmetic (no gathers: they cost more than the roots) with
-    the cancellation-free root pair q/a, c/q, q = −(b + sign(b)·√(b² − ac)).
+    the cancellation-free root pair q/a, c/q, q = −(b + sign(b)·√(b² − ac)), in
+    place where it can be, the empty entries written by a masked copy (half the
+    time of fresh arrays and ``np.where``, the same values: qftex15's bounds).
     """
     a, b, c = np.broadcast_arrays(a, b, c)
     with np.errstate(divide="ignore", invalid="ignore"):
-        disc = b * b - a * c
-        real = disc > 0
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        q = -(b + np.copysign(sq, b))
-        r1 = q / a
-        r2 = c / q
-        small = np.fmin(r1, r2)
-        big = np.fmax(r1, r2)
-        ok = real & (big > 0)
-        lo = np.where(ok, np.maximum(small, 0.0), np.inf)
-        hi = np.where(ok, big, np.inf)
+        disc = b * b
+        disc -= a * c
+        ok = disc > 0
+        q = np.maximum(disc, 0.0, out=disc)
+        np.sqrt(q, out=q)
+        np.copysign(q, b, out=q)
+        np.add(b, q, out=q)
+        np.negative(q, out=q)  # q = −(b + sign(b)·√disc)
+        big = q / a
+        small = np.divide(c, q, out=q)
+        lo = np.fmin(big, small)
+        hi = np.fmax(big, small, out=big)
+        ok &= hi > 0
+        np.maximum(lo, 0.0, out=lo)
+        none = ~ok
+        if empty != np.inf:
+            none |= lo == np.inf  # (what union_intervals counts as empty)
+        np.copyto(lo, empty, where=none)
+        np.copyto(hi, empty, where=none)
     return lo, hi
 
 
@@ -203,8 +215,9 @@ def union_nan(lo: np.ndarray, hi: np.ndarray, k_max: int,
 
 def _row_reduce(ufunc: np.ufunc, a: np.ndarray) -> np.ndarray:
     """ufunc.reduce over the last axis of (R, C); column by column when rows are short
-    (a reduction per row costs more than the arithmetic for a few columns)."""
-    if a.shape[1] > 16:
+    (a reduction per row costs more than the arithmetic for a few columns: on 131,072
+    entries, 20 columns 0.25 ms against 1.05 ms, 100 columns about even)."""
+    if a.shape[1] > 64:
         return ufunc.reduce(a, axis=1)
     acc = a[:, 0].copy()
     for j in range(1, a.shape[1]):

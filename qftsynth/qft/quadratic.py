@@ -303,8 +303,10 @@ def _forbidden_union(a: np.ndarray, b: np.ndarray, c: np.ndarray, k_max: int) ->
     a, b, c = np.broadcast_arrays(a, b, c)
     n_phase = a.shape[0]
     if np.all(a > 0):
-        lo, hi = forbidden_convex(a, b, c)
-        return union_intervals(lo, hi, k_max)
+        if a.size == 0:
+            return union_intervals(a, a, k_max)
+        # (NaN for an empty entry: what union_intervals would turn +inf into)
+        return union_nan(*forbidden_convex(a, b, c, empty=np.nan), k_max)
     lo, hi = quadratic_forbidden(a, b, c, db=False)
     if np.all(lo[..., 1] == np.inf):
         return union_intervals(lo[..., 0], hi[..., 0], k_max)
