@@ -292,6 +292,18 @@ def test_cli_lower_bound_zero_gives_null(tmp_path):
     assert main(["synth", str(spec), "--lower-bound", "-1"]) == 2
 
 
+def test_nothing_forbidden_gives_the_floor():
+    """A batch whose boxes no constraint forbids any gain of (the forbidden-gain
+    columns all dropped, as on nataraj_kubal_acc90, where arbitrarily small loop
+    gains meet the specs) gets the floor, not an error."""
+    from qftsynth.synthesis.lowerbound import _FLOOR_DB, _lowest_allowed
+
+    got = _lowest_allowed(np.zeros((3, 0)), np.zeros((3, 0)))
+    assert np.all(got == _FLOOR_DB)
+    got = _lowest_allowed(np.array([[_FLOOR_DB - 1.0, np.nan]]), np.array([[5.0, np.nan]]))
+    assert got[0] == 5.0
+
+
 def test_sampled_data_problems_get_null():
     problem = qs.load_spec(ROOT / "benchmarks/corpus/toolbox_ex12_digital_T10ms.toml")
     got = khf_lower_bound(problem, options=LowerBoundOptions(seconds=1.0))
@@ -331,6 +343,46 @@ def test_stability_over_a_box_on_a_plant_with_poles_on_the_axis():
                 assert np.roots(char).real.max() > 0, (x[i], g_db)
     last = forb[-1]
     assert np.any((last[:, 0] < -103.0) & (last[:, 1] > -103.0))
+
+
+def test_stability_verdicts_hold_over_the_whole_box():
+    """What a sub-box inherits (lowerbound._box_bounds): every gain of a gap that
+    NominalStability.gaps calls unstable for a box gives a right-half-plane
+    closed-loop root (numpy.roots, the oracle) at root sets sampled all over the
+    box, its corners too, not only at the centre the test ran at; and a gap called
+    stable at a box holds no such root set and gain either. The plant of
+    test_stability_over_a_box_on_a_plant_with_poles_on_the_axis."""
+    from qftsynth.model.problem import ControllerStructure
+    from qftsynth.synthesis.lowerstability import NominalStability
+
+    structure = ControllerStructure(integrators=1, real_zeros=2, real_poles=1)
+    k, a = 877.5, 430.25
+    stab = NominalStability(structure, (np.array([k]), np.array([1.0, 0.0, a]), 0),
+                            (1e-3, 3e3), (0.0, 1.5))
+    rng = np.random.default_rng(5)
+    centre = rng.uniform(-1, 3.2, (30, 3))
+    lo, hi = centre - 0.15, centre + 0.15
+    unstable, stable = stab.gaps(np.ones(30), lo, hi)
+    checked = 0
+    for i in range(30):
+        x = lo[i] + (hi[i] - lo[i]) * rng.random((12, 3))
+        x[:2] = [lo[i], hi[i]]
+        for gaps, want in ((unstable[i], True), (stable[i], False)):
+            for g_lo, g_hi in gaps:
+                if np.isnan(g_lo):
+                    continue
+                for g_db in np.linspace(max(g_lo, -200.0), min(g_hi, 200.0), 5)[1:-1]:
+                    for row in x:
+                        num = np.poly(-(10.0 ** row[:2])).real
+                        den = np.polymul([1.0, 0.0], [1.0, 10.0 ** row[2]])
+                        char = np.polyadd(np.polymul(den, [1.0, 0.0, a]),
+                                          10.0 ** (g_db / 20.0) * k * num)
+                        worst = np.roots(char).real.max()
+                        # (a stable gap: no root clearly right of the axis)
+                        assert (worst > 0) if want else (worst < 1e-6 * np.abs(
+                            np.roots(char)).max()), (i, row, g_db)
+                        checked += 1
+    assert checked > 100
 
 
 def test_plant_choices_and_frequency_order():

@@ -253,6 +253,8 @@ def _lowest_allowed(g_lo: np.ndarray, g_hi: np.ndarray) -> np.ndarray:
     """The least gain >= the floor inside none of the open intervals (g_lo, g_hi) of
     its row (NaN: none): jump past every interval holding it until none does."""
     g = np.full(g_lo.shape[0], _FLOOR_DB)
+    if g_lo.shape[1] == 0:  # nothing forbidden
+        return g
     with np.errstate(invalid="ignore"):
         for _ in range(g_lo.shape[1] + 1):
             inside = (g_lo < g[:, None]) & (g[:, None] < g_hi)
