@@ -83,6 +83,44 @@ def test_equivalent_plant_against_brute_force(ex15):
         np.testing.assert_allclose(h, q[:, k], rtol=1e-8)
 
 
+def test_open_context_shortcut_equals_the_products_with_the_identity():
+    """With no loop closed by a controller, S_F = I: the terms skip the products with
+    I (base_matrices' _open_matrices, LoopTerms' open_loops), and must give exactly
+    what those products give for finite plants: every entry of every matrix, 2 to 4
+    loops, every set of other loops at infinite gain."""
+    import itertools
+
+    from qftsynth.lti.smallmat import inv_small, matmul_small
+    from qftsynth.synthesis.mlequivalent import MATRICES, LoopTerms
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 4):
+        p = rng.standard_normal((3, 5, n, n)) + 1j * rng.standard_normal((3, 5, n, n))
+        g = {loop: rng.standard_normal((3, 5)) + 1j for loop in range(n)}
+        eye = np.broadcast_to(np.eye(n, dtype=complex), p.shape).copy()
+        for k in range(n):
+            others = [x for x in range(n) if x != k]
+            for m in range(len(others) + 1):
+                for jj in map(list, itertools.combinations(others, m)):
+                    so, r = eye, 0.0 * eye  # the general form, I written out
+                    if jj:
+                        sfp = matmul_small(eye, p)
+                        winv = inv_small(sfp[..., jj, :][..., :, jj],
+                                         nan_where_singular=False)
+                        so = eye - matmul_small(matmul_small(sfp[..., :, jj], winv),
+                                                eye[..., jj, :])
+                        r = 0.0 * so
+                        r[..., jj, :] = matmul_small(winv, eye[..., jj, :])
+                    general = LoopTerms(p, so, r, k)
+                    fast = loop_terms(p, g, LoopContext(k, (), tuple(jj)))
+                    for mat in MATRICES:
+                        for i in range(n):
+                            for j in range(n):
+                                for x, y in zip(fast.entry(mat, i, j),
+                                                general.entry(mat, i, j), strict=True):
+                                    assert np.array_equal(x, y), (n, k, jj, mat, i, j)
+
+
 def test_every_entry_and_matrix_in_the_general_form(ex15):
     values = np.array([[6.0], [7.3], [8.0]])
     omega = np.array([0.02, 0.7, 6.0, 90.0])

@@ -109,6 +109,8 @@ def base_matrices(p: np.ndarray, gains: Mapping[int, np.ndarray], ctx: LoopConte
     (m, n_freq, n, n) and controller responses ``gains`` (loop -> broadcastable to
     (m, n_freq))."""
     n = p.shape[-1]
+    if not ctx.closed:
+        return _open_matrices(p, tuple(ctx.infinite))
     diag = _diagonal(gains, ctx.closed, p.shape[:2], n)
     with np.errstate(all="ignore"):
         sf = _closed_sensitivity(p, diag)
@@ -121,6 +123,27 @@ def base_matrices(p: np.ndarray, gains: Mapping[int, np.ndarray], ctx: LoopConte
         r = diag[..., :, None] * so
         if jj:
             r[..., jj, :] = matmul_small(winv, sf[..., jj, :])
+    return so, r
+
+
+def _open_matrices(p: np.ndarray, jj: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`base_matrices` with no loop closed by a controller: S_F = I, so that
+    S_F·P = P, S_o = I − P_:J·W⁻¹·I_J: and R_o = W⁻¹·I_J: on the loops J at infinite
+    gain (W = P_JJ), S_o = I and R_o = 0 without them. The products with I are
+    skipped; for finite P they are what :func:`base_matrices`' general form gives
+    (a product with I adds only zeros)."""
+    n = p.shape[-1]
+    so = np.broadcast_to(np.eye(n, dtype=complex), p.shape).copy()
+    r = np.zeros(p.shape, complex)
+    if not jj:
+        return so, r
+    idx = list(jj)
+    with np.errstate(all="ignore"):
+        winv = inv_small(p[..., idx, :][..., :, idx], nan_where_singular=False)
+        so[..., :, idx] -= matmul_small(p[..., :, idx], winv)
+    for a, row in enumerate(idx):  # (R_o's rows J: W⁻¹ in the columns J, else 0)
+        for b, col in enumerate(idx):
+            r[..., row, col] = winv[..., a, b]
     return so, r
 
 
@@ -141,33 +164,40 @@ class LoopTerms:
         Loop k's equivalent plant in the context.
     """
 
-    def __init__(self, p: np.ndarray, so: np.ndarray, r: np.ndarray, k: int) -> None:
+    def __init__(self, p: np.ndarray, so: np.ndarray, r: np.ndarray, k: int,
+                 open_loops: bool = False) -> None:
         self.p, self.so, self.r, self.k = p, so, r, k
+        # every other loop open: S_o = I and R_o = 0, so that the products below are
+        # P's own rows and columns and zeros (for finite P what they would give)
+        self._open = open_loops
+        self._lazy: dict[str, np.ndarray] = {}
         with np.errstate(all="ignore"):
-            self.u = matmul_small(so, p[..., :, k:k + 1])[..., 0]
+            self.u = p[..., :, k].copy() if open_loops else \
+                matmul_small(so, p[..., :, k:k + 1])[..., 0]
         self.q = self.u[..., k]
         self.v = so[..., k, :]
-        self._lazy: dict[str, np.ndarray] = {}
 
     @property
     def sop(self) -> np.ndarray:
         if "sop" not in self._lazy:
             with np.errstate(all="ignore"):
-                self._lazy["sop"] = matmul_small(self.so, self.p)
+                self._lazy["sop"] = self.p if self._open else matmul_small(self.so, self.p)
         return self._lazy["sop"]
 
     @property
     def vp(self) -> np.ndarray:
         if "vp" not in self._lazy:
             with np.errstate(all="ignore"):
-                self._lazy["vp"] = matmul_small(self.v[..., None, :], self.p)[..., 0, :]
+                self._lazy["vp"] = self.p[..., self.k, :] if self._open else \
+                    matmul_small(self.v[..., None, :], self.p)[..., 0, :]
         return self._lazy["vp"]
 
     @property
     def w(self) -> np.ndarray:
         if "w" not in self._lazy:
             with np.errstate(all="ignore"):
-                self._lazy["w"] = matmul_small(self.r, self.p[..., :, self.k:self.k + 1])[..., 0]
+                self._lazy["w"] = np.zeros(self.p.shape[:-1], complex) if self._open else \
+                    matmul_small(self.r, self.p[..., :, self.k:self.k + 1])[..., 0]
         return self._lazy["w"]
 
     def entry(self, matrix: str, i: int, j: int, f_j: np.ndarray | None = None
@@ -198,7 +228,7 @@ def loop_terms(p: np.ndarray, gains: Mapping[int, np.ndarray], ctx: LoopContext
                ) -> LoopTerms:
     """The :class:`LoopTerms` of ``ctx`` for plants ``p`` (m, n_freq, n, n)."""
     so, r = base_matrices(p, gains, ctx)
-    return LoopTerms(p, so, r, ctx.loop)
+    return LoopTerms(p, so, r, ctx.loop, open_loops=not ctx.closed and not ctx.infinite)
 
 
 def inverse_terms(p: np.ndarray, gains: Mapping[int, np.ndarray], k: int,
