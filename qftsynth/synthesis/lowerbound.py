@@ -343,11 +343,33 @@ class _Search:
     best_x: np.ndarray | None = None
     best_sign: int = 1
     closed_min: float = math.inf  # least bound of the boxes pruned or at the resolution
+    fine: tuple | None = None     # the boxes at the resolution (lo, hi, sign, bound)
+    fine_at: int = 0              # the constraints' size when they were last bounded
     boxes: int = 0
     changed: bool = False         # a new best point since it was last checked
 
     def lower(self) -> float:
-        return float(min(self.closed_min, self.bound.min() if self.bound.size else math.inf))
+        fine = self.fine[3].min() if self.fine is not None and self.fine[3].size else math.inf
+        return float(min(self.closed_min, fine,
+                         self.bound.min() if self.bound.size else math.inf))
+
+    def keep_fine(self, lo, hi, sign, bound, at: int) -> None:
+        """Set aside boxes at the resolution (not split again; bounded again when
+        constraints join: their bound, computed with fewer, may rise)."""
+        if self.fine is None:
+            self.fine, self.fine_at = (lo, hi, sign, bound), at
+        else:
+            self.fine = tuple(np.concatenate([a, b]) for a, b in
+                              zip(self.fine, (lo, hi, sign, bound), strict=True))
+
+    def rebound_fine(self, ev, at: int) -> None:
+        """Bound the boxes set aside again with the constraints of now (``at``: their
+        size), each the larger of its old and new bound (both valid)."""
+        if self.fine is None or at == self.fine_at or not self.fine[3].size:
+            return
+        lo, hi, sign, bound = self.fine
+        self.fine = (lo, hi, sign, np.maximum(bound, ev(sign, lo, hi)))
+        self.fine_at = at
 
     def take(self, pick: np.ndarray) -> tuple[np.ndarray, ...]:
         """Remove the boxes ``pick`` (a boolean mask) and return them."""
@@ -426,7 +448,7 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
     r = np.arange(lo.shape[0])
     fine = score[r, k] < 0
     if fine.any():
-        search.closed_min = min(search.closed_min, float(bound[fine].min()))
+        search.keep_fine(lo[fine], hi[fine], sign[fine], bound[fine], ev.omega.size)
     lo, hi, sign, k = lo[~fine], hi[~fine], sign[~fine], k[~fine]
     bound, unstable, stable = bound[~fine], unstable[~fine], stable[~fine]
     if lo.shape[0] == 0:
@@ -554,6 +576,7 @@ def _search(cons: _Constraints, refine: _Refiner, lo0: np.ndarray, hi0: np.ndarr
               np.repeat(hi0[None, :], s.size, axis=0), s, cut, opts.tol_db)
     pairs = _order_groups(cons.structure)
     while True:
+        search.rebound_fine(cons, cons.omega.size)
         closed = d == 0 or search.bound.size == 0 or \
             search.lower() >= search.best_db - opts.tol_db
         if search.lower() < cut - opts.tol_db and refine(search, cons, deadline, closed):
