@@ -533,6 +533,7 @@ class _Refiner:
     held: bool = False   # the last best root set checked met every counted spec
     plant_cuts: int = 0  # entries of plants the first choice missed
     cost: float = 0.0    # seconds of the last check
+    cut_short: bool = False  # the deadline came with check frequencies left to add
 
     def __call__(self, search: _Search, cons: _Constraints, deadline: float,
                  closed: bool) -> bool:
@@ -550,7 +551,10 @@ class _Refiner:
         self.cost = self.last - now
         cut = cons.add_cuts(search.best_sign, search.best_x, search.best_db)
         self.held = more.size == 0 and cut == 0
-        if self.held or time.perf_counter() > deadline:
+        if self.held:
+            return False
+        if time.perf_counter() > deadline:  # constraints left to add: not finished
+            self.cut_short = more.size > 0
             return False
         if more.size:
             cons.add(more, deadline)
@@ -586,7 +590,7 @@ def _search(cons: _Constraints, refine: _Refiner, lo0: np.ndarray, hi0: np.ndarr
                 search.bound = np.zeros(0)
                 search.closed_min = float(np.min(cons(s, np.zeros((s.size, 0)),
                                                       np.zeros((s.size, 0)))))
-            return search, True
+            return search, not refine.cut_short
         if time.perf_counter() > deadline:
             return search, False
         _split(search, cons, opts, cons.omega, cons.structure, pairs, cut)
