@@ -395,11 +395,12 @@ _FIELDS = ("lo", "hi", "sign", "bound", "unstable", "stable")
 
 
 def _evaluate(search: _Search, ev: _Constraints, lo: np.ndarray, hi: np.ndarray,
-              sign: np.ndarray, cut: float, tol: float, parent=None,
-              centres: int = 64) -> None:
+              sign: np.ndarray, cut: float, tol: float, parent=None) -> None:
     """Bound the boxes, keep those below the incumbent (``cut``); evaluate the
-    centres of the ``centres`` boxes of least bound (the root sets likeliest to be
-    the relaxation's best: its upper bound, which closes the search).
+    centres of those kept (the relaxation's upper bound, which closes the search
+    and whose failures choose the constraints that join: evaluating only the
+    least-bound boxes' centres left houpis's best point at 149 dB against a
+    bound of 130.6).
 
     parent : (bound (B,) [dB], unstable, stable) of the box each was split from, or
     None. A sub-box holds fewer root sets, so its least feasible gain is at least
@@ -411,8 +412,6 @@ def _evaluate(search: _Search, ev: _Constraints, lo: np.ndarray, hi: np.ndarray,
         bound = np.maximum(bound, parent[0])
     search.boxes += lo.shape[0]
     pick = np.flatnonzero(bound < cut - tol)
-    if pick.size > centres:
-        pick = pick[np.argpartition(bound[pick], centres - 1)[:centres]]
     if pick.size:
         mid = 0.5 * (lo[pick] + hi[pick])
         point = ev.state(sign[pick], mid, mid, (unstable[pick], stable[pick]))[0]
