@@ -316,36 +316,3 @@ def test_an_overrun_time_limit_is_said():
     assert extra["time_limit_reached"] and extra["time_limit_exceeded_s"] >= 5.0
     assert overrun(SynthOptions(time_limit=60.0), time.perf_counter()) == ([], {})
     assert overrun(SynthOptions(time_limit=None), time.perf_counter() - 1e4) == ([], {})
-
-
-def test_values_computed_ahead_are_the_ones_the_dense_check_reads(ex15):
-    """warm_plant_values (run by the synthesis beside its global stage) fills the
-    equivalent plant's value cache with what the dense check's sweep then reads: the
-    sweep asks the plant matrix for nothing more, and finds what a fresh family
-    computes (the values do not depend on when they are computed)."""
-    from qftsynth.analysis.sweep import sweep_plants, warm_plant_values
-
-    values = np.linspace(6.0, 8.0, 37)[:, None]
-    omega = np.geomspace(0.01, 300.0, 41)
-    g = G1
-    for k, designed in ((0, {}), (1, {0: G1})):
-        siso, _ = stage_problem(ex15, k, designed, (1,) if k == 0 else ())
-        assert getattr(siso.plant, "keeps_values", False)
-        assert any(sp.is_general for sp in siso.specs)
-        assert warm_plant_values(siso, values, omega)
-        calls = []
-        real = siso.plant.matrix.response
-        siso.plant.matrix.response = lambda *a, _c=calls, _r=real, **kw: \
-            _c.append(1) or _r(*a, **kw)
-        try:
-            warmed = sweep_plants(siso, values, 0, omega, g, None, 5, 1)
-        finally:
-            siso.plant.matrix.response = real
-        assert not calls  # (every chunk's values were there)
-        fresh_problem, _ = stage_problem(ex15, k, designed, (1,) if k == 0 else ())
-        fresh = sweep_plants(fresh_problem, values, 0, omega, g, None, 5, 1)
-        for name in warmed.worst:
-            assert np.array_equal(warmed.worst[name], fresh.worst[name])
-            assert np.array_equal(warmed.env_max[name], fresh.env_max[name])
-    # a family that keeps nothing is left alone
-    assert not warm_plant_values(qs.load_spec(EXAMPLES / "toolbox_1.toml"), values, omega)

@@ -49,7 +49,7 @@ from .worstcase import BoxSearch, BoxSearchOptions, box_notes, search_box, searc
 __all__ = ["Report", "SpecCheck", "StepSummary", "verification_samples",
            "with_step_responses", "with_step_search", "step_figures", "family_step_curves",
            "step_target_checks", "step_figure_text", "step_horizon", "verify_continuous",
-           "resonance_frequencies", "check_plants", "dense_check_set"]
+           "resonance_frequencies", "check_plants"]
 
 
 def verification_samples(problem: Problem) -> tuple[np.ndarray, int, str]:
@@ -140,13 +140,6 @@ def _check_grid(problem: Problem, omega: np.ndarray | None, measured: bool) -> n
     elif omega is None:
         omega = np.union1d(problem.check_omega, problem.design_omega)
     return np.asarray(omega, dtype=float)
-
-
-def dense_check_set(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    """(parameter rows, frequencies [rad/s]) of the dense check with the defaults, before
-    any frequency a design adds (near its closed-loop resonances)."""
-    measured = isinstance(problem.plant, MeasuredPlant)
-    return check_plants(problem, None)[0], _check_grid(problem, None, measured)
 
 
 def check_plants(problem: Problem, values: np.ndarray | None

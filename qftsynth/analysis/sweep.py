@@ -26,7 +26,7 @@ from ..model.plant import CallablePlant
 from ..model.problem import Problem
 from .closedloop import closed_loop_magnitudes, spec_keys, spec_ratio, with_general
 
-__all__ = ["Sweep", "sweep_plants", "sweep_spans", "warm_plant_values", "join_margins"]
+__all__ = ["Sweep", "sweep_plants", "join_margins"]
 
 _PAIRS_PER_CHUNK = 400_000
 _MAX_THREADS = 4
@@ -94,7 +94,8 @@ def sweep_plants(problem: Problem, values: np.ndarray, nominal_index: int,
                                      rng.choice(n, size=min(n, keep_curves), replace=False)]))
     gn, gd = g.num_den_at(1j * omega)
     fr = f.freqresp(omega) if f is not None else None
-    spans = sweep_spans(n, omega.size)
+    step_rows = max(1, _PAIRS_PER_CHUNK // max(1, omega.size))
+    spans = [(start, min(n, start + step_rows)) for start in range(0, n, step_rows)]
     threads = _threads(problem, n_jobs, len(spans))
     inputs = _Inputs(problem, values, omega, g, gn, gd, fr, spec_keys(problem.specs), keep,
                      1 if threads > 1 else n_jobs)
@@ -104,34 +105,6 @@ def sweep_plants(problem: Problem, values: np.ndarray, nominal_index: int,
     else:
         parts = [_chunk(inputs, *span) for span in spans]
     return _fold(problem, omega.size, parts)
-
-
-def sweep_spans(n_rows: int, n_freq: int) -> list[tuple[int, int]]:
-    """The (start, stop) rows of each chunk of :func:`sweep_plants` (about
-    _PAIRS_PER_CHUNK plant-frequency pairs each)."""
-    step_rows = max(1, _PAIRS_PER_CHUNK // max(1, n_freq))
-    return [(start, min(n_rows, start + step_rows)) for start in range(0, n_rows, step_rows)]
-
-
-def warm_plant_values(problem: Problem, values: np.ndarray, omega: np.ndarray) -> bool:
-    """Compute now, chunk by chunk as :func:`sweep_plants` will ask for them, the
-    plant's responses and sampled terms on these rows and frequencies, for a family
-    that keeps them (``keeps_values``: a multi-loop loop's equivalent plant, whose
-    terms do not depend on the loop's controller). Returns False, having done
-    nothing, for any other family. The values are the same whenever they are
-    computed: this only moves the work (the synthesis runs it beside its global
-    stage, which leaves a core idle)."""
-    plant = problem.plant
-    if not getattr(plant, "keeps_values", False):
-        return False
-    names = list(dict.fromkeys(t.sampled for sp in problem.specs if sp.is_general
-                               for t in sp.terms.terms() if t.sampled is not None))
-    for start, stop in sweep_spans(values.shape[0], omega.size):
-        rows = values[start:stop]
-        plant.response(rows, omega)
-        for name in names:
-            plant.sampled_term(name, rows, omega, True)
-    return True
 
 
 def _threads(problem: Problem, n_jobs: int, n_chunks: int) -> int:

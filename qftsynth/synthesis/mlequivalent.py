@@ -312,10 +312,6 @@ class EquivalentPlant(PlantFamily):
     state count; :meth:`delays` is zero (the realization holds them).
     """
 
-    #: its values on a set of rows and frequencies are kept
-    #: (:func:`qftsynth.analysis.sweep.warm_plant_values` computes them ahead)
-    keeps_values = True
-
     def __init__(self, plant: MatrixPlant, loop: int, designed: Mapping[int, ZPK],
                  terms: Mapping[str, TermFunction] | None = None, *,
                  prefilters: Mapping[int, ZPK] | None = None, label: str = "") -> None:

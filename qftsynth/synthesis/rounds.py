@@ -8,7 +8,6 @@ Takes: Problem and SynthOptions.  Returns: Synthesis.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -18,11 +17,9 @@ import numpy as np
 
 from ..analysis.certificate import Report
 from ..analysis.check import (
-    dense_check_set,
     verify_continuous,
     with_step_responses,
 )
-from ..analysis.sweep import warm_plant_values
 from ..lti.tf import ZPK
 from ..model.design import Design
 from ..model.problem import ControllerStructure, Problem
@@ -102,20 +99,18 @@ class _Context:
     solver_stats: dict
     say: Callable[[str], None]
     checked: dict = field(default_factory=dict)  # the dense checks of G so far, by G
-    # the plant values of the first dense check, being computed ahead (_warm_check)
-    warm: _WarmCheck | None = None
 
 
 def _bound_rounds(problem: Problem, prep: Prepared, structure: ControllerStructure,
                   opts: SynthOptions, budget: Budget, timings: dict, solver_stats: dict,
-                  say, warm: _WarmCheck | None = None) -> BoundStage:
+                  say) -> BoundStage:
     """Stage 2: the NLP on the bounds from the global stage's seeds, verified
     densely; while something fails, add the worst frequencies and plants (the
     unstable ones get Routh conditions of their own) and solve again from the
     last solutions. A refinement that runs away (failures at ever higher
     frequencies while khf grows) gets the frequency range its failures reach
     and a fresh global stage, once; a second runaway ends the stage."""
-    cx = _Context(problem, prep, structure, opts, budget, timings, solver_stats, say, warm=warm)
+    cx = _Context(problem, prep, structure, opts, budget, timings, solver_stats, say)
     bnd = roll_off(prep.bounds, problem, structure, prep.signs)
     st = _Rounds(prep.templates, bnd, bnd.phase_deg.size, opts.margin_db,
                  BoundStage(structure, None, None, [], prep.templates, bnd, [], []),
@@ -163,8 +158,6 @@ def _round_search(cx: _Context, st: _Rounds, rnd: int) -> tuple[list, list]:
     ls_round = LoopShapeOptions(margin_db=st.margin, n_starts=opts.n_starts, seed=opts.seed,
                                 n_jobs=opts.n_jobs, hops=opts.hops)
     if st.fresh:
-        if cx.warm is not None:
-            cx.warm.start()  # (beside the global stage, which leaves a core idle)
         g = _fresh_global_stage(cx, st)
         # the screen's nearest stabilizable sets (when it found no seed) only where
         # the spec brings no design of the structure: with the hand design's
@@ -324,8 +317,6 @@ def _verify_g(cx: _Context, cand) -> Report:
     if key in cx.checked:
         return cx.checked[key]
     t0 = time.perf_counter()
-    if cx.warm is not None:
-        cx.warm.wait()  # (the values this check reads, computed ahead; at once after)
     design = Design(cand.zpk, None, problem=cx.problem.name, name="synth")
     report = verify_continuous(cx.problem, design, time_domain=False, n_jobs=cx.opts.n_jobs,
                                box_search=False)
@@ -516,43 +507,6 @@ def _runaway(rounds: list[dict]) -> bool:
                for a, b in zip(last[:-1], last[1:], strict=True))
 
 
-class _WarmCheck:
-    """For a family that keeps its values (a multi-loop loop's equivalent plant), the
-    values of the first dense check computed on a thread
-    (:func:`~qftsynth.analysis.sweep.warm_plant_values`) while the global stage (one
-    core, mostly Python) and the NLP starts (worker processes) run. Started by the
-    round search, waited for by the dense check, which reads the same values either
-    way (an error here is the check's to report: it computes them again). On
-    qftex15's loop 1, the machine loaded: the global stage and these values 7.31 s
-    and 6.31 s side by side against 9.22 s and 7.57 s one after the other."""
-
-    def __init__(self, problem: Problem) -> None:
-        self.problem = problem
-        self.thread: threading.Thread | None = None
-
-    @staticmethod
-    def of(problem: Problem) -> _WarmCheck | None:
-        return _WarmCheck(problem) if getattr(problem.plant, "keeps_values", False) else None
-
-    def start(self) -> None:
-        if self.thread is not None:
-            return
-        values, omega = dense_check_set(self.problem)
-
-        def work() -> None:
-            try:
-                warm_plant_values(self.problem, values, omega)
-            except Exception:  # noqa: BLE001 (the dense check meets it again, reports it)
-                pass
-
-        self.thread = threading.Thread(target=work, name="qftsynth-warm-check", daemon=True)
-        self.thread.start()
-
-    def wait(self) -> None:
-        if self.thread is not None:
-            self.thread.join()
-
-
 def run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], None] | None,
               budget: Budget) -> Synthesis:
     """The method, stage by stage: prepare (templates, bounds) → for each structure:
@@ -563,13 +517,10 @@ def run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], Non
     solver_stats = {"starts": 0, "feasible": 0, "iterations": 0}
     t_start = time.perf_counter()
     prep = prepare(problem, opts, timings, say)
-    warm = None if prep.hopeless else _WarmCheck.of(problem)
     stage = BoundStage(prep.structures[0], None, None, [], prep.templates, prep.bounds, [], [])
     rounds: list[dict] = []
     for structure in ([] if prep.hopeless else prep.structures):
-        got = _bound_rounds(problem, prep, structure, opts, budget, timings, solver_stats, say,
-                            warm=warm)
-        warm = None  # (joined by the first dense check, or below)
+        got = _bound_rounds(problem, prep, structure, opts, budget, timings, solver_stats, say)
         rounds += got.rounds
         if stage.best is None or (got.best is not None and failure_rank(got.failures, got.best)
                                   < failure_rank(stage.failures, stage.best)):
@@ -578,8 +529,6 @@ def run_once(problem: Problem, opts: SynthOptions, progress: Callable[[str], Non
             break
         if structure is not prep.structures[-1]:
             say(f"structure {structure.describe()} not certified; trying a larger one")
-    if warm is not None:
-        warm.wait()
     design, report, f_fit, pol = _finish(problem, prep, stage, opts, budget, timings, say)
     if opts.step_responses:
         t0 = time.perf_counter()  # the returned design's step responses, simulated once
