@@ -233,6 +233,26 @@ def test_check_report_links_the_loop_charts(tmp_path, qftex15):
     assert "loop 2: the QFT bounds of every spec entry at the design frequencies" in md
 
 
+def test_figures_on_two_processes_are_the_same_files(tmp_path, qftex15):
+    """save_multiloop_figures with n_jobs=2 (this process and a joblib worker, the
+    figures split by expected cost) writes the files of one process, byte for byte,
+    in report.md's order."""
+    from qftsynth.io.mlreport import save_multiloop_figures
+
+    problem, design, _ = qftex15
+    values = np.vstack([problem.plant.nominal_values(), [7.0]])
+    report = verify_multiloop(problem, design, values=values, time_domain=True,
+                              omega=np.logspace(-2, 3, 120), box_search=False)
+    (tmp_path / "one").mkdir()
+    (tmp_path / "two").mkdir()
+    one = save_multiloop_figures(tmp_path / "one", problem, report, design, n_jobs=1)
+    two = save_multiloop_figures(tmp_path / "two", problem, report, design, n_jobs=2)
+    assert [p.name for p in one] == [p.name for p in two]
+    assert len(one) == 8  # (2 bounds charts, 2 plant charts, S, 3 step matrices)
+    for a, b in zip(one, two, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+
+
 _TRACKING = """
 name = "small2x2-tracking"
 [plant]
