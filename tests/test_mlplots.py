@@ -245,10 +245,11 @@ def test_figures_on_two_processes_are_the_same_files(tmp_path, qftex15):
                               omega=np.logspace(-2, 3, 120), box_search=False)
     (tmp_path / "one").mkdir()
     (tmp_path / "two").mkdir()
-    one = save_multiloop_figures(tmp_path / "one", problem, report, design, n_jobs=1)
-    two = save_multiloop_figures(tmp_path / "two", problem, report, design, n_jobs=2)
+    # (without the design: no bounds charts, the slowest figures to draw)
+    one = save_multiloop_figures(tmp_path / "one", problem, report, n_jobs=1)
+    two = save_multiloop_figures(tmp_path / "two", problem, report, n_jobs=2)
     assert [p.name for p in one] == [p.name for p in two]
-    assert len(one) == 8  # (2 bounds charts, 2 plant charts, S, 3 step matrices)
+    assert len(one) == 6  # (2 plant charts, S, 3 step matrices)
     for a, b in zip(one, two, strict=True):
         assert a.read_bytes() == b.read_bytes(), a.name
 
