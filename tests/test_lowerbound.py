@@ -345,13 +345,16 @@ def test_stability_over_a_box_on_a_plant_with_poles_on_the_axis():
     assert np.any((last[:, 0] < -103.0) & (last[:, 1] > -103.0))
 
 
-def test_stability_verdicts_hold_over_the_whole_box():
+@pytest.mark.parametrize("ref", [None, 0.3, 40.0])
+def test_stability_verdicts_hold_over_the_whole_box(ref):
     """What a sub-box inherits (lowerbound._box_bounds): every gain of a gap that
     NominalStability.gaps calls unstable for a box gives a right-half-plane
     closed-loop root (numpy.roots, the oracle) at root sets sampled all over the
     box, its corners too, not only at the centre the test ran at; and a gap called
     stable at a box holds no such root set and gain either. The plant of
-    test_stability_over_a_box_on_a_plant_with_poles_on_the_axis."""
+    test_stability_over_a_box_on_a_plant_with_poles_on_the_axis. With ``ref`` the
+    gaps are of λ = khf·|G(jω_r)|/khf (relative_box_bounds): each sampled root set's
+    khf is λ less its own |G(jω_r)|/khf."""
     from qftsynth.model.problem import ControllerStructure
     from qftsynth.synthesis.lowerstability import NominalStability
 
@@ -362,25 +365,28 @@ def test_stability_verdicts_hold_over_the_whole_box():
     rng = np.random.default_rng(5)
     centre = rng.uniform(-1, 3.2, (30, 3))
     lo, hi = centre - 0.15, centre + 0.15
-    unstable, stable = stab.gaps(np.ones(30), lo, hi)
+    unstable, stable = stab.gaps(np.ones(30), lo, hi, ref=ref)
     checked = 0
     for i in range(30):
         x = lo[i] + (hi[i] - lo[i]) * rng.random((12, 3))
         x[:2] = [lo[i], hi[i]]
+        shift = np.zeros(12) if ref is None else \
+            enclosure(structure, np.array([ref]), x, x)[2][:, 0]
         for gaps, want in ((unstable[i], True), (stable[i], False)):
             for g_lo, g_hi in gaps:
                 if np.isnan(g_lo):
                     continue
                 for g_db in np.linspace(max(g_lo, -200.0), min(g_hi, 200.0), 5)[1:-1]:
-                    for row in x:
+                    for row, m_r in zip(x, shift, strict=True):
+                        k_db = g_db - m_r
                         num = np.poly(-(10.0 ** row[:2])).real
                         den = np.polymul([1.0, 0.0], [1.0, 10.0 ** row[2]])
                         char = np.polyadd(np.polymul(den, [1.0, 0.0, a]),
-                                          10.0 ** (g_db / 20.0) * k * num)
+                                          10.0 ** (k_db / 20.0) * k * num)
                         worst = np.roots(char).real.max()
                         # (a stable gap: no root clearly right of the axis)
                         assert (worst > 0) if want else (worst < 1e-6 * np.abs(
-                            np.roots(char)).max()), (i, row, g_db)
+                            np.roots(char)).max()), (i, row, k_db)
                         checked += 1
     assert checked > 100
 
@@ -400,3 +406,83 @@ def test_plant_choices_and_frequency_order():
     order = coarse_to_fine(37)
     assert sorted(order.tolist()) == list(range(37)) and order[:2].tolist() == [0, 36]
     assert np.max(np.diff(np.sort(order[:9]))) <= 9
+
+
+def test_relative_magnitude_holds_every_sample_of_the_box():
+    """rootbox.relative_magnitude and relative_dc: |G(jω)/G(jω_r)| and G's DC
+    asymptote over |G(jω_r)|, evaluated directly from the complex factors at root
+    sets sampled all over the box (its corners too) and over frequency intervals,
+    lie in the ranges; and below ω_r a root far above the frequencies (which shifts
+    every |G(jω)| alike) leaves the relative range narrower than the absolute one."""
+    from qftsynth.synthesis.rootbox import relative_dc, relative_magnitude
+
+    st = qs.ControllerStructure(integrators=1, real_zeros=1, real_poles=1,
+                                complex_zeros=1, complex_poles=1)
+    rng = np.random.default_rng(2)
+    w0 = np.logspace(-2, 3, 30)
+    w1 = w0 * 1.2
+    lo = np.array([[-1.0, 2.5, 0.0, 0.05, 1.0, 0.1]])
+    hi = np.array([[0.2, 3.5, 1.2, 1.4, 1.8, 0.9]])
+    ref = 2.0
+    d_lo, d_hi = relative_magnitude(st, w0, lo, hi, ref, w1)
+    c_lo, c_hi = relative_dc(st, lo, hi, ref)
+    x = lo + (hi - lo) * rng.random((3000, 6))
+    x[:8] = np.where(rng.random((8, 6)) < 0.5, lo, hi)
+
+    def g(s):
+        a, b = 10 ** x[:, 0:1], 10 ** x[:, 1:2]
+        wz, zz, wp, zp = 10 ** x[:, 2:3], x[:, 3:4], 10 ** x[:, 4:5], x[:, 5:6]
+        return (s + a) * (s * s + 2 * zz * wz * s + wz * wz) / (
+            s * (s + b) * (s * s + 2 * zp * wp * s + wp * wp))
+
+    at_ref = 20 * np.log10(np.abs(g(np.array([[1j * ref]]))))
+    for t in (0.0, 0.37, 1.0):   # points of each frequency interval
+        w = w0 * (w1 / w0) ** t
+        rel = 20 * np.log10(np.abs(g(1j * w[None, :]))) - at_ref
+        assert np.all(rel >= d_lo - 1e-9) and np.all(rel <= d_hi + 1e-9)
+    dc = 20 * (x[:, 0] - x[:, 1]) + 40 * (x[:, 2] - x[:, 4])   # ∏a·ωz² / (∏b·ωp²)
+    rel_dc = dc - at_ref[:, 0]   # (integrator as 1/ω) over |G(jω_r)|
+    assert np.all(rel_dc >= c_lo - 1e-9) and np.all(rel_dc <= c_hi + 1e-9)
+    _, _, m_lo, m_hi = enclosure(st, w0[:5], lo, hi, w1[:5])
+    assert np.all((d_hi - d_lo)[0, :5] < (m_hi - m_lo)[0, :5] - 10.0)  # 20 dB of b cancel
+
+
+@pytest.mark.parametrize("stem", ["toolbox_ex2_tracking", "horowitz_sidi_dcmotor"])
+def test_relative_box_bound_never_above_its_root_sets(stem):
+    """lowerbound.relative_box_bounds over random boxes of the corpus problem's root
+    box (widths 1 to 30 % of it) is at or below the least bound of 150 root sets
+    sampled in the box, each bounded as a point (lo = hi, the constraints and
+    nominal stability of the same tables): what a box's bound must be. On ex2's
+    boxes it proves more than the bound per frequency somewhere (it is there to)."""
+    from qftsynth.synthesis import lowerbound as lb
+    from qftsynth.synthesis.lowerbound import relative_box_bounds
+    from qftsynth.synthesis.structure import controller_signs
+
+    problem = qs.load_spec(ROOT / "benchmarks" / "corpus" / f"{stem}.toml")
+    opts = lb.LowerBoundOptions(seconds=10)
+    st = problem.controller
+    signs, _ = controller_signs(problem, st)
+    builder = lb._builder(problem, opts)
+    omega = lb.bound_frequencies(problem, opts.per_decade, builder.specs)
+    cons = lb._Constraints(builder, st, lb._stability(problem, st, problem.root_range,
+                                                      opts.zeta), omega, math.inf)
+    lo0, hi0 = lb._root_box(st, problem.root_range, opts.zeta)
+    w = np.unique(cons.omega)
+    rng = np.random.default_rng(3)
+    tighter = 0
+    for _ in range(25):
+        width = (hi0 - lo0) * rng.choice([0.01, 0.03, 0.1, 0.3])
+        c = lo0 + rng.random(lo0.size) * (hi0 - lo0 - width)
+        lo, hi = c[None], (c + width)[None]
+        s = np.array([float(rng.choice(signs))])
+        pts = lo + rng.random((150, lo.size)) * (hi - lo)
+        least = cons(np.full(150, s[0]), pts, pts).min()
+        per_frequency = lb.box_bounds(
+            cons.tables, st, cons.omega, cons.p0, s, lo, hi, cons.stability)[0]
+        for ref in np.geomspace(w[0], w[-1], 4):
+            got = relative_box_bounds(cons.tables, st, cons.omega, cons.p0, s, lo, hi,
+                                      cons.stability, float(ref))[0]
+            assert got <= least + 1e-6, (lo, hi, ref, got, least)
+            tighter += got > per_frequency + 0.01
+    if stem == "toolbox_ex2_tracking":
+        assert tighter > 0

@@ -21,7 +21,10 @@ intersection of their tables is read from a sparse table of intersections
 ω when the rectangle it puts L0 in lies inside one forbidden interval of
 every cell the phase interval meets; the lowest gain not surely forbidden at
 any frequency nor surely nominally unstable (:mod:`.lowerstability`) is the
-box's bound (:func:`box_bounds`). Branch and bound over the boxes (best
+box's bound (:func:`box_bounds`); the same with the gain taken at a reference
+frequency (:func:`relative_box_bounds`: one root moves the loop at every
+frequency together, which the rectangles per frequency forget) gives a second,
+and the box keeps the larger. Branch and bound over the boxes (best
 first, the coordinate that moves the loop most split, boxes above the
 incumbent design pruned; the check frequencies and plants where the best
 root set found breaks a spec join the constraints during the search) gives
@@ -72,10 +75,11 @@ from .lowertables import (
     counted_specs,
 )
 from .parametrization import Parametrization
-from .rootbox import enclosure, factor_widths, union_keep
+from .rootbox import enclosure, factor_widths, phase_enclosure, relative_magnitude, union_keep
 from .structure import controller_signs, stability_poly
 
 __all__ = ["LowerBoundOptions", "KhfLowerBound", "CellTables", "khf_lower_bound",
+           "relative_box_bounds",
            "design_lower_bound", "lower_bound_entries",
            "constraint_tables", "cell_tables", "box_bounds", "counted_specs",
            "bound_frequencies", "LOWER_BOUND_SECONDS"]
@@ -118,6 +122,7 @@ class LowerBoundOptions:
     pair_plants: int = 28
     batch: int = 256
     tol_db: float = 0.01
+    refs: int = 2
     min_width: float = 1e-5
     zeta: tuple[float, float] = (0.1, 1.5)
     incumbent_db: float | None = None
@@ -202,7 +207,8 @@ def box_bounds(tables: CellTables, structure: ControllerStructure, omega: np.nda
 _KEEP_UNSTABLE = 8   # unstable gain intervals a box carries to its sub-boxes
 
 
-def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherited=None):
+def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherited=None,
+                box=None):
     """:func:`box_bounds`, and the stability verdicts the boxes hand down:
     (bound (B,), unstable (B, n_u, 2), no-pole-found gaps (B, n_s, 2)) [dB].
 
@@ -211,8 +217,10 @@ def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherite
     fewer); where the least gain they and the specs leave lies in a gap the parent
     tested without finding an unstable pole, a test of the row would find the same
     (its gap holds the parent's), so it is skipped: only the rows whose least gain
-    lies in none of the parent's gaps are tested afresh."""
-    p_lo, p_hi, m_lo, m_hi = enclosure(structure, omega, lo, hi)
+    lies in none of the parent's gaps are tested afresh.
+
+    box : :func:`.rootbox.enclosure` of the boxes at ``omega`` when already computed."""
+    p_lo, p_hi, m_lo, m_hi = enclosure(structure, omega, lo, hi) if box is None else box
     shift = np.angle(p0)[None, :] + np.where(signs < 0, np.pi, 0.0)[:, None]
     with np.errstate(divide="ignore"):
         gain0 = 20.0 * np.log10(np.abs(p0))[None, :]
@@ -247,6 +255,39 @@ def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherite
                                   np.concatenate([g_hi[test], both[test, :, 1]], axis=1))
         u_out = union_keep(both[..., 0], both[..., 1], _KEEP_UNSTABLE)
     return g, u_out, s_out
+
+
+def relative_box_bounds(tables: CellTables, structure: ControllerStructure, omega: np.ndarray,
+                        p0: np.ndarray, signs: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                        stability: NominalStability | None, ref: float,
+                        phase: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """:func:`box_bounds` with the loop's gain taken at ω_r = ``ref``: λ = |L0(jω_r)|
+    [dB]. At each frequency |L0(jω)| = λ + |G(jω)/G(jω_r)| + |P0(jω)|, whose range
+    over the box (:func:`.rootbox.relative_magnitude`) is narrow near ω_r even where
+    the roots move every |G(jω)| together; the least λ not surely forbidden (specs and
+    nominal stability, both in λ) less the largest |G(jω_r)|/khf over the box is a
+    bound on khf. Where specs at different frequencies conflict only for the root
+    sets of the box together, it proves what the bound per frequency cannot.
+
+    phase : the boxes' phase ranges at ``omega`` when already computed."""
+    if phase is None:
+        p_lo, p_hi, d_lo, d_hi = enclosure(structure, omega, lo, hi, ref=ref)
+    else:
+        (p_lo, p_hi), (d_lo, d_hi) = phase, relative_magnitude(structure, omega, lo, hi, ref)
+    _, _, r_lo, r_hi = enclosure(structure, np.array([float(ref)]), lo, hi)
+    shift = np.angle(p0)[None, :] + np.where(signs < 0, np.pi, 0.0)[:, None]
+    with np.errstate(divide="ignore"):
+        gain0 = 20.0 * np.log10(np.abs(p0))[None, :]
+    g_lo, g_hi = tables.forbidden_gains(p_lo + shift, p_hi + shift, d_lo + gain0,
+                                        d_hi + gain0)
+    lam = _lowest_allowed(g_lo, g_hi)
+    if stability is not None:
+        test = np.isfinite(lam)
+        if test.any():
+            u, _ = stability.gaps(signs[test], lo[test], hi[test], hint=lam[test], ref=ref)
+            lam[test] = _lowest_allowed(np.concatenate([g_lo[test], u[..., 0]], axis=1),
+                                        np.concatenate([g_hi[test], u[..., 1]], axis=1))
+    return lam - r_hi[:, 0]
 
 
 def _lowest_allowed(g_lo: np.ndarray, g_hi: np.ndarray) -> np.ndarray:
@@ -295,6 +336,16 @@ class _Constraints:
                  stability: NominalStability | None, omega, deadline: float):
         self.builder, self.structure, self.stability = builder, structure, stability
         self.omega, self.p0, self.tables = builder.build(omega, deadline)
+        self.refs = np.zeros(0)
+
+    def set_refs(self, count: int) -> None:
+        """``count`` reference frequencies of :func:`relative_box_bounds`, spread
+        evenly in log10 ω inside the range of the frequencies in use."""
+        w = np.unique(self.omega)
+        if count <= 0 or w.size == 0:
+            self.refs = np.zeros(0)
+            return
+        self.refs = np.geomspace(w[0], w[-1], count + 2)[1:-1]
 
     def add(self, omega: np.ndarray, deadline: float) -> None:
         w, p0, tab = self.builder.build(omega, deadline)
@@ -328,6 +379,23 @@ class _Constraints:
         return _box_bounds(self.tables, self.structure, self.omega, self.p0, sign, lo, hi,
                            self.stability, inherited)
 
+    def relative(self, sign, lo, hi, cut: float) -> np.ndarray:
+        """The largest of the boxes' bounds relative to each reference frequency
+        (:func:`relative_box_bounds`), the references after the first only for the
+        boxes still below ``cut``."""
+        out = np.full(lo.shape[0], -np.inf)
+        rows = np.arange(lo.shape[0])
+        phase = phase_enclosure(self.structure, self.omega, lo, hi, None)
+        for ref in self.refs:
+            got = relative_box_bounds(self.tables, self.structure, self.omega, self.p0,
+                                      sign[rows], lo[rows], hi[rows], self.stability, ref,
+                                      (phase[0][rows], phase[1][rows]))
+            out[rows] = np.maximum(out[rows], got)
+            rows = rows[got < cut]
+            if not rows.size:
+                break
+        return out
+
 
 @dataclass
 class _Search:
@@ -339,6 +407,7 @@ class _Search:
     bound: np.ndarray
     unstable: np.ndarray          # (N, n_u, 2) gains [dB] proved unstable per box
     stable: np.ndarray            # (N, n_s, 2) gaps its test found no unstable pole in
+    relative: np.ndarray          # (N,) its bound includes the relative ones
     best_db: float = math.inf     # the lowest relaxed point found
     best_x: np.ndarray | None = None
     best_sign: int = 1
@@ -347,6 +416,10 @@ class _Search:
     fine_at: int = 0              # the constraints' size when they were last bounded
     boxes: int = 0
     changed: bool = False         # a new best point since it was last checked
+    rel_tried: int = 0            # boxes given relative bounds, and those that rose
+    rel_rose: int = 0
+    rel_wait: int = 0             # split steps left without relative bounds
+    rel_backoff: int = 1          # and the next wait when they are not worth their cost
 
     def lower(self) -> float:
         fine = self.fine[3].min() if self.fine is not None and self.fine[3].size else math.inf
@@ -379,7 +452,7 @@ class _Search:
         return got
 
     def append(self, keep: np.ndarray, *arrays: np.ndarray) -> None:
-        """Add the rows ``keep`` of (lo, hi, sign, bound, unstable, stable)."""
+        """Add the rows ``keep`` of (lo, hi, sign, bound, unstable, stable, relative)."""
         for name, new in zip(_FIELDS, arrays, strict=True):
             old = getattr(self, name)
             new = new[keep]
@@ -391,7 +464,7 @@ class _Search:
             setattr(self, name, np.concatenate([old, new]))
 
 
-_FIELDS = ("lo", "hi", "sign", "bound", "unstable", "stable")
+_FIELDS = ("lo", "hi", "sign", "bound", "unstable", "stable", "relative")
 
 
 def _evaluate(search: _Search, ev: _Constraints, lo: np.ndarray, hi: np.ndarray,
@@ -424,7 +497,12 @@ def _evaluate(search: _Search, ev: _Constraints, lo: np.ndarray, hi: np.ndarray,
     keep = bound < cut - tol
     if np.any(~keep):
         search.closed_min = min(search.closed_min, float(bound[~keep].min()))
-    search.append(keep, lo, hi, sign, bound, unstable, stable)
+    search.append(keep, lo, hi, sign, bound, unstable, stable,
+                  np.zeros(lo.shape[0], dtype=bool))
+
+
+_REL_WORTH = 0.05    # relative bounds pay when they raise at least this share of boxes
+_REL_MAX_WAIT = 32   # split steps at most between two tries of them
 
 
 def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
@@ -436,7 +514,38 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
     mask = np.zeros(search.bound.size, dtype=bool)
     mask[np.argpartition(search.bound, n - 1)[:n] if n < search.bound.size else
          slice(None)] = True
-    lo, hi, sign, bound, unstable, stable = search.take(mask)
+    lo, hi, sign, bound, unstable, stable, relative = search.take(mask)
+    todo = ~relative
+    if search.rel_wait > 0:
+        search.rel_wait -= 1
+    elif ev.refs.size and todo.any():
+        # the relative bounds, once per box and only for a box about to be split:
+        # one whose bound rises goes back among the open boxes (or is closed)
+        new = np.maximum(bound[todo], ev.relative(sign[todo], lo[todo], hi[todo],
+                                                  cut - opts.tol_db))
+        # a box goes back when it rose past the batch's largest bound (it would not
+        # have been split now); one that rose less is split with its new bound
+        back = np.zeros(bound.size, dtype=bool)
+        back[todo] = new > bound.max() + opts.tol_db
+        bound = bound.copy()
+        bound[todo] = new
+        search.rel_tried += int(todo.sum())
+        search.rel_rose += int(back.sum())
+        if back.sum() < _REL_WORTH * todo.sum():  # seldom worth it: wait, longer each time
+            search.rel_wait = search.rel_backoff
+            search.rel_backoff = min(2 * search.rel_backoff, _REL_MAX_WAIT)
+        else:
+            search.rel_backoff = 1
+        if back.any():
+            keep = bound[back] < cut - opts.tol_db
+            if np.any(~keep):
+                search.closed_min = min(search.closed_min, float(bound[back][~keep].min()))
+            search.append(keep, lo[back], hi[back], sign[back], bound[back], unstable[back],
+                          stable[back], np.ones(int(back.sum()), dtype=bool))
+            lo, hi, sign, bound = lo[~back], hi[~back], sign[~back], bound[~back]
+            unstable, stable = unstable[~back], stable[~back]
+        if lo.shape[0] == 0:
+            return
     width = hi - lo
     w = np.unique(omega)
     if w.size > 12:  # a spread dozen says which coordinate matters
@@ -574,7 +683,7 @@ def _search(cons: _Constraints, refine: _Refiner, lo0: np.ndarray, hi0: np.ndarr
     d = lo0.size
     s = np.array(signs, float)
     search = _Search(np.zeros((0, d)), np.zeros((0, d)), np.zeros(0), np.zeros(0),
-                     np.zeros((0, 0, 2)), np.zeros((0, 0, 2)))
+                     np.zeros((0, 0, 2)), np.zeros((0, 0, 2)), np.zeros(0, dtype=bool))
     _evaluate(search, cons, np.repeat(lo0[None, :], s.size, axis=0),
               np.repeat(hi0[None, :], s.size, axis=0), s, cut, opts.tol_db)
     pairs = _order_groups(cons.structure)
@@ -665,12 +774,15 @@ def khf_lower_bound(problem: Problem, *, root_range: tuple[float, float] | None 
         return KhfLowerBound(None, seconds=t_tab, note="no spec applies on the check grid",
                              extra=info, **common)
     info["frequencies_left_out"] = int(omega.size - cons.omega.size)
+    cons.set_refs(opts.refs)
     lo0, hi0 = _root_box(structure, box, opts.zeta)
     cut = math.inf if opts.incumbent_db is None else opts.incumbent_db - fixed_db
     refine = _Refiner(problem, structure)
     search, finished = _search(cons, refine, lo0, hi0, signs, opts, cut, deadline)
     low = search.lower()
     common["n_frequencies"] = int(cons.omega.size)
+    info.update(relative_references=[float(w) for w in cons.refs],
+                relative_tried=search.rel_tried, relative_rose=search.rel_rose)
     info.update(refinement_rounds=refine.rounds, added_frequencies=refine.added,
                 plant_cuts=refine.plant_cuts,
                 relaxed_optimum_holds=refine.held)

@@ -32,7 +32,7 @@ from ..lti.poly import companion
 from ..lti.tf import polymul_rows
 from ..model.problem import ControllerStructure
 from .parametrization import Parametrization, unit_gain_polys
-from .rootbox import enclosure, union_keep
+from .rootbox import enclosure, relative_dc, union_keep
 
 __all__ = ["NominalStability"]
 
@@ -126,8 +126,9 @@ class NominalStability:
         low_d = self.pd[np.flatnonzero(self.pd)[-1]]
         self.plant_dc = (low_n / low_d, zeros, poles)
 
-    def _ends(self, sign: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-        """Crossing gain intervals [dB] of the two end cells (B, 2, 2), NaN: none."""
+    def _ends(self, sign: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: float | None = None):
+        """Crossing gain intervals [dB] of the two end cells (B, 2, 2), NaN: none; with
+        ``ref`` gains λ of the loop at ω_r (:meth:`gaps`)."""
         b = lo.shape[0]
         out = np.full((b, 2, 2), np.nan)
         r0, zeros, poles = self.plant_dc
@@ -145,7 +146,12 @@ class NominalStability:
             20 * n_c * math.log10(1 + sig_c)
         # |R0| over the box: the controller's DC magnitude ∏a/∏b (its ω→0 factor
         # magnitudes at ω = 0), the plant's |R0| times its nonzero roots' ∏|z|/∏|p|
-        c_lo, c_hi = _dc_magnitude(self.structure, lo, hi)
+        if ref is None:
+            c_lo, c_hi = _dc_magnitude(self.structure, lo, hi)
+        else:  # the DC factor relative to |G(jω_r)|/khf, and |G(jω_r)|/khf itself
+            c_lo, c_hi = relative_dc(self.structure, lo, hi, ref)
+            _, _, r_lo, r_hi = enclosure(self.structure, np.array([float(ref)]), lo, hi)
+            r_lo, r_hi = r_lo[:, 0], r_hi[:, 0]
         p0 = 20 * math.log10(abs(r0))
         ph0 = (math.pi if r0 < 0 else 0.0) + np.where(sign < 0, math.pi, 0.0) - \
             self.m * math.pi / 2
@@ -171,7 +177,8 @@ class NominalStability:
         ph_inf = (math.pi if self.lead < 0 else 0.0) + np.where(sign < 0, math.pi, 0.0) - \
             self.rel * math.pi / 2
         cross = _holds_minus_pi(ph_inf - dev - _PAD, ph_inf + dev + _PAD)
-        out[cross, 1, 0], out[cross, 1, 1] = -top - _PAD, np.inf
+        start = np.full(b, -top) if ref is None else r_lo - top  # λ = k + |G(jω_r)|/khf
+        out[cross, 1, 0], out[cross, 1, 1] = start[cross] - _PAD, np.inf
         return out
 
     def forbidden(self, sign: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -186,7 +193,8 @@ class NominalStability:
         return self.gaps(sign, lo, hi, hint)[0]
 
     def gaps(self, sign: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-             hint: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+             hint: np.ndarray | None = None, ref: float | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
         """(unstable, stable): the gaps of gains [dB] between crossing intervals that
         the root test found unstable, and those where it found no pole clearly right
         of the axis, each (B, _GAPS, 2),
@@ -199,7 +207,8 @@ class NominalStability:
         out = np.full((b, _GAPS, 2), np.nan)
         if self.rel < 1:
             return out, out.copy()
-        c_pl, c_ph, c_ml, c_mh = enclosure(self.structure, self.w0, lo, hi, self.w1)
+        # with ref, magnitudes relative to ω_r: the gains are λ, not khf
+        c_pl, c_ph, c_ml, c_mh = enclosure(self.structure, self.w0, lo, hi, self.w1, ref)
         pl, ph, ml, mh = self.plant_cells
         s = np.where(sign < 0, math.pi, 0.0)[:, None]
         ph_lo, ph_hi = c_pl + pl[None, :] + s, c_ph + ph[None, :] + s
@@ -207,7 +216,7 @@ class NominalStability:
         cross = _holds_minus_pi(ph_lo, ph_hi)
         k_lo = np.where(cross, -m_hi - _PAD, np.nan)
         k_hi = np.where(cross, -m_lo + _PAD, np.nan)
-        ends = self._ends(sign, lo, hi)
+        ends = self._ends(sign, lo, hi, ref)
         k_lo = np.concatenate([k_lo, ends[..., 0]], axis=1)
         k_hi = np.concatenate([k_hi, ends[..., 1]], axis=1)
         k_lo = np.where(np.isnan(k_lo) | np.isnan(k_hi), np.nan, k_lo)
@@ -230,7 +239,12 @@ class NominalStability:
         rows, cols = np.nonzero(ok)
         if rows.size:
             mid = 0.5 * (lo + hi)
-            unstable[rows, cols] = self._unstable(sign[rows], mid[rows], test[rows, cols])
+            k_db = test[rows, cols]
+            if ref is not None:  # khf = λ − |G(jω_r)|/khf at the centre
+                _, _, m_r, _ = enclosure(self.structure, np.array([float(ref)]), mid[rows],
+                                         mid[rows])
+                k_db = k_db - m_r[:, 0]
+            unstable[rows, cols] = self._unstable(sign[rows], mid[rows], k_db)
         out[..., 0] = np.where(unstable, a, np.nan)
         out[..., 1] = np.where(unstable, z, np.nan)
         stable = np.full_like(out, np.nan)

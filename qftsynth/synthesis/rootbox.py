@@ -13,14 +13,15 @@ import numpy as np
 from ..model.problem import ControllerStructure
 from .parametrization import Parametrization
 
-__all__ = ["enclosure", "factor_widths", "union_keep", "intersect_keep", "PAD_DB", "PAD_RAD"]
+__all__ = ["enclosure", "phase_enclosure", "relative_magnitude", "relative_dc", "factor_widths",
+           "union_keep", "intersect_keep", "PAD_DB", "PAD_RAD"]
 
 PAD_RAD = 1e-9      # rounding cover of the phase enclosure [rad]
 PAD_DB = 1e-9       # and of the magnitude enclosure and table ends [dB]
 
 
 def enclosure(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
-              hi: np.ndarray, omega_hi: np.ndarray | None = None
+              hi: np.ndarray, omega_hi: np.ndarray | None = None, ref: float | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Phase [rad] and magnitude [dB] intervals of G(jω)/khf (sign +) over boxes of
     root coordinates (the :class:`Parametrization` vector without its gain).
@@ -34,7 +35,12 @@ def enclosure(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
     (for every ζ) and rises or falls with ζ as u > 1 or u < 1, and its magnitude
     rises with ζ and is least in u at u² = 1 − 2ζ² (over a frequency interval the
     ω² factor and u are taken apart: an enclosure, no longer exact).
+
+    ref : ω_r [rad/s]: the magnitudes are |G(jω)/G(jω_r)| (:func:`relative_magnitude`).
     """
+    if ref is not None:
+        p_lo, p_hi = phase_enclosure(structure, omega, lo, hi, omega_hi)
+        return (p_lo, p_hi, *relative_magnitude(structure, omega, lo, hi, ref, omega_hi))
     param = Parametrization(structure, 1)
     sl = param.slices()
     b = lo.shape[0]
@@ -68,6 +74,131 @@ def enclosure(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
     return p_lo - PAD_RAD, p_hi + PAD_RAD, m_lo - pad_l, m_hi + pad_h
 
 
+def phase_enclosure(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
+                    hi: np.ndarray, omega_hi: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The phase ranges of :func:`enclosure` alone (B, F) each [rad]."""
+    sl = Parametrization(structure, 1).slices()
+    wl = np.asarray(omega, float)[None, :]
+    wh = wl if omega_hi is None else np.asarray(omega_hi, float)[None, :]
+    p_lo = np.zeros((lo.shape[0], wl.size))
+    p_hi = np.zeros((lo.shape[0], wl.size))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for name, sgn in (("rz", 1.0), ("rp", -1.0)):
+            for i in range(sl[name].start - 1, sl[name].stop - 1):
+                al, ah = 10.0 ** lo[:, i:i + 1], 10.0 ** hi[:, i:i + 1]
+                f_l, f_h = np.arctan2(wl, ah), np.arctan2(wh, al)
+                p_lo, p_hi = (p_lo + f_l, p_hi + f_h) if sgn > 0 else (p_lo - f_h, p_hi - f_l)
+        for name, sgn in (("cz", 1.0), ("cp", -1.0)):
+            for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
+                f_l, f_h = _pair_factor(wl, wh, lo[:, i:i + 2], hi[:, i:i + 2])[:2]
+                p_lo, p_hi = (p_lo + f_l, p_hi + f_h) if sgn > 0 else (p_lo - f_h, p_hi - f_l)
+    r = structure.integrators
+    return p_lo - 0.5 * np.pi * r - PAD_RAD, p_hi - 0.5 * np.pi * r + PAD_RAD
+
+
+def relative_magnitude(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray, ref: float, omega_hi: np.ndarray | None = None,
+                       pieces: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Range [dB] of |G(jω)/G(jω_r)| (ω_r = ``ref``) over boxes of root coordinates,
+    (B, F) each: the loop's magnitude at ω relative to its magnitude at ω_r.
+
+    Every root moves |G| at all frequencies together; :func:`enclosure` takes each
+    frequency alone, so a root far above the frequencies (which shifts every |G(jω)|
+    by the same amount) widens every magnitude range by its whole effect. Relative
+    to ω_r that shift cancels. A real factor's ratio (ω² + a²)/(ω_r² + a²) is
+    monotone in a (either way) and rises with ω: its range is at the corners,
+    exactly. A pair's ratio is a Möbius function of ζ² (monotone) at fixed ωn and ω;
+    over ωn it is enclosed on ``pieces`` sub-ranges of log10 ωn, each by the
+    difference of the exact ranges at ω and at ω_r (:func:`_pair_factor`) at either
+    end of the ζ range. Integrators give 20·r·log10(ω/ω_r) exactly.
+    """
+    param = Parametrization(structure, 1)
+    sl = param.slices()
+    b = lo.shape[0]
+    wl = np.asarray(omega, float)[None, :]
+    wh = wl if omega_hi is None else np.asarray(omega_hi, float)[None, :]
+    wr = np.full((1, 1), float(ref))
+    d_lo = np.zeros((b, wl.size))
+    d_hi = np.zeros((b, wl.size))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for name, sgn in (("rz", 1.0), ("rp", -1.0)):
+            for i in range(sl[name].start - 1, sl[name].stop - 1):
+                f_l, f_h = _real_relative(wl, wh, wr, lo[:, i:i + 1], hi[:, i:i + 1])
+                d_lo, d_hi = (d_lo + f_l, d_hi + f_h) if sgn > 0 else \
+                    (d_lo - f_h, d_hi - f_l)
+        for name, sgn in (("cz", 1.0), ("cp", -1.0)):
+            for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
+                f_l, f_h = _pair_relative(wl, wh, wr, lo[:, i:i + 2], hi[:, i:i + 2], pieces)
+                d_lo, d_hi = (d_lo + f_l, d_hi + f_h) if sgn > 0 else \
+                    (d_lo - f_h, d_hi - f_l)
+        r = structure.integrators
+        if r:
+            d_lo = d_lo - 20.0 * r * np.log10(wh / wr)
+            d_hi = d_hi - 20.0 * r * np.log10(wl / wr)
+    pad_l = PAD_DB * (1.0 + np.abs(d_lo))
+    pad_h = PAD_DB * (1.0 + np.abs(d_hi))
+    return d_lo - pad_l, d_hi + pad_h
+
+
+def relative_dc(structure: ControllerStructure, lo: np.ndarray, hi: np.ndarray,
+                ref: float) -> tuple[np.ndarray, np.ndarray]:
+    """Range [dB] over boxes (B,) of G's low-frequency asymptote's magnitude
+    relative to |G(jω_r)|: ∏a·∏ωn² (the factors' values at s = 0, integrators taken
+    as 1/ω^r: their 20·r·log10 ω_r) over |G(jω_r)|/khf. A real factor's a²/(ω_r² + a²)
+    rises with a; a pair's ωn⁴/|ωn² − ω_r² + 2jζωnω_r|² = 1/h(s, ζ), s = ω_r/ωn, is
+    exact at its extremes as in :func:`_pair_factor`."""
+    sl = Parametrization(structure, 1).slices()
+    wr = float(ref)
+    c_lo = np.full(lo.shape[0], 20.0 * structure.integrators * np.log10(wr))
+    c_hi = c_lo.copy()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for name, sgn in (("rz", 1.0), ("rp", -1.0)):
+            for i in range(sl[name].start - 1, sl[name].stop - 1):
+                a2l, a2h = 10.0 ** (2.0 * lo[:, i]), 10.0 ** (2.0 * hi[:, i])
+                f_l = 10.0 * np.log10(a2l / (wr * wr + a2l))
+                f_h = 10.0 * np.log10(a2h / (wr * wr + a2h))
+                c_lo, c_hi = (c_lo + f_l, c_hi + f_h) if sgn > 0 else (c_lo - f_h, c_hi - f_l)
+        for name, sgn in (("cz", 1.0), ("cp", -1.0)):
+            for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
+                s_l, s_h = wr / 10.0 ** hi[:, i], wr / 10.0 ** lo[:, i]
+                z_l, z_h = lo[:, i + 1], hi[:, i + 1]
+                s_star = np.clip(np.sqrt(np.maximum(0.0, 1.0 - 2.0 * z_l * z_l)), s_l, s_h)
+                h_min = _h(s_star, z_l)
+                h_max = np.maximum(_h(s_l, z_h), _h(s_h, z_h))
+                f_l, f_h = -10.0 * np.log10(h_max), -10.0 * np.log10(h_min)
+                c_lo, c_hi = (c_lo + f_l, c_hi + f_h) if sgn > 0 else (c_lo - f_h, c_hi - f_l)
+    return c_lo - PAD_DB * (1.0 + np.abs(c_lo)), c_hi + PAD_DB * (1.0 + np.abs(c_hi))
+
+
+def _real_relative(wl, wh, wr, lo, hi):
+    """Range [dB] of (ω² + a²)/(ω_r² + a²), log10 a in [lo, hi] (B, 1), ω in [wl, wh]."""
+    a2 = 10.0 ** (2.0 * np.concatenate([lo, hi], axis=1))[:, :, None]   # (B, 2, 1)
+    den = wr[:, :, None] ** 2 + a2
+
+    def at(w):
+        return 10.0 * np.log10((w[:, None, :] ** 2 + a2) / den)
+
+    return at(wl).min(axis=1), at(wh).max(axis=1)
+
+
+def _pair_relative(wl, wh, wr, lo, hi, pieces):
+    """Range [dB] of |(jω)² + 2ζωn·jω + ωn²| / |the same at ω_r| over the box
+    (log10 ωn, ζ) in [lo, hi] (B, 2), ω in [wl, wh]."""
+    edges = lo[:, :1] + (hi[:, :1] - lo[:, :1]) * np.linspace(0.0, 1.0, pieces + 1)[None, :]
+    out_l = np.full((lo.shape[0], wl.shape[1]), np.inf)
+    out_h = np.full((lo.shape[0], wl.shape[1]), -np.inf)
+    wn = 10.0 ** edges
+    for k in range(pieces):
+        n_l, n_h = wn[:, k:k + 1], wn[:, k + 1:k + 2]
+        for z in (lo[:, 1:2], hi[:, 1:2]):
+            m_l, m_h = _pair_magnitude(wl, wh, n_l / wh, n_h / wl, z, z)
+            r_l, r_h = _pair_magnitude(wr, wr, n_l / wr, n_h / wr, z, z)
+            out_l = np.minimum(out_l, m_l - r_h)
+            out_h = np.maximum(out_h, m_h - r_l)
+    return out_l, out_h
+
+
 def _real_factor(wl, wh, lo, hi):
     """Phase [rad] and magnitude [dB] ranges of jω + a, log10 a in [lo, hi] (B, 1),
     ω in [wl, wh] (1, F)."""
@@ -80,12 +211,18 @@ def _pair_factor(wl, wh, lo, hi):
     """The same for (jω)² + 2ζωn·jω + ωn², (log10 ωn, ζ) in the box [lo, hi] (B, 2)."""
     ul, uh = 10.0 ** lo[:, :1] / wh, 10.0 ** hi[:, :1] / wl
     zl, zh = lo[:, 1:2], hi[:, 1:2]
-    ustar = np.clip(np.sqrt(np.maximum(0.0, 1.0 - 2.0 * zl * zl)), ul, uh)
-    mag_l = 40.0 * np.log10(wl) + 10.0 * np.log10(_h(ustar, zl))
-    mag_h = 40.0 * np.log10(wh) + 10.0 * np.log10(np.maximum(_h(ul, zh), _h(uh, zh)))
+    mag_l, mag_h = _pair_magnitude(wl, wh, ul, uh, zl, zh)
     z_top = np.where(ul >= 1.0, zh, zl)
     z_bot = np.where(uh > 1.0, zl, zh)
     return _pair_phase(uh, z_bot), _pair_phase(ul, z_top), mag_l, mag_h
+
+
+def _pair_magnitude(wl, wh, ul, uh, zl, zh):
+    """Magnitude range [dB] of the pair over u = ωn/ω in [ul, uh], ζ in [zl, zh]: least
+    at u² = 1 − 2ζ² (ζ least), largest at an end of u (ζ largest)."""
+    ustar = np.clip(np.sqrt(np.maximum(0.0, 1.0 - 2.0 * zl * zl)), ul, uh)
+    return (40.0 * np.log10(wl) + 10.0 * np.log10(_h(ustar, zl)),
+            40.0 * np.log10(wh) + 10.0 * np.log10(np.maximum(_h(ul, zh), _h(uh, zh))))
 
 
 def factor_widths(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
