@@ -440,6 +440,11 @@ def test_relative_magnitude_holds_every_sample_of_the_box():
         w = w0 * (w1 / w0) ** t
         rel = 20 * np.log10(np.abs(g(1j * w[None, :]))) - at_ref
         assert np.all(rel >= d_lo - 1e-9) and np.all(rel <= d_hi + 1e-9)
+    # at single frequencies the pairs' ranges are exact (their critical points)
+    p_lo, p_hi = relative_magnitude(st, w0, lo, hi, ref)
+    rel = 20 * np.log10(np.abs(g(1j * w0[None, :]))) - at_ref
+    assert np.all(rel >= p_lo - 1e-9) and np.all(rel <= p_hi + 1e-9)
+    assert np.all(p_lo >= d_lo - 1e-9) and np.all(p_hi <= d_hi + 1e-9)
     dc = 20 * (x[:, 0] - x[:, 1]) + 40 * (x[:, 2] - x[:, 4])   # ∏a·ωz² / (∏b·ωp²)
     rel_dc = dc - at_ref[:, 0]   # (integrator as 1/ω) over |G(jω_r)|
     assert np.all(rel_dc >= c_lo - 1e-9) and np.all(rel_dc <= c_hi + 1e-9)

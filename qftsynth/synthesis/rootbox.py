@@ -129,7 +129,9 @@ def relative_magnitude(structure: ControllerStructure, omega: np.ndarray, lo: np
                     (d_lo - f_h, d_hi - f_l)
         for name, sgn in (("cz", 1.0), ("cp", -1.0)):
             for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
-                f_l, f_h = _pair_relative(wl, wh, wr, lo[:, i:i + 2], hi[:, i:i + 2], pieces)
+                f_l, f_h = _pair_relative_at(wl, wr, lo[:, i:i + 2], hi[:, i:i + 2]) \
+                    if omega_hi is None else \
+                    _pair_relative(wl, wh, wr, lo[:, i:i + 2], hi[:, i:i + 2], pieces)
                 d_lo, d_hi = (d_lo + f_l, d_hi + f_h) if sgn > 0 else \
                     (d_lo - f_h, d_hi - f_l)
         r = structure.integrators
@@ -180,6 +182,38 @@ def _real_relative(wl, wh, wr, lo, hi):
         return 10.0 * np.log10((w[:, None, :] ** 2 + a2) / den)
 
     return at(wl).min(axis=1), at(wh).max(axis=1)
+
+
+def _pair_relative_at(w, wr, lo, hi):
+    """Range [dB] of |(jω)² + 2ζωn·jω + ωn²| / |the same at ω_r| over the box
+    (log10 ωn, ζ) in [lo, hi] (B, 2) at the frequencies w (1, F), exactly. With
+    v = ωn², t = ζ², a = ω², b = ω_r² its square is P(v, a)/P(v, b), P(v, a) =
+    v² − 2(1 − 2t)·a·v + a²; at fixed v it is monotone in t (a Möbius function), so
+    its extremes over the box are those over v at t's two ends, and at fixed t
+    d/dv log(P(v, a)/P(v, b)) = 0 where (1 − 2t)v² − (a + b)v + (1 − 2t)ab = 0: the
+    extremes over v are at the ends of its range or at those roots."""
+    a, b = w * w, wr * wr                                  # (1, F), (1, 1)
+    v_l, v_h = 10.0 ** (2.0 * lo[:, :1]), 10.0 ** (2.0 * hi[:, :1])   # (B, 1)
+    out_l = np.full((lo.shape[0], w.shape[1]), np.inf)
+    out_h = np.full((lo.shape[0], w.shape[1]), -np.inf)
+    for zeta in (lo[:, 1:2], hi[:, 1:2]):
+        t = zeta * zeta
+        c = 1.0 - 2.0 * t
+
+        def f(v, t=t, c=c):
+            return 10.0 * np.log10((v * v - 2.0 * c * a * v + a * a) /
+                                   (v * v - 2.0 * c * b * v + b * b))
+
+        disc = (a + b) ** 2 - 4.0 * c * c * a * b
+        q = (a + b) + np.sqrt(np.maximum(disc, 0.0))        # > 0; the roots q/2c, 2c·ab/q
+        cands = [np.broadcast_to(v_l, out_l.shape), np.broadcast_to(v_h, out_l.shape)]
+        for v in (q / (2.0 * c), 2.0 * c * a * b / q):
+            v = np.where((disc >= 0.0) & np.isfinite(v), v, v_l)
+            cands.append(np.clip(v, v_l, v_h))
+        vals = np.stack([f(v) for v in cands])
+        out_l = np.minimum(out_l, vals.min(axis=0))
+        out_h = np.maximum(out_h, vals.max(axis=0))
+    return out_l, out_h
 
 
 def _pair_relative(wl, wh, wr, lo, hi, pieces):
