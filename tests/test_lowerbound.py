@@ -491,3 +491,32 @@ def test_relative_box_bound_never_above_its_root_sets(stem):
             tighter += got > per_frequency + 0.01
     if stem == "toolbox_ex2_tracking":
         assert tighter > 0
+
+
+def test_pair_relative_magnitude_over_frequency_intervals():
+    """A complex pair's |(jω)² + 2ζωn·jω + ωn²| relative to the same at ω_r over a box
+    of (log10 ωn, ζ) and frequency intervals (some holding ω_r), the stability cells'
+    case of rootbox.relative_magnitude: 4,000 sampled (ωn, ζ, ω) per random box, the
+    complex factor evaluated directly, all inside the range."""
+    from qftsynth.synthesis.rootbox import _pair_relative_over
+
+    rng = np.random.default_rng(4)
+    for trial in range(100):
+        wr = np.array([[10 ** rng.uniform(-1, 2)]])
+        w0 = 10 ** rng.uniform(-2, 3, (1, 6))
+        w1 = w0 * 10 ** rng.uniform(0, 0.3, (1, 6))
+        if trial % 3 == 0:   # an interval around ω_r
+            w0[0, 0], w1[0, 0] = 0.8 * wr[0, 0], 1.3 * wr[0, 0]
+        lo = np.array([[rng.uniform(-1.5, 2.5), rng.uniform(0.1, 1.4)]])
+        hi = lo + np.array([[rng.uniform(0, 0.6), rng.uniform(0, 0.5)]])
+        hi[0, 1] = min(hi[0, 1], 1.5)
+        d_lo, d_hi = _pair_relative_over(w0, w1, wr, lo, hi)
+        x = lo + rng.random((4000, 2)) * (hi - lo)
+        wn, z = 10 ** x[:, :1], x[:, 1:]
+        w = w0 * (w1 / w0) ** rng.random((4000, 6))
+
+        def mag(w, wn=wn, z=z):
+            return 20 * np.log10(np.abs(-w * w + 2j * z * wn * w + wn * wn))
+
+        rel = mag(w) - mag(wr)
+        assert np.all(rel >= d_lo - 1e-7) and np.all(rel <= d_hi + 1e-7), trial

@@ -98,8 +98,8 @@ def phase_enclosure(structure: ControllerStructure, omega: np.ndarray, lo: np.nd
 
 
 def relative_magnitude(structure: ControllerStructure, omega: np.ndarray, lo: np.ndarray,
-                       hi: np.ndarray, ref: float, omega_hi: np.ndarray | None = None,
-                       pieces: int = 4) -> tuple[np.ndarray, np.ndarray]:
+                       hi: np.ndarray, ref: float, omega_hi: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Range [dB] of |G(jω)/G(jω_r)| (ω_r = ``ref``) over boxes of root coordinates,
     (B, F) each: the loop's magnitude at ω relative to its magnitude at ω_r.
 
@@ -108,10 +108,10 @@ def relative_magnitude(structure: ControllerStructure, omega: np.ndarray, lo: np
     by the same amount) widens every magnitude range by its whole effect. Relative
     to ω_r that shift cancels. A real factor's ratio (ω² + a²)/(ω_r² + a²) is
     monotone in a (either way) and rises with ω: its range is at the corners,
-    exactly. A pair's ratio is a Möbius function of ζ² (monotone) at fixed ωn and ω;
-    over ωn it is enclosed on ``pieces`` sub-ranges of log10 ωn, each by the
-    difference of the exact ranges at ω and at ω_r (:func:`_pair_factor`) at either
-    end of the ζ range. Integrators give 20·r·log10(ω/ω_r) exactly.
+    exactly. A pair's ratio is a Möbius function of ζ² (monotone) at fixed ωn and ω,
+    and its stationary points in ωn² (and ω²) are the roots of a quadratic
+    (:func:`_pair_relative_at`, :func:`_pair_relative_over`): exact too. Integrators
+    give 20·r·log10(ω/ω_r) exactly.
     """
     param = Parametrization(structure, 1)
     sl = param.slices()
@@ -131,7 +131,7 @@ def relative_magnitude(structure: ControllerStructure, omega: np.ndarray, lo: np
             for i in range(sl[name].start - 1, sl[name].stop - 1, 2):
                 f_l, f_h = _pair_relative_at(wl, wr, lo[:, i:i + 2], hi[:, i:i + 2]) \
                     if omega_hi is None else \
-                    _pair_relative(wl, wh, wr, lo[:, i:i + 2], hi[:, i:i + 2], pieces)
+                    _pair_relative_over(wl, wh, wr, lo[:, i:i + 2], hi[:, i:i + 2])
                 d_lo, d_hi = (d_lo + f_l, d_hi + f_h) if sgn > 0 else \
                     (d_lo - f_h, d_hi - f_l)
         r = structure.integrators
@@ -216,21 +216,30 @@ def _pair_relative_at(w, wr, lo, hi):
     return out_l, out_h
 
 
-def _pair_relative(wl, wh, wr, lo, hi, pieces):
-    """Range [dB] of |(jω)² + 2ζωn·jω + ωn²| / |the same at ω_r| over the box
-    (log10 ωn, ζ) in [lo, hi] (B, 2), ω in [wl, wh]."""
-    edges = lo[:, :1] + (hi[:, :1] - lo[:, :1]) * np.linspace(0.0, 1.0, pieces + 1)[None, :]
-    out_l = np.full((lo.shape[0], wl.shape[1]), np.inf)
-    out_h = np.full((lo.shape[0], wl.shape[1]), -np.inf)
-    wn = 10.0 ** edges
-    for k in range(pieces):
-        n_l, n_h = wn[:, k:k + 1], wn[:, k + 1:k + 2]
-        for z in (lo[:, 1:2], hi[:, 1:2]):
-            m_l, m_h = _pair_magnitude(wl, wh, n_l / wh, n_h / wl, z, z)
-            r_l, r_h = _pair_magnitude(wr, wr, n_l / wr, n_h / wr, z, z)
-            out_l = np.minimum(out_l, m_l - r_h)
-            out_h = np.maximum(out_h, m_h - r_l)
-    return out_l, out_h
+def _pair_relative_over(wl, wh, wr, lo, hi):
+    """:func:`_pair_relative_at` over the frequency intervals [wl, wh] (1, F), exactly:
+    at fixed t the ratio's logarithm is smooth in (v, a = ω²); its v-derivative is
+    (a − b)·((1 − 2t)v² − (a + b)v + (1 − 2t)ab) over a positive factor and its
+    a-derivative vanishes only at a = (1 − 2t)v, so a stationary point inside is
+    either on a = b, where the ratio is 1 (0 dB: added where the interval holds ω_r),
+    or needs (1 − 2t)² = 1 (t = 0, or t = 1 with a = −v < 0). The other extremes
+    lie on the rectangle's edges: at a's two ends (:func:`_pair_relative_at`) or at
+    v's, where only P(v, a) moves with a, least at a = (1 − 2t)v."""
+    lo_l, hi_l = _pair_relative_at(wl, wr, lo, hi)
+    lo_h, hi_h = _pair_relative_at(wh, wr, lo, hi)
+    out_l, out_h = np.minimum(lo_l, lo_h), np.maximum(hi_l, hi_h)
+    a_l, a_h, b = wl * wl, wh * wh, wr * wr
+    for zeta in (lo[:, 1:2], hi[:, 1:2]):
+        t = zeta * zeta
+        c = 1.0 - 2.0 * t
+        for v in (10.0 ** (2.0 * lo[:, :1]), 10.0 ** (2.0 * hi[:, :1])):
+            den = v * v - 2.0 * c * b * v + b * b
+            for a in (a_l, a_h, np.clip(c * v, a_l, a_h)):
+                f = 10.0 * np.log10((v * v - 2.0 * c * a * v + a * a) / den)
+                out_l, out_h = np.minimum(out_l, f), np.maximum(out_h, f)
+    holds = (a_l <= b) & (b <= a_h)
+    return np.where(holds, np.minimum(out_l, 0.0), out_l), \
+        np.where(holds, np.maximum(out_h, 0.0), out_h)
 
 
 def _real_factor(wl, wh, lo, hi):
