@@ -106,6 +106,8 @@ class LowerBoundOptions:
         from any −L0 is one: min|T|).
     batch : boxes split per step (their children are evaluated in one call).
     tol_db : the search stops when the bound is this close to the best point found.
+    refs : reference frequencies of :func:`relative_box_bounds`, spread evenly in
+        log10 ω inside the frequencies used (0: the bound per frequency alone).
     min_width : boxes narrower than this in every coordinate [decades, ζ] are not split.
     zeta : ζ range of complex pairs: the synthesizer's (loopshape's (0.1, 1.5)), part of
         the box it searches (a range reaching ζ = 0 holds controllers with poles on
