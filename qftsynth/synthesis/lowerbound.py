@@ -505,6 +505,7 @@ def _evaluate(search: _Search, ev: _Constraints, lo: np.ndarray, hi: np.ndarray,
 
 _REL_WORTH = 0.05    # relative bounds pay when they raise at least this share of boxes
 _REL_MAX_WAIT = 32   # split steps at most between two tries of them
+_REL_MIN_SPREAD = 3.0  # boxes whose factors move the loop less [deg + dB] get none
 
 
 def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
@@ -517,7 +518,12 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
     mask[np.argpartition(search.bound, n - 1)[:n] if n < search.bound.size else
          slice(None)] = True
     lo, hi, sign, bound, unstable, stable, relative = search.take(mask)
-    todo = ~relative
+    w = np.unique(omega)
+    if w.size > 12:  # a spread dozen says which coordinate matters
+        w = w[np.unique(np.linspace(0, w.size - 1, 12).round().astype(int))]
+    spread = factor_widths(structure, w, lo, hi)
+    # a box that hardly moves the loop is bounded as well per frequency as relative
+    todo = ~relative & (spread.sum(axis=1) >= _REL_MIN_SPREAD)
     if search.rel_wait > 0:
         search.rel_wait -= 1
     elif ev.refs.size and todo.any():
@@ -545,14 +551,11 @@ def _split(search: _Search, ev, opts: LowerBoundOptions, omega: np.ndarray,
             search.append(keep, lo[back], hi[back], sign[back], bound[back], unstable[back],
                           stable[back], np.ones(int(back.sum()), dtype=bool))
             lo, hi, sign, bound = lo[~back], hi[~back], sign[~back], bound[~back]
-            unstable, stable = unstable[~back], stable[~back]
+            unstable, stable, spread = unstable[~back], stable[~back], spread[~back]
         if lo.shape[0] == 0:
             return
     width = hi - lo
-    w = np.unique(omega)
-    if w.size > 12:  # a spread dozen says which coordinate matters
-        w = w[np.unique(np.linspace(0, w.size - 1, 12).round().astype(int))]
-    score = factor_widths(structure, w, lo, hi) + 1e-3 * width
+    score = spread + 1e-3 * width
     score = np.where(width >= opts.min_width, score, -1.0)
     k = np.argmax(score, axis=1)
     r = np.arange(lo.shape[0])
