@@ -209,8 +209,7 @@ def box_bounds(tables: CellTables, structure: ControllerStructure, omega: np.nda
 _KEEP_UNSTABLE = 8   # unstable gain intervals a box carries to its sub-boxes
 
 
-def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherited=None,
-                box=None):
+def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherited=None):
     """:func:`box_bounds`, and the stability verdicts the boxes hand down:
     (bound (B,), unstable (B, n_u, 2), no-pole-found gaps (B, n_s, 2)) [dB].
 
@@ -219,10 +218,8 @@ def _box_bounds(tables, structure, omega, p0, signs, lo, hi, stability, inherite
     fewer); where the least gain they and the specs leave lies in a gap the parent
     tested without finding an unstable pole, a test of the row would find the same
     (its gap holds the parent's), so it is skipped: only the rows whose least gain
-    lies in none of the parent's gaps are tested afresh.
-
-    box : :func:`.rootbox.enclosure` of the boxes at ``omega`` when already computed."""
-    p_lo, p_hi, m_lo, m_hi = enclosure(structure, omega, lo, hi) if box is None else box
+    lies in none of the parent's gaps are tested afresh."""
+    p_lo, p_hi, m_lo, m_hi = enclosure(structure, omega, lo, hi)
     shift = np.angle(p0)[None, :] + np.where(signs < 0, np.pi, 0.0)[:, None]
     with np.errstate(divide="ignore"):
         gain0 = 20.0 * np.log10(np.abs(p0))[None, :]
