@@ -342,14 +342,17 @@ def _margin_rows(c: SpecCheck) -> list[tuple[str, ...]]:
     return out
 
 
-def fmt_db(x: float) -> str:
+def fmt_db(x: float | None, decimals: int = 3, tiny_digits: int = 1) -> str:
+    """An excess or margin [dB] for a table or a line: signed, ``decimals`` after the
+    point; below 10⁻³ dB (a design on its bound) in scientific form with
+    ``tiny_digits``; "n/a" for None or NaN, ±inf spelled out."""
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "n/a"
     if math.isinf(x):
         return "+inf" if x > 0 else "-inf"
     if x != 0 and abs(x) < 1e-3:
-        return f"{x:+.1e}"
-    return f"{x:+.3f}"
+        return f"{x:+.{tiny_digits}e}"
+    return f"{x:+.{decimals}f}"
 
 
 def finite_or_none(x: float) -> float | None:
@@ -722,14 +725,9 @@ def box_fmt(x: float) -> str:
     return "n/a" if x is None or not math.isfinite(x) else f"{x:.4g}"
 
 
-def box_db(x: float) -> str:
-    if x is None or math.isnan(x):
-        return "n/a"
-    if math.isinf(x):
-        return "+inf" if x > 0 else "-inf"
-    if x != 0 and abs(x) < 1e-3:
-        return f"{x:+.1e}"
-    return f"{x:+.4f}"
+def box_db(x: float | None) -> str:
+    """An excess over the parameter box [dB]: :func:`fmt_db` with four decimals."""
+    return fmt_db(x, 4)
 
 
 def _proof_text(proof: str | None, upper_db: float | None, boxes: int) -> str:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..analysis.certificate import Report, step_figure_text
+from ..analysis.certificate import Report, fmt_db, step_figure_text
 from ..analysis.closedloop import PADE_ORDER, state_space_loops
 from ..lti.poly import pade_coefficients, trailing_zeros
 from ..lti.steps import step_batch, step_batch_ss
@@ -624,8 +624,9 @@ def _step_value(report: Report, kind: str, x: float | None, *, box: bool = False
 
 
 def _db(x: float) -> str:
-    """Excess [dB] with its digits: tiny values (near a bound) in scientific form."""
-    return f"{x:+.2e}" if math.isfinite(x) and x != 0 and abs(x) < 1e-3 else f"{x:+.4f}"
+    """Excess [dB] with its digits: :func:`fmt_db` with four decimals, tiny values
+    (near a bound) with three significant digits."""
+    return fmt_db(x, 4, 2)
 
 
 def _params_text(problem: Problem, params: dict[str, float]) -> str:
