@@ -157,6 +157,7 @@ def _round_search(cx: _Context, st: _Rounds, rnd: int) -> tuple[list, list]:
                      root_range=problem.root_range, progress=cx.say)
     ls_round = LoopShapeOptions(margin_db=st.margin, n_starts=opts.n_starts, seed=opts.seed,
                                 n_jobs=opts.n_jobs, hops=opts.hops)
+    fresh = st.fresh
     if st.fresh:
         g = _fresh_global_stage(cx, st)
         # the screen's nearest stabilizable sets (when it found no seed) only where
@@ -184,10 +185,15 @@ def _round_search(cx: _Context, st: _Rounds, rnd: int) -> tuple[list, list]:
     else:
         cands = search(replace(ls_round, n_starts=0, seed=opts.seed + rnd, hops=4),
                        warm=st.warm)
-    if not any(c.feasible for c in cands) and not cx.budget.spent("bound rounds"):
+    if not any(c.feasible for c in cands) and not cx.budget.spent("bound rounds") and \
+            (fresh or st.rescreens >= _RESCREENS):
         # hard problems (open-loop unstable plants, tight tracking) leave most
-        # starts without a stabilizing gain, or the refined bounds cut every warm
-        # start off: widen the search once
+        # starts without a stabilizing gain: widen the search once. Where the
+        # refined bounds cut every warm start off, a fresh global stage on them
+        # comes first (_none_feasible), and the wider search only after it
+        # (qftex15's loop 2, seed 2: 38 random starts and hops took 27.4 s there,
+        # and a round more; the screen and its starts took 8.9 s, certified after
+        # 83.0 s instead of 139.5; the 25 corpus problems never came here)
         n_more = 4 * max(opts.n_starts, 3) if rnd == 0 else max(opts.n_starts, 6)
         cx.say(f"  no feasible start: searching again from {n_more} fresh starts")
         cands += search(replace(ls_round, n_starts=n_more, seed=opts.seed + 1000 + rnd,
