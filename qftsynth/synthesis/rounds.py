@@ -183,7 +183,12 @@ def _round_search(cx: _Context, st: _Rounds, rnd: int) -> tuple[list, list]:
                        warm=seeds, reference_log10=ref)
         st.fresh = False
     else:
-        cands = search(replace(ls_round, n_starts=0, seed=opts.seed + rnd, hops=4),
+        # (while a fresh global stage is left for a round whose warm starts all fail,
+        # those still unfinished after LoopShapeOptions.first_iter iterations do not
+        # go on: qftex15's loop 2, seed 2, spent 9.7 s there for none feasible)
+        cands = search(replace(ls_round, n_starts=0, seed=opts.seed + rnd, hops=4,
+                               max_iter=ls_round.first_iter if st.rescreens < _RESCREENS
+                               else ls_round.max_iter),
                        warm=st.warm)
     if not any(c.feasible for c in cands) and not cx.budget.spent("bound rounds") and \
             (fresh or st.rescreens >= _RESCREENS):
