@@ -499,31 +499,39 @@ def test_convex_numerator_reports_a_band_it_cannot_meet():
         assert np.min(np.minimum(m - (lo - 0.1), (lo + 0.1) - m)) < 0
 
 
-def test_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off(
-        monkeypatch):
-    """When the refined bounds cut off every warm start of a refinement round, the
-    bounds stage searches again from fresh starts instead of stopping. Here the
-    first warm-only search is made to fail (its candidates marked as missing the
-    bounds); the round must still have feasible candidates, from the fresh starts.
-    Without the fallback it would end with none ("no feasible start")."""
+def _cut_off_first_warm_search(monkeypatch, calls: list):
+    """shape_loop, with round 1's warm-only search made to fail (its candidates
+    marked as missing the bounds by 1 dB); ``calls`` gets (n_starts, warm given,
+    max_iter) per call."""
     import dataclasses
 
     import qftsynth.synthesis.rounds as synth
 
     real = synth.shape_loop
-    calls = []
 
-    def cut_off_first_warm_search(*args, warm=None, **kwargs):
+    def cut_off(*args, warm=None, **kwargs):
         options = args[5]
         cands = real(*args, **kwargs) if warm is None else real(*args, warm=warm, **kwargs)
-        calls.append((options.n_starts, bool(warm)))
+        calls.append((options.n_starts, bool(warm), options.max_iter))
         # round 0 starts from the global stage's seeds (warm, maybe no random starts);
         # round 1's warm-only search is the one cut off
         if warm and options.n_starts == 0 and len(calls) == 2:
             return [dataclasses.replace(c, min_margin_db=-1.0) for c in cands]
         return cands
 
-    monkeypatch.setattr(synth, "shape_loop", cut_off_first_warm_search)
+    monkeypatch.setattr(synth, "shape_loop", cut_off)
+
+
+def test_last_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off(
+        monkeypatch):
+    """When the refined bounds cut off every warm start of the last round the
+    bounds stage may run, it searches again from fresh starts in that round
+    instead of stopping (no round is left for a fresh global stage). Here round 1
+    of 2 has its warm-only search made to fail; the round must still have
+    feasible candidates, from the fresh starts. Without the fallback it would
+    end with none ("no feasible start")."""
+    calls: list = []
+    _cut_off_first_warm_search(monkeypatch, calls)
     prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=2))
     log = []
     res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1, polish=False,
@@ -531,8 +539,32 @@ def test_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off
                         progress=log.append)
     assert any("no feasible start: searching again" in line for line in log), log
     assert calls[0][1] is True  # round 0: the global stage's seeds
-    assert calls[1] == (0, True) and calls[2][1] is False  # warm, then fresh starts
+    assert calls[1][:2] == (0, True) and calls[2][1] is False  # warm, then fresh starts
     assert res.rounds[1]["feasible"] > 0, res.rounds
+
+
+def test_refinement_round_screens_again_when_every_warm_start_is_cut_off(monkeypatch):
+    """With a round left, a refinement round whose warm starts the refined bounds
+    all cut off goes to a fresh global stage on them in the next round, not to
+    fresh random starts in this one (the screen finds the basins the new bounds
+    leave in seconds; qftex15's loop 2 spent 27 s on random starts and hops), and
+    its warm starts stop at their first pass (LoopShapeOptions.first_iter). The
+    next round, screened afresh, must have feasible candidates."""
+    from qftsynth.synthesis.loopshape import LoopShapeOptions
+
+    calls: list = []
+    _cut_off_first_warm_search(monkeypatch, calls)
+    prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=2))
+    log = []
+    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1, polish=False,
+                                                   frequencies_per_decade=1, max_rounds=3),
+                        progress=log.append)
+    assert not any("no feasible start: searching again" in line for line in log), log
+    assert any("round 1: no warm start feasible; a fresh global stage" in line
+               for line in log), log
+    assert calls[1] == (0, True, LoopShapeOptions.first_iter)  # round 1: warm, first pass
+    assert calls[2][1] is True  # round 2: the fresh global stage's seeds
+    assert res.rounds[2]["feasible"] > 0, res.rounds
 
 
 def test_specs_that_forbid_every_loop_are_diagnosed_without_a_search():

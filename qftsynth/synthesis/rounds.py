@@ -158,6 +158,8 @@ def _round_search(cx: _Context, st: _Rounds, rnd: int) -> tuple[list, list]:
     ls_round = LoopShapeOptions(margin_db=st.margin, n_starts=opts.n_starts, seed=opts.seed,
                                 n_jobs=opts.n_jobs, hops=opts.hops)
     fresh = st.fresh
+    # a round after this one to run a fresh global stage in, and one of them left
+    rescreen_left = st.rescreens < _RESCREENS and rnd + 1 < opts.max_rounds
     if st.fresh:
         g = _fresh_global_stage(cx, st)
         # the screen's nearest stabilizable sets (when it found no seed) only where
@@ -187,11 +189,11 @@ def _round_search(cx: _Context, st: _Rounds, rnd: int) -> tuple[list, list]:
         # those still unfinished after LoopShapeOptions.first_iter iterations do not
         # go on: qftex15's loop 2, seed 2, spent 9.7 s there for none feasible)
         cands = search(replace(ls_round, n_starts=0, seed=opts.seed + rnd, hops=4,
-                               max_iter=ls_round.first_iter if st.rescreens < _RESCREENS
+                               max_iter=ls_round.first_iter if rescreen_left
                                else ls_round.max_iter),
                        warm=st.warm)
     if not any(c.feasible for c in cands) and not cx.budget.spent("bound rounds") and \
-            (fresh or st.rescreens >= _RESCREENS):
+            (fresh or not rescreen_left):
         # hard problems (open-loop unstable plants, tight tracking) leave most
         # starts without a stabilizing gain: widen the search once. Where the
         # refined bounds cut every warm start off, a fresh global stage on them
