@@ -522,6 +522,21 @@ def _cut_off_first_warm_search(monkeypatch, calls: list):
     monkeypatch.setattr(synth, "shape_loop", cut_off)
 
 
+def _run_cut_off(monkeypatch, max_rounds: int):
+    """A synthesis of the first-order problem with round 1's warm-only search cut
+    off (:func:`_cut_off_first_warm_search`): (shape_loop calls, progress log,
+    result)."""
+    calls: list = []
+    _cut_off_first_warm_search(monkeypatch, calls)
+    prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=2))
+    log: list = []
+    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1, polish=False,
+                                                   frequencies_per_decade=1,
+                                                   max_rounds=max_rounds),
+                        progress=log.append)
+    return calls, log, res
+
+
 def test_last_refinement_round_searches_fresh_starts_when_every_warm_start_is_cut_off(
         monkeypatch):
     """When the refined bounds cut off every warm start of the last round the
@@ -530,13 +545,7 @@ def test_last_refinement_round_searches_fresh_starts_when_every_warm_start_is_cu
     of 2 has its warm-only search made to fail; the round must still have
     feasible candidates, from the fresh starts. Without the fallback it would
     end with none ("no feasible start")."""
-    calls: list = []
-    _cut_off_first_warm_search(monkeypatch, calls)
-    prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=2))
-    log = []
-    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1, polish=False,
-                                                   frequencies_per_decade=1, max_rounds=2),
-                        progress=log.append)
+    calls, log, res = _run_cut_off(monkeypatch, max_rounds=2)
     assert any("no feasible start: searching again" in line for line in log), log
     assert calls[0][1] is True  # round 0: the global stage's seeds
     assert calls[1][:2] == (0, True) and calls[2][1] is False  # warm, then fresh starts
@@ -552,13 +561,7 @@ def test_refinement_round_screens_again_when_every_warm_start_is_cut_off(monkeyp
     next round, screened afresh, must have feasible candidates."""
     from qftsynth.synthesis.loopshape import LoopShapeOptions
 
-    calls: list = []
-    _cut_off_first_warm_search(monkeypatch, calls)
-    prob = _first_order_problem(qs.ControllerStructure(real_zeros=1, real_poles=2))
-    log = []
-    res = run_synthesis(prob, options=SynthOptions(n_starts=4, seed=1, polish=False,
-                                                   frequencies_per_decade=1, max_rounds=3),
-                        progress=log.append)
+    calls, log, res = _run_cut_off(monkeypatch, max_rounds=3)
     assert not any("no feasible start: searching again" in line for line in log), log
     assert any("round 1: no warm start feasible; a fresh global stage" in line
                for line in log), log
